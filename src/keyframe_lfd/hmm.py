@@ -1,0 +1,827 @@
+"""Gaussian hidden Markov models with prior (start) AND terminal (end) probabilities.
+
+Both models of Akgun & Thomaz (Sec. III-B, Fig. 4) are HMMs ``theta = {pi, zeta, A, Phi}``: a prior
+probability vector ``pi`` (:attr:`GaussianHMM.startprob_`), a terminal probability vector ``zeta``
+(:attr:`GaussianHMM.endprob_`), a transition matrix ``A`` (:attr:`GaussianHMM.transmat_`) and
+Gaussian emissions ``Phi`` (:attr:`GaussianHMM.means_`, :attr:`GaussianHMM.covars_`). They are
+trained with the Baum-Welch algorithm, restarted ``n_restarts`` times (the paper: 10) and the number
+of states is chosen by the Bayesian Information Criterion (:func:`select_by_bic`).
+
+The likelihood of a sequence ``q_1..q_T`` is::
+
+    p(q) = sum_{s_1..s_T} start[s_1] b_{s_1}(q_1) prod_{t>1} A[s_{t-1}, s_t] b_{s_t}(q_t) end[s_T]
+
+so a sequence that stops in a state that is never last in the training data is unlikely; this is
+what lets the goal model tell an unfinished skill from a finished one.
+
+Conventions and choices
+-----------------------
+- Forward-backward runs in log space over all sequences at once: sequences of different lengths are
+  padded at the end, and a padded step uses the identity transition and a unit emission, so the
+  forward variable of a finished sequence is carried unchanged to the last column and its backward
+  variable starts from ``log end`` at its own last observation.
+- The end probabilities are re-estimated as the mean posterior of the last state over the
+  sequences, the start probabilities as the mean posterior of the first state.
+- Every M-step adds ``reg_covar`` to the diagonal of each covariance (diagonal loading), so a 71-D
+  model fit on a few dozen observations stays positive definite. A state with (numerically) no
+  posterior mass keeps its previous emission and transition row instead of collapsing.
+- Initialisation is k-means++ seeding followed by a few Lloyd iterations; the hard assignment gives
+  the initial means, covariances, and (with add-one smoothing) start, end and transition
+  probabilities. Each restart uses its own seed drawn from ``random_state``.
+- ``covars_`` always holds full ``(n, D, D)`` matrices; for ``covariance_type="diag"`` they are
+  diagonal.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+from scipy.linalg import solve_triangular
+from scipy.special import logsumexp
+
+__all__ = ["GaussianHMM", "select_by_bic", "check_sequences", "FORMAT_VERSION"]
+
+logger = logging.getLogger(__name__)
+
+FORMAT_VERSION = 1
+_FORMAT_NAME = "keyframe_lfd.GaussianHMM"
+_COVARIANCE_TYPES = ("full", "diag")
+#: probabilities below this are treated as zero (the paper's epsilon for prior/terminal states)
+PROB_EPS = 1e-6
+
+
+def _as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
+    if isinstance(rng, np.random.Generator):
+        return rng
+    return np.random.default_rng(rng)
+
+
+def check_sequences(sequences: object, n_features: int | None = None) -> list[np.ndarray]:
+    """Validate a list of observation sequences.
+
+    Parameters
+    ----------
+    sequences : list of array, each shape (T_i, D)
+        The sequences; ``T_i >= 1`` may differ, ``D`` must not. A single 2-D array is *not* accepted
+        (wrap it in a list) so that a sequence is never mistaken for a set of 1-long sequences.
+    n_features : int, optional
+        The expected ``D``.
+
+    Returns
+    -------
+    list of array, each shape (T_i, D), dtype float64
+
+    Raises
+    ------
+    ValueError
+        No sequences, a sequence that is not 2-D, an empty sequence, a wrong dimension, NaN or inf,
+        each naming the sequence (and the index of the first bad value).
+    """
+    if isinstance(sequences, np.ndarray):
+        raise ValueError(
+            f"expected a list of sequences, each of shape (T_i, D); got one array of shape "
+            f"{sequences.shape} (wrap a single sequence in a list)"
+        )
+    seqs = list(sequences)  # type: ignore[call-overload]
+    if not seqs:
+        raise ValueError("expected at least one sequence, got none")
+    out = []
+    for i, s in enumerate(seqs):
+        a = np.asarray(s, dtype=float)
+        if a.ndim != 2:
+            raise ValueError(f"sequence {i}: expected shape (T, D), got shape {a.shape}")
+        if a.shape[0] == 0:
+            raise ValueError(f"sequence {i} is empty: expected at least 1 observation")
+        if n_features is None:
+            n_features = a.shape[1]
+        if a.shape[1] != n_features:
+            raise ValueError(
+                f"sequence {i}: expected {n_features} features per observation, got {a.shape[1]}"
+            )
+        bad = ~np.isfinite(a)
+        if bad.any():
+            t, d = np.argwhere(bad)[0]
+            raise ValueError(
+                f"sequence {i} has a non-finite value {a[t, d]} at observation {t}, feature {d}"
+            )
+        out.append(a)
+    return out
+
+
+def _check_stochastic(p: np.ndarray, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    p = np.asarray(p, dtype=float)
+    if p.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {p.shape}")
+    if not np.all(np.isfinite(p)) or np.any(p < 0):
+        raise ValueError(f"{name}: expected finite non-negative probabilities, got {p}")
+    sums = p.sum(axis=-1)
+    if not np.allclose(sums, 1.0, atol=1e-6):
+        raise ValueError(f"{name}: expected rows summing to 1, got sums {sums}")
+    return p / p.sum(axis=-1, keepdims=True)
+
+
+def _cholesky_or_raise(covars: np.ndarray) -> np.ndarray:
+    chol = np.empty_like(covars)
+    for i, c in enumerate(covars):
+        if not np.allclose(c, c.T, rtol=1e-8, atol=1e-12):
+            raise ValueError(f"covars[{i}] is not symmetric")
+        try:
+            chol[i] = np.linalg.cholesky(c)
+        except np.linalg.LinAlgError:
+            eig = np.linalg.eigvalsh(c).min()
+            raise ValueError(
+                f"covars[{i}] is not positive definite (smallest eigenvalue {eig:.3g})"
+            ) from None
+    return chol
+
+
+class GaussianHMM:
+    """HMM with Gaussian emissions, start and end probabilities, trained by Baum-Welch.
+
+    Parameters
+    ----------
+    n_states : int
+        Number of hidden states ``n``.
+    covariance_type : {"full", "diag"}
+        Full or diagonal emission covariances.
+    reg_covar : float
+        Added to the diagonal of every covariance in every M-step (and at initialisation).
+    n_iter : int
+        Maximum number of Baum-Welch iterations per restart.
+    tol : float
+        Convergence when the total log-likelihood improves by less than ``tol``.
+    random_state : int, numpy.random.Generator or None
+        Seeds the initialisations.
+
+    Attributes
+    ----------
+    startprob_ : array, shape (n,)
+        Prior probabilities ``pi``.
+    endprob_ : array, shape (n,)
+        Terminal probabilities ``zeta``; ``endprob_[i]`` is P(the last state is i).
+    transmat_ : array, shape (n, n)
+        Transition matrix ``A``; rows sum to 1.
+    means_ : array, shape (n, D)
+    covars_ : array, shape (n, D, D)
+    log_likelihood_ : float
+        Total training log-likelihood of the kept restart.
+    n_iter_ : int
+        Iterations run by the kept restart.
+    converged_ : bool
+    history_ : list of float
+        Total log-likelihood after each E-step of the kept restart (non-decreasing).
+    """
+
+    def __init__(
+        self,
+        n_states: int = 3,
+        covariance_type: str = "full",
+        reg_covar: float = 1e-6,
+        n_iter: int = 100,
+        tol: float = 1e-4,
+        random_state: np.random.Generator | int | None = None,
+    ) -> None:
+        if int(n_states) != n_states or n_states < 1:
+            raise ValueError(f"n_states: expected a positive integer, got {n_states!r}")
+        if covariance_type not in _COVARIANCE_TYPES:
+            raise ValueError(
+                f"covariance_type: expected one of {_COVARIANCE_TYPES}, got {covariance_type!r}"
+            )
+        if not (reg_covar >= 0 and math.isfinite(reg_covar)):
+            raise ValueError(f"reg_covar: expected a finite value >= 0, got {reg_covar!r}")
+        if n_iter < 1:
+            raise ValueError(f"n_iter: expected >= 1, got {n_iter!r}")
+        self.n_states = int(n_states)
+        self.covariance_type = covariance_type
+        self.reg_covar = float(reg_covar)
+        self.n_iter = int(n_iter)
+        self.tol = float(tol)
+        self.random_state = random_state
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_params(
+        cls,
+        startprob: np.ndarray,
+        transmat: np.ndarray,
+        endprob: np.ndarray,
+        means: np.ndarray,
+        covars: np.ndarray,
+        covariance_type: str | None = None,
+        reg_covar: float = 1e-6,
+    ) -> GaussianHMM:
+        """Build a model from its parameters, validating them.
+
+        Parameters
+        ----------
+        startprob : array, shape (n,)
+        transmat : array, shape (n, n)
+        endprob : array, shape (n,)
+        means : array, shape (n, D)
+        covars : array, shape (n, D, D) or (n, D) (diagonal variances)
+        covariance_type : {"full", "diag"}, optional
+            Defaults to "diag" when ``covars`` is (n, D), else "full".
+
+        Raises
+        ------
+        ValueError
+            Wrong shapes, probabilities that are negative or do not sum to 1, non-finite means,
+            covariances that are not symmetric positive definite.
+        """
+        means = np.asarray(means, dtype=float)
+        if means.ndim != 2:
+            raise ValueError(f"means: expected shape (n, D), got {means.shape}")
+        n, d = means.shape
+        if not np.all(np.isfinite(means)):
+            raise ValueError("means: expected finite values")
+        covars = np.asarray(covars, dtype=float)
+        if covars.shape == (n, d):
+            if np.any(covars <= 0):
+                raise ValueError("covars: diagonal variances must be > 0 (positive definite)")
+            covars = np.stack([np.diag(c) for c in covars])
+            covariance_type = covariance_type or "diag"
+        elif covars.shape != (n, d, d):
+            raise ValueError(f"covars: expected shape {(n, d, d)} or {(n, d)}, got {covars.shape}")
+        covariance_type = covariance_type or "full"
+        _cholesky_or_raise(covars)
+        model = cls(n_states=n, covariance_type=covariance_type, reg_covar=reg_covar)
+        model.startprob_ = _check_stochastic(startprob, "startprob", (n,))
+        model.endprob_ = _check_stochastic(endprob, "endprob", (n,))
+        model.transmat_ = _check_stochastic(transmat, "transmat", (n, n))
+        model.means_ = means.copy()
+        model.covars_ = covars.copy()
+        model.log_likelihood_ = float("nan")
+        model.n_iter_ = 0
+        model.converged_ = True
+        model.history_ = []
+        return model
+
+    # ------------------------------------------------------------------ basic properties
+    @property
+    def n_features(self) -> int:
+        self._check_fitted()
+        return int(self.means_.shape[1])
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "means_"):
+            raise RuntimeError("this GaussianHMM is not fitted yet: call fit() or from_params()")
+
+    def n_free_parameters(self) -> int:
+        """Free parameters: start n-1, end n-1, transitions n(n-1), means nD, covariances
+        nD(D+1)/2 (full) or nD (diag)."""
+        n, d = self.n_states, self.n_features
+        cov = n * d * (d + 1) // 2 if self.covariance_type == "full" else n * d
+        return (n - 1) + (n - 1) + n * (n - 1) + n * d + cov
+
+    # ------------------------------------------------------------------ emissions
+    def _log_emission(self, X: np.ndarray) -> np.ndarray:
+        """log N(x; mu_i, Sigma_i) for every row of X (N, D) and state i -> (N, n)."""
+        n, d = self.means_.shape
+        out = np.empty((X.shape[0], n))
+        chol = self._chol()
+        for i in range(n):
+            diff = X - self.means_[i]
+            z = solve_triangular(chol[i], diff.T, lower=True, check_finite=False)
+            logdet = 2.0 * np.log(np.diag(chol[i])).sum()
+            out[:, i] = -0.5 * (d * np.log(2 * np.pi) + logdet + np.einsum("ij,ij->j", z, z))
+        return out
+
+    def _chol(self) -> np.ndarray:
+        if self.covariance_type == "diag":
+            return np.sqrt(np.einsum("nii->ni", self.covars_))[:, :, None] * np.eye(
+                self.covars_.shape[1]
+            )
+        return np.linalg.cholesky(self.covars_)
+
+    # ------------------------------------------------------------------ forward-backward
+    def _pad(self, seqs: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Log emissions padded to (S, Tmax, n), lengths (S,), and the (S, Tmax) validity mask."""
+        lengths = np.array([len(s) for s in seqs])
+        logb_flat = self._log_emission(np.concatenate(seqs))
+        S, tmax, n = len(seqs), int(lengths.max()), self.n_states
+        mask = np.arange(tmax)[None, :] < lengths[:, None]
+        logb = np.zeros((S, tmax, n))
+        logb[mask] = logb_flat
+        return logb, lengths, mask
+
+    def _forward_backward(
+        self, seqs: list[np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Log forward and backward variables over all sequences.
+
+        Returns log_alpha, log_beta (S, Tmax, n), log-likelihoods (S,), logb, lengths, mask.
+        """
+        logb, lengths, mask = self._pad(seqs)
+        S, tmax, n = logb.shape
+        with np.errstate(divide="ignore"):
+            log_start = np.log(self.startprob_)
+            log_end = np.log(self.endprob_)
+            log_a = np.log(self.transmat_)
+        log_alpha = np.empty((S, tmax, n))
+        log_alpha[:, 0] = log_start + logb[:, 0]
+        for t in range(1, tmax):
+            step = logsumexp(log_alpha[:, t - 1, :, None] + log_a, axis=1) + logb[:, t]
+            log_alpha[:, t] = np.where(mask[:, t, None], step, log_alpha[:, t - 1])
+        log_beta = np.empty((S, tmax, n))
+        log_beta[:, -1] = log_end
+        for t in range(tmax - 2, -1, -1):
+            step = logsumexp(log_a + (logb[:, t + 1] + log_beta[:, t + 1])[:, None, :], axis=2)
+            log_beta[:, t] = np.where(mask[:, t + 1, None], step, log_beta[:, t + 1])
+        loglik = logsumexp(log_alpha[:, -1] + log_end, axis=1)
+        return log_alpha, log_beta, loglik, logb, lengths, mask
+
+    def log_likelihood(self, seq: np.ndarray) -> float:
+        """log p(seq), including the start AND the end probabilities.
+
+        Parameters
+        ----------
+        seq : array, shape (T, D)
+        """
+        self._check_fitted()
+        return float(self.log_likelihoods([seq])[0])
+
+    def log_likelihoods(self, sequences: Sequence[np.ndarray]) -> np.ndarray:
+        """log p(seq) of each sequence, shape (S,)."""
+        self._check_fitted()
+        seqs = check_sequences(sequences, self.n_features)
+        return self._forward_backward(seqs)[2]
+
+    def score(self, sequences: Sequence[np.ndarray]) -> float:
+        """Total log-likelihood of the sequences."""
+        return float(self.log_likelihoods(sequences).sum())
+
+    def posteriors(self, seq: np.ndarray) -> np.ndarray:
+        """Posterior state marginals P(s_t = i | seq), shape (T, n)."""
+        self._check_fitted()
+        (s,) = check_sequences([seq], self.n_features)
+        la, lb, ll, *_ = self._forward_backward([s])
+        return np.exp(la[0] + lb[0] - ll[0])
+
+    def decode(self, seq: np.ndarray) -> tuple[float, np.ndarray]:
+        """Viterbi decoding with start and end factors.
+
+        Returns
+        -------
+        log_prob : float
+            log p(seq, best state path).
+        states : array of int, shape (T,)
+        """
+        self._check_fitted()
+        (s,) = check_sequences([seq], self.n_features)
+        logb = self._log_emission(s)
+        with np.errstate(divide="ignore"):
+            log_a = np.log(self.transmat_)
+            delta = np.log(self.startprob_) + logb[0]
+            log_end = np.log(self.endprob_)
+        back = np.zeros((len(s), self.n_states), dtype=int)
+        for t in range(1, len(s)):
+            cand = delta[:, None] + log_a
+            back[t] = np.argmax(cand, axis=0)
+            delta = cand[back[t], np.arange(self.n_states)] + logb[t]
+        delta = delta + log_end
+        states = np.empty(len(s), dtype=int)
+        states[-1] = int(np.argmax(delta))
+        for t in range(len(s) - 1, 0, -1):
+            states[t - 1] = back[t, states[t]]
+        return float(delta[states[-1]]), states
+
+    # ------------------------------------------------------------------ training
+    def fit(self, sequences: Sequence[np.ndarray], n_restarts: int = 10) -> GaussianHMM:
+        """Baum-Welch from ``n_restarts`` initialisations; keep the most likely.
+
+        Parameters
+        ----------
+        sequences : list of array, each shape (T_i, D)
+        n_restarts : int
+
+        Raises
+        ------
+        ValueError
+            Bad sequences (see :func:`check_sequences`), or fewer observations than states.
+        """
+        seqs = check_sequences(sequences)
+        n_obs = sum(len(s) for s in seqs)
+        if n_obs < self.n_states:
+            raise ValueError(
+                f"{self.n_states} states need at least {self.n_states} observations, "
+                f"got {n_obs} in {len(seqs)} sequences"
+            )
+        if n_restarts < 1:
+            raise ValueError(f"n_restarts: expected >= 1, got {n_restarts}")
+        rng = _as_rng(self.random_state)
+        seeds = rng.integers(0, 2**63 - 1, size=n_restarts)
+        best: dict | None = None
+        for seed in seeds:
+            params = self._fit_once(seqs, np.random.default_rng(seed))
+            if best is None or params["log_likelihood_"] > best["log_likelihood_"]:
+                best = params
+        assert best is not None
+        for k, v in best.items():
+            setattr(self, k, v)
+        return self
+
+    def _init_params(self, X: np.ndarray, seqs: list[np.ndarray], rng: np.random.Generator) -> None:
+        n, d = self.n_states, X.shape[1]
+        # k-means++ seeding
+        centers = [X[rng.integers(len(X))]]
+        for _ in range(1, n):
+            d2 = np.min(((X[:, None, :] - np.array(centers)[None]) ** 2).sum(-1), axis=1)
+            total = d2.sum()
+            if total <= 0:
+                centers.append(X[rng.integers(len(X))])
+            else:
+                centers.append(X[rng.choice(len(X), p=d2 / total)])
+        c = np.array(centers)
+        for _ in range(10):  # a few Lloyd iterations
+            labels = np.argmin(((X[:, None, :] - c[None]) ** 2).sum(-1), axis=1)
+            for k in range(n):
+                if np.any(labels == k):
+                    c[k] = X[labels == k].mean(axis=0)
+        labels = np.argmin(((X[:, None, :] - c[None]) ** 2).sum(-1), axis=1)
+        global_var = X.var(axis=0) + self.reg_covar
+        covars = np.empty((n, d, d))
+        for k in range(n):
+            pts = X[labels == k]
+            if len(pts) > 1:
+                cov = np.cov(pts, rowvar=False, bias=True).reshape(d, d)
+                if self.covariance_type == "diag":
+                    cov = np.diag(np.diag(cov))
+                # blend with a share of the global spread: a cluster of fewer than D points
+                # would otherwise start near-singular and dominate the first E-step
+                covars[k] = 0.5 * cov + 0.5 * np.diag(global_var) / n
+            else:
+                covars[k] = np.diag(global_var)
+            covars[k] += self.reg_covar * np.eye(d)
+        # start, end, transitions from the hard assignment, add-one smoothed
+        start = np.ones(n)
+        end = np.ones(n)
+        trans = np.ones((n, n))
+        offset = 0
+        for s in seqs:
+            lab = labels[offset : offset + len(s)]
+            offset += len(s)
+            start[lab[0]] += 1
+            end[lab[-1]] += 1
+            np.add.at(trans, (lab[:-1], lab[1:]), 1)
+        self.means_ = c
+        self.covars_ = covars
+        self.startprob_ = start / start.sum()
+        self.endprob_ = end / end.sum()
+        self.transmat_ = trans / trans.sum(axis=1, keepdims=True)
+
+    def _fit_once(self, seqs: list[np.ndarray], rng: np.random.Generator) -> dict:
+        X = np.concatenate(seqs)
+        self._init_params(X, seqs, rng)
+        history: list[float] = []
+        converged = False
+        for _ in range(self.n_iter):
+            la, lb, ll, logb, lengths, mask = self._forward_backward(seqs)
+            total = float(ll.sum())
+            history.append(total)
+            if len(history) > 1 and abs(history[-1] - history[-2]) < self.tol:
+                converged = True
+                break
+            self._m_step(X, la, lb, ll, logb, lengths, mask)
+        else:
+            # the last M-step's parameters were not scored; score them for a consistent record
+            total = float(self._forward_backward(seqs)[2].sum())
+            history.append(total)
+        return {
+            "startprob_": self.startprob_,
+            "endprob_": self.endprob_,
+            "transmat_": self.transmat_,
+            "means_": self.means_,
+            "covars_": self.covars_,
+            "log_likelihood_": history[-1],
+            "n_iter_": len(history) - 1,
+            "converged_": converged,
+            "history_": history,
+        }
+
+    def _m_step(
+        self,
+        X: np.ndarray,
+        la: np.ndarray,
+        lb: np.ndarray,
+        ll: np.ndarray,
+        logb: np.ndarray,
+        lengths: np.ndarray,
+        mask: np.ndarray,
+    ) -> None:
+        n, d = self.n_states, X.shape[1]
+        S = len(lengths)
+        log_gamma = la + lb - ll[:, None, None]
+        gamma = np.exp(log_gamma) * mask[:, :, None]
+        # xi summed over sequences and valid transitions t -> t+1
+        with np.errstate(divide="ignore"):
+            log_a = np.log(self.transmat_)
+        if la.shape[1] > 1:
+            log_xi = (
+                la[:, :-1, :, None]
+                + log_a[None, None]
+                + (logb[:, 1:] + lb[:, 1:])[:, :, None, :]
+                - ll[:, None, None, None]
+            )
+            xi = np.exp(log_xi) * mask[:, 1:, None, None]
+            xi_sum = xi.sum(axis=(0, 1))
+        else:
+            xi_sum = np.zeros((n, n))
+        start = gamma[:, 0].sum(axis=0) / S
+        end = gamma[np.arange(S), lengths - 1].sum(axis=0) / S
+        self.startprob_ = start / start.sum()
+        self.endprob_ = end / end.sum()
+        rows = xi_sum.sum(axis=1)
+        trans = self.transmat_.copy()
+        ok = rows > 1e-12
+        trans[ok] = xi_sum[ok] / rows[ok, None]
+        self.transmat_ = trans
+        g = gamma[mask]  # (N, n), rows ordered as X
+        weights = g.sum(axis=0)
+        means = self.means_.copy()
+        covars = self.covars_.copy()
+        eye = np.eye(d)
+        for i in range(n):
+            if weights[i] < 1e-10:
+                continue
+            w = g[:, i] / weights[i]
+            mu = w @ X
+            diff = X - mu
+            if self.covariance_type == "full":
+                cov = (diff * w[:, None]).T @ diff
+                cov = 0.5 * (cov + cov.T)
+            else:
+                cov = np.diag(w @ (diff**2))
+            means[i] = mu
+            covars[i] = cov + self.reg_covar * eye
+        self.means_ = means
+        self.covars_ = covars
+
+    # ------------------------------------------------------------------ model selection
+    def bic(self, sequences: Sequence[np.ndarray]) -> float:
+        """Bayesian Information Criterion ``-2 log L + p log N`` (lower is better).
+
+        ``p`` is :meth:`n_free_parameters` and ``N`` the total number of observations.
+        """
+        seqs = check_sequences(sequences, self.n_features)
+        n_obs = sum(len(s) for s in seqs)
+        return -2.0 * self.score(seqs) + self.n_free_parameters() * math.log(n_obs)
+
+    # ------------------------------------------------------------------ paths and sampling
+    def prior_states(self) -> np.ndarray:
+        """States with start probability above ``PROB_EPS`` (the paper's S_pi)."""
+        self._check_fitted()
+        return np.flatnonzero(self.startprob_ > PROB_EPS)
+
+    def terminal_states(self) -> np.ndarray:
+        """States with end probability above ``PROB_EPS`` (the paper's S_zeta)."""
+        self._check_fitted()
+        return np.flatnonzero(self.endprob_ > PROB_EPS)
+
+    def most_likely_path(self) -> list[int]:
+        """The most probable state path from a prior state to a terminal state.
+
+        Maximises ``start[s_1] prod A[s_{t-1}, s_t] end[s_L]`` over paths without self-loops, as a
+        shortest path (Dijkstra) on ``-log`` probabilities from a virtual source to a virtual sink.
+        Since every edge cost is non-negative, the best path never repeats a state.
+
+        Returns
+        -------
+        list of int
+        """
+        self._check_fitted()
+        n = self.n_states
+        with np.errstate(divide="ignore"):
+            c_start = -np.log(self.startprob_)
+            c_end = -np.log(self.endprob_)
+            c_a = -np.log(self.transmat_)
+        np.fill_diagonal(c_a, np.inf)
+        dist = c_start.copy()
+        dist[self.startprob_ <= PROB_EPS] = np.inf
+        prev = np.full(n, -1)
+        done = np.zeros(n, dtype=bool)
+        for _ in range(n):
+            cand = np.where(done, np.inf, dist)
+            u = int(np.argmin(cand))
+            if not np.isfinite(cand[u]):
+                break
+            done[u] = True
+            alt = dist[u] + c_a[u]
+            better = (alt < dist) & ~done
+            dist[better] = alt[better]
+            prev[better] = u
+        total = dist + np.where(self.endprob_ > PROB_EPS, c_end, np.inf)
+        last = int(np.argmin(total))
+        if not np.isfinite(total[last]):
+            raise RuntimeError("no path from a prior state to a terminal state")
+        path = [last]
+        while prev[path[-1]] >= 0:
+            path.append(int(prev[path[-1]]))
+        return path[::-1]
+
+    def _path(self, path: Iterable[int] | None) -> list[int]:
+        if path is None:
+            return self.most_likely_path()
+        p = [int(s) for s in path]
+        if not p or min(p) < 0 or max(p) >= self.n_states:
+            raise ValueError(f"path: expected a non-empty list of states in [0, {self.n_states})")
+        return p
+
+    def sample(
+        self,
+        scale: float = 1.0,
+        rng: np.random.Generator | int | None = None,
+        path: Iterable[int] | None = None,
+    ) -> np.ndarray:
+        """Draw emissions along a state path from N(mu_i, scale * Sigma_i).
+
+        Parameters
+        ----------
+        scale : float
+            The covariance multiplier (the paper's step size lambda), > 0.
+        rng : numpy.random.Generator or int, optional
+            Source of randomness; ``None`` draws fresh OS entropy (not reproducible).
+        path : list of int, optional
+            Defaults to :meth:`most_likely_path`.
+
+        Returns
+        -------
+        array, shape (len(path), D)
+        """
+        self._check_fitted()
+        if not (scale > 0 and math.isfinite(scale)):
+            raise ValueError(f"scale: expected a finite value > 0, got {scale!r}")
+        p = self._path(path)
+        rng = _as_rng(rng)
+        chol = self._chol()
+        z = rng.standard_normal((len(p), self.n_features))
+        return self.means_[p] + math.sqrt(scale) * np.einsum("tij,tj->ti", chol[p], z)
+
+    def mean_path(self, path: Iterable[int] | None = None) -> np.ndarray:
+        """The emission means along a path (the paper's ``optimalPath``), shape (len(path), D)."""
+        self._check_fitted()
+        return self.means_[self._path(path)].copy()
+
+    def coverage(self) -> float:
+        """Sum of the determinants of the emission covariances (the paper's coverage, Sec. V-A)."""
+        self._check_fitted()
+        return float(np.sum(np.linalg.det(self.covars_)))
+
+    # ------------------------------------------------------------------ persistence
+    def to_dict(self) -> dict:
+        """A JSON-serialisable description that :meth:`from_dict` restores exactly."""
+        self._check_fitted()
+        return {
+            "format": _FORMAT_NAME,
+            "format_version": FORMAT_VERSION,
+            "n_states": self.n_states,
+            "covariance_type": self.covariance_type,
+            "reg_covar": self.reg_covar,
+            "n_iter": self.n_iter,
+            "tol": self.tol,
+            "startprob": self.startprob_.tolist(),
+            "endprob": self.endprob_.tolist(),
+            "transmat": self.transmat_.tolist(),
+            "means": self.means_.tolist(),
+            "covars": self.covars_.tolist(),
+            "log_likelihood": self.log_likelihood_,
+            "n_iter_run": self.n_iter_,
+            "converged": self.converged_,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> GaussianHMM:
+        if d.get("format") != _FORMAT_NAME:
+            raise ValueError(
+                f"expected a {_FORMAT_NAME} description, got format {d.get('format')!r}"
+            )
+        if d.get("format_version") != FORMAT_VERSION:
+            raise ValueError(
+                f"expected format_version {FORMAT_VERSION}, got {d.get('format_version')!r}"
+            )
+        model = cls(
+            n_states=d["n_states"],
+            covariance_type=d["covariance_type"],
+            reg_covar=d["reg_covar"],
+            n_iter=d["n_iter"],
+            tol=d["tol"],
+        )
+        model.startprob_ = np.array(d["startprob"], dtype=float)
+        model.endprob_ = np.array(d["endprob"], dtype=float)
+        model.transmat_ = np.array(d["transmat"], dtype=float)
+        model.means_ = np.array(d["means"], dtype=float)
+        model.covars_ = np.array(d["covars"], dtype=float)
+        ll = d.get("log_likelihood")
+        model.log_likelihood_ = float("nan") if ll is None else float(ll)
+        model.n_iter_ = int(d.get("n_iter_run", 0))
+        model.converged_ = bool(d.get("converged", True))
+        model.history_ = []
+        return model
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write the model as versioned JSON, atomically (temporary file, then rename)."""
+        write_json_atomic(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> GaussianHMM:
+        with open(path) as f:
+            return cls.from_dict(json.load(f))
+
+    def __repr__(self) -> str:
+        fitted = "fitted" if hasattr(self, "means_") else "not fitted"
+        return (
+            f"GaussianHMM(n_states={self.n_states}, covariance_type={self.covariance_type!r}, "
+            f"reg_covar={self.reg_covar}, {fitted})"
+        )
+
+
+def write_json_atomic(path: str | os.PathLike, obj: object) -> None:
+    """Write ``obj`` as JSON to ``path`` atomically: a temporary file in the same folder, renamed.
+
+    NaN and inf are written as ``null`` so that the file is strict JSON.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(_strict(obj), f, indent=1, allow_nan=False)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _strict(obj: object) -> object:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _strict(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_strict(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _strict(obj.tolist())
+    if isinstance(obj, np.floating):
+        return _strict(float(obj))
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def select_by_bic(
+    sequences: Sequence[np.ndarray],
+    n_states: Iterable[int] = range(1, 9),
+    n_restarts: int = 10,
+    random_state: np.random.Generator | int | None = 0,
+    **kwargs: object,
+) -> GaussianHMM:
+    """Fit one model per state count (best of ``n_restarts``) and keep the lowest BIC.
+
+    State counts the data cannot support (more states than observations) are skipped with a
+    logged reason. The returned model carries ``bic_scores_``: ``{n_states: bic}`` of the fitted
+    candidates.
+
+    Parameters
+    ----------
+    sequences : list of array, each shape (T_i, D)
+    n_states : iterable of int
+    n_restarts : int
+    random_state : int, Generator or None
+    **kwargs
+        Passed to :class:`GaussianHMM` (``covariance_type``, ``reg_covar``, ``n_iter``, ``tol``).
+
+    Raises
+    ------
+    ValueError
+        If no state count can be fitted.
+    """
+    seqs = check_sequences(sequences)
+    n_obs = sum(len(s) for s in seqs)
+    rng = _as_rng(random_state)
+    best: GaussianHMM | None = None
+    scores: dict[int, float] = {}
+    for n in n_states:
+        if n > n_obs:
+            logger.info("select_by_bic: skipping %d states: only %d observations", n, n_obs)
+            continue
+        model = GaussianHMM(n_states=n, random_state=rng, **kwargs)  # type: ignore[arg-type]
+        model.fit(seqs, n_restarts=n_restarts)
+        scores[n] = model.bic(seqs)
+        logger.debug("select_by_bic: %d states, BIC %.3f", n, scores[n])
+        if best is None or scores[n] < scores[best.n_states]:
+            best = model
+    if best is None:
+        raise ValueError(f"no state count in the range can be fitted with {n_obs} observations")
+    best.bic_scores_ = scores
+    return best

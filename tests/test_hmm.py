@@ -1,0 +1,287 @@
+"""Tests of keyframe_lfd.hmm against independent computations (brute force, hmmlearn)."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+from scipy.optimize import linear_sum_assignment
+from scipy.special import logsumexp
+from scipy.stats import multivariate_normal
+
+from keyframe_lfd.hmm import GaussianHMM, check_sequences, select_by_bic
+
+
+def random_model(rng, n=3, d=2, diag=False, uniform_end=False):
+    start = rng.dirichlet(np.ones(n))
+    trans = rng.dirichlet(np.ones(n), size=n)
+    end = np.full(n, 1.0 / n) if uniform_end else rng.dirichlet(np.ones(n))
+    means = rng.normal(0, 2, size=(n, d))
+    if diag:
+        covars = rng.uniform(0.3, 2.0, size=(n, d))
+    else:
+        a = rng.normal(size=(n, d, d))
+        covars = a @ a.transpose(0, 2, 1) + 0.5 * np.eye(d)
+    return GaussianHMM.from_params(start, trans, end, means, covars)
+
+
+def brute_force_loglik(model, seq):
+    """log p(seq) by enumerating every state path, with start and end factors."""
+    n = model.n_states
+    logb = np.array(
+        [
+            [multivariate_normal(model.means_[i], model.covars_[i]).logpdf(x) for i in range(n)]
+            for x in seq
+        ]
+    )
+    terms = []
+    for path in itertools.product(range(n), repeat=len(seq)):
+        lp = np.log(model.startprob_[path[0]]) + logb[0, path[0]]
+        for t in range(1, len(seq)):
+            lp += np.log(model.transmat_[path[t - 1], path[t]]) + logb[t, path[t]]
+        lp += np.log(model.endprob_[path[-1]])
+        terms.append((lp, path))
+    return terms
+
+
+def left_to_right_data(rng, n_seq=10, length=5, noise=0.25):
+    means = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 4.0]])
+    seqs = []
+    for _ in range(n_seq):
+        # a left-to-right chain 0 -> 1 -> 2 with self-loops, always ending in state 2
+        states = np.sort(rng.choice(3, size=length))
+        states[0], states[-1] = 0, 2
+        states = np.sort(states)
+        seqs.append(means[states] + noise * rng.standard_normal((length, 2)))
+    return means, seqs
+
+
+@pytest.mark.parametrize("diag", [False, True])
+def test_forward_matches_brute_force(diag):
+    rng = np.random.default_rng(1)
+    model = random_model(rng, n=3, d=2, diag=diag)
+    for T in (1, 2, 4):
+        seq = rng.normal(0, 2, size=(T, 2))
+        expected = logsumexp([lp for lp, _ in brute_force_loglik(model, seq)])
+        assert_allclose(model.log_likelihood(seq), expected, rtol=1e-10)
+
+
+def test_several_lengths_at_once_match_one_at_a_time():
+    rng = np.random.default_rng(2)
+    model = random_model(rng, n=3, d=2)
+    seqs = [rng.normal(size=(T, 2)) for T in (1, 5, 3, 2)]
+    together = model.log_likelihoods(seqs)
+    alone = [model.log_likelihood(s) for s in seqs]
+    assert_allclose(together, alone, rtol=1e-12)
+
+
+def test_posteriors_and_viterbi_match_brute_force():
+    rng = np.random.default_rng(3)
+    model = random_model(rng, n=3, d=2)
+    seq = rng.normal(0, 2, size=(4, 2))
+    terms = brute_force_loglik(model, seq)
+    lps = np.array([lp for lp, _ in terms])
+    total = logsumexp(lps)
+    marg = np.zeros((4, 3))
+    for lp, path in terms:
+        for t, s in enumerate(path):
+            marg[t, s] += np.exp(lp - total)
+    assert_allclose(model.posteriors(seq), marg, atol=1e-10)
+    best_lp, best_path = terms[int(np.argmax(lps))]
+    lp, states = model.decode(seq)
+    assert_allclose(lp, best_lp, rtol=1e-10)
+    assert_array_equal(states, best_path)
+
+
+def test_uniform_end_equals_hmmlearn_score_minus_log_n():
+    hmmlearn = pytest.importorskip("hmmlearn.hmm")
+    rng = np.random.default_rng(4)
+    ours = random_model(rng, n=4, d=3, uniform_end=True)
+    theirs = hmmlearn.GaussianHMM(n_components=4, covariance_type="full")
+    theirs.startprob_ = ours.startprob_
+    theirs.transmat_ = ours.transmat_
+    theirs.means_ = ours.means_
+    theirs.covars_ = ours.covars_
+    for T in (1, 3, 6):
+        seq = rng.normal(size=(T, 3))
+        assert_allclose(ours.log_likelihood(seq), theirs.score(seq) - np.log(4), rtol=1e-9)
+
+
+@pytest.mark.parametrize("covariance_type", ["full", "diag"])
+def test_baum_welch_never_decreases_likelihood(covariance_type):
+    rng = np.random.default_rng(5)
+    _, seqs = left_to_right_data(rng)
+    model = GaussianHMM(3, covariance_type=covariance_type, n_iter=50, tol=0.0, random_state=0)
+    model.fit(seqs, n_restarts=3)
+    h = np.array(model.history_)
+    assert len(h) > 2
+    assert np.all(np.diff(h) >= -1e-8 * np.abs(h[:-1]))
+    assert_allclose(model.log_likelihood_, model.score(seqs), rtol=1e-10)
+
+
+def test_recovers_known_left_to_right_model_and_bic_picks_three():
+    rng = np.random.default_rng(6)
+    true_means, seqs = left_to_right_data(rng, n_seq=10, length=5)
+    model = GaussianHMM(3, random_state=0).fit(seqs, n_restarts=10)
+    cost = ((model.means_[:, None] - true_means[None]) ** 2).sum(-1)
+    rows, cols = linear_sum_assignment(cost)
+    # 50 points, noise 0.25 per axis: each mean within 0.3 (>3 standard errors)
+    assert_allclose(model.means_[rows], true_means[cols], atol=0.3)
+    # the fitted start and end concentrate on the true first and last states
+    assert model.startprob_[rows[cols == 0][0]] > 0.95
+    assert model.endprob_[rows[cols == 2][0]] > 0.95
+    best = select_by_bic(seqs, n_states=range(1, 9), n_restarts=10, random_state=0)
+    assert best.n_states == 3
+    assert set(best.bic_scores_) == set(range(1, 9))
+
+
+def test_select_by_bic_skips_unsupported_counts(caplog):
+    seqs = [np.array([[0.0], [1.0]]), np.array([[0.1], [1.1]])]
+    with caplog.at_level("INFO", logger="keyframe_lfd.hmm"):
+        best = select_by_bic(seqs, n_states=range(1, 7), n_restarts=2)
+    assert set(best.bic_scores_) == {1, 2, 3, 4}
+    assert "skipping 5 states" in caplog.text
+
+
+def test_high_dimensional_fit_stays_finite_and_positive_definite():
+    rng = np.random.default_rng(7)
+    centres = rng.normal(0, 3, size=(4, 71))
+    seqs = [centres + 0.1 * rng.standard_normal((4, 71)) for _ in range(10)]
+    model = GaussianHMM(4, reg_covar=1e-6, random_state=0).fit(seqs, n_restarts=3)
+    assert np.all(np.isfinite(model.log_likelihoods(seqs)))
+    for c in model.covars_:
+        assert np.linalg.eigvalsh(c).min() > 0
+    new = centres + 0.1 * rng.standard_normal((4, 71))
+    assert np.isfinite(model.log_likelihood(new))
+
+
+def test_most_likely_path_by_hand():
+    # 0 -> 1 -> 3 has prob 0.9 * 0.6 * 0.5 * 0.9 = 0.243; 0 -> 2 -> 3 has 0.9 * 0.4 * 1.0 * 0.9 =
+    # 0.324; 0 -> 3 directly is impossible; starting in 1 gives 0.1 * 0.5 * 0.9 = 0.045.
+    start = np.array([0.9, 0.1, 0.0, 0.0])
+    trans = np.array(
+        [[0.0, 0.6, 0.4, 0.0], [0.0, 0.5, 0.0, 0.5], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0]]
+    )
+    end = np.array([0.0, 0.1, 0.0, 0.9])
+    model = GaussianHMM.from_params(start, trans, end, np.zeros((4, 1)), np.ones((4, 1)))
+    assert model.most_likely_path() == [0, 2, 3]
+    # no self-loops: the heavy self-transition of state 1 is never taken
+    assert_array_equal(model.prior_states(), [0, 1])
+    assert_array_equal(model.terminal_states(), [1, 3])
+
+
+def test_sample_scale_four_doubles_the_spread():
+    rng = np.random.default_rng(8)
+    model = random_model(rng, n=3, d=2)
+    path = model.most_likely_path()
+    s1 = np.stack([model.sample(1.0, rng) for _ in range(4000)])
+    s4 = np.stack([model.sample(4.0, rng) for _ in range(4000)])
+    assert s1.shape == (4000, len(path), 2)
+    assert_allclose(s4.std(axis=0) / s1.std(axis=0), 2.0, rtol=0.08)
+    assert_allclose(s1.mean(axis=0), model.mean_path(), atol=0.15)
+    assert_allclose(model.mean_path(), model.means_[path])
+
+
+def test_sample_is_reproducible_with_a_seed():
+    model = random_model(np.random.default_rng(9))
+    assert_array_equal(model.sample(1.5, rng=3), model.sample(1.5, rng=3))
+
+
+def test_coverage_is_sum_of_determinants():
+    model = random_model(np.random.default_rng(10), n=3, d=2, diag=True)
+    by_hand = sum(np.prod(np.diag(c)) for c in model.covars_)
+    assert_allclose(model.coverage(), by_hand, rtol=1e-12)
+
+
+def test_free_parameter_count():
+    rng = np.random.default_rng(11)
+    _, seqs = left_to_right_data(rng)
+    full = GaussianHMM(2, "full", random_state=0).fit(seqs, n_restarts=1)
+    diag = GaussianHMM(2, "diag", random_state=0).fit(seqs, n_restarts=1)
+    # start 1 + end 1 + transitions 2 + means 4 + covariances 2*3 (full) or 2*2 (diag)
+    assert full.n_free_parameters() == 1 + 1 + 2 + 4 + 6
+    assert diag.n_free_parameters() == 1 + 1 + 2 + 4 + 4
+    n_obs = sum(len(s) for s in seqs)
+    assert_allclose(full.bic(seqs), -2 * full.score(seqs) + 14 * np.log(n_obs))
+    assert np.allclose(diag.covars_ - np.einsum("nii->ni", diag.covars_)[:, :, None] * np.eye(2), 0)
+
+
+def test_save_load_round_trips_exactly(tmp_path):
+    rng = np.random.default_rng(12)
+    _, seqs = left_to_right_data(rng)
+    model = GaussianHMM(3, random_state=0).fit(seqs, n_restarts=2)
+    path = tmp_path / "m.json"
+    model.save(path)
+    loaded = GaussianHMM.load(path)
+    for name in ("startprob_", "endprob_", "transmat_", "means_", "covars_"):
+        assert_array_equal(getattr(loaded, name), getattr(model, name))
+    assert loaded.log_likelihood(seqs[0]) == model.log_likelihood(seqs[0])
+    assert json.loads(path.read_text())["format_version"] == 1
+    assert not [p for p in tmp_path.iterdir() if p.name != "m.json"]  # no temporary left
+
+
+def test_load_rejects_another_format_version(tmp_path):
+    model = random_model(np.random.default_rng(13))
+    d = model.to_dict()
+    d["format_version"] = 99
+    path = tmp_path / "m.json"
+    path.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match="format_version"):
+        GaussianHMM.load(path)
+
+
+def test_fit_is_reproducible():
+    _, seqs = left_to_right_data(np.random.default_rng(14))
+    a = GaussianHMM(3, random_state=5).fit(seqs, n_restarts=3)
+    b = GaussianHMM(3, random_state=5).fit(seqs, n_restarts=3)
+    assert_array_equal(a.means_, b.means_)
+
+
+@pytest.mark.parametrize(
+    "seqs, match",
+    [
+        ([], "at least one sequence"),
+        ([np.zeros((0, 2))], "sequence 0 is empty"),
+        ([np.zeros((3, 2)), np.zeros((3, 3))], "sequence 1: expected 2 features"),
+        ([np.zeros((3, 2)), np.array([[0.0, 1.0], [np.nan, 0.0]])], "sequence 1 .* observation 1"),
+        ([np.array([[0.0, np.inf]])], "non-finite"),
+        ([np.zeros(3)], r"expected shape \(T, D\)"),
+        (np.zeros((3, 2)), "list of sequences"),
+    ],
+)
+def test_bad_sequences_raise(seqs, match):
+    with pytest.raises(ValueError, match=match):
+        check_sequences(seqs)
+
+
+def test_more_states_than_observations_raises():
+    with pytest.raises(ValueError, match="5 states need at least 5 observations, got 2"):
+        GaussianHMM(5).fit([np.zeros((2, 1))])
+
+
+def test_wrong_dimension_for_a_fitted_model_raises():
+    model = random_model(np.random.default_rng(15), d=2)
+    with pytest.raises(ValueError, match="expected 2 features"):
+        model.log_likelihood(np.zeros((3, 4)))
+
+
+def test_from_params_validates():
+    ok = dict(
+        startprob=[0.5, 0.5],
+        transmat=[[0.5, 0.5], [0.5, 0.5]],
+        endprob=[0.5, 0.5],
+        means=np.zeros((2, 2)),
+        covars=np.stack([np.eye(2)] * 2),
+    )
+    GaussianHMM.from_params(**ok)
+    with pytest.raises(ValueError, match="not positive definite"):
+        GaussianHMM.from_params(**{**ok, "covars": np.stack([np.eye(2), -np.eye(2)])})
+    with pytest.raises(ValueError, match="transmat: expected rows summing to 1"):
+        GaussianHMM.from_params(**{**ok, "transmat": [[0.5, 0.6], [0.5, 0.5]]})
+    with pytest.raises(ValueError, match="startprob: expected shape"):
+        GaussianHMM.from_params(**{**ok, "startprob": [1.0]})
+    with pytest.raises(ValueError, match="covars: expected shape"):
+        GaussianHMM.from_params(**{**ok, "covars": np.zeros((2, 3, 3))})

@@ -1,0 +1,287 @@
+"""Tests of keyframe_lfd.trajectory: checked by finite differences, not by its own formulas."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from keyframe_lfd import geometry as g
+from keyframe_lfd.trajectory import (
+    PEAK_ACCELERATION_FACTOR,
+    PEAK_SPEED_FACTOR,
+    QuinticTrajectory,
+    allocate_times,
+    min_jerk_scaling,
+)
+
+V_MAX, W_MAX = 0.25, 1.0
+
+
+def skill_keyframes() -> np.ndarray:
+    """A close-the-box-like skill: approach, descend, push (with a turn), retreat.
+
+    Includes a quaternion given with the opposite sign and a repeated keyframe.
+    """
+    down = g.quat_from_axis_angle([1.0, 0.0, 0.0], np.pi)  # gripper pointing down
+    q1 = g.quat_multiply(g.quat_from_yaw(0.4), down)
+    q2 = g.quat_multiply(g.quat_from_axis_angle([0.0, 1.0, 0.0], 0.8), q1)
+    return np.array(
+        [
+            [0.40, 0.00, 0.40, *down],
+            [0.55, 0.10, 0.25, *q1],
+            [0.55, 0.10, 0.15, *(-q1)],  # same rotation, other sign: must not spin around
+            [0.60, -0.05, 0.15, *q2],
+            [0.60, -0.05, 0.15, *q2],  # repeated keyframe: the robot waits
+            [0.40, 0.00, 0.45, *down],
+        ]
+    )
+
+
+@pytest.fixture(scope="module")
+def traj() -> QuinticTrajectory:
+    return QuinticTrajectory.fit(skill_keyframes(), max_linear_speed=V_MAX, max_angular_speed=W_MAX)
+
+
+def fd_twist(tr: QuinticTrajectory, t: np.ndarray, h: float) -> np.ndarray:
+    """Central finite-difference twist (linear, world angular) from poses alone."""
+    p_plus, p_minus = tr.poses(t + h), tr.poses(t - h)
+    lin = (p_plus[:, :3] - p_minus[:, :3]) / (2 * h)
+    rel = g.quat_multiply(p_plus[:, 3:], g.quat_conjugate(p_minus[:, 3:]))
+    ang = g.quat_to_rotvec(rel) / (2 * h)
+    return np.concatenate([lin, ang], axis=1)
+
+
+class TestScaling:
+    def test_min_jerk_boundary_values_and_peaks(self) -> None:
+        s, ds, dds = min_jerk_scaling([0.0, 1.0])
+        assert_array_equal(s, [0.0, 1.0])
+        assert_array_equal(ds, [0.0, 0.0])
+        assert_array_equal(dds, [0.0, 0.0])
+        tau = np.linspace(0, 1, 200001)
+        s, ds, dds = min_jerk_scaling(tau)
+        assert np.all(np.diff(s) >= 0)  # monotone: no overshoot
+        assert_allclose(ds.max(), PEAK_SPEED_FACTOR, rtol=1e-9)
+        assert_allclose(np.abs(dds).max(), PEAK_ACCELERATION_FACTOR, rtol=1e-8)
+        # the derivatives are derivatives (finite differences)
+        assert_allclose(np.gradient(s, tau)[1:-1], ds[1:-1], atol=1e-6)
+        assert_allclose(np.gradient(ds, tau)[1:-1], dds[1:-1], atol=1e-4)
+
+
+class TestAllocateTimes:
+    def test_formula_and_minimum(self) -> None:
+        X = skill_keyframes()
+        t = allocate_times(X, max_linear_speed=0.2, max_angular_speed=0.5, min_segment_time=0.3)
+        assert t.shape == (6,) and t[0] == 0.0 and np.all(np.diff(t) > 0)
+        d = np.linalg.norm(np.diff(X[:, :3], axis=0), axis=1)
+        th = g.rotation_distance(X[:-1, 3:], X[1:, 3:])
+        expected = np.maximum.reduce([15 / 8 * d / 0.2, 15 / 8 * th / 0.5, np.full(5, 0.3)])
+        assert_allclose(np.diff(t), expected, rtol=1e-12)
+        assert_allclose(np.diff(t)[3], 0.3)  # the repeated keyframe waits min_segment_time
+
+    def test_pure_rotation_segment(self) -> None:
+        X = np.array([[0, 0, 0, 1, 0, 0, 0], [0, 0, 0, *g.quat_from_yaw(-1.5)]], float)
+        assert_allclose(allocate_times(X, max_angular_speed=0.5), [0.0, 15 / 8 * 1.5 / 0.5])
+
+    def test_acceleration_limits(self) -> None:
+        X = np.array([[0, 0, 0, 1, 0, 0, 0], [0.01, 0, 0, 1, 0, 0, 0]], float)
+        t = allocate_times(X, min_segment_time=0.01, max_linear_acceleration=0.1)
+        assert_allclose(t[1], np.sqrt(10 / np.sqrt(3) * 0.01 / 0.1))
+        tr = QuinticTrajectory.fit(X, min_segment_time=0.01, max_linear_acceleration=0.1)
+        assert np.abs(tr.accelerations(np.linspace(0, t[1], 5001))[:, 0]).max() <= 0.1 + 1e-12
+
+    def test_single_keyframe(self) -> None:
+        assert_array_equal(allocate_times(np.array([g.IDENTITY_POSE])), [0.0])
+
+    @pytest.mark.parametrize(
+        "kw, match",
+        [
+            ({"max_linear_speed": 0.0}, "max_linear_speed: expected a finite number > 0"),
+            ({"max_angular_speed": -1.0}, "max_angular_speed"),
+            ({"min_segment_time": 0.0}, "min_segment_time"),
+            ({"max_linear_speed": np.nan}, "max_linear_speed"),
+            ({"max_linear_acceleration": 0.0}, "max_linear_acceleration"),
+        ],
+    )
+    def test_rejects_bad_limits(self, kw: dict[str, float], match: str) -> None:
+        with pytest.raises(ValueError, match=match):
+            allocate_times(skill_keyframes(), **kw)
+
+
+class TestQuinticTrajectory:
+    def test_passes_through_keyframes(self, traj: QuinticTrajectory) -> None:
+        X = skill_keyframes()
+        P = traj.poses(traj.times)
+        assert_allclose(P[:, :3], X[:, :3], atol=1e-15)
+        assert np.all(g.rotation_distance(P[:, 3:], X[:, 3:]) < 1e-12)
+        assert traj.times[0] == 0.0 and traj.duration == traj.times[-1]
+        # stored keyframes are the inputs, signs made continuous
+        assert_allclose(traj.keyframes[2, 3:], -X[2, 3:])
+        assert np.all(np.sum(traj.keyframes[1:, 3:] * traj.keyframes[:-1, 3:], axis=1) >= 0)
+
+    def test_unit_quaternions_everywhere(self, traj: QuinticTrajectory) -> None:
+        t = np.linspace(-1.0, traj.duration + 1.0, 20001)
+        P = traj.poses(t)
+        assert P.shape == (20001, 7)
+        assert_allclose(np.linalg.norm(P[:, 3:], axis=1), 1.0, atol=1e-14)
+        assert np.all(np.isfinite(P))
+
+    def test_rest_at_every_keyframe(self, traj: QuinticTrajectory) -> None:
+        """Velocity and acceleration vanish at keyframes (finite differences of poses)."""
+        h = 1e-3
+        inner = traj.times[1:-1]
+        # central differences at interior keyframes: v = O(h^2 jerk), a = O(h^2 snap)
+        p0, pp, pm = traj.poses(inner), traj.poses(inner + h), traj.poses(inner - h)
+        v = (pp[:, :3] - pm[:, :3]) / (2 * h)
+        a = (pp[:, :3] - 2 * p0[:, :3] + pm[:, :3]) / h**2
+        assert np.abs(v).max() < 1e-5 and np.abs(a).max() < 1e-2
+        w_plus = g.rotation_distance(p0[:, 3:], pp[:, 3:]) / h
+        w_minus = g.rotation_distance(p0[:, 3:], pm[:, 3:]) / h
+        # displacement grows like h^3 (not h or h^2): rest with zero acceleration
+        assert np.max(w_plus + w_minus) < 1e-4
+        # ends: one-sided differences
+        ends = traj.poses([0.0, h, 2 * h, traj.duration - 2 * h, traj.duration - h, traj.duration])
+        for a0, a1, a2 in ((0, 1, 2), (5, 4, 3)):
+            dv = (ends[a1, :3] - ends[a0, :3]) / h
+            da = (ends[a2, :3] - 2 * ends[a1, :3] + ends[a0, :3]) / h**2
+            assert np.abs(dv).max() < 1e-5 and np.abs(da).max() < 1e-1
+        # the analytic derivatives agree
+        assert_allclose(traj.velocities(traj.times), 0.0, atol=1e-15)
+        assert_allclose(traj.accelerations(traj.times), 0.0, atol=1e-15)
+
+    def test_velocities_match_finite_differences(self, traj: QuinticTrajectory) -> None:
+        rng = np.random.default_rng(1)
+        t = rng.uniform(0.01, traj.duration - 0.01, size=200)
+        assert_allclose(traj.velocities(t), fd_twist(traj, t, 1e-5), atol=1e-7)
+        h = 1e-5
+        acc_fd = (traj.velocities(t + h) - traj.velocities(t - h)) / (2 * h)
+        assert_allclose(traj.accelerations(t), acc_fd, atol=1e-6)
+
+    def test_speed_limits_hold_and_bind(self, traj: QuinticTrajectory) -> None:
+        """Finite-difference speeds over a 1 kHz sampling stay within the limits."""
+        t, P = traj.sample(1000.0)
+        dt = np.diff(t)
+        lin = np.linalg.norm(np.diff(P[:, :3], axis=0), axis=1) / dt
+        ang = g.rotation_distance(P[:-1, 3:], P[1:, 3:]) / dt
+        assert lin.max() <= V_MAX * (1 + 1e-9)
+        assert ang.max() <= W_MAX * (1 + 1e-9)
+        # the allocation is tight: the binding limit is reached (to the sampling's resolution)
+        assert max(lin.max() / V_MAX, ang.max() / W_MAX) > 0.999
+        peak_lin, peak_ang = traj.peak_speeds()
+        assert np.all(np.maximum(peak_lin / V_MAX, peak_ang / W_MAX) <= 1 + 1e-12)
+
+    def test_no_overshoot(self, traj: QuinticTrajectory) -> None:
+        X = traj.keyframes
+        for k in range(len(X) - 1):
+            t = np.linspace(traj.times[k], traj.times[k + 1], 501)
+            P = traj.poses(t)
+            lo = np.minimum(X[k, :3], X[k + 1, :3]) - 1e-15
+            hi = np.maximum(X[k, :3], X[k + 1, :3]) + 1e-15
+            assert np.all((P[:, :3] >= lo) & (P[:, :3] <= hi))
+            # orientation moves monotonically along the shortest arc
+            d = g.rotation_distance(X[k, 3:], P[:, 3:])
+            assert np.all(np.diff(d) >= -1e-12)
+            assert_allclose(d.max(), g.rotation_distance(X[k, 3:], X[k + 1, 3:]), atol=1e-9)
+
+    def test_sign_flipped_keyframe_takes_short_path(self, traj: QuinticTrajectory) -> None:
+        # keyframes 1 and 2 are the same rotation given with opposite signs: no rotation at all
+        t = np.linspace(traj.times[1], traj.times[2], 101)
+        d = g.rotation_distance(traj.keyframes[1, 3:], traj.poses(t)[:, 3:])
+        assert d.max() < 1e-7
+
+    def test_sample(self, traj: QuinticTrajectory) -> None:
+        rate = 50.0
+        t, P = traj.sample(rate)
+        assert t.ndim == 1 and P.shape == (len(t), 7)
+        assert t[0] == 0.0 and t[-1] == traj.times[-1]
+        assert_array_equal(P[-1], traj.keyframes[-1])  # the last keyframe, exactly
+        assert_array_equal(P[0], traj.keyframes[0])
+        assert np.all(np.diff(t) > 0) and np.all(np.diff(t) <= 1 / rate + 1e-12)
+        assert_allclose(np.diff(t)[:-1], 1 / rate, rtol=1e-9)
+        idx = traj.keyframe_sample_indices(rate)
+        assert idx.shape == (traj.n_keyframes,) and idx[0] == 0 and idx[-1] == len(t) - 1
+        assert np.all(np.diff(idx) >= 0)
+        assert np.all(t[idx] >= traj.times - 1e-9)
+        assert np.all(t[idx] - traj.times < 1 / rate + 1e-9)
+        # at rest around keyframes, so the sample at each keyframe index is (almost) the keyframe
+        dpos, drot = g.pose_distance(P[idx], traj.keyframes)
+        assert dpos.max() < 1e-4 and drot.max() < 1e-3
+
+    def test_sample_rate_not_dividing_duration(self) -> None:
+        X = np.array([[0, 0, 0, 1, 0, 0, 0], [0.1, 0, 0, 1, 0, 0, 0]], float)
+        tr = QuinticTrajectory.fit(X, times=[0.0, 1.0])
+        t, P = tr.sample(3.0)
+        assert_allclose(t, [0, 1 / 3, 2 / 3, 1.0])
+        t, P = tr.sample(0.7)  # coarser than the trajectory
+        assert_allclose(t, [0.0, 1.0])
+        assert_array_equal(P[-1], X[-1])
+
+    def test_explicit_times_and_hold_outside(self) -> None:
+        X = skill_keyframes()[:3]
+        tr = QuinticTrajectory.fit(X, times=[1.0, 2.0, 4.0])
+        assert tr.duration == 3.0
+        assert_allclose(tr.poses([0.0, 1.0])[:, :3], X[[0, 0], :3])
+        assert_allclose(tr.poses(10.0)[0, :3], X[2, :3])
+        assert_allclose(tr.velocities([0.0, 10.0]), 0.0)
+        # midpoint of a rest-to-rest segment is the midpoint of the straight line (s(1/2) = 1/2)
+        assert_allclose(tr.poses(1.5)[0, :3], X[:2, :3].mean(axis=0), atol=1e-15)
+        t, _ = tr.sample(10)
+        assert t[0] == 1.0 and t[-1] == 4.0
+
+    def test_single_keyframe_is_constant(self) -> None:
+        X = np.array([[0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 2.0]])
+        tr = QuinticTrajectory.fit(X)
+        assert tr.duration == 0.0 and tr.times.shape == (1,)
+        assert_allclose(tr.poses([0.0, 5.0]), [[0.1, 0.2, 0.3, 0, 0, 0, 1.0]] * 2)
+        assert_allclose(tr.velocities([0.0, 1.0]), np.zeros((2, 6)))
+        t, P = tr.sample(100.0)
+        assert_array_equal(t, [0.0])
+        assert P.shape == (1, 7)
+        assert_array_equal(tr.keyframe_sample_indices(100.0), [0])
+
+    def test_immutable(self, traj: QuinticTrajectory) -> None:
+        with pytest.raises(AttributeError):
+            traj.times = np.zeros(6)  # type: ignore[misc]
+        with pytest.raises(ValueError):
+            traj.keyframes[0, 0] = 1.0
+
+    @pytest.mark.parametrize(
+        "X, match",
+        [
+            (np.zeros(7), r"expected poses of shape \(m, 7\), got shape \(7,\)"),
+            (np.zeros((3, 6)), r"got shape \(3, 6\)"),
+            (np.zeros((0, 7)), "at least 1"),
+            (np.array([[0, 0, 0, 1, 0, 0, 0], [np.nan, 0, 0, 1, 0, 0, 0]]), "finite"),
+            (np.array([[0, 0, 0, 1, 0, 0, 0], [1, 0, 0, 0, 0, 0, 0]]), "non-zero quaternion"),
+        ],
+    )
+    def test_rejects_bad_keyframes(self, X: np.ndarray, match: str) -> None:
+        with pytest.raises(ValueError, match=match):
+            QuinticTrajectory.fit(X)
+        with pytest.raises(ValueError, match=match):
+            allocate_times(X)
+
+    @pytest.mark.parametrize(
+        "times, match",
+        [
+            ([0.0, 1.0], r"expected shape \(3,\)"),
+            ([0.0, 1.0, 1.0], "strictly increasing"),
+            ([0.0, 2.0, 1.0], "strictly increasing"),
+            ([0.0, np.inf, 3.0], "finite"),
+        ],
+    )
+    def test_rejects_bad_times(self, times: list[float], match: str) -> None:
+        with pytest.raises(ValueError, match=match):
+            QuinticTrajectory.fit(skill_keyframes()[:3], times=times)
+
+    def test_rejects_times_with_limits_and_bad_queries(self, traj: QuinticTrajectory) -> None:
+        with pytest.raises(ValueError, match="either times or speed limits"):
+            QuinticTrajectory.fit(skill_keyframes()[:2], times=[0, 1], max_linear_speed=1.0)
+        with pytest.raises(TypeError):
+            QuinticTrajectory.fit(skill_keyframes()[:2], max_speed=1.0)
+        with pytest.raises(ValueError, match="rate_hz"):
+            traj.sample(0.0)
+        with pytest.raises(ValueError, match="finite"):
+            traj.poses([np.nan])
+        with pytest.raises(ValueError, match=r"shape \(T,\)"):
+            traj.poses(np.zeros((2, 2)))

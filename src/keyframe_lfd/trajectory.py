@@ -17,8 +17,8 @@ rather than a C2 spline that stops only at the first and last keyframe. Why:
 * The path between two keyframes is the straight line (position) and the shortest great-circle
   arc (orientation), with ``s`` monotone in [0, 1]: no overshoot beyond a keyframe, hence no
   surprise collisions with the box or the bowl the keyframes were placed around. A C2 spline
-  through keyframes overshoots between them, and its overshoot grows with the sampling step
-  size lambda that self-improvement uses.
+  through keyframes overshoots between them, the more so the more irregular the keyframes are
+  (and samples drawn with a large step size lambda are irregular).
 * Speed limits are exact: the peak of ``ds/dtau`` is 15/8 (at ``tau = 1/2``), so a segment of
   length ``d`` and rotation ``theta`` lasting ``T`` peaks at ``15/8 d/T`` and ``15/8 theta/T``.
   :func:`allocate_times` chooses ``T`` from these, so the limits hold exactly (and are reached

@@ -1,0 +1,408 @@
+"""The action model and the goal model of a keyframe skill (paper, Sec. III).
+
+:class:`ActionModel` is a Gaussian HMM over 7-D action keyframes ``x = [x, y, z, qw, qx, qy, qz]``
+expressed in the target object's frame; it executes the skill (``sample`` and ``optimalPath``,
+Sec. III-C). :class:`GoalModel` is a Gaussian HMM over the 71-D goal keyframes the perception
+extracts at each keyframe; it monitors an execution by thresholding ``log p(Q; theta_G)`` at
+``tau_s`` (:attr:`GoalModel.threshold`).
+
+Both are learned with :func:`keyframe_lfd.hmm.select_by_bic` (Baum-Welch, 10 restarts per state
+count, the state count chosen by BIC).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from keyframe_lfd.geometry import align_sequences, check_poses, project_pose
+from keyframe_lfd.geometry import to_robot_frame as _to_robot_frame
+from keyframe_lfd.hmm import GaussianHMM, check_sequences, select_by_bic, write_json_atomic
+
+__all__ = ["ActionModel", "GoalModel", "N_GOAL_FEATURES"]
+
+N_GOAL_FEATURES = 71
+_ACTION_FORMAT = "keyframe_lfd.ActionModel"
+_GOAL_FORMAT = "keyframe_lfd.GoalModel"
+_FORMAT_VERSION = 1
+
+
+def _check_format(d: dict, name: str) -> None:
+    if d.get("format") != name:
+        raise ValueError(f"expected a {name} file, got format {d.get('format')!r}")
+    if d.get("format_version") != _FORMAT_VERSION:
+        raise ValueError(
+            f"{name}: expected format_version {_FORMAT_VERSION}, got {d.get('format_version')!r}"
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class ActionModel:
+    """An HMM over object-frame end-effector keyframes.
+
+    Build it with :meth:`learn`. Quaternions are put on one hemisphere before fitting
+    (:func:`keyframe_lfd.geometry.align_sequences`), so every state's Gaussian sees ``q`` and
+    never ``-q``; samples drawn from it stay on that hemisphere and can be fed back to
+    :meth:`learn` (self-improvement does).
+
+    Attributes
+    ----------
+    hmm : GaussianHMM
+        The fitted 7-D HMM.
+    """
+
+    hmm: GaussianHMM
+
+    @classmethod
+    def learn(
+        cls,
+        action_demos: Sequence[np.ndarray],
+        random_state: np.random.Generator | int | None = 0,
+        n_states: Iterable[int] = range(1, 9),
+        n_restarts: int = 10,
+        covariance_type: str = "diag",
+        reg_covar: float = 1e-6,
+    ) -> ActionModel:
+        """Learn from action demonstrations (``theta_A <- BWA(D_A)``, BIC over ``n_states``).
+
+        Parameters
+        ----------
+        action_demos : list of array, each shape (m_d, 7)
+            Keyframes in the object frame; quaternions need not be unit or sign-consistent.
+        random_state : int, Generator or None
+        n_states, n_restarts, covariance_type, reg_covar
+            See :func:`keyframe_lfd.hmm.select_by_bic`. ``reg_covar`` is in metres^2 and
+            quaternion units^2: the default 1e-6 floors each spread at 1 mm / ~0.1 degree.
+
+        Notes
+        -----
+        The paper does not say which covariance type it used. We default to diagonal: a full 7-D
+        covariance costs BIC 35 parameters per state, and with ~10 demonstrations (~10
+        observations per state) BIC then merges keyframes that differ in position by less than
+        tens of noise standard deviations (on a synthetic 4-keyframe skill with 1 cm noise and
+        10 cm between the last two keyframes it picks 3 states; diagonal picks 4, see
+        ``tests/test_models.py``). A merged keyframe is a keyframe the robot never executes.
+        ``covariance_type="full"`` remains available for large sample sets.
+        """
+        demos = [check_poses(d, name=f"action_demos[{i}]") for i, d in enumerate(action_demos)]
+        if not demos:
+            raise ValueError("action_demos: expected at least one demonstration, got none")
+        demos = [project_pose(d) for d in align_sequences(demos)]
+        hmm = select_by_bic(
+            demos,
+            n_states=n_states,
+            n_restarts=n_restarts,
+            random_state=random_state,
+            covariance_type=covariance_type,
+            reg_covar=reg_covar,
+        )
+        return cls(hmm=hmm)
+
+    def sample(
+        self, scale: float = 1.0, rng: np.random.Generator | int | None = None
+    ) -> np.ndarray:
+        """The paper's ``sample`` procedure with step size ``lambda = scale``.
+
+        Draws from N(mu_i, scale * Sigma_i) along the most likely state path and projects each
+        keyframe onto SE(3).
+
+        Returns
+        -------
+        array, shape (m, 7)
+            Object-frame keyframes with unit quaternions.
+        """
+        return project_pose(self.hmm.sample(scale=scale, rng=rng))
+
+    def mean_keyframes(self) -> np.ndarray:
+        """The paper's ``optimalPath``: the state means along the most likely path, (m, 7)."""
+        return project_pose(self.hmm.mean_path())
+
+    @staticmethod
+    def to_robot_frame(keyframes: np.ndarray, object_pose: np.ndarray) -> np.ndarray:
+        """Object-frame keyframes (m, 7) -> execution keyframes (m, 7) in the robot frame."""
+        return _to_robot_frame(keyframes, object_pose)
+
+    def coverage(self) -> float:
+        """Sum of the determinants of the emission covariances (Sec. V-A)."""
+        return self.hmm.coverage()
+
+    @property
+    def n_states(self) -> int:
+        return self.hmm.n_states
+
+    def to_dict(self) -> dict:
+        return {
+            "format": _ACTION_FORMAT,
+            "format_version": _FORMAT_VERSION,
+            "hmm": self.hmm.to_dict(),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ActionModel:
+        _check_format(d, _ACTION_FORMAT)
+        return cls(hmm=GaussianHMM.from_dict(d["hmm"]))
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write as versioned JSON, atomically."""
+        write_json_atomic(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> ActionModel:
+        with open(path) as f:
+            return cls.from_dict(json.load(f))
+
+
+@dataclass(frozen=True, eq=False)
+class Calibration:
+    """How a goal threshold was set from the demonstrations.
+
+    Attributes
+    ----------
+    loo_log_likelihoods : array, shape (n_demos,)
+        log p(Z^d) of each demonstration under a model learned without it.
+    margin : float
+        In standard deviations of ``loo_log_likelihoods``.
+    threshold : float
+        ``min(loo) - margin * std(loo)``.
+    """
+
+    loo_log_likelihoods: np.ndarray
+    margin: float
+    threshold: float
+
+
+@dataclass(frozen=True, eq=False)
+class GoalModel:
+    """An HMM over standardised 71-D goal keyframes, and the success threshold ``tau_s``.
+
+    The features have wildly different scales (point counts in the thousands, metres, angles,
+    colours and histogram fractions in [0, 1]), so they are standardised with the mean and
+    spread of the demonstrations' goal keyframes; the spread is floored at ``min_std`` (in the
+    feature's own unit) so that a feature constant over the demonstrations (an always-empty
+    histogram bin) does not turn a tiny deviation into an enormous one. The transform is kept
+    with the model.
+
+    Emission covariances are diagonal by default: 10 demonstrations give about 10 observations per
+    state, far too few for a 71x71 covariance; ``reg_covar`` (in standardised units) keeps each
+    variance at least that large.
+
+    Attributes
+    ----------
+    hmm : GaussianHMM
+        Fitted on the standardised keyframes.
+    mean : array, shape (D,)
+    scale : array, shape (D,)
+    threshold : float
+        ``tau_s``: an execution succeeds if ``log_likelihood(Q) > threshold``.
+    calibration : Calibration or None
+        How the threshold was calibrated, if it was.
+    """
+
+    hmm: GaussianHMM
+    mean: np.ndarray
+    scale: np.ndarray
+    threshold: float
+    calibration: Calibration | None = field(default=None, compare=False)
+
+    @classmethod
+    def learn(
+        cls,
+        goal_demos: Sequence[np.ndarray],
+        random_state: np.random.Generator | int | None = 0,
+        threshold: float | None = None,
+        margin: float = 1.0,
+        n_states: Iterable[int] = range(1, 9),
+        n_restarts: int = 10,
+        covariance_type: str = "diag",
+        reg_covar: float = 1e-2,
+        min_std: float = 1e-2,
+    ) -> GoalModel:
+        """Learn from goal demonstrations (``theta_G <- BWA(D_G)``) and set the threshold.
+
+        Parameters
+        ----------
+        goal_demos : list of array, each shape (m_d, D)
+            Goal keyframes of the demonstrations (D = 71 from the perception).
+        random_state : int, Generator or None
+        threshold : float, optional
+            An explicit ``tau_s`` (the paper hand-set -600 for its features). If None, it is
+            calibrated from the demonstrations: see :meth:`calibrate_threshold`.
+        margin : float
+            Calibration margin in standard deviations of the held-out log-likelihoods.
+        n_states, n_restarts, covariance_type, reg_covar
+            See :func:`keyframe_lfd.hmm.select_by_bic`.
+        min_std : float
+            Floor on each feature's spread, in the feature's unit.
+        """
+        demos = check_sequences(goal_demos)
+        if len(demos) < 2 and threshold is None:
+            raise ValueError(
+                f"calibrating a threshold needs at least 2 demonstrations, got {len(demos)}; "
+                "pass threshold= explicitly"
+            )
+        X = np.concatenate(demos)
+        mean = X.mean(axis=0)
+        scale = np.maximum(X.std(axis=0), min_std)
+        z = [(d - mean) / scale for d in demos]
+        hmm = select_by_bic(
+            z,
+            n_states=n_states,
+            n_restarts=n_restarts,
+            random_state=random_state,
+            covariance_type=covariance_type,
+            reg_covar=reg_covar,
+        )
+        model = cls(
+            hmm=hmm,
+            mean=mean,
+            scale=scale,
+            threshold=-math.inf if threshold is None else float(threshold),
+        )
+        if threshold is None:
+            cal = model.calibrate_threshold(
+                demos, margin=margin, random_state=random_state, n_restarts=n_restarts
+            )
+            model = replace(model, threshold=cal.threshold, calibration=cal)
+        return model
+
+    def calibrate_threshold(
+        self,
+        goal_demos: Sequence[np.ndarray],
+        margin: float = 1.0,
+        random_state: np.random.Generator | int | None = 0,
+        n_restarts: int = 10,
+    ) -> Calibration:
+        """Set ``tau_s`` from the demonstrations by leave-one-demonstration-out.
+
+        For each demonstration, an HMM with this model's state count, covariance type and
+        regularisation is learned on the other demonstrations (in this model's standardised
+        coordinates) and scores the held-out one. A held-out demonstration is a successful
+        execution the model has not seen, so the threshold accepts all of them, with a margin::
+
+            tau = min_d loo_d - margin * std_d(loo_d)
+
+        Held-out models see one demonstration fewer than the final model, so the held-out scores
+        are, if anything, pessimistic: the threshold errs towards accepting.
+
+        Parameters
+        ----------
+        goal_demos : list of array, each shape (m_d, D)
+            At least 2 demonstrations.
+        margin : float
+            In standard deviations of the held-out log-likelihoods, >= 0.
+
+        Returns
+        -------
+        Calibration
+        """
+        demos = check_sequences(goal_demos, self.n_features)
+        if len(demos) < 2:
+            raise ValueError(f"calibration needs at least 2 demonstrations, got {len(demos)}")
+        if not margin >= 0:
+            raise ValueError(f"margin: expected >= 0, got {margin}")
+        z = [self.standardise(d) for d in demos]
+        n = min(
+            self.hmm.n_states,
+            min(sum(len(s) for j, s in enumerate(z) if j != i) for i in range(len(z))),
+        )
+        loo = np.empty(len(z))
+        for i in range(len(z)):
+            rest = [s for j, s in enumerate(z) if j != i]
+            hmm = GaussianHMM(
+                n,
+                covariance_type=self.hmm.covariance_type,
+                reg_covar=self.hmm.reg_covar,
+                random_state=random_state,
+            ).fit(rest, n_restarts=n_restarts)
+            loo[i] = hmm.log_likelihood(z[i])
+        finite = loo[np.isfinite(loo)]
+        spread = float(finite.std()) if len(finite) > 1 else 0.0
+        tau = float(finite.min() - margin * spread) if len(finite) else -math.inf
+        return Calibration(loo_log_likelihoods=loo, margin=float(margin), threshold=tau)
+
+    @property
+    def n_features(self) -> int:
+        return int(self.mean.shape[0])
+
+    def standardise(self, Q: np.ndarray) -> np.ndarray:
+        """(Q - mean) / scale, shape (m, D)."""
+        return (np.asarray(Q, dtype=float) - self.mean) / self.scale
+
+    def log_likelihood(self, Q: np.ndarray) -> float:
+        """log p(Q; theta_G) including the terminal probabilities.
+
+        Parameters
+        ----------
+        Q : array, shape (p, D)
+            The goal observations at each execution keyframe. A row that is not finite (the
+            perception could not see the object) makes the observation impossible under the
+            model: ``-inf``.
+        """
+        Q = np.asarray(Q, dtype=float)
+        if Q.ndim != 2 or Q.shape[1] != self.n_features or Q.shape[0] == 0:
+            raise ValueError(f"Q: expected shape (p >= 1, {self.n_features}), got {Q.shape}")
+        if not np.all(np.isfinite(Q)):
+            return -math.inf
+        return self.hmm.log_likelihood(self.standardise(Q))
+
+    def monitor(self, Q: np.ndarray) -> bool:
+        """The paper's ``monitor``: success iff ``log p(Q; theta_G) > tau_s``."""
+        return bool(self.log_likelihood(Q) > self.threshold)
+
+    def with_threshold(self, threshold: float) -> GoalModel:
+        """A copy with an explicit ``tau_s``."""
+        return replace(self, threshold=float(threshold))
+
+    def to_dict(self) -> dict:
+        cal = None
+        if self.calibration is not None:
+            cal = {
+                "loo_log_likelihoods": self.calibration.loo_log_likelihoods.tolist(),
+                "margin": self.calibration.margin,
+                "threshold": self.calibration.threshold,
+            }
+        return {
+            "format": _GOAL_FORMAT,
+            "format_version": _FORMAT_VERSION,
+            "hmm": self.hmm.to_dict(),
+            "mean": self.mean.tolist(),
+            "scale": self.scale.tolist(),
+            "threshold": self.threshold,
+            "calibration": cal,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> GoalModel:
+        _check_format(d, _GOAL_FORMAT)
+        cal = d.get("calibration")
+        calibration = None
+        if cal is not None:
+            calibration = Calibration(
+                loo_log_likelihoods=np.array(
+                    [-math.inf if v is None else v for v in cal["loo_log_likelihoods"]]
+                ),
+                margin=float(cal["margin"]),
+                threshold=float(cal["threshold"]),
+            )
+        threshold = d["threshold"]
+        return cls(
+            hmm=GaussianHMM.from_dict(d["hmm"]),
+            mean=np.array(d["mean"], dtype=float),
+            scale=np.array(d["scale"], dtype=float),
+            threshold=-math.inf if threshold is None else float(threshold),
+            calibration=calibration,
+        )
+
+    def save(self, path: str | os.PathLike) -> None:
+        """Write as versioned JSON, atomically."""
+        write_json_atomic(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> GoalModel:
+        with open(path) as f:
+            return cls.from_dict(json.load(f))

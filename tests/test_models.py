@@ -1,0 +1,180 @@
+"""Tests of keyframe_lfd.models on synthetic skills whose truth is known."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from keyframe_lfd.geometry import (
+    quat_from_axis_angle,
+    quat_multiply,
+    rotation_distance,
+    to_object_frame,
+)
+from keyframe_lfd.models import ActionModel, GoalModel
+
+# a 4-keyframe skill in the object frame: approach, above, push, retreat; gripper pointing down
+TRUE_POS = np.array([[0.0, -0.15, 0.25], [0.0, -0.10, 0.12], [0.0, 0.02, 0.10], [0.0, 0.05, 0.2]])
+DOWN = np.array([0.0, 1.0, 0.0, 0.0])  # 180 degrees about x
+TRUE_QUAT = np.stack(
+    [quat_multiply(quat_from_axis_angle([0, 0, 1], a), DOWN) for a in (0.0, 0.2, 0.4, 0.4)]
+)
+POS_NOISE = 0.01
+ROT_NOISE = 0.05  # rad
+
+
+def noisy_demo(rng):
+    pos = TRUE_POS + POS_NOISE * rng.standard_normal(TRUE_POS.shape)
+    rot = np.stack(
+        [
+            quat_multiply(quat_from_axis_angle(rng.normal(size=3), ROT_NOISE * rng.normal()), q)
+            for q in TRUE_QUAT
+        ]
+    )
+    return np.hstack([pos, rot])
+
+
+def demos(n=12, seed=0):
+    rng = np.random.default_rng(seed)
+    return [noisy_demo(rng) for _ in range(n)]
+
+
+@pytest.fixture(scope="module")
+def action_model():
+    return ActionModel.learn(demos(), random_state=0)
+
+
+def test_mean_keyframes_within_noise_of_truth(action_model):
+    mk = action_model.mean_keyframes()
+    assert mk.shape == (4, 7)
+    # 12 demos with 1 cm noise: the mean is within ~3 standard errors (9 mm)
+    assert_allclose(mk[:, :3], TRUE_POS, atol=0.009)
+    assert np.all(rotation_distance(mk[:, 3:], TRUE_QUAT) < 0.05)
+    assert_allclose(np.linalg.norm(mk[:, 3:], axis=1), 1.0)
+
+
+def test_sample_spread_matches_demos_and_scale_widens(action_model):
+    rng = np.random.default_rng(1)
+    s1 = np.stack([action_model.sample(1.0, rng) for _ in range(2000)])
+    s3 = np.stack([action_model.sample(3.0, rng) for _ in range(2000)])
+    demo_std = np.stack(demos())[:, :, :3].std(axis=0)
+    # the maximum-likelihood covariance of 12 demos: spread within ~35% of the demos'
+    assert_allclose(s1[:, :, :3].std(axis=0), demo_std, rtol=0.35)
+    assert_allclose(s3[:, :, :3].std(axis=0) / s1[:, :, :3].std(axis=0), np.sqrt(3), rtol=0.1)
+    assert_allclose(np.linalg.norm(s1[:, :, 3:], axis=2), 1.0)
+
+
+def test_bic_finds_one_state_per_keyframe():
+    for seed in range(3):
+        model = ActionModel.learn(demos(seed=seed), random_state=0)
+        assert model.n_states == 4
+        assert len(model.hmm.most_likely_path()) == 4
+
+
+def test_sign_flipped_demos_give_the_same_model():
+    original = demos()
+    rng = np.random.default_rng(9)
+    flipped = []
+    for d in original:
+        f = d.copy()
+        f[:, 3:] *= rng.choice([-1.0, 1.0], size=(len(d), 1))
+        flipped.append(f)
+    assert any((f[:, 3:] != o[:, 3:]).any() for f, o in zip(flipped, original, strict=True))
+    a = ActionModel.learn(original, random_state=0).mean_keyframes()
+    b = ActionModel.learn(flipped, random_state=0).mean_keyframes()
+    assert_allclose(a[:, :3], b[:, :3], atol=1e-9)
+    assert np.all(rotation_distance(a[:, 3:], b[:, 3:]) < 1e-6)
+
+
+def test_to_robot_frame_inverts_to_object_frame(action_model):
+    obj = np.array([0.5, 0.1, 0.02, *quat_from_axis_angle([0, 0, 1], 0.3)])
+    kf = action_model.mean_keyframes()
+    robot = action_model.to_robot_frame(kf, obj)
+    assert_allclose(to_object_frame(robot, obj)[:, :3], kf[:, :3], atol=1e-9)
+
+
+def test_action_model_save_load(tmp_path, action_model):
+    action_model.save(tmp_path / "a.json")
+    loaded = ActionModel.load(tmp_path / "a.json")
+    assert_allclose(loaded.mean_keyframes(), action_model.mean_keyframes(), rtol=0, atol=0)
+    assert loaded.coverage() == action_model.coverage()
+
+
+def test_action_model_rejects_bad_demos():
+    with pytest.raises(ValueError, match="at least one demonstration"):
+        ActionModel.learn([])
+    with pytest.raises(ValueError, match=r"action_demos\[1\]"):
+        ActionModel.learn([np.zeros((3, 7)) + [0, 0, 0, 1, 0, 0, 0], np.zeros((3, 6))])
+
+
+# ---------------------------------------------------------------------------------- goal model
+D = 71
+
+
+def goal_process(rng, n_keyframes=4, shift=0.0):
+    """Goal keyframes of one successful execution: a fixed feature path with noise, whose
+    features have wildly different scales (as the perception's do)."""
+    base_rng = np.random.default_rng(123)
+    scales = np.concatenate([np.full(20, 0.05), np.full(6, 1000.0), np.full(45, 0.1)])
+    path = base_rng.normal(size=(4, D)) * scales * 3
+    path[:, -5:] = 0.0  # always-empty histogram bins: a constant feature
+    z = path[:n_keyframes] + 0.3 * scales * rng.standard_normal((n_keyframes, D))
+    z[:, -5:] = 0.0
+    return z + shift * scales
+
+
+@pytest.fixture(scope="module")
+def goal_model():
+    rng = np.random.default_rng(2)
+    return GoalModel.learn([goal_process(rng) for _ in range(10)], random_state=0)
+
+
+def test_goal_model_prefers_complete_sequences(goal_model):
+    rng = np.random.default_rng(3)
+    good = [goal_model.log_likelihood(goal_process(rng)) for _ in range(20)]
+    unfinished = [goal_model.log_likelihood(goal_process(rng, n_keyframes=3)) for _ in range(20)]
+    shifted = [goal_model.log_likelihood(goal_process(rng, shift=2.0)) for _ in range(20)]
+    assert min(good) > max(unfinished)
+    assert min(good) > max(shifted)
+    assert np.isfinite(good).all()
+
+
+def test_calibrated_threshold_separates_success_from_failure(goal_model):
+    rng = np.random.default_rng(4)
+    cal = goal_model.calibration
+    assert cal is not None and len(cal.loo_log_likelihoods) == 10
+    assert goal_model.threshold == pytest.approx(
+        cal.loo_log_likelihoods.min() - cal.loo_log_likelihoods.std()
+    )
+    accepted = np.mean([goal_model.monitor(goal_process(rng)) for _ in range(50)])
+    unfinished = np.mean([goal_model.monitor(goal_process(rng, n_keyframes=3)) for _ in range(50)])
+    shifted = np.mean([goal_model.monitor(goal_process(rng, shift=2.0)) for _ in range(50)])
+    assert accepted >= 0.95
+    assert unfinished == 0.0
+    assert shifted == 0.0
+
+
+def test_non_finite_observation_is_a_failure(goal_model):
+    Q = goal_process(np.random.default_rng(5))
+    Q[1, 3] = np.nan
+    assert goal_model.log_likelihood(Q) == -np.inf
+    assert not goal_model.monitor(Q)
+
+
+def test_explicit_threshold_and_wrong_shape(goal_model):
+    rng = np.random.default_rng(6)
+    explicit = GoalModel.learn([goal_process(rng) for _ in range(5)], threshold=-600.0)
+    assert explicit.threshold == -600.0 and explicit.calibration is None
+    with pytest.raises(ValueError, match=r"expected shape \(p >= 1, 71\)"):
+        goal_model.log_likelihood(np.zeros((3, 70)))
+    with pytest.raises(ValueError, match="at least 2 demonstrations"):
+        GoalModel.learn([goal_process(rng)])
+
+
+def test_goal_model_save_load(tmp_path, goal_model):
+    goal_model.save(tmp_path / "g.json")
+    loaded = GoalModel.load(tmp_path / "g.json")
+    Q = goal_process(np.random.default_rng(7))
+    assert loaded.log_likelihood(Q) == goal_model.log_likelihood(Q)
+    assert loaded.threshold == goal_model.threshold

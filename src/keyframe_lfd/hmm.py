@@ -43,8 +43,6 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
-from scipy.linalg import solve_triangular
-from scipy.special import logsumexp
 
 __all__ = ["GaussianHMM", "select_by_bic", "check_sequences", "FORMAT_VERSION"]
 
@@ -55,6 +53,19 @@ _FORMAT_NAME = "keyframe_lfd.GaussianHMM"
 _COVARIANCE_TYPES = ("full", "diag")
 #: probabilities below this are treated as zero (the paper's epsilon for prior/terminal states)
 PROB_EPS = 1e-6
+
+
+def logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
+    """log(sum(exp(a), axis)), stable, and -inf (not NaN) where every term is -inf.
+
+    A lean replacement for scipy.special.logsumexp, whose input checks dominate the run time of
+    forward-backward on keyframe-sized data.
+    """
+    m = np.max(a, axis=axis, keepdims=True)
+    m = np.where(np.isfinite(m), m, 0.0)
+    with np.errstate(divide="ignore"):
+        out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
+    return np.squeeze(out, axis=axis)
 
 
 def _as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
@@ -283,15 +294,19 @@ class GaussianHMM:
     # ------------------------------------------------------------------ emissions
     def _log_emission(self, X: np.ndarray) -> np.ndarray:
         """log N(x; mu_i, Sigma_i) for every row of X (N, D) and state i -> (N, n)."""
-        n, d = self.means_.shape
-        out = np.empty((X.shape[0], n))
-        chol = self._chol()
-        for i in range(n):
-            diff = X - self.means_[i]
-            z = solve_triangular(chol[i], diff.T, lower=True, check_finite=False)
-            logdet = 2.0 * np.log(np.diag(chol[i])).sum()
-            out[:, i] = -0.5 * (d * np.log(2 * np.pi) + logdet + np.einsum("ij,ij->j", z, z))
-        return out
+        d = self.means_.shape[1]
+        diff = X[:, None, :] - self.means_[None]  # (N, n, D)
+        if self.covariance_type == "diag":
+            var = np.einsum("nii->ni", self.covars_)
+            maha = np.einsum("Nnd,nd->Nn", diff**2, 1.0 / var)
+            logdet = np.log(var).sum(axis=1)
+        else:
+            chol = np.linalg.cholesky(self.covars_)
+            inv_chol = np.linalg.inv(chol)  # lower triangular (n, D, D)
+            z = np.einsum("nij,Nnj->Nni", inv_chol, diff)
+            maha = np.einsum("Nni,Nni->Nn", z, z)
+            logdet = 2.0 * np.log(np.einsum("nii->ni", chol)).sum(axis=1)
+        return -0.5 * (d * np.log(2 * np.pi) + logdet[None] + maha)
 
     def _chol(self) -> np.ndarray:
         if self.covariance_type == "diag":

@@ -1,0 +1,298 @@
+"""Tests of keyframe_lfd.improve: Eq. 1 by hand, Algorithm 1 on a cheap fake environment."""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing as mp
+import os
+import signal
+import time
+import zlib
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from keyframe_lfd.geometry import to_object_frame
+from keyframe_lfd.improve import (
+    Execution,
+    ImproveConfig,
+    forget_user_data,
+    read_log,
+    self_improve,
+    step_size,
+)
+from keyframe_lfd.models import ActionModel, GoalModel
+
+# ------------------------------------------------------------------------------------- Eq. 1
+
+
+@pytest.mark.parametrize(
+    "r, h, alpha",
+    [(0.25, 1.75, 0.5), (0.1, 1.75, 1.0), (0.9, 1.0, 0.5), (0.6, 3.0, 1.0), (0.5, 1.75, 0.5)],
+)
+def test_step_size_by_hand(r, h, alpha):
+    # f(r, h, alpha) = 1 + alpha (1 - exp(-log^2((1-r)/r) / h)), evaluated with math, not numpy
+    expected = 1 + alpha * (1 - math.exp(-(math.log((1 - r) / r) ** 2) / h))
+    assert step_size(r, h, alpha) == pytest.approx(expected, rel=1e-12)
+
+
+def test_step_size_known_value():
+    # r = 0.25: log(3)^2 = 1.206949; / 1.75 = 0.689685; exp(-.) = 0.501734; 1 + 0.5 * 0.498266
+    assert step_size(0.25, 1.75, 0.5) == pytest.approx(1.249133, abs=1e-6)
+
+
+def test_step_size_limits_symmetry_and_minimum():
+    assert step_size(0.0, 1.75, 0.5) == 1.5
+    assert step_size(1.0, 1.75, 1.0) == 2.0
+    r = np.linspace(0, 1, 101)
+    f = step_size(r, 1.75, 0.5)
+    assert f.shape == (101,) and np.all(np.isfinite(f))
+    assert_allclose(f, f[::-1], atol=1e-12)
+    assert np.argmin(f) == 50 and f[50] == pytest.approx(1.0)
+    assert np.all((f >= 1) & (f <= 1.5))
+    # continuous at the ends: the limit of the formula is 1 + alpha
+    assert step_size(1e-9, 1.75, 0.5) == pytest.approx(1.5, abs=1e-3)
+
+
+def test_step_size_rejects_bad_input():
+    with pytest.raises(ValueError, match=r"r: expected success ratios in \[0, 1\]"):
+        step_size(1.5)
+    with pytest.raises(ValueError, match="h: expected"):
+        step_size(0.5, h=0.0)
+    with pytest.raises(ValueError, match="alpha: expected"):
+        step_size(0.5, alpha=-1)
+
+
+def test_forget_user_data_counts_only_samples():
+    pad = [0, 1] * 5
+    assert not forget_user_data(pad + [1] * 9, k=10, n_initial=10)
+    assert forget_user_data(pad + [1] * 10, k=10, n_initial=10)
+    assert not forget_user_data(pad + [0, 1] * 9, k=10, n_initial=10)
+
+
+# ----------------------------------------------------------------------------- fake environment
+GOAL_DIM = 3
+SUCCESS_X = 0.03  # the push keyframe must reach x > 3 cm in the object frame
+
+
+class PushEnv:
+    """A cheap environment with a known success region.
+
+    The object sits at a random planar pose. A 2-keyframe skill succeeds iff its second keyframe,
+    in the object frame, has x > SUCCESS_X. The goal observation at each keyframe is a 3-D
+    feature: the first keyframe always looks alike; the last looks like a success (+1) or a
+    failure (-1), with noise.
+    """
+
+    def __init__(self, seed=0):
+        self.noise = np.random.default_rng(seed)
+        self.calls = 0
+
+    def reset(self, rng):
+        x, y, yaw = rng.uniform([0.4, -0.1, -0.3], [0.6, 0.1, 0.3])
+        self.pose = np.array([x, y, 0.0, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+        return self.pose
+
+    def execute(self, keyframes_robot):
+        self.calls += 1
+        kf = to_object_frame(keyframes_robot, self.pose)
+        success = bool(kf[-1, 0] > SUCCESS_X)
+        # deterministic given the keyframes (like a simulation): noise seeded from the input
+        rng = np.random.default_rng(zlib.crc32(np.round(kf, 9).tobytes()))
+        Q = 0.1 * rng.standard_normal((len(kf), GOAL_DIM))
+        Q[-1] += 1.0 if success else -1.0
+        return Execution(
+            observations=Q,
+            trajectory=keyframes_robot,
+            success=success,
+            reason="reached" if success else "short",
+        )
+
+
+def demo(rng, push_x):
+    return np.array(
+        [
+            [-0.10 + 0.01 * rng.standard_normal(), 0.0, 0.1, 0.0, 1.0, 0.0, 0.0],
+            [push_x + 0.02 * rng.standard_normal(), 0.0, 0.05, 0.0, 1.0, 0.0, 0.0],
+        ]
+    )
+
+
+@pytest.fixture(scope="module")
+def goal_model():
+    rng = np.random.default_rng(0)
+    good = []
+    for _ in range(10):
+        q = 0.1 * rng.standard_normal((2, GOAL_DIM))
+        q[-1] += 1.0
+        good.append(q)
+    return GoalModel.learn(good, random_state=0, n_restarts=3)
+
+
+@pytest.fixture(scope="module")
+def bad_demos():
+    rng = np.random.default_rng(1)
+    return [demo(rng, push_x=0.02) for _ in range(10)]  # mostly short of 5 cm
+
+
+SMALL = ImproveConfig(n_episodes=6, n_iterations=5, window=10, k=5, n_eval=10, n_restarts=2)
+
+
+def run(goal_model, bad_demos, config=SMALL, seed=0, **kw):
+    action = ActionModel.learn(bad_demos, random_state=0, n_restarts=2)
+    return self_improve(goal_model, action, bad_demos, PushEnv(), config, rng=seed, **kw)
+
+
+def test_goal_model_judges_the_fake_env_correctly(goal_model):
+    env = PushEnv()
+    rng = np.random.default_rng(2)
+    for x, expected in [(0.1, True), (0.0, False)]:
+        pose = env.reset(rng)
+        kf = np.array([[-0.1, 0, 0.1, 0, 1, 0, 0], [x, 0, 0.05, 0, 1, 0, 0]])
+        ex = env.execute(ActionModel.to_robot_frame(kf, pose))
+        assert ex.success is expected
+        assert goal_model.monitor(ex.observations) is expected
+
+
+def test_self_improvement_fixes_a_bad_model(goal_model, bad_demos):
+    result = run(goal_model, bad_demos)
+    initial, final = result.episodes[0], result.episodes[-1]
+    assert initial.episode == 0 and len(result.episodes) == SMALL.n_episodes + 1
+    assert initial.oracle_success_rate <= 0.3
+    assert final.oracle_success_rate >= 0.8
+    # the learned push keyframe moved into the success region
+    assert result.action_model.mean_keyframes()[-1, 0] > SUCCESS_X
+
+
+def test_algorithm_bookkeeping(goal_model, bad_demos):
+    result = run(goal_model, bad_demos)
+    # line 2: G starts with window entries, half 0s and half 1s
+    assert_array_equal(result.G[: SMALL.window], [0, 1] * (SMALL.window // 2))
+    its = result.iterations
+    assert len(its) == SMALL.n_episodes * SMALL.n_iterations
+    assert_array_equal(result.G[SMALL.window :], [it["g"] for it in its])
+    # line 5: r is the mean of the last w entries of G before each iteration
+    for j, it in enumerate(its):
+        assert it["r"] == pytest.approx(np.mean(result.G[: SMALL.window + j][-SMALL.window :]))
+        assert it["lambda"] == pytest.approx(step_size(it["r"], SMALL.h, SMALL.alpha))
+    # sigma grows only on success; after forgetting it holds only successful samples
+    successes = [np.array(it["sample"]) for it in its if it["g"] == 1]
+    assert result.episodes[-1].forgotten
+    assert len(result.sigma) == len(successes)
+    for s, t in zip(result.sigma, successes, strict=True):
+        assert_array_equal(s, t)
+    # forgetting happens in the first episode whose end sees k successes
+    n_succ = np.cumsum([it["g"] for it in its]).reshape(SMALL.n_episodes, -1)[:, -1]
+    first = int(np.argmax(n_succ >= SMALL.k)) + 1
+    forgotten = [e.forgotten for e in result.episodes[1:]]
+    assert forgotten == [e >= first for e in range(1, SMALL.n_episodes + 1)]
+    # before forgetting, successful_samples counts the samples added to sigma so far
+    for e in result.episodes[1:first]:
+        assert e.successful_samples == n_succ[e.episode - 1]
+
+
+def test_non_adaptive_samples_at_lambda_one(goal_model, bad_demos):
+    cfg = ImproveConfig(**{**SMALL.to_dict(), "adaptive": False, "n_episodes": 2})
+    result = run(goal_model, bad_demos, config=cfg)
+    assert all(it["lambda"] == 1.0 for it in result.iterations)
+
+
+def test_same_seed_same_run(goal_model, bad_demos):
+    cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 2})
+    a = run(goal_model, bad_demos, config=cfg, seed=3)
+    b = run(goal_model, bad_demos, config=cfg, seed=3)
+    assert [e.to_dict() for e in a.episodes] == [e.to_dict() for e in b.episodes]
+
+
+def test_stopping_condition(goal_model, bad_demos):
+    cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 20, "stop_success_rate": 0.8})
+    result = run(goal_model, bad_demos, config=cfg)
+    assert result.stopped_early
+    assert result.episodes[-1].goal_success_rate >= 0.8
+    assert all(e.goal_success_rate < 0.8 for e in result.episodes[1:-1])
+
+
+def test_run_folder_contents(goal_model, bad_demos, tmp_path):
+    cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 2})
+    run(goal_model, bad_demos, config=cfg, out_dir=tmp_path)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["config"]["n_episodes"] == 2
+    assert [e["episode"] for e in summary["episodes"]] == [1, 2]
+    for key in (
+        "oracle_success_rate",
+        "goal_success_rate",
+        "coverage",
+        "successful_samples",
+        "forgotten",
+    ):
+        assert key in summary["episodes"][0]
+    for name in ("action_initial", "action_episode_002", "action_final", "goal"):
+        assert (tmp_path / "models" / f"{name}.json").exists()
+    log = read_log(tmp_path / "log.jsonl")
+    assert [r["type"] for r in log].count("iteration") == 10
+
+
+class CrashingEnv(PushEnv):
+    def execute(self, keyframes_robot):
+        if self.calls % 3 == 1:
+            self.calls += 1
+            raise FloatingPointError("simulated physics blow-up")
+        return super().execute(keyframes_robot)
+
+
+def test_a_crashing_execution_is_a_failure_not_a_crash(goal_model, bad_demos):
+    cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 1})
+    action = ActionModel.learn(bad_demos, random_state=0, n_restarts=2)
+    result = self_improve(goal_model, action, bad_demos, CrashingEnv(), cfg, rng=0)
+    crashed = [it for it in result.iterations if it["reason"].startswith("error")]
+    assert len(crashed) >= 1
+    assert all(it["g"] == 0 and it["oracle"] is False for it in crashed)
+    assert "simulated physics blow-up" in crashed[0]["reason"]
+    assert result.episodes[-1].episode == 1
+
+
+# ------------------------------------------------------------------------------------ resume
+def _child(out_dir, goal_path, demos_path):
+    goal = GoalModel.load(goal_path)
+    demos = list(np.load(demos_path))
+    action = ActionModel.learn(demos, random_state=0, n_restarts=2)
+
+    class SlowEnv(PushEnv):
+        def execute(self, keyframes_robot):
+            time.sleep(0.02)
+            return super().execute(keyframes_robot)
+
+    self_improve(goal, action, demos, SlowEnv(), SMALL, rng=7, out_dir=out_dir)
+
+
+def test_kill_and_resume_gives_the_uninterrupted_result(goal_model, bad_demos, tmp_path):
+    goal_path, demos_path = tmp_path / "goal.json", tmp_path / "demos.npy"
+    goal_model.save(goal_path)
+    np.save(demos_path, np.stack(bad_demos))
+    reference = tmp_path / "reference"
+    run(goal_model, bad_demos, seed=7, out_dir=reference)
+
+    killed = tmp_path / "killed"
+    ctx = mp.get_context("spawn")
+    proc = ctx.Process(target=_child, args=(killed, goal_path, demos_path))
+    proc.start()
+    deadline = time.time() + 120
+    while time.time() < deadline:  # kill -9 once the run is under way, mid-episode
+        log = killed / "log.jsonl"
+        if log.exists() and sum(1 for _ in open(log)) >= 12:
+            break
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.join()
+    assert not json.loads((killed / "state.json").read_text())["done"]
+
+    action = ActionModel.load(killed / "models" / "action_initial.json")
+    run_result = self_improve(goal_model, action, bad_demos, PushEnv(), out_dir=killed, resume=True)
+    ref_log = read_log(reference / "log.jsonl")
+    assert read_log(killed / "log.jsonl") == ref_log
+    assert json.loads((killed / "summary.json").read_text()) == json.loads(
+        (reference / "summary.json").read_text()
+    )
+    assert len(run_result.iterations) == SMALL.n_episodes * SMALL.n_iterations

@@ -1,0 +1,178 @@
+"""Organised point clouds: back-projection of a depth image and normals from image neighbourhoods.
+
+The cloud stays *organised*: one 3-D point per pixel, shape (H, W, 3), with NaN where the depth
+image had no return, so that neighbourhoods are pixel windows (fast, no k-d tree).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+__all__ = ["back_project", "estimate_normals", "smallest_eigenvector"]
+
+
+def back_project(
+    depth: NDArray[np.float64], K: NDArray[np.float64], T_cam: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Back-project a depth image into an organised cloud in the robot frame.
+
+    Pixel (row ``v``, column ``u``) is the ray through image point ``(u, v)`` (pixel centres at
+    integer coordinates, the OpenCV convention); its camera-frame point is
+    ``depth[v, u] * K^-1 [u, v, 1]^T`` (depth is along the optical axis) and its robot-frame point
+    ``R p_cam + t`` with ``T_cam = [[R, t], [0, 1]]``.
+
+    Parameters
+    ----------
+    depth : array, shape (H, W)
+        Metres along the optical axis. Entries that are not finite or not > 0 are "no return".
+    K : array, shape (3, 3)
+        Pinhole intrinsics (checked by the caller).
+    T_cam : array, shape (4, 4)
+        Camera-to-robot transform, OpenCV camera axes (x right, y down, z forward).
+
+    Returns
+    -------
+    xyz : array, shape (H, W, 3)
+        Robot-frame points; NaN at invalid pixels.
+    valid : array, shape (H, W), bool
+        True where the depth was a valid return.
+    """
+    H, W = depth.shape
+    valid = np.isfinite(depth) & (depth > 0.0)
+    z = np.where(valid, depth, np.nan)
+    Kinv = np.linalg.inv(K)
+    u = np.arange(W, dtype=np.float64)
+    v = np.arange(H, dtype=np.float64)
+    # Rays with z_cam = 1 (K is upper triangular, so its inverse is too).
+    x_ray = Kinv[0, 0] * u[None, :] + Kinv[0, 1] * v[:, None] + Kinv[0, 2]
+    y_ray = np.broadcast_to(Kinv[1, 1] * v[:, None] + Kinv[1, 2], (H, W))
+    R = T_cam[:3, :3]
+    t = T_cam[:3, 3]
+    xyz = np.empty((H, W, 3), dtype=np.float64)
+    for i in range(3):
+        xyz[..., i] = (R[i, 0] * x_ray + R[i, 1] * y_ray + R[i, 2]) * z + t[i]
+    return xyz, valid
+
+
+def estimate_normals(
+    xyz: NDArray[np.float64],
+    mask: NDArray[np.bool_],
+    viewpoint: NDArray[np.float64],
+    radius: int = 2,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Surface normals of the masked pixels by PCA over their image neighbourhoods.
+
+    For each pixel of ``mask`` the covariance of the masked points inside the
+    ``(2 radius + 1)^2`` pixel window around it is formed (window sums by box filters over the
+    cropped image, coordinates centred on the segment mean for accuracy); the normal is the
+    eigenvector of its smallest eigenvalue, flipped to point towards ``viewpoint`` (the camera
+    centre), as PCL's ``flipNormalTowardsViewpoint``.
+
+    Parameters
+    ----------
+    xyz : array, shape (H, W, 3)
+        Organised cloud (finite wherever ``mask`` is True).
+    mask : array, shape (H, W), bool
+        Pixels whose normals are wanted; only these pixels serve as neighbours.
+    viewpoint : array, shape (3,)
+        Camera centre in the cloud's frame.
+    radius : int
+        Half-size of the pixel window (2 gives 5x5).
+
+    Returns
+    -------
+    normals : array, shape (N, 3)
+        Unit normals of ``xyz[mask]`` in row-major pixel order; NaN where fewer than 3 neighbours.
+    ok : array, shape (N,), bool
+        True where the normal is defined.
+    """
+    n_pts = int(mask.sum())
+    if n_pts == 0:
+        return np.zeros((0, 3)), np.zeros(0, dtype=bool)
+    rows = np.flatnonzero(mask.any(axis=1))
+    cols = np.flatnonzero(mask.any(axis=0))
+    r0, r1 = max(rows[0] - radius, 0), min(rows[-1] + radius + 1, mask.shape[0])
+    c0, c1 = max(cols[0] - radius, 0), min(cols[-1] + radius + 1, mask.shape[1])
+    m = mask[r0:r1, c0:c1]
+    pts = xyz[r0:r1, c0:c1][m]
+    centre = pts.mean(axis=0)
+    q = pts - centre
+    # channels: 1, x, y, z, xx, xy, xz, yy, yz, zz
+    chan = np.zeros(m.shape + (10,), dtype=np.float64)
+    chan[m, 0] = 1.0
+    chan[m, 1:4] = q
+    chan[m, 4] = q[:, 0] * q[:, 0]
+    chan[m, 5] = q[:, 0] * q[:, 1]
+    chan[m, 6] = q[:, 0] * q[:, 2]
+    chan[m, 7] = q[:, 1] * q[:, 1]
+    chan[m, 8] = q[:, 1] * q[:, 2]
+    chan[m, 9] = q[:, 2] * q[:, 2]
+    k = 2 * radius + 1
+    sums = ndimage.uniform_filter(chan, size=(k, k, 1), mode="constant", cval=0.0)[m]
+    count = sums[:, 0] * (k * k)
+    ok = count > 2.5  # at least 3 neighbours (the filter returns means; allow for rounding)
+    safe = np.where(ok, sums[:, 0], 1.0)
+    mean = sums[:, 1:4] / safe[:, None]
+    cov = np.empty((n_pts, 3, 3), dtype=np.float64)
+    second = sums[:, 4:] / safe[:, None]
+    cov[:, 0, 0] = second[:, 0]
+    cov[:, 0, 1] = cov[:, 1, 0] = second[:, 1]
+    cov[:, 0, 2] = cov[:, 2, 0] = second[:, 2]
+    cov[:, 1, 1] = second[:, 3]
+    cov[:, 1, 2] = cov[:, 2, 1] = second[:, 4]
+    cov[:, 2, 2] = second[:, 5]
+    cov -= mean[:, :, None] * mean[:, None, :]
+    cov[~ok] = np.eye(3)
+    normals = smallest_eigenvector(cov)
+    ok &= np.all(np.isfinite(normals), axis=1)
+    flip = np.einsum("ij,ij->i", normals, np.asarray(viewpoint) - pts) < 0.0
+    normals[flip] *= -1.0
+    normals[~ok] = np.nan
+    return normals, ok
+
+
+def smallest_eigenvector(cov: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Unit eigenvectors of the smallest eigenvalues of symmetric 3x3 matrices, closed form.
+
+    The eigenvalue by the trigonometric solution of the characteristic cubic, the vector as the
+    largest cross product of two rows of ``cov - lambda I`` (about 5x faster than a batched
+    ``numpy.linalg.eigh``). Where the smallest eigenvalue is not simple (isotropic or line-like
+    neighbourhoods) the normal is ill defined and any unit vector of the eigenspace may come back;
+    an exactly isotropic matrix gives NaN.
+
+    Parameters
+    ----------
+    cov : array, shape (N, 3, 3)
+        Symmetric matrices.
+
+    Returns
+    -------
+    array, shape (N, 3)
+        Unit vectors (sign arbitrary).
+    """
+    a00, a11, a22 = cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2]
+    a01, a02, a12 = cov[:, 0, 1], cov[:, 0, 2], cov[:, 1, 2]
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12))
+                / 6.0)
+    safe_p = np.where(p > 0.0, p, 1.0)
+    det = (
+        b00 * (b11 * b22 - a12 * a12)
+        - a01 * (a01 * b22 - a12 * a02)
+        + a02 * (a01 * a12 - b11 * a02)
+    )
+    r = np.clip(det / (2.0 * safe_p**3), -1.0, 1.0)
+    phi = np.arccos(r) / 3.0
+    lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    m = cov - lam[:, None, None] * np.eye(3)
+    r0, r1, r2 = m[:, 0], m[:, 1], m[:, 2]
+    cands = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], axis=1)
+    norms = np.einsum("nki,nki->nk", cands, cands)
+    best = np.argmax(norms, axis=1)
+    v = cands[np.arange(cov.shape[0]), best]
+    length = np.sqrt(norms[np.arange(cov.shape[0]), best])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return v / np.where(length > 0.0, length, np.nan)[:, None]

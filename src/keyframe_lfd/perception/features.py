@@ -1,0 +1,245 @@
+"""The rotated bounding box of a segment and the 26 generic object features.
+
+Feature order (indices into the 71-D goal keyframe; all lengths in metres, robot frame)
+-------------------------------------------------------------------------------------
+====== ===================================================================================
+0-2    bounding-box centre x, y, z (the box spans table plane .. segment top)
+3      bounding-box yaw, radians in (-pi/2, pi/2]: angle of the box's length axis from robot x
+       (projected on the table) about the table normal
+4-6    cluster centroid x, y, z (mean of the segment points)
+7-9    minimum x, y, z of the segment points
+10-12  maximum x, y, z of the segment points
+13-15  mean R, G, B in [0, 1]
+16     mean hue in turns, circular mean, written in [h_t - 1/2, h_t + 1/2) around the target's
+       hue h_t so it does not jump at the red 0/1 wrap
+17     point count N
+18-20  bounding-box size: length >= width (in the table plane), height (above the plane)
+21     volume = length * width * height
+22     area = length * width (footprint seen from above)
+23     aspect ratio = length / width (>= 1)
+24     area-to-volume ratio = area / volume
+25     volume-to-point-count ratio = volume / N
+====== ===================================================================================
+
+Degenerate segments: denominators are floored so every feature is finite: width at 1 mm in the
+aspect ratio, volume at 1 mm^3 (1e-9 m^3) in the area-to-volume ratio; N >= 1 always holds for
+a segment. A flat (zero-height) segment therefore gets volume 0, area/volume = area * 1e9. A
+segment whose points are collinear or coincide gets a zero-width (or zero-size) rectangle along
+its principal direction, plus the pixel-footprint correction described in :func:`fit_box`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import ConvexHull, QhullError
+
+from .plane import Plane, plane_frame
+from .segment import rgb_to_hsv
+
+__all__ = [
+    "N_GENERIC",
+    "Box",
+    "fit_box",
+    "generic_features",
+    "min_area_rectangle",
+]
+
+N_GENERIC = 26
+_MIN_WIDTH = 1e-3
+_MIN_VOLUME = 1e-9
+
+
+@dataclass(frozen=True)
+class Box:
+    """A bounding box standing on the table plane.
+
+    Attributes
+    ----------
+    center : array, shape (3,)
+        Centre, robot frame.
+    yaw : float
+        Angle of the length axis, radians in (-pi/2, pi/2] (see the module docstring).
+    size : array, shape (3,)
+        Length >= width (in the plane) and height (along the plane normal).
+    axes : array, shape (3, 3)
+        Columns: length axis, width axis, plane normal (a rotation matrix, robot frame).
+    """
+
+    center: NDArray[np.float64]
+    yaw: float
+    size: NDArray[np.float64]
+    axes: NDArray[np.float64]
+
+    def corners(self) -> NDArray[np.float64]:
+        """The 8 corners, shape (8, 3); bottom face first (counter-clockwise), then the top."""
+        signs = np.array(
+            [[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
+             [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], dtype=np.float64
+        )
+        return self.center + (signs * (0.5 * self.size)) @ self.axes.T
+
+
+def _wrap_half_pi(angle: float) -> float:
+    """Wrap to (-pi/2, pi/2]."""
+    a = (angle + np.pi / 2) % np.pi - np.pi / 2
+    return float(np.pi / 2) if a <= -np.pi / 2 + 1e-15 else float(a)
+
+
+def min_area_rectangle(
+    uv: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """Minimum-area enclosing rectangle of 2-D points (rotating calipers over the convex hull).
+
+    Parameters
+    ----------
+    uv : array, shape (N, 2)
+        Points, N >= 1.
+
+    Returns
+    -------
+    center : array, shape (2,)
+    size : array, shape (2,)
+        Length >= width.
+    angle : float
+        Direction of the length side, radians in (-pi/2, pi/2].
+    """
+    try:
+        hull = uv[ConvexHull(uv).vertices]
+    except (QhullError, ValueError):
+        hull = None
+    if hull is None or hull.shape[0] < 3:
+        # Collinear or coincident points: the rectangle along the principal direction.
+        centred = uv - uv.mean(axis=0)
+        if uv.shape[0] > 1 and np.any(centred):
+            _, _, vt = np.linalg.svd(centred, full_matrices=False)
+            angles = np.array([np.arctan2(vt[0, 1], vt[0, 0])])
+        else:
+            angles = np.array([0.0])
+        hull = uv
+    else:
+        edges = np.roll(hull, -1, axis=0) - hull
+        angles = np.arctan2(edges[:, 1], edges[:, 0]) % (np.pi / 2)
+    c, s = np.cos(angles), np.sin(angles)
+    # (V, K) coordinates along each candidate axis (einsum, not BLAS: see plane.py)
+    a = np.einsum("vi,ik->vk", hull, np.stack([c, s]))
+    b = np.einsum("vi,ik->vk", hull, np.stack([-s, c]))
+    lo_a, hi_a = a.min(axis=0), a.max(axis=0)
+    lo_b, hi_b = b.min(axis=0), b.max(axis=0)
+    area = (hi_a - lo_a) * (hi_b - lo_b)
+    k = int(np.argmin(area))
+    ca, cb = 0.5 * (lo_a[k] + hi_a[k]), 0.5 * (lo_b[k] + hi_b[k])
+    ax = np.array([c[k], s[k]])
+    bx = np.array([-s[k], c[k]])
+    center = ca * ax + cb * bx
+    la, lb = hi_a[k] - lo_a[k], hi_b[k] - lo_b[k]
+    if la >= lb:
+        return center, np.array([la, lb]), _wrap_half_pi(float(angles[k]))
+    return center, np.array([lb, la]), _wrap_half_pi(float(angles[k]) + np.pi / 2)
+
+
+def fit_box(
+    points: NDArray[np.float64],
+    plane: Plane,
+    *,
+    pixel_size: float = 0.0,
+    height_quantile: float = 0.99,
+) -> Box:
+    """Fit a rotated bounding box standing on the table plane to a segment.
+
+    The points are projected on the plane (frame of :func:`plane_frame`); the orientation and
+    footprint come from their minimum-area rectangle; the height is the ``height_quantile``
+    quantile of the points' heights above the plane (a robust maximum: depth noise biases a
+    plain maximum upwards). The box spans from the plane to that height.
+
+    A depth image samples a surface at pixel centres, so the outermost samples lie on average
+    half a pixel inside the object's outline: length and width are each increased by
+    ``pixel_size`` (the caller passes the segment's median depth / focal length, the footprint
+    of one pixel) so that the rectangle encloses the pixels' areas rather than their centres.
+
+    Parameters
+    ----------
+    points : array, shape (N, 3)
+        Segment points, N >= 1.
+    plane : Plane
+    pixel_size : float
+        Metres added to length and width.
+    height_quantile : float
+        In (0, 1].
+
+    Returns
+    -------
+    Box
+    """
+    frame = plane_frame(plane.normal)
+    origin = -plane.offset * plane.normal
+    local = np.einsum("ni,ij->nj", points - origin, frame)
+    center2, size2, angle = min_area_rectangle(local[:, :2])
+    height = float(max(np.quantile(local[:, 2], height_quantile), 0.0))
+    length, width = size2 + pixel_size
+    ca, sa = np.cos(angle), np.sin(angle)
+    axes = frame @ np.array([[ca, -sa, 0.0], [sa, ca, 0.0], [0.0, 0.0, 1.0]])
+    center = origin + frame @ np.array([center2[0], center2[1], 0.5 * height])
+    size = np.array([length, width, height])
+    for arr in (center, size, axes):
+        arr.setflags(write=False)
+    return Box(center=center, yaw=angle, size=size, axes=axes)
+
+
+def generic_features(
+    points: NDArray[np.float64],
+    colors: NDArray[np.float64],
+    box: Box,
+    target_hue: float,
+) -> NDArray[np.float64]:
+    """The 26 generic features, in the order of the module docstring.
+
+    Parameters
+    ----------
+    points : array, shape (N, 3)
+        Segment points, N >= 1.
+    colors : array, shape (N, 3)
+        Their colours in [0, 1].
+    box : Box
+    target_hue : float
+        Hue of the target colour in turns; centre of the window the mean hue is written in.
+
+    Returns
+    -------
+    array, shape (26,)
+    """
+    n = points.shape[0]
+    hue, _, _ = rgb_to_hsv(colors)
+    ang = 2.0 * np.pi * hue
+    cs, sn = np.cos(ang).mean(), np.sin(ang).mean()
+    if np.hypot(cs, sn) < 1e-9:
+        mean_hue = target_hue
+    else:
+        mean_hue = (np.arctan2(sn, cs) / (2.0 * np.pi)) % 1.0
+    mean_hue = target_hue + ((mean_hue - target_hue + 0.5) % 1.0) - 0.5
+    length, width, height = (float(x) for x in box.size)
+    volume = length * width * height
+    area = length * width
+    f = np.concatenate(
+        [
+            box.center,
+            [box.yaw],
+            points.mean(axis=0),
+            points.min(axis=0),
+            points.max(axis=0),
+            colors.mean(axis=0),
+            [mean_hue, float(n)],
+            box.size,
+            [
+                volume,
+                area,
+                length / max(width, _MIN_WIDTH),
+                area / max(volume, _MIN_VOLUME),
+                volume / max(n, 1),
+            ],
+        ]
+    )
+    assert f.shape == (N_GENERIC,)
+    return f

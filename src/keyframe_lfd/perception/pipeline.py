@@ -1,0 +1,362 @@
+"""From one overhead RGB-D frame to the 71-D goal keyframe (paper, Sec. III-A).
+
+Stages (each a public function, timed separately by ``benchmarks/bench_perception.py``):
+
+1. :func:`~keyframe_lfd.perception.cloud.back_project` -- organised robot-frame cloud;
+2. :func:`~keyframe_lfd.perception.plane.fit_table_plane` -- RANSAC table plane; points within
+   ``table_tol`` of it or below it are removed;
+3. :func:`~keyframe_lfd.perception.segment.colour_match`,
+   :func:`~keyframe_lfd.perception.segment.connected_components`,
+   :func:`~keyframe_lfd.perception.segment.select_segment` -- colour segmentation;
+4. :func:`~keyframe_lfd.perception.features.fit_box` -- rotated bounding box;
+5. :func:`~keyframe_lfd.perception.features.generic_features` -- 26 generic features;
+6. :func:`~keyframe_lfd.perception.cloud.estimate_normals` and
+   :func:`~keyframe_lfd.perception.vfh.vfh` -- 45 VFH bins.
+
+The goal keyframe is ``features = [generic (26), hist_f1 (15), hist_f2 (15), hist_f3 (15)]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ._checks import check_depth, check_extrinsics, check_intrinsics, check_rgb, check_target_rgb
+from .cloud import back_project, estimate_normals
+from .features import N_GENERIC, Box, fit_box, generic_features
+from .plane import fit_table_plane
+from .segment import colour_match, connected_components, rgb_to_hsv, select_segment
+from .vfh import N_BINS, vfh
+
+__all__ = ["N_FEATURES", "Percept", "PerceptionConfig", "goal_keyframe", "perceive"]
+
+N_FEATURES = N_GENERIC + 3 * N_BINS  # 71
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    """Thresholds of the pipeline; every field can be overridden by keyword in :func:`perceive`.
+
+    Attributes
+    ----------
+    hue_tol : float
+        Largest circular hue distance to the target hue, turns (0.06 ~ 22 deg).
+    sat_min : float
+        Smallest HSV saturation of a matching pixel (and of the target colour).
+    val_min : float
+        Smallest HSV value (max of R, G, B) of a matching pixel.
+    table_tol : float
+        Points less than this far above the table plane (or below it) are removed, metres.
+    plane_threshold : float
+        RANSAC inlier distance, metres.
+    plane_iterations : int
+        RANSAC hypotheses.
+    max_tilt_deg : float
+        Largest accepted tilt of the table normal from robot +z, degrees.
+    max_neighbor_dist : float
+        Largest 3-D distance between 4-neighbouring pixels of one segment, metres.
+    min_points : int
+        Smallest plausible segment, pixels.
+    extent_range : (float, float)
+        Plausible diagonal of the segment's footprint, metres.
+    normal_radius : int
+        Half-size of the pixel window for normals (2 -> 5x5).
+    height_quantile : float
+        Quantile of the point heights taken as the box height.
+    seed : int
+        RANSAC seed (the pipeline is deterministic for a given seed).
+    """
+
+    hue_tol: float = 0.06
+    sat_min: float = 0.2
+    val_min: float = 0.08
+    table_tol: float = 0.01
+    plane_threshold: float = 0.005
+    plane_iterations: int = 128
+    max_tilt_deg: float = 30.0
+    max_neighbor_dist: float = 0.03
+    min_points: int = 30
+    extent_range: tuple[float, float] = (0.02, 0.6)
+    normal_radius: int = 2
+    height_quantile: float = 0.99
+    seed: int = 0
+
+
+def _readonly(a: NDArray) -> NDArray:
+    a = np.ascontiguousarray(a)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class Percept:
+    """What :func:`perceive` saw in one frame. Arrays are read-only.
+
+    Attributes
+    ----------
+    points : array, shape (N, 3)
+        Segment points, robot frame, row-major pixel order of ``mask``.
+    colors : array, shape (N, 3)
+        Their colours in [0, 1].
+    normals : array, shape (N, 3)
+        Their unit normals (towards the camera); NaN where undefined.
+    mask : array, shape (H, W), bool
+        Pixels of the segment.
+    box_center : array, shape (3,)
+        Bounding-box centre, robot frame.
+    box_yaw : float
+        Yaw of the box's length axis, radians in (-pi/2, pi/2].
+    box_size : array, shape (3,)
+        Length >= width, height.
+    box_axes : array, shape (3, 3)
+        Box rotation (columns: length axis, width axis, table normal).
+    plane_normal : array, shape (3,)
+        Table normal (up).
+    plane_offset : float
+        Table plane ``plane_normal . p + plane_offset = 0``.
+    features : array, shape (71,)
+        The goal keyframe (order: see :mod:`keyframe_lfd.perception`).
+    K : array, shape (3, 3)
+        Intrinsics of the frame (for drawing).
+    T_cam : array, shape (4, 4)
+        Camera-to-robot transform of the frame (for drawing).
+    """
+
+    points: NDArray[np.float64]
+    colors: NDArray[np.float64]
+    normals: NDArray[np.float64]
+    mask: NDArray[np.bool_]
+    box_center: NDArray[np.float64]
+    box_yaw: float
+    box_size: NDArray[np.float64]
+    box_axes: NDArray[np.float64]
+    plane_normal: NDArray[np.float64]
+    plane_offset: float
+    features: NDArray[np.float64]
+    K: NDArray[np.float64] = field(repr=False)
+    T_cam: NDArray[np.float64] = field(repr=False)
+
+    @property
+    def n_points(self) -> int:
+        """Number of segment points N."""
+        return int(self.points.shape[0])
+
+    @property
+    def vfh(self) -> NDArray[np.float64]:
+        """The 45 VFH bins, shape (45,): f1, f2, f3 histograms of 15 bins."""
+        return self.features[N_GENERIC:]
+
+    @property
+    def box_corners(self) -> NDArray[np.float64]:
+        """Box corners, shape (8, 3): bottom face then top face."""
+        return Box(self.box_center, self.box_yaw, self.box_size, self.box_axes).corners()
+
+    @property
+    def pose(self) -> NDArray[np.float64]:
+        """Object pose ``[x, y, z, qw, qx, qy, qz]``, shape (7,): box centre and rotation."""
+        return np.concatenate([self.box_center, _quat_from_matrix(self.box_axes)])
+
+
+def _quat_from_matrix(R: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Unit quaternion ``[w, x, y, z]`` (w >= 0) of a rotation matrix, shape (3, 3)."""
+    t = np.trace(R)
+    if t > 0:
+        s = 2.0 * np.sqrt(1.0 + t)
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s,
+                      (R[1, 0] - R[0, 1]) / s])
+    else:
+        i = int(np.argmax(np.diag(R)))
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 2.0 * np.sqrt(max(1.0 + R[i, i] - R[j, j] - R[k, k], 1e-300))
+        q = np.empty(4)
+        q[0] = (R[k, j] - R[j, k]) / s
+        q[1 + i] = 0.25 * s
+        q[1 + j] = (R[j, i] + R[i, j]) / s
+        q[1 + k] = (R[k, i] + R[i, k]) / s
+    q /= np.linalg.norm(q)
+    return -q if q[0] < 0 else q
+
+
+def _grid_subsample(
+    xyz: NDArray[np.float64], valid: NDArray[np.bool_], target: int = 20000
+) -> NDArray[np.float64]:
+    """Valid points of a regular pixel sub-grid of about ``target`` pixels, shape (M, 3)."""
+    step = max(1, int(np.ceil(np.sqrt(valid.size / target))))
+    v = valid[::step, ::step]
+    pts = xyz[::step, ::step][v]
+    return pts if pts.shape[0] >= 3 else xyz[valid]
+
+
+def make_config(
+    config: PerceptionConfig | None = None, **overrides: object
+) -> PerceptionConfig:
+    """A :class:`PerceptionConfig` with ``overrides`` applied; unknown names raise ValueError."""
+    cfg = PerceptionConfig() if config is None else config
+    if not overrides:
+        return cfg
+    names = {f.name for f in dataclasses.fields(PerceptionConfig)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise ValueError(
+            f"perceive: unknown option(s) {unknown}; expected some of {sorted(names)}"
+        )
+    return dataclasses.replace(cfg, **overrides)  # type: ignore[arg-type]
+
+
+def perceive(
+    rgb: ArrayLike,
+    depth: ArrayLike,
+    K: ArrayLike,
+    T_cam: ArrayLike,
+    target_rgb: ArrayLike,
+    config: PerceptionConfig | None = None,
+    **overrides: object,
+) -> Percept:
+    """Segment the target object in one overhead RGB-D frame and compute its goal keyframe.
+
+    Uses pixels and depth only. Colour rule (see :mod:`keyframe_lfd.perception.segment`): a
+    pixel matches when its HSV saturation >= ``sat_min`` (0.2), value >= ``val_min`` (0.08) and
+    its hue is within ``hue_tol`` (0.06 turn ~ 22 deg) of the target's hue -- invariant to the
+    brightness changes of shading. Matching pixels more than ``table_tol`` (1 cm) above the
+    RANSAC table plane are grouped into connected components (4-neighbours closer than
+    ``max_neighbor_dist``, 3 cm, in 3-D); the largest component with >= ``min_points`` pixels
+    and a footprint diagonal within ``extent_range`` is the target.
+
+    Parameters
+    ----------
+    rgb : array, shape (H, W, 3)
+        ``uint8`` colour image (floats in [0, 1] are accepted too).
+    depth : array, shape (H, W)
+        Metres along the optical axis; 0, negative, NaN or inf = no return.
+    K : array, shape (3, 3)
+        Pinhole intrinsics ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]``.
+    T_cam : array, shape (4, 4)
+        Camera-to-robot transform, OpenCV camera axes (x right, y down, z forward).
+    target_rgb : array, shape (3,)
+        Nominal colour of the target in [0, 1].
+    config : PerceptionConfig, optional
+        Thresholds; defaults as documented in :class:`PerceptionConfig`.
+    **overrides
+        Any :class:`PerceptionConfig` field, e.g. ``hue_tol=0.04``.
+
+    Returns
+    -------
+    Percept
+
+    Raises
+    ------
+    ValueError
+        Bad input (names the argument: shapes, dtypes, non-finite K/T_cam, mismatched image
+        sizes, all-invalid depth, grey target colour), no table plane, or no plausible object of
+        the target colour.
+    """
+    return run_pipeline(rgb, depth, K, T_cam, target_rgb, make_config(config, **overrides))
+
+
+class _Laps:
+    """Stage stopwatch: ``lap(name)`` books the time since the previous lap (ms) under name."""
+
+    def __init__(self, out: dict[str, float] | None) -> None:
+        self.out = out
+        self.t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        if self.out is not None:
+            now = time.perf_counter()
+            self.out[name] = self.out.get(name, 0.0) + (now - self.t) * 1e3
+            self.t = now
+
+
+def run_pipeline(
+    rgb: ArrayLike,
+    depth: ArrayLike,
+    K: ArrayLike,
+    T_cam: ArrayLike,
+    target_rgb: ArrayLike,
+    cfg: PerceptionConfig,
+    timings: dict[str, float] | None = None,
+) -> Percept:
+    """:func:`perceive` with an explicit config; fills ``timings`` (ms per stage) if given."""
+    laps = _Laps(timings)
+    rgb_f = check_rgb(rgb)
+    depth_f = check_depth(depth, rgb_f.shape[:2])
+    K_f = check_intrinsics(K)
+    T_f = check_extrinsics(T_cam)
+    target = check_target_rgb(target_rgb)
+    viewpoint = T_f[:3, 3]
+    laps.lap("checks")
+
+    xyz, valid = back_project(depth_f, K_f, T_f)
+    laps.lap("back_project")
+    plane = fit_table_plane(
+        _grid_subsample(xyz, valid),
+        viewpoint,
+        threshold=cfg.plane_threshold,
+        n_iter=cfg.plane_iterations,
+        max_tilt=np.deg2rad(cfg.max_tilt_deg),
+        seed=cfg.seed,
+    )
+    with np.errstate(invalid="ignore"):
+        above = plane.distance(xyz) > cfg.table_tol  # NaN (invalid depth) -> False
+    laps.lap("table_plane")
+    colour = colour_match(
+        rgb_f, target, hue_tol=cfg.hue_tol, sat_min=cfg.sat_min, val_min=cfg.val_min,
+        where=above,
+    )
+    laps.lap("colour_match")
+    labels, n = connected_components(xyz, colour, cfg.max_neighbor_dist)
+    laps.lap("components")
+    segment = select_segment(
+        labels, n, xyz, plane, min_points=cfg.min_points, extent_range=cfg.extent_range
+    )
+    mask = segment.mask
+    points = xyz[mask]
+    colors = rgb_f[mask].astype(np.float64)
+    laps.lap("select")
+    pixel_size = float(np.median(depth_f[mask])) / float(np.sqrt(K_f[0, 0] * K_f[1, 1]))
+    box = fit_box(points, plane, pixel_size=pixel_size, height_quantile=cfg.height_quantile)
+    laps.lap("box_fit")
+    target_hue = float(rgb_to_hsv(target)[0])
+    generic = generic_features(points, colors, box, target_hue)
+    laps.lap("generic_26")
+    normals, _ = estimate_normals(xyz, mask, viewpoint, radius=cfg.normal_radius)
+    laps.lap("normals")
+    hist = vfh(points, normals)
+    laps.lap("vfh_45")
+    features = np.concatenate([generic, hist])
+    if not np.all(np.isfinite(features)):  # pragma: no cover - guarded by construction
+        raise ValueError("perceive: internal error, non-finite features")
+    percept = Percept(
+        points=_readonly(points),
+        colors=_readonly(colors),
+        normals=_readonly(normals),
+        mask=_readonly(mask),
+        box_center=_readonly(box.center),
+        box_yaw=float(box.yaw),
+        box_size=_readonly(box.size),
+        box_axes=_readonly(box.axes),
+        plane_normal=_readonly(plane.normal),
+        plane_offset=float(plane.offset),
+        features=_readonly(features),
+        K=_readonly(K_f),
+        T_cam=_readonly(T_f),
+    )
+    laps.lap("result")
+    return percept
+
+
+def goal_keyframe(
+    rgb: ArrayLike,
+    depth: ArrayLike,
+    K: ArrayLike,
+    T_cam: ArrayLike,
+    target_rgb: ArrayLike,
+    config: PerceptionConfig | None = None,
+    **overrides: object,
+) -> NDArray[np.float64]:
+    """The goal keyframe z of one frame, shape (71,): ``perceive(...).features``."""
+    return perceive(rgb, depth, K, T_cam, target_rgb, config, **overrides).features

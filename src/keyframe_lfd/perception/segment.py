@@ -1,0 +1,266 @@
+"""Colour segmentation: connected components of similar colour over the organised cloud.
+
+The approach of Trevor et al. (2013), the paper's reference [10]: two 4-neighbouring pixels
+belong to one segment when both match the target colour and their 3-D points are closer than a
+distance threshold; segments are the connected components of that pixel graph.
+
+Colour rule (robust to brightness)
+----------------------------------
+Shading by lighting scales a surface's RGB (and specular highlights add white), which leaves
+HSV hue unchanged and saturation unchanged or lower. A pixel therefore *matches* the target
+colour ``target_rgb`` when
+
+- its HSV saturation is at least ``sat_min`` (default 0.2): hue is meaningless for greys, so the
+  white/grey/black robot arm and a grey table never match;
+- its HSV value (max of R, G, B) is at least ``val_min`` (default 0.08): very dark pixels have
+  noisy hue;
+- the circular distance between its hue and the target's hue, in turns (1 = 360 deg), is at
+  most ``hue_tol`` (default 0.06, about 22 deg).
+
+The target colour itself must have saturation of at least ``sat_min`` (else ``ValueError``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage, sparse
+from scipy.sparse import csgraph
+
+from .plane import Plane, plane_frame
+
+__all__ = [
+    "Segment",
+    "colour_match",
+    "connected_components",
+    "hue_distance",
+    "rgb_to_hsv",
+    "select_segment",
+]
+
+
+def rgb_to_hsv(
+    rgb: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """HSV of RGB colours.
+
+    Parameters
+    ----------
+    rgb : array, shape (..., 3)
+        Colours in [0, 1].
+
+    Returns
+    -------
+    hue, saturation, value : arrays, shape (...)
+        Hue in turns, [0, 1) (0 red, 1/3 green, 2/3 blue; 0 for greys), saturation and value in
+        [0, 1].
+    """
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    mx = np.maximum(np.maximum(r, g), b)
+    mn = np.minimum(np.minimum(r, g), b)
+    delta = mx - mn
+    safe = np.where(delta > 0.0, delta, 1.0)
+    h = np.where(
+        mx == r,
+        ((g - b) / safe) % 6.0,
+        np.where(mx == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0),
+    )
+    h = np.where(delta > 0.0, h / 6.0, 0.0)
+    s = np.where(mx > 0.0, delta / np.where(mx > 0.0, mx, 1.0), 0.0)
+    return h % 1.0, s, mx
+
+
+def hue_distance(h1: NDArray[np.float64] | float, h2: float) -> NDArray[np.float64]:
+    """Circular distance between hues in turns, in [0, 1/2]."""
+    d = np.abs(np.asarray(h1) - h2) % 1.0
+    return np.minimum(d, 1.0 - d)
+
+
+def colour_match(
+    rgb: NDArray[np.float64],
+    target_rgb: NDArray[np.float64],
+    *,
+    hue_tol: float = 0.06,
+    sat_min: float = 0.2,
+    val_min: float = 0.08,
+    where: NDArray[np.bool_] | None = None,
+) -> NDArray[np.bool_]:
+    """Pixels whose colour matches ``target_rgb`` by the module's hue/saturation rule.
+
+    Parameters
+    ----------
+    rgb : array, shape (H, W, 3)
+        Colours in [0, 1].
+    target_rgb : array, shape (3,)
+        Nominal colour of the target in [0, 1].
+    hue_tol, sat_min, val_min : float
+        Thresholds of the rule (see the module docstring).
+    where : array, shape (H, W), bool, optional
+        Only these pixels are considered (the others are False); saves time.
+
+    Returns
+    -------
+    array, shape (H, W), bool
+
+    Raises
+    ------
+    ValueError
+        If the target colour is too grey (saturation < ``sat_min``) to be matched by hue.
+    """
+    th, ts, _ = rgb_to_hsv(np.asarray(target_rgb, dtype=np.float64))
+    if ts < sat_min:
+        raise ValueError(
+            f"target_rgb: expected a coloured target (HSV saturation >= sat_min = {sat_min:g}), "
+            f"got {np.round(target_rgb, 3).tolist()} with saturation {float(ts):.3f}"
+        )
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    mx = np.maximum(np.maximum(r, g), b)
+    mn = np.minimum(np.minimum(r, g), b)
+    # saturation (mx - mn) / mx >= sat_min and value mx >= val_min, without dividing
+    out = (mx >= val_min) & ((mx - mn) >= sat_min * mx)
+    if where is not None:
+        out &= where
+    h, _, _ = rgb_to_hsv(rgb[out])
+    out[out] = hue_distance(h, float(th)) <= hue_tol
+    return out
+
+
+def connected_components(
+    xyz: NDArray[np.float64], candidates: NDArray[np.bool_], max_dist: float
+) -> tuple[NDArray[np.int32], int]:
+    """Connected components of candidate pixels over the organised cloud.
+
+    Two 4-neighbouring candidate pixels are linked when their 3-D points are less than
+    ``max_dist`` apart.
+
+    Parameters
+    ----------
+    xyz : array, shape (H, W, 3)
+        Organised cloud (finite where ``candidates``).
+    candidates : array, shape (H, W), bool
+    max_dist : float
+        Largest 3-D distance between linked neighbours, metres.
+
+    Returns
+    -------
+    labels : array, shape (H, W), int32
+        0 for non-candidates, 1..n for the components.
+    n : int
+        Number of components.
+    """
+    H, W = candidates.shape
+    idx = np.full((H, W), -1, dtype=np.int64)
+    n_cand = int(candidates.sum())
+    labels = np.zeros((H, W), dtype=np.int32)
+    if n_cand == 0:
+        return labels, 0
+    idx[candidates] = np.arange(n_cand)
+    d2 = max_dist * max_dist
+    src: list[NDArray[np.int64]] = []
+    dst: list[NDArray[np.int64]] = []
+    for a_sl, b_sl in (
+        ((slice(None), slice(None, -1)), (slice(None), slice(1, None))),
+        ((slice(None, -1), slice(None)), (slice(1, None), slice(None))),
+    ):
+        both = candidates[a_sl] & candidates[b_sl]
+        diff = xyz[a_sl][both] - xyz[b_sl][both]
+        close = np.einsum("ij,ij->i", diff, diff) < d2
+        src.append(idx[a_sl][both][close])
+        dst.append(idx[b_sl][both][close])
+    i = np.concatenate(src)
+    j = np.concatenate(dst)
+    graph = sparse.coo_matrix(
+        (np.ones(i.size, dtype=np.int8), (i, j)), shape=(n_cand, n_cand)
+    ).tocsr()
+    n, comp = csgraph.connected_components(graph, directed=False)
+    labels[candidates] = comp.astype(np.int32) + 1
+    return labels, int(n)
+
+
+@dataclass(frozen=True)
+class Segment:
+    """The chosen segment and a summary of the candidates it was chosen from.
+
+    Attributes
+    ----------
+    mask : array, shape (H, W), bool
+        Pixels of the segment.
+    n_components : int
+        Colour-matching components above the table.
+    sizes : tuple of int
+        Pixel counts of all components, largest first.
+    """
+
+    mask: NDArray[np.bool_]
+    n_components: int
+    sizes: tuple[int, ...]
+
+
+def select_segment(
+    labels: NDArray[np.int32],
+    n: int,
+    xyz: NDArray[np.float64],
+    plane: Plane,
+    *,
+    min_points: int = 30,
+    extent_range: tuple[float, float] = (0.02, 0.6),
+) -> Segment:
+    """Choose the target among the components by the size prior.
+
+    A component is plausible when it has at least ``min_points`` pixels and the diagonal of its
+    axis-aligned extent in the table plane lies within ``extent_range`` (metres). The plausible
+    component with the most pixels is the target.
+
+    Parameters
+    ----------
+    labels : array, shape (H, W), int32
+        Output of :func:`connected_components`.
+    n : int
+        Number of components.
+    xyz : array, shape (H, W, 3)
+    plane : Plane
+    min_points : int
+    extent_range : (float, float)
+
+    Returns
+    -------
+    Segment
+
+    Raises
+    ------
+    ValueError
+        If no component is plausible; the message lists what was found.
+    """
+    if n == 0:
+        raise ValueError(
+            "no object of the target colour: expected a segment of matching colour above the "
+            "table, got no matching pixels (check target_rgb, hue_tol, sat_min)"
+        )
+    counts = np.bincount(labels.ravel(), minlength=n + 1)[1:]
+    frame = plane_frame(plane.normal)
+    fg = labels > 0
+    uv = np.einsum("ni,ij->nj", xyz[fg], frame[:, :2])
+    lab = labels[fg]
+    index = np.arange(1, n + 1)
+    umin = ndimage.minimum(uv[:, 0], lab, index)
+    umax = ndimage.maximum(uv[:, 0], lab, index)
+    vmin = ndimage.minimum(uv[:, 1], lab, index)
+    vmax = ndimage.maximum(uv[:, 1], lab, index)
+    extent = np.hypot(np.asarray(umax) - umin, np.asarray(vmax) - vmin)
+    lo, hi = extent_range
+    plausible = (counts >= min_points) & (extent >= lo) & (extent <= hi)
+    order = np.argsort(-counts)
+    sizes = tuple(int(c) for c in counts[order])
+    if not plausible.any():
+        top = ", ".join(
+            f"{int(counts[k])} px / {extent[k] * 100:.1f} cm" for k in order[:5]
+        )
+        raise ValueError(
+            "no plausible object of the target colour: expected a segment with >= "
+            f"{min_points} pixels and extent in [{lo:g}, {hi:g}] m, got {n} component(s) "
+            f"(largest: {top})"
+        )
+    best = int(np.argmax(np.where(plausible, counts, -1))) + 1
+    return Segment(mask=labels == best, n_components=n, sizes=sizes)

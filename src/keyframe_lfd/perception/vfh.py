@@ -1,0 +1,132 @@
+"""The Viewpoint Feature Histogram (Rusu et al., IROS 2010) without its viewpoint component.
+
+Computed as PCL's ``VFHEstimation`` does, binned at 15 bins per angular component:
+
+1. ``c`` = centroid of all segment points; ``n_c`` = mean of the (unit) point normals, *not*
+   re-normalised (PCL divides the sum by the count and leaves it so).
+2. For each point ``p_i`` with normal ``n_i``, the pair features of PCL's
+   ``computePairFeatures(c, n_c, p_i, n_i)``: with ``d = p_i - c``, ``f4 = |d|``,
+   ``a1 = n_c . d / f4``, ``a2 = n_i . d / f4``. If ``acos|a1| > acos|a2|`` the roles are swapped
+   (``u = n_i``, the other normal ``n_c``, ``d -> -d``, ``f3 = -a2``), else ``u = n_c``, other
+   ``n_i``, ``f3 = a1``. Then ``v = (d x u) / |d x u|``, ``w = u x v``, ``f2 = v . n_other``,
+   ``f1 = atan2(w . n_other, u . n_other)``. A pair with ``f4 = 0`` or ``|d x u| = 0`` is skipped.
+3. Bins (as PCL did when the paper was written): f1 over [-pi, pi],
+   ``floor(B (f1 + pi) / (2 pi))``; f2 and f3 (cosines) over [-1, 1], ``floor(B (f + 1) / 2)``;
+   each clamped to ``[0, B - 1]``.
+4. Each of the three histograms is divided by the number of pairs that were not skipped, so it
+   sums to 1 (PCL scales to 100 instead). If no pair is valid (fewer than one usable point, or a
+   zero mean normal) each histogram is uniform, ``1 / B`` per bin, so the feature stays finite.
+
+The distance component (f4) and the viewpoint component of PCL's 308-bin signature are not
+part of the paper's goal keyframe and are not computed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["N_BINS", "pair_features", "vfh"]
+
+N_BINS = 15
+
+
+def pair_features(
+    p1: NDArray[np.float64],
+    n1: NDArray[np.float64],
+    p2: NDArray[np.float64],
+    n2: NDArray[np.float64],
+) -> tuple[
+    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+    NDArray[np.bool_],
+]:
+    """PCL's ``computePairFeatures`` between points ``p1`` and ``p2``, vectorised.
+
+    Parameters
+    ----------
+    p1, n1, p2, n2 : arrays, shape (3,) or (N, 3)
+        Points and normals (broadcast against each other).
+
+    Returns
+    -------
+    f1, f2, f3, f4 : arrays, shape (N,)
+        The angle ``atan2(w . n2', u . n2')`` in [-pi, pi], the cosine ``v . n2'``, the cosine
+        ``u . d / |d|`` and the distance ``|d|`` (see the module docstring); zeros where invalid.
+    valid : array, shape (N,), bool
+        False where PCL returns false (coincident points, or ``d`` parallel to ``u``).
+    """
+    p1, n1, p2, n2 = np.broadcast_arrays(
+        *(np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (p1, n1, p2, n2))
+    )
+    d = p2 - p1
+    f4 = np.sqrt(np.einsum("ij,ij->i", d, d))
+    valid = f4 > 0.0
+    inv = 1.0 / np.where(valid, f4, 1.0)
+    a1 = np.einsum("ij,ij->i", n1, d) * inv
+    a2 = np.einsum("ij,ij->i", n2, d) * inv
+    swap = np.arccos(np.clip(np.abs(a1), 0.0, 1.0)) > np.arccos(np.clip(np.abs(a2), 0.0, 1.0))
+    u = np.where(swap[:, None], n2, n1)
+    other = np.where(swap[:, None], n1, n2)
+    d = np.where(swap[:, None], -d, d)
+    f3 = np.where(swap, -a2, a1)
+    v = np.cross(d, u)
+    v_norm = np.sqrt(np.einsum("ij,ij->i", v, v))
+    valid &= v_norm > 0.0
+    v = v / np.where(valid, v_norm, 1.0)[:, None]
+    w = np.cross(u, v)
+    f2 = np.einsum("ij,ij->i", v, other)
+    f1 = np.arctan2(np.einsum("ij,ij->i", w, other), np.einsum("ij,ij->i", u, other))
+    zero = ~valid
+    for f in (f1, f2, f3, f4):
+        f[zero] = 0.0
+    return f1, f2, f3, f4, valid
+
+
+def _bin(values: NDArray[np.float64], lo: float, hi: float, n_bins: int) -> NDArray[np.intp]:
+    idx = np.floor(n_bins * (values - lo) / (hi - lo)).astype(np.intp)
+    return np.clip(idx, 0, n_bins - 1)
+
+
+def vfh(
+    points: NDArray[np.float64], normals: NDArray[np.float64], n_bins: int = N_BINS
+) -> NDArray[np.float64]:
+    """The three angular VFH histograms of a segment, each normalised to sum to 1.
+
+    Parameters
+    ----------
+    points : array, shape (N, 3)
+        Segment points.
+    normals : array, shape (N, 3)
+        Their unit normals; rows that are not finite are left out of the mean normal and of the
+        pairs (the centroid still uses all points).
+    n_bins : int
+        Bins per component.
+
+    Returns
+    -------
+    array, shape (3 * n_bins,)
+        ``[hist_f1, hist_f2, hist_f3]``.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    if points.shape != normals.shape:
+        raise ValueError(
+            f"vfh: expected points and normals of one shape, got {points.shape} and "
+            f"{normals.shape}"
+        )
+    uniform = np.full(3 * n_bins, 1.0 / n_bins)
+    ok = np.all(np.isfinite(normals), axis=1) & np.all(np.isfinite(points), axis=1)
+    if points.shape[0] == 0 or not ok.any():
+        return uniform
+    centroid = points[np.all(np.isfinite(points), axis=1)].mean(axis=0)
+    mean_normal = normals[ok].mean(axis=0)
+    f1, f2, f3, _, valid = pair_features(centroid, mean_normal, points[ok], normals[ok])
+    n_valid = int(valid.sum())
+    if n_valid == 0:
+        return uniform
+    out = np.empty(3 * n_bins)
+    for k, (f, lo, hi) in enumerate(((f1, -np.pi, np.pi), (f2, -1.0, 1.0), (f3, -1.0, 1.0))):
+        out[k * n_bins : (k + 1) * n_bins] = np.bincount(
+            _bin(f[valid], lo, hi, n_bins), minlength=n_bins
+        ) / n_valid
+    return out

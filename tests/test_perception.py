@@ -300,6 +300,37 @@ def test_invalid_depth_pixels_dropped() -> None:
     np.testing.assert_allclose(p.box_size, BOX.size, atol=0.006)
 
 
+def test_open_lid_changes_the_goal_keyframe(box_percept: Percept) -> None:
+    # a hinged lid standing open along one long edge: same colour, touching the box
+    yaw = BOX.yaw
+    edge = np.array(BOX.xy) + (BOX.size[1] / 2 + 0.004) * np.array([-math.sin(yaw), math.cos(yaw)])
+    lid = BoxObj(xy=tuple(edge), size=(BOX.size[0], 0.008, BOX.size[2] + BOX.size[1]), yaw=yaw,
+                 rgb=RED)
+    f = render([BOX, lid, DISTRACTOR])
+    p = perceive(f.rgb, f.depth, f.K, f.T_cam, RED)
+    assert np.any(p.mask & (f.ids == 1)), "the open lid belongs to the box's segment"
+    assert p.box_size[2] == pytest.approx(BOX.size[2] + BOX.size[1], abs=0.006)
+    assert p.box_size[2] > box_percept.box_size[2] + 0.1
+
+
+def test_normals_of_a_tilted_plane() -> None:
+    from keyframe_lfd.perception.cloud import back_project, estimate_normals
+
+    K, T = make_camera()
+    n_true = np.array([0.2, -0.1, 1.0]) / np.linalg.norm([0.2, -0.1, 1.0])
+    H, W = 240, 320
+    u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
+    d = (np.stack([u, v, np.ones_like(u)], axis=-1) @ np.linalg.inv(K).T) @ T[:3, :3].T
+    o = T[:3, 3]
+    t = (0.1 - o @ n_true) / (d @ n_true)  # plane n . p = 0.1, depth = t (z_cam = 1)
+    xyz, valid = back_project(t, K, T)
+    mask = np.zeros((H, W), dtype=bool)
+    mask[50:150, 60:200] = True
+    normals, ok = estimate_normals(xyz[mask], mask, o)
+    assert ok.all()
+    np.testing.assert_allclose(normals, np.tile(n_true, (ok.size, 1)), atol=1e-9)
+
+
 # --------------------------------------------------------------------------- VFH
 def test_vfh_histograms_sum_to_one(box_percept: Percept, bowl_percept: Percept) -> None:
     for p in (box_percept, bowl_percept):
@@ -473,6 +504,10 @@ def test_bad_inputs_name_the_problem(box_frame: Frame) -> None:
         perceive(f.rgb[..., 0], f.depth, f.K, f.T_cam, RED)
     with pytest.raises(ValueError, match="rgb: expected dtype"):
         perceive(f.rgb.astype(np.int32), f.depth, f.K, f.T_cam, RED)
+    with pytest.raises(ValueError, match="depth: expected floating-point metres"):
+        perceive(f.rgb, (f.depth * 1000).astype(np.uint16), f.K, f.T_cam, RED)
+    with pytest.raises(ValueError, match="depth: expected shape"):
+        perceive(f.rgb, f.depth[..., None], f.K, f.T_cam, RED)
     with pytest.raises(ValueError, match="unknown option"):
         perceive(f.rgb, f.depth, f.K, f.T_cam, RED, hue_tolerance=0.1)
 

@@ -25,8 +25,8 @@ def _as_array(value: ArrayLike, name: str) -> np.ndarray:
         raise ValueError(f"{name}: expected an array, got {type(value).__name__}") from exc
 
 
-def check_rgb(rgb: ArrayLike) -> NDArray[np.float64]:
-    """Check a colour image and return it as floats in [0, 1].
+def check_rgb(rgb: ArrayLike) -> NDArray[np.uint8] | NDArray[np.float64]:
+    """Check a colour image.
 
     Parameters
     ----------
@@ -35,7 +35,8 @@ def check_rgb(rgb: ArrayLike) -> NDArray[np.float64]:
 
     Returns
     -------
-    array, shape (H, W, 3), float64 in [0, 1]
+    array, shape (H, W, 3)
+        The ``uint8`` image unchanged, or the floating-point image as float64 in [0, 1].
     """
     a = _as_array(rgb, "rgb")
     if a.ndim != 3 or a.shape[2] != 3:
@@ -43,7 +44,7 @@ def check_rgb(rgb: ArrayLike) -> NDArray[np.float64]:
     if a.shape[0] < 2 or a.shape[1] < 2:
         raise ValueError(f"rgb: expected an image of at least 2x2 pixels, got {a.shape}")
     if a.dtype == np.uint8:
-        return a.astype(np.float64) / 255.0
+        return a
     if np.issubdtype(a.dtype, np.floating):
         if not np.all(np.isfinite(a)):
             raise ValueError("rgb: expected finite values, got NaN or inf")
@@ -77,8 +78,11 @@ def check_depth(depth: ArrayLike, shape: tuple[int, int]) -> NDArray[np.float64]
             f"image sizes differ: rgb is {shape[0]}x{shape[1]} (HxW) but depth is "
             f"{a.shape[0]}x{a.shape[1]}; expected depth of shape {tuple(shape)}"
         )
-    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
-        raise ValueError(f"depth: expected a numeric dtype (float metres), got {a.dtype}")
+    if not np.issubdtype(a.dtype, np.floating):
+        hint = " (integer depth is usually millimetres: convert to metres)" if np.issubdtype(
+            a.dtype, np.integer
+        ) else ""
+        raise ValueError(f"depth: expected floating-point metres, got dtype {a.dtype}{hint}")
     a = a.astype(np.float64)
     valid = np.isfinite(a) & (a > 0.0)
     if not valid.any():

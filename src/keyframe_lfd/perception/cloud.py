@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-__all__ = ["back_project", "estimate_normals", "smallest_eigenvector"]
+__all__ = ["back_project", "back_project_pixels", "estimate_normals", "smallest_eigenvector"]
 
 
 def back_project(
@@ -56,8 +56,44 @@ def back_project(
     return xyz, valid
 
 
+def back_project_pixels(
+    depth: NDArray[np.float64],
+    K: NDArray[np.float64],
+    T_cam: NDArray[np.float64],
+    rows: NDArray[np.intp],
+    cols: NDArray[np.intp],
+) -> NDArray[np.float64]:
+    """Back-project selected pixels only (same convention as :func:`back_project`).
+
+    Parameters
+    ----------
+    depth : array, shape (H, W)
+    K : array, shape (3, 3)
+    T_cam : array, shape (4, 4)
+    rows, cols : arrays of int, shape (M,)
+        Pixel rows ``v`` and columns ``u`` (their depth should be valid).
+
+    Returns
+    -------
+    array, shape (M, 3)
+        Robot-frame points.
+    """
+    Kinv = np.linalg.inv(K)
+    u = cols.astype(np.float64)
+    v = rows.astype(np.float64)
+    z = depth[rows, cols]
+    x_ray = Kinv[0, 0] * u + Kinv[0, 1] * v + Kinv[0, 2]
+    y_ray = Kinv[1, 1] * v + Kinv[1, 2]
+    R = T_cam[:3, :3]
+    t = T_cam[:3, 3]
+    out = np.empty((rows.size, 3), dtype=np.float64)
+    for i in range(3):
+        out[:, i] = (R[i, 0] * x_ray + R[i, 1] * y_ray + R[i, 2]) * z + t[i]
+    return out
+
+
 def estimate_normals(
-    xyz: NDArray[np.float64],
+    points: NDArray[np.float64],
     mask: NDArray[np.bool_],
     viewpoint: NDArray[np.float64],
     radius: int = 2,
@@ -72,8 +108,9 @@ def estimate_normals(
 
     Parameters
     ----------
-    xyz : array, shape (H, W, 3)
-        Organised cloud (finite wherever ``mask`` is True).
+    points : array, shape (N, 3)
+        The points of the ``mask`` pixels in row-major pixel order (``xyz[mask]`` of an
+        organised cloud), finite.
     mask : array, shape (H, W), bool
         Pixels whose normals are wanted; only these pixels serve as neighbours.
     viewpoint : array, shape (3,)
@@ -89,6 +126,11 @@ def estimate_normals(
         True where the normal is defined.
     """
     n_pts = int(mask.sum())
+    if points.shape != (n_pts, 3):
+        raise ValueError(
+            f"estimate_normals: expected points of shape ({n_pts}, 3) for the mask's pixels, "
+            f"got {points.shape}"
+        )
     if n_pts == 0:
         return np.zeros((0, 3)), np.zeros(0, dtype=bool)
     rows = np.flatnonzero(mask.any(axis=1))
@@ -96,7 +138,7 @@ def estimate_normals(
     r0, r1 = max(rows[0] - radius, 0), min(rows[-1] + radius + 1, mask.shape[0])
     c0, c1 = max(cols[0] - radius, 0), min(cols[-1] + radius + 1, mask.shape[1])
     m = mask[r0:r1, c0:c1]
-    pts = xyz[r0:r1, c0:c1][m]
+    pts = points  # row-major order of the crop is that of the whole mask
     centre = pts.mean(axis=0)
     q = pts - centre
     # channels: 1, x, y, z, xx, xy, xz, yy, yz, zz

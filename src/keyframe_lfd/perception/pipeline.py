@@ -2,10 +2,11 @@
 
 Stages (each a public function, timed separately by ``benchmarks/bench_perception.py``):
 
-1. :func:`~keyframe_lfd.perception.cloud.back_project` -- organised robot-frame cloud;
-2. :func:`~keyframe_lfd.perception.plane.fit_table_plane` -- RANSAC table plane; points within
-   ``table_tol`` of it or below it are removed;
-3. :func:`~keyframe_lfd.perception.segment.colour_match`,
+1. :func:`~keyframe_lfd.perception.cloud.back_project_pixels` -- robot-frame points of a
+   regular pixel sub-grid (about 20000 pixels) for the table;
+2. :func:`~keyframe_lfd.perception.plane.fit_table_plane` -- RANSAC table plane;
+3. :func:`~keyframe_lfd.perception.segment.colour_match` (then the matching pixels are
+   back-projected and those within ``table_tol`` of the table or below it removed),
    :func:`~keyframe_lfd.perception.segment.connected_components`,
    :func:`~keyframe_lfd.perception.segment.select_segment` -- colour segmentation;
 4. :func:`~keyframe_lfd.perception.features.fit_box` -- rotated bounding box;
@@ -26,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ._checks import check_depth, check_extrinsics, check_intrinsics, check_rgb, check_target_rgb
-from .cloud import back_project, estimate_normals
+from .cloud import back_project_pixels, estimate_normals
 from .features import N_GENERIC, Box, fit_box, generic_features
 from .plane import fit_table_plane
 from .segment import colour_match, connected_components, rgb_to_hsv, select_segment
@@ -181,14 +182,15 @@ def _quat_from_matrix(R: NDArray[np.float64]) -> NDArray[np.float64]:
     return -q if q[0] < 0 else q
 
 
-def _grid_subsample(
-    xyz: NDArray[np.float64], valid: NDArray[np.bool_], target: int = 20000
-) -> NDArray[np.float64]:
-    """Valid points of a regular pixel sub-grid of about ``target`` pixels, shape (M, 3)."""
+def _grid_pixels(
+    valid: NDArray[np.bool_], target: int = 20000
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Rows and columns of the valid pixels of a regular sub-grid of about ``target`` pixels."""
     step = max(1, int(np.ceil(np.sqrt(valid.size / target))))
-    v = valid[::step, ::step]
-    pts = xyz[::step, ::step][v]
-    return pts if pts.shape[0] >= 3 else xyz[valid]
+    r, c = np.nonzero(valid[::step, ::step])
+    if r.size < 3:
+        return np.nonzero(valid)
+    return r * step, c * step
 
 
 def make_config(
@@ -290,40 +292,51 @@ def run_pipeline(
     viewpoint = T_f[:3, 3]
     laps.lap("checks")
 
-    xyz, valid = back_project(depth_f, K_f, T_f)
+    valid = np.isfinite(depth_f) & (depth_f > 0.0)
+    rows, cols = _grid_pixels(valid)
+    table_pts = back_project_pixels(depth_f, K_f, T_f, rows, cols)
     laps.lap("back_project")
     plane = fit_table_plane(
-        _grid_subsample(xyz, valid),
+        table_pts,
         viewpoint,
         threshold=cfg.plane_threshold,
         n_iter=cfg.plane_iterations,
         max_tilt=np.deg2rad(cfg.max_tilt_deg),
         seed=cfg.seed,
     )
-    with np.errstate(invalid="ignore"):
-        above = plane.distance(xyz) > cfg.table_tol  # NaN (invalid depth) -> False
     laps.lap("table_plane")
     colour = colour_match(
         rgb_f, target, hue_tol=cfg.hue_tol, sat_min=cfg.sat_min, val_min=cfg.val_min,
-        where=above,
+        where=valid,
     )
+    rows, cols = np.nonzero(colour)
+    cand = back_project_pixels(depth_f, K_f, T_f, rows, cols)
+    above = plane.distance(cand) > cfg.table_tol  # on or below the table: removed
+    rows, cols, cand = rows[above], cols[above], cand[above]
     laps.lap("colour_match")
-    labels, n = connected_components(xyz, colour, cfg.max_neighbor_dist)
+    index = np.full(valid.shape, -1, dtype=np.int64)
+    index[rows, cols] = np.arange(rows.size)
+    labels, n = connected_components(cand, index, cfg.max_neighbor_dist)
     laps.lap("components")
     segment = select_segment(
-        labels, n, xyz, plane, min_points=cfg.min_points, extent_range=cfg.extent_range
+        labels, n, cand, plane, min_points=cfg.min_points, extent_range=cfg.extent_range
     )
-    mask = segment.mask
-    points = xyz[mask]
-    colors = rgb_f[mask].astype(np.float64)
+    chosen = labels == segment.label
+    rows, cols = rows[chosen], cols[chosen]
+    points = cand[chosen]  # row-major pixel order (np.nonzero order)
+    mask = np.zeros(valid.shape, dtype=bool)
+    mask[rows, cols] = True
+    colors = rgb_f[rows, cols].astype(np.float64)
+    if rgb_f.dtype == np.uint8:
+        colors /= 255.0
     laps.lap("select")
-    pixel_size = float(np.median(depth_f[mask])) / float(np.sqrt(K_f[0, 0] * K_f[1, 1]))
+    pixel_size = float(np.median(depth_f[rows, cols])) / float(np.sqrt(K_f[0, 0] * K_f[1, 1]))
     box = fit_box(points, plane, pixel_size=pixel_size, height_quantile=cfg.height_quantile)
     laps.lap("box_fit")
     target_hue = float(rgb_to_hsv(target)[0])
     generic = generic_features(points, colors, box, target_hue)
     laps.lap("generic_26")
-    normals, _ = estimate_normals(xyz, mask, viewpoint, radius=cfg.normal_radius)
+    normals, _ = estimate_normals(points, mask, viewpoint, radius=cfg.normal_radius)
     laps.lap("normals")
     hist = vfh(points, normals)
     laps.lap("vfh_45")

@@ -58,7 +58,7 @@ def fit_table_plane(
     *,
     threshold: float = 0.005,
     n_iter: int = 128,
-    n_sample: int = 2000,
+    n_sample: int = 1000,
     up: NDArray[np.float64] | None = None,
     max_tilt: float = np.deg2rad(30.0),
     seed: int = 0,

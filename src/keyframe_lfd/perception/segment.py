@@ -79,7 +79,7 @@ def hue_distance(h1: NDArray[np.float64] | float, h2: float) -> NDArray[np.float
 
 
 def colour_match(
-    rgb: NDArray[np.float64],
+    rgb: NDArray[np.uint8] | NDArray[np.float64],
     target_rgb: NDArray[np.float64],
     *,
     hue_tol: float = 0.06,
@@ -92,7 +92,7 @@ def colour_match(
     Parameters
     ----------
     rgb : array, shape (H, W, 3)
-        Colours in [0, 1].
+        ``uint8`` colours (0..255) or floats in [0, 1].
     target_rgb : array, shape (3,)
         Nominal colour of the target in [0, 1].
     hue_tol, sat_min, val_min : float
@@ -115,21 +115,22 @@ def colour_match(
             f"target_rgb: expected a coloured target (HSV saturation >= sat_min = {sat_min:g}), "
             f"got {np.round(target_rgb, 3).tolist()} with saturation {float(ts):.3f}"
         )
+    scale = 255.0 if rgb.dtype == np.uint8 else 1.0
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
-    mx = np.maximum(np.maximum(r, g), b)
-    mn = np.minimum(np.minimum(r, g), b)
+    mx = np.maximum(np.maximum(r, g), b).astype(np.float32)
+    mn = np.minimum(np.minimum(r, g), b).astype(np.float32)
     # saturation (mx - mn) / mx >= sat_min and value mx >= val_min, without dividing
-    out = (mx >= val_min) & ((mx - mn) >= sat_min * mx)
+    out = (mx >= np.float32(val_min * scale)) & ((mx - mn) >= np.float32(sat_min) * mx)
     if where is not None:
         out &= where
-    h, _, _ = rgb_to_hsv(rgb[out])
+    h, _, _ = rgb_to_hsv(rgb[out].astype(np.float64) / scale)
     out[out] = hue_distance(h, float(th)) <= hue_tol
     return out
 
 
 def connected_components(
-    xyz: NDArray[np.float64], candidates: NDArray[np.bool_], max_dist: float
-) -> tuple[NDArray[np.int32], int]:
+    points: NDArray[np.float64], index: NDArray[np.int64], max_dist: float
+) -> tuple[NDArray[np.int64], int]:
     """Connected components of candidate pixels over the organised cloud.
 
     Two 4-neighbouring candidate pixels are linked when their 3-D points are less than
@@ -137,71 +138,63 @@ def connected_components(
 
     Parameters
     ----------
-    xyz : array, shape (H, W, 3)
-        Organised cloud (finite where ``candidates``).
-    candidates : array, shape (H, W), bool
+    points : array, shape (M, 3)
+        Points of the M candidate pixels.
+    index : array, shape (H, W), int
+        ``index[v, u]`` is the row of pixel (v, u) in ``points``, or -1 if it is no candidate.
     max_dist : float
         Largest 3-D distance between linked neighbours, metres.
 
     Returns
     -------
-    labels : array, shape (H, W), int32
-        0 for non-candidates, 1..n for the components.
+    labels : array, shape (M,), int
+        Component of each candidate, 0..n-1.
     n : int
         Number of components.
     """
-    H, W = candidates.shape
-    idx = np.full((H, W), -1, dtype=np.int64)
-    n_cand = int(candidates.sum())
-    labels = np.zeros((H, W), dtype=np.int32)
-    if n_cand == 0:
-        return labels, 0
-    idx[candidates] = np.arange(n_cand)
+    M = points.shape[0]
+    if M == 0:
+        return np.zeros(0, dtype=np.int64), 0
     d2 = max_dist * max_dist
     src: list[NDArray[np.int64]] = []
     dst: list[NDArray[np.int64]] = []
-    for a_sl, b_sl in (
-        ((slice(None), slice(None, -1)), (slice(None), slice(1, None))),
-        ((slice(None, -1), slice(None)), (slice(1, None), slice(None))),
-    ):
-        both = candidates[a_sl] & candidates[b_sl]
-        diff = xyz[a_sl][both] - xyz[b_sl][both]
+    for a, b in ((index[:, :-1], index[:, 1:]), (index[:-1, :], index[1:, :])):
+        both = (a >= 0) & (b >= 0)
+        i, j = a[both], b[both]
+        diff = points[i] - points[j]
         close = np.einsum("ij,ij->i", diff, diff) < d2
-        src.append(idx[a_sl][both][close])
-        dst.append(idx[b_sl][both][close])
+        src.append(i[close])
+        dst.append(j[close])
     i = np.concatenate(src)
     j = np.concatenate(dst)
-    graph = sparse.coo_matrix(
-        (np.ones(i.size, dtype=np.int8), (i, j)), shape=(n_cand, n_cand)
-    ).tocsr()
+    graph = sparse.coo_matrix((np.ones(i.size, dtype=np.int8), (i, j)), shape=(M, M)).tocsr()
     n, comp = csgraph.connected_components(graph, directed=False)
-    labels[candidates] = comp.astype(np.int32) + 1
-    return labels, int(n)
+    return comp.astype(np.int64), int(n)
 
 
 @dataclass(frozen=True)
 class Segment:
-    """The chosen segment and a summary of the candidates it was chosen from.
+    """The chosen component and a summary of the candidates it was chosen from.
 
     Attributes
     ----------
-    mask : array, shape (H, W), bool
-        Pixels of the segment.
+    label : int
+        The chosen component (index into the labels of :func:`connected_components`).
     n_components : int
         Colour-matching components above the table.
     sizes : tuple of int
         Pixel counts of all components, largest first.
     """
 
-    mask: NDArray[np.bool_]
+    label: int
     n_components: int
     sizes: tuple[int, ...]
 
 
 def select_segment(
-    labels: NDArray[np.int32],
+    labels: NDArray[np.int64],
     n: int,
-    xyz: NDArray[np.float64],
+    points: NDArray[np.float64],
     plane: Plane,
     *,
     min_points: int = 30,
@@ -215,11 +208,12 @@ def select_segment(
 
     Parameters
     ----------
-    labels : array, shape (H, W), int32
+    labels : array, shape (M,), int
         Output of :func:`connected_components`.
     n : int
         Number of components.
-    xyz : array, shape (H, W, 3)
+    points : array, shape (M, 3)
+        Candidate points.
     plane : Plane
     min_points : int
     extent_range : (float, float)
@@ -238,29 +232,25 @@ def select_segment(
             "no object of the target colour: expected a segment of matching colour above the "
             "table, got no matching pixels (check target_rgb, hue_tol, sat_min)"
         )
-    counts = np.bincount(labels.ravel(), minlength=n + 1)[1:]
+    counts = np.bincount(labels, minlength=n)
     frame = plane_frame(plane.normal)
-    fg = labels > 0
-    uv = np.einsum("ni,ij->nj", xyz[fg], frame[:, :2])
-    lab = labels[fg]
-    index = np.arange(1, n + 1)
-    umin = ndimage.minimum(uv[:, 0], lab, index)
-    umax = ndimage.maximum(uv[:, 0], lab, index)
-    vmin = ndimage.minimum(uv[:, 1], lab, index)
-    vmax = ndimage.maximum(uv[:, 1], lab, index)
+    uv = np.einsum("ni,ij->nj", points, frame[:, :2])
+    index = np.arange(n)
+    umin = ndimage.minimum(uv[:, 0], labels, index)
+    umax = ndimage.maximum(uv[:, 0], labels, index)
+    vmin = ndimage.minimum(uv[:, 1], labels, index)
+    vmax = ndimage.maximum(uv[:, 1], labels, index)
     extent = np.hypot(np.asarray(umax) - umin, np.asarray(vmax) - vmin)
     lo, hi = extent_range
     plausible = (counts >= min_points) & (extent >= lo) & (extent <= hi)
-    order = np.argsort(-counts)
+    order = np.argsort(-counts, kind="stable")
     sizes = tuple(int(c) for c in counts[order])
     if not plausible.any():
-        top = ", ".join(
-            f"{int(counts[k])} px / {extent[k] * 100:.1f} cm" for k in order[:5]
-        )
+        top = ", ".join(f"{int(counts[k])} px / {extent[k] * 100:.1f} cm" for k in order[:5])
         raise ValueError(
             "no plausible object of the target colour: expected a segment with >= "
             f"{min_points} pixels and extent in [{lo:g}, {hi:g}] m, got {n} component(s) "
             f"(largest: {top})"
         )
-    best = int(np.argmax(np.where(plausible, counts, -1))) + 1
-    return Segment(mask=labels == best, n_components=n, sizes=sizes)
+    best = int(np.argmax(np.where(plausible, counts, -1)))
+    return Segment(label=best, n_components=n, sizes=sizes)

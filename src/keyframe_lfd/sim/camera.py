@@ -1,0 +1,147 @@
+"""The overhead RGB-D camera: offscreen rendering, intrinsics, and the camera-to-robot transform.
+
+Conventions
+-----------
+* ``rgb`` is ``(H, W, 3) uint8``; ``depth`` is ``(H, W) float32`` metres **along the optical axis**
+  (MuJoCo's depth buffer, linearised, is already the planar depth, not the ray length). Pixels
+  that see nothing (beyond the far plane) have depth 0 (no measurement, as a real sensor reports).
+* ``K`` is the pinhole intrinsic matrix for pixel *indices* (column ``u``, row ``v``) with the
+  principal point at the image centre ``((W - 1) / 2, (H - 1) / 2)`` and square pixels,
+  ``f = (H / 2) / tan(fovy / 2)``: a point ``(x, y, z)`` in the optical frame lands at
+  ``u = f x / z + cx``, ``v = f y / z + cy``.
+* ``T_cam`` is the 4x4 transform from the camera's **OpenCV optical frame** (x right, y down,
+  z forward) to the robot (world) frame. A MuJoCo camera looks along its -z axis with +y up, so the
+  optical frame is the MuJoCo camera frame with y and z flipped.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+import mujoco  # noqa: E402
+
+__all__ = ["RGBDFrame", "Camera", "intrinsics"]
+
+
+@dataclass(frozen=True)
+class RGBDFrame:
+    """One RGB-D image with its calibration.
+
+    Attributes
+    ----------
+    rgb : array, shape (H, W, 3), uint8
+    depth : array, shape (H, W), float32
+        Metres along the optical axis; 0 where nothing was seen.
+    K : array, shape (3, 3)
+        Intrinsics.
+    T_cam : array, shape (4, 4)
+        Camera (OpenCV optical frame) to robot frame.
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray
+    T_cam: np.ndarray
+
+
+def intrinsics(fovy_deg: float, width: int, height: int) -> np.ndarray:
+    """Pinhole intrinsics of a MuJoCo camera.
+
+    Parameters
+    ----------
+    fovy_deg : float
+        Vertical field of view, degrees.
+    width, height : int
+        Image size, pixels.
+
+    Returns
+    -------
+    K : array, shape (3, 3)
+    """
+    if not (0 < fovy_deg < 180) or width <= 0 or height <= 0:
+        raise ValueError(
+            f"expected 0 < fovy < 180 and a positive image size, got fovy={fovy_deg}, "
+            f"{width}x{height}"
+        )
+    f = 0.5 * height / math.tan(math.radians(fovy_deg) / 2)
+    return np.array([[f, 0.0, (width - 1) / 2], [0.0, f, (height - 1) / 2], [0.0, 0.0, 1.0]])
+
+
+class Camera:
+    """Renders one named MuJoCo camera (RGB and depth) offscreen.
+
+    Parameters
+    ----------
+    model : mujoco.MjModel
+    name : str
+        Camera name in the model.
+    width, height : int
+        Image size.
+    depth : bool
+        Whether :meth:`render` also renders depth (two passes).
+    groups : sequence of int, optional
+        Geom groups to draw (default: MuJoCo's default visibility).
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        name: str,
+        width: int,
+        height: int,
+        depth: bool = True,
+        groups=None,
+    ) -> None:
+        self.model = model
+        self.cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name)
+        if self.cam_id < 0:
+            raise ValueError(f"expected a camera named {name!r} in the model, got none")
+        self.name = name
+        self.width, self.height = int(width), int(height)
+        self._rgb = mujoco.Renderer(model, self.height, self.width)
+        self._depth: mujoco.Renderer | None = None
+        if depth:
+            self._depth = mujoco.Renderer(model, self.height, self.width)
+            self._depth.enable_depth_rendering()
+        self._option = mujoco.MjvOption()
+        if groups is not None:
+            self._option.geomgroup[:] = 0
+            for g in groups:
+                self._option.geomgroup[g] = 1
+        self.K = intrinsics(float(model.cam_fovy[self.cam_id]), self.width, self.height)
+
+    def T_cam(self, data: mujoco.MjData) -> np.ndarray:
+        """Camera (OpenCV optical frame) to robot frame, shape (4, 4), at the current state."""
+        T = np.eye(4)
+        R = data.cam_xmat[self.cam_id].reshape(3, 3)
+        T[:3, :3] = R * np.array([1.0, -1.0, -1.0])  # flip the y and z columns
+        T[:3, 3] = data.cam_xpos[self.cam_id]
+        return T
+
+    def render_rgb(self, data: mujoco.MjData) -> np.ndarray:
+        """RGB image, shape (H, W, 3) uint8."""
+        self._rgb.update_scene(data, camera=self.cam_id, scene_option=self._option)
+        return self._rgb.render().copy()
+
+    def render(self, data: mujoco.MjData) -> RGBDFrame:
+        """RGB-D frame with calibration at the current state (``mj_forward`` must be current)."""
+        rgb = self.render_rgb(data)
+        if self._depth is None:
+            depth = np.zeros(rgb.shape[:2], dtype=np.float32)
+        else:
+            self._depth.update_scene(data, camera=self.cam_id, scene_option=self._option)
+            depth = self._depth.render().astype(np.float32)
+            far = self.model.vis.map.zfar * self.model.stat.extent
+            depth[depth >= 0.999 * far] = 0.0
+        return RGBDFrame(rgb=rgb, depth=depth, K=self.K.copy(), T_cam=self.T_cam(data))
+
+    def close(self) -> None:
+        """Free the OpenGL contexts."""
+        self._rgb.close()
+        if self._depth is not None:
+            self._depth.close()

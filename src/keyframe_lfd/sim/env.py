@@ -1,0 +1,621 @@
+"""The simulated :class:`~keyframe_lfd.improve.Environment`: a Panda in MuJoCo doing one skill.
+
+Execution of a keyframe sequence (``execute``)
+----------------------------------------------
+1. The keyframes (robot frame, ``(m, 7)``) are validated; malformed or non-finite keyframes end the
+   execution as a failure (``reason`` starts with ``"invalid keyframes"``), they never raise.
+2. A rest-to-rest quintic trajectory (:class:`keyframe_lfd.trajectory.QuinticTrajectory`) runs from
+   the current end-effector pose through the keyframes, sampled at ``control_rate`` Hz.
+3. Every sample is turned into arm joint targets by damped-least-squares IK (warm-started from the
+   previous sample). If any sample cannot be reached within the joint limits the execution fails
+   before any motion, with ``reason`` ``"unreachable: ..."`` (which keyframe, how far off).
+4. The position actuators track the joint targets (with a velocity feed-forward that cancels the
+   joint damping's lag); physics runs at ``timestep`` seconds. When a keyframe is reached the
+   target is held for ``settle_time`` seconds, then the overhead camera renders an RGB-D frame and
+   the perception pipeline turns it into the goal keyframe (one row of ``Q``).
+5. After the last keyframe (and a final settle), the oracle judges the outcome.
+
+Physics faults -- a non-finite state, a MuJoCo warning (bad acceleration, full contact buffer...),
+or a joint/body speed beyond ``max_speed`` -- stop the execution; it returns as a failure with
+``reason`` ``"physics fault: ..."`` and the rows observed so far. Nothing is raised, so one bad
+sample never crashes a run.
+
+Perception failure at a keyframe (the pipeline raises, e.g. because no pixel of the target colour is
+visible): the row is set to zeros (the feature vector of an empty segment), ``info
+["observation_valid"]`` marks it False, ``reason`` records it, and the execution continues; the
+oracle still judges the physical outcome, so ``success`` stays ground truth. A zero row is far from
+every goal state, so the goal model judges the sequence unlikely.
+
+Determinism: the state after ``reset(rng)`` depends only on the draws from ``rng``; the physics is
+deterministic, so the same seed gives the same execution bit for bit on one machine.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+import mujoco  # noqa: E402
+
+from keyframe_lfd.geometry import check_poses, project_pose, quat_from_yaw  # noqa: E402
+from keyframe_lfd.improve import Execution  # noqa: E402
+from keyframe_lfd.trajectory import QuinticTrajectory  # noqa: E402
+
+from . import scene as sc  # noqa: E402
+from .camera import Camera, RGBDFrame  # noqa: E402
+from .ik import IKSolver  # noqa: E402
+from .oracles import close_box_oracle, pellets_in_bowl, pour_oracle  # noqa: E402
+
+__all__ = [
+    "GOAL_DIM",
+    "SKILLS",
+    "ObserveFn",
+    "SimConfig",
+    "SimEnv",
+    "make_env",
+]
+
+SKILLS = ("close-box", "pour")
+GOAL_DIM = 71
+ARM_JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
+FINGER_JOINTS = ("robot:panda0_finger_joint1", "robot:panda0_finger_joint2")
+EE_SITE = "end_effector"
+
+#: ``observe(rgb, depth, K, T_cam, target_rgb) -> (71,)``: the goal keyframe of one frame.
+ObserveFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+#: End-effector orientation pointing straight down, fingers opening along the robot's y.
+QUAT_DOWN = np.array([0.0, 1.0, 0.0, 0.0])
+#: End-effector approaching along -y with its x axis down (the held cup upright, opening up).
+QUAT_POUR = np.array([0.5, 0.5, 0.5, -0.5])
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Settings of the simulated environment.
+
+    Attributes
+    ----------
+    skill : str
+        ``"close-box"`` or ``"pour"``.
+    width, height : int
+        Overhead camera image size.
+    timestep : float
+        Physics step, s.
+    control_rate : float
+        Trajectory sampling / IK / actuator-target rate, Hz.
+    settle_time : float
+        Time the robot holds each keyframe before the camera frame is taken, s.
+    final_settle_time : float
+        Extra time after the last keyframe before the oracle judges, s.
+    max_linear_speed, max_angular_speed : float
+        Trajectory speed limits (m/s, rad/s), see :func:`keyframe_lfd.trajectory.allocate_times`.
+    max_duration : float
+        Longest trajectory accepted, s (longer ones fail as "trajectory too long").
+    object_center : tuple of float, length 2
+        Centre of the region where the target object is placed, robot frame (m).
+    position_range : float
+        The object is placed uniformly within +- this in x and y around ``object_center`` (m).
+    yaw_range : float
+        ... with a yaw uniform in +- this (rad).
+    max_speed : float
+        A joint speed (rad/s) or body linear speed (m/s) above this is a physics fault.
+    home_position : tuple of float, length 3
+        End-effector position at reset, robot frame (m).
+    """
+
+    skill: str = "close-box"
+    width: int = 320
+    height: int = 240
+    timestep: float = 0.004
+    control_rate: float = 50.0
+    settle_time: float = 0.2
+    final_settle_time: float = 0.3
+    max_linear_speed: float = 0.3
+    max_angular_speed: float = 1.5
+    max_duration: float = 30.0
+    object_center: tuple[float, float] = (0.55, 0.0)
+    position_range: float = 0.03
+    yaw_range: float = math.radians(15.0)
+    max_speed: float = 25.0
+    home_position: tuple[float, float, float] = (0.35, 0.0, 0.30)
+
+    def __post_init__(self) -> None:
+        if self.skill not in SKILLS:
+            raise ValueError(f"expected skill in {SKILLS}, got {self.skill!r}")
+        for name in ("timestep", "control_rate", "max_linear_speed", "max_angular_speed",
+                     "max_duration", "max_speed"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"expected {name} > 0, got {getattr(self, name)}")
+        if self.settle_time < 0 or self.final_settle_time < 0:
+            raise ValueError(
+                f"expected settle times >= 0, got {self.settle_time}, {self.final_settle_time}"
+            )
+        if self.position_range < 0 or self.yaw_range < 0:
+            raise ValueError(
+                f"expected ranges >= 0, got {self.position_range}, {self.yaw_range}"
+            )
+
+
+def default_config(skill: str, **overrides) -> SimConfig:
+    """The default :class:`SimConfig` of a skill (object region and home pose differ).
+
+    Parameters
+    ----------
+    skill : str
+        ``"close-box"`` or ``"pour"``.
+    **overrides
+        Fields of :class:`SimConfig` to change.
+    """
+    if skill == "pour":
+        base = dict(
+            skill=skill, object_center=(0.60, 0.0), home_position=(0.40, 0.06, 0.30),
+            settle_time=0.3, final_settle_time=0.6,
+        )
+    elif skill == "close-box":
+        base = dict(skill=skill)
+    else:
+        raise ValueError(f"expected skill in {SKILLS}, got {skill!r}")
+    base.update(overrides)
+    return SimConfig(**base)
+
+
+@dataclass
+class _Timer:
+    physics: float = 0.0
+    ik: float = 0.0
+    render: float = 0.0
+    perception: float = 0.0
+    sim_time: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def _quat_down_yaw(yaw: float) -> np.ndarray:
+    """Down-pointing end-effector orientation turned by ``yaw`` about the world z axis."""
+    qz = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+    out = np.empty(4)
+    mujoco.mju_mulQuat(out, qz, QUAT_DOWN)
+    return out
+
+
+class SimEnv:
+    """A Panda in MuJoCo closing a box or pouring, watched by an overhead RGB-D camera.
+
+    Implements :class:`keyframe_lfd.improve.Environment`. The robot (world) frame has the robot's
+    base at the origin on the table top (z = 0), x away from the robot, z up.
+
+    Parameters
+    ----------
+    config : SimConfig, optional
+        Defaults to :func:`default_config` of ``skill``.
+    skill : str
+        Used when ``config`` is None.
+    observe : callable, optional
+        ``observe(rgb, depth, K, T_cam, target_rgb) -> (71,)``; defaults to
+        :func:`keyframe_lfd.perception.goal_keyframe`.
+    """
+
+    def __init__(
+        self,
+        config: SimConfig | None = None,
+        skill: str = "close-box",
+        observe: ObserveFn | None = None,
+    ) -> None:
+        self.config = config if config is not None else default_config(skill)
+        cfg = self.config
+        self.skill = cfg.skill
+        self.model = sc.build_model(
+            sc.SceneSpec(skill=cfg.skill, width=cfg.width, height=cfg.height,
+                         timestep=cfg.timestep)
+        )
+        self.data = mujoco.MjData(self.model)
+        self._observe_fn = observe
+        m = self.model
+        self._arm_qadr = np.array([m.jnt_qposadr[m.joint(j).id] for j in ARM_JOINTS])
+        self._arm_dadr = np.array([m.jnt_dofadr[m.joint(j).id] for j in ARM_JOINTS])
+        self._finger_qadr = np.array([m.jnt_qposadr[m.joint(j).id] for j in FINGER_JOINTS])
+        self._arm_act = np.array([m.actuator(f"panda0_joint{i}").id for i in range(1, 8)])
+        self._finger_act = np.array(
+            [m.actuator("r_gripper_finger_joint").id, m.actuator("l_gripper_finger_joint").id]
+        )
+        kp = m.actuator_gainprm[self._arm_act, 0]
+        self._ff = m.dof_damping[self._arm_dadr] / kp  # damping lag feed-forward, s
+        self._site = m.site(EE_SITE).id
+        self._nsub = max(1, round(1.0 / (cfg.control_rate * cfg.timestep)))
+        self.target_rgb = np.array(sc.BOX_RGB if cfg.skill == "close-box" else sc.BOWL_RGB)
+        if cfg.skill == "close-box":
+            self._q_rest = np.array([0.0, 0.2, 0.0, -2.2, 0.0, 0.85, 0.0])
+            self._home_quat = QUAT_DOWN
+            self._finger_ctrl = 0.0
+            self._box_body = m.body("box").id
+            self._box_qadr = m.jnt_qposadr[m.joint("box_free").id]
+            self._lid_qadr = m.jnt_qposadr[m.joint("lid_hinge").id]
+        else:
+            self._q_rest = np.array([0.5, 0.4, 0.0, -2.1, -1.2, -0.2, -0.6])
+            self._home_quat = QUAT_POUR
+            self._finger_ctrl = 0.03
+            self._bowl_body = m.body("bowl").id
+            self._pellet_qadr = np.array(
+                [m.jnt_qposadr[m.joint(f"pellet{i}_free").id] for i in range(sc.N_PELLETS)]
+            )
+            self._pellet_bodies = np.array([m.body(f"pellet{i}").id for i in range(sc.N_PELLETS)])
+        self.ik = IKSolver(m, EE_SITE, ARM_JOINTS, self._q_rest)
+        home = self.ik.solve(np.array(cfg.home_position), self._home_quat, self._q_rest)
+        home = self.ik.solve(np.array(cfg.home_position), self._home_quat, home.q)
+        if not home.ok:
+            raise ValueError(
+                f"expected a reachable home pose, got IK error {home.position_error:.3g} m / "
+                f"{home.rotation_error:.3g} rad for {cfg.home_position}"
+            )
+        self.q_home = home.q
+        self.camera = Camera(
+            m, "overhead", cfg.width, cfg.height, depth=True, groups=sc.OVERHEAD_GROUPS
+        )
+        self._side: Camera | None = None
+        self._warnings = np.zeros(len(self.data.warning), dtype=int)
+        self.object_pose = np.zeros(7)
+        self._object_start = np.zeros(7)
+        self._settled_state: np.ndarray | None = None
+        if cfg.skill == "pour":
+            self._settled_state = self._fill_cup()
+        self.reset(np.random.default_rng(0))
+
+    # ------------------------------------------------------------------ set-up
+    def _set_robot_home(self) -> None:
+        d = self.data
+        d.qpos[self._arm_qadr] = self.q_home
+        d.qpos[self._finger_qadr] = self._finger_ctrl
+        d.ctrl[self._arm_act] = self.q_home
+        d.ctrl[self._finger_act] = self._finger_ctrl
+
+    def _fill_cup(self) -> np.ndarray:
+        """Drop the pellets into the cup at the home pose and let them settle; return the state."""
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        self._set_robot_home()
+        m.body_pos[self._bowl_body] = [*self.config.object_center, 0.0]
+        mujoco.mj_forward(m, d)
+        cup = m.body("cup_body").id
+        centre = d.xpos[cup].copy()
+        axis = d.xmat[cup].reshape(3, 3)[:, 2]
+        if axis[2] < 0.95:
+            raise ValueError(f"expected the cup upright at the home pose, got axis {axis}")
+        # a loose lattice inside the cup, rising from its bottom
+        r_in = sc.CUP_RADIUS - sc.CUP_WALL - sc.PELLET_RADIUS - 0.001
+        step = 2.05 * sc.PELLET_RADIUS
+        grid = np.arange(-r_in, r_in + 1e-9, step)
+        offsets = [(x, y) for x in grid for y in grid if x * x + y * y <= r_in * r_in]
+        z0 = centre[2] - sc.CUP_HEIGHT / 2 + sc.CUP_WALL + sc.PELLET_RADIUS + 0.001
+        for i, adr in enumerate(self._pellet_qadr):
+            layer, k = divmod(i, len(offsets))
+            dx, dy = offsets[k]
+            # small deterministic stagger so that layers interleave
+            sx = 0.3 * sc.PELLET_RADIUS * (layer % 2)
+            d.qpos[adr:adr + 3] = [centre[0] + dx + sx, centre[1] + dy, z0 + layer * step]
+            d.qpos[adr + 3:adr + 7] = [1.0, 0.0, 0.0, 0.0]
+        mujoco.mj_forward(m, d)
+        n = round(1.0 / m.opt.timestep)
+        mujoco.mj_step(m, d, nstep=n)
+        inside = self._pellets_in_cup()
+        if inside < sc.N_PELLETS:
+            raise ValueError(f"expected all {sc.N_PELLETS} pellets in the cup, got {inside}")
+        state = np.empty(mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_INTEGRATION))
+        mujoco.mj_getState(m, d, state, mujoco.mjtState.mjSTATE_INTEGRATION)
+        return state
+
+    def _pellets_in_cup(self) -> int:
+        d = self.data
+        cup = self.model.body("cup_body").id
+        rel = d.xpos[self._pellet_bodies] - d.xpos[cup]
+        local = rel @ d.xmat[cup].reshape(3, 3)
+        radial = np.hypot(local[:, 0], local[:, 1])
+        return int(np.sum((radial < sc.CUP_RADIUS) & (np.abs(local[:, 2]) < sc.CUP_HEIGHT / 2)))
+
+    # ------------------------------------------------------------------ protocol
+    def reset(self, rng: np.random.Generator) -> np.ndarray:
+        """Start a new trial: robot at home, the target object at a random pose.
+
+        The object is placed uniformly within ``+- position_range`` in x and y around
+        ``config.object_center`` with a yaw uniform in ``+- yaw_range``.
+
+        Parameters
+        ----------
+        rng : numpy.random.Generator
+
+        Returns
+        -------
+        object_pose : array, shape (7,)
+            Robot frame. Close the box: the box's centre (0.0515 m above the table), yaw about z.
+            Pour: the centre of the bowl's base (on the table), yaw about z.
+        """
+        if not isinstance(rng, np.random.Generator):
+            raise ValueError(f"expected a numpy.random.Generator, got {type(rng).__name__}")
+        cfg = self.config
+        m, d = self.model, self.data
+        dx, dy = rng.uniform(-cfg.position_range, cfg.position_range, size=2)
+        yaw = float(rng.uniform(-cfg.yaw_range, cfg.yaw_range))
+        x, y = cfg.object_center[0] + dx, cfg.object_center[1] + dy
+        quat = quat_from_yaw(yaw)
+        if self.skill == "close-box":
+            mujoco.mj_resetData(m, d)
+            self._set_robot_home()
+            z = sc.BOX_SIZE[2] / 2
+            d.qpos[self._box_qadr:self._box_qadr + 3] = [x, y, z]
+            d.qpos[self._box_qadr + 3:self._box_qadr + 7] = quat
+            d.qpos[self._lid_qadr] = sc.LID_START_OPEN
+            pose = np.array([x, y, z, *quat])
+        else:
+            mujoco.mj_setState(m, d, self._settled_state, mujoco.mjtState.mjSTATE_INTEGRATION)
+            m.body_pos[self._bowl_body] = [x, y, 0.0]
+            m.body_quat[self._bowl_body] = quat
+            pose = np.array([x, y, 0.0, *quat])
+        mujoco.mj_forward(m, d)
+        self._warnings = np.array([w.number for w in d.warning])
+        self.object_pose = pose
+        self._object_start = pose.copy()
+        return pose.copy()
+
+    def ee_pose(self) -> np.ndarray:
+        """Current end-effector site pose, robot frame, shape (7,)."""
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, self.data.site_xmat[self._site])
+        return np.concatenate([self.data.site_xpos[self._site], quat])
+
+    def render_overhead(self) -> RGBDFrame:
+        """The overhead RGB-D frame at the current state."""
+        return self.camera.render(self.data)
+
+    def render_side(self, width: int = 480, height: int = 360) -> np.ndarray:
+        """A side view (for videos), shape (height, width, 3) uint8."""
+        if self._side is None or (self._side.width, self._side.height) != (width, height):
+            if self._side is not None:
+                self._side.close()
+            self._side = Camera(
+                self.model, "side", width, height, depth=False, groups=sc.SIDE_GROUPS
+            )
+        return self._side.render_rgb(self.data)
+
+    def observe(self, frame: RGBDFrame) -> np.ndarray:
+        """Goal keyframe (71,) of a frame, by the perception pipeline (or the injected function)."""
+        fn = self._observe_fn
+        if fn is None:
+            from keyframe_lfd.perception import goal_keyframe
+
+            fn = goal_keyframe
+        z = np.asarray(fn(frame.rgb, frame.depth, frame.K, frame.T_cam, self.target_rgb),
+                       dtype=float)
+        if z.shape != (GOAL_DIM,) or not np.isfinite(z).all():
+            raise ValueError(f"expected a finite goal keyframe of shape (71,), got {z.shape}")
+        return z
+
+    def execute(
+        self,
+        keyframes_robot: np.ndarray,
+        record_frames: bool = False,
+        video_fps: float | None = None,
+        video_size: tuple[int, int] = (480, 360),
+    ) -> Execution:
+        """Run a trajectory through execution keyframes and judge it.
+
+        Parameters
+        ----------
+        keyframes_robot : array, shape (m, 7)
+            Execution keyframes, robot frame (quaternions are normalised).
+        record_frames : bool
+            Keep the overhead RGB-D frame of each keyframe in ``info["frames"]``
+            (list of :class:`RGBDFrame`).
+        video_fps : float, optional
+            Also keep side-view and overhead RGB images at this rate in ``info["video"]``
+            (list of ``(side (h, w, 3), overhead (H, W, 3))``), for :mod:`keyframe_lfd.sim.video`.
+        video_size : (int, int)
+            Side-view (width, height) for the video.
+
+        Returns
+        -------
+        Execution
+            ``observations`` (rows reached, 71), ``trajectory`` (commanded poses, (T, 7)),
+            ``success`` (the oracle's), ``reason``, and ``info`` with ``oracle`` measurements,
+            ``timing`` (wall seconds of physics, ik, render, perception, total; simulated
+            seconds), ``keyframe_times``, ``observation_valid`` (m,), ``ee_poses`` (actual
+            end-effector pose at each observed keyframe, (k, 7)) and optionally ``frames`` /
+            ``video``.
+        """
+        wall0 = time.perf_counter()
+        timer = _Timer()
+        empty = np.zeros((0, GOAL_DIM))
+        try:
+            X = project_pose(check_poses(keyframes_robot, "keyframes_robot"))
+        except (ValueError, TypeError) as exc:
+            return Execution(empty, np.zeros((0, 7)), False, f"invalid keyframes: {exc}",
+                             {"timing": {"total": time.perf_counter() - wall0}})
+        cfg = self.config
+        start = self.ee_pose()
+        try:
+            traj = QuinticTrajectory.fit(
+                np.vstack([start, X]),
+                max_linear_speed=cfg.max_linear_speed,
+                max_angular_speed=cfg.max_angular_speed,
+            )
+        except ValueError as exc:
+            return Execution(empty, np.zeros((0, 7)), False, f"invalid keyframes: {exc}",
+                             {"timing": {"total": time.perf_counter() - wall0}})
+        if traj.duration > cfg.max_duration:
+            return Execution(
+                empty, np.zeros((0, 7)), False,
+                f"trajectory too long: {traj.duration:.1f} s > {cfg.max_duration:.1f} s",
+                {"timing": {"total": time.perf_counter() - wall0}},
+            )
+        _, poses = traj.sample(cfg.control_rate)
+        key_idx = traj.keyframe_sample_indices(cfg.control_rate)[1:]
+        # ---- IK for every sample, before anything moves
+        t0 = time.perf_counter()
+        q = self.data.qpos[self._arm_qadr].copy()
+        q_traj = np.empty((len(poses), 7))
+        for i, pose in enumerate(poses):
+            res = self.ik.solve(pose[:3], pose[3:], q)
+            if not res.ok:
+                k = int(np.searchsorted(key_idx, i))  # the keyframe this sample heads for
+                timer.ik += time.perf_counter() - t0
+                return Execution(
+                    empty, poses[:i], False,
+                    f"unreachable: sample {i}/{len(poses)} towards keyframe {k} is "
+                    f"{res.position_error * 100:.1f} cm / {math.degrees(res.rotation_error):.0f}"
+                    " deg off within the joint limits",
+                    {"timing": {"ik": time.perf_counter() - t0,
+                                "total": time.perf_counter() - wall0},
+                     "unreachable_keyframe": k},
+                )
+            q = res.q
+            q_traj[i] = q
+        timer.ik += time.perf_counter() - t0
+        # ---- run
+        m = len(X)
+        Q = np.zeros((m, GOAL_DIM))
+        valid = np.zeros(m, dtype=bool)
+        ee_poses = np.zeros((m, 7))
+        frames: list[RGBDFrame] = []
+        video: list[tuple[np.ndarray, np.ndarray]] = []
+        notes: list[str] = []
+        rate = cfg.control_rate
+        settle_ticks = round(cfg.settle_time * rate)
+        video_every = None if video_fps is None else max(1, round(rate / video_fps))
+        tick = 0
+        key_pos = 0
+        fault = None
+        n_obs = 0
+        for i in range(len(q_traj)):
+            qdot = (q_traj[i] - q_traj[i - 1]) * rate if i > 0 else np.zeros(7)
+            ticks = [qdot]
+            while key_pos < m and key_idx[key_pos] == i:
+                ticks.extend([np.zeros(7)] * settle_ticks)
+                ticks.append(None)  # None: observe the next keyframe now
+                key_pos += 1
+            for item in ticks:
+                if item is None:
+                    k = n_obs
+                    ee_poses[k] = self.ee_pose()
+                    t1 = time.perf_counter()
+                    frame = self.render_overhead()
+                    t2 = time.perf_counter()
+                    try:
+                        Q[k] = self.observe(frame)
+                        valid[k] = True
+                    except Exception as exc:  # perception must not crash a run
+                        notes.append(f"perception failed at keyframe {k}: {exc}")
+                    timer.render += t2 - t1
+                    timer.perception += time.perf_counter() - t2
+                    if record_frames:
+                        frames.append(frame)
+                    n_obs += 1
+                    continue
+                fault = self._control_tick(q_traj[i], item, timer)
+                tick += 1
+                if video_every is not None and tick % video_every == 0:
+                    video.append((self.render_side(*video_size), self.camera.render_rgb(self.data)))
+                if fault:
+                    break
+            if fault:
+                break
+        if not fault:
+            for _ in range(round(cfg.final_settle_time * rate)):
+                fault = self._control_tick(q_traj[-1], np.zeros(7), timer)
+                if fault:
+                    break
+        info: dict = {
+            "keyframe_times": traj.times[1:].copy(),
+            "observation_valid": valid[:n_obs].copy(),
+            "ee_poses": ee_poses[:n_obs].copy(),
+            "object_pose": self._object_start.copy(),
+        }
+        if record_frames:
+            info["frames"] = frames
+        if video_fps is not None:
+            info["video"] = video
+        if fault:
+            success, reason = False, f"physics fault: {fault}"
+        else:
+            verdict = self.judge()
+            success, reason = verdict.success, verdict.reason
+            info["oracle"] = verdict.measurements
+        if notes:
+            reason = reason + "; " + "; ".join(notes)
+        timer.sim_time = tick / rate
+        total = time.perf_counter() - wall0
+        info["timing"] = {
+            "physics": timer.physics, "ik": timer.ik, "render": timer.render,
+            "perception": timer.perception, "total": total, "sim_time": timer.sim_time,
+        }
+        return Execution(Q[:n_obs].copy(), poses.copy(), bool(success), reason, info)
+
+    # ------------------------------------------------------------------ internals
+    def _control_tick(self, q_target: np.ndarray, qdot: np.ndarray, timer: _Timer) -> str | None:
+        """Hold one actuator target for one control period; return a fault description or None."""
+        m, d = self.model, self.data
+        d.ctrl[self._arm_act] = q_target + self._ff * qdot
+        d.ctrl[self._finger_act] = self._finger_ctrl
+        t0 = time.perf_counter()
+        mujoco.mj_step(m, d, nstep=self._nsub)
+        timer.physics += time.perf_counter() - t0
+        return self._fault()
+
+    def _fault(self) -> str | None:
+        d = self.data
+        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
+            return "non-finite state (NaN/inf in qpos or qvel)"
+        counts = np.array([w.number for w in d.warning])
+        new = np.nonzero(counts > self._warnings)[0]
+        if len(new):
+            names = [mujoco.mjtWarning(int(i)).name for i in new]
+            self._warnings = counts
+            return f"MuJoCo warning {', '.join(names)} at t={d.time:.3f} s"
+        arm_speed = float(np.max(np.abs(d.qvel[self._arm_dadr])))
+        if arm_speed > self.config.max_speed:
+            return f"arm joint speed {arm_speed:.1f} rad/s > {self.config.max_speed}"
+        lin = np.abs(d.cvel[1:, 3:]).max() if self.model.nbody > 1 else 0.0
+        if lin > self.config.max_speed:
+            return f"body speed {lin:.1f} m/s > {self.config.max_speed}"
+        return None
+
+    def judge(self):
+        """The oracle's verdict on the current state (:mod:`keyframe_lfd.sim.oracles`)."""
+        d = self.data
+        if self.skill == "close-box":
+            a = self._box_qadr
+            box_pose = d.qpos[a:a + 7].copy()
+            return close_box_oracle(float(d.qpos[self._lid_qadr]), box_pose, self._object_start)
+        inside = pellets_in_bowl(
+            d.xpos[self._pellet_bodies], self._object_start, sc.BOWL_INNER_RADIUS,
+            sc.BOWL_HEIGHT, sc.PELLET_RADIUS,
+        )
+        return pour_oracle(int(inside.sum()), sc.N_PELLETS)
+
+    def close(self) -> None:
+        """Free the renderers' OpenGL contexts."""
+        self.camera.close()
+        if self._side is not None:
+            self._side.close()
+
+
+def make_env(skill: str, observe: ObserveFn | None = None, **config) -> SimEnv:
+    """Build the simulated environment of a skill.
+
+    Parameters
+    ----------
+    skill : str
+        ``"close-box"`` or ``"pour"``.
+    observe : callable, optional
+        Goal-keyframe function; defaults to the perception pipeline.
+    **config
+        Overrides of :class:`SimConfig` fields.
+
+    Returns
+    -------
+    SimEnv
+    """
+    return SimEnv(default_config(skill, **config), observe=observe)

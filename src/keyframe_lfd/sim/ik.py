@@ -1,0 +1,194 @@
+"""Inverse kinematics of the Panda's end-effector site: damped least squares on ``mj_jacSite``.
+
+Each solve is a few Gauss-Newton steps with Levenberg damping, warm-started from the previous
+trajectory sample's solution, with a null-space pull towards a rest posture (keeps the elbow where a
+person would leave it and away from the joint limits). Joint limits are enforced by clamping every
+step; a target that cannot be reached within the limits is *reported* (``ok = False`` with the
+remaining error), never silently replaced by the clamped pose.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+import mujoco  # noqa: E402
+
+__all__ = ["IKResult", "IKSolver", "pose_error"]
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Outcome of one IK solve.
+
+    Attributes
+    ----------
+    q : array, shape (7,)
+        Arm joint angles (within the joint limits).
+    position_error : float
+        Remaining end-effector position error, metres.
+    rotation_error : float
+        Remaining end-effector rotation error, radians.
+    ok : bool
+        Whether both errors are within the solver's tolerances.
+    """
+
+    q: np.ndarray
+    position_error: float
+    rotation_error: float
+    ok: bool
+
+
+def pose_error(
+    pos: np.ndarray, mat: np.ndarray, target_pos: np.ndarray, target_quat: np.ndarray
+) -> np.ndarray:
+    """Twist from the current site pose to the target, world frame.
+
+    Parameters
+    ----------
+    pos : array, shape (3,)
+    mat : array, shape (9,) or (3, 3)
+        Current site rotation matrix (row-major as MuJoCo stores it).
+    target_pos : array, shape (3,)
+    target_quat : array, shape (4,)
+        Unit quaternion ``[w, x, y, z]``.
+
+    Returns
+    -------
+    array, shape (6,)
+        ``[target_pos - pos, axis * angle]`` with the rotation ``R_target R^T`` as axis-angle.
+    """
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(mat, dtype=float).reshape(9))
+    err = np.empty(6)
+    err[:3] = target_pos - pos
+    # mju_subQuat gives the rotation from quat to target in quat's frame; map it to world.
+    local = np.empty(3)
+    mujoco.mju_subQuat(local, target_quat, quat)
+    err[3:] = np.asarray(mat, dtype=float).reshape(3, 3) @ local
+    return err
+
+
+class IKSolver:
+    """Damped-least-squares IK for one site and a set of hinge joints.
+
+    Parameters
+    ----------
+    model : mujoco.MjModel
+    site : str
+        Name of the end-effector site.
+    joints : sequence of str
+        Names of the joints to solve for (hinges; their dofs are the IK variables).
+    q_rest : array, shape (n_joints,)
+        Rest posture for the null-space pull.
+    damping : float
+        Levenberg damping (metres/radians).
+    position_tolerance, rotation_tolerance : float
+        A solve is ``ok`` when the errors are below these (m, rad).
+    max_iterations : int
+        Steps per solve.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        site: str,
+        joints,
+        q_rest: np.ndarray,
+        damping: float = 1e-3,
+        position_tolerance: float = 2e-3,
+        rotation_tolerance: float = 1e-2,
+        max_iterations: int = 30,
+        nullspace_gain: float = 0.05,
+    ) -> None:
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self.site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)
+        if self.site_id < 0:
+            raise ValueError(f"expected a site named {site!r} in the model, got none")
+        ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in joints]
+        if min(ids) < 0:
+            raise ValueError(f"expected joints {list(joints)} in the model, got ids {ids}")
+        self.qpos_adr = np.array([model.jnt_qposadr[i] for i in ids])
+        self.dof_adr = np.array([model.jnt_dofadr[i] for i in ids])
+        self.lower = model.jnt_range[ids, 0].copy()
+        self.upper = model.jnt_range[ids, 1].copy()
+        self.q_rest = np.asarray(q_rest, dtype=float).copy()
+        if self.q_rest.shape != (len(ids),):
+            raise ValueError(
+                f"expected q_rest of shape ({len(ids)},), got {self.q_rest.shape}"
+            )
+        self.damping = float(damping)
+        self.position_tolerance = float(position_tolerance)
+        self.rotation_tolerance = float(rotation_tolerance)
+        self.max_iterations = int(max_iterations)
+        self.nullspace_gain = float(nullspace_gain)
+        self._jacp = np.zeros((3, model.nv))
+        self._jacr = np.zeros((3, model.nv))
+
+    def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Site position (3,) and rotation matrix (3, 3) at joint angles ``q`` (7,)."""
+        self.data.qpos[self.qpos_adr] = q
+        mujoco.mj_kinematics(self.model, self.data)
+        return (
+            self.data.site_xpos[self.site_id].copy(),
+            self.data.site_xmat[self.site_id].reshape(3, 3).copy(),
+        )
+
+    def solve(
+        self, target_pos: np.ndarray, target_quat: np.ndarray, q_init: np.ndarray
+    ) -> IKResult:
+        """Joint angles that put the site at the target pose.
+
+        Parameters
+        ----------
+        target_pos : array, shape (3,)
+        target_quat : array, shape (4,)
+            Unit quaternion ``[w, x, y, z]``.
+        q_init : array, shape (n_joints,)
+            Warm start (e.g. the previous sample's solution).
+
+        Returns
+        -------
+        IKResult
+        """
+        m, d = self.model, self.data
+        q = np.clip(np.asarray(q_init, dtype=float), self.lower, self.upper)
+        lam2 = self.damping**2
+        eye6 = np.eye(6)
+        err = np.zeros(6)
+        for _ in range(self.max_iterations):
+            d.qpos[self.qpos_adr] = q
+            mujoco.mj_kinematics(m, d)
+            err = pose_error(
+                d.site_xpos[self.site_id], d.site_xmat[self.site_id], target_pos, target_quat
+            )
+            if (
+                np.linalg.norm(err[:3]) < 0.1 * self.position_tolerance
+                and np.linalg.norm(err[3:]) < 0.1 * self.rotation_tolerance
+            ):
+                break
+            mujoco.mj_comPos(m, d)
+            mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self.site_id)
+            jac = np.vstack([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
+            jjt = jac @ jac.T + lam2 * eye6
+            dq = jac.T @ np.linalg.solve(jjt, err)
+            # null-space pull towards the rest posture
+            pinv = jac.T @ np.linalg.solve(jjt, eye6)
+            dq += (np.eye(len(q)) - pinv @ jac) @ (self.nullspace_gain * (self.q_rest - q))
+            step = np.max(np.abs(dq))
+            if step > 0.3:
+                dq *= 0.3 / step
+            q = np.clip(q + dq, self.lower, self.upper)
+        else:
+            d.qpos[self.qpos_adr] = q
+            mujoco.mj_kinematics(m, d)
+            err = pose_error(
+                d.site_xpos[self.site_id], d.site_xmat[self.site_id], target_pos, target_quat
+            )
+        pe, re = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
+        ok = pe < self.position_tolerance and re < self.rotation_tolerance
+        return IKResult(q=q, position_error=pe, rotation_error=re, ok=ok)

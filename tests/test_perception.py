@@ -252,7 +252,8 @@ def test_features_layout(box_percept: Percept) -> None:
     assert z.shape == (N_FEATURES,) == (71,)
     assert np.all(np.isfinite(z))
     np.testing.assert_allclose(z[0:3], p.box_center)
-    assert z[3] == p.box_yaw
+    assert -math.pi / 4 < z[3] <= math.pi / 4
+    assert math.degrees(_yaw_err(z[3], p.box_yaw, math.pi / 2)) < 1e-9
     np.testing.assert_allclose(z[4:7], p.points.mean(axis=0))
     np.testing.assert_allclose(z[7:10], p.points.min(axis=0))
     np.testing.assert_allclose(z[10:13], p.points.max(axis=0))
@@ -267,6 +268,22 @@ def test_features_layout(box_percept: Percept) -> None:
          length * width * height / p.n_points],
     )
     assert length >= width
+
+
+def test_orientation_feature_is_continuous_across_the_long_axis_wrap() -> None:
+    # a box whose long side lies along robot y: yaw +-90 deg; the length-axis yaw jumps by pi
+    # between +88 and -88 deg but the folded orientation feature stays near 0
+    feats, yaws = [], []
+    for deg in (88.0, 92.0):
+        box = BoxObj(xy=(0.05, 0.05), size=(0.165, 0.108, 0.10), yaw=math.radians(deg), rgb=RED)
+        f = render([box], seed=4)
+        p = perceive(f.rgb, f.depth, f.K, f.T_cam, RED)
+        feats.append(p.features[3])
+        yaws.append(p.box_yaw)
+    assert abs(yaws[0] - yaws[1]) > math.radians(170)
+    assert abs(feats[0] - feats[1]) < math.radians(6)
+    unfolded = perceive(f.rgb, f.depth, f.K, f.T_cam, RED, fold_yaw=False)
+    assert unfolded.features[3] == unfolded.box_yaw
 
 
 def test_goal_keyframe_is_features(box_frame: Frame, box_percept: Percept) -> None:

@@ -9,7 +9,7 @@ Goal keyframe layout, ``features`` of shape (71,)
 -------------------------------------------------
 ======  =================================================================================
 0-2     bounding-box centre x, y, z (robot frame, m)
-3       bounding-box yaw (rad, (-pi/2, pi/2], length axis from robot x about the table normal)
+3       bounding-box orientation (rad, (-pi/4, pi/4]: the box yaw folded modulo pi/2)
 4-6     cluster centroid x, y, z
 7-9     min x, y, z of the segment points
 10-12   max x, y, z of the segment points
@@ -35,7 +35,14 @@ Example
 """
 
 from .draw import draw_percept, project_points
-from .features import N_GENERIC, Box, fit_box, generic_features, min_area_rectangle
+from .features import (
+    N_GENERIC,
+    Box,
+    fit_box,
+    fold_yaw,
+    generic_features,
+    min_area_rectangle,
+)
 from .pipeline import N_FEATURES, Percept, PerceptionConfig, goal_keyframe, perceive
 from .vfh import N_BINS, pair_features, vfh
 
@@ -48,6 +55,7 @@ __all__ = [
     "PerceptionConfig",
     "draw_percept",
     "fit_box",
+    "fold_yaw",
     "generic_features",
     "goal_keyframe",
     "min_area_rectangle",

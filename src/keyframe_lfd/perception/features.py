@@ -4,8 +4,10 @@ Feature order (indices into the 71-D goal keyframe; all lengths in metres, robot
 -------------------------------------------------------------------------------------
 ====== ===================================================================================
 0-2    bounding-box centre x, y, z (the box spans table plane .. segment top)
-3      bounding-box yaw, radians in (-pi/2, pi/2]: angle of the box's length axis from robot x
-       (projected on the table) about the table normal
+3      bounding-box orientation, radians in (-pi/4, pi/4]: the yaw of the box (angle of its
+       length axis from robot x, projected on the table, about the table normal) folded modulo
+       pi/2, i.e. the orientation of the rectangle regardless of which side is longer
+       (``fold_yaw=False``: the length axis's yaw in (-pi/2, pi/2], as ``Box.yaw``)
 4-6    cluster centroid x, y, z (mean of the segment points)
 7-9    minimum x, y, z of the segment points
 10-12  maximum x, y, z of the segment points
@@ -20,6 +22,14 @@ Feature order (indices into the 71-D goal keyframe; all lengths in metres, robot
 24     area-to-volume ratio = area / volume
 25     volume-to-point-count ratio = volume / N
 ====== ===================================================================================
+
+Why the orientation is folded: the goal model fits Gaussians to these features, so a feature
+must not jump between demonstrations of one situation. The length-axis yaw jumps by pi where the
+long axis crosses robot y (the closed box of the close-the-box scene lies exactly there, its
+long side along y) and by pi/2 when length and width swap (the open box with its lid up is
+almost square). Folded modulo pi/2 the orientation of objects placed roughly along the robot's
+axes is continuous; which side is longer is still told by features 18-20 together with the
+points' extents (7-12).
 
 Degenerate segments: denominators are floored so every feature is finite: width at 1 mm in the
 aspect ratio, volume at 1 mm^3 (1e-9 m^3) in the area-to-volume ratio; N >= 1 always holds for
@@ -43,6 +53,7 @@ __all__ = [
     "N_GENERIC",
     "Box",
     "fit_box",
+    "fold_yaw",
     "generic_features",
     "min_area_rectangle",
 ]
@@ -188,11 +199,19 @@ def fit_box(
     return Box(center=center, yaw=angle, size=size, axes=axes)
 
 
+def fold_yaw(yaw: float) -> float:
+    """The yaw modulo pi/2, in (-pi/4, pi/4]: a rectangle's orientation up to its symmetry."""
+    a = (yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4
+    return float(np.pi / 4) if a <= -np.pi / 4 + 1e-15 else float(a)
+
+
 def generic_features(
     points: NDArray[np.float64],
     colors: NDArray[np.float64],
     box: Box,
     target_hue: float,
+    *,
+    fold: bool = True,
 ) -> NDArray[np.float64]:
     """The 26 generic features, in the order of the module docstring.
 
@@ -205,6 +224,8 @@ def generic_features(
     box : Box
     target_hue : float
         Hue of the target colour in turns; centre of the window the mean hue is written in.
+    fold : bool
+        Feature 3 is the yaw folded modulo pi/2 (default) or the length axis's yaw.
 
     Returns
     -------
@@ -225,7 +246,7 @@ def generic_features(
     f = np.concatenate(
         [
             box.center,
-            [box.yaw],
+            [fold_yaw(box.yaw) if fold else box.yaw],
             points.mean(axis=0),
             points.min(axis=0),
             points.max(axis=0),

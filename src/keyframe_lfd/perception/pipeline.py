@@ -68,6 +68,10 @@ class PerceptionConfig:
         Half-size of the pixel window for normals (2 -> 5x5).
     height_quantile : float
         Quantile of the point heights taken as the box height.
+    fold_yaw : bool
+        Feature 3 is the box yaw folded modulo pi/2 into (-pi/4, pi/4] (default), or the
+        length axis's yaw in (-pi/2, pi/2] (``Percept.box_yaw``); see
+        :mod:`keyframe_lfd.perception.features` for why.
     seed : int
         RANSAC seed (the pipeline is deterministic for a given seed).
     """
@@ -84,6 +88,7 @@ class PerceptionConfig:
     extent_range: tuple[float, float] = (0.02, 0.6)
     normal_radius: int = 2
     height_quantile: float = 0.99
+    fold_yaw: bool = True
     seed: int = 0
 
 
@@ -334,7 +339,7 @@ def run_pipeline(
     box = fit_box(points, plane, pixel_size=pixel_size, height_quantile=cfg.height_quantile)
     laps.lap("box_fit")
     target_hue = float(rgb_to_hsv(target)[0])
-    generic = generic_features(points, colors, box, target_hue)
+    generic = generic_features(points, colors, box, target_hue, fold=cfg.fold_yaw)
     laps.lap("generic_26")
     normals, _ = estimate_normals(points, mask, viewpoint, radius=cfg.normal_radius)
     laps.lap("normals")

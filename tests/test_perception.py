@@ -304,6 +304,15 @@ def test_percept_is_frozen(box_percept: Percept) -> None:
     assert abs(abs(2 * math.atan2(pose[6], pose[3])) - abs(box_percept.box_yaw)) < 1e-9
 
 
+def test_float_rgb_and_float32_depth_give_the_same_result(
+    box_frame: Frame, box_percept: Percept
+) -> None:
+    f = box_frame
+    p = perceive(f.rgb / 255.0, f.depth.astype(np.float32), f.K, f.T_cam, RED)
+    np.testing.assert_array_equal(p.mask, box_percept.mask)
+    np.testing.assert_allclose(p.features, box_percept.features, rtol=1e-5, atol=1e-6)
+
+
 def test_invalid_depth_pixels_dropped() -> None:
     f = render([BOX, DISTRACTOR])
     depth = f.depth.copy()

@@ -63,7 +63,7 @@ _MIN_WIDTH = 1e-3
 _MIN_VOLUME = 1e-9
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Box:
     """A bounding box standing on the table plane.
 

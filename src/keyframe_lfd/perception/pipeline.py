@@ -15,6 +15,11 @@ Stages (each a public function, timed separately by ``benchmarks/bench_perceptio
    :func:`~keyframe_lfd.perception.vfh.vfh` -- 45 VFH bins.
 
 The goal keyframe is ``features = [generic (26), hist_f1 (15), hist_f2 (15), hist_f3 (15)]``.
+
+The cloud stays organised without being built whole: only the table sub-grid and the
+colour-matching pixels are back-projected, and a pixel -> point index image gives the 4-neighbour
+structure the connected components and the normals need. (:func:`~keyframe_lfd.perception.cloud.
+back_project` gives the whole organised cloud for other uses.)
 """
 
 from __future__ import annotations
@@ -33,7 +38,15 @@ from .plane import fit_table_plane
 from .segment import colour_match, connected_components, rgb_to_hsv, select_segment
 from .vfh import N_BINS, vfh
 
-__all__ = ["N_FEATURES", "Percept", "PerceptionConfig", "goal_keyframe", "perceive"]
+__all__ = [
+    "N_FEATURES",
+    "Percept",
+    "PerceptionConfig",
+    "goal_keyframe",
+    "make_config",
+    "perceive",
+    "run_pipeline",
+]
 
 N_FEATURES = N_GENERIC + 3 * N_BINS  # 71
 
@@ -98,7 +111,7 @@ def _readonly(a: NDArray) -> NDArray:
     return a
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Percept:
     """What :func:`perceive` saw in one frame. Arrays are read-only.
 

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 __all__ = ["Plane", "fit_table_plane", "plane_frame"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Plane:
     """A plane ``normal . p + offset = 0``.
 

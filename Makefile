@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/keyframe-lfd run-default
+	$(BIN)/keyframe-lfd improve --skill close-box --out runs/make-run $(if $(wildcard runs/make-run/state.json),--resume,)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

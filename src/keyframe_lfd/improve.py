@@ -276,6 +276,7 @@ class _State:
     episodes: list[dict[str, Any]]
     n_log_lines: int
     lambdas: list[float]
+    metadata: dict[str, Any] = field(default_factory=dict)
     done: bool = False
     stopped_early: bool = False
 
@@ -347,13 +348,14 @@ def read_log(path: str | os.PathLike) -> list[dict[str, Any]]:
 def self_improve(
     goal_model: GoalModel,
     action_model: ActionModel,
-    user_demos: Sequence[np.ndarray],
+    user_demos: Sequence[np.ndarray] | None,
     env: Environment,
     config: ImproveConfig | None = None,
     rng: np.random.Generator | int | None = 0,
     out_dir: str | os.PathLike | None = None,
     resume: bool = False,
     progress: Callable[[str, dict[str, Any]], None] | None = None,
+    metadata: dict[str, Any] | None = None,
 ) -> ImproveResult:
     """Algorithm 1: improve ``action_model`` by sampling, executing and monitoring.
 
@@ -364,7 +366,8 @@ def self_improve(
     action_model : ActionModel
         ``theta_A``, the initial action model (usually learned from ``user_demos``).
     user_demos : list of array, each shape (m_d, 7)
-        ``D_A``, the user's action demonstrations in the object frame.
+        ``D_A``, the user's action demonstrations in the object frame (may be None when
+        resuming: the saved state holds them).
     env : Environment
         Where samples are executed.
     config : ImproveConfig, optional
@@ -379,6 +382,9 @@ def self_improve(
     progress : callable(kind, record), optional
         Called with ``("iteration", record)`` after each sampled execution and
         ``("episode", record)`` after each episode (episode 0 included).
+    metadata : dict, optional
+        JSON-serialisable facts about the run (skill, seed, where the demonstrations came from),
+        written into ``config.json`` and ``summary.json``.
 
     Returns
     -------
@@ -394,8 +400,8 @@ def self_improve(
     out = Path(out_dir) if out_dir is not None else None
     if resume and out is None:
         raise ValueError("resume=True needs the out_dir of the run to resume")
-    demos = [np.asarray(d, dtype=float) for d in user_demos]
-    if not demos:
+    demos = [np.asarray(d, dtype=float) for d in (user_demos or [])]
+    if not demos and not resume:
         raise ValueError("user_demos: expected at least one demonstration, got none")
 
     state: _State
@@ -422,11 +428,14 @@ def self_improve(
             episodes=[],
             n_log_lines=0,
             lambdas=[],
+            metadata=dict(metadata or {}),
         )
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
             (out / "models").mkdir(exist_ok=True)
-            write_json_atomic(out / "config.json", {"improve": config.to_dict()})
+            write_json_atomic(
+                out / "config.json", {"improve": config.to_dict(), **(metadata or {})}
+            )
             (out / "log.jsonl").write_text("")
             action_model.save(out / "models" / "action_initial.json")
             goal_model.save(out / "models" / "goal.json")
@@ -480,6 +489,7 @@ def self_improve(
             write_json_atomic(
                 out / "summary.json",
                 {
+                    **state.metadata,
                     "config": config.to_dict(),
                     "initial": state.episodes[0] if state.episodes else None,
                     "episodes": state.episodes[1:],

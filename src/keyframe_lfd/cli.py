@@ -1,0 +1,469 @@
+"""The ``keyframe-lfd`` command.
+
+::
+
+    keyframe-lfd demo       --skill close-box --kind good -n 10 --out demos/clb_good.h5
+    keyframe-lfd evaluate   --skill close-box --demos demos/clb_good.h5 -n 20 --seed 0 [--json]
+    keyframe-lfd render     --skill close-box --demos demos/clb_good.h5 --out clb.gif
+    keyframe-lfd improve    --skill close-box [--demos FILE] [--episodes 10] [--resume] ...
+    keyframe-lfd plot       runs/close-box-seed0
+    keyframe-lfd experiment fig7 --seeds 5 [--workers 2] [--ray local]
+
+Each sub-command has its own ``--help``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+SKILLS = ("close-box", "pour")
+
+
+def _positive_int(text: str) -> int:
+    v = int(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text}")
+    return v
+
+
+def _existing_file(text: str) -> Path:
+    p = Path(text)
+    if not p.is_file():
+        raise argparse.ArgumentTypeError(f"no such file: {text}")
+    return p
+
+
+# ------------------------------------------------------------------------------------- demo
+def cmd_demo(args: argparse.Namespace) -> int:
+    from keyframe_lfd.dataset import save_demos
+    from keyframe_lfd.sim.teacher import KINDS, generate_demos
+
+    if args.kind not in KINDS[args.skill]:
+        print(f"error: --kind for {args.skill} must be one of {KINDS[args.skill]}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    demos = generate_demos(args.skill, args.kind, args.n, rng=args.seed)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    save_demos(args.out, demos)
+    lengths = [len(d.action_keyframes) for d in demos]
+    print(
+        f"wrote {len(demos)} {args.kind} demonstrations of {args.skill} to {args.out} "
+        f"({min(lengths)}-{max(lengths)} keyframes each, {time.perf_counter() - t0:.1f} s)"
+    )
+    return 0
+
+
+# ----------------------------------------------------------------------------------- evaluate
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from keyframe_lfd.experiments import prepare_skill
+    from keyframe_lfd.sim import make_env
+    from keyframe_lfd.sim.evaluate import evaluate
+
+    env = make_env(args.skill)
+    setup = prepare_skill(args.skill, demos_path=args.demos, seed=args.seed, env=env)
+    ev = evaluate(env, setup.action_model, setup.goal_model, n=args.n, rng=args.seed)
+    result = {
+        "oracle_success_rate": ev.oracle_success_rate,
+        "goal_success_rate": ev.goal_success_rate,
+        "agreement": ev.agreement,
+        "n": ev.n,
+    }
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"{args.skill}: {ev.n} executions of the action model learned from {args.demos}")
+        print(f"  oracle success rate      {100 * ev.oracle_success_rate:5.1f}%")
+        print(f"  goal-model success rate  {100 * ev.goal_success_rate:5.1f}%")
+        print(f"  agreement                {100 * ev.agreement:5.1f}%")
+    return 0
+
+
+# ------------------------------------------------------------------------------------- render
+def cmd_render(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from keyframe_lfd.experiments import prepare_skill
+    from keyframe_lfd.models import ActionModel
+    from keyframe_lfd.sim import make_env
+    from keyframe_lfd.sim.video import write_video
+
+    env = make_env(args.skill)
+    if args.model is not None:
+        action = ActionModel.load(args.model)
+    else:
+        action = prepare_skill(args.skill, demos_path=args.demos, seed=args.seed, env=env)
+        action = action.action_model
+    rng = np.random.default_rng(args.seed)
+    keyframes = action.mean_keyframes() if args.mean else action.sample(1.0, rng)
+    pose = env.reset(rng)
+    ex = write_video(env, action.to_robot_frame(keyframes, pose), args.out, fps=args.fps)
+    print(f"wrote {args.out}: {'success' if ex.success else 'failure'} ({ex.reason})")
+    return 0
+
+
+# ------------------------------------------------------------------------------------ improve
+def _episode_line(rec: dict[str, Any]) -> str:
+    def pct(x: float | None) -> str:
+        return "    -" if x is None else f"{100 * x:4.0f}%"
+
+    lam = rec.get("mean_step_size")
+    return (
+        f"{rec['episode']:>7d} {pct(rec['goal_success_rate'])} {pct(rec['oracle_success_rate'])} "
+        f"{pct(rec.get('sampling_success_rate'))} {'    -' if lam is None else f'{lam:5.2f}'} "
+        f"{rec['coverage']:10.3e} {rec['successful_samples']:>7d} {rec['n_states']:>6d} "
+        f"{'yes' if rec['forgotten'] else 'no':>9s}"
+    )
+
+
+HEADER = (
+    "episode  goal oracle  samp lambda   coverage samples states forgotten\n"
+    "            (evaluation)    (episode's samples)"
+)
+
+
+def cmd_improve(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from keyframe_lfd.experiments import prepare_skill
+    from keyframe_lfd.improve import ImproveConfig, self_improve
+    from keyframe_lfd.models import ActionModel, GoalModel
+    from keyframe_lfd.plots import plot_run
+    from keyframe_lfd.sim import make_env
+
+    out = args.out or Path("runs") / f"{args.skill}-{args.kind}-seed{args.seed}"
+    if out.exists() and (out / "state.json").exists() and not args.resume:
+        summary = out / "summary.json"
+        if summary.exists() and json.loads(summary.read_text()).get("done"):
+            print(f"error: {out} holds a finished run; choose another --out", file=sys.stderr)
+        else:
+            print(
+                f"error: {out} holds an unfinished run; add --resume to continue it",
+                file=sys.stderr,
+            )
+        return 2
+    config = ImproveConfig(
+        n_episodes=args.episodes,
+        n_iterations=args.iterations,
+        adaptive=not args.non_adaptive,
+        alpha=args.alpha,
+        h=args.h,
+        window=args.window,
+        k=args.k,
+        n_eval=args.n_eval,
+        stop_success_rate=args.stop_at,
+    )
+    env = make_env(args.skill)
+    if args.resume and (out / "state.json").exists():
+        goal = GoalModel.load(out / "models" / "goal.json")
+        action = ActionModel.load(out / "models" / "action_initial.json")
+        user_demos = None  # restored from the saved state
+        print(f"resuming the run in {out}")
+    else:
+        src = args.demos or f"{args.n_demos} {args.kind} demonstrations of the scripted teacher"
+        print(f"learning the action and goal models from {src} ...")
+        setup = prepare_skill(
+            args.skill,
+            args.kind,
+            args.n_demos,
+            args.seed,
+            env=env,
+            demos_path=args.demos,
+            threshold=args.threshold,
+        )
+        goal, action, user_demos = setup.goal_model, setup.action_model, setup.action_demos
+        print(
+            f"action model: {action.n_states} states; goal model: {goal.hmm.n_states} states, "
+            f"threshold tau_s = {goal.threshold:.1f}"
+        )
+    total = config.n_episodes * config.n_iterations
+    bar = tqdm(
+        total=total,
+        desc="iterations",
+        unit="it",
+        leave=False,
+        file=sys.stderr,
+        disable=not sys.stderr.isatty(),
+    )
+    print(HEADER)
+
+    def progress(kind: str, rec: dict[str, Any]) -> None:
+        if kind == "iteration":
+            bar.n = (rec["episode"] - 1) * config.n_iterations + rec["iteration"]
+            bar.set_postfix(lam=f"{rec['lambda']:.2f}", g=rec["g"])
+            bar.refresh()
+        else:
+            bar.write(_episode_line(rec))
+
+    result = self_improve(
+        goal,
+        action,
+        user_demos,
+        env,
+        config,
+        rng=args.seed,
+        out_dir=out,
+        resume=args.resume,
+        progress=progress,
+        metadata={
+            "skill": args.skill,
+            "kind": args.kind,
+            "seed": args.seed,
+            "demos": str(args.demos) if args.demos else f"teacher:{args.kind}",
+        },
+    )
+    bar.close()
+    written = plot_run(out)
+    if not args.no_video:
+        written += _before_after_video(env, out, result.action_model, args.seed)
+    first = result.episodes[0]
+    last = result.episodes[-1]
+    reached = next(
+        (
+            e.episode
+            for e in result.episodes[1:]
+            if (e.oracle_success_rate if e.oracle_success_rate is not None else e.goal_success_rate)
+            >= 0.8
+        ),
+        None,
+    )
+    print(
+        f"\n{args.skill}: oracle success {_pct(first.oracle_success_rate)} -> "
+        f"{_pct(last.oracle_success_rate)} (goal model {_pct(first.goal_success_rate)} -> "
+        f"{_pct(last.goal_success_rate)}); first >= 80% at episode "
+        f"{reached if reached is not None else 'never'}"
+    )
+    print(
+        f"results in {out}/: summary.json, log.jsonl, models/, "
+        + ", ".join(p.name for p in written)
+    )
+    return 0
+
+
+def _pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def _before_after_video(env: Any, out: Path, final: Any, seed: int) -> list[Path]:
+    """Execute the initial and the final model's mean keyframes at one object pose; save GIFs."""
+    import numpy as np
+
+    from keyframe_lfd.models import ActionModel
+    from keyframe_lfd.sim.video import write_video
+
+    written = []
+    initial = ActionModel.load(out / "models" / "action_initial.json")
+    for name, model in (("before", initial), ("after", final)):
+        rng = np.random.default_rng(seed + 10_000)  # the same object pose for both
+        pose = env.reset(rng)
+        path = out / f"{name}.gif"
+        write_video(env, model.to_robot_frame(model.mean_keyframes(), pose), path)
+        written.append(path)
+    return written
+
+
+# --------------------------------------------------------------------------------------- plot
+def cmd_plot(args: argparse.Namespace) -> int:
+    from keyframe_lfd.plots import plot_run
+
+    for p in plot_run(args.run):
+        print(f"wrote {p}")
+    return 0
+
+
+# --------------------------------------------------------------------------------- experiment
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from keyframe_lfd.experiments import run_experiment
+
+    overrides = {}
+    for name in ("n_episodes", "n_iterations", "n_eval"):
+        v = getattr(args, name)
+        if v is not None:
+            overrides[name] = v
+    out = args.out or Path("runs") / "experiments" / args.name
+    seeds = list(range(args.seed0, args.seed0 + args.seeds))
+    summary = run_experiment(
+        args.name, out, seeds=seeds, workers=args.workers, ray_address=args.ray, **overrides
+    )
+    print((out / "report.md").read_text())
+    n_err = len(summary.get("errors", []))
+    if n_err:
+        print(f"{n_err} run(s) failed; see {out}/summary.json", file=sys.stderr)
+    return 1 if n_err else 0
+
+
+# ------------------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="keyframe-lfd",
+        description=(
+            "Learn a manipulation skill from keyframe demonstrations and improve it by itself, "
+            "judged by a goal model learned from the same demonstrations (Akgun & Thomaz). "
+            "Runs in a MuJoCo simulation of a Franka Panda with an overhead RGB-D camera."
+        ),
+    )
+    p.add_argument("-v", "--verbose", action="store_true", help="log more")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    d = sub.add_parser("demo", help="record scripted keyframe demonstrations to an HDF5 file")
+    d.add_argument("--skill", choices=SKILLS, required=True)
+    d.add_argument(
+        "--kind",
+        default="good",
+        help="good, bad (CLB-sim bias / pour too far and too flat), bad-robot "
+        "(close-box only, the paper's robot-style bias) (default: good)",
+    )
+    d.add_argument("-n", type=_positive_int, default=10, help="demonstrations (default: 10)")
+    d.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    d.add_argument("--out", type=Path, required=True, help="HDF5 file to write")
+    d.set_defaults(func=cmd_demo)
+
+    e = sub.add_parser(
+        "evaluate", help="learn models from a demonstration file and measure their success"
+    )
+    e.add_argument("--skill", choices=SKILLS, required=True)
+    e.add_argument("--demos", type=_existing_file, required=True, help="HDF5 demonstrations")
+    e.add_argument("-n", type=_positive_int, default=20, help="executions (default: 20)")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--json", action="store_true", help="print one JSON object")
+    e.set_defaults(func=cmd_evaluate)
+
+    r = sub.add_parser("render", help="write a GIF/MP4 of one execution (side + overhead view)")
+    r.add_argument("--skill", choices=SKILLS, required=True)
+    src = r.add_mutually_exclusive_group(required=True)
+    src.add_argument("--demos", type=_existing_file, help="learn the action model from these")
+    src.add_argument("--model", type=_existing_file, help="an action model JSON (from a run)")
+    r.add_argument(
+        "--mean",
+        action="store_true",
+        help="execute the mean keyframes (optimalPath) instead of a sample",
+    )
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--fps", type=float, default=15.0)
+    r.add_argument("--out", type=Path, required=True, help=".gif or .mp4")
+    r.set_defaults(func=cmd_render)
+
+    i = sub.add_parser(
+        "improve",
+        help="self-improvement (Algorithm 1) in simulation",
+        description=(
+            "Run Algorithm 1: sample from the action model with the adaptive step size (Eq. 1), "
+            "execute, let the goal model judge, keep successes, relearn after every episode. "
+            "Without --demos the scripted teacher demonstrates (bad kind). Prints one line per "
+            "episode; writes the log, models, plots and a before/after video to --out."
+        ),
+    )
+    i.add_argument("--skill", choices=SKILLS, default="close-box")
+    i.add_argument("--demos", type=_existing_file, help="your own demonstrations (HDF5)")
+    i.add_argument(
+        "--kind",
+        default="bad",
+        help="teacher demonstrations when no --demos: good, bad, bad-robot (default: bad)",
+    )
+    i.add_argument("--n-demos", type=_positive_int, default=10)
+    i.add_argument("--episodes", type=_positive_int, default=10, help="n_e (default: 10)")
+    i.add_argument("--iterations", type=_positive_int, default=5, help="n_r (default: 5)")
+    i.add_argument("--non-adaptive", action="store_true", help="sample with lambda = 1")
+    i.add_argument("--alpha", type=float, default=0.5, help="Eq. 1 maximum step (default 0.5)")
+    i.add_argument("--h", type=float, default=1.75, help="Eq. 1 width (default 1.75)")
+    i.add_argument("--window", type=_positive_int, default=10, help="w (default: 10)")
+    i.add_argument(
+        "--k",
+        type=_positive_int,
+        default=10,
+        help="successful samples before the user data is forgotten (default: 10)",
+    )
+    i.add_argument(
+        "--n-eval",
+        type=int,
+        default=10,
+        help="evaluation executions after each episode (default: 10)",
+    )
+    i.add_argument(
+        "--stop-at",
+        type=float,
+        default=None,
+        help="stop once the goal-model evaluation reaches this success rate",
+    )
+    i.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        help="explicit goal threshold tau_s (default: calibrated from the demos)",
+    )
+    i.add_argument("--seed", type=int, default=0)
+    i.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="run folder (default: runs/<skill>-<kind>-seed<seed>)",
+    )
+    i.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    i.add_argument("--no-video", action="store_true", help="skip the before/after GIFs")
+    i.set_defaults(func=cmd_improve)
+
+    pl = sub.add_parser("plot", help="redraw the figures of a run folder")
+    pl.add_argument("run", type=Path)
+    pl.set_defaults(func=cmd_plot)
+
+    x = sub.add_parser("experiment", help="reproduce one of the paper's experiments over seeds")
+    x.add_argument("name", choices=("fig5", "fig7", "fig8", "recognition"))
+    x.add_argument("--seeds", type=_positive_int, default=5, help="number of seeds (default 5)")
+    x.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
+    x.add_argument(
+        "--workers", type=_positive_int, default=None, help="local processes (default: all cores)"
+    )
+    x.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="run on a Ray cluster at ADDRESS ('local' starts one here)",
+    )
+    x.add_argument(
+        "--out", type=Path, default=None, help="output folder (default: runs/experiments/<name>)"
+    )
+    x.add_argument(
+        "--episodes",
+        dest="n_episodes",
+        type=_positive_int,
+        default=None,
+        help="override n_e (e.g. for a quick look)",
+    )
+    x.add_argument("--iterations", dest="n_iterations", type=_positive_int, default=None)
+    x.add_argument("--n-eval", dest="n_eval", type=int, default=None)
+    x.set_defaults(func=cmd_experiment)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+    )
+    if args.command == "improve":
+        if not (args.alpha >= 0 and math.isfinite(args.alpha)):
+            parser.error(f"--alpha must be >= 0, got {args.alpha}")
+        if not args.h > 0:
+            parser.error(f"--h must be > 0, got {args.h}")
+        if args.n_eval < 0:
+            parser.error(f"--n-eval must be >= 0, got {args.n_eval}")
+    try:
+        return int(args.func(args))
+    except KeyboardInterrupt:
+        print("\ninterrupted; a self-improvement run continues with --resume", file=sys.stderr)
+        return 130
+    except (ValueError, RuntimeError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

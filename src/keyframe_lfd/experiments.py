@@ -1,0 +1,609 @@
+"""The paper's experiments (Sec. V), reproduced in simulation over many seeds.
+
+Each experiment is a list of runs (:class:`RunSpec`: a skill, a kind of initial demonstrations,
+an :class:`~keyframe_lfd.improve.ImproveConfig` and a seed). Runs go to a local process pool by
+default or to a Ray cluster, each writes its own run folder (so a stopped experiment loses only
+the runs in progress), and the experiment aggregates them into ``summary.json``, PNG figures and
+``report.md`` beside the paper's numbers.
+
+=============  ==============================================================================
+``fig5``       Eq. 1: lambda against r for the paper's alpha and h (no runs).
+``fig7``       Close the box from the CLB-sim bad model (bias 0.027 m) with alpha in {0.5, 1},
+               w in {5, 10}, h = 1.75, and non-adaptive; and from the good model; k = 10,
+               n_e = 20, n_r = 5.
+``fig8``       Close the box from the robot-style bad model and pour from its bad model,
+               alpha = 0.5, w = 10, h = 1.75, k = 10, n_e = 10, n_r = 5, adaptive vs not.
+``recognition`` The goal model's verdict against the oracle over every monitored execution of
+               fig8-style runs (sampled iterations and evaluations), per skill.
+=============  ==============================================================================
+
+Seeds: run seed ``s`` draws its demonstrations with ``SeedSequence(s)`` child 0 and runs
+Algorithm 1 with child 1, so variants of one seed start from the same demonstrations and models.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import math
+import os
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from keyframe_lfd.hmm import write_json_atomic
+from keyframe_lfd.improve import ImproveConfig, self_improve
+from keyframe_lfd.models import ActionModel, GoalModel
+
+__all__ = [
+    "EXPERIMENTS",
+    "PAPER",
+    "RunSpec",
+    "Setup",
+    "episodes_to_reach",
+    "prepare_skill",
+    "run_experiment",
+    "run_one",
+    "run_specs",
+]
+
+logger = logging.getLogger(__name__)
+
+#: What the paper reports, for the report's side-by-side table.
+PAPER: dict[str, Any] = {
+    "fig7": {
+        "initial_bad": 0.40,
+        "initial_good": 1.00,
+        "claim": "all variants from the 40% model reach >= 80% within 10 episodes; good stays 100%",
+    },
+    "fig8": {
+        "initial": 0.0,
+        "pour_episodes_to_success": {"adaptive": 3, "non-adaptive": 4},
+        "claim": "both skills from 0% to a successful model; adaptive faster",
+    },
+    "recognition": {"close-box": 0.93, "pour": 0.91},
+}
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One self-improvement run of an experiment.
+
+    Attributes
+    ----------
+    experiment, variant : str
+        Names used for folders and aggregation.
+    skill : str
+        ``"close-box"`` or ``"pour"``.
+    kind : str
+        Kind of the initial action demonstrations (``good``, ``bad``, ``bad-robot``).
+    seed : int
+    config : ImproveConfig
+    n_demos : int
+    """
+
+    experiment: str
+    variant: str
+    skill: str
+    kind: str
+    seed: int
+    config: ImproveConfig = field(default_factory=ImproveConfig)
+    n_demos: int = 10
+
+    @property
+    def name(self) -> str:
+        return f"{self.variant}/seed_{self.seed:03d}"
+
+
+@dataclass(frozen=True)
+class Setup:
+    """Everything a self-improvement run starts from."""
+
+    skill: str
+    kind: str
+    action_demos: list[np.ndarray]
+    goal_demos: list[np.ndarray]
+    action_model: ActionModel
+    goal_model: GoalModel
+    demos: list[Any] = field(repr=False, default_factory=list)
+
+
+def _streams(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
+    a, b = np.random.SeedSequence(seed).spawn(2)
+    return np.random.default_rng(a), np.random.default_rng(b)
+
+
+def prepare_skill(
+    skill: str,
+    kind: str = "bad",
+    n_demos: int = 10,
+    seed: int = 0,
+    env: Any | None = None,
+    demos_path: str | os.PathLike | None = None,
+    threshold: float | None = None,
+) -> Setup:
+    """Demonstrations (scripted teacher or a file) and the two models learned from them.
+
+    Parameters
+    ----------
+    skill : str
+    kind : str
+        Kind of teacher demonstrations when ``demos_path`` is None.
+    n_demos : int
+    seed : int
+        Seeds the teacher (``SeedSequence(seed)`` child 0) and the model learning.
+    env : SimEnv, optional
+        Reused by the teacher.
+    demos_path : path, optional
+        An HDF5 file written by :mod:`keyframe_lfd.dataset` (the user's own demonstrations).
+    threshold : float, optional
+        Explicit goal threshold ``tau_s``; calibrated from the demonstrations if None.
+    """
+    if demos_path is not None:
+        from keyframe_lfd.dataset import load_demos
+
+        demos = load_demos(demos_path)
+    else:
+        from keyframe_lfd.sim.teacher import generate_demos
+
+        demos = generate_demos(skill, kind, n_demos, rng=_streams(seed)[0], env=env)
+    action_demos = [np.asarray(d.action_keyframes) for d in demos]
+    goal_demos = [np.asarray(d.goal_keyframes) for d in demos]
+    action = ActionModel.learn(action_demos, random_state=seed)
+    goal = GoalModel.learn(goal_demos, random_state=seed, threshold=threshold)
+    return Setup(skill, kind, action_demos, goal_demos, action, goal, list(demos))
+
+
+def run_one(spec: RunSpec, out_root: str | os.PathLike) -> dict[str, Any]:
+    """Run one spec into ``out_root/<variant>/seed_<seed>``; resume it if it was interrupted.
+
+    Returns the run's summary (with ``"status": "ok"``), or ``{"status": "error", ...}`` with
+    the traceback: a failing run never stops the others.
+    """
+    out = Path(out_root) / spec.name
+    t0 = time.perf_counter()
+    try:
+        summary_path = out / "summary.json"
+        if summary_path.exists():
+            summary = json.loads(summary_path.read_text())
+            if summary.get("done"):
+                return {"status": "ok", "spec": _spec_dict(spec), **summary}
+        from keyframe_lfd.sim import make_env
+
+        env = make_env(spec.skill)
+        setup = prepare_skill(spec.skill, spec.kind, spec.n_demos, spec.seed, env=env)
+        self_improve(
+            setup.goal_model,
+            setup.action_model,
+            setup.action_demos,
+            env,
+            spec.config,
+            rng=_streams(spec.seed)[1],
+            out_dir=out,
+            resume=(out / "state.json").exists(),
+            metadata={
+                "skill": spec.skill,
+                "kind": spec.kind,
+                "seed": spec.seed,
+                "experiment": spec.experiment,
+                "variant": spec.variant,
+            },
+        )
+        env.close()
+        summary = json.loads(summary_path.read_text())
+        summary["wall_time_s"] = time.perf_counter() - t0
+        return {"status": "ok", "spec": _spec_dict(spec), **summary}
+    except Exception as exc:
+        return {
+            "status": "error",
+            "spec": _spec_dict(spec),
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(),
+        }
+
+
+def _spec_dict(spec: RunSpec) -> dict[str, Any]:
+    d = dataclasses.asdict(spec)
+    d["name"] = spec.name
+    return d
+
+
+def _count_episodes(out_root: Path, specs: Sequence[RunSpec]) -> int:
+    n = 0
+    for s in specs:
+        p = out_root / s.name / "summary.json"
+        try:
+            n += len(json.loads(p.read_text())["episodes"])
+        except (OSError, ValueError, KeyError):
+            pass
+    return n
+
+
+def run_specs(
+    specs: Sequence[RunSpec],
+    out_root: str | os.PathLike,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    show_progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run specs in parallel: a local process pool, or Ray when ``ray_address`` is given.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Pool size (default: all cores). Ignored with Ray.
+    ray_address : str, optional
+        ``"local"`` starts a Ray instance on this machine; anything else is passed to
+        ``ray.init(address=...)``.
+
+    Returns
+    -------
+    list of dict
+        :func:`run_one`'s results, in the order of ``specs``.
+    """
+    out = Path(out_root)
+    out.mkdir(parents=True, exist_ok=True)
+    total_eps = sum(s.config.n_episodes for s in specs)
+    bars = _Progress(len(specs), total_eps, show_progress)
+    results: list[dict[str, Any] | None] = [None] * len(specs)
+
+    def done(i: int, res: dict[str, Any]) -> None:
+        results[i] = res
+        if res["status"] != "ok":
+            bars.write(f"run {specs[i].name} failed: {res['error']}")
+        bars.update_runs(1)
+
+    if ray_address is not None:
+        import ray
+
+        ray.init(
+            address=None if ray_address == "local" else ray_address,
+            ignore_reinit_error=True,
+            include_dashboard=False,
+            log_to_driver=False,
+        )
+        remote = ray.remote(num_cpus=1)(run_one)
+        refs = {remote.remote(s, str(out)): i for i, s in enumerate(specs)}
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1, timeout=1.0)
+            for r in ready:
+                done(refs[r], ray.get(r))
+            bars.set_episodes(_count_episodes(out, specs))
+    else:
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        n = workers or os.cpu_count() or 1
+        if n == 1:
+            for i, s in enumerate(specs):
+                done(i, run_one(s, out))
+                bars.set_episodes(_count_episodes(out, specs))
+        else:
+            ctx = mp.get_context("spawn")  # fresh interpreters: no inherited GL context
+            with cf.ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
+                futs = {pool.submit(run_one, s, str(out)): i for i, s in enumerate(specs)}
+                pending = set(futs)
+                while pending:
+                    finished, pending = cf.wait(pending, timeout=1.0)
+                    for f in finished:
+                        done(futs[f], f.result())
+                    bars.set_episodes(_count_episodes(out, specs))
+    bars.set_episodes(_count_episodes(out, specs))
+    bars.close()
+    return [r for r in results if r is not None]
+
+
+class _Progress:
+    def __init__(self, n_runs: int, n_episodes: int, enabled: bool) -> None:
+        self.enabled = enabled
+        if enabled:
+            from tqdm import tqdm
+
+            self.runs = tqdm(total=n_runs, desc="runs", unit="run", position=0)
+            self.eps = tqdm(total=n_episodes, desc="episodes", unit="ep", position=1)
+
+    def update_runs(self, n: int) -> None:
+        if self.enabled:
+            self.runs.update(n)
+
+    def set_episodes(self, n: int) -> None:
+        if self.enabled:
+            self.eps.n = n
+            self.eps.refresh()
+
+    def write(self, msg: str) -> None:
+        if self.enabled:
+            self.runs.write(msg)
+        else:
+            logger.warning(msg)
+
+    def close(self) -> None:
+        if self.enabled:
+            self.eps.close()
+            self.runs.close()
+
+
+# ------------------------------------------------------------------------------------ analysis
+def episodes_to_reach(rates: Sequence[float | None], level: float = 0.8) -> int | None:
+    """First episode (1-based; index 0 is the initial model) whose rate is >= ``level``."""
+    for e, r in enumerate(rates):
+        if e >= 1 and r is not None and r >= level:
+            return e
+    return None
+
+
+def _curve(summary: dict[str, Any], key: str) -> list[float | None]:
+    eps = ([summary["initial"]] if summary.get("initial") else []) + summary["episodes"]
+    return [e.get(key) for e in eps]
+
+
+def _median(values: Sequence[float | None]) -> float | None:
+    v = [x for x in values if x is not None]
+    return float(np.median(v)) if v else None
+
+
+def _aggregate(results: list[dict[str, Any]]) -> dict[str, Any]:
+    variants: dict[str, dict[str, Any]] = {}
+    for r in results:
+        v = variants.setdefault(r["spec"]["variant"], {"runs": [], "errors": []})
+        if r["status"] != "ok":
+            v["errors"].append({"seed": r["spec"]["seed"], "error": r["error"]})
+            continue
+        oracle = _curve(r, "oracle_success_rate")
+        goal = _curve(r, "goal_success_rate")
+        v["runs"].append(
+            {
+                "seed": r["spec"]["seed"],
+                "skill": r["spec"]["skill"],
+                "kind": r["spec"]["kind"],
+                "oracle_success_rate": oracle,
+                "goal_success_rate": goal,
+                "coverage": [e["coverage"] for e in r["episodes"]],
+                "forgotten_at": next((e["episode"] for e in r["episodes"] if e["forgotten"]), None),
+                "episode_first_80_oracle": episodes_to_reach(oracle),
+                "episode_first_80_goal": episodes_to_reach(goal),
+                "wall_time_s": r.get("wall_time_s"),
+            }
+        )
+    for v in variants.values():
+        runs = v["runs"]
+        firsts = [r["episode_first_80_oracle"] for r in runs]
+        v["median_episode_first_80_oracle"] = (
+            float(np.median([math.inf if f is None else f for f in firsts])) if runs else None
+        )
+        v["seeds_reaching_80_within_10"] = sum(1 for f in firsts if f is not None and f <= 10)
+        v["median_initial_oracle"] = _median([r["oracle_success_rate"][0] for r in runs])
+        v["median_final_oracle"] = _median([r["oracle_success_rate"][-1] for r in runs])
+        v["min_oracle_after_start"] = min(
+            (x for r in runs for x in r["oracle_success_rate"][1:] if x is not None), default=None
+        )
+    return variants
+
+
+def _fmt(x: float | None, pct: bool = True) -> str:
+    if x is None:
+        return "-"
+    if isinstance(x, float) and math.isinf(x):
+        return "never"
+    return f"{100 * x:.0f}%" if pct else f"{x:g}"
+
+
+# ------------------------------------------------------------------------------------ experiments
+def _fig7_specs(seeds: Sequence[int], **over: Any) -> list[RunSpec]:
+    base = dict(n_episodes=20, n_iterations=5, h=1.75, k=10)
+    base.update(over)
+    variants = [
+        ("bad a=0.5 w=5", "bad", dict(alpha=0.5, window=5)),
+        ("bad a=0.5 w=10", "bad", dict(alpha=0.5, window=10)),
+        ("bad a=1 w=5", "bad", dict(alpha=1.0, window=5)),
+        ("bad a=1 w=10", "bad", dict(alpha=1.0, window=10)),
+        ("bad non-adaptive", "bad", dict(adaptive=False, window=10)),
+        ("good a=0.5 w=10", "good", dict(alpha=0.5, window=10)),
+    ]
+    return [
+        RunSpec("fig7", name, "close-box", kind, s, ImproveConfig(**{**base, **cfg}))
+        for name, kind, cfg in variants
+        for s in seeds
+    ]
+
+
+def _fig8_specs(seeds: Sequence[int], **over: Any) -> list[RunSpec]:
+    base = dict(n_episodes=10, n_iterations=5, alpha=0.5, window=10, h=1.75, k=10)
+    base.update(over)
+    out = []
+    for skill, kind in (("close-box", "bad-robot"), ("pour", "bad")):
+        for adaptive in (True, False):
+            name = f"{skill} {'adaptive' if adaptive else 'non-adaptive'}"
+            cfg = ImproveConfig(**{**base, "adaptive": adaptive})
+            out += [RunSpec("fig8", name, skill, kind, s, cfg) for s in seeds]
+    return out
+
+
+def _recognition_specs(seeds: Sequence[int], **over: Any) -> list[RunSpec]:
+    base = dict(n_episodes=10, n_iterations=5, alpha=0.5, window=10, h=1.75, k=10)
+    base.update(over)
+    cfg = ImproveConfig(**base)
+    return [
+        RunSpec("recognition", skill, skill, kind, s, cfg)
+        for skill, kind in (("close-box", "bad-robot"), ("pour", "bad"))
+        for s in seeds
+    ]
+
+
+def _recognition_table(out_root: Path, results: list[dict[str, Any]]) -> dict[str, Any]:
+    from keyframe_lfd.improve import read_log
+
+    table: dict[str, Any] = {}
+    for r in results:
+        if r["status"] != "ok":
+            continue
+        skill = r["spec"]["skill"]
+        t = table.setdefault(skill, {"tp": 0, "tn": 0, "fp": 0, "fn": 0})
+        for rec in read_log(out_root / r["spec"]["name"] / "log.jsonl"):
+            items = [rec] if rec["type"] == "iteration" else rec.get("evaluation", [])
+            for it in items:
+                if it.get("oracle") is None:
+                    continue
+                key = ("t" if bool(it["g"]) == it["oracle"] else "f") + ("p" if it["g"] else "n")
+                t[key] += 1
+    for t in table.values():
+        n = t["tp"] + t["tn"] + t["fp"] + t["fn"]
+        t["n"] = n
+        t["accuracy"] = (t["tp"] + t["tn"]) / n if n else None
+        t["precision"] = t["tp"] / (t["tp"] + t["fp"]) if t["tp"] + t["fp"] else None
+        t["recall"] = t["tp"] / (t["tp"] + t["fn"]) if t["tp"] + t["fn"] else None
+    return table
+
+
+def _write_report(name: str, out: Path, summary: dict[str, Any], figures: list[str]) -> None:
+    lines = [f"# Experiment `{name}`", ""]
+    lines.append(f"Seeds: {summary.get('seeds')}; wall time {summary.get('wall_time_s', 0):.0f} s.")
+    lines.append("")
+    variants = summary.get("variants", {})
+    if variants:
+        lines += [
+            "| variant | seeds ok | initial oracle (median) | final oracle (median) | "
+            "median episode first >= 80% | seeds >= 80% within 10 | paper |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for vname, v in variants.items():
+            paper = ""
+            if name == "fig7":
+                paper = (
+                    "initial 100%, stays 100%"
+                    if vname.startswith("good")
+                    else "initial 40%, >= 80% within 10 episodes"
+                )
+            elif name == "fig8":
+                if vname.startswith("pour"):
+                    ep = PAPER["fig8"]["pour_episodes_to_success"][
+                        "adaptive" if "non" not in vname else "non-adaptive"
+                    ]
+                    paper = f"initial 0%, successful after {ep} episodes"
+                else:
+                    paper = "initial 0%, successful (adaptive faster)"
+            lines.append(
+                f"| {vname} | {len(v['runs'])} (errors {len(v['errors'])}) | "
+                f"{_fmt(v['median_initial_oracle'])} | {_fmt(v['median_final_oracle'])} | "
+                f"{_fmt(v['median_episode_first_80_oracle'], pct=False)} | "
+                f"{v['seeds_reaching_80_within_10']}/{len(v['runs'])} | {paper} |"
+            )
+        lines.append("")
+    rec = summary.get("recognition")
+    if rec:
+        lines += [
+            "| skill | executions | accuracy | precision | recall | paper |",
+            "|---|---|---|---|---|---|",
+        ]
+        for skill, t in rec.items():
+            lines.append(
+                f"| {skill} | {t['n']} | {_fmt(t['accuracy'])} | {_fmt(t['precision'])} | "
+                f"{_fmt(t['recall'])} | {_fmt(PAPER['recognition'].get(skill))} |"
+            )
+        lines.append("")
+    for f in figures:
+        lines.append(f"![{f}]({f})")
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+
+
+def run_experiment(
+    name: str,
+    out_dir: str | os.PathLike,
+    seeds: Sequence[int] = (0, 1, 2, 3, 4),
+    workers: int | None = None,
+    ray_address: str | None = None,
+    show_progress: bool = True,
+    **overrides: Any,
+) -> dict[str, Any]:
+    """Run one of :data:`EXPERIMENTS` and write ``summary.json``, figures and ``report.md``.
+
+    Parameters
+    ----------
+    name : str
+        ``fig5``, ``fig7``, ``fig8`` or ``recognition``.
+    out_dir : path
+    seeds : sequence of int
+    workers, ray_address
+        See :func:`run_specs`.
+    **overrides
+        :class:`ImproveConfig` fields applied to every run (e.g. ``n_episodes=2`` for a smoke
+        test).
+    """
+    import matplotlib.pyplot as plt
+
+    from keyframe_lfd import plots
+
+    if name not in EXPERIMENTS:
+        raise ValueError(f"expected an experiment in {sorted(EXPERIMENTS)}, got {name!r}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    figures: list[str] = []
+    summary: dict[str, Any] = {"experiment": name, "seeds": list(seeds), "overrides": overrides}
+    if name == "fig5":
+        fig = plots.plot_step_size()
+        fig.savefig(out / "fig5.png", dpi=120)
+        plt.close(fig)
+        figures.append("fig5.png")
+        r = np.linspace(0, 1, 11)
+        from keyframe_lfd.improve import step_size
+
+        summary["values"] = {
+            f"alpha={a:g},h={h:g}": step_size(r, h, a).tolist()
+            for a, h in ((0.5, 1.75), (1.0, 1.75), (0.5, 1.0), (1.0, 3.0))
+        }
+        summary["r"] = r.tolist()
+    else:
+        specs = EXPERIMENTS[name](seeds, **overrides)
+        write_json_atomic(
+            out / "config.json",
+            {
+                "experiment": name,
+                "seeds": list(seeds),
+                "overrides": overrides,
+                "runs": [_spec_dict(s) for s in specs],
+            },
+        )
+        results = run_specs(specs, out / "runs", workers, ray_address, show_progress)
+        summary["variants"] = _aggregate(results)
+        summary["errors"] = [r for r in results if r["status"] != "ok"]
+        if name == "recognition":
+            summary["recognition"] = _recognition_table(out / "runs", results)
+        else:
+            by_skill: dict[str, dict[str, list]] = {}
+            for vname, v in summary["variants"].items():
+                for run in v["runs"]:
+                    by_skill.setdefault(run["skill"], {}).setdefault(vname, []).append(
+                        run["oracle_success_rate"]
+                    )
+            for skill, curves in by_skill.items():
+                paper = None
+                if name == "fig7":
+                    paper = {v: {0: 0.4} for v in curves if v.startswith("bad")}
+                    paper.update({v: {0: 1.0} for v in curves if v.startswith("good")})
+                elif name == "fig8":
+                    paper = {v: {0: 0.0} for v in curves}
+                fig = plots.plot_success_across_seeds(curves, title=f"{name}: {skill}", paper=paper)
+                fname = f"{name}_{skill}_success.png"
+                fig.savefig(out / fname, dpi=120)
+                plt.close(fig)
+                figures.append(fname)
+    summary["wall_time_s"] = time.perf_counter() - t0
+    write_json_atomic(out / "summary.json", summary)
+    _write_report(name, out, summary, figures)
+    return summary
+
+
+EXPERIMENTS: dict[str, Callable[..., list[RunSpec]]] = {
+    "fig5": lambda seeds, **kw: [],
+    "fig7": _fig7_specs,
+    "fig8": _fig8_specs,
+    "recognition": _recognition_specs,
+}

@@ -1,0 +1,127 @@
+"""Tests of keyframe_lfd.experiments: aggregation by hand, and pool vs Ray on a tiny run."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from keyframe_lfd.experiments import (
+    _aggregate,
+    _recognition_table,
+    episodes_to_reach,
+    run_experiment,
+)
+from keyframe_lfd.improve import step_size
+
+
+def test_episodes_to_reach():
+    assert episodes_to_reach([0.9, 0.2, 0.8, 1.0]) == 2  # episode 0 (initial) does not count
+    assert episodes_to_reach([0.0, 0.5, None, 0.7]) is None
+    assert episodes_to_reach([0.0, 0.5, 0.6], level=0.6) == 2
+
+
+def fake_result(variant, seed, rates):
+    eps = [
+        {
+            "episode": e,
+            "oracle_success_rate": r,
+            "goal_success_rate": r,
+            "coverage": 1.0,
+            "forgotten": e >= 2,
+            "successful_samples": 0,
+            "n_states": 3,
+        }
+        for e, r in enumerate(rates)
+    ]
+    return {
+        "status": "ok",
+        "spec": {
+            "variant": variant,
+            "seed": seed,
+            "skill": "close-box",
+            "kind": "bad",
+            "name": f"{variant}/seed_{seed:03d}",
+        },
+        "initial": eps[0],
+        "episodes": eps[1:],
+    }
+
+
+def test_aggregate_medians_by_hand():
+    results = [
+        fake_result("a", 0, [0.4, 0.6, 0.8, 1.0]),  # first 80% at episode 2
+        fake_result("a", 1, [0.2, 0.9, 0.9, 0.9]),  # at 1
+        fake_result("a", 2, [0.4, 0.5, 0.5, 0.5]),  # never
+        {"status": "error", "spec": {"variant": "a", "seed": 3}, "error": "boom"},
+    ]
+    v = _aggregate(results)["a"]
+    assert [r["episode_first_80_oracle"] for r in v["runs"]] == [2, 1, None]
+    assert v["median_episode_first_80_oracle"] == 2.0
+    assert v["seeds_reaching_80_within_10"] == 2
+    assert v["median_initial_oracle"] == pytest.approx(0.4)
+    assert v["median_final_oracle"] == pytest.approx(0.9)
+    assert v["runs"][0]["forgotten_at"] == 2
+    assert v["errors"] == [{"seed": 3, "error": "boom"}]
+
+
+def test_recognition_counts_by_hand(tmp_path):
+    run = tmp_path / "close-box" / "seed_000"
+    run.mkdir(parents=True)
+    recs = [
+        {"type": "iteration", "g": 1, "oracle": True},  # tp
+        {"type": "iteration", "g": 0, "oracle": True},  # fn
+        {"type": "iteration", "g": 0, "oracle": False},  # tn
+        {
+            "type": "episode",
+            "evaluation": [
+                {"g": 1, "oracle": False},  # fp
+                {"g": 1, "oracle": True},
+            ],
+        },  # tp
+    ]
+    (run / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    res = [{"status": "ok", "spec": {"skill": "close-box", "name": "close-box/seed_000"}}]
+    t = _recognition_table(tmp_path, res)["close-box"]
+    assert (t["tp"], t["fn"], t["tn"], t["fp"], t["n"]) == (2, 1, 1, 1, 5)
+    assert t["accuracy"] == pytest.approx(3 / 5)
+    assert t["precision"] == pytest.approx(2 / 3)
+    assert t["recall"] == pytest.approx(2 / 3)
+
+
+def test_fig5_values_are_eq1(tmp_path):
+    summary = run_experiment("fig5", tmp_path, show_progress=False)
+    r = np.array(summary["r"])
+    assert_allclose(summary["values"]["alpha=0.5,h=1.75"], step_size(r, 1.75, 0.5))
+    assert (tmp_path / "fig5.png").exists() and (tmp_path / "report.md").exists()
+
+
+def test_unknown_experiment():
+    with pytest.raises(ValueError, match="expected an experiment in"):
+        run_experiment("fig9", "/tmp/never")
+
+
+def _strip_times(summary):
+    for v in summary["variants"].values():
+        for r in v["runs"]:
+            r.pop("wall_time_s", None)
+    return summary["variants"]
+
+
+@pytest.mark.slow
+def test_ray_local_gives_the_process_pool_summary(tmp_path):
+    pytest.importorskip("ray")
+    tiny = dict(n_episodes=1, n_iterations=2, n_eval=2)
+    pool = run_experiment(
+        "fig8", tmp_path / "pool", seeds=[0], workers=2, show_progress=False, **tiny
+    )
+    ray_ = run_experiment(
+        "fig8", tmp_path / "ray", seeds=[0], ray_address="local", show_progress=False, **tiny
+    )
+    assert not pool["errors"] and not ray_["errors"]
+    assert len(pool["variants"]) == 4
+    assert _strip_times(pool) == _strip_times(ray_)
+    for skill in ("close-box", "pour"):
+        assert (tmp_path / "pool" / f"fig8_{skill}_success.png").exists()

@@ -17,14 +17,16 @@ Execution of a keyframe sequence (``execute``)
 
 Physics faults -- a non-finite state, a MuJoCo warning (bad acceleration, full contact buffer...),
 or a joint/body speed beyond ``max_speed`` -- stop the execution; it returns as a failure with
-``reason`` ``"physics fault: ..."`` and the rows observed so far. Nothing is raised, so one bad
-sample never crashes a run.
+``reason`` ``"physics fault: ..."``. Nothing is raised, so one bad sample never crashes a run.
 
-Perception failure at a keyframe (the pipeline raises, e.g. because no pixel of the target colour is
-visible): the row is set to zeros (the feature vector of an empty segment), ``info
-["observation_valid"]`` marks it False, ``reason`` records it, and the execution continues; the
-oracle still judges the physical outcome, so ``success`` stays ground truth. A zero row is far from
-every goal state, so the goal model judges the sequence unlikely.
+``observations`` always has one row per execution keyframe, ``(m, 71)``. A row the execution did
+not produce is NaN: keyframes not reached (unreachable, fault, invalid input) and keyframes at
+which the perception failed (it raises, e.g. because no pixel of the target colour is visible).
+:meth:`keyframe_lfd.models.GoalModel.log_likelihood` scores any non-finite row as impossible
+(``-inf``), so the goal model judges such an execution a failure without an error.
+``info["observation_valid"]`` (m,) says which rows are real. A perception failure does not stop
+the execution: the oracle still judges the physical outcome, so ``success`` stays ground truth,
+and ``reason`` records the failure.
 
 Determinism: the state after ``reset(rng)`` depends only on the draws from ``rng``; the physics is
 deterministic, so the same seed gives the same execution bit for bit on one machine.
@@ -411,29 +413,37 @@ class SimEnv:
             Keep the overhead RGB-D frame of each keyframe in ``info["frames"]``
             (list of :class:`RGBDFrame`).
         video_fps : float, optional
-            Also keep side-view and overhead RGB images at this rate in ``info["video"]``
-            (list of ``(side (h, w, 3), overhead (H, W, 3))``), for :mod:`keyframe_lfd.sim.video`.
+            Also keep side-view images and overhead RGB-D frames at this rate (simulated time) in
+            ``info["video"]`` (list of ``(side (h, w, 3) uint8, RGBDFrame)``), for
+            :mod:`keyframe_lfd.sim.video`.
         video_size : (int, int)
             Side-view (width, height) for the video.
 
         Returns
         -------
         Execution
-            ``observations`` (rows reached, 71), ``trajectory`` (commanded poses, (T, 7)),
+            ``observations`` (m, 71) (NaN rows: not reached or not perceived),
+            ``trajectory`` (commanded poses, (T, 7)),
             ``success`` (the oracle's), ``reason``, and ``info`` with ``oracle`` measurements,
             ``timing`` (wall seconds of physics, ik, render, perception, total; simulated
             seconds), ``keyframe_times``, ``observation_valid`` (m,), ``ee_poses`` (actual
-            end-effector pose at each observed keyframe, (k, 7)) and optionally ``frames`` /
-            ``video``.
+            end-effector pose at each reached keyframe, (k, 7)), ``object_pose`` and optionally
+            ``frames`` / ``video``.
         """
         wall0 = time.perf_counter()
         timer = _Timer()
-        empty = np.zeros((0, GOAL_DIM))
+        try:
+            shape = np.shape(keyframes_robot)
+        except Exception:  # a ragged list
+            shape = ()
+        n_rows = int(shape[0]) if len(shape) == 2 and shape[0] > 0 else 1
+        empty = np.full((n_rows, GOAL_DIM), np.nan)
         try:
             X = project_pose(check_poses(keyframes_robot, "keyframes_robot"))
         except (ValueError, TypeError) as exc:
             return Execution(empty, np.zeros((0, 7)), False, f"invalid keyframes: {exc}",
-                             {"timing": {"total": time.perf_counter() - wall0}})
+                             {"timing": {"total": time.perf_counter() - wall0},
+                              "observation_valid": np.zeros(n_rows, dtype=bool)})
         cfg = self.config
         start = self.ee_pose()
         try:
@@ -476,11 +486,11 @@ class SimEnv:
         timer.ik += time.perf_counter() - t0
         # ---- run
         m = len(X)
-        Q = np.zeros((m, GOAL_DIM))
+        Q = np.full((m, GOAL_DIM), np.nan)
         valid = np.zeros(m, dtype=bool)
         ee_poses = np.zeros((m, 7))
         frames: list[RGBDFrame] = []
-        video: list[tuple[np.ndarray, np.ndarray]] = []
+        video: list[tuple[np.ndarray, RGBDFrame]] = []
         notes: list[str] = []
         rate = cfg.control_rate
         settle_ticks = round(cfg.settle_time * rate)
@@ -506,7 +516,7 @@ class SimEnv:
                     try:
                         Q[k] = self.observe(frame)
                         valid[k] = True
-                    except Exception as exc:  # perception must not crash a run
+                    except Exception as exc:  # perception must not crash a run: NaN row
                         notes.append(f"perception failed at keyframe {k}: {exc}")
                     timer.render += t2 - t1
                     timer.perception += time.perf_counter() - t2
@@ -517,7 +527,7 @@ class SimEnv:
                 fault = self._control_tick(q_traj[i], item, timer)
                 tick += 1
                 if video_every is not None and tick % video_every == 0:
-                    video.append((self.render_side(*video_size), self.camera.render_rgb(self.data)))
+                    video.append((self.render_side(*video_size), self.render_overhead()))
                 if fault:
                     break
             if fault:
@@ -529,7 +539,7 @@ class SimEnv:
                     break
         info: dict = {
             "keyframe_times": traj.times[1:].copy(),
-            "observation_valid": valid[:n_obs].copy(),
+            "observation_valid": valid,
             "ee_poses": ee_poses[:n_obs].copy(),
             "object_pose": self._object_start.copy(),
         }
@@ -551,7 +561,7 @@ class SimEnv:
             "physics": timer.physics, "ik": timer.ik, "render": timer.render,
             "perception": timer.perception, "total": total, "sim_time": timer.sim_time,
         }
-        return Execution(Q[:n_obs].copy(), poses.copy(), bool(success), reason, info)
+        return Execution(Q, poses.copy(), bool(success), reason, info)
 
     # ------------------------------------------------------------------ internals
     def _control_tick(self, q_target: np.ndarray, qdot: np.ndarray, timer: _Timer) -> str | None:

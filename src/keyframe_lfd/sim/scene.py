@@ -38,12 +38,12 @@ axis. At the home pose the end-effector approaches horizontally along -y (the ha
 robot's left) and the cup stands upright; turning the end-effector about the world y axis tips the
 cup forwards (+x), towards the bowl. Cup geoms collide with the pellets, the arm, the table and the
 bowl, but not with the fingers, so the grasp never fights the attachment. The cup holds
-``N_PELLETS`` (30) free spheres (radius 6.5 mm, 2.5 g, yellow like macaroni). The pellets are
+``N_PELLETS`` (30) free spheres (radius 8 mm, 2.5 g, yellow like macaroni). The pellets are
 frictionless (``condim=1``): with 30 pellets the frictional contact model made pouring three times
 slower to simulate; they still rest in an upright cup and stay in the bowl, and pour only when the
-cup is tilted well past horizontal. The bowl (inner radius 0.085 m, wall height 0.055 m; a
-24-sided wall and a bottom, one solid blue) is a static body on the table; its pose (the centre of
-its base, yaw about z) is set at each reset.
+cup is tilted well past horizontal. The bowl (inner radius 0.075 m, height 0.065 m; a 24-sided
+wall on a solid 2 cm base, so that its inner floor is seen as bowl, not table; one solid blue) is
+a static body on the table; its pose (the centre of its base, yaw about z) is set at each reset.
 
 Camera
 ------
@@ -105,11 +105,14 @@ CUP_WALL = 0.004
 #: The cup's centre in the end-effector site frame: 4 cm ahead of the site along the approach axis.
 CUP_OFFSET = (0.0, 0.0, 0.04)
 N_PELLETS = 30
-PELLET_RADIUS = 0.0065
+PELLET_RADIUS = 0.008
 PELLET_MASS = 0.0025
 
-BOWL_INNER_RADIUS = 0.085
-BOWL_HEIGHT = 0.055
+BOWL_INNER_RADIUS = 0.075
+BOWL_HEIGHT = 0.065
+#: The bowl's solid base: its inner floor is this high, above the perception's table tolerance
+#: (1 cm), so that the floor is part of the bowl's segment and pellets on it change what is seen.
+BOWL_BASE = 0.02
 BOWL_WALL = 0.006
 
 CAMERA_POS = (1.0, 0.0, 0.85)
@@ -283,7 +286,8 @@ def _bowl_body() -> str:
     )
     bottom = (
         f'<geom name="bowl_bottom" type="cylinder" '
-        f'size="{BOWL_INNER_RADIUS + BOWL_WALL:.5g} 0.003" pos="0 0 0.003" '
+        f'size="{BOWL_INNER_RADIUS + BOWL_WALL:.5g} {BOWL_BASE / 2:.5g}" '
+        f'pos="0 0 {BOWL_BASE / 2:.5g}" '
         f'rgba="{_fmt(BOWL_RGB)} 1" friction="0.5 0.01 0.001"/>'
     )
     return f'<body name="bowl" pos="0.5 -0.15 0">\n{ring}\n{bottom}\n</body>'

@@ -38,10 +38,11 @@ modified demonstration. ``Demonstration.action_kind`` says which script the acti
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
+from keyframe_lfd.dataset import Demonstration
 from keyframe_lfd.geometry import (
     compose_poses,
     invert_pose,
@@ -95,59 +96,6 @@ class TeacherConfig:
             )
 
 
-@dataclass(frozen=True)
-class Demonstration:
-    """One recorded keyframe demonstration.
-
-    Attributes
-    ----------
-    skill : str
-    kind : str
-        ``good``, ``bad``, ``bad-robot``.
-    action_keyframes : array, shape (m, 7)
-        End-effector poses in the object frame (the modified ones for bad kinds).
-    ee_poses : array, shape (m, 7)
-        The same keyframes in the robot frame.
-    goal_keyframes : array, shape (k, 71)
-        Goal keyframes of the recorded (good) execution, one per keyframe reached.
-    object_pose : array, shape (7,)
-        The object's pose at the start, robot frame.
-    rgb : array, shape (k, H, W, 3), uint8
-        Overhead frames at the recorded keyframes.
-    depth : array, shape (k, H, W), float32
-    K : array, shape (3, 3)
-    T_cam : array, shape (4, 4)
-    success : bool
-        Oracle verdict of the recorded execution.
-    reason : str
-    action_kind : str
-        The script the action keyframes follow (= ``kind``).
-    goal_kind : str
-        The script whose execution gave the goal keyframes and frames (always ``good``).
-    bad_success : bool or None
-        With ``execute_bad``: the oracle's verdict on the modified demonstration.
-    bad_reason : str
-    """
-
-    skill: str
-    kind: str
-    action_keyframes: np.ndarray
-    ee_poses: np.ndarray
-    goal_keyframes: np.ndarray
-    object_pose: np.ndarray
-    rgb: np.ndarray
-    depth: np.ndarray
-    K: np.ndarray
-    T_cam: np.ndarray
-    success: bool
-    reason: str
-    action_kind: str = "good"
-    goal_kind: str = "good"
-    bad_success: bool | None = None
-    bad_reason: str = ""
-    info: dict = field(default_factory=dict)
-
-
 # ---------------------------------------------------------------------------------------------
 # scripts: nominal keyframes in the object frame
 
@@ -165,11 +113,14 @@ CLOSE_BOX_POSITIONS = np.array(
         [-0.165, 0.0, 0.165],  # 1 approach: in front of the open lid, fingertips at mid-lid height
         [-0.020, 0.0, 0.190],  # 2 push the lid over, past vertical, near its tip
         [0.010, 0.0, 0.105],  # 3 press the lid shut, fingertips on the lid's middle
-        [-0.010, 0.0, 0.200],  # 4 retract upwards
+        [-0.120, 0.0, 0.260],  # 4 retract up and back, out of the way of the camera
     ]
 )
-#: Extra keyframe some demonstrations have: halfway along the sweep from 2 to 3, a bit higher.
-CLOSE_BOX_EXTRA = (2, np.array([0.03, 0.0, 0.15]))
+#: Extra keyframe some demonstrations have: a first stop on the way from home to the approach,
+#: before the lid is touched. (An extra keyframe *while* the lid moves would be an overhead view
+#: that only 2-3 of 10 demonstrations show: the goal model cannot learn it, and its calibrated
+#: threshold collapses; a teacher pausing early changes the action demonstration only.)
+CLOSE_BOX_EXTRA = (0, np.array([-0.215, 0.0, 0.235]))
 
 
 def close_box_script(kind: str = "good") -> np.ndarray:
@@ -208,7 +159,8 @@ POUR_CUP = np.array(
         [-0.100, 0.0, 0.200, 0.0],  # 4 upright again, away
     ]
 )
-POUR_EXTRA = (3, np.array([-0.075, 0.0, 0.150, math.radians(100.0)]))
+#: Extra keyframe some pour demonstrations have: a first stop on the way, cup still upright.
+POUR_EXTRA = (0, np.array([-0.190, 0.0, 0.240, 0.0]))
 #: Bad pour: the cup this much further from the bowl (m, bowl -x, and up) and tilted this much less.
 POUR_BAD_OFFSET = np.array([-0.015, 0.0, 0.01])
 POUR_BAD_TILT = math.radians(60.0)
@@ -412,8 +364,9 @@ def generate_demos(
     execute_bad : bool
         See :func:`demonstrate`.
     require_success : bool
-        Discard a demonstration whose recorded (good) execution failed, as a teacher would redo
-        it, so that the goal keyframes are those of successful executions.
+        Discard a demonstration whose recorded (good) execution failed or was not perceived at
+        some keyframe, as a teacher would redo it, so that the goal keyframes are those of
+        successful executions.
     max_attempts : int, optional
         Give up after this many attempts (default ``3 n``).
 
@@ -440,7 +393,8 @@ def generate_demos(
     demos: list[Demonstration] = []
     for _ in range(attempts):
         demo = demonstrate(env, kind, rng, config, execute_bad=execute_bad)
-        if demo.success or not require_success:
+        perceived = bool(np.isfinite(demo.goal_keyframes).all())
+        if (demo.success and perceived) or not require_success:
             demos.append(demo)
         if len(demos) == n:
             return demos

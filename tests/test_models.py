@@ -144,9 +144,9 @@ def test_calibrated_threshold_separates_success_from_failure(goal_model):
     rng = np.random.default_rng(4)
     cal = goal_model.calibration
     assert cal is not None and len(cal.loo_log_likelihoods) == 10
-    assert goal_model.threshold == pytest.approx(
-        cal.loo_log_likelihoods.min() - cal.loo_log_likelihoods.std()
-    )
+    loo = cal.loo_log_likelihoods
+    mad = np.median(np.abs(loo - np.median(loo)))
+    assert goal_model.threshold == pytest.approx(np.median(loo) - 3 * 1.4826 * mad)
     accepted = np.mean([goal_model.monitor(goal_process(rng)) for _ in range(50)])
     unfinished = np.mean([goal_model.monitor(goal_process(rng, n_keyframes=3)) for _ in range(50)])
     shifted = np.mean([goal_model.monitor(goal_process(rng, shift=2.0)) for _ in range(50)])
@@ -178,3 +178,15 @@ def test_goal_model_save_load(tmp_path, goal_model):
     Q = goal_process(np.random.default_rng(7))
     assert loaded.log_likelihood(Q) == goal_model.log_likelihood(Q)
     assert loaded.threshold == goal_model.threshold
+
+
+def test_one_atypical_demonstration_does_not_open_the_gate():
+    rng = np.random.default_rng(8)
+    demos = [goal_process(rng) for _ in range(9)] + [goal_process(rng, shift=1.5)]
+    model = GoalModel.learn(demos, random_state=0)
+    loo = model.calibration.loo_log_likelihoods
+    assert loo[-1] < np.median(loo) - 100  # the atypical one is far below the others
+    assert np.mean([model.monitor(goal_process(rng)) for _ in range(30)]) >= 0.9
+    assert not any(model.monitor(goal_process(rng, shift=2.0)) for _ in range(30))
+    # a fence built on the minimum held-out score would have accepted the failures
+    assert all(model.log_likelihood(goal_process(rng, shift=2.0)) > loo.min() for _ in range(5))

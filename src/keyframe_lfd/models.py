@@ -166,9 +166,9 @@ class Calibration:
     loo_log_likelihoods : array, shape (n_demos,)
         log p(Z^d) of each demonstration under a model learned without it.
     margin : float
-        In standard deviations of ``loo_log_likelihoods``.
+        In robust standard deviations (1.4826 MAD) of ``loo_log_likelihoods``.
     threshold : float
-        ``min(loo) - margin * std(loo)``.
+        ``median(loo) - margin * 1.4826 * MAD(loo)``.
     """
 
     loo_log_likelihoods: np.ndarray
@@ -215,7 +215,7 @@ class GoalModel:
         goal_demos: Sequence[np.ndarray],
         random_state: np.random.Generator | int | None = 0,
         threshold: float | None = None,
-        margin: float = 1.0,
+        margin: float = 3.0,
         n_states: Iterable[int] = range(1, 9),
         n_restarts: int = 10,
         covariance_type: str = "diag",
@@ -233,7 +233,8 @@ class GoalModel:
             An explicit ``tau_s`` (the paper hand-set -600 for its features). If None, it is
             calibrated from the demonstrations: see :meth:`calibrate_threshold`.
         margin : float
-            Calibration margin in standard deviations of the held-out log-likelihoods.
+            Calibration margin in robust standard deviations of the held-out log-likelihoods
+            (see :meth:`calibrate_threshold`).
         n_states, n_restarts, covariance_type, reg_covar
             See :func:`keyframe_lfd.hmm.select_by_bic`.
         min_std : float
@@ -273,7 +274,7 @@ class GoalModel:
     def calibrate_threshold(
         self,
         goal_demos: Sequence[np.ndarray],
-        margin: float = 1.0,
+        margin: float = 3.0,
         random_state: np.random.Generator | int | None = 0,
         n_restarts: int = 10,
     ) -> Calibration:
@@ -282,9 +283,17 @@ class GoalModel:
         For each demonstration, an HMM with this model's state count, covariance type and
         regularisation is learned on the other demonstrations (in this model's standardised
         coordinates) and scores the held-out one. A held-out demonstration is a successful
-        execution the model has not seen, so the threshold accepts all of them, with a margin::
+        execution the model has not seen, so the held-out scores sample what a success looks
+        like to the model, and the threshold is a robust lower fence on them::
 
-            tau = min_d loo_d - margin * std_d(loo_d)
+            tau = median_d(loo_d) - margin * 1.4826 * MAD_d(loo_d)
+
+        (1.4826 MAD estimates a standard deviation; ``margin = 3`` is the usual three-sigma
+        fence.) Robust statistics because with ~10 demonstrations in 71-D one demonstration the
+        others do not explain well is common and has a held-out score hundreds of nats below the
+        rest; a rule built on the minimum (or on the standard deviation) would let that one
+        demonstration lower tau until clear failures pass. A demonstration below the fence is,
+        to the model, atypical, and is judged so. If the MAD is 0 the standard deviation is used.
 
         Held-out models see one demonstration fewer than the final model, so the held-out scores
         are, if anything, pessimistic: the threshold errs towards accepting.
@@ -294,7 +303,7 @@ class GoalModel:
         goal_demos : list of array, each shape (m_d, D)
             At least 2 demonstrations.
         margin : float
-            In standard deviations of the held-out log-likelihoods, >= 0.
+            In robust standard deviations of the held-out log-likelihoods, >= 0.
 
         Returns
         -------
@@ -321,8 +330,13 @@ class GoalModel:
             ).fit(rest, n_restarts=n_restarts)
             loo[i] = hmm.log_likelihood(z[i])
         finite = loo[np.isfinite(loo)]
-        spread = float(finite.std()) if len(finite) > 1 else 0.0
-        tau = float(finite.min() - margin * spread) if len(finite) else -math.inf
+        if len(finite) == 0:
+            return Calibration(loo_log_likelihoods=loo, margin=float(margin), threshold=-math.inf)
+        centre = float(np.median(finite))
+        spread = 1.4826 * float(np.median(np.abs(finite - centre)))
+        if spread == 0.0:
+            spread = float(finite.std())
+        tau = centre - margin * spread
         return Calibration(loo_log_likelihoods=loo, margin=float(margin), threshold=tau)
 
     @property

@@ -339,7 +339,9 @@ def scene_xml(spec: SceneSpec) -> str:
   <include file="{fd / "assets.xml"}"/>
   <compiler angle="radian" meshdir="{fd / "meshes"}" autolimits="true"/>
   <option timestep="{spec.timestep}" integrator="implicitfast" cone="pyramidal"
-          solver="CG" iterations="100" tolerance="1e-8"/>
+          solver="CG" iterations="100" tolerance="1e-8">
+    <flag autoreset="disable"/>
+  </option>
   <visual>
     <global offwidth="{off_w}" offheight="{off_h}"/>
     <quality shadowsize="0" offsamples="0" numslices="10" numstacks="5" numquads="1"/>

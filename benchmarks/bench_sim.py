@@ -1,0 +1,104 @@
+"""Time one execution of each simulated skill, and (with ``--rates``) measure the success rates of
+models learned from the scripted teacher's demonstrations.
+
+Timing: for each skill, ``--runs`` executions of the teacher's keyframes (with its variation, at
+random object poses, real perception). Prints the median and maximum wall time per execution,
+the simulated time, the real-time factor (simulated / wall seconds), and the share of physics, IK,
+rendering and perception in the wall time. Target: under 1 s per execution.
+
+Rates: for each skill and kind, 10 demonstrations, action and goal models learned from them, then
+``--n`` executions of samples of the action model at random object poses; prints the oracle's
+success rate, the goal model's success rate and their agreement.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_sim.py [--runs 10] [--rates] [--n 20] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+
+from keyframe_lfd.geometry import to_robot_frame  # noqa: E402
+from keyframe_lfd.sim import make_env  # noqa: E402
+from keyframe_lfd.sim import teacher as T  # noqa: E402
+
+TARGET_S = 1.0
+
+
+def time_skill(skill: str, runs: int, seed: int) -> None:
+    t0 = time.perf_counter()
+    env = make_env(skill)
+    build = time.perf_counter() - t0
+    rng = np.random.default_rng(seed)
+    # one warm-up execution (first renders compile shaders)
+    env.reset(rng)
+    env.execute(to_robot_frame(T.script(skill, "good"), env.object_pose))
+    rows = []
+    for _ in range(runs):
+        good, _ = T.demo_keyframes(skill, "good", rng)
+        obj = env.reset(rng)
+        t = time.perf_counter()
+        ex = env.execute(to_robot_frame(good, obj))
+        wall = time.perf_counter() - t
+        tim = ex.info["timing"]
+        rows.append((wall, tim["sim_time"], tim["physics"], tim["ik"], tim["render"],
+                     tim["perception"], bool(ex.success)))
+    env.close()
+    a = np.array(rows, dtype=float)
+    wall, sim = a[:, 0], a[:, 1]
+    share = a[:, 2:6].sum(axis=0) / wall.sum()
+    print(
+        f"{skill:9s}  wall/execution median {np.median(wall):.3f} s  max {wall.max():.3f} s "
+        f"(target < {TARGET_S:.0f} s: {'ok' if wall.max() < TARGET_S else 'MISSED'})  "
+        f"simulated {np.median(sim):.2f} s  real-time factor {np.median(sim / wall):.1f}x"
+    )
+    print(
+        f"{'':9s}  share of wall time: physics {share[0]:.0%}  ik {share[1]:.0%}  "
+        f"rendering {share[2]:.0%}  perception {share[3]:.0%}  other {1 - share.sum():.0%}  "
+        f"| oracle success {a[:, 6].mean():.0%} of {runs}  | env build {build:.2f} s"
+    )
+
+
+def rates(n: int, seed: int) -> None:
+    from keyframe_lfd.sim.evaluate import evaluate, learn_models
+
+    print(f"\nsuccess rates of models learned from 10 demonstrations, {n} executions each "
+          f"(demo seed {seed}, evaluation seed {seed + 1000})")
+    print(f"{'skill':9s} {'kind':9s} {'oracle':>7s} {'goal':>6s} {'agree':>6s}  seconds")
+    for skill, kinds in T.KINDS.items():
+        env = make_env(skill)
+        for kind in kinds:
+            t = time.perf_counter()
+            demos = T.generate_demos(skill, kind, 10, rng=seed, env=env)
+            action, goal = learn_models(demos, random_state=0)
+            ev = evaluate(env, action, goal, n=n, rng=seed + 1000)
+            print(f"{skill:9s} {kind:9s} {ev.oracle_success_rate:7.0%} "
+                  f"{ev.goal_success_rate:6.0%} {ev.agreement:6.0%}  "
+                  f"{time.perf_counter() - t:.0f}")
+        env.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description="time the MuJoCo simulation of the two skills")
+    ap.add_argument("--runs", type=int, default=10, help="timed executions per skill")
+    ap.add_argument("--rates", action="store_true", help="also measure learned-model rates")
+    ap.add_argument("--n", type=int, default=20, help="executions per kind for --rates")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    print(f"simulation benchmark: {args.runs} executions per skill, real perception, "
+          "320x240 overhead RGB-D at each keyframe")
+    for skill in ("close-box", "pour"):
+        time_skill(skill, args.runs, args.seed)
+    if args.rates:
+        rates(args.n, args.seed)
+
+
+if __name__ == "__main__":
+    main()

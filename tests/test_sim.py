@@ -1,0 +1,298 @@
+"""Tests of the MuJoCo simulation: oracles, execution, determinism, faults, camera, teacher."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from keyframe_lfd.geometry import quat_from_yaw, to_robot_frame  # noqa: E402
+from keyframe_lfd.sim import make_env  # noqa: E402
+from keyframe_lfd.sim import teacher as T  # noqa: E402
+from keyframe_lfd.sim.camera import intrinsics  # noqa: E402
+from keyframe_lfd.sim.env import GOAL_DIM, QUAT_DOWN  # noqa: E402
+from keyframe_lfd.sim.oracles import (  # noqa: E402
+    close_box_oracle,
+    pellets_in_bowl,
+    pour_oracle,
+)
+
+
+def zeros_observe(rgb, depth, K, T_cam, target_rgb):
+    """Stand-in goal keyframe (fast; the perception has its own tests)."""
+    return np.zeros(GOAL_DIM)
+
+
+@pytest.fixture(scope="module")
+def clb():
+    env = make_env("close-box", observe=zeros_observe)
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def pour():
+    env = make_env("pour", observe=zeros_observe)
+    yield env
+    env.close()
+
+
+def run(env, keyframes_object, seed=0):
+    obj = env.reset(np.random.default_rng(seed))
+    return env.execute(to_robot_frame(keyframes_object, obj))
+
+
+# ------------------------------------------------------------------------------ oracles (unit)
+
+
+def test_close_box_oracle_thresholds():
+    start = np.array([0.55, 0.0, 0.0515, 1.0, 0.0, 0.0, 0.0])
+    assert close_box_oracle(math.radians(9.0), start, start).success
+    r = close_box_oracle(math.radians(11.0), start, start)
+    assert not r.success and "lid open" in r.reason
+    moved = start.copy()
+    moved[0] += 0.051
+    r = close_box_oracle(0.0, moved, start)
+    assert not r.success and "pushed" in r.reason
+    tipped = start.copy()
+    tipped[3:] = [math.cos(0.25), math.sin(0.25), 0.0, 0.0]  # 28.6 deg about x
+    r = close_box_oracle(0.0, tipped, start)
+    assert not r.success and "knocked over" in r.reason
+    turned = start.copy()
+    turned[3:] = quat_from_yaw(0.5)  # yaw is not "knocked over"
+    assert close_box_oracle(0.0, turned, start).success
+
+
+def test_pour_oracle_thresholds():
+    assert pour_oracle(21, 30).success
+    r = pour_oracle(20, 30)
+    assert not r.success and "20/30" in r.reason
+    with pytest.raises(ValueError):
+        pour_oracle(31, 30)
+    bowl = np.array([0.6, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    pts = np.array([[0.6, 0.0, 0.03], [0.6, 0.09, 0.03], [0.6, 0.0, 0.2], [0.7, 0.0, -0.05]])
+    assert pellets_in_bowl(pts, bowl, 0.075, 0.065, 0.008).tolist() == [True, False, False, False]
+
+
+# ------------------------------------------------------------------------------ scripted runs
+
+
+def test_close_box_scripted_success(clb):
+    ex = run(clb, T.script("close-box", "good"))
+    assert ex.success, ex.reason
+    assert ex.info["oracle"]["lid_angle_deg"] < 10
+    assert ex.observations.shape == (4, GOAL_DIM)
+    assert ex.trajectory.ndim == 2 and ex.trajectory.shape[1] == 7
+
+
+def test_close_box_scripted_failures(clb):
+    ex = run(clb, T.script("close-box", "bad-robot"))
+    assert not ex.success and "lid open" in ex.reason
+    # a low sweep through the box pushes it away
+    sweep = np.array([[-0.16, 0, 0.075, *QUAT_DOWN], [0.12, 0, 0.075, *QUAT_DOWN],
+                      [0.12, 0, 0.25, *QUAT_DOWN]])
+    ex = run(clb, sweep)
+    assert not ex.success and "box pushed" in ex.reason
+
+
+def test_pour_scripted_success_and_failure(pour):
+    ex = run(pour, T.script("pour", "good"))
+    assert ex.success, ex.reason
+    assert ex.info["oracle"]["poured_fraction"] >= 0.7
+    ex = run(pour, T.script("pour", "bad"))
+    assert not ex.success and "pellets in the bowl" in ex.reason
+
+
+# ------------------------------------------------------------------------------ determinism
+
+
+def test_same_seed_same_execution(clb):
+    kf = T.script("close-box", "good")
+    a = run(clb, kf, seed=7)
+    qa = clb.data.qpos.copy()
+    b = run(clb, kf, seed=7)
+    qb = clb.data.qpos.copy()
+    assert np.array_equal(a.trajectory, b.trajectory)
+    assert np.array_equal(a.observations, b.observations)
+    assert np.array_equal(qa, qb)
+    assert a.success == b.success and a.reason == b.reason
+
+
+@pytest.mark.slow
+def test_same_seed_same_pour(pour):
+    kf = T.script("pour", "good")
+    a = run(pour, kf, seed=3)
+    qa = pour.data.qpos.copy()
+    b = run(pour, kf, seed=3)
+    assert np.array_equal(qa, pour.data.qpos)
+    assert a.reason == b.reason
+
+
+def test_reset_places_object_in_region(clb):
+    cfg = clb.config
+    for seed in range(5):
+        pose = clb.reset(np.random.default_rng(seed))
+        assert abs(pose[0] - cfg.object_center[0]) <= cfg.position_range
+        assert abs(pose[1] - cfg.object_center[1]) <= cfg.position_range
+        yaw = 2 * math.atan2(pose[6], pose[3])
+        assert abs(yaw) <= cfg.yaw_range + 1e-12
+    with pytest.raises(ValueError):
+        clb.reset(0)
+
+
+# ------------------------------------------------------------------------------ faults
+
+
+def test_nan_keyframes_fail_with_reason_and_run_goes_on(clb):
+    obj = clb.reset(np.random.default_rng(0))
+    kf = to_robot_frame(T.script("close-box", "good"), obj)
+    kf[1, 0] = np.nan
+    ex = clb.execute(kf)
+    assert ex.success is False and ex.reason.startswith("invalid keyframes")
+    assert ex.observations.shape == (4, GOAL_DIM) and np.isnan(ex.observations).all()
+    assert run(clb, T.script("close-box", "good")).success
+
+
+def test_unreachable_keyframe_is_reported(clb):
+    far = np.array([[1.2, 0.0, 0.2, *QUAT_DOWN]])
+    ex = run(clb, far)
+    assert not ex.success and ex.reason.startswith("unreachable")
+    assert np.isnan(ex.observations).all()
+
+
+def test_physics_fault_ends_execution(clb):
+    def poison(rgb, depth, K, T_cam, target_rgb):
+        env.data.qvel[:] = np.nan
+        return np.zeros(GOAL_DIM)
+
+    env = make_env("close-box", observe=poison)
+    try:
+        ex = run(env, T.script("close-box", "good"))
+        assert not ex.success and ex.reason.startswith("physics fault")
+        assert np.isfinite(ex.observations[0]).all() and np.isnan(ex.observations[1:]).all()
+        # the environment recovers at the next reset
+        env._observe_fn = zeros_observe
+        assert run(env, T.script("close-box", "good")).success
+    finally:
+        env.close()
+
+
+def test_perception_failure_gives_nan_row(clb):
+    calls = []
+
+    def flaky(rgb, depth, K, T_cam, target_rgb):
+        calls.append(1)
+        if len(calls) == 2:
+            raise ValueError("no segment of the target colour")
+        return np.zeros(GOAL_DIM)
+
+    env_observe = clb._observe_fn
+    clb._observe_fn = flaky
+    try:
+        ex = run(clb, T.script("close-box", "good"))
+    finally:
+        clb._observe_fn = env_observe
+    assert ex.success  # ground truth is unaffected
+    assert "perception failed at keyframe 1" in ex.reason
+    assert ex.info["observation_valid"].tolist() == [True, False, True, True]
+    assert np.isnan(ex.observations[1]).all()
+
+
+# ------------------------------------------------------------------------------ camera, IK
+
+
+def test_intrinsics_and_depth_agree_with_geometry(clb):
+    obj = clb.reset(np.random.default_rng(0))
+    frame = clb.render_overhead()
+    K = intrinsics(float(clb.model.cam_fovy[clb.camera.cam_id]), 320, 240)
+    assert np.allclose(frame.K, K)
+    assert frame.rgb.shape == (240, 320, 3) and frame.depth.shape == (240, 320)
+    R, t = frame.T_cam[:3, :3], frame.T_cam[:3, 3]
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.linalg.det(R) > 0
+    # a point on the table beside the box: its projection's depth is its optical-axis depth
+    p = obj[:3] + np.array([0.0, 0.15, -obj[2]])
+    cam = R.T @ (p - t)
+    u = K[0, 0] * cam[0] / cam[2] + K[0, 2]
+    v = K[1, 1] * cam[1] / cam[2] + K[1, 2]
+    assert 0 <= u < 320 and 0 <= v < 240
+    assert abs(frame.depth[round(v), round(u)] - cam[2]) < 0.005
+    # the box is red in the image where it projects
+    c = R.T @ (obj[:3] + np.array([0.03, 0.0, 0.0]) - t)
+    uc = round(K[0, 0] * c[0] / c[2] + K[0, 2])
+    vc = round(K[1, 1] * c[1] / c[2] + K[1, 2])
+    r, g, b = frame.rgb[vc, uc].astype(int)
+    assert r > 100 and r > 2 * g and r > 2 * b
+
+
+def test_ik_respects_joint_limits(clb):
+    res = clb.ik.solve(np.array([0.45, 0.05, 0.25]), QUAT_DOWN, clb.q_home)
+    assert res.ok and res.position_error < 2e-3
+    assert np.all(res.q >= clb.ik.lower) and np.all(res.q <= clb.ik.upper)
+    far = clb.ik.solve(np.array([1.5, 0.0, 0.2]), QUAT_DOWN, clb.q_home)
+    assert not far.ok
+    assert np.all(far.q >= clb.ik.lower) and np.all(far.q <= clb.ik.upper)
+
+
+# ------------------------------------------------------------------------------ teacher
+
+
+def test_teacher_variation_and_bias():
+    rng = np.random.default_rng(0)
+    good, bad = T.demo_keyframes("close-box", "bad", rng)
+    assert 4 <= len(good) <= 6 and good.shape == bad.shape
+    diff = bad - good
+    k2 = 1 if len(good) == 4 else 2  # the second keyframe of the script
+    assert np.allclose(diff[k2, :3], [-0.027, 0.0, 0.027])
+    assert np.allclose(np.delete(diff, k2, axis=0), 0.0)
+    # the variation is about a centimetre
+    nominal = T.script("close-box", "good")
+    if len(good) == 4:
+        assert np.abs(good[:, :3] - nominal[:, :3]).max() < 0.03
+    good_r, bad_r = T.demo_keyframes("close-box", "bad-robot", np.random.default_rng(1))
+    d = bad_r - good_r
+    k2 = 1 if len(good_r) == 4 else 2
+    assert np.allclose(d[k2, :3], [0.03, 0.0, 0.03]) and np.allclose(d[k2 + 1, :3], [0, 0, 0.03])
+    with pytest.raises(ValueError):
+        T.demo_keyframes("pour", "bad-robot", rng)
+
+
+def test_demonstration_records_frames_and_good_goal(clb):
+    demo = T.demonstrate(clb, "bad", np.random.default_rng(0), execute_bad=True)
+    m = len(demo.action_keyframes)
+    assert demo.success and demo.goal_kind == "good" and demo.action_kind == "bad"
+    assert demo.goal_keyframes.shape == (m, GOAL_DIM)
+    assert demo.rgb.shape == (m, 240, 320, 3) and demo.depth.shape == (m, 240, 320)
+    assert np.allclose(to_robot_frame(demo.action_keyframes, demo.object_pose), demo.ee_poses)
+    assert demo.bad_success is not None
+
+
+# ------------------------------------------------------------------------------ success rates
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("skill", "kind", "low", "high"),
+    [
+        ("close-box", "good", 0.9, 1.0),
+        ("close-box", "bad", 0.0, 0.75),
+        ("close-box", "bad-robot", 0.0, 0.1),
+        ("pour", "good", 0.9, 1.0),
+        ("pour", "bad", 0.0, 0.1),
+    ],
+)
+def test_learned_model_success_rates(skill, kind, low, high):
+    """Models learned from 10 demonstrations, 10 executions each (20+ in the benchmark)."""
+    from keyframe_lfd.sim.evaluate import evaluate, learn_models
+
+    env = make_env(skill)
+    try:
+        demos = T.generate_demos(skill, kind, 10, rng=0, env=env)
+        action, goal = learn_models(demos, random_state=0)
+        ev = evaluate(env, action, goal, n=10, rng=1000)
+    finally:
+        env.close()
+    assert low <= ev.oracle_success_rate <= high, ev.trials

@@ -92,8 +92,6 @@ def cmd_render(args: argparse.Namespace) -> int:
     from keyframe_lfd.experiments import prepare_skill
     from keyframe_lfd.models import ActionModel
     from keyframe_lfd.sim import make_env
-    from keyframe_lfd.sim.video import write_video
-
     env = make_env(args.skill)
     if args.model is not None:
         action = ActionModel.load(args.model)
@@ -103,9 +101,19 @@ def cmd_render(args: argparse.Namespace) -> int:
     rng = np.random.default_rng(args.seed)
     keyframes = action.mean_keyframes() if args.mean else action.sample(1.0, rng)
     pose = env.reset(rng)
-    ex = write_video(env, action.to_robot_frame(keyframes, pose), args.out, fps=args.fps)
+    ex = _write_video(env, action.to_robot_frame(keyframes, pose), args.out, fps=args.fps)
     print(f"wrote {args.out}: {'success' if ex.success else 'failure'} ({ex.reason})")
     return 0
+
+
+def _write_video(env: Any, keyframes_robot: Any, path: Path, fps: float = 10.0) -> Any:
+    """Execute keyframes and save the side + overhead (segment drawn) video; the Execution."""
+    from keyframe_lfd.sim.video import render_execution, save_video
+
+    frames, ex = render_execution(env, keyframes_robot, fps=fps)
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    save_video(frames, path, fps=fps)
+    return ex
 
 
 # ------------------------------------------------------------------------------------ improve
@@ -255,7 +263,6 @@ def _before_after_video(env: Any, out: Path, final: Any, seed: int) -> list[Path
     import numpy as np
 
     from keyframe_lfd.models import ActionModel
-    from keyframe_lfd.sim.video import write_video
 
     written = []
     initial = ActionModel.load(out / "models" / "action_initial.json")
@@ -263,7 +270,7 @@ def _before_after_video(env: Any, out: Path, final: Any, seed: int) -> list[Path
         rng = np.random.default_rng(seed + 10_000)  # the same object pose for both
         pose = env.reset(rng)
         path = out / f"{name}.gif"
-        write_video(env, model.to_robot_frame(model.mean_keyframes(), pose), path)
+        _write_video(env, model.to_robot_frame(model.mean_keyframes(), pose), path)
         written.append(path)
     return written
 

@@ -1,0 +1,111 @@
+"""Tests of the keyframe-lfd command: help, input errors, and a short run in simulation."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from keyframe_lfd.cli import build_parser, main
+
+
+def test_help_lists_every_command(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    for cmd in ("demo", "evaluate", "render", "improve", "plot", "experiment"):
+        assert cmd in out
+
+
+@pytest.mark.parametrize("cmd", ["demo", "evaluate", "render", "improve", "plot", "experiment"])
+def test_each_command_has_help(cmd, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([cmd, "--help"])
+    assert exc.value.code == 0
+    assert "usage: keyframe-lfd " + cmd in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["improve", "--alpha", "-1"], "--alpha must be >= 0"),
+        (["improve", "--h", "0"], "--h must be > 0"),
+        (["improve", "--episodes", "0"], "expected a positive integer"),
+        (["evaluate", "--skill", "pour", "--demos", "/no/such.h5"], "no such file"),
+        (["demo", "--skill", "juggle", "--out", "x.h5"], "invalid choice"),
+    ],
+)
+def test_bad_arguments_are_explained(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_unfinished_run_needs_resume(tmp_path, capsys):
+    (tmp_path / "state.json").write_text("{}")
+    assert main(["improve", "--out", str(tmp_path)]) == 2
+    assert "--resume" in capsys.readouterr().err
+
+
+def test_defaults_are_the_papers_robot_parameters():
+    args = build_parser().parse_args(["improve"])
+    assert (args.skill, args.kind, args.alpha, args.h, args.window, args.k) == (
+        "close-box",
+        "bad",
+        0.5,
+        1.75,
+        10,
+        10,
+    )
+    assert (args.episodes, args.iterations) == (10, 5)
+
+
+@pytest.mark.slow
+def test_short_improve_run_in_simulation(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = [
+        "improve",
+        "--skill",
+        "close-box",
+        "--episodes",
+        "2",
+        "--iterations",
+        "2",
+        "--n-eval",
+        "2",
+        "--out",
+        str(out),
+        "--seed",
+        "3",
+    ]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "episode" in printed and "oracle success" in printed
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["n_episodes"] == 2 and summary["skill"] == "close-box"
+    assert [e["episode"] for e in summary["episodes"]] == [1, 2]
+    for e in summary["episodes"]:
+        assert set(e) >= {
+            "episode",
+            "oracle_success_rate",
+            "goal_success_rate",
+            "coverage",
+            "successful_samples",
+            "forgotten",
+        }
+        assert 0.0 <= e["oracle_success_rate"] <= 1.0
+    for name in (
+        "success.png",
+        "coverage.png",
+        "before.gif",
+        "after.gif",
+        "log.jsonl",
+        "config.json",
+        "models/goal.json",
+        "models/action_final.json",
+    ):
+        assert (out / name).exists(), name
+    # a finished run is not silently overwritten
+    assert main(argv) == 2

@@ -158,7 +158,7 @@ def default_config(skill: str, **overrides) -> SimConfig:
     if skill == "pour":
         base = dict(
             skill=skill, object_center=(0.60, 0.0), home_position=(0.40, 0.06, 0.30),
-            settle_time=0.3, final_settle_time=0.6,
+            settle_time=0.8, final_settle_time=0.6,
         )
     elif skill == "close-box":
         base = dict(skill=skill)
@@ -323,8 +323,11 @@ class SimEnv:
     def reset(self, rng: np.random.Generator) -> np.ndarray:
         """Start a new trial: robot at home, the target object at a random pose.
 
-        The object is placed uniformly within ``+- position_range`` in x and y around
-        ``config.object_center`` with a yaw uniform in ``+- yaw_range``.
+        The object is placed uniformly within ``+- position_range`` (default 3 cm) in x and y
+        around ``config.object_center`` (close the box: (0.55, 0); pour: (0.60, 0), robot frame)
+        with a yaw uniform in ``+- yaw_range`` (default 15 deg). The robot is put at its home pose
+        (end-effector at ``config.home_position``: pointing down for close-box, holding the
+        upright cup for pour, whose pellets are restored to the same settled state every time).
 
         Parameters
         ----------

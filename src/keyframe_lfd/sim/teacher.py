@@ -3,11 +3,12 @@ variation, recorded in the simulator.
 
 A demonstration is a short sequence of end-effector keyframes defined relative to the target object
 (see the scripts below), perturbed as a person's demonstrations differ from one another: each
-keyframe moved by a few millimetres to a centimetre, turned by a few degrees, and now and then an
-extra keyframe on the way. The teacher then *executes* the demonstration in the simulator (the arm
-moved through the keyframes, as in kinesthetic teaching) and records at each keyframe the overhead
-RGB-D frame and the goal keyframe computed from it, and the action keyframe (end-effector pose in
-the object frame).
+keyframe moved by a few millimetres to a centimetre (4 mm per axis, standard deviation), turned by
+a few degrees (2 deg per axis), and in a quarter of the demonstrations an extra keyframe: a first
+stop on the way, before the object is touched (4 or 5 keyframes per demonstration). The teacher
+then *executes* the demonstration in the simulator (the arm moved through the keyframes, as in
+kinesthetic teaching) and records at each keyframe the overhead RGB-D frame and the goal keyframe
+computed from it, and the action keyframe (end-effector pose in the object frame).
 
 Kinds of demonstrations
 -----------------------

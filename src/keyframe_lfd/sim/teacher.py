@@ -80,14 +80,18 @@ class TeacherConfig:
         Standard deviation of each keyframe's rotation perturbation, per axis (rad).
     extra_keyframe_prob : float
         Probability that a demonstration has an extra keyframe on the way.
+    pour_tilt_noise : float
+        Standard deviation of how far the teacher tips the cup (rad), the same for all tilted
+        keyframes of one demonstration: people pour at rather different angles.
     """
 
     position_noise: float = 0.004
     rotation_noise: float = math.radians(2.0)
     extra_keyframe_prob: float = 0.25
+    pour_tilt_noise: float = math.radians(2.0)
 
     def __post_init__(self) -> None:
-        if self.position_noise < 0 or self.rotation_noise < 0:
+        if self.position_noise < 0 or self.rotation_noise < 0 or self.pour_tilt_noise < 0:
             raise ValueError(
                 f"expected noise >= 0, got {self.position_noise}, {self.rotation_noise}"
             )
@@ -112,7 +116,7 @@ def _pose(pos, quat) -> np.ndarray:
 CLOSE_BOX_POSITIONS = np.array(
     [
         [-0.165, 0.0, 0.165],  # 1 approach: in front of the open lid, fingertips at mid-lid height
-        [-0.020, 0.0, 0.190],  # 2 push the lid over, past vertical, near its tip
+        [-0.020, 0.0, 0.194],  # 2 push the lid over, past vertical, near its tip
         [0.010, 0.0, 0.105],  # 3 press the lid shut, fingertips on the lid's middle
         [-0.120, 0.0, 0.260],  # 4 retract up and back, out of the way of the camera
     ]
@@ -164,7 +168,7 @@ POUR_CUP = np.array(
 POUR_EXTRA = (0, np.array([-0.190, 0.0, 0.240, 0.0]))
 #: Bad pour: the cup this much further from the bowl (m, bowl -x, and up) and tilted this much less.
 POUR_BAD_OFFSET = np.array([-0.015, 0.0, 0.01])
-POUR_BAD_TILT = math.radians(60.0)
+POUR_BAD_TILT = math.radians(45.0)
 
 
 def cup_to_ee(cup_pose: np.ndarray) -> np.ndarray:
@@ -179,19 +183,24 @@ def _cup_pose(row: np.ndarray) -> np.ndarray:
     return _pose(row[:3], quat_multiply(tilt, home_cup_quat))
 
 
-def pour_script(kind: str = "good") -> np.ndarray:
+def pour_script(kind: str = "good", tilt_delta: float = 0.0) -> np.ndarray:
     """Nominal pour action keyframes (bowl frame) of a kind.
 
     Parameters
     ----------
     kind : str
-        ``good`` or ``bad`` (cup 1.5 cm further away and 1 cm higher, tilted 60 deg less).
+        ``good`` or ``bad`` (cup 1.5 cm further from the bowl and 1 cm higher, tilted
+        ``POUR_BAD_TILT`` less: 80 instead of 125 deg, where only a few pellets leave the cup;
+        about 89 deg are needed for 70%).
+    tilt_delta : float
+        Added to the tilt of the tilted keyframes (rad): how far this teacher tips the cup.
 
     Returns
     -------
     array, shape (4, 7)
     """
     rows = POUR_CUP.copy()
+    rows[rows[:, 3] > 0, 3] += tilt_delta
     if kind == "bad":
         rows[1:3, :3] += POUR_BAD_OFFSET
         rows[2, 3] -= POUR_BAD_TILT
@@ -201,24 +210,29 @@ def pour_script(kind: str = "good") -> np.ndarray:
     return np.array([cup_to_ee(_cup_pose(r)) for r in rows])
 
 
-def _extra(skill: str, kind: str) -> tuple[int, np.ndarray]:
+def _extra(skill: str, kind: str, tilt_delta: float = 0.0) -> tuple[int, np.ndarray]:
     if skill == "close-box":
         idx, pos = CLOSE_BOX_EXTRA
         return idx, _pose(pos, QUAT_DOWN)
     idx, row = POUR_EXTRA
     row = row.copy()
+    if row[3] > 0:
+        row[3] += tilt_delta
     if kind == "bad":
         row[:3] += POUR_BAD_OFFSET
         row[3] -= POUR_BAD_TILT
     return idx, cup_to_ee(_cup_pose(row))
 
 
-def script(skill: str, kind: str) -> np.ndarray:
-    """Nominal action keyframes (object frame) of a skill and kind, shape (m, 7)."""
+def script(skill: str, kind: str, tilt_delta: float = 0.0) -> np.ndarray:
+    """Nominal action keyframes (object frame) of a skill and kind, shape (m, 7).
+
+    ``tilt_delta`` (rad) changes the pour tilt (see :func:`pour_script`); ignored for close-box.
+    """
     if skill == "close-box":
         return close_box_script(kind)
     if skill == "pour":
-        return pour_script(kind)
+        return pour_script(kind, tilt_delta)
     raise ValueError(f"expected skill 'close-box' or 'pour', got {skill!r}")
 
 
@@ -244,6 +258,7 @@ def _draw(rng: np.random.Generator, m: int, cfg: TeacherConfig) -> dict:
         "axis": axis,
         "angle": np.abs(rng.normal(scale=cfg.rotation_noise * math.sqrt(3), size=m)),
         "extra": bool(rng.random() < cfg.extra_keyframe_prob),
+        "tilt": float(rng.normal(scale=cfg.pour_tilt_noise)),
     }
 
 
@@ -262,12 +277,13 @@ def demo_keyframes(
     if kind not in KINDS.get(skill, ()):
         raise ValueError(f"expected kind in {KINDS.get(skill, ())} for {skill!r}, got {kind!r}")
     cfg = config or TeacherConfig()
-    good = script(skill, "good")
-    bad = script(skill, kind)
-    draws = _draw(rng, len(good) + 1, cfg)
+    draws = _draw(rng, len(script(skill, "good")) + 1, cfg)
+    tilt = draws["tilt"] if skill == "pour" else 0.0
+    good = script(skill, "good", tilt)
+    bad = script(skill, kind, tilt)
     if draws["extra"]:
-        idx, kf_good = _extra(skill, "good")
-        _, kf_bad = _extra(skill, kind)
+        idx, kf_good = _extra(skill, "good", tilt)
+        _, kf_bad = _extra(skill, kind, tilt)
         good = np.insert(good, idx, kf_good, axis=0)
         bad = np.insert(bad, idx, kf_bad, axis=0)
     m = len(good)

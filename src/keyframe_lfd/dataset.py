@@ -279,6 +279,9 @@ def save(
                 g.create_dataset("observations",
                                  data=_array(s.observations, (None, GOAL_DIM), f"sample {i}"))
                 g.create_dataset("object_pose", data=_array(s.object_pose, (7,), f"sample {i}"))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual permissions
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -38,7 +38,11 @@ axis. At the home pose the end-effector approaches horizontally along -y (the ha
 robot's left) and the cup stands upright; turning the end-effector about the world y axis tips the
 cup forwards (+x), towards the bowl. Cup geoms collide with the pellets, the arm, the table and the
 bowl, but not with the fingers, so the grasp never fights the attachment. The cup holds
-``N_PELLETS`` (30) free spheres (radius 8 mm, 2.5 g, yellow like macaroni). The pellets are
+``N_PELLETS`` (30) free spheres (radius 8 mm, 2.5 g), pale blue: the bowl's hue, less
+saturated. The perception segments the bowl by hue, so pellets that land in the bowl join its
+segment and change its shape (height profile, normals, point count); with yellow pellets they only
+punched holes into the segment's floor, and the goal model learned from good pours then accepted
+35-55% of failed pours (20 executions, 3 demo seeds) against 0% with pale blue. The pellets are
 frictionless (``condim=1``): with 30 pellets the frictional contact model made pouring three times
 slower to simulate; they still rest in an upright cup and stay in the bowl, and pour only when the
 cup is tilted well past horizontal. The bowl (inner radius 0.075 m, height 0.065 m; a 24-sided
@@ -88,7 +92,8 @@ BOX_SIZE = (0.108, 0.165, 0.103)
 BOX_RGB = (0.85, 0.08, 0.08)
 BOWL_RGB = (0.10, 0.25, 0.85)
 CUP_RGB = (0.80, 0.80, 0.78)
-PELLET_RGB = (0.95, 0.80, 0.25)
+#: Pale blue: the bowl's hue at lower saturation (see the module docstring, "Pour").
+PELLET_RGB = (0.55, 0.65, 1.0)
 TABLE_RGB = (0.55, 0.55, 0.55)
 BOX_WALL = 0.005
 LID_THICKNESS = 0.006

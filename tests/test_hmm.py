@@ -285,3 +285,39 @@ def test_from_params_validates():
         GaussianHMM.from_params(**{**ok, "startprob": [1.0]})
     with pytest.raises(ValueError, match="covars: expected shape"):
         GaussianHMM.from_params(**{**ok, "covars": np.zeros((2, 3, 3))})
+
+
+def brute_force_best_path(model, min_length):
+    best, arg = -np.inf, None
+    n = model.n_states
+    for length in range(min_length, n + 1):
+        for path in itertools.permutations(range(n), length):
+            with np.errstate(divide="ignore"):
+                lp = np.log(model.startprob_[path[0]]) + np.log(model.endprob_[path[-1]])
+                lp += sum(np.log(model.transmat_[a, b]) for a, b in itertools.pairwise(path))
+            if lp > best:
+                best, arg = lp, list(path)
+    return arg
+
+
+def test_min_length_path_avoids_the_one_state_shortcut():
+    # state 1 is both a prior and the terminal state (an optional first keyframe merged with the
+    # final one): the one-state path [1] ties with the whole skill 0 -> 2 -> 3 -> 1
+    start = np.array([0.5, 0.5, 0.0, 0.0])
+    end = np.array([0.0, 1.0, 0.0, 0.0])
+    trans = np.array(
+        [[0.0, 0.0, 1.0, 0.0], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 1.0, 0.0, 0.0]]
+    )
+    model = GaussianHMM.from_params(start, trans, end, np.zeros((4, 1)), np.ones((4, 1)))
+    assert model.most_likely_path() == [1]
+    assert model.most_likely_path(min_length=4) == [0, 2, 3, 1]
+    assert model.most_likely_path(min_length=9) == [0, 2, 3, 1]  # capped at n_states
+
+
+def test_min_length_path_matches_brute_force():
+    rng = np.random.default_rng(16)
+    for _ in range(20):
+        model = random_model(rng, n=5, d=1)
+        for L in (1, 2, 3, 5):
+            expected = brute_force_best_path(model, L)
+            assert model.most_likely_path(min_length=L) == expected

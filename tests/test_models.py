@@ -190,3 +190,26 @@ def test_one_atypical_demonstration_does_not_open_the_gate():
     assert not any(model.monitor(goal_process(rng, shift=2.0)) for _ in range(30))
     # a fence built on the minimum held-out score would have accepted the failures
     assert all(model.log_likelihood(goal_process(rng, shift=2.0)) > loo.min() for _ in range(5))
+
+
+def test_optional_first_stop_like_the_retreat_does_not_collapse_the_skill():
+    # half of the demonstrations stop first near where every demonstration ends (the retreat):
+    # if BIC merges the two, the one-state path [retreat] is as likely as the whole skill
+    rng = np.random.default_rng(10)
+    out = []
+    for i in range(10):
+        d = noisy_demo(rng)
+        if i % 2:
+            extra = d[-1].copy()
+            extra[:3] += 0.005 * rng.standard_normal(3)
+            d = np.vstack([extra, d])
+        out.append(d)
+    model = ActionModel.learn(out, random_state=0)
+    assert model.min_path_length == 4
+    assert len(model.hmm.most_likely_path()) < 4  # this data does hit the degenerate case
+    mk = model.mean_keyframes()
+    assert len(mk) >= 4
+    assert_allclose(mk[-1, :3], TRUE_POS[-1], atol=0.01)
+    assert_allclose(mk[-4:, :3][1:3], TRUE_POS[1:3], atol=0.01)
+    loaded = ActionModel.from_dict(model.to_dict())
+    assert loaded.path() == model.path()

@@ -599,26 +599,44 @@ class GaussianHMM:
         self._check_fitted()
         return np.flatnonzero(self.endprob_ > PROB_EPS)
 
-    def most_likely_path(self) -> list[int]:
+    def _path_costs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """-log start (inf off the prior states), -log end (inf off the terminal states) and
+        -log A with the diagonal removed (no self-loops)."""
+        with np.errstate(divide="ignore"):
+            c_start = np.where(self.startprob_ > PROB_EPS, -np.log(self.startprob_), np.inf)
+            c_end = np.where(self.endprob_ > PROB_EPS, -np.log(self.endprob_), np.inf)
+            c_a = -np.log(self.transmat_)
+        np.fill_diagonal(c_a, np.inf)
+        return c_start, c_end, c_a
+
+    def most_likely_path(self, min_length: int = 1) -> list[int]:
         """The most probable state path from a prior state to a terminal state.
 
         Maximises ``start[s_1] prod A[s_{t-1}, s_t] end[s_L]`` over paths without self-loops, as a
         shortest path (Dijkstra) on ``-log`` probabilities from a virtual source to a virtual sink.
         Since every edge cost is non-negative, the best path never repeats a state.
 
+        Parameters
+        ----------
+        min_length : int
+            Only paths of at least this many states (each visited once) are considered. With
+            ``1`` (the paper's procedure) this is the unconstrained maximum. A larger value guards
+            against a degenerate answer: when one state is both a prior and a terminal state (two
+            similar keyframes at the start and the end of the demonstrations merged into one
+            state), the one-state path can be as probable as the whole skill. Found by
+            depth-first branch and bound over simple paths (n <= 8 states in practice). If no
+            path is that long, the longest achievable bound is used.
+
         Returns
         -------
         list of int
         """
         self._check_fitted()
+        if min_length > 1:
+            return self._constrained_path(min(int(min_length), self.n_states))
         n = self.n_states
-        with np.errstate(divide="ignore"):
-            c_start = -np.log(self.startprob_)
-            c_end = -np.log(self.endprob_)
-            c_a = -np.log(self.transmat_)
-        np.fill_diagonal(c_a, np.inf)
+        c_start, c_end, c_a = self._path_costs()
         dist = c_start.copy()
-        dist[self.startprob_ <= PROB_EPS] = np.inf
         prev = np.full(n, -1)
         done = np.zeros(n, dtype=bool)
         for _ in range(n):
@@ -631,7 +649,7 @@ class GaussianHMM:
             better = (alt < dist) & ~done
             dist[better] = alt[better]
             prev[better] = u
-        total = dist + np.where(self.endprob_ > PROB_EPS, c_end, np.inf)
+        total = dist + c_end
         last = int(np.argmin(total))
         if not np.isfinite(total[last]):
             raise RuntimeError("no path from a prior state to a terminal state")
@@ -639,6 +657,31 @@ class GaussianHMM:
         while prev[path[-1]] >= 0:
             path.append(int(prev[path[-1]]))
         return path[::-1]
+
+    def _constrained_path(self, min_length: int) -> list[int]:
+        c_start, c_end, c_a = self._path_costs()
+        n = self.n_states
+        for length in range(min_length, 0, -1):
+            best: tuple[float, list[int]] = (np.inf, [])
+
+            def extend(path: list[int], cost: float, length: int = length) -> None:
+                nonlocal best
+                if cost >= best[0]:
+                    return  # costs only grow: prune
+                u = path[-1]
+                if len(path) >= length and cost + c_end[u] < best[0]:
+                    best = (cost + c_end[u], list(path))
+                for v in range(n):
+                    if v not in path and np.isfinite(c_a[u, v]):
+                        path.append(v)
+                        extend(path, cost + c_a[u, v])
+                        path.pop()
+
+            for s0 in np.flatnonzero(np.isfinite(c_start)):
+                extend([int(s0)], float(c_start[s0]))
+            if best[1]:
+                return best[1]
+        raise RuntimeError("no path from a prior state to a terminal state")
 
     def _path(self, path: Iterable[int] | None) -> list[int]:
         if path is None:

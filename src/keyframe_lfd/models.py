@@ -54,9 +54,13 @@ class ActionModel:
     ----------
     hmm : GaussianHMM
         The fitted 7-D HMM.
+    min_path_length : int
+        The executed state path has at least this many states: the fewest keyframes of any
+        demonstration it was learned from (see :meth:`path`).
     """
 
     hmm: GaussianHMM
+    min_path_length: int = 1
 
     @classmethod
     def learn(
@@ -101,7 +105,21 @@ class ActionModel:
             covariance_type=covariance_type,
             reg_covar=reg_covar,
         )
-        return cls(hmm=hmm)
+        return cls(hmm=hmm, min_path_length=min(len(d) for d in demos))
+
+    def path(self) -> list[int]:
+        """The state path that is executed: the most likely path from a prior to a terminal state.
+
+        Among paths with at least :attr:`min_path_length` states. The paper takes the
+        unconstrained most likely path; but when BIC merges a keyframe at the start of some
+        demonstrations (an optional first stop) with a similar one at the end (the retreat),
+        that state is both a prior and a terminal state and the one-state path ties with the
+        whole skill (seen in simulation: close the box, teacher seed 50). No demonstration was
+        that short, so it is not a demonstrated way of doing the skill; requiring as many
+        keyframes as the shortest demonstration rules it out and leaves every non-degenerate
+        case unchanged.
+        """
+        return self.hmm.most_likely_path(min_length=self.min_path_length)
 
     def sample(
         self, scale: float = 1.0, rng: np.random.Generator | int | None = None
@@ -116,11 +134,11 @@ class ActionModel:
         array, shape (m, 7)
             Object-frame keyframes with unit quaternions.
         """
-        return project_pose(self.hmm.sample(scale=scale, rng=rng))
+        return project_pose(self.hmm.sample(scale=scale, rng=rng, path=self.path()))
 
     def mean_keyframes(self) -> np.ndarray:
         """The paper's ``optimalPath``: the state means along the most likely path, (m, 7)."""
-        return project_pose(self.hmm.mean_path())
+        return project_pose(self.hmm.mean_path(self.path()))
 
     @staticmethod
     def to_robot_frame(keyframes: np.ndarray, object_pose: np.ndarray) -> np.ndarray:
@@ -140,12 +158,13 @@ class ActionModel:
             "format": _ACTION_FORMAT,
             "format_version": _FORMAT_VERSION,
             "hmm": self.hmm.to_dict(),
+            "min_path_length": self.min_path_length,
         }
 
     @classmethod
     def from_dict(cls, d: dict) -> ActionModel:
         _check_format(d, _ACTION_FORMAT)
-        return cls(hmm=GaussianHMM.from_dict(d["hmm"]))
+        return cls(hmm=GaussianHMM.from_dict(d["hmm"]), min_path_length=d.get("min_path_length", 1))
 
     def save(self, path: str | os.PathLike) -> None:
         """Write as versioned JSON, atomically."""

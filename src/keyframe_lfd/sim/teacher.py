@@ -85,10 +85,10 @@ class TeacherConfig:
         keyframes of one demonstration: people pour at rather different angles.
     """
 
-    position_noise: float = 0.004
-    rotation_noise: float = math.radians(2.0)
+    position_noise: float = 0.008
+    rotation_noise: float = math.radians(3.0)
     extra_keyframe_prob: float = 0.25
-    pour_tilt_noise: float = math.radians(2.0)
+    pour_tilt_noise: float = math.radians(6.0)
 
     def __post_init__(self) -> None:
         if self.position_noise < 0 or self.rotation_noise < 0 or self.pour_tilt_noise < 0:
@@ -161,7 +161,7 @@ POUR_CUP = np.array(
         [-0.140, 0.0, 0.190, 0.0],  # 1 bring the cup next to the bowl, upright
         [-0.090, 0.0, 0.165, math.radians(45.0)],  # 2 over the rim, start tilting
         [-0.070, 0.0, 0.150, math.radians(125.0)],  # 3 pour
-        [-0.100, 0.0, 0.200, 0.0],  # 4 upright again, away
+        [-0.130, 0.0, 0.300, 0.0],  # 4 upright again, lifted well above keyframe 1
     ]
 )
 #: Extra keyframe some pour demonstrations have: a first stop on the way, cup still upright.

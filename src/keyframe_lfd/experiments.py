@@ -574,9 +574,9 @@ def run_experiment(
         results = run_specs(specs, out / "runs", workers, ray_address, show_progress)
         summary["variants"] = _aggregate(results)
         summary["errors"] = [r for r in results if r["status"] != "ok"]
-        if name == "recognition":
-            summary["recognition"] = _recognition_table(out / "runs", results)
-        else:
+        # every monitored execution of every run: the goal model's verdict against the oracle
+        summary["recognition"] = _recognition_table(out / "runs", results)
+        if name != "recognition":
             by_skill: dict[str, dict[str, list]] = {}
             for vname, v in summary["variants"].items():
                 for run in v["runs"]:

@@ -208,7 +208,11 @@ class GoalModel:
 
     Emission covariances are diagonal by default: 10 demonstrations give about 10 observations per
     state, far too few for a 71x71 covariance; ``reg_covar`` (in standardised units) keeps each
-    variance at least that large.
+    variance at least that large. Its default, 0.03, was chosen on development data of the
+    simulation (teacher seeds 50 and 51, 30 sampled executions per kind, separate from the seeds
+    of every reported experiment): monitoring accuracy against the oracle was 0.87 / 0.91 / 0.83
+    / 0.73 (mean over both skills) for 0.01 / 0.03 / 0.1 / 0.3, with the threshold rule of
+    :meth:`calibrate_threshold` at ``margin = 3``.
 
     Attributes
     ----------
@@ -238,7 +242,7 @@ class GoalModel:
         n_states: Iterable[int] = range(1, 9),
         n_restarts: int = 10,
         covariance_type: str = "diag",
-        reg_covar: float = 1e-2,
+        reg_covar: float = 3e-2,
         min_std: float = 1e-2,
     ) -> GoalModel:
         """Learn from goal demonstrations (``theta_G <- BWA(D_G)``) and set the threshold.

@@ -10,6 +10,7 @@ from numpy.testing import assert_allclose
 from keyframe_lfd.improve import step_size
 from keyframe_lfd.plots import (
     plot_coverage,
+    plot_coverage_variants,
     plot_run,
     plot_step_size,
     plot_success,
@@ -82,3 +83,12 @@ def test_plot_run_writes_pngs(tmp_path):
     for p in written:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert np.all([p.stat().st_size > 5000 for p in written])
+
+
+def test_coverage_variants_start_at_forgetting():
+    cov = list(np.geomspace(1e-30, 1e-28, 20))
+    fig = plot_coverage_variants({"a": (cov, 10), "b": (cov, None)})
+    lines = {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
+    assert_allclose(lines["a"].get_xdata(), np.arange(11, 21))
+    assert_allclose(lines["a"].get_ydata(), cov[10:])
+    assert len(lines["b"].get_ydata()) == 20

@@ -462,6 +462,29 @@ def _recognition_table(out_root: Path, results: list[dict[str, Any]]) -> dict[st
     return table
 
 
+def _coverage_curves(
+    out_root: Path, results: list[dict[str, Any]]
+) -> dict[str, tuple[list[float], int | None]]:
+    """Per variant, the first successful seed's coverage per iteration and the iteration after
+    which its user data was forgotten."""
+    from keyframe_lfd.improve import read_log
+
+    curves: dict[str, tuple[list[float], int | None]] = {}
+    for r in sorted((r for r in results if r["status"] == "ok"), key=lambda r: r["spec"]["seed"]):
+        variant = r["spec"]["variant"]
+        if variant in curves:
+            continue
+        its = [
+            x
+            for x in read_log(out_root / r["spec"]["name"] / "log.jsonl")
+            if x["type"] == "iteration"
+        ]
+        n_r = r["config"]["n_iterations"]
+        forgotten = next((e["episode"] for e in r["episodes"] if e["forgotten"]), None)
+        curves[variant] = ([x["coverage"] for x in its], forgotten * n_r if forgotten else None)
+    return curves
+
+
 def _write_report(name: str, out: Path, summary: dict[str, Any], figures: list[str]) -> None:
     lines = [f"# Experiment `{name}`", ""]
     lines.append(f"Seeds: {summary.get('seeds')}; wall time {summary.get('wall_time_s', 0):.0f} s.")
@@ -592,6 +615,12 @@ def run_experiment(
                     paper = {v: {0: 0.0} for v in curves}
                 fig = plots.plot_success_across_seeds(curves, title=f"{name}: {skill}", paper=paper)
                 fname = f"{name}_{skill}_success.png"
+                fig.savefig(out / fname, dpi=120)
+                plt.close(fig)
+                figures.append(fname)
+            if name == "fig7":
+                fname = "fig7_coverage.png"
+                fig = plots.plot_coverage_variants(_coverage_curves(out / "runs", results))
                 fig.savefig(out / fname, dpi=120)
                 plt.close(fig)
                 figures.append(fname)

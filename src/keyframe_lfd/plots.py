@@ -26,6 +26,7 @@ from keyframe_lfd.improve import read_log, step_size  # noqa: E402
 
 __all__ = [
     "plot_coverage",
+    "plot_coverage_variants",
     "plot_run",
     "plot_step_size",
     "plot_success",
@@ -100,6 +101,36 @@ def plot_coverage(
         ax.axvline(
             forgotten[0] * per_episode + 0.5, color="k", ls="--", label="user data forgotten"
         )
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("coverage (sum of det Sigma)")
+    ax.set_title(title)
+    ax.legend(fontsize="small")
+    ax.grid(alpha=0.3, which="both")
+    return fig
+
+
+def plot_coverage_variants(
+    runs: Mapping[str, tuple[Sequence[float], int | None]],
+    ax: Axes | None = None,
+    title: str = "Coverage after the user data is forgotten",
+) -> Figure:
+    """Coverage per iteration of several variants (the paper's Fig. 7(b, c)).
+
+    Parameters
+    ----------
+    runs : dict variant -> (coverage per iteration, iteration after which the user data was
+        forgotten or None)
+        Each curve is drawn from the forgetting on (the user data skews coverage before it,
+        as the paper notes), with a dashed vertical line at that iteration.
+    """
+    fig, ax = _axes(ax, figsize=(7.0, 4.5))
+    for i, (name, (cov, forgotten)) in enumerate(runs.items()):
+        cov = np.asarray(cov, dtype=float)
+        start = forgotten or 0
+        x = np.arange(1, len(cov) + 1)
+        ax.semilogy(x[start:], cov[start:], ".-", color=f"C{i}", ms=3, label=name)
+        if forgotten:
+            ax.axvline(forgotten + 0.5, color=f"C{i}", ls="--", lw=0.8)
     ax.set_xlabel("iteration")
     ax.set_ylabel("coverage (sum of det Sigma)")
     ax.set_title(title)

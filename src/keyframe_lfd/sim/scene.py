@@ -52,7 +52,8 @@ a static body on the table; its pose (the centre of its base, yaw about z) is se
 Camera
 ------
 ``overhead``: fixed at (1.0, 0, 0.85) on the far side of the table, looking down at (0.56, 0,
-0.05) (about 60 deg below horizontal), fovy 45 deg, 320 x 240 by default. From there the arm,
+0.05) (about 60 deg below horizontal), fovy 45 deg, 320 x 240 by default (for pour the same
+camera is aimed at (0.60, 0, 0.03) with fovy 28 deg, see ``POUR_CAMERA_FOVY``). From there the arm,
 which reaches in from the robot's side, hides little of the objects. It draws the robot's coarse
 collision hulls (1-2 ms per frame on llvmpipe instead of ~12 ms with the 70k-vertex visual
 meshes). ``side``: a fixed side view, drawing the visual meshes, for videos only. Shadows,
@@ -123,6 +124,11 @@ BOWL_WALL = 0.006
 CAMERA_POS = (1.0, 0.0, 0.85)
 CAMERA_TARGET = (0.56, 0.0, 0.05)
 CAMERA_FOVY = 45.0
+#: Pour: the same camera zoomed onto the bowl (fovy 28 deg, aimed at the bowl's centre), so the
+#: bowl covers ~2.5x the pixels: at 45 deg the 16 cm bowl spanned ~50 px and the colour and shape
+#: statistics that tell pellets in the bowl from an empty bowl were too noisy for the goal model.
+POUR_CAMERA_TARGET = (0.60, 0.0, 0.03)
+POUR_CAMERA_FOVY = 28.0
 
 
 @dataclass(frozen=True)
@@ -338,6 +344,9 @@ def scene_xml(spec: SceneSpec) -> str:
     off_h = max(480, spec.height)
     objects = _box_body() if spec.skill == "close-box" else _bowl_body() + "\n" + _pellets()
     side_pos = (0.55, -1.25, 0.55)
+    pour = spec.skill == "pour"
+    cam_target = POUR_CAMERA_TARGET if pour else CAMERA_TARGET
+    cam_fovy = POUR_CAMERA_FOVY if pour else CAMERA_FOVY
     side_axes = _lookat_xyaxes(side_pos, (0.5, 0.0, 0.12))
     return f"""
 <mujoco model="keyframe_lfd_{spec.skill}">
@@ -364,7 +373,7 @@ def scene_xml(spec: SceneSpec) -> str:
     <geom name="table" class="scene" type="box" pos="0.45 0 -0.02" size="1.0 1.0 0.02"
           rgba="{_fmt(TABLE_RGB)} 1" friction="1 0.01 0.001"/>
     <camera name="overhead" pos="{_fmt(CAMERA_POS)}"
-            xyaxes="{_lookat_xyaxes(CAMERA_POS, CAMERA_TARGET)}" fovy="{CAMERA_FOVY}"/>
+            xyaxes="{_lookat_xyaxes(CAMERA_POS, cam_target)}" fovy="{cam_fovy}"/>
     <camera name="side" pos="{_fmt(side_pos)}" xyaxes="{side_axes}" fovy="50"/>
     <body name="robot_base" pos="0 0 0">
       <include file="{fd / "chain.xml"}"/>

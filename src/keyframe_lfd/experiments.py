@@ -613,6 +613,10 @@ def run_experiment(
                     paper.update({v: {0: 1.0} for v in curves if v.startswith("good")})
                 elif name == "fig8":
                     paper = {v: {0: 0.0} for v in curves}
+                    # pour: "improved the action model ... after 3 and 4 episodes respectively"
+                    for v, ep in PAPER["fig8"]["pour_episodes_to_success"].items():
+                        if f"pour {v}" in paper:
+                            paper[f"pour {v}"][ep] = 0.8
                 fig = plots.plot_success_across_seeds(curves, title=f"{name}: {skill}", paper=paper)
                 fname = f"{name}_{skill}_success.png"
                 fig.savefig(out / fname, dpi=120)

@@ -221,6 +221,7 @@ def test_save_load_round_trips_exactly(tmp_path):
     assert loaded.log_likelihood(seqs[0]) == model.log_likelihood(seqs[0])
     assert json.loads(path.read_text())["format_version"] == 1
     assert not [p for p in tmp_path.iterdir() if p.name != "m.json"]  # no temporary left
+    assert path.stat().st_mode & 0o044  # readable by others, like any file the user writes
 
 
 def test_load_rejects_another_format_version(tmp_path):

@@ -812,6 +812,9 @@ def write_json_atomic(path: str | os.PathLike, obj: object) -> None:
             json.dump(_strict(obj), f, indent=1, allow_nan=False)
             f.flush()
             os.fsync(f.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual permissions
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -48,6 +48,9 @@ def time_skill(skill: str, runs: int, seed: int) -> None:
         ex = env.execute(to_robot_frame(good, obj))
         wall = time.perf_counter() - t
         tim = ex.info["timing"]
+        if "sim_time" not in tim:  # refused before moving (e.g. unreachable): nothing to time
+            print(f"  skipped one demonstration: {ex.reason}")
+            continue
         rows.append((wall, tim["sim_time"], tim["physics"], tim["ik"], tim["render"],
                      tim["perception"], bool(ex.success)))
     env.close()

@@ -31,13 +31,14 @@ file. Loading a file of another ``format_version`` raises ``ValueError``.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
 import numpy as np
+
+from keyframe_lfd._atomic import atomic_path
 
 __all__ = [
     "FORMAT_VERSION",
@@ -242,9 +243,7 @@ def save(
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise ValueError(f"expected an existing folder for {path}, got none at {folder}")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             f.attrs["format_version"] = FORMAT_VERSION
             f.attrs["library"] = "keyframe_lfd"
@@ -279,14 +278,6 @@ def save(
                 g.create_dataset("observations",
                                  data=_array(s.observations, (None, GOAL_DIM), f"sample {i}"))
                 g.create_dataset("object_pose", data=_array(s.object_pose, (7,), f"sample {i}"))
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 

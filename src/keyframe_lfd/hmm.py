@@ -38,11 +38,12 @@ import json
 import logging
 import math
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
+
+from keyframe_lfd._atomic import atomic_path
 
 __all__ = ["GaussianHMM", "select_by_bic", "check_sequences", "FORMAT_VERSION"]
 
@@ -806,20 +807,10 @@ def write_json_atomic(path: str | os.PathLike, obj: object) -> None:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(_strict(obj), f, indent=1, allow_nan=False)
-            f.flush()
-            os.fsync(f.fileno())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual permissions
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
+        json.dump(_strict(obj), f, indent=1, allow_nan=False)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def _strict(obj: object) -> object:

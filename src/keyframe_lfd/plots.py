@@ -80,6 +80,14 @@ def plot_success(
     return fig
 
 
+def _coverage_axes(ax: Axes, title: str) -> None:
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("coverage (sum of det Sigma)")
+    ax.set_title(title)
+    ax.legend(fontsize="small")
+    ax.grid(alpha=0.3, which="both")
+
+
 def plot_coverage(
     iterations: Sequence[Mapping[str, Any]],
     episodes: Sequence[Mapping[str, Any]],
@@ -101,11 +109,7 @@ def plot_coverage(
         ax.axvline(
             forgotten[0] * per_episode + 0.5, color="k", ls="--", label="user data forgotten"
         )
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("coverage (sum of det Sigma)")
-    ax.set_title(title)
-    ax.legend(fontsize="small")
-    ax.grid(alpha=0.3, which="both")
+    _coverage_axes(ax, title)
     return fig
 
 
@@ -131,11 +135,7 @@ def plot_coverage_variants(
         ax.semilogy(x[start:], cov[start:], ".-", color=f"C{i}", ms=3, label=name)
         if forgotten:
             ax.axvline(forgotten + 0.5, color=f"C{i}", ls="--", lw=0.8)
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("coverage (sum of det Sigma)")
-    ax.set_title(title)
-    ax.legend(fontsize="small")
-    ax.grid(alpha=0.3, which="both")
+    _coverage_axes(ax, title)
     return fig
 
 

@@ -153,10 +153,11 @@ def prepare_skill(
         from keyframe_lfd.sim.teacher import generate_demos
 
         demos = generate_demos(skill, kind, n_demos, rng=_streams(seed)[0], env=env)
+    from keyframe_lfd.sim.evaluate import learn_models
+
+    action, goal = learn_models(demos, random_state=seed, threshold=threshold)
     action_demos = [np.asarray(d.action_keyframes) for d in demos]
     goal_demos = [np.asarray(d.goal_keyframes) for d in demos]
-    action = ActionModel.learn(action_demos, random_state=seed)
-    goal = GoalModel.learn(goal_demos, random_state=seed, threshold=threshold)
     return Setup(skill, kind, action_demos, goal_demos, action, goal, list(demos))
 
 

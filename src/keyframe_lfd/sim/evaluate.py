@@ -51,7 +51,9 @@ class Evaluation:
         }
 
 
-def learn_models(demos: Sequence[Demonstration], random_state: int = 0):
+def learn_models(
+    demos: Sequence[Demonstration], random_state: int = 0, threshold: float | None = None
+):
     """Learn the action model and the goal model from demonstrations.
 
     Parameters
@@ -61,6 +63,8 @@ def learn_models(demos: Sequence[Demonstration], random_state: int = 0):
         model (for bad demonstrations those come from the good executions; see
         :mod:`keyframe_lfd.sim.teacher`).
     random_state : int
+    threshold : float, optional
+        Explicit goal threshold ``tau_s``; calibrated from the demonstrations if None.
 
     Returns
     -------
@@ -71,7 +75,9 @@ def learn_models(demos: Sequence[Demonstration], random_state: int = 0):
     if len(demos) == 0:
         raise ValueError("expected at least one demonstration, got none")
     action = ActionModel.learn([d.action_keyframes for d in demos], random_state=random_state)
-    goal = GoalModel.learn([d.goal_keyframes for d in demos], random_state=random_state)
+    goal = GoalModel.learn(
+        [d.goal_keyframes for d in demos], random_state=random_state, threshold=threshold
+    )
     return action, goal
 
 

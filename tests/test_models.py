@@ -12,6 +12,7 @@ from keyframe_lfd.geometry import (
     rotation_distance,
     to_object_frame,
 )
+from keyframe_lfd.hmm import GaussianHMM
 from keyframe_lfd.models import ActionModel, GoalModel
 
 # a 4-keyframe skill in the object frame: approach, above, push, retreat; gripper pointing down
@@ -143,16 +144,59 @@ def test_goal_model_prefers_complete_sequences(goal_model):
 def test_calibrated_threshold_separates_success_from_failure(goal_model):
     rng = np.random.default_rng(4)
     cal = goal_model.calibration
-    assert cal is not None and len(cal.loo_log_likelihoods) == 10
-    loo = cal.loo_log_likelihoods
-    mad = np.median(np.abs(loo - np.median(loo)))
-    assert goal_model.threshold == pytest.approx(np.median(loo) - 3 * 1.4826 * mad)
+    assert cal is not None and cal.rule == "contrast" and len(cal.loo_log_likelihoods) == 10
+    loo, null = cal.loo_log_likelihoods, cal.null_log_likelihoods
+    assert np.median(null) < np.median(loo) - 100  # nothing happened is far less likely
+    midpoint = 0.5 * (np.median(loo) + np.median(null))
+    assert goal_model.threshold == pytest.approx(midpoint)
     accepted = np.mean([goal_model.monitor(goal_process(rng)) for _ in range(50)])
     unfinished = np.mean([goal_model.monitor(goal_process(rng, n_keyframes=3)) for _ in range(50)])
     shifted = np.mean([goal_model.monitor(goal_process(rng, shift=2.0)) for _ in range(50)])
     assert accepted >= 0.95
     assert unfinished == 0.0
     assert shifted == 0.0
+
+
+def test_calibration_scores_match_independently_fitted_held_out_models():
+    rng = np.random.default_rng(11)
+    demos = [goal_process(rng) for _ in range(5)]
+    model = GoalModel.learn(demos, random_state=3, n_restarts=2)
+    cal = model.calibration
+    z = [model.standardise(d) for d in demos]
+    for i in (0, 4):
+        held_out = GaussianHMM(
+            model.hmm.n_states, covariance_type="diag", reg_covar=model.hmm.reg_covar,
+            random_state=3,
+        ).fit([s for j, s in enumerate(z) if j != i], n_restarts=2)
+        nothing = np.tile(z[i][0], (len(z[i]), 1))
+        assert_allclose(cal.loo_log_likelihoods[i], held_out.log_likelihood(z[i]))
+        assert_allclose(cal.null_log_likelihoods[i], held_out.log_likelihood(nothing))
+
+
+def test_fence_rule():
+    rng = np.random.default_rng(12)
+    demos = [goal_process(rng) for _ in range(10)]
+    model = GoalModel.learn(demos, random_state=0, rule="fence", margin=2.0)
+    loo = model.calibration.loo_log_likelihoods
+    mad = np.median(np.abs(loo - np.median(loo)))
+    assert model.calibration.rule == "fence"
+    assert model.threshold == pytest.approx(np.median(loo) - 2.0 * 1.4826 * mad)
+    with pytest.raises(ValueError, match="rule: expected one of"):
+        GoalModel.learn(demos, rule="midpoint")
+
+
+def test_contrast_falls_back_to_fence_when_nothing_changes(caplog):
+    # a "skill" whose scene never changes: the nothing-happened sequence is the demonstration
+    rng = np.random.default_rng(13)
+    base = rng.normal(size=71)
+    demos = [np.tile(base + 0.1 * rng.normal(size=71), (3, 1)) for _ in range(6)]
+    with caplog.at_level("WARNING", logger="keyframe_lfd.models"):
+        model = GoalModel.learn(demos, random_state=0, n_restarts=2)
+    assert model.calibration.rule == "fence"
+    assert "using the fence rule" in caplog.text
+    loo = model.calibration.loo_log_likelihoods
+    mad = np.median(np.abs(loo - np.median(loo)))
+    assert model.threshold == pytest.approx(np.median(loo) - 3.0 * 1.4826 * mad)
 
 
 def test_non_finite_observation_is_a_failure(goal_model):
@@ -178,12 +222,18 @@ def test_goal_model_save_load(tmp_path, goal_model):
     Q = goal_process(np.random.default_rng(7))
     assert loaded.log_likelihood(Q) == goal_model.log_likelihood(Q)
     assert loaded.threshold == goal_model.threshold
+    assert loaded.calibration.rule == goal_model.calibration.rule
+    assert_allclose(
+        loaded.calibration.null_log_likelihoods, goal_model.calibration.null_log_likelihoods
+    )
 
 
-def test_one_atypical_demonstration_does_not_open_the_gate():
+def test_one_atypical_demonstration_does_not_open_the_fence():
+    # (under "contrast" an execution like the atypical demonstration is, rightly, accepted: it
+    # is far closer to a demonstration than to nothing happening)
     rng = np.random.default_rng(8)
     demos = [goal_process(rng) for _ in range(9)] + [goal_process(rng, shift=1.5)]
-    model = GoalModel.learn(demos, random_state=0)
+    model = GoalModel.learn(demos, random_state=0, rule="fence")
     loo = model.calibration.loo_log_likelihoods
     assert loo[-1] < np.median(loo) - 100  # the atypical one is far below the others
     assert np.mean([model.monitor(goal_process(rng)) for _ in range(30)]) >= 0.9

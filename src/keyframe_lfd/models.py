@@ -13,6 +13,7 @@ count, the state count chosen by BIC).
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 from collections.abc import Iterable, Sequence
@@ -30,6 +31,7 @@ N_GOAL_FEATURES = 71
 _ACTION_FORMAT = "keyframe_lfd.ActionModel"
 _GOAL_FORMAT = "keyframe_lfd.GoalModel"
 _FORMAT_VERSION = 1
+_log = logging.getLogger(__name__)
 
 
 def _check_format(d: dict, name: str) -> None:
@@ -185,14 +187,24 @@ class Calibration:
     loo_log_likelihoods : array, shape (n_demos,)
         log p(Z^d) of each demonstration under a model learned without it.
     margin : float
-        In robust standard deviations (1.4826 MAD) of ``loo_log_likelihoods``.
+        In robust standard deviations (1.4826 MAD) of ``loo_log_likelihoods`` (``"fence"``).
     threshold : float
-        ``median(loo) - margin * 1.4826 * MAD(loo)``.
+    rule : str
+        ``"contrast"``: halfway between ``median(loo)`` and ``median(null)``; ``"fence"``:
+        ``median(loo) - margin * 1.4826 * MAD(loo)``. See :meth:`GoalModel.calibrate_threshold`.
+    null_log_likelihoods : array, shape (n_demos,), or None
+        log p(N^d) of each demonstration's "nothing happened" sequence (its first goal keyframe
+        repeated) under the same held-out model; computed for both rules.
     """
 
     loo_log_likelihoods: np.ndarray
     margin: float
     threshold: float
+    rule: str = "fence"
+    null_log_likelihoods: np.ndarray | None = None
+
+
+CALIBRATION_RULES = ("contrast", "fence")
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,7 +224,7 @@ class GoalModel:
     simulation (teacher seeds 50 and 51, 30 sampled executions per kind, separate from the seeds
     of every reported experiment): monitoring accuracy against the oracle was 0.87 / 0.91 / 0.83
     / 0.73 (mean over both skills) for 0.01 / 0.03 / 0.1 / 0.3, with the threshold rule of
-    :meth:`calibrate_threshold` at ``margin = 3``.
+    :meth:`calibrate_threshold` at ``margin = 3`` (the ``"fence"`` rule).
 
     Attributes
     ----------
@@ -239,6 +251,7 @@ class GoalModel:
         random_state: np.random.Generator | int | None = 0,
         threshold: float | None = None,
         margin: float = 3.0,
+        rule: str = "contrast",
         n_states: Iterable[int] = range(1, 9),
         n_restarts: int = 10,
         covariance_type: str = "diag",
@@ -256,8 +269,10 @@ class GoalModel:
             An explicit ``tau_s`` (the paper hand-set -600 for its features). If None, it is
             calibrated from the demonstrations: see :meth:`calibrate_threshold`.
         margin : float
-            Calibration margin in robust standard deviations of the held-out log-likelihoods
-            (see :meth:`calibrate_threshold`).
+            Calibration margin in robust standard deviations of the held-out log-likelihoods,
+            for ``rule="fence"`` (see :meth:`calibrate_threshold`).
+        rule : {"contrast", "fence"}
+            How the threshold is calibrated; see :meth:`calibrate_threshold`.
         n_states, n_restarts, covariance_type, reg_covar
             See :func:`keyframe_lfd.hmm.select_by_bic`.
         min_std : float
@@ -289,7 +304,8 @@ class GoalModel:
         )
         if threshold is None:
             cal = model.calibrate_threshold(
-                demos, margin=margin, random_state=random_state, n_restarts=n_restarts
+                demos, margin=margin, rule=rule, random_state=random_state,
+                n_restarts=n_restarts,
             )
             model = replace(model, threshold=cal.threshold, calibration=cal)
         return model
@@ -300,23 +316,45 @@ class GoalModel:
         margin: float = 3.0,
         random_state: np.random.Generator | int | None = 0,
         n_restarts: int = 10,
+        rule: str = "contrast",
     ) -> Calibration:
-        """Set ``tau_s`` from the demonstrations by leave-one-demonstration-out.
+        """Set ``tau_s`` from the demonstrations alone, by leave-one-demonstration-out.
 
-        For each demonstration, an HMM with this model's state count, covariance type and
+        For each demonstration d, an HMM with this model's state count, covariance type and
         regularisation is learned on the other demonstrations (in this model's standardised
-        coordinates) and scores the held-out one. A held-out demonstration is a successful
-        execution the model has not seen, so the held-out scores sample what a success looks
-        like to the model, and the threshold is a robust lower fence on them::
+        coordinates). It scores two sequences the model has not seen:
 
-            tau = median_d(loo_d) - margin * 1.4826 * MAD_d(loo_d)
+        * ``loo_d = log p(Z^d)``, the held-out demonstration: what a success looks like to the
+          model;
+        * ``null_d = log p(N^d)``, where ``N^d`` repeats the demonstration's *first* goal
+          keyframe at every keyframe: the scene as it was before the object was touched, seen
+          throughout. This is the execution in which nothing happened (the lid never moved, no
+          pellet left the cup), the failure every skill has, built from the demonstrations
+          themselves.
 
-        (1.4826 MAD estimates a standard deviation; ``margin = 3`` is the usual three-sigma
-        fence.) Robust statistics because with ~10 demonstrations in 71-D one demonstration the
-        others do not explain well is common and has a held-out score hundreds of nats below the
-        rest; a rule built on the minimum (or on the standard deviation) would let that one
-        demonstration lower tau until clear failures pass. A demonstration below the fence is,
-        to the model, atypical, and is judged so. If the MAD is 0 the standard deviation is used.
+        Rules (``rule``):
+
+        ``"contrast"`` (default)
+            ``tau = (median_d(loo_d) + median_d(null_d)) / 2``: halfway, in log-likelihood,
+            between a typical unseen success and a typical nothing-happened execution. It needs
+            no margin, and it follows the scale of the skill: where success and failure look
+            very different the gate is wide, where they look alike it is narrow. If the null
+            sequences are not less likely than the demonstrations (nothing to contrast) it falls
+            back to ``"fence"``.
+        ``"fence"``
+            ``tau = median_d(loo_d) - margin * 1.4826 * MAD_d(loo_d)``: a robust three-sigma
+            lower fence on the held-out scores (1.4826 MAD estimates a standard deviation; if
+            the MAD is 0 the standard deviation is used). Robust statistics because one
+            demonstration the others do not explain well is common and scores hundreds of nats
+            below the rest.
+
+        Why ``"contrast"`` is the default: on development data of the simulation (teacher seeds
+        50, 51 and 52, 30 sampled executions of each kind of initial model per seed, none of them
+        a seed of a reported experiment), monitoring accuracy against the oracle was 0.95
+        (close the box) and 0.95 (pour) with ``"contrast"``, 0.87 and 0.94 with ``"fence"``: the
+        fence is too tight wherever the ten held-out scores happen to agree closely (one seed
+        rejected 28% of the successes), while failures of close the box score a thousand nats
+        below the successes. Medians, not minima, for the same robustness reason as the fence.
 
         Held-out models see one demonstration fewer than the final model, so the held-out scores
         are, if anything, pessimistic: the threshold errs towards accepting.
@@ -326,7 +364,8 @@ class GoalModel:
         goal_demos : list of array, each shape (m_d, D)
             At least 2 demonstrations.
         margin : float
-            In robust standard deviations of the held-out log-likelihoods, >= 0.
+            In robust standard deviations of the held-out log-likelihoods, >= 0 (``"fence"``).
+        rule : {"contrast", "fence"}
 
         Returns
         -------
@@ -337,12 +376,15 @@ class GoalModel:
             raise ValueError(f"calibration needs at least 2 demonstrations, got {len(demos)}")
         if not margin >= 0:
             raise ValueError(f"margin: expected >= 0, got {margin}")
+        if rule not in CALIBRATION_RULES:
+            raise ValueError(f"rule: expected one of {CALIBRATION_RULES}, got {rule!r}")
         z = [self.standardise(d) for d in demos]
         n = min(
             self.hmm.n_states,
             min(sum(len(s) for j, s in enumerate(z) if j != i) for i in range(len(z))),
         )
         loo = np.empty(len(z))
+        null = np.empty(len(z))
         for i in range(len(z)):
             rest = [s for j, s in enumerate(z) if j != i]
             hmm = GaussianHMM(
@@ -351,16 +393,35 @@ class GoalModel:
                 reg_covar=self.hmm.reg_covar,
                 random_state=random_state,
             ).fit(rest, n_restarts=n_restarts)
-            loo[i] = hmm.log_likelihood(z[i])
+            loo[i], null[i] = hmm.log_likelihoods([z[i], np.repeat(z[i][:1], len(z[i]), axis=0)])
+
+        def result(tau: float, used: str) -> Calibration:
+            return Calibration(
+                loo_log_likelihoods=loo,
+                margin=float(margin),
+                threshold=float(tau),
+                rule=used,
+                null_log_likelihoods=null,
+            )
+
         finite = loo[np.isfinite(loo)]
         if len(finite) == 0:
-            return Calibration(loo_log_likelihoods=loo, margin=float(margin), threshold=-math.inf)
+            return result(-math.inf, rule)
         centre = float(np.median(finite))
+        if rule == "contrast":
+            null_centre = float(np.median(null))
+            if np.isfinite(null_centre) and null_centre < centre:
+                return result(0.5 * (centre + null_centre), "contrast")
+            _log.warning(
+                "goal calibration: the nothing-happened sequences (median %.1f) are not less "
+                "likely than the demonstrations (median %.1f); using the fence rule",
+                null_centre,
+                centre,
+            )
         spread = 1.4826 * float(np.median(np.abs(finite - centre)))
         if spread == 0.0:
             spread = float(finite.std())
-        tau = centre - margin * spread
-        return Calibration(loo_log_likelihoods=loo, margin=float(margin), threshold=tau)
+        return result(centre - margin * spread, "fence")
 
     @property
     def n_features(self) -> int:
@@ -402,6 +463,10 @@ class GoalModel:
                 "loo_log_likelihoods": self.calibration.loo_log_likelihoods.tolist(),
                 "margin": self.calibration.margin,
                 "threshold": self.calibration.threshold,
+                "rule": self.calibration.rule,
+                "null_log_likelihoods": None
+                if self.calibration.null_log_likelihoods is None
+                else self.calibration.null_log_likelihoods.tolist(),
             }
         return {
             "format": _GOAL_FORMAT,
@@ -425,6 +490,12 @@ class GoalModel:
                 ),
                 margin=float(cal["margin"]),
                 threshold=float(cal["threshold"]),
+                rule=str(cal.get("rule", "fence")),
+                null_log_likelihoods=None
+                if cal.get("null_log_likelihoods") is None
+                else np.array(
+                    [-math.inf if v is None else v for v in cal["null_log_likelihoods"]]
+                ),
             )
         threshold = d["threshold"]
         return cls(

@@ -17,6 +17,7 @@ from numpy.testing import assert_allclose, assert_array_equal
 from keyframe_lfd.geometry import to_object_frame
 from keyframe_lfd.improve import (
     Execution,
+    attempt,
     ImproveConfig,
     forget_user_data,
     read_log,
@@ -251,6 +252,32 @@ def test_a_crashing_execution_is_a_failure_not_a_crash(goal_model, bad_demos):
     assert all(it["g"] == 0 and it["oracle"] is False for it in crashed)
     assert "simulated physics blow-up" in crashed[0]["reason"]
     assert result.episodes[-1].episode == 1
+
+
+class EmptyObservationEnv(PushEnv):
+    def execute(self, keyframes_robot):
+        ex = super().execute(keyframes_robot)
+        return Execution(np.zeros((0, GOAL_DIM)), ex.trajectory, False, "unreachable")
+
+
+def test_attempt_draws_sample_then_pose_and_monitors(goal_model, bad_demos):
+    action = ActionModel.learn(bad_demos, random_state=0, n_restarts=2)
+    rec, ex = attempt(action, goal_model, PushEnv(), 1.3, np.random.default_rng(5))
+    rng = np.random.default_rng(5)  # the same draws, by hand, in the documented order
+    sample = action.sample(1.3, rng)
+    pose = PushEnv().reset(rng)
+    assert_allclose(rec["sample"], sample)
+    assert_allclose(rec["object_pose"], pose)
+    assert rec["log_likelihood"] == goal_model.log_likelihood(ex.observations)
+    assert rec["g"] == int(goal_model.monitor(ex.observations))
+    assert rec["oracle"] is ex.success
+    unmonitored, _ = attempt(action, None, PushEnv(), 1.3, np.random.default_rng(5))
+    assert unmonitored["g"] is None and unmonitored["log_likelihood"] is None
+    assert unmonitored["oracle"] is rec["oracle"]
+    # an execution that stopped before its first keyframe cannot be scored: a failure, with the
+    # environment's own reason kept
+    empty, _ = attempt(action, goal_model, EmptyObservationEnv(), 1.0, np.random.default_rng(5))
+    assert (empty["g"], empty["log_likelihood"], empty["reason"]) == (0, -math.inf, "unreachable")
 
 
 # ------------------------------------------------------------------------------------ resume

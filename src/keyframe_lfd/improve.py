@@ -64,6 +64,7 @@ __all__ = [
     "Execution",
     "ImproveConfig",
     "ImproveResult",
+    "attempt",
     "forget_user_data",
     "read_log",
     "self_improve",
@@ -292,26 +293,58 @@ def _evaluate(
     return [_run_one(action, goal, env, 1.0, rng) for _ in range(n)]
 
 
-def _run_one(
+def attempt(
     action: ActionModel,
-    goal: GoalModel,
+    goal: GoalModel | None,
     env: Environment,
     scale: float,
     rng: np.random.Generator,
-) -> dict[str, Any]:
-    """Lines 7-9 of Algorithm 1: sample, execute at a new object pose, monitor."""
+) -> tuple[dict[str, Any], Execution | None]:
+    """Lines 7-9 of Algorithm 1: sample, execute at a new object pose, monitor.
+
+    The random draws, in order: the sample (``action.sample(scale, rng)``), then the object pose
+    (``env.reset(rng)``). An execution that raises is a failure with the error as its reason (one
+    bad sample never ends a run); so is a goal model that cannot score the observations.
+
+    Parameters
+    ----------
+    action : ActionModel
+    goal : GoalModel or None
+        None: not monitored (``log_likelihood`` and ``g`` are None).
+    env : Environment
+    scale : float
+        Sampling step size lambda.
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    record : dict
+        ``sample`` (list, shape (m, 7), object frame), ``object_pose`` (list, shape (7,)),
+        ``log_likelihood``, ``g`` (0/1), ``oracle`` (bool or None), ``reason``: the log's
+        iteration fields.
+    execution : Execution or None
+        None if the execution raised.
+    """
     sample = action.sample(scale, rng)
     object_pose = np.asarray(env.reset(rng), dtype=float)
+    execution: Execution | None = None
     try:
         execution = env.execute(action.to_robot_frame(sample, object_pose))
-        ll = goal.log_likelihood(execution.observations)
-        reason = execution.reason
-        oracle = execution.success
-    except Exception as exc:  # one bad sample never ends a run: it is a failure with a reason
+        reason, oracle = execution.reason, execution.success
+    except Exception as exc:
         logger.warning("execution failed: %s", exc)
-        ll, reason, oracle = -math.inf, f"error: {type(exc).__name__}: {exc}", False
-    g = int(ll > goal.threshold)
-    return {
+        reason, oracle = f"error: {type(exc).__name__}: {exc}", False
+    ll: float | None = None
+    g: int | None = None
+    if goal is not None:
+        ll = -math.inf
+        if execution is not None:
+            try:
+                ll = float(goal.log_likelihood(execution.observations))
+            except ValueError as exc:
+                logger.warning("goal model could not score the observations: %s", exc)
+        g = int(ll > goal.threshold)
+    record = {
         "sample": sample.tolist(),
         "object_pose": object_pose.tolist(),
         "log_likelihood": ll,
@@ -319,6 +352,18 @@ def _run_one(
         "oracle": None if oracle is None else bool(oracle),
         "reason": reason,
     }
+    return record, execution
+
+
+def _run_one(
+    action: ActionModel,
+    goal: GoalModel,
+    env: Environment,
+    scale: float,
+    rng: np.random.Generator,
+) -> dict[str, Any]:
+    """:func:`attempt`'s log record."""
+    return attempt(action, goal, env, scale, rng)[0]
 
 
 def _append_line(path: Path, record: dict[str, Any]) -> None:

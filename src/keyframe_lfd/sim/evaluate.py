@@ -4,7 +4,6 @@ often the two agree (the numbers ``keyframe-lfd evaluate`` prints).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -111,22 +110,20 @@ def evaluate(
         raise ValueError(f"expected n > 0 executions, got {n}")
     if isinstance(rng, (int, np.integer)):
         rng = np.random.default_rng(int(rng))
+    from keyframe_lfd.improve import attempt
+
     trials = []
     for _ in range(n):
-        sample = action.sample(scale, rng)
-        obj = env.reset(rng)
-        ex = env.execute(action.to_robot_frame(sample, obj))
-        ll, g = None, None
-        if goal is not None:
-            try:
-                ll = float(goal.log_likelihood(ex.observations))
-            except ValueError:
-                ll = -math.inf
-            g = bool(ll > goal.threshold)
-        trials.append({
-            "oracle": bool(ex.success), "goal": g, "log_likelihood": ll, "reason": ex.reason,
-            "wall_time": ex.info.get("timing", {}).get("total"),
-        })
+        rec, ex = attempt(action, goal, env, scale, rng)
+        trials.append(
+            {
+                "oracle": bool(rec["oracle"]),
+                "goal": None if rec["g"] is None else bool(rec["g"]),
+                "log_likelihood": rec["log_likelihood"],
+                "reason": rec["reason"],
+                "wall_time": None if ex is None else ex.info.get("timing", {}).get("total"),
+            }
+        )
     oracle = np.array([t["oracle"] for t in trials])
     if goal is not None:
         gs = np.array([t["goal"] for t in trials])

@@ -312,7 +312,46 @@ def test_min_length_path_avoids_the_one_state_shortcut():
     model = GaussianHMM.from_params(start, trans, end, np.zeros((4, 1)), np.ones((4, 1)))
     assert model.most_likely_path() == [1]
     assert model.most_likely_path(min_length=4) == [0, 2, 3, 1]
-    assert model.most_likely_path(min_length=9) == [0, 2, 3, 1]  # capped at n_states
+    # no simple path has 9 states: the best walk cycles through the skill again
+    assert model.most_likely_path(min_length=9) == brute_force_best_walk(model, 9, 12)
+    assert len(model.most_likely_path(min_length=9)) == 9
+
+
+def brute_force_best_walk(model, lo, hi):
+    best, arg = -np.inf, None
+    n = model.n_states
+    for length in range(lo, hi + 1):
+        for walk in itertools.product(range(n), repeat=length):
+            if any(a == b for a, b in itertools.pairwise(walk)):
+                continue  # no self-loops
+            with np.errstate(divide="ignore"):
+                lp = np.log(model.startprob_[walk[0]]) + np.log(model.endprob_[walk[-1]])
+                lp += sum(np.log(model.transmat_[a, b]) for a, b in itertools.pairwise(walk))
+            if lp > best:
+                best, arg = lp, list(walk)
+    return arg
+
+
+def test_merged_approach_and_retreat_closes_a_cycle_the_path_goes_round():
+    # a pour whose approach and retreat were learned as one state (1, the only prior and the
+    # only terminal state): 1 -> 3 -> 2 -> 0 -> 1. No simple path from a prior to a terminal
+    # state has more than one state, so the demonstrations' 5 keyframes need the walk.
+    start = np.array([0.0, 1.0, 0.0, 0.0])
+    end = np.array([0.0, 1.0, 0.0, 0.0])
+    trans = np.zeros((4, 4))
+    trans[1, 3] = trans[3, 2] = trans[2, 0] = trans[0, 1] = 1.0
+    model = GaussianHMM.from_params(start, trans, end, np.zeros((4, 1)), np.ones((4, 1)))
+    assert model.most_likely_path() == [1]
+    assert model.most_likely_path(min_length=5) == [1, 3, 2, 0, 1]
+    assert model.most_likely_path(min_length=4) == [1, 3, 2, 0, 1]
+
+
+def test_min_length_walk_matches_brute_force():
+    rng = np.random.default_rng(17)
+    for _ in range(10):
+        model = random_model(rng, n=3, d=1)
+        for L in (4, 5):  # longer than any simple path
+            assert model.most_likely_path(min_length=L) == brute_force_best_walk(model, L, L + 2)
 
 
 def test_min_length_path_matches_brute_force():

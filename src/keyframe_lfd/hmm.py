@@ -625,8 +625,15 @@ class GaussianHMM:
             against a degenerate answer: when one state is both a prior and a terminal state (two
             similar keyframes at the start and the end of the demonstrations merged into one
             state), the one-state path can be as probable as the whole skill. Found by
-            depth-first branch and bound over simple paths (n <= 8 states in practice). If no
-            path is that long, the longest achievable bound is used.
+            depth-first branch and bound over simple paths (n <= 8 states in practice).
+
+            If no simple path is that long (fewer states than ``min_length``, or the merged
+            start-and-end state closes a cycle: approach and retreat of a pour learned as one
+            state), the most probable *walk* of ``min_length`` to ``min_length + n - 1`` states
+            is taken: states may recur, never twice in a row (no self-loops), found by dynamic
+            programming over walk lengths. The skill then passes through the merged state at
+            its start and at its end, as the demonstrations did. Only if no such walk exists
+            either is the longest achievable simple path used.
 
         Returns
         -------
@@ -634,7 +641,7 @@ class GaussianHMM:
         """
         self._check_fitted()
         if min_length > 1:
-            return self._constrained_path(min(int(min_length), self.n_states))
+            return self._constrained_path(int(min_length))
         n = self.n_states
         c_start, c_end, c_a = self._path_costs()
         dist = c_start.copy()
@@ -662,10 +669,11 @@ class GaussianHMM:
     def _constrained_path(self, min_length: int) -> list[int]:
         c_start, c_end, c_a = self._path_costs()
         n = self.n_states
-        for length in range(min_length, 0, -1):
+
+        def best_simple(length: int) -> list[int]:
             best: tuple[float, list[int]] = (np.inf, [])
 
-            def extend(path: list[int], cost: float, length: int = length) -> None:
+            def extend(path: list[int], cost: float) -> None:
                 nonlocal best
                 if cost >= best[0]:
                     return  # costs only grow: prune
@@ -680,9 +688,43 @@ class GaussianHMM:
 
             for s0 in np.flatnonzero(np.isfinite(c_start)):
                 extend([int(s0)], float(c_start[s0]))
-            if best[1]:
-                return best[1]
+            return best[1]
+
+        if min_length <= n and (path := best_simple(min_length)):
+            return path
+        walk = self._best_walk(min_length, min_length + n - 1, c_start, c_end, c_a)
+        if walk:
+            return walk
+        for length in range(min(min_length, n) - 1, 0, -1):
+            if path := best_simple(length):
+                return path
         raise RuntimeError("no path from a prior state to a terminal state")
+
+    @staticmethod
+    def _best_walk(
+        lo: int, hi: int, c_start: np.ndarray, c_end: np.ndarray, c_a: np.ndarray
+    ) -> list[int]:
+        """Cheapest walk (states may recur, no self-loops) of lo..hi states; [] if none."""
+        cost = c_start.copy()  # cost[v]: cheapest walk of the current length ending in v
+        back: list[np.ndarray] = []
+        best: tuple[float, int, int] = (np.inf, -1, -1)  # (total, length, last state)
+        for length in range(1, hi + 1):
+            if length > 1:
+                step = cost[:, None] + c_a  # (from, to)
+                back.append(np.argmin(step, axis=0))
+                cost = step.min(axis=0)
+            if length >= lo:
+                total = cost + c_end
+                v = int(np.argmin(total))
+                if total[v] < best[0]:
+                    best = (float(total[v]), length, v)
+        if not np.isfinite(best[0]):
+            return []
+        _, length, v = best
+        walk = [v]
+        for t in range(length - 2, -1, -1):
+            walk.append(int(back[t][walk[-1]]))
+        return walk[::-1]
 
     def _path(self, path: Iterable[int] | None) -> list[int]:
         if path is None:

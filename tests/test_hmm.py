@@ -288,17 +288,22 @@ def test_from_params_validates():
         GaussianHMM.from_params(**{**ok, "covars": np.zeros((2, 3, 3))})
 
 
-def brute_force_best_path(model, min_length):
+def most_probable(model, candidates):
+    """The candidate state sequence of highest start * transitions * end probability."""
     best, arg = -np.inf, None
-    n = model.n_states
-    for length in range(min_length, n + 1):
-        for path in itertools.permutations(range(n), length):
-            with np.errstate(divide="ignore"):
-                lp = np.log(model.startprob_[path[0]]) + np.log(model.endprob_[path[-1]])
-                lp += sum(np.log(model.transmat_[a, b]) for a, b in itertools.pairwise(path))
-            if lp > best:
-                best, arg = lp, list(path)
+    for path in candidates:
+        with np.errstate(divide="ignore"):
+            lp = np.log(model.startprob_[path[0]]) + np.log(model.endprob_[path[-1]])
+            lp += sum(np.log(model.transmat_[a, b]) for a, b in itertools.pairwise(path))
+        if lp > best:
+            best, arg = lp, list(path)
     return arg
+
+
+def brute_force_best_path(model, min_length):
+    n = model.n_states
+    lengths = range(min_length, n + 1)
+    return most_probable(model, (p for L in lengths for p in itertools.permutations(range(n), L)))
 
 
 def test_min_length_path_avoids_the_one_state_shortcut():
@@ -318,18 +323,13 @@ def test_min_length_path_avoids_the_one_state_shortcut():
 
 
 def brute_force_best_walk(model, lo, hi):
-    best, arg = -np.inf, None
-    n = model.n_states
-    for length in range(lo, hi + 1):
-        for walk in itertools.product(range(n), repeat=length):
-            if any(a == b for a, b in itertools.pairwise(walk)):
-                continue  # no self-loops
-            with np.errstate(divide="ignore"):
-                lp = np.log(model.startprob_[walk[0]]) + np.log(model.endprob_[walk[-1]])
-                lp += sum(np.log(model.transmat_[a, b]) for a, b in itertools.pairwise(walk))
-            if lp > best:
-                best, arg = lp, list(walk)
-    return arg
+    walks = (
+        w
+        for L in range(lo, hi + 1)
+        for w in itertools.product(range(model.n_states), repeat=L)
+        if all(a != b for a, b in itertools.pairwise(w))  # no self-loops
+    )
+    return most_probable(model, walks)
 
 
 def test_merged_approach_and_retreat_closes_a_cycle_the_path_goes_round():

@@ -17,8 +17,8 @@ from numpy.testing import assert_allclose, assert_array_equal
 from keyframe_lfd.geometry import to_object_frame
 from keyframe_lfd.improve import (
     Execution,
-    attempt,
     ImproveConfig,
+    attempt,
     forget_user_data,
     read_log,
     self_improve,

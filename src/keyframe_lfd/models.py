@@ -350,11 +350,12 @@ class GoalModel:
 
         Why ``"contrast"`` is the default: on development data of the simulation (teacher seeds
         50, 51 and 52, 30 sampled executions of each kind of initial model per seed, none of them
-        a seed of a reported experiment), monitoring accuracy against the oracle was 0.95
-        (close the box) and 0.95 (pour) with ``"contrast"``, 0.87 and 0.94 with ``"fence"``: the
-        fence is too tight wherever the ten held-out scores happen to agree closely (one seed
-        rejected 28% of the successes), while failures of close the box score a thousand nats
-        below the successes. Medians, not minima, for the same robustness reason as the fence.
+        a seed of a reported experiment; ``benchmarks/goal_threshold_dev.py``), monitoring
+        accuracy against the oracle was 0.95 (close the box) and 0.95 (pour) with
+        ``"contrast"``, 0.87 and 0.94 with ``"fence"``: the fence is too tight wherever the ten
+        held-out scores happen to agree closely (one seed rejected 28% of the successes), while
+        failures of close the box score a thousand nats below the successes. Medians, not minima,
+        for the same robustness reason as the fence.
 
         Held-out models see one demonstration fewer than the final model, so the held-out scores
         are, if anything, pessimistic: the threshold errs towards accepting.

@@ -27,7 +27,13 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 
-from keyframe_lfd.models import CALIBRATION_RULES, ActionModel, GoalModel  # noqa: E402
+from keyframe_lfd.improve import attempt  # noqa: E402
+from keyframe_lfd.models import (  # noqa: E402
+    CALIBRATION_RULES,
+    N_GOAL_FEATURES,
+    ActionModel,
+    GoalModel,
+)
 from keyframe_lfd.sim import make_env  # noqa: E402
 from keyframe_lfd.sim.teacher import KINDS, generate_demos  # noqa: E402
 
@@ -48,10 +54,9 @@ def collect(
         action = ActionModel.learn([d.action_keyframes for d in demos], random_state=seed)
         rng = np.random.default_rng(seed + 7)
         for i in range(n):
-            sample = action.sample(LAMBDAS[i % len(LAMBDAS)], rng)
-            pose = env.reset(rng)
-            ex = env.execute(action.to_robot_frame(sample, pose))
-            executions.append((ex.observations, bool(ex.success)))
+            rec, ex = attempt(action, None, env, LAMBDAS[i % len(LAMBDAS)], rng)
+            Q = np.zeros((0, N_GOAL_FEATURES)) if ex is None else ex.observations
+            executions.append((Q, bool(rec["oracle"])))
     assert goal_demos is not None
     return goal_demos, executions
 
@@ -70,7 +75,7 @@ def main() -> None:
             y = np.array([ok for _, ok in executions])
             for rule in CALIBRATION_RULES:
                 goal = GoalModel.learn(goal_demos, random_state=seed, rule=rule)
-                p = np.array([goal.monitor(Q) for Q, _ in executions])
+                p = np.array([len(Q) > 0 and goal.monitor(Q) for Q, _ in executions])
                 counts[rule] += [(p & y).sum(), (p & ~y).sum(), (~p & y).sum(), (~p & ~y).sum()]
                 per_seed[rule].append(f"{seed}: {(p == y).mean():.2f}")
             print(f"{skill} seed {seed}: {len(y)} executions, {y.mean():.0%} succeeded", flush=True)

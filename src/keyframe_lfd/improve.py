@@ -290,7 +290,7 @@ def _evaluate(
     rng: np.random.Generator,
 ) -> list[dict[str, Any]]:
     """Execute ``n`` samples at ``lambda = 1`` (the model as it stands); nothing is learned."""
-    return [_run_one(action, goal, env, 1.0, rng) for _ in range(n)]
+    return [attempt(action, goal, env, 1.0, rng)[0] for _ in range(n)]
 
 
 def attempt(
@@ -353,17 +353,6 @@ def attempt(
         "reason": reason,
     }
     return record, execution
-
-
-def _run_one(
-    action: ActionModel,
-    goal: GoalModel,
-    env: Environment,
-    scale: float,
-    rng: np.random.Generator,
-) -> dict[str, Any]:
-    """:func:`attempt`'s log record."""
-    return attempt(action, goal, env, scale, rng)[0]
 
 
 def _append_line(path: Path, record: dict[str, Any]) -> None:
@@ -557,7 +546,7 @@ def self_improve(
         while state.iteration < config.n_iterations:
             r = float(np.mean(state.G[-config.window :]))  # line 5
             lam = step_size(r, config.h, config.alpha) if config.adaptive else 1.0  # line 6
-            rec = _run_one(action, goal_model, env, lam, gen)  # lines 7-9
+            rec, _ = attempt(action, goal_model, env, lam, gen)  # lines 7-9
             state.G.append(rec["g"])  # line 10
             if rec["g"] == 1:  # lines 11-13
                 state.sigma.append(rec["sample"])

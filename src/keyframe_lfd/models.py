@@ -207,6 +207,11 @@ class Calibration:
 CALIBRATION_RULES = ("contrast", "fence")
 
 
+def _log_likelihoods_from_json(values: list[float | None]) -> np.ndarray:
+    """Log-likelihoods as saved (JSON has no -inf: it is written as null) -> array."""
+    return np.array([-math.inf if v is None else v for v in values], dtype=float)
+
+
 @dataclass(frozen=True, eq=False)
 class GoalModel:
     """An HMM over standardised 71-D goal keyframes, and the success threshold ``tau_s``.
@@ -486,17 +491,13 @@ class GoalModel:
         calibration = None
         if cal is not None:
             calibration = Calibration(
-                loo_log_likelihoods=np.array(
-                    [-math.inf if v is None else v for v in cal["loo_log_likelihoods"]]
-                ),
+                loo_log_likelihoods=_log_likelihoods_from_json(cal["loo_log_likelihoods"]),
                 margin=float(cal["margin"]),
                 threshold=float(cal["threshold"]),
                 rule=str(cal.get("rule", "fence")),
                 null_log_likelihoods=None
                 if cal.get("null_log_likelihoods") is None
-                else np.array(
-                    [-math.inf if v is None else v for v in cal["null_log_likelihoods"]]
-                ),
+                else _log_likelihoods_from_json(cal["null_log_likelihoods"]),
             )
         threshold = d["threshold"]
         return cls(

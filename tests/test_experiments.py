@@ -67,6 +67,40 @@ def test_aggregate_medians_by_hand():
     assert v["errors"] == [{"seed": 3, "error": "boom"}]
 
 
+def test_aggregate_counts_samples_from_the_logs(tmp_path):
+    # seed 0: 3 samples, 2 oracle successes, 1 accepted; seed 1: 2 samples, 0 and 2;
+    # seed 2 never forgets
+    logs = {
+        0: [(True, 1), (True, 0), (False, 0)],
+        1: [(False, 1), (False, 1)],
+        2: [(False, 0)],
+    }
+    results = []
+    for seed, its in logs.items():
+        r = fake_result("a", seed, [0.0, 0.2, 0.4])
+        if seed == 2:
+            for e in r["episodes"]:
+                e["forgotten"] = False
+        run = tmp_path / r["spec"]["name"]
+        run.mkdir(parents=True)
+        recs = [{"type": "iteration", "oracle": o, "g": g} for o, g in its]
+        recs.append({"type": "episode", "evaluation": [{"oracle": True, "g": 1}]})
+        (run / "log.jsonl").write_text("".join(json.dumps(x) + "\n" for x in recs))
+        results.append(r)
+    v = _aggregate(results, tmp_path)["a"]
+    assert [r["samples"] for r in v["runs"]] == [
+        {"n": 3, "oracle_successes": 2, "goal_successes": 1},
+        {"n": 2, "oracle_successes": 0, "goal_successes": 2},
+        {"n": 1, "oracle_successes": 0, "goal_successes": 0},
+    ]
+    assert v["median_samples"] == 2.0
+    assert v["median_sample_oracle_successes"] == 0.0
+    assert v["median_sample_goal_successes"] == 1.0
+    assert v["seeds_forgetting_user_data"] == 2
+    assert v["median_episode_forgotten"] == 2.0
+    assert "median_samples" not in _aggregate(results)["a"]  # without logs: no counts
+
+
 def test_recognition_counts_by_hand(tmp_path):
     run = tmp_path / "close-box" / "seed_000"
     run.mkdir(parents=True)

@@ -350,7 +350,25 @@ def _median(values: Sequence[float | None]) -> float | None:
     return float(np.median(v)) if v else None
 
 
-def _aggregate(results: list[dict[str, Any]]) -> dict[str, Any]:
+def _sample_counts(log_path: Path) -> dict[str, int]:
+    """How many samples a run executed (Alg. 1, lines 7-9), and how many of them succeeded by
+    the oracle and by the goal model (line 10): the goal model's count is what decides when the
+    user data is forgotten (line 15)."""
+    from keyframe_lfd.improve import read_log
+
+    its = [x for x in read_log(log_path) if x["type"] == "iteration"]
+    return {
+        "n": len(its),
+        "oracle_successes": sum(1 for x in its if x.get("oracle")),
+        "goal_successes": sum(1 for x in its if x.get("g")),
+    }
+
+
+def _aggregate(
+    results: list[dict[str, Any]], out_root: Path | None = None
+) -> dict[str, Any]:
+    """Per variant: each run's curves, and medians over seeds. With ``out_root`` (where the runs'
+    logs are), also each run's sample counts (:func:`_sample_counts`)."""
     variants: dict[str, dict[str, Any]] = {}
     for r in results:
         v = variants.setdefault(r["spec"]["variant"], {"runs": [], "errors": []})
@@ -371,8 +389,11 @@ def _aggregate(results: list[dict[str, Any]]) -> dict[str, Any]:
                 "episode_first_80_oracle": episodes_to_reach(oracle),
                 "episode_first_80_goal": episodes_to_reach(goal),
                 "wall_time_s": r.get("wall_time_s"),
+                "k": r.get("config", {}).get("k"),
             }
         )
+        if out_root is not None:
+            v["runs"][-1]["samples"] = _sample_counts(out_root / r["spec"]["name"] / "log.jsonl")
     for v in variants.values():
         runs = v["runs"]
         firsts = [r["episode_first_80_oracle"] for r in runs]
@@ -385,6 +406,13 @@ def _aggregate(results: list[dict[str, Any]]) -> dict[str, Any]:
         v["min_oracle_after_start"] = min(
             (x for r in runs for x in r["oracle_success_rate"][1:] if x is not None), default=None
         )
+        forgot = [r["forgotten_at"] for r in runs if r["forgotten_at"] is not None]
+        v["seeds_forgetting_user_data"] = len(forgot)
+        v["median_episode_forgotten"] = float(np.median(forgot)) if forgot else None
+        if runs and all("samples" in r for r in runs):
+            for key in ("oracle_successes", "goal_successes"):
+                v[f"median_sample_{key}"] = _median([r["samples"][key] for r in runs])
+            v["median_samples"] = _median([r["samples"]["n"] for r in runs])
     return variants
 
 
@@ -520,6 +548,28 @@ def _write_report(name: str, out: Path, summary: dict[str, Any], figures: list[s
                 f"{v['seeds_reaching_80_within_10']}/{len(v['runs'])} | {paper} |"
             )
         lines.append("")
+        if all("median_samples" in v for v in variants.values()):
+            lines += [
+                "Sampling and forgetting (Alg. 1): the user data is forgotten once the goal model "
+                "has accepted k samples; until then the action model is learned from the "
+                "demonstrations plus the accepted samples.",
+                "",
+                "| variant | k | samples (median) | succeeded, oracle (median) | "
+                "accepted, goal model (median) | seeds that forgot the user data | "
+                "median episode forgotten |",
+                "|---|---|---|---|---|---|---|",
+            ]
+            for vname, v in variants.items():
+                ks = sorted({r["k"] for r in v["runs"] if r.get("k") is not None})
+                lines.append(
+                    f"| {vname} | {', '.join(map(str, ks)) or '-'} | "
+                    f"{_fmt(v['median_samples'], pct=False)} | "
+                    f"{_fmt(v['median_sample_oracle_successes'], pct=False)} | "
+                    f"{_fmt(v['median_sample_goal_successes'], pct=False)} | "
+                    f"{v['seeds_forgetting_user_data']}/{len(v['runs'])} | "
+                    f"{_fmt(v['median_episode_forgotten'], pct=False)} |"
+                )
+            lines.append("")
     rec = summary.get("recognition")
     if rec:
         lines += [
@@ -596,7 +646,7 @@ def run_experiment(
             },
         )
         results = run_specs(specs, out / "runs", workers, ray_address, show_progress)
-        summary["variants"] = _aggregate(results)
+        summary["variants"] = _aggregate(results, out / "runs")
         summary["errors"] = [r for r in results if r["status"] != "ok"]
         # every monitored execution of every run: the goal model's verdict against the oracle
         summary["recognition"] = _recognition_table(out / "runs", results)

@@ -33,8 +33,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description="time keyframe_lfd.perception per stage")
     ap.add_argument("--repeats", type=int, default=50)
     args = ap.parse_args()
-    print(f"perception benchmark: median of {args.repeats} runs; budget {BUDGET_MS:.0f} ms "
-          "per 320x240 frame")
+    print(
+        f"perception benchmark: median of {args.repeats} runs; budget {BUDGET_MS:.0f} ms "
+        "per 320x240 frame"
+    )
     cfg = PerceptionConfig()
     for W, H in ((320, 240), (640, 480)):
         f = render([BOX, DISTRACTOR], W=W, H=H)
@@ -55,8 +57,10 @@ def main() -> None:
             print(f"  {name:<14s} {float(np.median([r[name] for r in runs])):7.2f} ms")
         total = float(np.median(totals))
         note = "" if (W, H) == (320, 240) else "  (the budget is for 320x240)"
-        print(f"  {'perceive':<14s} {total:7.2f} ms   (min {min(totals):.2f})   "
-              f"ratio to {BUDGET_MS:.0f} ms: {total / BUDGET_MS:.2f}{note}")
+        print(
+            f"  {'perceive':<14s} {total:7.2f} ms   (min {min(totals):.2f})   "
+            f"ratio to {BUDGET_MS:.0f} ms: {total / BUDGET_MS:.2f}{note}"
+        )
 
 
 if __name__ == "__main__":

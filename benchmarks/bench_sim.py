@@ -51,8 +51,17 @@ def time_skill(skill: str, runs: int, seed: int) -> None:
         if "sim_time" not in tim:  # refused before moving (e.g. unreachable): nothing to time
             print(f"  skipped one demonstration: {ex.reason}")
             continue
-        rows.append((wall, tim["sim_time"], tim["physics"], tim["ik"], tim["render"],
-                     tim["perception"], bool(ex.success)))
+        rows.append(
+            (
+                wall,
+                tim["sim_time"],
+                tim["physics"],
+                tim["ik"],
+                tim["render"],
+                tim["perception"],
+                bool(ex.success),
+            )
+        )
     env.close()
     a = np.array(rows, dtype=float)
     wall, sim = a[:, 0], a[:, 1]
@@ -72,8 +81,10 @@ def time_skill(skill: str, runs: int, seed: int) -> None:
 def rates(n: int, seed: int) -> None:
     from keyframe_lfd.sim.evaluate import evaluate, learn_models
 
-    print(f"\nsuccess rates of models learned from 10 demonstrations, {n} executions each "
-          f"(demo seed {seed}, evaluation seed {seed + 1000})")
+    print(
+        f"\nsuccess rates of models learned from 10 demonstrations, {n} executions each "
+        f"(demo seed {seed}, evaluation seed {seed + 1000})"
+    )
     print(f"{'skill':9s} {'kind':9s} {'oracle':>7s} {'goal':>6s} {'agree':>6s}  seconds")
     for skill, kinds in T.KINDS.items():
         env = make_env(skill)
@@ -82,9 +93,11 @@ def rates(n: int, seed: int) -> None:
             demos = T.generate_demos(skill, kind, 10, rng=seed, env=env)
             action, goal = learn_models(demos, random_state=0)
             ev = evaluate(env, action, goal, n=n, rng=seed + 1000)
-            print(f"{skill:9s} {kind:9s} {ev.oracle_success_rate:7.0%} "
-                  f"{ev.goal_success_rate:6.0%} {ev.agreement:6.0%}  "
-                  f"{time.perf_counter() - t:.0f}")
+            print(
+                f"{skill:9s} {kind:9s} {ev.oracle_success_rate:7.0%} "
+                f"{ev.goal_success_rate:6.0%} {ev.agreement:6.0%}  "
+                f"{time.perf_counter() - t:.0f}"
+            )
         env.close()
 
 
@@ -95,8 +108,10 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=20, help="executions per kind for --rates")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    print(f"simulation benchmark: {args.runs} executions per skill, real perception, "
-          "320x240 overhead RGB-D at each keyframe")
+    print(
+        f"simulation benchmark: {args.runs} executions per skill, real perception, "
+        "320x240 overhead RGB-D at each keyframe"
+    )
     for skill in ("close-box", "pour"):
         time_skill(skill, args.runs, args.seed)
     if args.rates:

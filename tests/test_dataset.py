@@ -35,20 +35,42 @@ def make_demo(rng: np.random.Generator, m: int = 4, frames: int = 4, kind: str =
 def test_round_trip(tmp_path):
     rng = np.random.default_rng(0)
     demos = [make_demo(rng, m=4), make_demo(rng, m=5, frames=5, kind="bad")]
-    samples = [ds.Sample(rng.normal(size=(4, 7)), rng.normal(size=(4, 71)), np.ones(7), True,
-                         None, episode=2, iteration=3)]
+    samples = [
+        ds.Sample(
+            rng.normal(size=(4, 7)),
+            rng.normal(size=(4, 71)),
+            np.ones(7),
+            True,
+            None,
+            episode=2,
+            iteration=3,
+        )
+    ]
     path = ds.save(tmp_path / "demos.h5", demos, samples=samples, kind="bad")
     loaded = ds.load(path)
     assert loaded.skill == "close-box" and loaded.kind == "bad"
     assert len(loaded.demos) == 2 and len(loaded.samples) == 1
     for a, b in zip(demos, loaded.demos, strict=True):
-        for name in ("action_keyframes", "ee_poses", "goal_keyframes", "object_pose", "rgb",
-                     "depth", "K", "T_cam"):
+        for name in (
+            "action_keyframes",
+            "ee_poses",
+            "goal_keyframes",
+            "object_pose",
+            "rgb",
+            "depth",
+            "K",
+            "T_cam",
+        ):
             got, want = getattr(b, name), getattr(a, name)
             assert got.dtype == np.asarray(want).dtype or name not in ("rgb", "depth")
             assert np.array_equal(got, want), name
         assert (b.kind, b.action_kind, b.goal_kind, b.success, b.reason) == (
-            a.kind, a.action_kind, a.goal_kind, a.success, a.reason)
+            a.kind,
+            a.action_kind,
+            a.goal_kind,
+            a.success,
+            a.reason,
+        )
     s = loaded.samples[0]
     assert np.array_equal(s.action_keyframes, samples[0].action_keyframes)
     assert s.oracle_success is None and (s.episode, s.iteration) == (2, 3) and s.success

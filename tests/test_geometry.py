@@ -150,8 +150,9 @@ class TestQuaternions:
         assert_allclose(g.quat_to_matrix(ab), (to_scipy(a) * to_scipy(b)).as_matrix(), atol=1e-12)
         # broadcasting one against many
         assert g.quat_multiply(a[0], b).shape == (30, 4)
-        assert_allclose(g.quat_multiply(a, g.quat_conjugate(a)), np.tile([1, 0, 0, 0], (30, 1)),
-                        atol=1e-12)
+        assert_allclose(
+            g.quat_multiply(a, g.quat_conjugate(a)), np.tile([1, 0, 0, 0], (30, 1)), atol=1e-12
+        )
 
     def test_rotate_vector_against_scipy(self, rng: np.random.Generator) -> None:
         q = rng.normal(size=(20, 4))
@@ -176,9 +177,7 @@ class TestQuaternions:
         assert_allclose(g.yaw_from_quat(qy), yaw, atol=1e-12)
         # yaw of a general rotation equals scipy's ZYX yaw
         qr = from_scipy(Rotation.random(25, random_state=5))
-        assert_allclose(
-            g.yaw_from_quat(qr), to_scipy(qr).as_euler("ZYX")[:, 0], atol=1e-9
-        )
+        assert_allclose(g.yaw_from_quat(qr), to_scipy(qr).as_euler("ZYX")[:, 0], atol=1e-9)
 
     def test_rotvec_round_trip_against_scipy(self, rng: np.random.Generator) -> None:
         v = rng.normal(size=(40, 3))
@@ -200,9 +199,7 @@ class TestQuaternions:
         assert_allclose(g.rotation_distance(b, a), d, atol=1e-14)
         assert_allclose(g.rotation_distance(a, -3 * a), 0.0, atol=1e-7)
         # exact small angles (no arccos loss of precision)
-        assert_allclose(
-            g.rotation_distance([1, 0, 0, 0], g.quat_from_yaw(1e-9)), 1e-9, rtol=1e-6
-        )
+        assert_allclose(g.rotation_distance([1, 0, 0, 0], g.quat_from_yaw(1e-9)), 1e-9, rtol=1e-6)
         assert_allclose(g.rotation_distance([1, 0, 0, 0], [0, 1, 0, 0]), np.pi)
 
     def test_canonical(self) -> None:
@@ -242,9 +239,7 @@ class TestSlerp:
         assert q.shape == (7, 4)
         assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-14)
         # the rotation moves at a constant rate: distance from q0 is t * total
-        assert_allclose(
-            g.rotation_distance(q0, q), t * g.rotation_distance(q0, q1), atol=1e-9
-        )
+        assert_allclose(g.rotation_distance(q0, q), t * g.rotation_distance(q0, q1), atol=1e-9)
 
     def test_identical_and_opposite_inputs(self) -> None:
         q = g.quat_from_yaw(0.7)
@@ -343,7 +338,8 @@ class TestAlignment:
         same_rotation(m, from_scipy(to_scipy(q).mean()), atol=1e-9)
         w = rng.uniform(0, 1, size=40)
         same_rotation(
-            g.quaternion_mean(q * signs, weights=w), from_scipy(to_scipy(q).mean(weights=w)),
+            g.quaternion_mean(q * signs, weights=w),
+            from_scipy(to_scipy(q).mean(weights=w)),
             atol=1e-9,
         )
         with pytest.raises(ValueError, match="weights"):

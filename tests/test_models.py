@@ -165,7 +165,9 @@ def test_calibration_scores_match_independently_fitted_held_out_models():
     z = [model.standardise(d) for d in demos]
     for i in (0, 4):
         held_out = GaussianHMM(
-            model.hmm.n_states, covariance_type="diag", reg_covar=model.hmm.reg_covar,
+            model.hmm.n_states,
+            covariance_type="diag",
+            reg_covar=model.hmm.reg_covar,
             random_state=3,
         ).fit([s for j, s in enumerate(z) if j != i], n_restarts=2)
         nothing = np.tile(z[i][0], (len(z[i]), 1))

@@ -59,7 +59,9 @@ class Frame:
 
 
 def make_camera(
-    W: int = 320, H: int = 240, pos: tuple[float, float, float] = (0.03, -0.02, 1.0),
+    W: int = 320,
+    H: int = 240,
+    pos: tuple[float, float, float] = (0.03, -0.02, 1.0),
     tilt_deg: float = 6.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     f = 300.0 * W / 320.0
@@ -264,8 +266,13 @@ def test_features_layout(box_percept: Percept) -> None:
     length, width, height = p.box_size
     np.testing.assert_allclose(
         z[21:26],
-        [length * width * height, length * width, length / width, 1.0 / height,
-         length * width * height / p.n_points],
+        [
+            length * width * height,
+            length * width,
+            length / width,
+            1.0 / height,
+            length * width * height / p.n_points,
+        ],
     )
     assert length >= width
 
@@ -330,8 +337,9 @@ def test_open_lid_changes_the_goal_keyframe(box_percept: Percept) -> None:
     # a hinged lid standing open along one long edge: same colour, touching the box
     yaw = BOX.yaw
     edge = np.array(BOX.xy) + (BOX.size[1] / 2 + 0.004) * np.array([-math.sin(yaw), math.cos(yaw)])
-    lid = BoxObj(xy=tuple(edge), size=(BOX.size[0], 0.008, BOX.size[2] + BOX.size[1]), yaw=yaw,
-                 rgb=RED)
+    lid = BoxObj(
+        xy=tuple(edge), size=(BOX.size[0], 0.008, BOX.size[2] + BOX.size[1]), yaw=yaw, rgb=RED
+    )
     f = render([BOX, lid, DISTRACTOR])
     p = perceive(f.rgb, f.depth, f.K, f.T_cam, RED)
     assert np.any(p.mask & (f.ids == 1)), "the open lid belongs to the box's segment"
@@ -456,7 +464,9 @@ def test_vfh_matches_bruteforce_random() -> None:
 def test_pair_features_known_values() -> None:
     # point straight "ahead" of p1 along n1, with n2 = n1: no rotation, f1 = 0, f3 = 1
     f1, f2, f3, f4, ok = pair_features(
-        np.zeros(3), np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 1.0]),
+        np.zeros(3),
+        np.array([0.0, 0.0, 1.0]),
+        np.array([1.0, 0.0, 1.0]),
         np.array([0.0, 0.0, 1.0]),
     )
     assert ok[0]

@@ -93,8 +93,9 @@ def test_close_box_scripted_failures(clb):
     ex = run(clb, T.script("close-box", "bad-robot"))
     assert not ex.success and "lid open" in ex.reason
     # a low sweep through the box pushes it away
-    sweep = np.array([[-0.16, 0, 0.075, *QUAT_DOWN], [0.12, 0, 0.075, *QUAT_DOWN],
-                      [0.12, 0, 0.25, *QUAT_DOWN]])
+    sweep = np.array(
+        [[-0.16, 0, 0.075, *QUAT_DOWN], [0.12, 0, 0.075, *QUAT_DOWN], [0.12, 0, 0.25, *QUAT_DOWN]]
+    )
     ex = run(clb, sweep)
     assert not ex.success and "box pushed" in ex.reason
 

@@ -92,6 +92,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     from keyframe_lfd.experiments import prepare_skill
     from keyframe_lfd.models import ActionModel
     from keyframe_lfd.sim import make_env
+
     env = make_env(args.skill)
     if args.model is not None:
         action = ActionModel.load(args.model)

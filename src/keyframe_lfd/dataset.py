@@ -198,8 +198,12 @@ def _check_demo(d: Demonstration, i: int) -> None:
 def _write_images(group: h5py.Group, name: str, data: np.ndarray) -> None:
     chunks = (1, *data.shape[1:]) if data.shape[0] > 0 and data.size > 0 else None
     group.create_dataset(
-        name, data=data, compression="gzip" if chunks else None, compression_opts=4 if chunks
-        else None, chunks=chunks, shuffle=bool(chunks),
+        name,
+        data=data,
+        compression="gzip" if chunks else None,
+        compression_opts=4 if chunks else None,
+        chunks=chunks,
+        shuffle=bool(chunks),
     )
 
 
@@ -260,8 +264,14 @@ def save(
                 g.attrs["goal_kind"] = d.goal_kind
                 g.attrs["success"] = bool(d.success)
                 g.attrs["reason"] = d.reason
-                for name in ("action_keyframes", "ee_poses", "goal_keyframes", "object_pose",
-                             "K", "T_cam"):
+                for name in (
+                    "action_keyframes",
+                    "ee_poses",
+                    "goal_keyframes",
+                    "object_pose",
+                    "K",
+                    "T_cam",
+                ):
                     g.create_dataset(name, data=np.asarray(getattr(d, name), dtype=np.float64))
                 _write_images(g, "rgb", np.asarray(d.rgb, dtype=np.uint8))
                 _write_images(g, "depth", np.asarray(d.depth, dtype=np.float32))
@@ -269,14 +279,17 @@ def save(
             for i, s in enumerate(samples):
                 g = g_samples.create_group(f"{i:06d}")
                 g.attrs["success"] = bool(s.success)
-                g.attrs["oracle_success"] = -1 if s.oracle_success is None else int(
-                    bool(s.oracle_success))
+                g.attrs["oracle_success"] = (
+                    -1 if s.oracle_success is None else int(bool(s.oracle_success))
+                )
                 g.attrs["episode"] = int(s.episode)
                 g.attrs["iteration"] = int(s.iteration)
-                g.create_dataset("action_keyframes",
-                                 data=_array(s.action_keyframes, (None, 7), f"sample {i}"))
-                g.create_dataset("observations",
-                                 data=_array(s.observations, (None, GOAL_DIM), f"sample {i}"))
+                g.create_dataset(
+                    "action_keyframes", data=_array(s.action_keyframes, (None, 7), f"sample {i}")
+                )
+                g.create_dataset(
+                    "observations", data=_array(s.observations, (None, GOAL_DIM), f"sample {i}")
+                )
                 g.create_dataset("object_pose", data=_array(s.object_pose, (7,), f"sample {i}"))
     return path
 

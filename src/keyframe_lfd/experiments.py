@@ -364,9 +364,7 @@ def _sample_counts(log_path: Path) -> dict[str, int]:
     }
 
 
-def _aggregate(
-    results: list[dict[str, Any]], out_root: Path | None = None
-) -> dict[str, Any]:
+def _aggregate(results: list[dict[str, Any]], out_root: Path | None = None) -> dict[str, Any]:
     """Per variant: each run's curves, and medians over seeds. With ``out_root`` (where the runs'
     logs are), also each run's sample counts (:func:`_sample_counts`)."""
     variants: dict[str, dict[str, Any]] = {}

@@ -309,7 +309,10 @@ class GoalModel:
         )
         if threshold is None:
             cal = model.calibrate_threshold(
-                demos, margin=margin, rule=rule, random_state=random_state,
+                demos,
+                margin=margin,
+                rule=rule,
+                random_state=random_state,
                 n_restarts=n_restarts,
             )
             model = replace(model, threshold=cal.threshold, calibration=cal)

@@ -79,9 +79,11 @@ def check_depth(depth: ArrayLike, shape: tuple[int, int]) -> NDArray[np.float64]
             f"{a.shape[0]}x{a.shape[1]}; expected depth of shape {tuple(shape)}"
         )
     if not np.issubdtype(a.dtype, np.floating):
-        hint = " (integer depth is usually millimetres: convert to metres)" if np.issubdtype(
-            a.dtype, np.integer
-        ) else ""
+        hint = (
+            " (integer depth is usually millimetres: convert to metres)"
+            if np.issubdtype(a.dtype, np.integer)
+            else ""
+        )
         raise ValueError(f"depth: expected floating-point metres, got dtype {a.dtype}{hint}")
     a = a.astype(np.float64)
     valid = np.isfinite(a) & (a > 0.0)

@@ -198,8 +198,9 @@ def smallest_eigenvector(cov: NDArray[np.float64]) -> NDArray[np.float64]:
     a01, a02, a12 = cov[:, 0, 1], cov[:, 0, 2], cov[:, 1, 2]
     q = (a00 + a11 + a22) / 3.0
     b00, b11, b22 = a00 - q, a11 - q, a22 - q
-    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12))
-                / 6.0)
+    p = np.sqrt(
+        (b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0
+    )
     safe_p = np.where(p > 0.0, p, 1.0)
     det = (
         b00 * (b11 * b22 - a12 * a12)

@@ -87,8 +87,17 @@ class Box:
     def corners(self) -> NDArray[np.float64]:
         """The 8 corners, shape (8, 3); bottom face first (counter-clockwise), then the top."""
         signs = np.array(
-            [[-1, -1, -1], [1, -1, -1], [1, 1, -1], [-1, 1, -1],
-             [-1, -1, 1], [1, -1, 1], [1, 1, 1], [-1, 1, 1]], dtype=np.float64
+            [
+                [-1, -1, -1],
+                [1, -1, -1],
+                [1, 1, -1],
+                [-1, 1, -1],
+                [-1, -1, 1],
+                [1, -1, 1],
+                [1, 1, 1],
+                [-1, 1, 1],
+            ],
+            dtype=np.float64,
         )
         return self.center + (signs * (0.5 * self.size)) @ self.axes.T
 

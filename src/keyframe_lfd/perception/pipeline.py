@@ -185,8 +185,9 @@ def _quat_from_matrix(R: NDArray[np.float64]) -> NDArray[np.float64]:
     t = np.trace(R)
     if t > 0:
         s = 2.0 * np.sqrt(1.0 + t)
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s,
-                      (R[1, 0] - R[0, 1]) / s])
+        q = np.array(
+            [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+        )
     else:
         i = int(np.argmax(np.diag(R)))
         j, k = (i + 1) % 3, (i + 2) % 3
@@ -211,9 +212,7 @@ def _grid_pixels(
     return r * step, c * step
 
 
-def make_config(
-    config: PerceptionConfig | None = None, **overrides: object
-) -> PerceptionConfig:
+def make_config(config: PerceptionConfig | None = None, **overrides: object) -> PerceptionConfig:
     """A :class:`PerceptionConfig` with ``overrides`` applied; unknown names raise ValueError."""
     cfg = PerceptionConfig() if config is None else config
     if not overrides:
@@ -221,9 +220,7 @@ def make_config(
     names = {f.name for f in dataclasses.fields(PerceptionConfig)}
     unknown = sorted(set(overrides) - names)
     if unknown:
-        raise ValueError(
-            f"perceive: unknown option(s) {unknown}; expected some of {sorted(names)}"
-        )
+        raise ValueError(f"perceive: unknown option(s) {unknown}; expected some of {sorted(names)}")
     return dataclasses.replace(cfg, **overrides)  # type: ignore[arg-type]
 
 
@@ -324,7 +321,11 @@ def run_pipeline(
     )
     laps.lap("table_plane")
     colour = colour_match(
-        rgb_f, target, hue_tol=cfg.hue_tol, sat_min=cfg.sat_min, val_min=cfg.val_min,
+        rgb_f,
+        target,
+        hue_tol=cfg.hue_tol,
+        sat_min=cfg.sat_min,
+        val_min=cfg.val_min,
         where=valid,
     )
     rows, cols = np.nonzero(colour)

@@ -127,6 +127,7 @@ def fit_table_plane(
     counts = (resid < threshold).sum(axis=0)
     best = int(np.argmax(counts))
     n, d = nrm[best], float(off[best])
+
     def dist(p: NDArray[np.float64], n: NDArray[np.float64], d: float) -> NDArray[np.float64]:
         return p[:, 0] * n[0] + p[:, 1] * n[1] + p[:, 2] * n[2] + d
 

@@ -37,7 +37,10 @@ def pair_features(
     p2: NDArray[np.float64],
     n2: NDArray[np.float64],
 ) -> tuple[
-    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.float64],
     NDArray[np.bool_],
 ]:
     """PCL's ``computePairFeatures`` between points ``p1`` and ``p2``, vectorised.
@@ -111,8 +114,7 @@ def vfh(
     normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
     if points.shape != normals.shape:
         raise ValueError(
-            f"vfh: expected points and normals of one shape, got {points.shape} and "
-            f"{normals.shape}"
+            f"vfh: expected points and normals of one shape, got {points.shape} and {normals.shape}"
         )
     uniform = np.full(3 * n_bins, 1.0 / n_bins)
     ok = np.all(np.isfinite(normals), axis=1) & np.all(np.isfinite(points), axis=1)
@@ -126,7 +128,7 @@ def vfh(
         return uniform
     out = np.empty(3 * n_bins)
     for k, (f, lo, hi) in enumerate(((f1, -np.pi, np.pi), (f2, -1.0, 1.0), (f3, -1.0, 1.0))):
-        out[k * n_bins : (k + 1) * n_bins] = np.bincount(
-            _bin(f[valid], lo, hi, n_bins), minlength=n_bins
-        ) / n_valid
+        out[k * n_bins : (k + 1) * n_bins] = (
+            np.bincount(_bin(f[valid], lo, hi, n_bins), minlength=n_bins) / n_valid
+        )
     return out

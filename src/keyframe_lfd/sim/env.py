@@ -131,8 +131,14 @@ class SimConfig:
     def __post_init__(self) -> None:
         if self.skill not in SKILLS:
             raise ValueError(f"expected skill in {SKILLS}, got {self.skill!r}")
-        for name in ("timestep", "control_rate", "max_linear_speed", "max_angular_speed",
-                     "max_duration", "max_speed"):
+        for name in (
+            "timestep",
+            "control_rate",
+            "max_linear_speed",
+            "max_angular_speed",
+            "max_duration",
+            "max_speed",
+        ):
             if not getattr(self, name) > 0:
                 raise ValueError(f"expected {name} > 0, got {getattr(self, name)}")
         if self.settle_time < 0 or self.final_settle_time < 0:
@@ -140,9 +146,7 @@ class SimConfig:
                 f"expected settle times >= 0, got {self.settle_time}, {self.final_settle_time}"
             )
         if self.position_range < 0 or self.yaw_range < 0:
-            raise ValueError(
-                f"expected ranges >= 0, got {self.position_range}, {self.yaw_range}"
-            )
+            raise ValueError(f"expected ranges >= 0, got {self.position_range}, {self.yaw_range}")
 
 
 def default_config(skill: str, **overrides) -> SimConfig:
@@ -157,8 +161,11 @@ def default_config(skill: str, **overrides) -> SimConfig:
     """
     if skill == "pour":
         base = dict(
-            skill=skill, object_center=(0.60, 0.0), home_position=(0.40, 0.06, 0.30),
-            settle_time=0.8, final_settle_time=0.6,
+            skill=skill,
+            object_center=(0.60, 0.0),
+            home_position=(0.40, 0.06, 0.30),
+            settle_time=0.8,
+            final_settle_time=0.6,
         )
     elif skill == "close-box":
         base = dict(skill=skill)
@@ -213,8 +220,7 @@ class SimEnv:
         cfg = self.config
         self.skill = cfg.skill
         self.model = sc.build_model(
-            sc.SceneSpec(skill=cfg.skill, width=cfg.width, height=cfg.height,
-                         timestep=cfg.timestep)
+            sc.SceneSpec(skill=cfg.skill, width=cfg.width, height=cfg.height, timestep=cfg.timestep)
         )
         self.data = mujoco.MjData(self.model)
         self._observe_fn = observe
@@ -299,8 +305,8 @@ class SimEnv:
             dx, dy = offsets[k]
             # small deterministic stagger so that layers interleave
             sx = 0.3 * sc.PELLET_RADIUS * (layer % 2)
-            d.qpos[adr:adr + 3] = [centre[0] + dx + sx, centre[1] + dy, z0 + layer * step]
-            d.qpos[adr + 3:adr + 7] = [1.0, 0.0, 0.0, 0.0]
+            d.qpos[adr : adr + 3] = [centre[0] + dx + sx, centre[1] + dy, z0 + layer * step]
+            d.qpos[adr + 3 : adr + 7] = [1.0, 0.0, 0.0, 0.0]
         mujoco.mj_forward(m, d)
         n = round(1.0 / m.opt.timestep)
         mujoco.mj_step(m, d, nstep=n)
@@ -351,8 +357,8 @@ class SimEnv:
             mujoco.mj_resetData(m, d)
             self._set_robot_home()
             z = sc.BOX_SIZE[2] / 2
-            d.qpos[self._box_qadr:self._box_qadr + 3] = [x, y, z]
-            d.qpos[self._box_qadr + 3:self._box_qadr + 7] = quat
+            d.qpos[self._box_qadr : self._box_qadr + 3] = [x, y, z]
+            d.qpos[self._box_qadr + 3 : self._box_qadr + 7] = quat
             d.qpos[self._lid_qadr] = sc.LID_START_OPEN
             pose = np.array([x, y, z, *quat])
         else:
@@ -393,8 +399,9 @@ class SimEnv:
             from keyframe_lfd.perception import goal_keyframe
 
             fn = goal_keyframe
-        z = np.asarray(fn(frame.rgb, frame.depth, frame.K, frame.T_cam, self.target_rgb),
-                       dtype=float)
+        z = np.asarray(
+            fn(frame.rgb, frame.depth, frame.K, frame.T_cam, self.target_rgb), dtype=float
+        )
         if z.shape != (GOAL_DIM,) or not np.isfinite(z).all():
             raise ValueError(f"expected a finite goal keyframe of shape (71,), got {z.shape}")
         return z
@@ -444,9 +451,16 @@ class SimEnv:
         try:
             X = project_pose(check_poses(keyframes_robot, "keyframes_robot"))
         except (ValueError, TypeError) as exc:
-            return Execution(empty, np.zeros((0, 7)), False, f"invalid keyframes: {exc}",
-                             {"timing": {"total": time.perf_counter() - wall0},
-                              "observation_valid": np.zeros(n_rows, dtype=bool)})
+            return Execution(
+                empty,
+                np.zeros((0, 7)),
+                False,
+                f"invalid keyframes: {exc}",
+                {
+                    "timing": {"total": time.perf_counter() - wall0},
+                    "observation_valid": np.zeros(n_rows, dtype=bool),
+                },
+            )
         cfg = self.config
         start = self.ee_pose()
         try:
@@ -456,11 +470,18 @@ class SimEnv:
                 max_angular_speed=cfg.max_angular_speed,
             )
         except ValueError as exc:
-            return Execution(empty, np.zeros((0, 7)), False, f"invalid keyframes: {exc}",
-                             {"timing": {"total": time.perf_counter() - wall0}})
+            return Execution(
+                empty,
+                np.zeros((0, 7)),
+                False,
+                f"invalid keyframes: {exc}",
+                {"timing": {"total": time.perf_counter() - wall0}},
+            )
         if traj.duration > cfg.max_duration:
             return Execution(
-                empty, np.zeros((0, 7)), False,
+                empty,
+                np.zeros((0, 7)),
+                False,
                 f"trajectory too long: {traj.duration:.1f} s > {cfg.max_duration:.1f} s",
                 {"timing": {"total": time.perf_counter() - wall0}},
             )
@@ -476,13 +497,19 @@ class SimEnv:
                 k = int(np.searchsorted(key_idx, i))  # the keyframe this sample heads for
                 timer.ik += time.perf_counter() - t0
                 return Execution(
-                    empty, poses[:i], False,
+                    empty,
+                    poses[:i],
+                    False,
                     f"unreachable: sample {i}/{len(poses)} towards keyframe {k} is "
                     f"{res.position_error * 100:.1f} cm / {math.degrees(res.rotation_error):.0f}"
                     " deg off within the joint limits",
-                    {"timing": {"ik": time.perf_counter() - t0,
-                                "total": time.perf_counter() - wall0},
-                     "unreachable_keyframe": k},
+                    {
+                        "timing": {
+                            "ik": time.perf_counter() - t0,
+                            "total": time.perf_counter() - wall0,
+                        },
+                        "unreachable_keyframe": k,
+                    },
                 )
             q = res.q
             q_traj[i] = q
@@ -561,8 +588,12 @@ class SimEnv:
         timer.sim_time = tick / rate
         total = time.perf_counter() - wall0
         info["timing"] = {
-            "physics": timer.physics, "ik": timer.ik, "render": timer.render,
-            "perception": timer.perception, "total": total, "sim_time": timer.sim_time,
+            "physics": timer.physics,
+            "ik": timer.ik,
+            "render": timer.render,
+            "perception": timer.perception,
+            "total": total,
+            "sim_time": timer.sim_time,
         }
         return Execution(Q, poses.copy(), bool(success), reason, info)
 
@@ -600,11 +631,14 @@ class SimEnv:
         d = self.data
         if self.skill == "close-box":
             a = self._box_qadr
-            box_pose = d.qpos[a:a + 7].copy()
+            box_pose = d.qpos[a : a + 7].copy()
             return close_box_oracle(float(d.qpos[self._lid_qadr]), box_pose, self._object_start)
         inside = pellets_in_bowl(
-            d.xpos[self._pellet_bodies], self._object_start, sc.BOWL_INNER_RADIUS,
-            sc.BOWL_HEIGHT, sc.PELLET_RADIUS,
+            d.xpos[self._pellet_bodies],
+            self._object_start,
+            sc.BOWL_INNER_RADIUS,
+            sc.BOWL_HEIGHT,
+            sc.PELLET_RADIUS,
         )
         return pour_oracle(int(inside.sum()), sc.N_PELLETS)
 

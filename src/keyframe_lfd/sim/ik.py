@@ -118,9 +118,7 @@ class IKSolver:
         self.upper = model.jnt_range[ids, 1].copy()
         self.q_rest = np.asarray(q_rest, dtype=float).copy()
         if self.q_rest.shape != (len(ids),):
-            raise ValueError(
-                f"expected q_rest of shape ({len(ids)},), got {self.q_rest.shape}"
-            )
+            raise ValueError(f"expected q_rest of shape ({len(ids)},), got {self.q_rest.shape}")
         self.damping = float(damping)
         self.position_tolerance = float(position_tolerance)
         self.rotation_tolerance = float(rotation_tolerance)

@@ -81,8 +81,11 @@ def close_box_oracle(
         )
     shift = float(np.linalg.norm(box_pose[:2] - box_start_pose[:2]))
     tilt = _tilt(box_pose[3:])
-    meas = {"lid_angle_deg": math.degrees(lid_angle), "box_shift_m": shift,
-            "box_tilt_deg": math.degrees(tilt)}
+    meas = {
+        "lid_angle_deg": math.degrees(lid_angle),
+        "box_shift_m": shift,
+        "box_tilt_deg": math.degrees(tilt),
+    }
     if not np.isfinite([lid_angle, shift, tilt]).all():
         return OracleResult(False, "non-finite state", meas)
     if tilt > MAX_BOX_TILT:
@@ -96,7 +99,8 @@ def close_box_oracle(
             False, f"lid open {math.degrees(lid_angle):.1f} deg (> 10 deg from closed)", meas
         )
     return OracleResult(
-        True, f"lid closed ({math.degrees(lid_angle):.1f} deg), box moved {100 * shift:.1f} cm",
+        True,
+        f"lid closed ({math.degrees(lid_angle):.1f} deg), box moved {100 * shift:.1f} cm",
         meas,
     )
 
@@ -150,8 +154,11 @@ def pour_oracle(n_inside: int, n_total: int) -> OracleResult:
             f"expected 0 <= n_inside <= n_total and n_total > 0, got {n_inside}, {n_total}"
         )
     frac = n_inside / n_total
-    meas = {"pellets_in_bowl": int(n_inside), "pellets_total": int(n_total),
-            "poured_fraction": float(frac)}
+    meas = {
+        "pellets_in_bowl": int(n_inside),
+        "pellets_total": int(n_total),
+        "poured_fraction": float(frac),
+    }
     if frac >= MIN_POURED_FRACTION:
         return OracleResult(True, f"{n_inside}/{n_total} pellets in the bowl (>= 70%)", meas)
     return OracleResult(False, f"only {n_inside}/{n_total} pellets in the bowl (< 70%)", meas)

@@ -267,9 +267,7 @@ def cup_xml() -> str:
         f'pos="0 0 {-CUP_HEIGHT / 2 + CUP_WALL / 2:.5g}" rgba="{_fmt(CUP_RGB)} 1" mass="0.02" '
         'contype="3" conaffinity="2"/>'
     )
-    return (
-        f'<mujoco><worldbody><body name="body">\n{ring}\n{bottom}\n</body></worldbody></mujoco>'
-    )
+    return f'<mujoco><worldbody><body name="body">\n{ring}\n{bottom}\n</body></worldbody></mujoco>'
 
 
 def _pellets() -> str:

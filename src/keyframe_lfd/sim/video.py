@@ -47,8 +47,9 @@ def overlay_mask(rgb: np.ndarray, mask: np.ndarray, alpha: float = 0.45) -> np.n
     out[mask] = (1 - alpha) * out[mask] + alpha * SEGMENT_TINT
     edge = mask.copy()
     inner = mask.copy()
-    inner[1:-1, 1:-1] = (mask[1:-1, 1:-1] & mask[:-2, 1:-1] & mask[2:, 1:-1]
-                         & mask[1:-1, :-2] & mask[1:-1, 2:])
+    inner[1:-1, 1:-1] = (
+        mask[1:-1, 1:-1] & mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
+    )
     edge &= ~inner
     out[edge] = SEGMENT_EDGE
     return out.clip(0, 255).astype(np.uint8)

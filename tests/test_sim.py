@@ -7,6 +7,7 @@ import os
 
 import numpy as np
 import pytest
+from numpy.testing import assert_array_equal
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -155,6 +156,7 @@ def test_nan_keyframes_fail_with_reason_and_run_goes_on(clb):
     ex = clb.execute(kf)
     assert ex.success is False and ex.reason.startswith("invalid keyframes")
     assert ex.observations.shape == (4, GOAL_DIM) and np.isnan(ex.observations).all()
+    assert ex.info["observation_valid"].tolist() == [False] * 4
     assert run(clb, T.script("close-box", "good")).success
 
 
@@ -163,6 +165,23 @@ def test_unreachable_keyframe_is_reported(clb):
     ex = run(clb, far)
     assert not ex.success and ex.reason.startswith("unreachable")
     assert np.isnan(ex.observations).all()
+    assert ex.info["unreachable_keyframe"] == 0
+    assert ex.info["observation_valid"].tolist() == [False]
+    assert {"ik", "total"} <= set(ex.info["timing"])
+    assert ex.trajectory.shape[1] == 7  # the samples planned before the unreachable one
+
+
+def test_too_long_trajectory_is_refused_before_moving():
+    env = make_env("close-box", max_duration=0.5)
+    try:
+        env.reset(np.random.default_rng(0))
+        q0 = env.data.qpos.copy()
+        ex = run(env, T.script("close-box", "good"))
+        assert not ex.success and ex.reason.startswith("trajectory too long")
+        assert ex.info["observation_valid"].tolist() == [False] * 4
+        assert_array_equal(env.data.qpos, q0)
+    finally:
+        env.close()
 
 
 def test_physics_fault_ends_execution(clb):

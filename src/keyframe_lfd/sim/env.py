@@ -447,20 +447,18 @@ class SimEnv:
         except Exception:  # a ragged list
             shape = ()
         n_rows = int(shape[0]) if len(shape) == 2 and shape[0] > 0 else 1
-        empty = np.full((n_rows, GOAL_DIM), np.nan)
+
+        def refuse(reason: str, poses: np.ndarray | None = None, **info) -> Execution:
+            """A failure before anything moved: no observation, the poses planned so far."""
+            info["timing"] = {**info.get("timing", {}), "total": time.perf_counter() - wall0}
+            info["observation_valid"] = np.zeros(n_rows, dtype=bool)
+            planned = np.zeros((0, 7)) if poses is None else poses
+            return Execution(np.full((n_rows, GOAL_DIM), np.nan), planned, False, reason, info)
+
         try:
             X = project_pose(check_poses(keyframes_robot, "keyframes_robot"))
         except (ValueError, TypeError) as exc:
-            return Execution(
-                empty,
-                np.zeros((0, 7)),
-                False,
-                f"invalid keyframes: {exc}",
-                {
-                    "timing": {"total": time.perf_counter() - wall0},
-                    "observation_valid": np.zeros(n_rows, dtype=bool),
-                },
-            )
+            return refuse(f"invalid keyframes: {exc}")
         cfg = self.config
         start = self.ee_pose()
         try:
@@ -470,21 +468,9 @@ class SimEnv:
                 max_angular_speed=cfg.max_angular_speed,
             )
         except ValueError as exc:
-            return Execution(
-                empty,
-                np.zeros((0, 7)),
-                False,
-                f"invalid keyframes: {exc}",
-                {"timing": {"total": time.perf_counter() - wall0}},
-            )
+            return refuse(f"invalid keyframes: {exc}")
         if traj.duration > cfg.max_duration:
-            return Execution(
-                empty,
-                np.zeros((0, 7)),
-                False,
-                f"trajectory too long: {traj.duration:.1f} s > {cfg.max_duration:.1f} s",
-                {"timing": {"total": time.perf_counter() - wall0}},
-            )
+            return refuse(f"trajectory too long: {traj.duration:.1f} s > {cfg.max_duration:.1f} s")
         _, poses = traj.sample(cfg.control_rate)
         key_idx = traj.keyframe_sample_indices(cfg.control_rate)[1:]
         # ---- IK for every sample, before anything moves
@@ -496,20 +482,13 @@ class SimEnv:
             if not res.ok:
                 k = int(np.searchsorted(key_idx, i))  # the keyframe this sample heads for
                 timer.ik += time.perf_counter() - t0
-                return Execution(
-                    empty,
-                    poses[:i],
-                    False,
+                return refuse(
                     f"unreachable: sample {i}/{len(poses)} towards keyframe {k} is "
                     f"{res.position_error * 100:.1f} cm / {math.degrees(res.rotation_error):.0f}"
                     " deg off within the joint limits",
-                    {
-                        "timing": {
-                            "ik": time.perf_counter() - t0,
-                            "total": time.perf_counter() - wall0,
-                        },
-                        "unreachable_keyframe": k,
-                    },
+                    poses[:i],
+                    timing={"ik": time.perf_counter() - t0},
+                    unreachable_keyframe=k,
                 )
             q = res.q
             q_traj[i] = q

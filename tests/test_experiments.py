@@ -10,6 +10,7 @@ from numpy.testing import assert_allclose
 
 from keyframe_lfd.experiments import (
     _aggregate,
+    _read_logs,
     _recognition_table,
     episodes_to_reach,
     run_experiment,
@@ -87,7 +88,7 @@ def test_aggregate_counts_samples_from_the_logs(tmp_path):
         recs.append({"type": "episode", "evaluation": [{"oracle": True, "g": 1}]})
         (run / "log.jsonl").write_text("".join(json.dumps(x) + "\n" for x in recs))
         results.append(r)
-    v = _aggregate(results, tmp_path)["a"]
+    v = _aggregate(results, _read_logs(tmp_path, results))["a"]
     assert [r["samples"] for r in v["runs"]] == [
         {"n": 3, "oracle_successes": 2, "goal_successes": 1},
         {"n": 2, "oracle_successes": 0, "goal_successes": 2},
@@ -118,7 +119,7 @@ def test_recognition_counts_by_hand(tmp_path):
     ]
     (run / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
     res = [{"status": "ok", "spec": {"skill": "close-box", "name": "close-box/seed_000"}}]
-    t = _recognition_table(tmp_path, res)["close-box"]
+    t = _recognition_table(res, _read_logs(tmp_path, res))["close-box"]
     assert (t["tp"], t["fn"], t["tn"], t["fp"], t["n"]) == (2, 1, 1, 1, 5)
     assert t["accuracy"] == pytest.approx(3 / 5)
     assert t["precision"] == pytest.approx(2 / 3)

@@ -350,13 +350,26 @@ def _median(values: Sequence[float | None]) -> float | None:
     return float(np.median(v)) if v else None
 
 
-def _sample_counts(log_path: Path) -> dict[str, int]:
+Logs = dict[str, list[dict[str, Any]]]
+
+
+def _read_logs(out_root: Path, results: list[dict[str, Any]]) -> Logs:
+    """The ``log.jsonl`` records of every successful run, by run name: read once, used by the
+    aggregation, the recognition table and the coverage curves."""
+    from keyframe_lfd.improve import read_log
+
+    return {
+        r["spec"]["name"]: read_log(out_root / r["spec"]["name"] / "log.jsonl")
+        for r in results
+        if r["status"] == "ok"
+    }
+
+
+def _sample_counts(records: list[dict[str, Any]]) -> dict[str, int]:
     """How many samples a run executed (Alg. 1, lines 7-9), and how many of them succeeded by
     the oracle and by the goal model (line 10): the goal model's count is what decides when the
     user data is forgotten (line 15)."""
-    from keyframe_lfd.improve import read_log
-
-    its = [x for x in read_log(log_path) if x["type"] == "iteration"]
+    its = [x for x in records if x["type"] == "iteration"]
     return {
         "n": len(its),
         "oracle_successes": sum(1 for x in its if x.get("oracle")),
@@ -364,9 +377,9 @@ def _sample_counts(log_path: Path) -> dict[str, int]:
     }
 
 
-def _aggregate(results: list[dict[str, Any]], out_root: Path | None = None) -> dict[str, Any]:
-    """Per variant: each run's curves, and medians over seeds. With ``out_root`` (where the runs'
-    logs are), also each run's sample counts (:func:`_sample_counts`)."""
+def _aggregate(results: list[dict[str, Any]], logs: Logs | None = None) -> dict[str, Any]:
+    """Per variant: each run's curves, and medians over seeds. With ``logs``
+    (:func:`_read_logs`), also each run's sample counts (:func:`_sample_counts`)."""
     variants: dict[str, dict[str, Any]] = {}
     for r in results:
         v = variants.setdefault(r["spec"]["variant"], {"runs": [], "errors": []})
@@ -390,8 +403,8 @@ def _aggregate(results: list[dict[str, Any]], out_root: Path | None = None) -> d
                 "k": r.get("config", {}).get("k"),
             }
         )
-        if out_root is not None:
-            v["runs"][-1]["samples"] = _sample_counts(out_root / r["spec"]["name"] / "log.jsonl")
+        if logs is not None:
+            v["runs"][-1]["samples"] = _sample_counts(logs[r["spec"]["name"]])
     for v in variants.values():
         runs = v["runs"]
         firsts = [r["episode_first_80_oracle"] for r in runs]
@@ -464,16 +477,14 @@ def _recognition_specs(seeds: Sequence[int], **over: Any) -> list[RunSpec]:
     ]
 
 
-def _recognition_table(out_root: Path, results: list[dict[str, Any]]) -> dict[str, Any]:
-    from keyframe_lfd.improve import read_log
-
+def _recognition_table(results: list[dict[str, Any]], logs: Logs) -> dict[str, Any]:
     table: dict[str, Any] = {}
     for r in results:
         if r["status"] != "ok":
             continue
         skill = r["spec"]["skill"]
         t = table.setdefault(skill, {"tp": 0, "tn": 0, "fp": 0, "fn": 0})
-        for rec in read_log(out_root / r["spec"]["name"] / "log.jsonl"):
+        for rec in logs[r["spec"]["name"]]:
             items = [rec] if rec["type"] == "iteration" else rec.get("evaluation", [])
             for it in items:
                 if it.get("oracle") is None:
@@ -490,22 +501,16 @@ def _recognition_table(out_root: Path, results: list[dict[str, Any]]) -> dict[st
 
 
 def _coverage_curves(
-    out_root: Path, results: list[dict[str, Any]]
+    results: list[dict[str, Any]], logs: Logs
 ) -> dict[str, tuple[list[float], int | None]]:
     """Per variant, the first successful seed's coverage per iteration and the iteration after
     which its user data was forgotten."""
-    from keyframe_lfd.improve import read_log
-
     curves: dict[str, tuple[list[float], int | None]] = {}
     for r in sorted((r for r in results if r["status"] == "ok"), key=lambda r: r["spec"]["seed"]):
         variant = r["spec"]["variant"]
         if variant in curves:
             continue
-        its = [
-            x
-            for x in read_log(out_root / r["spec"]["name"] / "log.jsonl")
-            if x["type"] == "iteration"
-        ]
+        its = [x for x in logs[r["spec"]["name"]] if x["type"] == "iteration"]
         n_r = r["config"]["n_iterations"]
         forgotten = next((e["episode"] for e in r["episodes"] if e["forgotten"]), None)
         curves[variant] = ([x["coverage"] for x in its], forgotten * n_r if forgotten else None)
@@ -644,10 +649,11 @@ def run_experiment(
             },
         )
         results = run_specs(specs, out / "runs", workers, ray_address, show_progress)
-        summary["variants"] = _aggregate(results, out / "runs")
+        logs = _read_logs(out / "runs", results)
+        summary["variants"] = _aggregate(results, logs)
         summary["errors"] = [r for r in results if r["status"] != "ok"]
         # every monitored execution of every run: the goal model's verdict against the oracle
-        summary["recognition"] = _recognition_table(out / "runs", results)
+        summary["recognition"] = _recognition_table(results, logs)
         if name != "recognition":
             by_skill: dict[str, dict[str, list]] = {}
             for vname, v in summary["variants"].items():
@@ -673,7 +679,7 @@ def run_experiment(
                 figures.append(fname)
             if name == "fig7":
                 fname = "fig7_coverage.png"
-                fig = plots.plot_coverage_variants(_coverage_curves(out / "runs", results))
+                fig = plots.plot_coverage_variants(_coverage_curves(results, logs))
                 fig.savefig(out / fname, dpi=120)
                 plt.close(fig)
                 figures.append(fname)

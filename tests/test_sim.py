@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
@@ -247,6 +248,25 @@ def test_intrinsics_and_depth_agree_with_geometry(clb):
     vc = round(K[1, 1] * c[1] / c[2] + K[1, 2])
     r, g, b = frame.rgb[vc, uc].astype(int)
     assert r > 100 and r > 2 * g and r > 2 * b
+
+
+@pytest.mark.parametrize("name", ["clb", "pour"])
+def test_one_pass_rgbd_equals_separate_colour_and_depth_passes(name, request):
+    """The camera reads colour and depth from one render pass: the same images, bit for bit,
+    as mujoco.Renderer's colour pass and its depth pass."""
+    env = request.getfixturevalue(name)
+    env.reset(np.random.default_rng(3))
+    frame = env.render_overhead()
+    cam = env.camera
+    with mujoco.Renderer(env.model, cam.height, cam.width) as r:
+        r.update_scene(env.data, camera=cam.cam_id, scene_option=cam._option)
+        rgb = r.render()
+        r.enable_depth_rendering()
+        r.update_scene(env.data, camera=cam.cam_id, scene_option=cam._option)
+        depth = r.render()
+    depth[depth >= 0.999 * env.model.vis.map.zfar * env.model.stat.extent] = 0.0
+    assert_array_equal(frame.rgb, rgb)
+    assert_array_equal(frame.depth, depth)
 
 
 def test_ik_respects_joint_limits(clb):

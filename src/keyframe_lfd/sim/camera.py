@@ -112,10 +112,7 @@ class Camera:
         self.name = name
         self.width, self.height = int(width), int(height)
         self._rgb = mujoco.Renderer(model, self.height, self.width)
-        self._depth: mujoco.Renderer | None = None
-        if depth:
-            self._depth = mujoco.Renderer(model, self.height, self.width)
-            self._depth.enable_depth_rendering()
+        self._depth: _RGBDPass | None = _RGBDPass(model, self.width, self.height) if depth else None
         self._option = mujoco.MjvOption()
         if groups is not None:
             self._option.geomgroup[:] = 0
@@ -144,13 +141,16 @@ class Camera:
         return self._rgb.render().copy()
 
     def render(self, data: mujoco.MjData) -> RGBDFrame:
-        """RGB-D frame with calibration at the current state (``mj_forward`` must be current)."""
-        rgb = self.render_rgb(data)
+        """RGB-D frame with calibration at the current state (``mj_forward`` must be current).
+
+        Colour and depth come from one render pass (both buffers are read after it): the
+        same pixels as a colour pass and a separate depth pass, bit for bit, at half the cost.
+        """
         if self._depth is None:
+            rgb = self.render_rgb(data)
             depth = np.zeros(rgb.shape[:2], dtype=np.float32)
         else:
-            self._depth.update_scene(data, camera=self.cam_id, scene_option=self._option)
-            depth = self._depth.render().astype(np.float32)
+            rgb, depth = self._depth.render(data, self.cam_id, self._option)
             far = self.model.vis.map.zfar * self.model.stat.extent
             depth[depth >= 0.999 * far] = 0.0
         robot_mask = None
@@ -167,6 +167,69 @@ class Camera:
     def close(self) -> None:
         """Free the OpenGL contexts."""
         self._rgb.close()
-        for r in (self._depth, self._seg):
+        for r in (self._depth, self._seg):  # type: ignore[assignment]
             if r is not None:
                 r.close()
+
+
+class _RGBDPass:
+    """One offscreen render pass of a fixed camera whose colour and depth buffers are both read.
+
+    :class:`mujoco.Renderer` reads one buffer per pass, so colour and depth took two passes.
+    Depth is converted from the reversed-z buffer (MuJoCo's ``mjDEPTH_ZEROFAR``) to metres
+    along the optical axis in the same float32 / float64 steps as ``mujoco.Renderer``'s depth
+    mode, so the images are identical to those of the two-pass rendering
+    (``tests/test_sim.py`` checks it).
+    """
+
+    def __init__(self, model: mujoco.MjModel, width: int, height: int) -> None:
+        vis = model.vis.global_
+        if width > vis.offwidth or height > vis.offheight:
+            raise ValueError(
+                f"expected an image within the offscreen buffer {vis.offwidth}x{vis.offheight}, "
+                f"got {width}x{height}"
+            )
+        self.model = model
+        self.width, self.height = width, height
+        self._gl = mujoco.GLContext(width, height)
+        self._gl.make_current()
+        self._scene = mujoco.MjvScene(model, maxgeom=10000)
+        self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self._ctx)
+        self._ctx.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        self._cam = mujoco.MjvCamera()
+        self._cam.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._rgb = np.empty((height, width, 3), dtype=np.uint8)
+        self._z = np.empty((height, width), dtype=np.float32)
+        # reversed z: window depth w = (d / z + c) maps to metres z = d / (w - c), float32
+        # coefficients of the OpenGL projection as glFrustum computes them
+        near = np.float32(model.vis.map.znear * model.stat.extent)
+        far = np.float32(model.vis.map.zfar * model.stat.extent)
+        c = -(far + near) / (far - near)
+        d = -(np.float32(2) * far * near) / (far - near)
+        self._c = np.float32(-0.5) * c - np.float32(0.5)
+        self._d = np.float32(-0.5) * d
+
+    def render(
+        self, data: mujoco.MjData, cam_id: int, option: mujoco.MjvOption
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``rgb`` (H, W, 3) uint8 and ``depth`` (H, W) float32 metres, top row first."""
+        self._cam.fixedcamid = cam_id
+        mujoco.mjv_updateScene(
+            self.model, data, option, None, self._cam, mujoco.mjtCatBit.mjCAT_ALL, self._scene
+        )
+        self._gl.make_current()
+        mujoco.mjr_render(self._rect, self._scene, self._ctx)
+        mujoco.mjr_readPixels(self._rgb, self._z, self._rect, self._ctx)
+        depth = (self._d / (self._z.astype(np.float64) + self._c)).astype(np.float32)
+        return np.flipud(self._rgb).copy(), np.flipud(depth).copy()
+
+    def close(self) -> None:
+        """Free the OpenGL context."""
+        if self._gl is None:
+            return
+        self._gl.make_current()
+        self._ctx.free()
+        self._gl.free()
+        self._gl = None

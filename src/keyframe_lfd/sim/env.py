@@ -321,7 +321,7 @@ class SimEnv:
         quat = np.array([np.cos(0.5 * yaw), 0.0, 0.0, np.sin(0.5 * yaw)])  # yaw about z
         pose = self.scene.reset(position, quat)
         mujoco.mj_forward(self.model, self.data)
-        self._warnings = np.array([w.number for w in self.data.warning])
+        self._warnings = self.data.warning.number.copy()
         self._object_start = pose.copy()
         self.object_pose = pose
         if cfg.self_filter or cfg.perceived_frame:
@@ -652,11 +652,11 @@ class SimEnv:
         d = self.data
         if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return "non-finite state (NaN/inf in qpos or qvel)"
-        counts = np.array([w.number for w in d.warning])
+        counts = d.warning.number  # one array read; a list of MjWarningStat objects costs ~0.5 ms
         new = np.nonzero(counts > self._warnings)[0]
         if len(new):
             names = [mujoco.mjtWarning(int(i)).name for i in new]
-            self._warnings = counts
+            self._warnings = counts.copy()
             return f"MuJoCo warning {', '.join(names)} at t={d.time:.3f} s"
         arm_speed = float(np.max(np.abs(d.qvel[self._arm_dadr])))
         if arm_speed > self.config.max_speed:

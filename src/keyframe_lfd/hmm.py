@@ -79,13 +79,15 @@ def logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
     """log(sum(exp(a), axis)), stable, and -inf (not NaN) where every term is -inf.
 
     A lean replacement for scipy.special.logsumexp, whose input checks dominate the run time of
-    forward-backward on keyframe-sized data.
+    forward-backward on keyframe-sized data. Call it inside ``np.errstate(divide="ignore")``
+    (``log 0`` is the intended ``-inf``); the ufunc reductions are called directly, without
+    the wrappers of ``np.max`` / ``np.sum`` (the same reductions: the same numbers).
     """
-    m = np.max(a, axis=axis, keepdims=True)
-    m = np.where(np.isfinite(m), m, 0.0)
-    with np.errstate(divide="ignore"):
-        out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
-    return np.squeeze(out, axis=axis)
+    m = np.maximum.reduce(a, axis=axis, keepdims=True)
+    m[~np.isfinite(m)] = 0.0
+    out = np.log(np.add.reduce(np.exp(a - m), axis=axis, keepdims=True))
+    out += m
+    return out.squeeze(axis=axis)
 
 
 def _as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
@@ -157,14 +159,26 @@ def _kmeans(X: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     With fewer distinct points than ``n`` (k-means++ has no distance left to draw by), the
     centres are distinct points followed by uniformly drawn repeats.
     """
-    distinct = np.unique(X, axis=0)
-    if len(distinct) < n:
+    if _n_distinct_rows(X, n) < n:
+        distinct = np.unique(X, axis=0)
         extra = distinct[rng.integers(len(distinct), size=n - len(distinct))]
         return np.concatenate([distinct, extra])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "One of the clusters is empty": its centre is kept
-        centres, _ = kmeans2(X, n, iter=10, minit="++", seed=rng)
+        # X is finite (missing entries were filled, infinities refused): skip scipy's checks
+        centres, _ = kmeans2(X, n, iter=10, minit="++", seed=rng, check_finite=False)
     return centres
+
+
+def _n_distinct_rows(X: np.ndarray, enough: int) -> int:
+    """The number of distinct rows of a finite ``X`` (N, D), or ``enough`` once that many are
+    found (``np.unique(X, axis=0)`` sorts every row: 100x slower on keyframe data)."""
+    seen: set[bytes] = set()
+    for row in X + 0.0:  # + 0.0 turns -0.0 into 0.0: rows equal as numbers, equal as bytes
+        seen.add(row.tobytes())
+        if len(seen) >= enough:
+            return enough
+    return len(seen)
 
 
 def _check_stochastic(p: np.ndarray, name: str, shape: tuple[int, ...]) -> np.ndarray:
@@ -406,6 +420,9 @@ class GaussianHMM:
         self, seqs: list[np.ndarray], missing: str = "marginalise"
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Log emissions padded to (S, Tmax, n), lengths (S,), and the (S, Tmax) validity mask."""
+        if len(seqs) == 1:  # nothing to pad
+            logb = self._log_emission(seqs[0], missing)[None]
+            return logb, np.array([len(seqs[0])]), np.ones(logb.shape[:2], dtype=bool)
         lengths = np.array([len(s) for s in seqs])
         logb_flat = self._log_emission(np.concatenate(seqs), missing)
         S, tmax, n = len(seqs), int(lengths.max()), self.n_states
@@ -413,6 +430,31 @@ class GaussianHMM:
         logb = np.zeros((S, tmax, n))
         logb[mask] = logb_flat
         return logb, lengths, mask
+
+    def _forward(
+        self, logb: np.ndarray, lengths: np.ndarray, mask: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Log forward variables (S, Tmax, n) and log-likelihoods (S,) of padded emissions.
+
+        A padded step carries the forward variable of a finished sequence unchanged; when no
+        sequence is padded (all of one length) that step is skipped, which changes no number.
+        """
+        S, tmax, n = logb.shape
+        ragged = bool((lengths != tmax).any())
+        with np.errstate(divide="ignore"):
+            log_start = np.log(self.startprob_)
+            log_end = np.log(self.endprob_)
+            log_a = np.log(self.transmat_)
+            log_alpha = np.empty((S, tmax, n))
+            log_alpha[:, 0] = log_start + logb[:, 0]
+            for t in range(1, tmax):
+                step = logsumexp(log_alpha[:, t - 1, :, None] + log_a, axis=1)
+                step += logb[:, t]
+                if ragged:
+                    step = np.where(mask[:, t, None], step, log_alpha[:, t - 1])
+                log_alpha[:, t] = step
+            loglik = logsumexp(log_alpha[:, -1] + log_end, axis=1)
+        return log_alpha, loglik
 
     def _forward_backward(
         self, seqs: list[np.ndarray], missing: str = "marginalise"
@@ -422,22 +464,19 @@ class GaussianHMM:
         Returns log_alpha, log_beta (S, Tmax, n), log-likelihoods (S,), logb, lengths, mask.
         """
         logb, lengths, mask = self._pad(seqs, missing)
+        log_alpha, loglik = self._forward(logb, lengths, mask)
         S, tmax, n = logb.shape
+        ragged = bool((lengths != tmax).any())
         with np.errstate(divide="ignore"):
-            log_start = np.log(self.startprob_)
             log_end = np.log(self.endprob_)
             log_a = np.log(self.transmat_)
-        log_alpha = np.empty((S, tmax, n))
-        log_alpha[:, 0] = log_start + logb[:, 0]
-        for t in range(1, tmax):
-            step = logsumexp(log_alpha[:, t - 1, :, None] + log_a, axis=1) + logb[:, t]
-            log_alpha[:, t] = np.where(mask[:, t, None], step, log_alpha[:, t - 1])
-        log_beta = np.empty((S, tmax, n))
-        log_beta[:, -1] = log_end
-        for t in range(tmax - 2, -1, -1):
-            step = logsumexp(log_a + (logb[:, t + 1] + log_beta[:, t + 1])[:, None, :], axis=2)
-            log_beta[:, t] = np.where(mask[:, t + 1, None], step, log_beta[:, t + 1])
-        loglik = logsumexp(log_alpha[:, -1] + log_end, axis=1)
+            log_beta = np.empty((S, tmax, n))
+            log_beta[:, -1] = log_end
+            for t in range(tmax - 2, -1, -1):
+                step = logsumexp(log_a + (logb[:, t + 1] + log_beta[:, t + 1])[:, None, :], axis=2)
+                if ragged:
+                    step = np.where(mask[:, t + 1, None], step, log_beta[:, t + 1])
+                log_beta[:, t] = step
         return log_alpha, log_beta, loglik, logb, lengths, mask
 
     def log_likelihood(self, seq: np.ndarray, missing: str = "marginalise") -> float:
@@ -461,7 +500,8 @@ class GaussianHMM:
         """log p(seq) of each sequence, shape (S,) (NaN entries as in :meth:`log_likelihood`)."""
         self._check_fitted()
         seqs = check_sequences(sequences, self.n_features, allow_missing=True)
-        return self._forward_backward(seqs, missing)[2]
+        logb, lengths, mask = self._pad(seqs, missing)
+        return self._forward(logb, lengths, mask)[1]  # the likelihood needs no backward pass
 
     def score(self, sequences: Sequence[np.ndarray]) -> float:
         """Total log-likelihood of the sequences (missing entries integrated out)."""

@@ -14,8 +14,9 @@ Execution of a keyframe sequence (``execute``)
    before any motion, with ``reason`` ``"unreachable: ..."`` (which keyframe, how far off).
 4. The position actuators track the joint targets (with a velocity feed-forward that cancels the
    joint damping's lag); physics runs at ``timestep`` seconds. When a keyframe is reached the
-   target is held for ``settle_time`` seconds, then the overhead camera renders an RGB-D frame and
-   the perception pipeline turns it into the goal keyframe (one row of ``Q``).
+   target is held for ``settle_time`` seconds (or, with ``settle_tolerance``, until everything is
+   at rest, at most that long), then the overhead camera renders an RGB-D frame and the
+   perception pipeline turns it into the goal keyframe (one row of ``Q``).
 5. After the last keyframe (and a final settle), the oracle judges the outcome.
 
 Physics faults -- a non-finite state, a MuJoCo warning (bad acceleration, full contact buffer...),
@@ -66,6 +67,7 @@ from .skills import OracleResult, Skill, get_skill
 
 __all__ = ["ObserveFn", "SimConfig", "SimEnv", "default_config", "make_env"]
 
+_SETTLE = "settle"  # a control tick that holds a keyframe (skipped once at rest)
 ARM_JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("robot:panda0_finger_joint1", "robot:panda0_finger_joint2")
 EE_SITE = "end_effector"
@@ -92,6 +94,12 @@ class SimConfig:
         Time the robot holds each keyframe before the camera frame is taken, s.
     final_settle_time : float
         Extra time after the last keyframe before the oracle judges, s.
+    settle_tolerance : float or None
+        None (default): every settle lasts its full time. A speed (rad/s for hinges, m/s and
+        rad/s for free bodies): a settle ends at the first control tick after which every
+        joint speed of the scene (arm, fingers, objects) is below it; ``settle_time`` and
+        ``final_settle_time`` are then the longest settles. See ``benchmarks/settle_dev.py`` for
+        what it saves and how it changes outcomes.
     max_linear_speed, max_angular_speed : float
         Trajectory speed limits (m/s, rad/s), see :func:`keyframe_lfd.trajectory.allocate_times`.
     max_duration : float
@@ -135,6 +143,7 @@ class SimConfig:
     control_rate: float = 50.0
     settle_time: float = 0.2
     final_settle_time: float = 0.3
+    settle_tolerance: float | None = None
     max_linear_speed: float = 0.3
     max_angular_speed: float = 1.5
     max_duration: float = 30.0
@@ -167,6 +176,8 @@ class SimConfig:
             raise ValueError(
                 f"expected settle times >= 0, got {self.settle_time}, {self.final_settle_time}"
             )
+        if self.settle_tolerance is not None and not self.settle_tolerance > 0:
+            raise ValueError(f"expected settle_tolerance > 0 or None, got {self.settle_tolerance}")
         if self.position_range < 0 or self.yaw_range < 0:
             raise ValueError(f"expected ranges >= 0, got {self.position_range}, {self.yaw_range}")
 
@@ -533,20 +544,24 @@ class SimEnv:
         notes: list[str] = []
         rate = cfg.control_rate
         settle_ticks = round(cfg.settle_time * rate)
+        tol = cfg.settle_tolerance
         video_every = None if video_fps is None else max(1, round(rate / video_fps))
         tick = 0
         key_pos = 0
         fault = None
         n_obs = 0
+        settled = False  # the settle in progress has come to rest (settle_tolerance)
+        still = np.zeros(7)
         for i in range(len(q_traj)):
             qdot = (q_traj[i] - q_traj[i - 1]) * rate if i > 0 else np.zeros(7)
-            ticks = [qdot]
+            ticks: list = [qdot]
             while key_pos < m and key_idx[key_pos] == i:
-                ticks.extend([np.zeros(7)] * settle_ticks)
+                ticks.extend([_SETTLE] * settle_ticks)
                 ticks.append(None)  # None: observe the next keyframe now
                 key_pos += 1
             for item in ticks:
                 if item is None:
+                    settled = False
                     k = n_obs
                     ee_poses[k] = self.ee_pose()
                     t1 = time.perf_counter()
@@ -563,18 +578,25 @@ class SimEnv:
                         frames.append(frame)
                     n_obs += 1
                     continue
+                holding = item is _SETTLE
+                if holding:
+                    if settled:
+                        continue
+                    item = still
                 fault = self._control_tick(q_traj[i], item, timer)
                 tick += 1
                 if video_every is not None and tick % video_every == 0:
                     video.append((self.render_side(*video_size), self.render_overhead()))
                 if fault:
                     break
+                if holding and tol is not None and self._at_rest(tol):
+                    settled = True
             if fault:
                 break
         if not fault:
             for _ in range(round(cfg.final_settle_time * rate)):
-                fault = self._control_tick(q_traj[-1], np.zeros(7), timer)
-                if fault:
+                fault = self._control_tick(q_traj[-1], still, timer)
+                if fault or (tol is not None and self._at_rest(tol)):
                     break
         info: dict = {
             "keyframe_times": traj.times[1:].copy(),
@@ -647,6 +669,10 @@ class SimEnv:
             return
         self.data.ctrl[self._arm_act] = q_target + self._ff * qdot
         mujoco.mj_step(self.model, self.data, nstep=nstep)
+
+    def _at_rest(self, tolerance: float) -> bool:
+        """Whether every joint speed of the scene (all of ``qvel``) is below ``tolerance``."""
+        return float(np.max(np.abs(self.data.qvel))) < tolerance
 
     def _fault(self) -> str | None:
         d = self.data

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from numpy.testing import assert_allclose
+from numpy.testing import assert_allclose, assert_array_equal
 
 from keyframe_lfd.geometry import (
     quat_from_axis_angle,
@@ -174,6 +174,36 @@ def test_calibration_scores_match_independently_fitted_held_out_models():
         nothing = np.tile(z[i][0], (len(z[i]), 1))
         assert_allclose(cal.loo_log_likelihoods[i], held_out.log_likelihood(z[i]))
         assert_allclose(cal.null_log_likelihoods[i], held_out.log_likelihood(nothing))
+
+
+def test_k_fold_calibration_is_leave_one_out_up_to_k_demonstrations():
+    rng = np.random.default_rng(13)
+    demos = [goal_process(rng) for _ in range(6)]
+    loo = GoalModel.learn(demos, random_state=3, n_restarts=2, folds=None).calibration
+    for k in (6, 10):
+        kf = GoalModel.learn(demos, random_state=3, n_restarts=2, folds=k).calibration
+        assert_array_equal(kf.loo_log_likelihoods, loo.loo_log_likelihoods)
+        assert_array_equal(kf.null_log_likelihoods, loo.null_log_likelihoods)
+        assert kf.threshold == loo.threshold
+
+
+def test_k_fold_calibration_holds_out_each_fold():
+    rng = np.random.default_rng(14)
+    demos = [goal_process(rng) for _ in range(7)]
+    model = GoalModel.learn(demos, random_state=3, n_restarts=2, folds=3)
+    cal = model.calibration
+    z = [model.standardise(d) for d in demos]
+    for i in (1, 6):  # folds 1 and 0 (d mod 3)
+        rest = [s for j, s in enumerate(z) if j % 3 != i % 3]
+        held_out = GaussianHMM(
+            model.hmm.n_states,
+            covariance_type="diag",
+            reg_covar=model.hmm.reg_covar,
+            random_state=3,
+        ).fit(rest, n_restarts=2)
+        assert_allclose(cal.loo_log_likelihoods[i], held_out.log_likelihood(z[i]))
+    with pytest.raises(ValueError, match="folds"):
+        GoalModel.learn(demos, random_state=3, n_restarts=1, folds=1)
 
 
 def test_fence_rule():

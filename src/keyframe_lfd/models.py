@@ -214,6 +214,8 @@ class Calibration:
 CALIBRATION_RULES = ("contrast", "fence")
 #: The contrast rule's fraction (see GoalModel.calibrate_threshold): measured on development data.
 DEFAULT_CONTRAST = 0.3
+#: Held-out folds of the goal threshold's calibration (leave-one-out up to this many demos).
+DEFAULT_FOLDS = 10
 #: How the goal model scores hidden entries (see GoalModel, "Features hidden by the robot").
 MISSING_RULE = "expected"
 
@@ -288,6 +290,7 @@ class GoalModel:
         covariance_type: str = "diag",
         reg_covar: float = 3e-2,
         min_std: float = 1e-2,
+        folds: int | None = DEFAULT_FOLDS,
     ) -> GoalModel:
         """Learn from goal demonstrations (``theta_G <- BWA(D_G)``) and set the threshold.
 
@@ -311,6 +314,8 @@ class GoalModel:
             See :func:`keyframe_lfd.hmm.select_by_bic`.
         min_std : float
             Floor on each feature's spread, in the feature's unit.
+        folds : int or None
+            Held-out folds of the threshold calibration (see :meth:`calibrate_threshold`).
         """
         demos = check_sequences(goal_demos, allow_missing=True)
         if len(demos) < 2 and threshold is None:
@@ -351,6 +356,7 @@ class GoalModel:
                 contrast=contrast,
                 random_state=random_state,
                 n_restarts=n_restarts,
+                folds=folds,
             )
             model = replace(model, threshold=cal.threshold, calibration=cal)
         return model
@@ -363,12 +369,14 @@ class GoalModel:
         n_restarts: int = 10,
         rule: str = "contrast",
         contrast: float = DEFAULT_CONTRAST,
+        folds: int | None = DEFAULT_FOLDS,
     ) -> Calibration:
-        """Set ``tau_s`` from the demonstrations alone, by leave-one-demonstration-out.
+        """Set ``tau_s`` from the demonstrations alone, by held-out demonstrations.
 
         For each demonstration d, an HMM with this model's state count, covariance type and
         regularisation is learned on the other demonstrations (in this model's standardised
-        coordinates). It scores two sequences the model has not seen:
+        coordinates; with ``folds``, on the demonstrations outside d's fold). It scores two
+        sequences the model has not seen:
 
         * ``loo_d = log p(Z^d)``, the held-out demonstration: what a success looks like to the
           model;
@@ -416,6 +424,16 @@ class GoalModel:
         Held-out models see one demonstration fewer than the final model, so the held-out scores
         are, if anything, pessimistic: the threshold errs towards accepting.
 
+        Folds: leave-one-out refits one model per demonstration, so its cost grows with the
+        square of their number. With ``folds = k`` demonstration ``d`` (0-based) is in fold
+        ``d mod k`` and one model is refitted per fold, on the demonstrations of the other folds
+        in their order: k models, whatever the number of demonstrations. With at most k
+        demonstrations every fold holds one and this *is* leave-one-out, number for number
+        (the default, 10, leaves the paper's 10 demonstrations' threshold unchanged). With
+        more, each held-out model sees ``(k - 1) / k`` of them instead of all but one; measured
+        on development data (``benchmarks/calibration_dev.py``) the thresholds and the verdicts
+        they give agree with leave-one-out's (see there).
+
         Parameters
         ----------
         goal_demos : list of array, each shape (m_d, D)
@@ -425,6 +443,8 @@ class GoalModel:
         rule : {"contrast", "fence"}
         contrast : float
             In (0, 1], for ``"contrast"``.
+        folds : int or None
+            ``k >= 2`` held-out folds; None: leave-one-out (one fold per demonstration).
 
         Returns
         -------
@@ -439,24 +459,26 @@ class GoalModel:
             raise ValueError(f"contrast: expected in (0, 1], got {contrast}")
         if rule not in CALIBRATION_RULES:
             raise ValueError(f"rule: expected one of {CALIBRATION_RULES}, got {rule!r}")
+        if folds is not None and (int(folds) != folds or folds < 2):
+            raise ValueError(f"folds: expected an integer >= 2 or None, got {folds!r}")
         z = [self.standardise(d) for d in demos]
-        n = min(
-            self.hmm.n_states,
-            min(sum(len(s) for j, s in enumerate(z) if j != i) for i in range(len(z))),
-        )
+        k = len(z) if folds is None else min(int(folds), len(z))
+        held = [[i for i in range(len(z)) if i % k == f] for f in range(k)]
+        rests = [[s for j, s in enumerate(z) if j % k != f] for f in range(k)]
+        n = min(self.hmm.n_states, min(sum(len(s) for s in rest) for rest in rests))
         loo = np.empty(len(z))
         null = np.empty(len(z))
-        for i in range(len(z)):
-            rest = [s for j, s in enumerate(z) if j != i]
+        for idx, rest in zip(held, rests, strict=True):
             hmm = GaussianHMM(
                 n,
                 covariance_type=self.hmm.covariance_type,
                 reg_covar=self.hmm.reg_covar,
                 random_state=random_state,
             ).fit(rest, n_restarts=n_restarts)
-            loo[i], null[i] = hmm.log_likelihoods(
-                [z[i], np.repeat(z[i][:1], len(z[i]), axis=0)], missing=MISSING_RULE
-            )
+            for i in idx:
+                loo[i], null[i] = hmm.log_likelihoods(
+                    [z[i], np.repeat(z[i][:1], len(z[i]), axis=0)], missing=MISSING_RULE
+                )
 
         def result(tau: float, used: str) -> Calibration:
             return Calibration(

@@ -2,9 +2,12 @@
 models learned from the scripted teacher's demonstrations.
 
 Timing: for each skill, ``--runs`` executions of the teacher's keyframes (with its variation, at
-random object poses, real perception). Prints the median and maximum wall time per execution,
-the simulated time, the real-time factor (simulated / wall seconds), and the share of physics, IK,
-rendering and perception in the wall time. Target: under 1 s per execution.
+random object poses, real perception; teacher seed 50, a development seed). Prints the median
+and maximum wall time per execution, the median CPU time, the simulated time, the real-time
+factor (simulated / wall seconds), and the share of physics, IK, trajectory, rendering and
+perception in the wall time. Figures (``_bench.report``): ``close_box_execution_s`` (median wall
+seconds, target 0.3) and ``pour_execution_s`` (target 0.5). ``--settle-tolerance`` times the
+simulation with early-ending settles (:attr:`keyframe_lfd.sim.env.SimConfig.settle_tolerance`).
 
 Rates: for each skill and kind, 10 demonstrations, action and goal models learned from them, then
 ``--n`` executions of samples of the action model at random object poses; prints the oracle's
@@ -12,7 +15,7 @@ success rate, the goal model's success rate and their agreement.
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_sim.py [--runs 10] [--rates] [--n 20] [--seed 0]
+    .venv/bin/python benchmarks/bench_sim.py [--runs 20] [--rates] [--n 20] [--seed 50]
 """
 
 from __future__ import annotations
@@ -24,17 +27,18 @@ import time
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
+from _bench import report  # noqa: E402
 
 from keyframe_lfd.geometry import to_robot_frame  # noqa: E402
 from keyframe_lfd.sim import SKILLS, get_skill, make_env  # noqa: E402
 from keyframe_lfd.sim import teacher as T  # noqa: E402
 
-TARGET_S = 1.0
+TARGETS_S = {"close-box": 0.3, "pour": 0.5}
 
 
-def time_skill(skill: str, runs: int, seed: int) -> None:
+def time_skill(skill: str, runs: int, seed: int, **config) -> None:
     t0 = time.perf_counter()
-    env = make_env(skill)
+    env = make_env(skill, **config)
     build = time.perf_counter() - t0
     rng = np.random.default_rng(seed)
     # one warm-up execution (first renders compile shaders)
@@ -44,9 +48,9 @@ def time_skill(skill: str, runs: int, seed: int) -> None:
     for _ in range(runs):
         good, _ = T.demo_keyframes(skill, "good", rng)
         obj = env.reset(rng)
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         ex = env.execute(to_robot_frame(good, obj))
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
         tim = ex.info["timing"]
         if "sim_time" not in tim:  # refused before moving (e.g. unreachable): nothing to time
             print(f"  skipped one demonstration: {ex.reason}")
@@ -59,22 +63,34 @@ def time_skill(skill: str, runs: int, seed: int) -> None:
                 tim["ik"],
                 tim["render"],
                 tim["perception"],
+                tim["trajectory"],
                 bool(ex.success),
+                cpu,
             )
         )
     env.close()
     a = np.array(rows, dtype=float)
-    wall, sim = a[:, 0], a[:, 1]
-    share = a[:, 2:6].sum(axis=0) / wall.sum()
+    wall, sim, cpu = a[:, 0], a[:, 1], a[:, 8]
+    share = a[:, 2:7].sum(axis=0) / wall.sum()
+    target = TARGETS_S[skill]
     print(
-        f"{skill:9s}  wall/execution median {np.median(wall):.3f} s  max {wall.max():.3f} s "
-        f"(target < {TARGET_S:.0f} s: {'ok' if wall.max() < TARGET_S else 'MISSED'})  "
-        f"simulated {np.median(sim):.2f} s  real-time factor {np.median(sim / wall):.1f}x"
+        f"{skill:9s}  wall/execution median {np.median(wall):.3f} s  max {wall.max():.3f} s  "
+        f"CPU median {np.median(cpu):.3f} s  simulated {np.median(sim):.2f} s  "
+        f"real-time factor {np.median(sim / wall):.1f}x"
     )
     print(
         f"{'':9s}  share of wall time: physics {share[0]:.0%}  ik {share[1]:.0%}  "
-        f"rendering {share[2]:.0%}  perception {share[3]:.0%}  other {1 - share.sum():.0%}  "
-        f"| oracle success {a[:, 6].mean():.0%} of {runs}  | env build {build:.2f} s"
+        f"trajectory {share[4]:.0%}  rendering {share[2]:.0%}  perception {share[3]:.0%}  "
+        f"other {1 - share.sum():.0%}  | oracle success {a[:, 7].mean():.0%} of {len(a)}  "
+        f"| env build {build:.2f} s"
+    )
+    suffix = "" if not config else "_" + "_".join(f"{k}{v}" for k, v in config.items())
+    report(
+        f"{skill.replace('-', '_')}_execution_s{suffix}",
+        float(np.median(wall)),
+        target,
+        "s",
+        f"median wall of {len(a)}; CPU median {np.median(cpu):.3f} s",
     )
 
 
@@ -105,17 +121,21 @@ def rates(n: int, seed: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description="time the MuJoCo simulation of the two skills")
-    ap.add_argument("--runs", type=int, default=10, help="timed executions per skill")
+    ap.add_argument("--runs", type=int, default=20, help="timed executions per skill")
     ap.add_argument("--rates", action="store_true", help="also measure learned-model rates")
     ap.add_argument("--n", type=int, default=20, help="executions per kind for --rates")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=50)
+    ap.add_argument("--settle-tolerance", type=float, default=None)
     args = ap.parse_args()
+    config = {}
+    if args.settle_tolerance is not None:
+        config["settle_tolerance"] = args.settle_tolerance
     print(
         f"simulation benchmark: {args.runs} executions per skill, real perception, "
         "320x240 overhead RGB-D at each keyframe"
     )
     for skill in ("close-box", "pour"):
-        time_skill(skill, args.runs, args.seed)
+        time_skill(skill, args.runs, args.seed, **config)
     if args.rates:
         rates(args.n, args.seed)
 

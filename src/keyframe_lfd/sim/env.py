@@ -201,6 +201,7 @@ class _Timer:
     ik: float = 0.0
     render: float = 0.0
     perception: float = 0.0
+    trajectory: float = 0.0
     sim_time: float = 0.0
     extra: dict = field(default_factory=dict)
 
@@ -475,8 +476,8 @@ class SimEnv:
             ``observations`` (m, 71) (NaN rows: not reached or not perceived),
             ``trajectory`` (commanded poses, (T, 7)),
             ``success`` (the oracle's), ``reason``, and ``info`` with ``oracle`` measurements,
-            ``timing`` (wall seconds of physics, ik, render, perception, total; simulated
-            seconds), ``keyframe_times``, ``observation_valid`` (m,), ``ee_poses`` (actual
+            ``timing`` (wall seconds of physics, ik, render, perception, trajectory, total;
+            simulated seconds), ``keyframe_times``, ``observation_valid`` (m,), ``ee_poses`` (actual
             end-effector pose at each reached keyframe, (k, 7)), ``object_pose`` and optionally
             ``frames`` / ``video``.
         """
@@ -500,6 +501,7 @@ class SimEnv:
         except (ValueError, TypeError) as exc:
             return refuse(f"invalid keyframes: {exc}")
         cfg = self.config
+        t_traj = time.perf_counter()
         start = self.ee_pose()
         try:
             traj = QuinticTrajectory.fit(
@@ -513,6 +515,7 @@ class SimEnv:
             return refuse(f"trajectory too long: {traj.duration:.1f} s > {cfg.max_duration:.1f} s")
         _, poses = traj.sample(cfg.control_rate)
         key_idx = traj.keyframe_sample_indices(cfg.control_rate)[1:]
+        timer.trajectory = time.perf_counter() - t_traj
         # ---- IK for every sample, before anything moves
         t0 = time.perf_counter()
         q = self.data.qpos[self._arm_qadr].copy()
@@ -623,6 +626,7 @@ class SimEnv:
             "ik": timer.ik,
             "render": timer.render,
             "perception": timer.perception,
+            "trajectory": timer.trajectory,
             "total": total,
             "sim_time": timer.sim_time,
         }

@@ -25,8 +25,14 @@ lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks scripts
 	$(BIN)/ruff format --check src tests benchmarks scripts
 
+# Each bench_*.py prints its figures as ratios to their targets (FIGURE lines) and appends them
+# to benchmarks/results.jsonl; collect_results.py writes them into benchmarks/results.json.
 bench: $(STAMP)
-	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
+	rm -f benchmarks/results.jsonl
+	for f in benchmarks/bench_*.py; do \
+		(cd benchmarks && BENCH_RESULTS=results.jsonl ../$(BIN)/python $$(basename $$f)) || exit 1; done
+	$(BIN)/python benchmarks/collect_results.py benchmarks/results.jsonl benchmarks/results.json
+	rm -f benchmarks/results.jsonl
 
 # Open an export with LeRobot's own LeRobotDataset (not part of `make test`): its own venv, since
 # LeRobot needs Python >= 3.12 and torch (a CUDA build from the package index, several GB).

@@ -663,19 +663,21 @@ class GaussianHMM:
         if not seen.all():  # diagonal only (fit refuses missing entries with full covariances)
             self._m_step_missing(X, seen, g, weights)
             return
+        diag = np.arange(d)
         for i in range(n):
             if weights[i] < 1e-10:
                 continue
             w = g[:, i] / weights[i]
             mu = w @ X
             diff = X - mu
+            means[i] = mu
             if self.covariance_type == "full":
                 cov = (diff * w[:, None]).T @ diff
                 cov = 0.5 * (cov + cov.T)
-            else:
-                cov = np.diag(w @ (diff**2))
-            means[i] = mu
-            covars[i] = cov + self.reg_covar * eye
+                covars[i] = cov + self.reg_covar * eye
+            else:  # diag(v) + reg I, written as its diagonal (the same numbers, no D x D temporaries)
+                covars[i] = 0.0
+                covars[i, diag, diag] = w @ (diff**2) + self.reg_covar
         self.means_ = means
         self.covars_ = covars
 

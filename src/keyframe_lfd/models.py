@@ -73,6 +73,7 @@ class ActionModel:
         n_restarts: int = 10,
         covariance_type: str = "diag",
         reg_covar: float = 1e-6,
+        tol_per_observation: float | None = None,
     ) -> ActionModel:
         """Learn from action demonstrations (``theta_A <- BWA(D_A)``, BIC over ``n_states``).
 
@@ -84,6 +85,9 @@ class ActionModel:
         n_states, n_restarts, covariance_type, reg_covar
             See :func:`keyframe_lfd.hmm.select_by_bic`. ``reg_covar`` is in metres^2 and
             quaternion units^2: the default 1e-6 floors each spread at 1 mm / ~0.1 degree.
+        tol_per_observation : float, optional
+            Baum-Welch convergence per observation (see :class:`keyframe_lfd.hmm.GaussianHMM`);
+            None: the absolute default ``tol``.
 
         Notes
         -----
@@ -106,6 +110,7 @@ class ActionModel:
             random_state=random_state,
             covariance_type=covariance_type,
             reg_covar=reg_covar,
+            tol_per_observation=tol_per_observation,
         )
         return cls(hmm=hmm, min_path_length=min(len(d) for d in demos))
 
@@ -291,6 +296,7 @@ class GoalModel:
         reg_covar: float = 3e-2,
         min_std: float = 1e-2,
         folds: int | None = DEFAULT_FOLDS,
+        tol_per_observation: float | None = None,
     ) -> GoalModel:
         """Learn from goal demonstrations (``theta_G <- BWA(D_G)``) and set the threshold.
 
@@ -316,6 +322,9 @@ class GoalModel:
             Floor on each feature's spread, in the feature's unit.
         folds : int or None
             Held-out folds of the threshold calibration (see :meth:`calibrate_threshold`).
+        tol_per_observation : float, optional
+            Baum-Welch convergence per observation, for the model and the held-out models (see
+            :class:`keyframe_lfd.hmm.GaussianHMM`); None: the absolute default ``tol``.
         """
         demos = check_sequences(goal_demos, allow_missing=True)
         if len(demos) < 2 and threshold is None:
@@ -341,6 +350,7 @@ class GoalModel:
             random_state=random_state,
             covariance_type=covariance_type,
             reg_covar=reg_covar,
+            tol_per_observation=tol_per_observation,
         )
         model = cls(
             hmm=hmm,
@@ -474,6 +484,7 @@ class GoalModel:
                 covariance_type=self.hmm.covariance_type,
                 reg_covar=self.hmm.reg_covar,
                 random_state=random_state,
+                tol_per_observation=getattr(self.hmm, "tol_per_observation", None),
             ).fit(rest, n_restarts=n_restarts)
             for i in idx:
                 loo[i], null[i] = hmm.log_likelihoods(

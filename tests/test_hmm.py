@@ -231,6 +231,22 @@ def test_load_rejects_another_format_version(tmp_path):
         GaussianHMM.load(path)
 
 
+def test_tolerance_per_observation_stops_earlier_on_more_data():
+    rng = np.random.default_rng(5)
+    centres = rng.normal(0, 3, size=(4, 5))
+    seqs = [centres + 0.3 * rng.standard_normal((4, 5)) for _ in range(40)]
+    absolute = GaussianHMM(6, covariance_type="diag", random_state=0).fit(seqs, 2)
+    relative = GaussianHMM(6, covariance_type="diag", random_state=0, tol_per_observation=1e-4).fit(
+        seqs, 2
+    )
+    assert relative.n_iter_ <= absolute.n_iter_
+    diffs = np.abs(np.diff(relative.history_))
+    if relative.converged_:
+        assert diffs[-1] < 1e-4 * 160
+    with pytest.raises(ValueError, match="tol_per_observation"):
+        GaussianHMM(2, tol_per_observation=0.0)
+
+
 def test_fit_is_reproducible():
     _, seqs = left_to_right_data(np.random.default_rng(14))
     a = GaussianHMM(3, random_state=5).fit(seqs, n_restarts=3)

@@ -111,6 +111,20 @@ def test_pour_scripted_success_and_failure(pour):
     assert not ex.success and "pellets in the bowl" in ex.reason
 
 
+def test_settle_tolerance_ends_settles_at_rest_and_keeps_the_outcome(pour):
+    settled = make_env("pour", observe=zeros_observe, settle_tolerance=0.01)
+    try:
+        fixed = run(pour, script("pour", "good"))
+        early = run(settled, script("pour", "good"))
+    finally:
+        settled.close()
+    assert early.success, early.reason
+    assert early.info["timing"]["sim_time"] < fixed.info["timing"]["sim_time"]
+    assert early.info["observation_valid"].all()
+    with pytest.raises(ValueError, match="settle_tolerance"):
+        make_env("pour", observe=zeros_observe, settle_tolerance=0.0)
+
+
 # ------------------------------------------------------------------------------ determinism
 
 

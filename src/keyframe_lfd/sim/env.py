@@ -67,6 +67,11 @@ from .skills import OracleResult, Skill, get_skill
 
 __all__ = ["ObserveFn", "SimConfig", "SimEnv", "default_config", "make_env"]
 
+_SOLVERS = {
+    "newton": mujoco.mjtSolver.mjSOL_NEWTON,
+    "cg": mujoco.mjtSolver.mjSOL_CG,
+    "pgs": mujoco.mjtSolver.mjSOL_PGS,
+}
 _SETTLE = "settle"  # a control tick that holds a keyframe (skipped once at rest)
 ARM_JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("robot:panda0_finger_joint1", "robot:panda0_finger_joint2")
@@ -98,8 +103,15 @@ class SimConfig:
         None (default): every settle lasts its full time. A speed (rad/s for hinges, m/s and
         rad/s for free bodies): a settle ends at the first control tick after which every
         joint speed of the scene (arm, fingers, objects) is below it; ``settle_time`` and
-        ``final_settle_time`` are then the longest settles. See ``benchmarks/settle_dev.py`` for
-        what it saves and how it changes outcomes.
+        ``final_settle_time`` are then the longest settles. Measured with
+        ``benchmarks/sim_option_dev.py`` on development seeds 50-52 (90 executions per skill,
+        tolerance 0.01): close the box 1.03x less CPU, pour 1.11x; 1 of 90 oracle verdicts
+        differ in each skill (the simulation is chaotic), 0 and 3 of 90 goal verdicts.
+    solver : str or None
+        None (default): the scene's constraint solver (CG, :mod:`keyframe_lfd.sim.scene`);
+        ``"newton"``, ``"cg"`` or ``"pgs"`` to override it.
+    solver_tolerance : float or None
+        None (default): the scene's solver tolerance (1e-8); else this one.
     max_linear_speed, max_angular_speed : float
         Trajectory speed limits (m/s, rad/s), see :func:`keyframe_lfd.trajectory.allocate_times`.
     max_duration : float
@@ -144,6 +156,8 @@ class SimConfig:
     settle_time: float = 0.2
     final_settle_time: float = 0.3
     settle_tolerance: float | None = None
+    solver: str | None = None
+    solver_tolerance: float | None = None
     max_linear_speed: float = 0.3
     max_angular_speed: float = 1.5
     max_duration: float = 30.0
@@ -176,6 +190,12 @@ class SimConfig:
             raise ValueError(
                 f"expected settle times >= 0, got {self.settle_time}, {self.final_settle_time}"
             )
+        if self.solver is not None and self.solver not in _SOLVERS:
+            raise ValueError(
+                f"solver: expected one of {sorted(_SOLVERS)} or None, got {self.solver!r}"
+            )
+        if self.solver_tolerance is not None and not self.solver_tolerance > 0:
+            raise ValueError(f"expected solver_tolerance > 0 or None, got {self.solver_tolerance}")
         if self.settle_tolerance is not None and not self.settle_tolerance > 0:
             raise ValueError(f"expected settle_tolerance > 0 or None, got {self.settle_tolerance}")
         if self.position_range < 0 or self.yaw_range < 0:
@@ -235,6 +255,10 @@ class SimEnv:
         spec: Skill = get_skill(cfg.skill)
         self.skill_spec = spec
         self.model = sc.build_model(spec, cfg.width, cfg.height, cfg.timestep)
+        if cfg.solver is not None:
+            self.model.opt.solver = _SOLVERS[cfg.solver]
+        if cfg.solver_tolerance is not None:
+            self.model.opt.tolerance = cfg.solver_tolerance
         self.data = mujoco.MjData(self.model)
         self._observe_fn = observe
         m = self.model

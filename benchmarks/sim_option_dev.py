@@ -1,8 +1,9 @@
 """Does a simulation option change outcomes? Side by side on development seeds (not a test).
 
-Compares a variant of the simulation (``--tolerance``: end each settle once the scene is at rest,
-:attr:`keyframe_lfd.sim.env.SimConfig.settle_tolerance`; ``--timestep``: another physics step)
-against the default on the same executions: for each skill, teacher seed and kind of teacher,
+Compares a variant of the simulation (``--set FIELD=VALUE`` of
+:class:`keyframe_lfd.sim.env.SimConfig`, e.g. ``settle_tolerance=0.01``: end each settle once the
+scene is at rest; ``timestep=0.005``; ``solver_tolerance=1e-6``) against the default on the same
+executions: for each skill, teacher seed and kind of teacher,
 10 demonstrations are recorded in each simulation (the same teacher draws), one action model is
 learned from the default's demonstrations (so both simulations execute the very same samples at
 the very same object poses), and each simulation's goal model from its own demonstrations.
@@ -15,7 +16,7 @@ Development seeds only (50 and up): no reported experiment uses them.
 
 Usage::
 
-    .venv/bin/python benchmarks/settle_dev.py --tolerance 0.01 --seeds 50 51 52 --n 20
+    .venv/bin/python benchmarks/sim_option_dev.py --set settle_tolerance=0.01 --seeds 50 51 52
 """
 
 from __future__ import annotations
@@ -90,8 +91,9 @@ def summarise(skill: str, rows: list[dict]) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--tolerance", type=float, default=None, help="settle_tolerance of the variant")
-    ap.add_argument("--timestep", type=float, default=None, help="physics timestep of the variant")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE", help="a SimConfig override"
+    )
     ap.add_argument("--seeds", type=int, nargs="+", default=[50, 51, 52])
     ap.add_argument("--n", type=int, default=20, help="executions per seed and kind")
     ap.add_argument("--skills", nargs="+", default=["close-box", "pour"])
@@ -101,12 +103,14 @@ def main() -> None:
     if min(args.seeds) < 50:
         ap.error("development seeds are 50 and up (0-49 belong to the reported experiments)")
     variant = {}
-    if args.tolerance is not None:
-        variant["settle_tolerance"] = args.tolerance
-    if args.timestep is not None:
-        variant["timestep"] = args.timestep
+    for item in args.set:
+        key, _, value = item.partition("=")
+        try:
+            variant[key] = json.loads(value)
+        except json.JSONDecodeError:
+            variant[key] = value
     if not variant:
-        ap.error("give --tolerance and/or --timestep")
+        ap.error("give at least one --set FIELD=VALUE")
     print(f"variant {variant} against the default; seeds {args.seeds}, {args.n} per seed and kind")
     results = []
     for skill in args.skills:

@@ -247,6 +247,22 @@ def test_tolerance_per_observation_stops_earlier_on_more_data():
         GaussianHMM(2, tol_per_observation=0.0)
 
 
+def test_one_blas_thread_gives_the_same_products():
+    """Baum-Welch runs BLAS on one thread: the same numbers as on all of them, for data of the
+    size the experiments learn from (up to 100 observations)."""
+    from keyframe_lfd.hmm import _one_blas_thread
+
+    rng = np.random.default_rng(8)
+    for n in (10, 50, 100):
+        pts = rng.normal(size=(n, 71))
+        w = rng.random(n)
+        with _one_blas_thread():
+            one = np.cov(pts, rowvar=False, bias=True), w @ pts, (pts * w[:, None]).T @ pts
+        full = np.cov(pts, rowvar=False, bias=True), w @ pts, (pts * w[:, None]).T @ pts
+        for a, b in zip(one, full, strict=True):
+            assert_array_equal(a, b)
+
+
 def test_fit_is_reproducible():
     _, seqs = left_to_right_data(np.random.default_rng(14))
     a = GaussianHMM(3, random_state=5).fit(seqs, n_restarts=3)

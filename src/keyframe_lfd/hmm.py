@@ -52,11 +52,12 @@ mean. Infinite values are never accepted.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
 import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
 from scipy.cluster.vq import kmeans2
@@ -88,6 +89,27 @@ def logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
     out = np.log(np.add.reduce(np.exp(a - m), axis=axis, keepdims=True))
     out += m
     return out.squeeze(axis=axis)
+
+
+@contextlib.contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """Run BLAS on one thread (with threadpoolctl, where it is installed; else unchanged).
+
+    Baum-Welch's BLAS products (the initial covariances, the M-step) are small: on a shared
+    2-core machine waking OpenBLAS's second thread for each costs more than the product (a 71-D
+    covariance of 100 points: 13 ms wall / 4 ms CPU on two threads, 0.6 / 0.15 ms on one). For
+    data of the size the experiments learn from (up to about 100 observations: 10-20 sequences
+    of keyframes) the products are the same numbers on one thread as on two (checked by
+    ``tests/test_hmm.py``); a large product (hundreds of observations, full covariances) may be
+    summed in another order, a relative difference of about 1e-13.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl comes with the test extras
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def _as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
@@ -552,10 +574,11 @@ class GaussianHMM:
         rng = _as_rng(self.random_state)
         seeds = rng.integers(0, 2**63 - 1, size=n_restarts)
         best: dict | None = None
-        for seed in seeds:
-            params = self._fit_once(seqs, np.random.default_rng(seed))
-            if best is None or params["log_likelihood_"] > best["log_likelihood_"]:
-                best = params
+        with _one_blas_thread():
+            for seed in seeds:
+                params = self._fit_once(seqs, np.random.default_rng(seed))
+                if best is None or params["log_likelihood_"] > best["log_likelihood_"]:
+                    best = params
         assert best is not None
         for k, v in best.items():
             setattr(self, k, v)

@@ -9,7 +9,8 @@ the CPU and wall seconds per size and the slope of log(time) against log(size) (
 
 Figures (``_bench.report``): ``goal_learn_160_s`` (target 5 s), ``goal_learn_slope``
 (target 1), ``action_learn_64_s`` (target 2 s), ``action_learn_slope`` (target 1); times are
-wall seconds.
+wall seconds. The same again with ``tol_per_observation=1e-4`` (figures ending ``_tpo``; an
+option, not the default: see :class:`keyframe_lfd.hmm.GaussianHMM`), unless ``--no-option``.
 
 Usage::
 
@@ -83,21 +84,28 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--goal-sizes", type=int, nargs="+", default=[10, 20, 40, 80, 160])
     ap.add_argument("--action-sizes", type=int, nargs="+", default=[4, 8, 16, 32, 64])
+    ap.add_argument("--no-option", action="store_true", help="skip the tol_per_observation runs")
     args = ap.parse_args()
-    walls, k = series(
-        "GoalModel.learn, N demonstrations of 4 x 71-D",
-        args.goal_sizes,
-        lambda n: GoalModel.learn(goal_demos(n), random_state=0),
-    )
-    report(f"goal_learn_{args.goal_sizes[-1]}_s", walls[-1], 5.0, "s", "wall")
-    report("goal_learn_slope", k, 1.0, "", "log-log slope of wall time against N")
-    walls, k = series(
-        "ActionModel.learn, 10 demonstrations of m keyframes",
-        args.action_sizes,
-        lambda m: ActionModel.learn(action_demos(m), random_state=0),
-    )
-    report(f"action_learn_{args.action_sizes[-1]}_s", walls[-1], 2.0, "s", "wall")
-    report("action_learn_slope", k, 1.0, "", "log-log slope of wall time against m")
+    for tpo in (None,) if args.no_option else (None, 1e-4):
+        kw = {} if tpo is None else {"tol_per_observation": tpo}
+        tag = "" if tpo is None else "_tpo"
+        note = "" if tpo is None else f", tol_per_observation={tpo:g}"
+        walls, k = series(
+            f"GoalModel.learn, N demonstrations of 4 x 71-D{note}",
+            args.goal_sizes,
+            lambda n, kw=kw: GoalModel.learn(goal_demos(n), random_state=0, **kw),
+        )
+        report(f"goal_learn_{args.goal_sizes[-1]}_s{tag}", walls[-1], 5.0, "s", "wall" + note)
+        report(f"goal_learn_slope{tag}", k, 1.0, "", "log-log slope of wall time against N" + note)
+        walls, k = series(
+            f"ActionModel.learn, 10 demonstrations of m keyframes{note}",
+            args.action_sizes,
+            lambda m, kw=kw: ActionModel.learn(action_demos(m), random_state=0, **kw),
+        )
+        report(f"action_learn_{args.action_sizes[-1]}_s{tag}", walls[-1], 2.0, "s", "wall" + note)
+        report(
+            f"action_learn_slope{tag}", k, 1.0, "", "log-log slope of wall time against m" + note
+        )
 
 
 if __name__ == "__main__":

@@ -575,8 +575,7 @@ class GaussianHMM:
         seeds = rng.integers(0, 2**63 - 1, size=n_restarts)
         best: dict | None = None
         with _one_blas_thread():
-            for seed in seeds:
-                params = self._fit_once(seqs, np.random.default_rng(seed))
+            for params in self._fit_restarts(seqs, [np.random.default_rng(s) for s in seeds]):
                 if best is None or params["log_likelihood_"] > best["log_likelihood_"]:
                     best = params
         assert best is not None
@@ -623,35 +622,96 @@ class GaussianHMM:
         self.endprob_ = end / end.sum()
         self.transmat_ = trans / trans.sum(axis=1, keepdims=True)
 
-    def _fit_once(self, seqs: list[np.ndarray], rng: np.random.Generator) -> dict:
+    _PARAMS = ("startprob_", "endprob_", "transmat_", "means_", "covars_")
+
+    def _fit_restarts(self, seqs: list[np.ndarray], rngs: list[np.random.Generator]) -> list[dict]:
+        """Baum-Welch from one initialisation per generator, all restarts in step.
+
+        Each restart runs exactly as it would alone (its own initialisation, E- and M-steps and
+        convergence test, the same numbers); only the forward and backward recursions of the
+        restarts still running are computed together, one array operation per time step for all
+        of them instead of one per restart. Returns one result per restart, in order.
+        """
         X = np.concatenate(seqs)
-        self._init_params(X, seqs, rng)
-        history: list[float] = []
-        converged = False
         tol = self.tol if self.tol_per_observation is None else self.tol_per_observation * len(X)
+        state = []
+        for rng in rngs:
+            self._init_params(X, seqs, rng)
+            state.append({k: getattr(self, k) for k in self._PARAMS})
+        history: list[list[float]] = [[] for _ in rngs]
+        converged = [False] * len(rngs)
+        active = list(range(len(rngs)))
         for _ in range(self.n_iter):
-            la, lb, ll, logb, lengths, mask = self._forward_backward(seqs)
-            total = float(ll.sum())
-            history.append(total)
-            if len(history) > 1 and abs(history[-1] - history[-2]) < tol:
-                converged = True
+            la, lb, ll, logb, lengths, mask = self._forward_backward_batch(seqs, state, active)
+            still = []
+            for j, r in enumerate(active):
+                h = history[r]
+                h.append(float(ll[j].sum()))
+                if len(h) > 1 and abs(h[-1] - h[-2]) < tol:
+                    converged[r] = True
+                    continue
+                for k in self._PARAMS:
+                    setattr(self, k, state[r][k])
+                self._m_step(X, la[j], lb[j], ll[j], logb[j], lengths, mask)
+                state[r] = {k: getattr(self, k) for k in self._PARAMS}
+                still.append(r)
+            active = still
+            if not active:
                 break
-            self._m_step(X, la, lb, ll, logb, lengths, mask)
-        else:
+        if active:
             # the last M-step's parameters were not scored; score them for a consistent record
-            total = float(self._forward_backward(seqs)[2].sum())
-            history.append(total)
-        return {
-            "startprob_": self.startprob_,
-            "endprob_": self.endprob_,
-            "transmat_": self.transmat_,
-            "means_": self.means_,
-            "covars_": self.covars_,
-            "log_likelihood_": history[-1],
-            "n_iter_": len(history) - 1,
-            "converged_": converged,
-            "history_": history,
-        }
+            ll = self._forward_backward_batch(seqs, state, active)[2]
+            for j, r in enumerate(active):
+                history[r].append(float(ll[j].sum()))
+        return [
+            {
+                **state[r],
+                "log_likelihood_": history[r][-1],
+                "n_iter_": len(history[r]) - 1,
+                "converged_": converged[r],
+                "history_": history[r],
+            }
+            for r in range(len(rngs))
+        ]
+
+    def _forward_backward_batch(
+        self, seqs: list[np.ndarray], state: list[dict], active: list[int]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_forward_backward` of several parameter sets (``state[r]``, r in ``active``)
+        at once: log_alpha, log_beta, logb (R, S, Tmax, n), log-likelihoods (R, S), lengths,
+        mask. Each restart's numbers are those :meth:`_forward_backward` gives it alone."""
+        logbs = []
+        for r in active:
+            for k in self._PARAMS:
+                setattr(self, k, state[r][k])
+            logb, lengths, mask = self._pad(seqs)
+            logbs.append(logb)
+        logb = np.stack(logbs)
+        R, S, tmax, n = logb.shape
+        ragged = bool((lengths != tmax).any())
+        with np.errstate(divide="ignore"):
+            log_start = np.log(np.stack([state[r]["startprob_"] for r in active]))
+            log_end = np.log(np.stack([state[r]["endprob_"] for r in active]))
+            log_a = np.log(np.stack([state[r]["transmat_"] for r in active]))[:, None]
+            log_alpha = np.empty((R, S, tmax, n))
+            log_alpha[:, :, 0] = log_start[:, None] + logb[:, :, 0]
+            for t in range(1, tmax):
+                step = logsumexp(log_alpha[:, :, t - 1, :, None] + log_a, axis=2)
+                step += logb[:, :, t]
+                if ragged:
+                    step = np.where(mask[None, :, t, None], step, log_alpha[:, :, t - 1])
+                log_alpha[:, :, t] = step
+            loglik = logsumexp(log_alpha[:, :, -1] + log_end[:, None], axis=2)
+            log_beta = np.empty((R, S, tmax, n))
+            log_beta[:, :, -1] = log_end[:, None]
+            for t in range(tmax - 2, -1, -1):
+                step = logsumexp(
+                    log_a + (logb[:, :, t + 1] + log_beta[:, :, t + 1])[:, :, None, :], axis=3
+                )
+                if ragged:
+                    step = np.where(mask[None, :, t + 1, None], step, log_beta[:, :, t + 1])
+                log_beta[:, :, t] = step
+        return log_alpha, log_beta, loglik, logb, lengths, mask
 
     def _m_step(
         self,

@@ -30,7 +30,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	rm -f benchmarks/results.jsonl
 	for f in benchmarks/bench_*.py; do \
-		(cd benchmarks && BENCH_RESULTS=results.jsonl ../$(BIN)/python $$(basename $$f)) || exit 1; done
+		(cd benchmarks && BENCH_RESULTS=results.jsonl $(abspath $(BIN))/python $$(basename $$f)) || exit 1; done
 	$(BIN)/python benchmarks/collect_results.py benchmarks/results.jsonl benchmarks/results.json
 	rm -f benchmarks/results.jsonl
 

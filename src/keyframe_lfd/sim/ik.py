@@ -9,6 +9,7 @@ remaining error), never silently replaced by the clamped pose.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -69,6 +70,12 @@ def pose_error(
     return err
 
 
+def _norm(v: np.ndarray) -> float:
+    """Euclidean norm of a vector, ``sqrt(v . v)``: ``np.linalg.norm``'s arithmetic without its
+    overhead (the same number)."""
+    return math.sqrt(v.dot(v))
+
+
 class IKSolver:
     """Damped-least-squares IK for one site and a set of hinge joints.
 
@@ -123,6 +130,8 @@ class IKSolver:
         self.nullspace_gain = float(nullspace_gain)
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
+        self._eye6 = np.eye(6)
+        self._eye_q = np.eye(len(ids))
 
     def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Site position (3,) and rotation matrix (3, 3) at joint angles ``q`` (7,)."""
@@ -153,27 +162,25 @@ class IKSolver:
         m, d = self.model, self.data
         q = np.clip(np.asarray(q_init, dtype=float), self.lower, self.upper)
         lam2 = self.damping**2
-        eye6 = np.eye(6)
+        eye6, eye_q, sid, dof = self._eye6, self._eye_q, self.site_id, self.dof_adr
+        tol_p, tol_r = 0.1 * self.position_tolerance, 0.1 * self.rotation_tolerance
         err = np.zeros(6)
         for _ in range(self.max_iterations):
             d.qpos[self.qpos_adr] = q
             mujoco.mj_kinematics(m, d)
-            err = pose_error(
-                d.site_xpos[self.site_id], d.site_xmat[self.site_id], target_pos, target_quat
-            )
-            if (
-                np.linalg.norm(err[:3]) < 0.1 * self.position_tolerance
-                and np.linalg.norm(err[3:]) < 0.1 * self.rotation_tolerance
-            ):
+            err = pose_error(d.site_xpos[sid], d.site_xmat[sid], target_pos, target_quat)
+            # |e| as np.linalg.norm computes it for a vector: sqrt(e . e)
+            if _norm(err[:3]) < tol_p and _norm(err[3:]) < tol_r:
                 break
             mujoco.mj_comPos(m, d)
-            mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self.site_id)
-            jac = np.vstack([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
+            mujoco.mj_jacSite(m, d, self._jacp, self._jacr, sid)
+            # a new array each time: a reused buffer changed the products' last bits
+            jac = np.vstack([self._jacp[:, dof], self._jacr[:, dof]])
             jjt = jac @ jac.T + lam2 * eye6
             dq = jac.T @ np.linalg.solve(jjt, err)
             # null-space pull towards the rest posture
             pinv = jac.T @ np.linalg.solve(jjt, eye6)
-            dq += (np.eye(len(q)) - pinv @ jac) @ (self.nullspace_gain * (self.q_rest - q))
+            dq += (eye_q - pinv @ jac) @ (self.nullspace_gain * (self.q_rest - q))
             step = np.max(np.abs(dq))
             if step > 0.3:
                 dq *= 0.3 / step
@@ -181,9 +188,7 @@ class IKSolver:
         else:
             d.qpos[self.qpos_adr] = q
             mujoco.mj_kinematics(m, d)
-            err = pose_error(
-                d.site_xpos[self.site_id], d.site_xmat[self.site_id], target_pos, target_quat
-            )
-        pe, re = float(np.linalg.norm(err[:3])), float(np.linalg.norm(err[3:]))
+            err = pose_error(d.site_xpos[sid], d.site_xmat[sid], target_pos, target_quat)
+        pe, re = _norm(err[:3]), _norm(err[3:])
         ok = pe < self.position_tolerance and re < self.rotation_tolerance
         return IKResult(q=q, position_error=pe, rotation_error=re, ok=ok)

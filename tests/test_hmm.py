@@ -263,6 +263,39 @@ def test_one_blas_thread_gives_the_same_products():
             assert_array_equal(a, b)
 
 
+def _fit_alone(model, seqs, rng):
+    """One Baum-Welch restart on its own: initialisation, then E- and M-steps to convergence."""
+    X = np.concatenate(seqs)
+    model._init_params(X, seqs, rng)
+    history = []
+    for _ in range(model.n_iter):
+        la, lb, ll, logb, lengths, mask = model._forward_backward(seqs)
+        history.append(float(ll.sum()))
+        if len(history) > 1 and abs(history[-1] - history[-2]) < model.tol:
+            break
+        model._m_step(X, la, lb, ll, logb, lengths, mask)
+    else:
+        history.append(float(model._forward_backward(seqs)[2].sum()))
+    return {k: getattr(model, k) for k in model._PARAMS}, history
+
+
+@pytest.mark.parametrize("cov, n", [("full", 3), ("diag", 8)])
+def test_restarts_in_step_equal_restarts_one_by_one(cov, n):
+    """fit runs its restarts' recursions batched; each restart's numbers are its own alone."""
+    rng = np.random.default_rng(9)
+    centres = rng.normal(0, 3, size=(9, 4))
+    seqs = [centres[:m] + 0.3 * rng.standard_normal((m, 4)) for m in rng.integers(5, 10, 8)]
+    model = GaussianHMM(n, covariance_type=cov, n_iter=15)
+    batched = model._fit_restarts(seqs, [np.random.default_rng(s) for s in range(3)])
+    for s, result in enumerate(batched):
+        params, history = _fit_alone(
+            GaussianHMM(n, covariance_type=cov, n_iter=15), seqs, np.random.default_rng(s)
+        )
+        assert result["history_"] == history
+        for k, v in params.items():
+            assert_array_equal(result[k], v)
+
+
 def test_fit_is_reproducible():
     _, seqs = left_to_right_data(np.random.default_rng(14))
     a = GaussianHMM(3, random_state=5).fit(seqs, n_restarts=3)

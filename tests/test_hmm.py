@@ -263,6 +263,16 @@ def test_one_blas_thread_gives_the_same_products():
             assert_array_equal(a, b)
 
 
+def test_lean_logsumexp_matches_scipy_with_minus_inf_rows():
+    from keyframe_lfd.hmm import logsumexp as lean
+
+    a = np.array([[[0.5, -np.inf, 2.0], [-np.inf, -np.inf, -np.inf], [-1e3, -1e3, 7.0]]] * 2)
+    with np.errstate(divide="ignore"):
+        for axis in (1, 2):
+            assert_allclose(lean(a.copy(), axis), logsumexp(a, axis=axis), rtol=1e-15)
+        assert np.isneginf(lean(a.copy(), 2)[0, 1])
+
+
 def _fit_alone(model, seqs, rng):
     """One Baum-Welch restart on its own: initialisation, then E- and M-steps to convergence."""
     X = np.concatenate(seqs)

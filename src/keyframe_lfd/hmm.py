@@ -76,6 +76,9 @@ _COVARIANCE_TYPES = ("full", "diag")
 _MISSING_RULES = ("marginalise", "expected")
 
 
+_LOWEST = np.finfo(np.float64).min
+
+
 def logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
     """log(sum(exp(a), axis)), stable, and -inf (not NaN) where every term is -inf.
 
@@ -85,7 +88,10 @@ def logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
     the wrappers of ``np.max`` / ``np.sum`` (the same reductions: the same numbers).
     """
     m = np.maximum.reduce(a, axis=axis, keepdims=True)
-    m[~np.isfinite(m)] = 0.0
+    # where every term is -inf, shift by the lowest finite number instead of 0: the result is
+    # -inf either way, and one operation replaces finding and zeroing the -inf entries (log
+    # probabilities are never +inf; a NaN stays a NaN either way)
+    np.maximum(m, _LOWEST, out=m)
     out = np.log(np.add.reduce(np.exp(a - m), axis=axis, keepdims=True))
     out += m
     return out.squeeze(axis=axis)

@@ -77,6 +77,7 @@ _MISSING_RULES = ("marginalise", "expected")
 
 
 _LOWEST = np.finfo(np.float64).min
+_LOG_2PI = math.log(2 * math.pi)  # equal to np.log(2 * np.pi), bit for bit
 
 
 def logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
@@ -407,7 +408,7 @@ class GaussianHMM:
             z = np.einsum("nij,Nnj->Nni", inv_chol, diff)
             maha = np.einsum("Nni,Nni->Nn", z, z)
             logdet = 2.0 * np.log(np.einsum("nii->ni", chol)).sum(axis=1)
-        return -0.5 * (d * np.log(2 * np.pi) + logdet[None] + maha)
+        return -0.5 * (d * _LOG_2PI + logdet[None] + maha)
 
     def _log_emission_missing(self, X: np.ndarray, gaps: np.ndarray, missing: str) -> np.ndarray:
         """The emissions of rows with missing entries: the marginal density of what was seen,
@@ -472,15 +473,16 @@ class GaussianHMM:
         return logb, lengths, mask
 
     def _forward(
-        self, logb: np.ndarray, lengths: np.ndarray, mask: np.ndarray
+        self, logb: np.ndarray, lengths: np.ndarray | None, mask: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Log forward variables (S, Tmax, n) and log-likelihoods (S,) of padded emissions.
+        """Log forward variables (S, Tmax, n) and log-likelihoods (S,) of padded emissions
+        (``lengths`` and ``mask`` None: nothing is padded).
 
         A padded step carries the forward variable of a finished sequence unchanged; when no
         sequence is padded (all of one length) that step is skipped, which changes no number.
         """
         S, tmax, n = logb.shape
-        ragged = bool((lengths != tmax).any())
+        ragged = lengths is not None and bool((lengths != tmax).any())
         with np.errstate(divide="ignore"):
             log_start = np.log(self.startprob_)
             log_end = np.log(self.endprob_)
@@ -489,10 +491,11 @@ class GaussianHMM:
             log_alpha[:, 0] = log_start + logb[:, 0]
             for t in range(1, tmax):
                 step = logsumexp(log_alpha[:, t - 1, :, None] + log_a, axis=1)
-                step += logb[:, t]
                 if ragged:
-                    step = np.where(mask[:, t, None], step, log_alpha[:, t - 1])
-                log_alpha[:, t] = step
+                    step += logb[:, t]
+                    log_alpha[:, t] = np.where(mask[:, t, None], step, log_alpha[:, t - 1])
+                else:
+                    np.add(step, logb[:, t], out=log_alpha[:, t])
             loglik = logsumexp(log_alpha[:, -1] + log_end, axis=1)
         return log_alpha, loglik
 
@@ -532,7 +535,9 @@ class GaussianHMM:
             missing entries (see the module docstring, "Missing entries").
         """
         self._check_fitted()
-        return float(self.log_likelihoods([seq], missing)[0])
+        (a,) = check_sequences([seq], self.n_features, allow_missing=True)
+        # one sequence: no padding, no mask (the numbers of log_likelihoods([seq]))
+        return float(self._forward(self._log_emission(a, missing)[None], None, None)[1][0])
 
     def log_likelihoods(
         self, sequences: Sequence[np.ndarray], missing: str = "marginalise"

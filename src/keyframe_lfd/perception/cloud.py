@@ -141,38 +141,89 @@ def estimate_normals(
     pts = points  # row-major order of the crop is that of the whole mask
     centre = pts.mean(axis=0)
     q = pts - centre
-    # channels: 1, x, y, z, xx, xy, xz, yy, yz, zz
-    chan = np.zeros(m.shape + (10,), dtype=np.float64)
-    chan[m, 0] = 1.0
-    chan[m, 1:4] = q
-    chan[m, 4] = q[:, 0] * q[:, 0]
-    chan[m, 5] = q[:, 0] * q[:, 1]
-    chan[m, 6] = q[:, 0] * q[:, 2]
-    chan[m, 7] = q[:, 1] * q[:, 1]
-    chan[m, 8] = q[:, 1] * q[:, 2]
-    chan[m, 9] = q[:, 2] * q[:, 2]
+    # channels first: 1, x, y, z, xx, xy, xz, yy, yz, zz (box filters along contiguous rows;
+    # each filtered line, so each sum, is that of the channels-last layout)
+    chan = np.zeros((10,) + m.shape, dtype=np.float64)
+    chan[0][m] = 1.0
+    chan[1][m] = q[:, 0]
+    chan[2][m] = q[:, 1]
+    chan[3][m] = q[:, 2]
+    chan[4][m] = q[:, 0] * q[:, 0]
+    chan[5][m] = q[:, 0] * q[:, 1]
+    chan[6][m] = q[:, 0] * q[:, 2]
+    chan[7][m] = q[:, 1] * q[:, 1]
+    chan[8][m] = q[:, 1] * q[:, 2]
+    chan[9][m] = q[:, 2] * q[:, 2]
     k = 2 * radius + 1
-    sums = ndimage.uniform_filter(chan, size=(k, k, 1), mode="constant", cval=0.0)[m]
-    count = sums[:, 0] * (k * k)
+    sums = ndimage.uniform_filter(chan, size=(1, k, k), mode="constant", cval=0.0)[:, m]
+    count = sums[0] * (k * k)
     ok = count > 2.5  # at least 3 neighbours (the filter returns means; allow for rounding)
-    safe = np.where(ok, sums[:, 0], 1.0)
-    mean = sums[:, 1:4] / safe[:, None]
-    cov = np.empty((n_pts, 3, 3), dtype=np.float64)
-    second = sums[:, 4:] / safe[:, None]
-    cov[:, 0, 0] = second[:, 0]
-    cov[:, 0, 1] = cov[:, 1, 0] = second[:, 1]
-    cov[:, 0, 2] = cov[:, 2, 0] = second[:, 2]
-    cov[:, 1, 1] = second[:, 3]
-    cov[:, 1, 2] = cov[:, 2, 1] = second[:, 4]
-    cov[:, 2, 2] = second[:, 5]
-    cov -= mean[:, :, None] * mean[:, None, :]
-    cov[~ok] = np.eye(3)
-    normals = smallest_eigenvector(cov)
+    safe = np.where(ok, sums[0], 1.0)
+    mx, my, mz = sums[1] / safe, sums[2] / safe, sums[3] / safe
+    # the covariance's six entries, second moments less the mean's outer product; identity
+    # where undefined
+    cov = [
+        sums[4] / safe - mx * mx,
+        sums[7] / safe - my * my,
+        sums[9] / safe - mz * mz,
+        sums[5] / safe - mx * my,
+        sums[6] / safe - mx * mz,
+        sums[8] / safe - my * mz,
+    ]
+    bad = ~ok
+    for i, c in enumerate(cov):
+        c[bad] = 1.0 if i < 3 else 0.0
+    normals = _smallest_eigenvector_sym(*cov)
     ok &= np.all(np.isfinite(normals), axis=1)
     flip = np.einsum("ij,ij->i", normals, np.asarray(viewpoint) - pts) < 0.0
     normals[flip] *= -1.0
     normals[~ok] = np.nan
     return normals, ok
+
+
+def _smallest_eigenvector_sym(
+    a00: NDArray[np.float64],
+    a11: NDArray[np.float64],
+    a22: NDArray[np.float64],
+    a01: NDArray[np.float64],
+    a02: NDArray[np.float64],
+    a12: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """:func:`smallest_eigenvector` of exactly symmetric matrices given by their six entries
+    (each shape (N,)): the same arithmetic on contiguous arrays, the same vectors."""
+    q = (a00 + a11 + a22) / 3.0
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = np.sqrt(
+        (b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0
+    )
+    safe_p = np.where(p > 0.0, p, 1.0)
+    det = (
+        b00 * (b11 * b22 - a12 * a12)
+        - a01 * (a01 * b22 - a12 * a02)
+        + a02 * (a01 * a12 - b11 * a02)
+    )
+    r = np.clip(det / (2.0 * safe_p**3), -1.0, 1.0)
+    phi = np.arccos(r) / 3.0
+    lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    # cov - lam I, entry by entry as the matrix expression computes it (off the diagonal
+    # a - lam * 0, which keeps the sign of a zero as there)
+    zero = lam * 0.0
+    m00, m11, m22 = a00 - lam, a11 - lam, a22 - lam
+    m01, m02, m12 = a01 - zero, a02 - zero, a12 - zero
+    rows = ((m00, m01, m02), (m01, m11, m12), (m02, m12, m22))
+    n = a00.shape[0]
+    cands = np.empty((n, 3, 3), dtype=np.float64)
+    for c, (i, j) in enumerate(((0, 1), (0, 2), (1, 2))):  # the rows' cross products
+        (x0, x1, x2), (y0, y1, y2) = rows[i], rows[j]
+        cands[:, c, 0] = x1 * y2 - x2 * y1
+        cands[:, c, 1] = x2 * y0 - x0 * y2
+        cands[:, c, 2] = x0 * y1 - x1 * y0
+    norms = np.einsum("nki,nki->nk", cands, cands)
+    best = np.argmax(norms, axis=1)
+    v = cands[np.arange(n), best]
+    length = np.sqrt(norms[np.arange(n), best])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return v / np.where(length > 0.0, length, np.nan)[:, None]
 
 
 def smallest_eigenvector(cov: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -109,9 +109,13 @@ class SimConfig:
         differ in each skill (the simulation is chaotic), 0 and 3 of 90 goal verdicts.
     solver : str or None
         None (default): the scene's constraint solver (CG, :mod:`keyframe_lfd.sim.scene`);
-        ``"newton"``, ``"cg"`` or ``"pgs"`` to override it.
+        ``"newton"``, ``"cg"`` or ``"pgs"`` to override it. Measured like
+        ``settle_tolerance``: Newton makes close the box 1.14x less CPU per execution with all
+        90 oracle and goal verdicts unchanged (a physics step 29 instead of 45 us); for pour it
+        is slower (217 instead of 145 us a step: 189 degrees of freedom).
     solver_tolerance : float or None
-        None (default): the scene's solver tolerance (1e-8); else this one.
+        None (default): the scene's solver tolerance (1e-8); else this one. 1e-6: 1.03x (close
+        the box) and 1.02x (pour) less CPU, 1 of 90 oracle verdicts differ in each.
     max_linear_speed, max_angular_speed : float
         Trajectory speed limits (m/s, rad/s), see :func:`keyframe_lfd.trajectory.allocate_times`.
     max_duration : float

@@ -16,6 +16,7 @@ success rate, the goal model's success rate and their agreement.
 Usage::
 
     .venv/bin/python benchmarks/bench_sim.py [--runs 20] [--rates] [--n 20] [--seed 50]
+        [--profile 25]   # also cProfile the timed executions: the 25 costliest functions
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from keyframe_lfd.sim import teacher as T  # noqa: E402
 TARGETS_S = {"close-box": 0.3, "pour": 0.5}
 
 
-def time_skill(skill: str, runs: int, seed: int, **config) -> None:
+def time_skill(skill: str, runs: int, seed: int, profile: int = 0, **config) -> None:
     t0 = time.perf_counter()
     env = make_env(skill, **config)
     build = time.perf_counter() - t0
@@ -45,11 +46,20 @@ def time_skill(skill: str, runs: int, seed: int, **config) -> None:
     env.reset(rng)
     env.execute(to_robot_frame(get_skill(skill).script("good", 0.0), env.object_pose))
     rows = []
+    prof = None
+    if profile:
+        import cProfile
+
+        prof = cProfile.Profile()
     for _ in range(runs):
         good, _ = T.demo_keyframes(skill, "good", rng)
         obj = env.reset(rng)
         t, c = time.perf_counter(), time.process_time()
+        if prof is not None:
+            prof.enable()
         ex = env.execute(to_robot_frame(good, obj))
+        if prof is not None:
+            prof.disable()
         wall, cpu = time.perf_counter() - t, time.process_time() - c
         tim = ex.info["timing"]
         if "sim_time" not in tim:  # refused before moving (e.g. unreachable): nothing to time
@@ -69,6 +79,11 @@ def time_skill(skill: str, runs: int, seed: int, **config) -> None:
             )
         )
     env.close()
+    if prof is not None:
+        import pstats
+
+        print(f"{skill}: cProfile of {runs} executions (times include the profiler's overhead)")
+        pstats.Stats(prof).sort_stats("tottime").print_stats(profile)
     a = np.array(rows, dtype=float)
     wall, sim, cpu = a[:, 0], a[:, 1], a[:, 8]
     share = a[:, 2:7].sum(axis=0) / wall.sum()
@@ -126,6 +141,7 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=20, help="executions per kind for --rates")
     ap.add_argument("--seed", type=int, default=50)
     ap.add_argument("--settle-tolerance", type=float, default=None)
+    ap.add_argument("--profile", type=int, default=0, help="print the N costliest functions")
     args = ap.parse_args()
     config = {}
     if args.settle_tolerance is not None:
@@ -135,7 +151,7 @@ def main() -> None:
         "320x240 overhead RGB-D at each keyframe"
     )
     for skill in ("close-box", "pour"):
-        time_skill(skill, args.runs, args.seed, **config)
+        time_skill(skill, args.runs, args.seed, args.profile, **config)
     if args.rates:
         rates(args.n, args.seed)
 

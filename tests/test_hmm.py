@@ -234,6 +234,81 @@ def test_load_rejects_another_format_version(tmp_path):
         GaussianHMM.load(path)
 
 
+def test_tolerance_per_observation_stops_earlier_on_more_data():
+    rng = np.random.default_rng(5)
+    centres = rng.normal(0, 3, size=(4, 5))
+    seqs = [centres + 0.3 * rng.standard_normal((4, 5)) for _ in range(40)]
+    absolute = GaussianHMM(6, covariance_type="diag", random_state=0).fit(seqs, 2)
+    relative = GaussianHMM(6, covariance_type="diag", random_state=0, tol_per_observation=1e-4).fit(
+        seqs, 2
+    )
+    assert relative.n_iter_ <= absolute.n_iter_
+    diffs = np.abs(np.diff(relative.history_))
+    if relative.converged_:
+        assert diffs[-1] < 1e-4 * 160
+    with pytest.raises(ValueError, match="tol_per_observation"):
+        GaussianHMM(2, tol_per_observation=0.0)
+
+
+def test_one_blas_thread_gives_the_same_products():
+    """Baum-Welch runs BLAS on one thread: the same numbers as on all of them, for data of the
+    size the experiments learn from (up to 100 observations)."""
+    from keyframe_lfd.hmm import _one_blas_thread
+
+    rng = np.random.default_rng(8)
+    for n in (10, 50, 100):
+        pts = rng.normal(size=(n, 71))
+        w = rng.random(n)
+        with _one_blas_thread():
+            one = np.cov(pts, rowvar=False, bias=True), w @ pts, (pts * w[:, None]).T @ pts
+        full = np.cov(pts, rowvar=False, bias=True), w @ pts, (pts * w[:, None]).T @ pts
+        for a, b in zip(one, full, strict=True):
+            assert_array_equal(a, b)
+
+
+def test_lean_logsumexp_matches_scipy_with_minus_inf_rows():
+    from keyframe_lfd.hmm import logsumexp as lean
+
+    a = np.array([[[0.5, -np.inf, 2.0], [-np.inf, -np.inf, -np.inf], [-1e3, -1e3, 7.0]]] * 2)
+    with np.errstate(divide="ignore"):
+        for axis in (1, 2):
+            assert_allclose(lean(a.copy(), axis), logsumexp(a, axis=axis), rtol=1e-15)
+        assert np.isneginf(lean(a.copy(), 2)[0, 1])
+
+
+def _fit_alone(model, seqs, rng):
+    """One Baum-Welch restart on its own: initialisation, then E- and M-steps to convergence."""
+    X = np.concatenate(seqs)
+    model._init_params(X, seqs, rng)
+    history = []
+    for _ in range(model.n_iter):
+        la, lb, ll, logb, lengths, mask = model._forward_backward(seqs)
+        history.append(float(ll.sum()))
+        if len(history) > 1 and abs(history[-1] - history[-2]) < model.tol:
+            break
+        model._m_step(X, la, lb, ll, logb, lengths, mask)
+    else:
+        history.append(float(model._forward_backward(seqs)[2].sum()))
+    return {k: getattr(model, k) for k in model._PARAMS}, history
+
+
+@pytest.mark.parametrize("cov, n", [("full", 3), ("diag", 8)])
+def test_restarts_in_step_equal_restarts_one_by_one(cov, n):
+    """fit runs its restarts' recursions batched; each restart's numbers are its own alone."""
+    rng = np.random.default_rng(9)
+    centres = rng.normal(0, 3, size=(9, 4))
+    seqs = [centres[:m] + 0.3 * rng.standard_normal((m, 4)) for m in rng.integers(5, 10, 8)]
+    model = GaussianHMM(n, covariance_type=cov, n_iter=15)
+    batched = model._fit_restarts(seqs, [np.random.default_rng(s) for s in range(3)])
+    for s, result in enumerate(batched):
+        params, history = _fit_alone(
+            GaussianHMM(n, covariance_type=cov, n_iter=15), seqs, np.random.default_rng(s)
+        )
+        assert result["history_"] == history
+        for k, v in params.items():
+            assert_array_equal(result[k], v)
+
+
 def test_fit_is_reproducible():
     _, seqs = left_to_right_data(np.random.default_rng(14))
     a = GaussianHMM(3, random_state=5).fit(seqs, n_restarts=3)

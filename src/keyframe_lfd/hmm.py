@@ -52,11 +52,12 @@ mean. Infinite values are never accepted.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
 import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
 from scipy.cluster.vq import kmeans2
@@ -75,17 +76,47 @@ _COVARIANCE_TYPES = ("full", "diag")
 _MISSING_RULES = ("marginalise", "expected")
 
 
+_LOWEST = np.finfo(np.float64).min
+_LOG_2PI = math.log(2 * math.pi)  # equal to np.log(2 * np.pi), bit for bit
+
+
 def logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
     """log(sum(exp(a), axis)), stable, and -inf (not NaN) where every term is -inf.
 
     A lean replacement for scipy.special.logsumexp, whose input checks dominate the run time of
-    forward-backward on keyframe-sized data.
+    forward-backward on keyframe-sized data. Call it inside ``np.errstate(divide="ignore")``
+    (``log 0`` is the intended ``-inf``); the ufunc reductions are called directly, without
+    the wrappers of ``np.max`` / ``np.sum`` (the same reductions: the same numbers).
     """
-    m = np.max(a, axis=axis, keepdims=True)
-    m = np.where(np.isfinite(m), m, 0.0)
-    with np.errstate(divide="ignore"):
-        out = np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)) + m
-    return np.squeeze(out, axis=axis)
+    m = np.maximum.reduce(a, axis=axis, keepdims=True)
+    # where every term is -inf, shift by the lowest finite number instead of 0: the result is
+    # -inf either way, and one operation replaces finding and zeroing the -inf entries (log
+    # probabilities are never +inf; a NaN stays a NaN either way)
+    np.maximum(m, _LOWEST, out=m)
+    out = np.log(np.add.reduce(np.exp(a - m), axis=axis, keepdims=True))
+    out += m
+    return out.squeeze(axis=axis)
+
+
+@contextlib.contextmanager
+def _one_blas_thread() -> Iterator[None]:
+    """Run BLAS on one thread (with threadpoolctl, where it is installed; else unchanged).
+
+    Baum-Welch's BLAS products (the initial covariances, the M-step) are small: on a shared
+    2-core machine waking OpenBLAS's second thread for each costs more than the product (a 71-D
+    covariance of 100 points: 13 ms wall / 4 ms CPU on two threads, 0.6 / 0.15 ms on one). For
+    data of the size the experiments learn from (up to about 100 observations: 10-20 sequences
+    of keyframes) the products are the same numbers on one thread as on two (checked by
+    ``tests/test_hmm.py``); a large product (hundreds of observations, full covariances) may be
+    summed in another order, a relative difference of about 1e-13.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl comes with the test extras
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def _as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
@@ -167,14 +198,26 @@ def _kmeans(X: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
     With fewer distinct points than ``n`` (k-means++ has no distance left to draw by), the
     centres are distinct points followed by uniformly drawn repeats.
     """
-    distinct = np.unique(X, axis=0)
-    if len(distinct) < n:
+    if _n_distinct_rows(X, n) < n:
+        distinct = np.unique(X, axis=0)
         extra = distinct[rng.integers(len(distinct), size=n - len(distinct))]
         return np.concatenate([distinct, extra])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "One of the clusters is empty": its centre is kept
-        centres, _ = kmeans2(X, n, iter=10, minit="++", seed=rng)
+        # X is finite (missing entries were filled, infinities refused): skip scipy's checks
+        centres, _ = kmeans2(X, n, iter=10, minit="++", seed=rng, check_finite=False)
     return centres
+
+
+def _n_distinct_rows(X: np.ndarray, enough: int) -> int:
+    """The number of distinct rows of a finite ``X`` (N, D), or ``enough`` once that many are
+    found (``np.unique(X, axis=0)`` sorts every row: 100x slower on keyframe data)."""
+    seen: set[bytes] = set()
+    for row in X + 0.0:  # + 0.0 turns -0.0 into 0.0: rows equal as numbers, equal as bytes
+        seen.add(row.tobytes())
+        if len(seen) >= enough:
+            return enough
+    return len(seen)
 
 
 def _check_stochastic(p: np.ndarray, name: str, shape: tuple[int, ...]) -> np.ndarray:
@@ -221,6 +264,12 @@ class GaussianHMM:
         Convergence when the total log-likelihood improves by less than ``tol``.
     random_state : int, numpy.random.Generator or None
         Seeds the initialisations.
+    tol_per_observation : float, optional
+        If given, convergence when the total log-likelihood improves by less than this times
+        the number of observations (instead of ``tol``). An absolute ``tol`` asks more of a
+        larger data set: fitted to 80 demonstrations instead of 20, a model with more states
+        than the data need ran 75-91 Baum-Welch iterations instead of 11-19, so learning grew
+        faster than the data. A training setting: not saved with the model.
 
     Attributes
     ----------
@@ -249,6 +298,7 @@ class GaussianHMM:
         n_iter: int = 100,
         tol: float = 1e-4,
         random_state: np.random.Generator | int | None = None,
+        tol_per_observation: float | None = None,
     ) -> None:
         if int(n_states) != n_states or n_states < 1:
             raise ValueError(f"n_states: expected a positive integer, got {n_states!r}")
@@ -266,6 +316,11 @@ class GaussianHMM:
         self.n_iter = int(n_iter)
         self.tol = float(tol)
         self.random_state = random_state
+        if tol_per_observation is not None and not tol_per_observation > 0:
+            raise ValueError(
+                f"tol_per_observation: expected > 0 or None, got {tol_per_observation}"
+            )
+        self.tol_per_observation = tol_per_observation
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -363,7 +418,7 @@ class GaussianHMM:
             z = np.einsum("nij,Nnj->Nni", inv_chol, diff)
             maha = np.einsum("Nni,Nni->Nn", z, z)
             logdet = 2.0 * np.log(np.einsum("nii->ni", chol)).sum(axis=1)
-        return -0.5 * (d * np.log(2 * np.pi) + logdet[None] + maha)
+        return -0.5 * (d * _LOG_2PI + logdet[None] + maha)
 
     def _log_emission_missing(self, X: np.ndarray, gaps: np.ndarray, missing: str) -> np.ndarray:
         """The emissions of rows with missing entries: the marginal density of what was seen,
@@ -416,6 +471,9 @@ class GaussianHMM:
         self, seqs: list[np.ndarray], missing: str = "marginalise"
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Log emissions padded to (S, Tmax, n), lengths (S,), and the (S, Tmax) validity mask."""
+        if len(seqs) == 1:  # nothing to pad
+            logb = self._log_emission(seqs[0], missing)[None]
+            return logb, np.array([len(seqs[0])]), np.ones(logb.shape[:2], dtype=bool)
         lengths = np.array([len(s) for s in seqs])
         logb_flat = self._log_emission(np.concatenate(seqs), missing)
         S, tmax, n = len(seqs), int(lengths.max()), self.n_states
@@ -423,6 +481,33 @@ class GaussianHMM:
         logb = np.zeros((S, tmax, n))
         logb[mask] = logb_flat
         return logb, lengths, mask
+
+    def _forward(
+        self, logb: np.ndarray, lengths: np.ndarray | None, mask: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Log forward variables (S, Tmax, n) and log-likelihoods (S,) of padded emissions
+        (``lengths`` and ``mask`` None: nothing is padded).
+
+        A padded step carries the forward variable of a finished sequence unchanged; when no
+        sequence is padded (all of one length) that step is skipped, which changes no number.
+        """
+        S, tmax, n = logb.shape
+        ragged = lengths is not None and bool((lengths != tmax).any())
+        with np.errstate(divide="ignore"):
+            log_start = np.log(self.startprob_)
+            log_end = np.log(self.endprob_)
+            log_a = np.log(self.transmat_)
+            log_alpha = np.empty((S, tmax, n))
+            log_alpha[:, 0] = log_start + logb[:, 0]
+            for t in range(1, tmax):
+                step = logsumexp(log_alpha[:, t - 1, :, None] + log_a, axis=1)
+                if ragged:
+                    step += logb[:, t]
+                    log_alpha[:, t] = np.where(mask[:, t, None], step, log_alpha[:, t - 1])
+                else:
+                    np.add(step, logb[:, t], out=log_alpha[:, t])
+            loglik = logsumexp(log_alpha[:, -1] + log_end, axis=1)
+        return log_alpha, loglik
 
     def _forward_backward(
         self, seqs: list[np.ndarray], missing: str = "marginalise"
@@ -432,22 +517,19 @@ class GaussianHMM:
         Returns log_alpha, log_beta (S, Tmax, n), log-likelihoods (S,), logb, lengths, mask.
         """
         logb, lengths, mask = self._pad(seqs, missing)
+        log_alpha, loglik = self._forward(logb, lengths, mask)
         S, tmax, n = logb.shape
+        ragged = bool((lengths != tmax).any())
         with np.errstate(divide="ignore"):
-            log_start = np.log(self.startprob_)
             log_end = np.log(self.endprob_)
             log_a = np.log(self.transmat_)
-        log_alpha = np.empty((S, tmax, n))
-        log_alpha[:, 0] = log_start + logb[:, 0]
-        for t in range(1, tmax):
-            step = logsumexp(log_alpha[:, t - 1, :, None] + log_a, axis=1) + logb[:, t]
-            log_alpha[:, t] = np.where(mask[:, t, None], step, log_alpha[:, t - 1])
-        log_beta = np.empty((S, tmax, n))
-        log_beta[:, -1] = log_end
-        for t in range(tmax - 2, -1, -1):
-            step = logsumexp(log_a + (logb[:, t + 1] + log_beta[:, t + 1])[:, None, :], axis=2)
-            log_beta[:, t] = np.where(mask[:, t + 1, None], step, log_beta[:, t + 1])
-        loglik = logsumexp(log_alpha[:, -1] + log_end, axis=1)
+            log_beta = np.empty((S, tmax, n))
+            log_beta[:, -1] = log_end
+            for t in range(tmax - 2, -1, -1):
+                step = logsumexp(log_a + (logb[:, t + 1] + log_beta[:, t + 1])[:, None, :], axis=2)
+                if ragged:
+                    step = np.where(mask[:, t + 1, None], step, log_beta[:, t + 1])
+                log_beta[:, t] = step
         return log_alpha, log_beta, loglik, logb, lengths, mask
 
     def log_likelihood(self, seq: np.ndarray, missing: str = "marginalise") -> float:
@@ -463,7 +545,9 @@ class GaussianHMM:
             missing entries (see the module docstring, "Missing entries").
         """
         self._check_fitted()
-        return float(self.log_likelihoods([seq], missing)[0])
+        (a,) = check_sequences([seq], self.n_features, allow_missing=True)
+        # one sequence: no padding, no mask (the numbers of log_likelihoods([seq]))
+        return float(self._forward(self._log_emission(a, missing)[None], None, None)[1][0])
 
     def log_likelihoods(
         self, sequences: Sequence[np.ndarray], missing: str = "marginalise"
@@ -471,7 +555,8 @@ class GaussianHMM:
         """log p(seq) of each sequence, shape (S,) (NaN entries as in :meth:`log_likelihood`)."""
         self._check_fitted()
         seqs = check_sequences(sequences, self.n_features, allow_missing=True)
-        return self._forward_backward(seqs, missing)[2]
+        logb, lengths, mask = self._pad(seqs, missing)
+        return self._forward(logb, lengths, mask)[1]  # the likelihood needs no backward pass
 
     def score(self, sequences: Sequence[np.ndarray]) -> float:
         """Total log-likelihood of the sequences (missing entries integrated out)."""
@@ -510,10 +595,10 @@ class GaussianHMM:
         rng = _as_rng(self.random_state)
         seeds = rng.integers(0, 2**63 - 1, size=n_restarts)
         best: dict | None = None
-        for seed in seeds:
-            params = self._fit_once(seqs, np.random.default_rng(seed))
-            if best is None or params["log_likelihood_"] > best["log_likelihood_"]:
-                best = params
+        with _one_blas_thread():
+            for params in self._fit_restarts(seqs, [np.random.default_rng(s) for s in seeds]):
+                if best is None or params["log_likelihood_"] > best["log_likelihood_"]:
+                    best = params
         assert best is not None
         for k, v in best.items():
             setattr(self, k, v)
@@ -558,34 +643,96 @@ class GaussianHMM:
         self.endprob_ = end / end.sum()
         self.transmat_ = trans / trans.sum(axis=1, keepdims=True)
 
-    def _fit_once(self, seqs: list[np.ndarray], rng: np.random.Generator) -> dict:
+    _PARAMS = ("startprob_", "endprob_", "transmat_", "means_", "covars_")
+
+    def _fit_restarts(self, seqs: list[np.ndarray], rngs: list[np.random.Generator]) -> list[dict]:
+        """Baum-Welch from one initialisation per generator, all restarts in step.
+
+        Each restart runs exactly as it would alone (its own initialisation, E- and M-steps and
+        convergence test, the same numbers); only the forward and backward recursions of the
+        restarts still running are computed together, one array operation per time step for all
+        of them instead of one per restart. Returns one result per restart, in order.
+        """
         X = np.concatenate(seqs)
-        self._init_params(X, seqs, rng)
-        history: list[float] = []
-        converged = False
+        tol = self.tol if self.tol_per_observation is None else self.tol_per_observation * len(X)
+        state = []
+        for rng in rngs:
+            self._init_params(X, seqs, rng)
+            state.append({k: getattr(self, k) for k in self._PARAMS})
+        history: list[list[float]] = [[] for _ in rngs]
+        converged = [False] * len(rngs)
+        active = list(range(len(rngs)))
         for _ in range(self.n_iter):
-            la, lb, ll, logb, lengths, mask = self._forward_backward(seqs)
-            total = float(ll.sum())
-            history.append(total)
-            if len(history) > 1 and abs(history[-1] - history[-2]) < self.tol:
-                converged = True
+            la, lb, ll, logb, lengths, mask = self._forward_backward_batch(seqs, state, active)
+            still = []
+            for j, r in enumerate(active):
+                h = history[r]
+                h.append(float(ll[j].sum()))
+                if len(h) > 1 and abs(h[-1] - h[-2]) < tol:
+                    converged[r] = True
+                    continue
+                for k in self._PARAMS:
+                    setattr(self, k, state[r][k])
+                self._m_step(X, la[j], lb[j], ll[j], logb[j], lengths, mask)
+                state[r] = {k: getattr(self, k) for k in self._PARAMS}
+                still.append(r)
+            active = still
+            if not active:
                 break
-            self._m_step(X, la, lb, ll, logb, lengths, mask)
-        else:
+        if active:
             # the last M-step's parameters were not scored; score them for a consistent record
-            total = float(self._forward_backward(seqs)[2].sum())
-            history.append(total)
-        return {
-            "startprob_": self.startprob_,
-            "endprob_": self.endprob_,
-            "transmat_": self.transmat_,
-            "means_": self.means_,
-            "covars_": self.covars_,
-            "log_likelihood_": history[-1],
-            "n_iter_": len(history) - 1,
-            "converged_": converged,
-            "history_": history,
-        }
+            ll = self._forward_backward_batch(seqs, state, active)[2]
+            for j, r in enumerate(active):
+                history[r].append(float(ll[j].sum()))
+        return [
+            {
+                **state[r],
+                "log_likelihood_": history[r][-1],
+                "n_iter_": len(history[r]) - 1,
+                "converged_": converged[r],
+                "history_": history[r],
+            }
+            for r in range(len(rngs))
+        ]
+
+    def _forward_backward_batch(
+        self, seqs: list[np.ndarray], state: list[dict], active: list[int]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`_forward_backward` of several parameter sets (``state[r]``, r in ``active``)
+        at once: log_alpha, log_beta, logb (R, S, Tmax, n), log-likelihoods (R, S), lengths,
+        mask. Each restart's numbers are those :meth:`_forward_backward` gives it alone."""
+        logbs = []
+        for r in active:
+            for k in self._PARAMS:
+                setattr(self, k, state[r][k])
+            logb, lengths, mask = self._pad(seqs)
+            logbs.append(logb)
+        logb = np.stack(logbs)
+        R, S, tmax, n = logb.shape
+        ragged = bool((lengths != tmax).any())
+        with np.errstate(divide="ignore"):
+            log_start = np.log(np.stack([state[r]["startprob_"] for r in active]))
+            log_end = np.log(np.stack([state[r]["endprob_"] for r in active]))
+            log_a = np.log(np.stack([state[r]["transmat_"] for r in active]))[:, None]
+            log_alpha = np.empty((R, S, tmax, n))
+            log_alpha[:, :, 0] = log_start[:, None] + logb[:, :, 0]
+            for t in range(1, tmax):
+                step = logsumexp(log_alpha[:, :, t - 1, :, None] + log_a, axis=2)
+                step += logb[:, :, t]
+                if ragged:
+                    step = np.where(mask[None, :, t, None], step, log_alpha[:, :, t - 1])
+                log_alpha[:, :, t] = step
+            loglik = logsumexp(log_alpha[:, :, -1] + log_end[:, None], axis=2)
+            log_beta = np.empty((R, S, tmax, n))
+            log_beta[:, :, -1] = log_end[:, None]
+            for t in range(tmax - 2, -1, -1):
+                step = logsumexp(
+                    log_a + (logb[:, :, t + 1] + log_beta[:, :, t + 1])[:, :, None, :], axis=3
+                )
+                if ragged:
+                    step = np.where(mask[None, :, t + 1, None], step, log_beta[:, :, t + 1])
+                log_beta[:, :, t] = step
+        return log_alpha, log_beta, loglik, logb, lengths, mask
 
     def _m_step(
         self,
@@ -633,19 +780,21 @@ class GaussianHMM:
         if not seen.all():  # diagonal only (fit refuses missing entries with full covariances)
             self._m_step_missing(X, seen, g, weights)
             return
+        diag = np.arange(d)
         for i in range(n):
             if weights[i] < 1e-10:
                 continue
             w = g[:, i] / weights[i]
             mu = w @ X
             diff = X - mu
+            means[i] = mu
             if self.covariance_type == "full":
                 cov = (diff * w[:, None]).T @ diff
                 cov = 0.5 * (cov + cov.T)
-            else:
-                cov = np.diag(w @ (diff**2))
-            means[i] = mu
-            covars[i] = cov + self.reg_covar * eye
+                covars[i] = cov + self.reg_covar * eye
+            else:  # diag(v) + reg I written as its diagonal: the same numbers, no D x D temporaries
+                covars[i] = 0.0
+                covars[i, diag, diag] = w @ (diff**2) + self.reg_covar
         self.means_ = means
         self.covars_ = covars
 
@@ -827,7 +976,8 @@ def select_by_bic(
     n_restarts : int
     random_state : int, Generator or None
     **kwargs
-        Passed to :class:`GaussianHMM` (``covariance_type``, ``reg_covar``, ``n_iter``, ``tol``).
+        Passed to :class:`GaussianHMM` (``covariance_type``, ``reg_covar``, ``n_iter``, ``tol``,
+        ``tol_per_observation``).
 
     Raises
     ------

@@ -14,8 +14,9 @@ Execution of a keyframe sequence (``execute``)
    before any motion, with ``reason`` ``"unreachable: ..."`` (which keyframe, how far off).
 4. The position actuators track the joint targets (with a velocity feed-forward that cancels the
    joint damping's lag); physics runs at ``timestep`` seconds. When a keyframe is reached the
-   target is held for ``settle_time`` seconds, then the overhead camera renders an RGB-D frame and
-   the perception pipeline turns it into the goal keyframe (one row of ``Q``).
+   target is held for ``settle_time`` seconds (or, with ``settle_tolerance``, until everything is
+   at rest, at most that long), then the overhead camera renders an RGB-D frame and the
+   perception pipeline turns it into the goal keyframe (one row of ``Q``).
 5. After the last keyframe (and a final settle), the oracle judges the outcome.
 
 Physics faults -- a non-finite state, a MuJoCo warning (bad acceleration, full contact buffer...),
@@ -66,6 +67,12 @@ from .skills import OracleResult, Skill, get_skill
 
 __all__ = ["ObserveFn", "SimConfig", "SimEnv", "default_config", "make_env"]
 
+_SOLVERS = {
+    "newton": mujoco.mjtSolver.mjSOL_NEWTON,
+    "cg": mujoco.mjtSolver.mjSOL_CG,
+    "pgs": mujoco.mjtSolver.mjSOL_PGS,
+}
+_SETTLE = "settle"  # a control tick that holds a keyframe (skipped once at rest)
 ARM_JOINTS = tuple(f"robot:panda0_joint{i}" for i in range(1, 8))
 FINGER_JOINTS = ("robot:panda0_finger_joint1", "robot:panda0_finger_joint2")
 EE_SITE = "end_effector"
@@ -92,6 +99,23 @@ class SimConfig:
         Time the robot holds each keyframe before the camera frame is taken, s.
     final_settle_time : float
         Extra time after the last keyframe before the oracle judges, s.
+    settle_tolerance : float or None
+        None (default): every settle lasts its full time. A speed (rad/s for hinges, m/s and
+        rad/s for free bodies): a settle ends at the first control tick after which every
+        joint speed of the scene (arm, fingers, objects) is below it; ``settle_time`` and
+        ``final_settle_time`` are then the longest settles. Measured with
+        ``benchmarks/sim_option_dev.py`` on development seeds 50-52 (90 executions per skill,
+        tolerance 0.01): close the box 1.03x less CPU, pour 1.11x; 1 of 90 oracle verdicts
+        differ in each skill (the simulation is chaotic), 0 and 3 of 90 goal verdicts.
+    solver : str or None
+        None (default): the scene's constraint solver (CG, :mod:`keyframe_lfd.sim.scene`);
+        ``"newton"``, ``"cg"`` or ``"pgs"`` to override it. Measured like
+        ``settle_tolerance``: Newton makes close the box 1.14x less CPU per execution with all
+        90 oracle and goal verdicts unchanged (a physics step 29 instead of 45 us); for pour it
+        is slower (217 instead of 145 us a step: 189 degrees of freedom).
+    solver_tolerance : float or None
+        None (default): the scene's solver tolerance (1e-8); else this one. 1e-6: 1.03x (close
+        the box) and 1.02x (pour) less CPU, 1 of 90 oracle verdicts differ in each.
     max_linear_speed, max_angular_speed : float
         Trajectory speed limits (m/s, rad/s), see :func:`keyframe_lfd.trajectory.allocate_times`.
     max_duration : float
@@ -135,6 +159,9 @@ class SimConfig:
     control_rate: float = 50.0
     settle_time: float = 0.2
     final_settle_time: float = 0.3
+    settle_tolerance: float | None = None
+    solver: str | None = None
+    solver_tolerance: float | None = None
     max_linear_speed: float = 0.3
     max_angular_speed: float = 1.5
     max_duration: float = 30.0
@@ -167,6 +194,14 @@ class SimConfig:
             raise ValueError(
                 f"expected settle times >= 0, got {self.settle_time}, {self.final_settle_time}"
             )
+        if self.solver is not None and self.solver not in _SOLVERS:
+            raise ValueError(
+                f"solver: expected one of {sorted(_SOLVERS)} or None, got {self.solver!r}"
+            )
+        if self.solver_tolerance is not None and not self.solver_tolerance > 0:
+            raise ValueError(f"expected solver_tolerance > 0 or None, got {self.solver_tolerance}")
+        if self.settle_tolerance is not None and not self.settle_tolerance > 0:
+            raise ValueError(f"expected settle_tolerance > 0 or None, got {self.settle_tolerance}")
         if self.position_range < 0 or self.yaw_range < 0:
             raise ValueError(f"expected ranges >= 0, got {self.position_range}, {self.yaw_range}")
 
@@ -190,6 +225,7 @@ class _Timer:
     ik: float = 0.0
     render: float = 0.0
     perception: float = 0.0
+    trajectory: float = 0.0
     sim_time: float = 0.0
     extra: dict = field(default_factory=dict)
 
@@ -223,6 +259,10 @@ class SimEnv:
         spec: Skill = get_skill(cfg.skill)
         self.skill_spec = spec
         self.model = sc.build_model(spec, cfg.width, cfg.height, cfg.timestep)
+        if cfg.solver is not None:
+            self.model.opt.solver = _SOLVERS[cfg.solver]
+        if cfg.solver_tolerance is not None:
+            self.model.opt.tolerance = cfg.solver_tolerance
         self.data = mujoco.MjData(self.model)
         self._observe_fn = observe
         m = self.model
@@ -321,7 +361,7 @@ class SimEnv:
         quat = np.array([np.cos(0.5 * yaw), 0.0, 0.0, np.sin(0.5 * yaw)])  # yaw about z
         pose = self.scene.reset(position, quat)
         mujoco.mj_forward(self.model, self.data)
-        self._warnings = np.array([w.number for w in self.data.warning])
+        self._warnings = self.data.warning.number.copy()
         self._object_start = pose.copy()
         self.object_pose = pose
         if cfg.self_filter or cfg.perceived_frame:
@@ -464,8 +504,8 @@ class SimEnv:
             ``observations`` (m, 71) (NaN rows: not reached or not perceived),
             ``trajectory`` (commanded poses, (T, 7)),
             ``success`` (the oracle's), ``reason``, and ``info`` with ``oracle`` measurements,
-            ``timing`` (wall seconds of physics, ik, render, perception, total; simulated
-            seconds), ``keyframe_times``, ``observation_valid`` (m,), ``ee_poses`` (actual
+            ``timing`` (wall seconds of physics, ik, render, perception, trajectory, total;
+            simulated seconds), ``keyframe_times``, ``observation_valid`` (m,), ``ee_poses`` (actual
             end-effector pose at each reached keyframe, (k, 7)), ``object_pose`` and optionally
             ``frames`` / ``video``.
         """
@@ -489,6 +529,7 @@ class SimEnv:
         except (ValueError, TypeError) as exc:
             return refuse(f"invalid keyframes: {exc}")
         cfg = self.config
+        t_traj = time.perf_counter()
         start = self.ee_pose()
         try:
             traj = QuinticTrajectory.fit(
@@ -502,6 +543,7 @@ class SimEnv:
             return refuse(f"trajectory too long: {traj.duration:.1f} s > {cfg.max_duration:.1f} s")
         _, poses = traj.sample(cfg.control_rate)
         key_idx = traj.keyframe_sample_indices(cfg.control_rate)[1:]
+        timer.trajectory = time.perf_counter() - t_traj
         # ---- IK for every sample, before anything moves
         t0 = time.perf_counter()
         q = self.data.qpos[self._arm_qadr].copy()
@@ -533,20 +575,24 @@ class SimEnv:
         notes: list[str] = []
         rate = cfg.control_rate
         settle_ticks = round(cfg.settle_time * rate)
+        tol = cfg.settle_tolerance
         video_every = None if video_fps is None else max(1, round(rate / video_fps))
         tick = 0
         key_pos = 0
         fault = None
         n_obs = 0
+        settled = False  # the settle in progress has come to rest (settle_tolerance)
+        still = np.zeros(7)
         for i in range(len(q_traj)):
             qdot = (q_traj[i] - q_traj[i - 1]) * rate if i > 0 else np.zeros(7)
-            ticks = [qdot]
+            ticks: list = [qdot]
             while key_pos < m and key_idx[key_pos] == i:
-                ticks.extend([np.zeros(7)] * settle_ticks)
+                ticks.extend([_SETTLE] * settle_ticks)
                 ticks.append(None)  # None: observe the next keyframe now
                 key_pos += 1
             for item in ticks:
                 if item is None:
+                    settled = False
                     k = n_obs
                     ee_poses[k] = self.ee_pose()
                     t1 = time.perf_counter()
@@ -563,18 +609,25 @@ class SimEnv:
                         frames.append(frame)
                     n_obs += 1
                     continue
+                holding = item is _SETTLE
+                if holding:
+                    if settled:
+                        continue
+                    item = still
                 fault = self._control_tick(q_traj[i], item, timer)
                 tick += 1
                 if video_every is not None and tick % video_every == 0:
                     video.append((self.render_side(*video_size), self.render_overhead()))
                 if fault:
                     break
+                if holding and tol is not None and self._at_rest(tol):
+                    settled = True
             if fault:
                 break
         if not fault:
             for _ in range(round(cfg.final_settle_time * rate)):
-                fault = self._control_tick(q_traj[-1], np.zeros(7), timer)
-                if fault:
+                fault = self._control_tick(q_traj[-1], still, timer)
+                if fault or (tol is not None and self._at_rest(tol)):
                     break
         info: dict = {
             "keyframe_times": traj.times[1:].copy(),
@@ -601,6 +654,7 @@ class SimEnv:
             "ik": timer.ik,
             "render": timer.render,
             "perception": timer.perception,
+            "trajectory": timer.trajectory,
             "total": total,
             "sim_time": timer.sim_time,
         }
@@ -648,15 +702,19 @@ class SimEnv:
         self.data.ctrl[self._arm_act] = q_target + self._ff * qdot
         mujoco.mj_step(self.model, self.data, nstep=nstep)
 
+    def _at_rest(self, tolerance: float) -> bool:
+        """Whether every joint speed of the scene (all of ``qvel``) is below ``tolerance``."""
+        return float(np.max(np.abs(self.data.qvel))) < tolerance
+
     def _fault(self) -> str | None:
         d = self.data
         if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return "non-finite state (NaN/inf in qpos or qvel)"
-        counts = np.array([w.number for w in d.warning])
+        counts = d.warning.number  # one array read; a list of MjWarningStat objects costs ~0.5 ms
         new = np.nonzero(counts > self._warnings)[0]
         if len(new):
             names = [mujoco.mjtWarning(int(i)).name for i in new]
-            self._warnings = counts
+            self._warnings = counts.copy()
             return f"MuJoCo warning {', '.join(names)} at t={d.time:.3f} s"
         arm_speed = float(np.max(np.abs(d.qvel[self._arm_dadr])))
         if arm_speed > self.config.max_speed:

@@ -7,9 +7,10 @@ it). Prints the wall time per episode and its shares: physics, IK, trajectory, r
 perception (timed inside ``SimEnv.execute``), the rest of the executions (fault checks, the
 oracle, Python), HMM scoring (``GoalModel.monitor``), relearning (``ActionModel.learn``) and
 the rest (sampling, run storage). Also prints an estimate of ``experiment fig7 --seeds 5
---workers 2`` from it: 10 variants x 5 seeds, each run 1 initial learning + an initial
-evaluation (10 executions) + 10 episodes, on 2 workers (figure ``fig7_estimate_s``, target
-900 s; this assumes two free cores and a per-episode cost like close the box's measured here).
+--workers 2`` from it: fig7's variants x 5 seeds, each run 1 initial learning + an initial
+evaluation (10 executions) + fig7's episodes (taken from ``keyframe_lfd.experiments``: 10
+variants of 20 episodes), on 2 workers (figure ``fig7_estimate_s``, target 900 s; this assumes
+two free cores and a per-episode cost like close the box's measured here).
 
 Usage::
 
@@ -29,6 +30,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from _bench import report  # noqa: E402
 
 import keyframe_lfd.improve as improve  # noqa: E402
+from keyframe_lfd.experiments import EXPERIMENTS  # noqa: E402
 from keyframe_lfd.models import ActionModel, GoalModel  # noqa: E402
 from keyframe_lfd.sim import make_env  # noqa: E402
 from keyframe_lfd.sim.teacher import generate_demos  # noqa: E402
@@ -160,9 +162,15 @@ def main() -> None:
         print("  share of the run: " + "  ".join(f"{k} {v / whole:.1%}" for k, v in parts.items()))
     if "close-box" in results:
         r = results["close-box"]
-        run = r["learn_s"] + r["initial_evaluation_s"] + 10 * r["per_episode_s"]
-        estimate = 10 * 5 * run / 2
-        report("fig7_estimate_s", estimate, 900.0, "s", "50 runs of close the box on 2 workers")
+        variants = EXPERIMENTS["fig7"]({})
+        runs = 5 * len(variants)
+        seconds = sum(
+            r["learn_s"] + r["initial_evaluation_s"] + v.config["n_episodes"] * r["per_episode_s"]
+            for v in variants
+        )
+        estimate = 5 * seconds / 2
+        note = f"{runs} runs of close the box on 2 workers"
+        report("fig7_estimate_s", estimate, 900.0, "s", note)
 
 
 if __name__ == "__main__":

@@ -181,7 +181,7 @@ def estimate_normals(
     return normals, ok
 
 
-def _smallest_eigenvector_sym(
+def _smallest_eigenvalue(
     a00: NDArray[np.float64],
     a11: NDArray[np.float64],
     a22: NDArray[np.float64],
@@ -189,8 +189,8 @@ def _smallest_eigenvector_sym(
     a02: NDArray[np.float64],
     a12: NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    """:func:`smallest_eigenvector` of exactly symmetric matrices given by their six entries
-    (each shape (N,)): the same arithmetic on contiguous arrays, the same vectors."""
+    """The smallest eigenvalues of symmetric 3x3 matrices given by their six entries (each shape
+    (N,)): the trigonometric solution of the characteristic cubic."""
     q = (a00 + a11 + a22) / 3.0
     b00, b11, b22 = a00 - q, a11 - q, a22 - q
     p = np.sqrt(
@@ -205,6 +205,20 @@ def _smallest_eigenvector_sym(
     r = np.clip(det / (2.0 * safe_p**3), -1.0, 1.0)
     phi = np.arccos(r) / 3.0
     lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    return lam
+
+
+def _smallest_eigenvector_sym(
+    a00: NDArray[np.float64],
+    a11: NDArray[np.float64],
+    a22: NDArray[np.float64],
+    a01: NDArray[np.float64],
+    a02: NDArray[np.float64],
+    a12: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """:func:`smallest_eigenvector` of exactly symmetric matrices given by their six entries
+    (each shape (N,)): the same arithmetic on contiguous arrays, the same vectors."""
+    lam = _smallest_eigenvalue(a00, a11, a22, a01, a02, a12)
     # cov - lam I, entry by entry as the matrix expression computes it (off the diagonal
     # a - lam * 0, which keeps the sign of a zero as there)
     zero = lam * 0.0
@@ -247,20 +261,7 @@ def smallest_eigenvector(cov: NDArray[np.float64]) -> NDArray[np.float64]:
     """
     a00, a11, a22 = cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2]
     a01, a02, a12 = cov[:, 0, 1], cov[:, 0, 2], cov[:, 1, 2]
-    q = (a00 + a11 + a22) / 3.0
-    b00, b11, b22 = a00 - q, a11 - q, a22 - q
-    p = np.sqrt(
-        (b00 * b00 + b11 * b11 + b22 * b22 + 2.0 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6.0
-    )
-    safe_p = np.where(p > 0.0, p, 1.0)
-    det = (
-        b00 * (b11 * b22 - a12 * a12)
-        - a01 * (a01 * b22 - a12 * a02)
-        + a02 * (a01 * a12 - b11 * a02)
-    )
-    r = np.clip(det / (2.0 * safe_p**3), -1.0, 1.0)
-    phi = np.arccos(r) / 3.0
-    lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+    lam = _smallest_eigenvalue(a00, a11, a22, a01, a02, a12)
     m = cov - lam[:, None, None] * np.eye(3)
     r0, r1, r2 = m[:, 0], m[:, 1], m[:, 2]
     cands = np.stack([np.cross(r0, r1), np.cross(r0, r2), np.cross(r1, r2)], axis=1)

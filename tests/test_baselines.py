@@ -34,8 +34,8 @@ from keyframe_lfd.baselines import (
 from keyframe_lfd.geometry import quat_multiply, rotation_distance
 from keyframe_lfd.hmm import GaussianHMM
 from keyframe_lfd.improve import read_log
-from keyframe_lfd.models import ActionModel, GoalModel
-from test_improve import GOAL_DIM, CrashingEnv, PushEnv, demo
+from keyframe_lfd.models import ActionModel
+from test_improve import CrashingEnv, PushEnv, demo, push_goal_model
 
 # Claims about the optimisers are medians over seeds. A run with a binary reward either finds the
 # success region or does not (per seed, 76 % to 100 % of the runs end with a successful mean,
@@ -545,13 +545,7 @@ def test_bad_start_is_refused(mean, cov, match):
 
 @pytest.fixture(scope="module")
 def push_goal():
-    rng = np.random.default_rng(0)
-    good = []
-    for _ in range(10):
-        q = 0.1 * rng.standard_normal((2, GOAL_DIM))
-        q[-1] += 1.0
-        good.append(q)
-    return GoalModel.learn(good, random_state=0, n_restarts=3)
+    return push_goal_model()
 
 
 @pytest.fixture(scope="module")

@@ -124,8 +124,9 @@ def demo(rng, push_x):
     )
 
 
-@pytest.fixture(scope="module")
-def goal_model():
+def push_goal_model() -> GoalModel:
+    """The push task's goal model: 10 two-keyframe demonstrations that end at 1 (also used by
+    tests/test_baselines.py)."""
     rng = np.random.default_rng(0)
     good = []
     for _ in range(10):
@@ -133,6 +134,11 @@ def goal_model():
         q[-1] += 1.0
         good.append(q)
     return GoalModel.learn(good, random_state=0, n_restarts=3)
+
+
+@pytest.fixture(scope="module")
+def goal_model():
+    return push_goal_model()
 
 
 @pytest.fixture(scope="module")

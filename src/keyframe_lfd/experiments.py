@@ -50,6 +50,7 @@ from keyframe_lfd.improve import ImproveConfig, read_log, self_improve, step_siz
 from keyframe_lfd.io import write_json
 from keyframe_lfd.models import ActionModel, GoalModel, learn_models
 from keyframe_lfd.paper import PAPER
+from keyframe_lfd.report import VARIANT_COLUMNS
 from keyframe_lfd.report import write_report as write_html_report
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -1236,15 +1237,7 @@ def _write_report(
     variants = summary.get("variants", {})
     if variants:
         lines += _table(
-            [
-                "variant",
-                "seeds ok",
-                "initial oracle (median)",
-                "final oracle (median)",
-                "median episode first >= 80%",
-                "seeds >= 80% within 10",
-                "paper",
-            ],
+            list(VARIANT_COLUMNS),
             [
                 [
                     vname,

@@ -28,6 +28,17 @@ from typing import Any
 from keyframe_lfd.io import atomic_path, read_json, read_jsonl
 from keyframe_lfd.paper import PAPER
 
+#: The columns of an experiment's table of variants (here and in its report.md).
+VARIANT_COLUMNS = (
+    "variant",
+    "seeds ok",
+    "initial oracle (median)",
+    "final oracle (median)",
+    "median episode first >= 80%",
+    "seeds >= 80% within 10",
+    "paper",
+)
+
 __all__ = ["detect", "write_report"]
 
 _MIME = {
@@ -526,16 +537,7 @@ def _experiment_page(folder: Path) -> str:
             ]
             for vname, v in variants.items()
         ]
-        header = [
-            "variant",
-            "seeds ok",
-            "initial oracle (median)",
-            "final oracle (median)",
-            "median episode first >= 80%",
-            "seeds >= 80% within 10",
-            "paper",
-        ]
-        sections.append(("Variants and the paper", _table(header, rows)))
+        sections.append(("Variants and the paper", _table(VARIANT_COLUMNS, rows)))
         if all("median_samples" in v for v in variants.values()):
             rows = [
                 [

@@ -1147,8 +1147,9 @@ def _baselines_report(summary: dict[str, Any]) -> list[str]:
         f"rollouts ({n_r} per episode or update); the evaluation executions after each episode "
         "or update (judged by the oracle, at new object poses) measure and are not counted. A "
         f"run's executions to 80% = {n_r} x the first episode (update) whose evaluation reaches "
-        "80%; 'never': not within the budget. Algorithm 1's evaluation executes samples of its "
-        "model (lambda = 1), a baseline's executes its mean. Every method starts from the same "
+        "80%; 'never': not within the budget. Every method's evaluation executes its current "
+        "mean: Algorithm 1's model's optimalPath, a baseline's search mean (fig7 and fig8 "
+        "evaluate Algorithm 1's samples instead). Every method starts from the same "
         "demonstrations, goal model and seed; the baselines' only reward is the goal model "
         "(binary verdict, or the log-likelihood clipped at tau_s).",
         "",

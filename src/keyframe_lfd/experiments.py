@@ -50,7 +50,7 @@ from keyframe_lfd.improve import ImproveConfig, read_log, self_improve, step_siz
 from keyframe_lfd.io import write_json
 from keyframe_lfd.models import ActionModel, GoalModel, learn_models
 from keyframe_lfd.paper import PAPER
-from keyframe_lfd.report import VARIANT_COLUMNS
+from keyframe_lfd.report import SAMPLING_COLUMNS, VARIANT_COLUMNS
 from keyframe_lfd.report import write_report as write_html_report
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -1260,15 +1260,7 @@ def _write_report(
                 "",
             ]
             lines += _table(
-                [
-                    "variant",
-                    "k",
-                    "samples (median)",
-                    "succeeded, oracle (median)",
-                    "accepted, goal model (median)",
-                    "seeds that forgot the user data",
-                    "median episode forgotten",
-                ],
+                list(SAMPLING_COLUMNS),
                 [
                     [
                         vname,

@@ -38,6 +38,16 @@ VARIANT_COLUMNS = (
     "seeds >= 80% within 10",
     "paper",
 )
+#: The columns of an experiment's table of sampling and forgetting (Alg. 1), in both reports.
+SAMPLING_COLUMNS = (
+    "variant",
+    "k",
+    "samples (median)",
+    "succeeded, oracle (median)",
+    "accepted, goal model (median)",
+    "seeds that forgot the user data",
+    "median episode forgotten",
+)
 
 __all__ = ["detect", "write_report"]
 
@@ -551,16 +561,7 @@ def _experiment_page(folder: Path) -> str:
                 ]
                 for vname, v in variants.items()
             ]
-            header = [
-                "variant",
-                "k",
-                "samples (median)",
-                "succeeded, oracle (median)",
-                "accepted, goal model (median)",
-                "seeds that forgot the user data",
-                "median episode forgotten",
-            ]
-            sections.append(("Sampling and forgetting", _table(header, rows)))
+            sections.append(("Sampling and forgetting", _table(SAMPLING_COLUMNS, rows)))
     if summary.get("recognition"):
         sections.append(
             ("Recognition", _confusion_table(summary["recognition"], PAPER["recognition"]))

@@ -336,3 +336,16 @@ def test_goal_dimensions_must_agree_and_counts_match(tmp_path):
         f["demos"] = np.zeros(3)
     with pytest.raises(ValueError, match=r"expected the group /demos, got a Dataset$"):
         ds.load(path)
+
+
+@pytest.mark.parametrize("name", ["action_keyframes", "ee_poses", "object_pose"])
+def test_a_quaternion_whose_norm_overflows_is_named(name, tmp_path):
+    # finite entries pass the finiteness check, but their norm is inf and normalising them
+    # would give a zero quaternion
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        values = f[f"demos/000001/{name}"][()]
+        values[..., 3:] = 1e200
+        replace(f, f"demos/000001/{name}", values)
+    with pytest.raises(ValueError, match=rf"demo 1 .*{name}: expected quaternions of finite norm"):
+        ds.load(path)

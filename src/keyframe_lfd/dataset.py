@@ -103,7 +103,13 @@ def _check_finite(arr: np.ndarray, name: str, allow_nan: bool = False) -> None:
 
 
 def _check_quaternions(poses: np.ndarray, name: str) -> None:
-    norms = np.linalg.norm(poses[..., 3:], axis=-1)
+    with np.errstate(over="ignore"):
+        norms = np.linalg.norm(poses[..., 3:], axis=-1)
+    if not np.all(np.isfinite(norms)):  # finite entries whose norm overflows (beyond ~1e154)
+        first = int(np.flatnonzero(~np.isfinite(norms.ravel()))[0])
+        raise ValueError(
+            f"{name}: expected quaternions of finite norm, got one that overflows at pose {first}"
+        )
     if np.any(norms < _QUAT_NORM_EPS):
         first = int(np.flatnonzero(norms.ravel() < _QUAT_NORM_EPS)[0])
         raise ValueError(f"{name}: expected non-zero quaternions, got a zero one at pose {first}")

@@ -98,6 +98,61 @@ def logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
     return out.squeeze(axis=axis)
 
 
+def _forward_pass(
+    log_start: np.ndarray,
+    log_a: np.ndarray,
+    log_end: np.ndarray,
+    logb: np.ndarray,
+    mask: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The forward recursion in log space, for one parameter set or a batch of them.
+
+    Parameters
+    ----------
+    log_start, log_end : array, broadcastable to (..., S, n)
+    log_a : array, broadcastable to (..., S, n, n)
+    logb : array, shape (..., S, Tmax, n)
+        Padded log emissions.
+    mask : array of bool, shape (S, Tmax), or None
+        Which steps are real; None when no sequence is padded. A padded step carries the
+        forward variable of a finished sequence unchanged.
+
+    Returns
+    -------
+    log_alpha : array, shape (..., S, Tmax, n)
+    loglik : array, shape (..., S)
+    """
+    with np.errstate(divide="ignore"):
+        log_alpha = np.empty(logb.shape)
+        log_alpha[..., 0, :] = log_start + logb[..., 0, :]
+        for t in range(1, logb.shape[-2]):
+            step = logsumexp(log_alpha[..., t - 1, :, None] + log_a, axis=-2)
+            if mask is None:
+                np.add(step, logb[..., t, :], out=log_alpha[..., t, :])
+            else:
+                step += logb[..., t, :]
+                log_alpha[..., t, :] = np.where(mask[:, t, None], step, log_alpha[..., t - 1, :])
+        loglik = logsumexp(log_alpha[..., -1, :] + log_end, axis=-1)
+    return log_alpha, loglik
+
+
+def _backward_pass(
+    log_a: np.ndarray, log_end: np.ndarray, logb: np.ndarray, mask: np.ndarray | None
+) -> np.ndarray:
+    """The backward recursion in log space (arguments as :func:`_forward_pass`): log_beta, shape
+    (..., S, Tmax, n); a padded step carries the finished sequence's variable unchanged."""
+    with np.errstate(divide="ignore"):
+        log_beta = np.empty(logb.shape)
+        log_beta[..., -1, :] = log_end
+        for t in range(logb.shape[-2] - 2, -1, -1):
+            emitted = (logb[..., t + 1, :] + log_beta[..., t + 1, :])[..., None, :]
+            step = logsumexp(log_a + emitted, axis=-1)
+            if mask is not None:
+                step = np.where(mask[:, t + 1, None], step, log_beta[..., t + 1, :])
+            log_beta[..., t, :] = step
+    return log_beta
+
+
 @contextlib.contextmanager
 def _one_blas_thread() -> Iterator[None]:
     """Run BLAS on one thread (with threadpoolctl, where it is installed; else unchanged).
@@ -482,32 +537,20 @@ class GaussianHMM:
         logb[mask] = logb_flat
         return logb, lengths, mask
 
+    def _log_parameters(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """log startprob_, log transmat_, log endprob_ (-inf where a probability is 0)."""
+        with np.errstate(divide="ignore"):
+            return np.log(self.startprob_), np.log(self.transmat_), np.log(self.endprob_)
+
     def _forward(
         self, logb: np.ndarray, lengths: np.ndarray | None, mask: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray]:
         """Log forward variables (S, Tmax, n) and log-likelihoods (S,) of padded emissions
-        (``lengths`` and ``mask`` None: nothing is padded).
-
-        A padded step carries the forward variable of a finished sequence unchanged; when no
-        sequence is padded (all of one length) that step is skipped, which changes no number.
-        """
-        S, tmax, n = logb.shape
-        ragged = lengths is not None and bool((lengths != tmax).any())
-        with np.errstate(divide="ignore"):
-            log_start = np.log(self.startprob_)
-            log_end = np.log(self.endprob_)
-            log_a = np.log(self.transmat_)
-            log_alpha = np.empty((S, tmax, n))
-            log_alpha[:, 0] = log_start + logb[:, 0]
-            for t in range(1, tmax):
-                step = logsumexp(log_alpha[:, t - 1, :, None] + log_a, axis=1)
-                if ragged:
-                    step += logb[:, t]
-                    log_alpha[:, t] = np.where(mask[:, t, None], step, log_alpha[:, t - 1])
-                else:
-                    np.add(step, logb[:, t], out=log_alpha[:, t])
-            loglik = logsumexp(log_alpha[:, -1] + log_end, axis=1)
-        return log_alpha, loglik
+        (``lengths`` and ``mask`` None: nothing is padded; when all sequences have one length
+        the mask is not applied either, which changes no number)."""
+        ragged = lengths is not None and bool((lengths != logb.shape[1]).any())
+        log_start, log_a, log_end = self._log_parameters()
+        return _forward_pass(log_start, log_a, log_end, logb, mask if ragged else None)
 
     def _forward_backward(
         self, seqs: list[np.ndarray], missing: str = "marginalise"
@@ -518,18 +561,9 @@ class GaussianHMM:
         """
         logb, lengths, mask = self._pad(seqs, missing)
         log_alpha, loglik = self._forward(logb, lengths, mask)
-        S, tmax, n = logb.shape
-        ragged = bool((lengths != tmax).any())
-        with np.errstate(divide="ignore"):
-            log_end = np.log(self.endprob_)
-            log_a = np.log(self.transmat_)
-            log_beta = np.empty((S, tmax, n))
-            log_beta[:, -1] = log_end
-            for t in range(tmax - 2, -1, -1):
-                step = logsumexp(log_a + (logb[:, t + 1] + log_beta[:, t + 1])[:, None, :], axis=2)
-                if ragged:
-                    step = np.where(mask[:, t + 1, None], step, log_beta[:, t + 1])
-                log_beta[:, t] = step
+        ragged = bool((lengths != logb.shape[1]).any())
+        _, log_a, log_end = self._log_parameters()
+        log_beta = _backward_pass(log_a, log_end, logb, mask if ragged else None)
         return log_alpha, log_beta, loglik, logb, lengths, mask
 
     def log_likelihood(self, seq: np.ndarray, missing: str = "marginalise") -> float:
@@ -708,30 +742,14 @@ class GaussianHMM:
             logb, lengths, mask = self._pad(seqs)
             logbs.append(logb)
         logb = np.stack(logbs)
-        R, S, tmax, n = logb.shape
-        ragged = bool((lengths != tmax).any())
+        ragged = bool((lengths != logb.shape[2]).any())
         with np.errstate(divide="ignore"):
-            log_start = np.log(np.stack([state[r]["startprob_"] for r in active]))
-            log_end = np.log(np.stack([state[r]["endprob_"] for r in active]))
+            log_start = np.log(np.stack([state[r]["startprob_"] for r in active]))[:, None]
+            log_end = np.log(np.stack([state[r]["endprob_"] for r in active]))[:, None]
             log_a = np.log(np.stack([state[r]["transmat_"] for r in active]))[:, None]
-            log_alpha = np.empty((R, S, tmax, n))
-            log_alpha[:, :, 0] = log_start[:, None] + logb[:, :, 0]
-            for t in range(1, tmax):
-                step = logsumexp(log_alpha[:, :, t - 1, :, None] + log_a, axis=2)
-                step += logb[:, :, t]
-                if ragged:
-                    step = np.where(mask[None, :, t, None], step, log_alpha[:, :, t - 1])
-                log_alpha[:, :, t] = step
-            loglik = logsumexp(log_alpha[:, :, -1] + log_end[:, None], axis=2)
-            log_beta = np.empty((R, S, tmax, n))
-            log_beta[:, :, -1] = log_end[:, None]
-            for t in range(tmax - 2, -1, -1):
-                step = logsumexp(
-                    log_a + (logb[:, :, t + 1] + log_beta[:, :, t + 1])[:, :, None, :], axis=3
-                )
-                if ragged:
-                    step = np.where(mask[None, :, t + 1, None], step, log_beta[:, :, t + 1])
-                log_beta[:, :, t] = step
+        mask_or_none = mask if ragged else None
+        log_alpha, loglik = _forward_pass(log_start, log_a, log_end, logb, mask_or_none)
+        log_beta = _backward_pass(log_a, log_end, logb, mask_or_none)
         return log_alpha, log_beta, loglik, logb, lengths, mask
 
     def _m_step(

@@ -484,7 +484,7 @@ class GoalModel:
                 covariance_type=self.hmm.covariance_type,
                 reg_covar=self.hmm.reg_covar,
                 random_state=random_state,
-                tol_per_observation=getattr(self.hmm, "tol_per_observation", None),
+                tol_per_observation=self.hmm.tol_per_observation,
             ).fit(rest, n_restarts=n_restarts)
             for i in idx:
                 loo[i], null[i] = hmm.log_likelihoods(

@@ -774,7 +774,14 @@ def test_nan_is_missing_for_diag_fits_and_an_error_for_full_ones(model, data):
     d = model.n_features
     seq = data.draw(hnp.arrays(float, (3, d), elements=finite))
     seq[data.draw(st.integers(0, 2)), data.draw(st.integers(0, d - 1))] = np.nan
-    assert np.isfinite(model.log_likelihood(seq))  # missing: integrated out
+    # missing: integrated out, so the score is finite wherever the model has a path of length 3
+    # (its probabilities may be zero: then -inf, never NaN)
+    s, a, e = (x > 0 for x in (model.startprob_, model.transmat_, model.endprob_))
+    has_path = bool(s.astype(int) @ a.astype(int) @ a.astype(int) @ e.astype(int) > 0)
+    with np.errstate(divide="ignore"):
+        ll = model.log_likelihood(seq)
+    assert not np.isnan(ll)
+    assert np.isfinite(ll) == has_path
     with pytest.raises(ValueError, match="covariance_type='diag' only"):
         GaussianHMM(1, covariance_type="full").fit([seq])
     fitted = GaussianHMM(1, covariance_type="diag").fit([seq], n_restarts=1)

@@ -523,16 +523,26 @@ class GaussianHMM:
 
     # ------------------------------------------------------------------ forward-backward
     def _pad(
-        self, seqs: list[np.ndarray], missing: str = "marginalise"
+        self,
+        seqs: list[np.ndarray],
+        missing: str = "marginalise",
+        X: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Log emissions padded to (S, Tmax, n), lengths (S,), and the (S, Tmax) validity mask."""
+        """Log emissions padded to (S, Tmax, n), lengths (S,), and the (S, Tmax) validity mask.
+
+        ``X`` is ``np.concatenate(seqs)`` if the caller has it (Baum-Welch does: one copy per
+        fit instead of one per restart and iteration). Sequences of one length need no padding:
+        the emissions are reshaped, the same numbers without the masked copy.
+        """
         if len(seqs) == 1:  # nothing to pad
             logb = self._log_emission(seqs[0], missing)[None]
             return logb, np.array([len(seqs[0])]), np.ones(logb.shape[:2], dtype=bool)
         lengths = np.array([len(s) for s in seqs])
-        logb_flat = self._log_emission(np.concatenate(seqs), missing)
+        logb_flat = self._log_emission(np.concatenate(seqs) if X is None else X, missing)
         S, tmax, n = len(seqs), int(lengths.max()), self.n_states
         mask = np.arange(tmax)[None, :] < lengths[:, None]
+        if lengths.min() == tmax:
+            return logb_flat.reshape(S, tmax, n), lengths, mask
         logb = np.zeros((S, tmax, n))
         logb[mask] = logb_flat
         return logb, lengths, mask
@@ -697,7 +707,7 @@ class GaussianHMM:
         converged = [False] * len(rngs)
         active = list(range(len(rngs)))
         for _ in range(self.n_iter):
-            la, lb, ll, logb, lengths, mask = self._forward_backward_batch(seqs, state, active)
+            la, lb, ll, logb, lengths, mask = self._forward_backward_batch(seqs, state, active, X)
             still = []
             for j, r in enumerate(active):
                 h = history[r]
@@ -715,7 +725,7 @@ class GaussianHMM:
                 break
         if active:
             # the last M-step's parameters were not scored; score them for a consistent record
-            ll = self._forward_backward_batch(seqs, state, active)[2]
+            ll = self._forward_backward_batch(seqs, state, active, X)[2]
             for j, r in enumerate(active):
                 history[r].append(float(ll[j].sum()))
         return [
@@ -730,7 +740,7 @@ class GaussianHMM:
         ]
 
     def _forward_backward_batch(
-        self, seqs: list[np.ndarray], state: list[dict], active: list[int]
+        self, seqs: list[np.ndarray], state: list[dict], active: list[int], X: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`_forward_backward` of several parameter sets (``state[r]``, r in ``active``)
         at once: log_alpha, log_beta, logb (R, S, Tmax, n), log-likelihoods (R, S), lengths,
@@ -739,7 +749,7 @@ class GaussianHMM:
         for r in active:
             for k in self._PARAMS:
                 setattr(self, k, state[r][k])
-            logb, lengths, mask = self._pad(seqs)
+            logb, lengths, mask = self._pad(seqs, X=X)
             logbs.append(logb)
         logb = np.stack(logbs)
         ragged = bool((lengths != logb.shape[2]).any())

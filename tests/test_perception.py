@@ -868,3 +868,43 @@ def test_a_valid_but_wrong_camera_gives_a_percept_or_a_value_error(
         assert refused(exc), exc
     else:
         check_percept(p, f.depth)
+
+
+def test_rgb_to_hue_is_colorsys_hue_and_rgb_to_hsv_hue() -> None:
+    import colorsys
+
+    from keyframe_lfd.perception.segment import rgb_to_hsv, rgb_to_hue
+
+    rng = np.random.default_rng(0)
+    rgb = rng.random((500, 3))
+    rgb[:20] = rgb[:20, :1]  # greys: hue 0
+    rgb[20:40, 1] = rgb[20:40, 0]  # ties between channels
+    hue = rgb_to_hue(rgb)
+    np.testing.assert_array_equal(hue, rgb_to_hsv(rgb)[0])
+    expected = np.array([colorsys.rgb_to_hsv(*c)[0] for c in rgb])
+    np.testing.assert_allclose(hue, expected, atol=1e-12)
+
+
+def test_vfh_cross_is_numpy_cross_bit_for_bit() -> None:
+    from keyframe_lfd.perception.vfh import _cross
+
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=(2, 1000, 3)) * np.logspace(-3, 3, 1000)[:, None]
+    np.testing.assert_array_equal(_cross(a, b), np.cross(a, b))
+
+
+def test_select_segment_extents_are_per_component_bounds() -> None:
+    from keyframe_lfd.perception.segment import select_segment
+
+    rng = np.random.default_rng(2)
+    plane = Plane(normal=np.array([0.0, 0.0, 1.0]), offset=0.0, inlier_fraction=1.0)
+    labels = rng.integers(0, 4, size=400)
+    labels[:4] = np.arange(4)  # every component has a point
+    # component k spans k * 10 cm along x: only components 1 and 2 are within 2-25 cm
+    points = np.column_stack([rng.random(400) * labels * 0.1, np.zeros(400), np.zeros(400)])
+    seg = select_segment(labels, 4, points, plane, min_points=1, extent_range=(0.02, 0.25))
+    spans = [np.ptp(points[labels == k, 0]) for k in range(4)]  # brute force, per label
+    plausible = [k for k in range(4) if 0.02 <= spans[k] <= 0.25]
+    counts = np.bincount(labels)
+    assert seg.label == max(plausible, key=lambda k: counts[k])
+    assert seg.sizes == tuple(sorted(counts, reverse=True))

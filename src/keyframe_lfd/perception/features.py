@@ -47,7 +47,7 @@ from numpy.typing import NDArray
 from scipy.spatial import ConvexHull, QhullError
 
 from .plane import Plane, plane_frame
-from .segment import rgb_to_hsv
+from .segment import rgb_to_hue
 
 __all__ = [
     "N_GENERIC",
@@ -241,7 +241,7 @@ def generic_features(
     array, shape (26,)
     """
     n = points.shape[0]
-    hue, _, _ = rgb_to_hsv(colors)
+    hue = rgb_to_hue(colors)
     ang = 2.0 * np.pi * hue
     cs, sn = np.cos(ang).mean(), np.sin(ang).mean()
     if np.hypot(cs, sn) < 1e-9:

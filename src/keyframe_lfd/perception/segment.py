@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage, sparse
+from scipy import sparse
 from scipy.sparse import csgraph
 
 from .plane import Plane, plane_frame
@@ -41,6 +41,7 @@ __all__ = [
     "connected_components",
     "hue_distance",
     "rgb_to_hsv",
+    "rgb_to_hue",
     "select_segment",
 ]
 
@@ -63,8 +64,25 @@ def rgb_to_hsv(
     """
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
     mx = np.maximum(np.maximum(r, g), b)
-    mn = np.minimum(np.minimum(r, g), b)
-    delta = mx - mn
+    delta = mx - np.minimum(np.minimum(r, g), b)
+    s = np.where(mx > 0.0, delta / np.where(mx > 0.0, mx, 1.0), 0.0)
+    return _hue(r, g, b, mx, delta), s, mx
+
+
+def rgb_to_hue(rgb: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The hue of :func:`rgb_to_hsv` alone (the same numbers), shape (...), in turns."""
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    mx = np.maximum(np.maximum(r, g), b)
+    return _hue(r, g, b, mx, mx - np.minimum(np.minimum(r, g), b))
+
+
+def _hue(
+    r: NDArray[np.float64],
+    g: NDArray[np.float64],
+    b: NDArray[np.float64],
+    mx: NDArray[np.float64],
+    delta: NDArray[np.float64],
+) -> NDArray[np.float64]:
     safe = np.where(delta > 0.0, delta, 1.0)
     h = np.where(
         mx == r,
@@ -72,8 +90,7 @@ def rgb_to_hsv(
         np.where(mx == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0),
     )
     h = np.where(delta > 0.0, h / 6.0, 0.0)
-    s = np.where(mx > 0.0, delta / np.where(mx > 0.0, mx, 1.0), 0.0)
-    return h % 1.0, s, mx
+    return h % 1.0
 
 
 def hue_distance(h1: NDArray[np.float64] | float, h2: float) -> NDArray[np.float64]:
@@ -127,7 +144,7 @@ def colour_match(
     out = (mx >= np.float32(val_min * scale)) & ((mx - mn) >= np.float32(sat_min) * mx)
     if where is not None:
         out &= where
-    h, _, _ = rgb_to_hsv(rgb[out].astype(np.float64) / scale)
+    h = rgb_to_hue(rgb[out].astype(np.float64) / scale)
     out[out] = hue_distance(h, float(th)) <= hue_tol
     return out
 
@@ -239,12 +256,13 @@ def select_segment(
     counts = np.bincount(labels, minlength=n)
     frame = plane_frame(plane.normal)
     uv = np.einsum("ni,ij->nj", points, frame[:, :2])
-    index = np.arange(n)
-    umin = ndimage.minimum(uv[:, 0], labels, index)
-    umax = ndimage.maximum(uv[:, 0], labels, index)
-    vmin = ndimage.minimum(uv[:, 1], labels, index)
-    vmax = ndimage.maximum(uv[:, 1], labels, index)
-    extent = np.hypot(np.asarray(umax) - umin, np.asarray(vmax) - vmin)
+    # per-component minima and maxima: points grouped by label (every label 0..n-1 has points)
+    order = np.argsort(labels, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    grouped = uv[order]
+    umin, vmin = np.minimum.reduceat(grouped, starts, axis=0).T
+    umax, vmax = np.maximum.reduceat(grouped, starts, axis=0).T
+    extent = np.hypot(umax - umin, vmax - vmin)
     lo, hi = extent_range
     plausible = (counts >= min_points) & (extent >= lo) & (extent <= hi)
     order = np.argsort(-counts, kind="stable")

@@ -85,17 +85,29 @@ def pair_features(
     other = np.where(swap[:, None], n1, n2)
     d = np.where(swap[:, None], -d, d)
     f3 = np.where(swap, -a2, a1)
-    v = np.cross(d, u)
+    v = _cross(d, u)
     v_norm = np.sqrt(np.einsum("ij,ij->i", v, v))
     valid &= v_norm > 0.0
     v = v / np.where(valid, v_norm, 1.0)[:, None]
-    w = np.cross(u, v)
+    w = _cross(u, v)
     f2 = np.einsum("ij,ij->i", v, other)
     f1 = np.arctan2(np.einsum("ij,ij->i", w, other), np.einsum("ij,ij->i", u, other))
     zero = ~valid
     for f in (f1, f2, f3, f4):
         f[zero] = 0.0
     return f1, f2, f3, f4, valid
+
+
+def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Row-wise cross products of (N, 3) arrays: ``numpy.cross``'s arithmetic (each component
+    one product less another), without its axis handling, which costs more than the products."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    out = np.empty(a.shape)
+    out[:, 0] = a1 * b2 - a2 * b1
+    out[:, 1] = a2 * b0 - a0 * b2
+    out[:, 2] = a0 * b1 - a1 * b0
+    return out
 
 
 def _bin(values: NDArray[np.float64], lo: float, hi: float, n_bins: int) -> NDArray[np.intp]:
@@ -130,12 +142,16 @@ def vfh(
             f"vfh: expected points and normals of one shape, got {points.shape} and {normals.shape}"
         )
     uniform = np.full(3 * n_bins, 1.0 / n_bins)
-    ok = np.all(np.isfinite(normals), axis=1) & np.all(np.isfinite(points), axis=1)
+    finite = np.all(np.isfinite(points), axis=1)
+    ok = np.all(np.isfinite(normals), axis=1) & finite
     if points.shape[0] == 0 or not ok.any():
         return uniform
-    centroid = points[np.all(np.isfinite(points), axis=1)].mean(axis=0)
-    mean_normal = normals[ok].mean(axis=0)
-    f1, f2, f3, _, valid = pair_features(centroid, mean_normal, points[ok], normals[ok])
+    if ok.all():  # the usual case: no copies
+        centroid, ok_points, ok_normals = points.mean(axis=0), points, normals
+    else:
+        centroid, ok_points, ok_normals = points[finite].mean(axis=0), points[ok], normals[ok]
+    mean_normal = ok_normals.mean(axis=0)
+    f1, f2, f3, _, valid = pair_features(centroid, mean_normal, ok_points, ok_normals)
     n_valid = int(valid.sum())
     if n_valid == 0:
         return uniform

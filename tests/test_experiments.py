@@ -175,6 +175,49 @@ def test_ray_local_gives_the_process_pool_summary(tmp_path):
     assert png[:4] == b"\x89PNG"
 
 
+def test_a_second_invocation_reuses_done_runs_and_says_so(tmp_path):
+    tiny = dict(n_episodes=1, n_iterations=1, n_eval=1, only=r"^close-box adaptive$")
+    first = run_experiment("fig8", tmp_path, seeds=[0], workers=1, show_progress=False, **tiny)
+    assert first["reused_runs"] == 0 and "reused" not in (tmp_path / "report.md").read_text()
+    (run_summary,) = tmp_path.rglob("seed_000/summary.json")
+    spent = json.loads(run_summary.read_text())["wall_time_s"]  # kept with the run
+    again = run_experiment("fig8", tmp_path, seeds=[0], workers=1, show_progress=False, **tiny)
+    assert again["reused_runs"] == 1 and again["n_runs"] == 1
+    assert again["runs_wall_time_s"] == pytest.approx(spent)
+    report = (tmp_path / "report.md").read_text()
+    assert "1 of 1 runs were done already" in report and f"sum to {spent:.0f} s" in report
+    assert again["earlier_wall_time_s"] == first["wall_time_s"]  # the first invocation's
+    assert f"the earlier invocations took {first['wall_time_s']:.0f} s in all" in report
+    third = run_experiment("fig8", tmp_path, seeds=[0], workers=1, show_progress=False, **tiny)
+    assert third["earlier_wall_time_s"] == pytest.approx(
+        first["wall_time_s"] + again["wall_time_s"]
+    )
+    assert _strip_times(again) == _strip_times(first)
+    # the close-box verdicts by lid angle are in the report, one row per execution bin
+    table = again["verdicts_by_outcome"]["close-box"]
+    # every monitored execution: the initial evaluation, one sample, the episode's evaluation
+    assert sum(r["n"] for r in table["rows"]) == 3 == again["recognition"]["close-box"]["n"]
+    assert (
+        sum(r["oracle"] for r in table["rows"])
+        == again["recognition"]["close-box"]["tp"] + (again["recognition"]["close-box"]["fn"])
+    )
+    assert "lid angle at the end (deg)" in report
+
+
+def test_reused_runs_recall_the_wall_time_the_earlier_summary_recorded():
+    from keyframe_lfd.experiments import _recall_wall_times
+
+    before = {"variants": {"v": {"runs": [{"seed": 0, "wall_time_s": 12.5}, {"seed": 1}]}}}
+    results = [
+        {"reused": True, "spec": {"variant": "v", "seed": 0}},  # made before times were kept
+        {"reused": True, "spec": {"variant": "v", "seed": 1}},  # nothing recorded
+        {"reused": True, "spec": {"variant": "v", "seed": 2}, "wall_time_s": 3.0},  # its own
+        {"spec": {"variant": "v", "seed": 0}, "wall_time_s": 7.0},  # ran now
+    ]
+    _recall_wall_times(results, before)
+    assert [r.get("wall_time_s") for r in results] == [12.5, None, 3.0, 7.0]
+
+
 @pytest.mark.slow
 def test_improve_seed_n_is_experiment_seed_n(tmp_path):
     """``keyframe-lfd improve --seed N`` runs exactly what seed N of an experiment runs."""
@@ -209,8 +252,9 @@ def _write_log(tmp_path, name, records):
     (run / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
 
 
-def test_verdicts_by_pellets_and_pose_errors_by_hand(tmp_path):
-    from keyframe_lfd.experiments import _pose_errors, _verdicts_by_pellets
+def test_verdicts_by_outcome_and_pose_errors_by_hand(tmp_path):
+    from keyframe_lfd.experiments import _pose_errors, _verdicts_by_outcome
+    from keyframe_lfd.sim.skills import get_skill
 
     its = [
         {"type": "iteration", "g": g, "oracle": n >= 21, "measured": m}
@@ -228,15 +272,52 @@ def test_verdicts_by_pellets_and_pose_errors_by_hand(tmp_path):
             "spec": {"skill": "pour", "variant": "pour adaptive", "name": "pour adaptive/seed_000"},
         }
     ]
-    rows = _verdicts_by_pellets(res, _read_logs(tmp_path, res))
+    rows = _verdicts_by_outcome(res, _read_logs(tmp_path, res), None, get_skill("pour").outcome)
     assert rows == [
-        {"pellets": "0-4", "n": 1, "accepted": 0},
-        {"pellets": "15-17", "n": 1, "accepted": 1},
-        {"pellets": "24-26", "n": 1, "accepted": 1},
+        {"bin": "0-4", "n": 1, "accepted": 0, "oracle": 0},
+        {"bin": "15-17", "n": 1, "accepted": 1, "oracle": 0},
+        {"bin": "24-26", "n": 1, "accepted": 1, "oracle": 1},
     ]
     e = _pose_errors(res, _read_logs(tmp_path, res))["pour"]
     assert e["n"] == 3 and e["mm_mean"] == pytest.approx(12.0) and e["mm_max"] == 14.0
     assert e["deg_mean"] is None  # a symmetric object: no yaw
+
+
+def test_verdicts_by_lid_angle_bin_the_edges_half_open(tmp_path):
+    from keyframe_lfd.experiments import _verdicts_by_outcome
+    from keyframe_lfd.sim.skills import get_skill
+
+    angles = [-0.2, 9.99, 10.0, 12.5, 14.9, 119.0]  # -0.2: pressed a little past the stop
+    its = [
+        {"type": "iteration", "g": int(a < 13), "oracle": a <= 10, "measured": {"lid_angle_deg": a}}
+        for a in angles
+    ]
+    _write_log(tmp_path, "close-box adaptive/seed_000", its)
+    res = [
+        {
+            "status": "ok",
+            "spec": {"skill": "close-box", "variant": "v", "name": "close-box adaptive/seed_000"},
+        }
+    ]
+    rows = _verdicts_by_outcome(
+        res, _read_logs(tmp_path, res), None, get_skill("close-box").outcome
+    )
+    assert [(r["bin"], r["n"], r["accepted"], r["oracle"]) for r in rows] == [
+        ("0-5", 1, 1, 1),
+        ("5-10", 1, 1, 1),
+        ("10-12.5", 1, 1, 1),  # exactly 10 deg: the oracle's tolerance is inclusive
+        ("12.5-15", 2, 1, 0),
+        (">= 90", 1, 0, 0),
+    ]
+
+
+def test_outcome_bins_refuse_empty_or_reversed_bins():
+    from keyframe_lfd.sim.skills import OutcomeBins
+
+    with pytest.raises(ValueError, match="at least one"):
+        OutcomeBins("x", "x", ())
+    with pytest.raises(ValueError, match="lo < hi"):
+        OutcomeBins("x", "x", (("a", 2.0, 1.0),))
 
 
 def test_ablation_rows_compare_the_same_seeds():

@@ -55,6 +55,7 @@ from keyframe_lfd.report import write_report as write_html_report
 
 if TYPE_CHECKING:  # pragma: no cover
     from keyframe_lfd.baselines import BaselineConfig
+    from keyframe_lfd.sim.skills import OutcomeBins
 
 __all__ = [
     "BASELINE_SETTINGS",
@@ -259,8 +260,8 @@ def run_one(spec: RunSpec, out_root: str | os.PathLike) -> dict[str, Any]:
         summary_path = out / "summary.json"
         if summary_path.exists():
             summary = json.loads(summary_path.read_text())
-            if summary.get("done"):
-                return {"status": "ok", "spec": _spec_dict(spec), **summary}
+            if summary.get("done"):  # its own wall time is in it if this code ran it
+                return {"status": "ok", "spec": _spec_dict(spec), **summary, "reused": True}
         from keyframe_lfd.sim import make_env
 
         cond = spec.conditions
@@ -310,6 +311,7 @@ def run_one(spec: RunSpec, out_root: str | os.PathLike) -> dict[str, Any]:
         env.close()
         summary = json.loads(summary_path.read_text())
         summary["wall_time_s"] = time.perf_counter() - t0
+        write_json(summary_path, summary)  # kept for a later invocation that reuses the run
         return {"status": "ok", "spec": _spec_dict(spec), **summary}
     except Exception as exc:
         return {
@@ -864,23 +866,22 @@ def _recognition_table(
     return table
 
 
-#: Pellet-count bins of the pour verdict table (the oracle's success is >= 21 of 30).
-PELLET_BINS = ((0, 4), (5, 9), (10, 14), (15, 17), (18, 20), (21, 23), (24, 26), (27, 30))
-
-
-def _verdicts_by_pellets(
-    results: list[dict[str, Any]], logs: Logs, variants: set[str] | None = None
+def _verdicts_by_outcome(
+    results: list[dict[str, Any]], logs: Logs, variants: set[str] | None, outcome: OutcomeBins
 ) -> list[dict[str, Any]]:
-    """Pour: how many executions the goal model accepted, by the pellets that reached the bowl."""
-    rows = [{"pellets": f"{lo}-{hi}", "n": 0, "accepted": 0} for lo, hi in PELLET_BINS]
+    """The goal model's verdicts by how far the executions got (a skill's
+    :class:`~keyframe_lfd.sim.skills.OutcomeBins`): per bin of the oracle's measurement, the
+    executions, those the goal model accepted and those the oracle judged a success."""
+    rows = [{"bin": label, "n": 0, "accepted": 0, "oracle": 0} for label, _, _ in outcome.bins]
     for r in _ok_runs(results, variants):
         for it in _monitored(logs[r["spec"]["name"]]):
-            count = it.get("measured", {}).get("pellets_in_bowl")
-            if count is None:
+            value = it.get("measured", {}).get(outcome.measure)
+            k = None if value is None else outcome.row(float(value))
+            if k is None:
                 continue
-            k = next(i for i, (lo, hi) in enumerate(PELLET_BINS) if lo <= count <= hi)
             rows[k]["n"] += 1
             rows[k]["accepted"] += int(bool(it["g"]))
+            rows[k]["oracle"] += int(bool(it["oracle"]))
     return [r for r in rows if r["n"]]
 
 
@@ -1229,6 +1230,17 @@ def _write_report(
     papers = papers or {}
     lines = [f"# Experiment `{name}`", ""]
     lines.append(f"Seeds: {summary.get('seeds')}; wall time {summary.get('wall_time_s', 0):.0f} s.")
+    if summary.get("reused_runs"):
+        n_runs = summary.get("n_runs")
+        spent = summary.get("runs_wall_time_s")
+        earlier = summary.get("earlier_wall_time_s")
+        lines[-1] += (
+            f" {summary['reused_runs']} of {n_runs} runs were done already (an earlier "
+            "invocation into this folder) and were reused, not rerun"
+            + (f"; the earlier invocations took {earlier:.0f} s in all" if earlier else "")
+            + (f"; the runs' own wall times sum to {spent:.0f} s" if spent else "")
+            + "."
+        )
     if summary.get("conditions"):
         lines.append("")
         lines.append(
@@ -1298,18 +1310,23 @@ def _write_report(
                 for skill, t in rec.items()
             ],
         )
-    pellets = summary.get("verdicts_by_pellets")
-    if pellets:
+    for skill, table in (summary.get("verdicts_by_outcome") or {}).items():
+        if not table["rows"]:
+            continue
         lines += [
-            "Pour: the goal model's verdicts by the pellets in the bowl at the end (the "
-            "oracle's success is >= 21 of 30).",
+            f"{skill}: the goal model's verdicts by the {table['label']} ({table['note']}).",
             "",
         ]
         lines += _table(
-            ["pellets in the bowl", "executions", "accepted"],
+            [table["label"], "executions", "accepted", "oracle successes"],
             [
-                [r["pellets"], str(r["n"]), f"{r['accepted']} ({_fmt(r['accepted'] / r['n'])})"]
-                for r in pellets
+                [
+                    r["bin"],
+                    str(r["n"]),
+                    f"{r['accepted']} ({_fmt(r['accepted'] / r['n'])})",
+                    str(r["oracle"]),
+                ]
+                for r in table["rows"]
             ],
         )
     pose = summary.get("pose_error")
@@ -1440,6 +1457,10 @@ def run_experiment(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    try:  # the invocation before this one, whose done runs this one reuses
+        before = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        before = {}
     figures: list[str] = []
     summary: dict[str, Any] = {"experiment": name, "seeds": list(seeds), "overrides": overrides}
     if clipped is not None and name != "baselines":
@@ -1476,8 +1497,19 @@ def run_experiment(
             },
         )
         results = run_specs(specs, out / "runs", workers, ray_address, show_progress)
+        _recall_wall_times(results, before)
         logs = _read_logs(out / "runs", results)
         summary["variants"] = _aggregate(results, logs)
+        reused = [r for r in results if r.get("reused")]
+        summary["reused_runs"], summary["n_runs"] = len(reused), len(results)
+        if reused:
+            recorded = [r["wall_time_s"] for r in results if r.get("wall_time_s") is not None]
+            summary["runs_wall_time_s"] = float(sum(recorded)) if recorded else None
+            # every earlier invocation into this folder, in all (each summary carries the sum
+            # of those before it)
+            times = [before.get("earlier_wall_time_s"), before.get("wall_time_s")]
+            times = [t for t in times if isinstance(t, int | float)]
+            summary["earlier_wall_time_s"] = float(sum(times)) if times else None
         summary["errors"] = [r for r in results if r["status"] != "ok"]
         summary["conditions"] = {
             v.name: _describe(v.conditions) for v in variants if v.conditions != SIMULATION
@@ -1503,6 +1535,19 @@ def run_experiment(
     _write_report(name, out, summary, figures, {v.name: v.paper for v in variants})
     write_html_report(out)
     return summary
+
+
+def _recall_wall_times(results: list[dict[str, Any]], before: Mapping[str, Any]) -> None:
+    """Give a reused run that does not carry its wall time (runs made before it was kept with
+    the run) the one the earlier invocation's summary recorded for it, if any."""
+    recorded = {
+        (name, r.get("seed")): r.get("wall_time_s")
+        for name, v in (before.get("variants") or {}).items()
+        for r in v.get("runs", [])
+    }
+    for r in results:
+        if r.get("reused") and r.get("wall_time_s") is None:
+            r["wall_time_s"] = recorded.get((r["spec"]["variant"], r["spec"]["seed"]))
 
 
 def _select(
@@ -1556,9 +1601,19 @@ def _analyse(
     # every monitored execution of the experiment's own variants: the goal model's verdict
     # against the oracle
     summary["recognition"] = _recognition_table(results, logs, own or None)
-    pour = {v.name for v in variants if v.skill == "pour" and (not v.group or not own)}
-    if pour:
-        summary["verdicts_by_pellets"] = _verdicts_by_pellets(results, logs, pour)
+    from keyframe_lfd.sim.skills import get_skill
+
+    by_outcome = {}
+    for skill in dict.fromkeys(v.skill for v in variants):
+        outcome = get_skill(skill).outcome
+        names = {v.name for v in variants if v.skill == skill and (not v.group or not own)}
+        if outcome is not None and names:
+            by_outcome[skill] = {
+                "label": outcome.label,
+                "note": outcome.note,
+                "rows": _verdicts_by_outcome(results, logs, names, outcome),
+            }
+    summary["verdicts_by_outcome"] = by_outcome
     if any(v.conditions.perceived_frame for v in variants):
         seen = {v.name for v in variants if v.conditions.perceived_frame and not v.group}
         summary["pose_error"] = _pose_errors(results, logs, seen or None)

@@ -12,13 +12,14 @@ command line then know it. See the README, "Adding a skill".
 
 from __future__ import annotations
 
-from .base import OracleResult, Posture, Skill, SkillScene
+from .base import OracleResult, OutcomeBins, Posture, Skill, SkillScene
 from .close_box import CLOSE_BOX
 from .pour import POUR
 
 __all__ = [
     "SKILLS",
     "OracleResult",
+    "OutcomeBins",
     "Posture",
     "Skill",
     "SkillScene",

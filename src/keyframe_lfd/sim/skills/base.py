@@ -23,6 +23,7 @@ __all__ = [
     "CAMERA_FOVY",
     "CAMERA_TARGET",
     "OracleResult",
+    "OutcomeBins",
     "Posture",
     "SimHost",
     "Skill",
@@ -50,6 +51,44 @@ class OracleResult:
     success: bool
     reason: str
     measurements: dict
+
+
+@dataclass(frozen=True)
+class OutcomeBins:
+    """How far an execution got, in bins of one oracle measurement: the rows of the table of
+    the goal model's verdicts that experiment reports give (a goal model's errors sit near the
+    oracle's threshold; this table shows how near).
+
+    Attributes
+    ----------
+    measure : str
+        Key of :attr:`OracleResult.measurements` (e.g. ``"pellets_in_bowl"``).
+    label : str
+        Column heading, e.g. ``"pellets in the bowl"``.
+    bins : tuple of (str, float, float)
+        ``(row label, lo, hi)``: a measurement ``x`` with ``lo <= x < hi`` is in the row.
+    note : str
+        Where the oracle's threshold lies, for the table's caption.
+    """
+
+    measure: str
+    label: str
+    bins: tuple[tuple[str, float, float], ...]
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.bins:
+            raise ValueError("OutcomeBins.bins: expected at least one (label, lo, hi), got none")
+        for label, lo, hi in self.bins:
+            if not lo < hi:
+                raise ValueError(f"OutcomeBins.bins: expected lo < hi, got {label!r}: {lo}, {hi}")
+
+    def row(self, value: float) -> int | None:
+        """Index of the bin ``value`` falls in, or None (outside every bin, or not finite)."""
+        for k, (_, lo, hi) in enumerate(self.bins):
+            if lo <= value < hi:
+                return k
+        return None
 
 
 @dataclass(frozen=True)
@@ -145,6 +184,8 @@ class Skill:
     symmetric : bool
         The object looks the same at every yaw (a bowl): a perceived object frame then has no
         yaw (:meth:`keyframe_lfd.sim.env.SimEnv.perceived_pose`).
+    outcome : OutcomeBins, optional
+        The oracle measurement the experiment reports tabulate the goal model's verdicts by.
     edit_model : callable(mujoco.MjSpec), optional
         Edits the compiled scene's spec before compilation (pour attaches the cup to the hand).
     """
@@ -163,6 +204,7 @@ class Skill:
     camera_fovy: float = CAMERA_FOVY
     style_noise: float = 0.0
     symmetric: bool = False
+    outcome: OutcomeBins | None = None
     edit_model: Callable[[mujoco.MjSpec], None] | None = None
 
     def __post_init__(self) -> None:

@@ -47,7 +47,7 @@ import numpy as np
 
 from keyframe_lfd.sim.mjcf import fmt
 
-from .base import OracleResult, Posture, SimHost, Skill
+from .base import OracleResult, OutcomeBins, Posture, SimHost, Skill
 
 __all__ = ["BOX_RGB", "BOX_SIZE", "CLOSE_BOX", "QUAT_DOWN", "close_box_oracle", "script"]
 
@@ -250,4 +250,21 @@ CLOSE_BOX = Skill(
     extra_keyframe=extra_keyframe,
     scene=BoxScene,
     config={"object_center": (0.55, 0.0), "home_position": (0.35, 0.0, 0.30)},
+    outcome=OutcomeBins(
+        measure="lid_angle_deg",
+        label="lid angle at the end (deg)",
+        bins=(
+            ("0-5", -math.inf, 5.0),
+            ("5-10", 5.0, 10.0),
+            ("10-12.5", 10.0, 12.5),
+            ("12.5-15", 12.5, 15.0),
+            ("15-20", 15.0, 20.0),
+            ("20-45", 20.0, 45.0),
+            ("45-90", 45.0, 90.0),
+            (">= 90", 90.0, math.inf),
+        ),
+        note=f"the oracle's success is a lid within {math.degrees(LID_TOLERANCE):.0f} deg of "
+        f"closed and the box neither pushed more than {100 * MAX_BOX_SHIFT:.0f} cm nor tipped "
+        f"more than {math.degrees(MAX_BOX_TILT):.0f} deg",
+    ),
 )

@@ -56,7 +56,7 @@ import numpy as np
 from keyframe_lfd.geometry import compose_poses, invert_pose, quat_from_axis_angle, quat_multiply
 from keyframe_lfd.sim.mjcf import fmt, ring_xml
 
-from .base import OracleResult, Posture, SimHost, Skill
+from .base import OracleResult, OutcomeBins, Posture, SimHost, Skill
 
 __all__ = [
     "BOWL_RGB",
@@ -384,5 +384,16 @@ POUR = Skill(
     camera_fovy=28.0,
     style_noise=math.radians(6.0),
     symmetric=True,
+    outcome=OutcomeBins(
+        measure="pellets_in_bowl",
+        label="pellets in the bowl",
+        bins=tuple(
+            (f"{lo}-{hi - 1}", lo, hi)
+            for lo, hi in ((0, 5), (5, 10), (10, 15), (15, 18), (18, 21), (21, 24), (24, 27))
+        )
+        + ((f"27-{N_PELLETS}", 27, N_PELLETS + 1),),
+        note=f"the oracle's success is >= {math.ceil(MIN_POURED_FRACTION * N_PELLETS)} of "
+        f"{N_PELLETS}",
+    ),
     edit_model=_attach_cup,
 )

@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: run test lint bench clean check-lerobot
+.PHONY: run test lint bench results clean check-lerobot
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +24,10 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks scripts
 	$(BIN)/ruff format --check src tests benchmarks scripts
+
+# Rerun the published experiments (hours: see the script) and refresh docs/results/.
+results: $(STAMP)
+	bash scripts/reproduce_results.sh
 
 # Each bench_*.py prints its figures as ratios to their targets (FIGURE lines) and appends them
 # to benchmarks/results.jsonl; collect_results.py writes them into benchmarks/results.json.

@@ -230,6 +230,15 @@ def test_same_seed_same_run(goal_model, bad_demos):
     assert [e.to_dict() for e in a.episodes] == [e.to_dict() for e in b.episodes]
 
 
+def test_relearning_uses_the_configured_convergence_rule(goal_model, bad_demos):
+    cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 1, "tol_per_observation": 1e-3})
+    result = run(goal_model, bad_demos, config=cfg)
+    assert result.action_model.hmm.tol_per_observation == 1e-3
+    assert run(goal_model, bad_demos, config=SMALL).action_model.hmm.tol_per_observation is None
+    with pytest.raises(ValueError, match="tol_per_observation"):
+        ImproveConfig(tol_per_observation=0.0)
+
+
 def test_stopping_condition(goal_model, bad_demos):
     cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 20, "stop_acceptance_rate": 0.8})
     result = run(goal_model, bad_demos, config=cfg)

@@ -346,3 +346,18 @@ def test_optional_first_stop_like_the_retreat_does_not_collapse_the_skill():
     assert_allclose(mk[-4:, :3][1:3], TRUE_POS[1:3], atol=0.01)
     loaded = ActionModel.from_dict(model.to_dict())
     assert loaded.path() == model.path()
+
+
+def test_learn_models_passes_the_convergence_rule_to_both_models():
+    from types import SimpleNamespace
+
+    from keyframe_lfd.models import learn_models
+
+    rng = np.random.default_rng(3)
+    pairs = [
+        SimpleNamespace(action_keyframes=a, goal_keyframes=goal_process(rng)) for a in demos(6)
+    ]
+    action, goal = learn_models(pairs, random_state=0, tol_per_observation=1e-3)
+    assert action.hmm.tol_per_observation == goal.hmm.tol_per_observation == 1e-3
+    default_action, default_goal = learn_models(pairs, random_state=0)
+    assert default_action.hmm.tol_per_observation is default_goal.hmm.tol_per_observation is None

@@ -265,6 +265,7 @@ _CONFIG_OPTIONS = {
     "n_eval": "n_eval",
     "stop_at": "stop_acceptance_rate",
     "max_redraws": "max_redraws",
+    "tol_per_observation": "tol_per_observation",
 }
 
 
@@ -337,6 +338,7 @@ def cmd_improve(args: argparse.Namespace) -> int:
             demos_path=args.demos,
             threshold=args.threshold,
             teacher_scale=conditions.teacher_scale,
+            tol_per_observation=config.tol_per_observation,
         )
         _check_demo_skill(args.demos, setup.demos, skill)
         env = env or make_env(skill, **conditions.env())
@@ -502,7 +504,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     from keyframe_lfd.experiments import run_experiment
 
     overrides = {}
-    for name in ("n_episodes", "n_iterations", "n_eval"):
+    for name in ("n_episodes", "n_iterations", "n_eval", "tol_per_observation"):
         v = getattr(args, name)
         if v is not None:
             overrides[name] = v
@@ -720,6 +722,14 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"evaluation executions after each episode (default: {dflt.n_eval})",
     )
     i.add_argument(
+        "--tol-per-observation",
+        type=_positive_float,
+        metavar="NATS",
+        help="Baum-Welch convergence per observation, for many or long demonstrations (e.g. "
+        "1e-4: learning then grows about linearly with the data); default: an absolute "
+        "tolerance",
+    )
+    i.add_argument(
         "--use-failures",
         action="store_true",
         default=None,
@@ -795,6 +805,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     x.add_argument("--iterations", dest="n_iterations", type=_positive_int, default=None)
     x.add_argument("--n-eval", dest="n_eval", type=_non_negative_int, default=None)
+    x.add_argument(
+        "--tol-per-observation",
+        dest="tol_per_observation",
+        type=_positive_float,
+        default=None,
+        metavar="NATS",
+        help="Baum-Welch convergence per observation for every model the runs learn (e.g. "
+        "1e-4); default: the absolute tolerance the published results use",
+    )
     x.add_argument(
         "--only",
         default=None,

@@ -210,6 +210,7 @@ def prepare_skill(
     demos_path: str | os.PathLike | None = None,
     threshold: float | None = None,
     teacher_scale: float = 1.0,
+    tol_per_observation: float | None = None,
 ) -> Setup:
     """Demonstrations (scripted teacher or a file) and the two models learned from them.
 
@@ -230,6 +231,8 @@ def prepare_skill(
         Explicit goal threshold ``tau_s``; calibrated from the demonstrations if None.
     teacher_scale : float
         Multiplies the scripted teacher's variation.
+    tol_per_observation : float, optional
+        Baum-Welch convergence per observation (:func:`keyframe_lfd.models.learn_models`).
     """
     if demos_path is not None:
         from keyframe_lfd.dataset import load_demos
@@ -242,7 +245,9 @@ def prepare_skill(
         demos = generate_demos(
             skill, kind, n_demos, rng=seed_streams(seed)[0], env=env, config=teacher
         )
-    action, goal = learn_models(demos, random_state=seed, threshold=threshold)
+    action, goal = learn_models(
+        demos, random_state=seed, threshold=threshold, tol_per_observation=tol_per_observation
+    )
     action_demos = [np.asarray(d.action_keyframes) for d in demos]
     goal_demos = [np.asarray(d.goal_keyframes) for d in demos]
     return Setup(skill, kind, action_demos, goal_demos, action, goal, list(demos))
@@ -273,6 +278,7 @@ def run_one(spec: RunSpec, out_root: str | os.PathLike) -> dict[str, Any]:
             spec.seed,
             env=env,
             teacher_scale=cond.teacher_scale,
+            tol_per_observation=spec.config.tol_per_observation,
         )
         metadata = {
             "skill": spec.skill,
@@ -1465,6 +1471,11 @@ def run_experiment(
     summary: dict[str, Any] = {"experiment": name, "seeds": list(seeds), "overrides": overrides}
     if clipped is not None and name != "baselines":
         raise ValueError(f"clipped: only the baselines experiment has it, not {name!r}")
+    if overrides.get("tol_per_observation") is not None and name == "baselines":
+        raise ValueError(
+            "tol_per_observation: an option of the Algorithm 1 experiments (fig7, fig8, "
+            "teacher-variance); the baselines' runs would learn their initial models without it"
+        )
     build = EXPERIMENTS[name]
     if name == "baselines":
         summary["clipped"] = list(CLIPPED_DEFAULT if clipped is None else clipped)

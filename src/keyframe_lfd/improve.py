@@ -226,6 +226,10 @@ class ImproveConfig:
         How each episode's model is evaluated: ``n_eval`` samples at ``lambda = 1`` (the
         paper's *sample* procedure; every figure), or ``n_eval`` executions of its mean path
         (*optimalPath*) at new object poses, as the baselines evaluate their current mean.
+    tol_per_observation : float or None
+        Baum-Welch convergence per observation for every model the run learns (the initial
+        action and goal models, each relearning; :class:`keyframe_lfd.hmm.GaussianHMM`); for
+        large or dense demonstration sets. None (default): the absolute tolerance.
     """
 
     n_episodes: int = 10
@@ -241,6 +245,7 @@ class ImproveConfig:
     use_failures: bool = False
     max_redraws: int = 10
     evaluation: str = "sample"
+    tol_per_observation: float | None = None
 
     def __post_init__(self) -> None:
         for name in ("n_episodes", "n_iterations", "window", "k", "n_restarts"):
@@ -253,6 +258,10 @@ class ImproveConfig:
             raise ValueError(f"evaluation: expected 'sample' or 'mean', got {self.evaluation!r}")
         if int(self.max_redraws) != self.max_redraws or self.max_redraws < 0:
             raise ValueError(f"max_redraws: expected an integer >= 0, got {self.max_redraws!r}")
+        if self.tol_per_observation is not None and not self.tol_per_observation > 0:
+            raise ValueError(
+                f"tol_per_observation: expected > 0 or None, got {self.tol_per_observation!r}"
+            )
         step_size(0.5, self.h, self.alpha)  # validates h and alpha
         if self.stop_acceptance_rate is not None and not 0 <= self.stop_acceptance_rate <= 1:
             raise ValueError(
@@ -409,6 +418,7 @@ def self_improve(
             state.examples,
             random_state=int(state.rng.integers(2**31 - 1)),
             n_restarts=cfg.n_restarts,
+            tol_per_observation=cfg.tol_per_observation,
         )
         _end_episode(state, store, goal_model, env, progress)
     return store.result(state)

@@ -653,6 +653,7 @@ def learn_models(
     demos: Sequence[_Demonstration],
     random_state: np.random.Generator | int | None = 0,
     threshold: float | None = None,
+    tol_per_observation: float | None = None,
 ) -> tuple[ActionModel, GoalModel]:
     """Learn the action model and the goal model from the same demonstrations (Fig. 2).
 
@@ -666,6 +667,12 @@ def learn_models(
         Seeds both (the same seed for each, as the experiments do).
     threshold : float, optional
         Explicit goal threshold ``tau_s``; calibrated from the demonstrations if None.
+    tol_per_observation : float, optional
+        Baum-Welch convergence per observation for both models (see
+        :class:`keyframe_lfd.hmm.GaussianHMM`): for many or long demonstrations, where the
+        default absolute tolerance makes the fits' cost grow faster than the data
+        (``benchmarks/bench_scaling.py``). None: the absolute default, with which every
+        published result was computed.
 
     Returns
     -------
@@ -673,8 +680,15 @@ def learn_models(
     """
     if len(demos) == 0:
         raise ValueError("demos: expected at least one demonstration, got none")
-    action = ActionModel.learn([d.action_keyframes for d in demos], random_state=random_state)
+    action = ActionModel.learn(
+        [d.action_keyframes for d in demos],
+        random_state=random_state,
+        tol_per_observation=tol_per_observation,
+    )
     goal = GoalModel.learn(
-        [d.goal_keyframes for d in demos], random_state=random_state, threshold=threshold
+        [d.goal_keyframes for d in demos],
+        random_state=random_state,
+        threshold=threshold,
+        tol_per_observation=tol_per_observation,
     )
     return action, goal

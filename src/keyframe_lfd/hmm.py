@@ -324,7 +324,13 @@ class GaussianHMM:
         the number of observations (instead of ``tol``). An absolute ``tol`` asks more of a
         larger data set: fitted to 80 demonstrations instead of 20, a model with more states
         than the data need ran 75-91 Baum-Welch iterations instead of 11-19, so learning grew
-        faster than the data. A training setting: not saved with the model.
+        faster than the data. A training setting: not saved with the model. Measured on the
+        development seeds 50-52 with 1e-4 for every model of every run (``keyframe-lfd
+        experiment fig7 --seed0 50 --seeds 3 --only '^bad'`` and ``fig8 --seed0 50 --seeds 3
+        --only '^(close-box|pour) (adaptive|non-adaptive)$'``, with and without
+        ``--tol-per-observation 1e-4``): fig7 took 431 instead of 520 s and fig8 363 instead of
+        382 s; of the 447 points of their success curves 3 differ (by one evaluation in ten), every
+        final success rate and every first episode at >= 80% is the same.
 
     Attributes
     ----------

@@ -153,6 +153,14 @@ def _backward_pass(
     return log_beta
 
 
+def _padding(lengths: np.ndarray | None, mask: np.ndarray | None) -> np.ndarray | None:
+    """The mask the recursions apply: ``mask`` where some sequence is padded, else None (a mask
+    of all True would change no number; skipping it saves a ``where`` per step)."""
+    if lengths is None or mask is None or lengths.min() == mask.shape[1]:
+        return None
+    return mask
+
+
 @contextlib.contextmanager
 def _one_blas_thread() -> Iterator[None]:
     """Run BLAS on one thread (with threadpoolctl, where it is installed; else unchanged).
@@ -564,9 +572,8 @@ class GaussianHMM:
         """Log forward variables (S, Tmax, n) and log-likelihoods (S,) of padded emissions
         (``lengths`` and ``mask`` None: nothing is padded; when all sequences have one length
         the mask is not applied either, which changes no number)."""
-        ragged = lengths is not None and bool((lengths != logb.shape[1]).any())
         log_start, log_a, log_end = self._log_parameters()
-        return _forward_pass(log_start, log_a, log_end, logb, mask if ragged else None)
+        return _forward_pass(log_start, log_a, log_end, logb, _padding(lengths, mask))
 
     def _forward_backward(
         self, seqs: list[np.ndarray], missing: str = "marginalise"
@@ -577,9 +584,8 @@ class GaussianHMM:
         """
         logb, lengths, mask = self._pad(seqs, missing)
         log_alpha, loglik = self._forward(logb, lengths, mask)
-        ragged = bool((lengths != logb.shape[1]).any())
         _, log_a, log_end = self._log_parameters()
-        log_beta = _backward_pass(log_a, log_end, logb, mask if ragged else None)
+        log_beta = _backward_pass(log_a, log_end, logb, _padding(lengths, mask))
         return log_alpha, log_beta, loglik, logb, lengths, mask
 
     def log_likelihood(self, seq: np.ndarray, missing: str = "marginalise") -> float:
@@ -758,14 +764,13 @@ class GaussianHMM:
             logb, lengths, mask = self._pad(seqs, X=X)
             logbs.append(logb)
         logb = np.stack(logbs)
-        ragged = bool((lengths != logb.shape[2]).any())
         with np.errstate(divide="ignore"):
             log_start = np.log(np.stack([state[r]["startprob_"] for r in active]))[:, None]
             log_end = np.log(np.stack([state[r]["endprob_"] for r in active]))[:, None]
             log_a = np.log(np.stack([state[r]["transmat_"] for r in active]))[:, None]
-        mask_or_none = mask if ragged else None
-        log_alpha, loglik = _forward_pass(log_start, log_a, log_end, logb, mask_or_none)
-        log_beta = _backward_pass(log_a, log_end, logb, mask_or_none)
+        padding = _padding(lengths, mask)
+        log_alpha, loglik = _forward_pass(log_start, log_a, log_end, logb, padding)
+        log_beta = _backward_pass(log_a, log_end, logb, padding)
         return log_alpha, log_beta, loglik, logb, lengths, mask
 
     def _m_step(

@@ -84,7 +84,7 @@ class OutcomeBins:
                 raise ValueError(f"OutcomeBins.bins: expected lo < hi, got {label!r}: {lo}, {hi}")
 
     def row(self, value: float) -> int | None:
-        """Index of the bin ``value`` falls in, or None (outside every bin, or not finite)."""
+        """Index of the bin ``value`` falls in, or None (outside every bin, or NaN)."""
         for k, (_, lo, hi) in enumerate(self.bins):
             if lo <= value < hi:
                 return k

@@ -671,10 +671,10 @@ def stochastic(draw, shape):
 @st.composite
 def hmms(draw, max_states=3, max_features=3):
     """A valid GaussianHMM: any probabilities, means and (full or diagonal) covariances."""
-    n = draw(st.integers(1, max_states), label="n_states")
-    d = draw(st.integers(1, max_features), label="n_features")
+    n = draw(st.integers(1, max_states))
+    d = draw(st.integers(1, max_features))
     means = draw(hnp.arrays(float, (n, d), elements=finite))
-    if draw(st.booleans(), label="diag"):
+    if draw(st.booleans()):
         covars = draw(hnp.arrays(float, (n, d), elements=st.floats(0.05, 5.0)))
     else:
         a = draw(hnp.arrays(float, (n, d, d), elements=st.floats(-2.0, 2.0)))
@@ -706,10 +706,10 @@ def test_log_likelihood_is_brute_force_for_any_model(model, data):
 
 @st.composite
 def training_sets(draw):
-    d = draw(st.integers(1, 3), label="n_features")
-    lengths = draw(st.lists(st.integers(1, 5), min_size=1, max_size=5), label="lengths")
+    d = draw(st.integers(1, 3))
+    lengths = draw(st.lists(st.integers(1, 5), min_size=1, max_size=5))
     # wide or degenerate values: repeated points, a constant feature, 1e3 apart
-    scale = draw(st.sampled_from([0.0, 1e-3, 1.0, 1e3]), label="scale")
+    scale = draw(st.sampled_from([0.0, 1e-3, 1.0, 1e3]))
     elements = st.floats(-1.0, 1.0).map(lambda v: v * scale) | st.sampled_from([0.0, 1.0])
     return [draw(hnp.arrays(float, (T, d), elements=elements)) for T in lengths]
 

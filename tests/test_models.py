@@ -327,7 +327,9 @@ def test_one_atypical_demonstration_does_not_open_the_fence():
 
 def test_optional_first_stop_like_the_retreat_does_not_collapse_the_skill():
     # half of the demonstrations stop first near where every demonstration ends (the retreat):
-    # if BIC merges the two, the one-state path [retreat] is as likely as the whole skill
+    # whether BIC merges the two depends on the last bits of the EM's arithmetic (it does on
+    # some CPUs, not on others), so this checks what must hold either way; the merged case
+    # itself is built by hand below
     rng = np.random.default_rng(10)
     out = []
     for i in range(10):
@@ -339,13 +341,28 @@ def test_optional_first_stop_like_the_retreat_does_not_collapse_the_skill():
         out.append(d)
     model = ActionModel.learn(out, random_state=0)
     assert model.min_path_length == 4
-    assert len(model.hmm.most_likely_path()) < 4  # this data does hit the degenerate case
     mk = model.mean_keyframes()
     assert len(mk) >= 4
     assert_allclose(mk[-1, :3], TRUE_POS[-1], atol=0.01)
     assert_allclose(mk[-4:, :3][1:3], TRUE_POS[1:3], atol=0.01)
-    loaded = ActionModel.from_dict(model.to_dict())
-    assert loaded.path() == model.path()
+    assert ActionModel.from_dict(model.to_dict()).path() == model.path()
+
+
+def test_a_state_that_is_both_prior_and_terminal_does_not_collapse_the_path():
+    # state 0 is the optional first stop merged with the retreat: a prior and a terminal state,
+    # so the one-state path [0] (probability 0.6) beats the whole skill [1, 2, 3, 0] (0.4)
+    start = np.array([0.6, 0.4, 0.0, 0.0])
+    trans = np.array(
+        [[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0], [1.0, 0.0, 0.0, 0.0]]
+    )
+    end = np.array([1.0, 0.0, 0.0, 0.0])
+    means = np.hstack([TRUE_POS[[3, 0, 1, 2]], TRUE_QUAT[[3, 0, 1, 2]]])
+    hmm = GaussianHMM.from_params(start, trans, end, means, np.full((4, 7), 1e-4))
+    assert hmm.most_likely_path() == [0]  # the degenerate case, as the paper's rule takes it
+    model = ActionModel(hmm=hmm, min_path_length=4)
+    assert model.path() == [1, 2, 3, 0]
+    assert_allclose(model.mean_keyframes()[:, :3], TRUE_POS)
+    assert ActionModel.from_dict(model.to_dict()).path() == [1, 2, 3, 0]
 
 
 def test_learn_models_passes_the_convergence_rule_to_both_models():

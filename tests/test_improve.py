@@ -8,6 +8,7 @@ import json
 import math
 import multiprocessing as mp
 import os
+import platform
 import signal
 import time
 import zlib
@@ -257,7 +258,9 @@ def test_run_folder_contents(goal_model, bad_demos, tmp_path):
     assert summary["episodes"] == [e.to_dict() for e in result.episodes[1:]]
     assert (summary["done"], summary["stopped_early"]) == (True, False)
     config = json.loads((tmp_path / "config.json").read_text())
+    env = config.pop("environment")  # what it ran on: keyframe_lfd.provenance
     assert config == {"improve": cfg.to_dict(), "seed": 0}
+    assert env["packages"]["numpy"] == np.__version__ and env["python"] == platform.python_version()
     # the models: the final one is the result's, each episode's is the one it evaluated
     final = ActionModel.load(tmp_path / "models" / "action_final.json")
     assert_array_equal(final.mean_keyframes(), result.action_model.mean_keyframes())

@@ -67,6 +67,7 @@ from scipy.spatial.transform import Rotation
 
 from keyframe_lfd.environment import Attempt, Environment, execute_keyframes
 from keyframe_lfd.io import append_jsonl, read_json, read_jsonl, truncate_jsonl, write_json
+from keyframe_lfd.provenance import environment
 
 if TYPE_CHECKING:  # pragma: no cover
     from keyframe_lfd.models import ActionModel, GoalModel
@@ -1613,7 +1614,8 @@ class _BaselineStore:
         if self.out is None:
             return
         (self.out / "models").mkdir(parents=True, exist_ok=True)
-        write_json(self.out / "config.json", {"baseline": state.config.to_dict(), **state.metadata})
+        config = {"baseline": state.config.to_dict(), **state.metadata}
+        write_json(self.out / "config.json", {**config, "environment": environment()})
         (self.out / "log.jsonl").write_text("")
         action.save(self.out / "models" / "action_initial.json")
         goal.save(self.out / "models" / "goal.json")

@@ -50,6 +50,7 @@ from keyframe_lfd.improve import ImproveConfig, read_log, self_improve, step_siz
 from keyframe_lfd.io import write_json
 from keyframe_lfd.models import ActionModel, GoalModel, learn_models
 from keyframe_lfd.paper import PAPER
+from keyframe_lfd.provenance import environment
 from keyframe_lfd.report import SAMPLING_COLUMNS, VARIANT_COLUMNS
 from keyframe_lfd.report import write_report as write_html_report
 
@@ -1505,6 +1506,7 @@ def run_experiment(
                 "seeds": list(seeds),
                 "overrides": overrides,
                 "runs": [_spec_dict(s) for s in specs],
+                "environment": environment(),
             },
         )
         results = run_specs(specs, out / "runs", workers, ray_address, show_progress)

@@ -123,6 +123,7 @@ from keyframe_lfd.io import (
     write_jsonl,
 )
 from keyframe_lfd.models import ActionModel, GoalModel
+from keyframe_lfd.provenance import environment
 
 __all__ = [
     "EpisodeRecord",
@@ -797,7 +798,8 @@ class RunStore:
         if self.out is None:
             return
         (self.out / "models").mkdir(parents=True, exist_ok=True)
-        write_json(self.out / "config.json", {"improve": state.config.to_dict(), **state.metadata})
+        config = {"improve": state.config.to_dict(), **state.metadata}
+        write_json(self.out / "config.json", {**config, "environment": environment()})
         write_jsonl(self.out / "log.jsonl", [])
         self.save_model(state.action, "action_initial")
         goal_model.save(self.out / "models" / "goal.json")

@@ -1,0 +1,69 @@
+"""What a run ran on: the software and the machine, written beside its results.
+
+A run is reproducible from its seed and config *on the same software and CPU*. Across them it
+may not be, value for value: the Baum-Welch sums and MuJoCo's solver round differently when
+BLAS picks another kernel for another CPU, or when a release changes the physics, and a
+self-improvement run is chaotic (one different verdict changes every later sample). Seen here:
+the same test data gave a different BIC model on an AMD EPYC (Zen 1) machine than on the
+machine of the sessions before it (``tests/test_models.py``). So every ``config.json`` carries
+:func:`environment`, and a result can be traced to what made it.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import os
+import platform
+import sys
+from typing import Any
+
+#: The distributions whose versions can change what a run computes.
+PACKAGES = ("keyframe_lfd", "numpy", "scipy", "mujoco", "h5py", "gymnasium-robotics")
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux), else :func:`platform.processor`."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def package_versions(packages: tuple[str, ...] = PACKAGES) -> dict[str, str | None]:
+    """The installed version of each distribution (None: not installed)."""
+    out: dict[str, str | None] = {}
+    for name in packages:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def environment() -> dict[str, Any]:
+    """The software and machine of this process, as JSON-able values.
+
+    Returns
+    -------
+    dict
+        ``python`` (version), ``platform`` (:func:`platform.platform`), ``cpu`` (model name),
+        ``cpus`` (usable cores), ``packages`` (:func:`package_versions`) and ``mujoco_gl``
+        (the rendering back end asked for, or None).
+    """
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on every platform
+        cpus = os.cpu_count() or 1
+    return {
+        "python": platform.python_version(),
+        "implementation": sys.implementation.name,
+        "platform": platform.platform(),
+        "cpu": cpu_model(),
+        "cpus": cpus,
+        "packages": package_versions(),
+        "mujoco_gl": os.environ.get("MUJOCO_GL"),
+    }

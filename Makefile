@@ -7,10 +7,14 @@ export MUJOCO_GL ?= egl
 
 .PHONY: run test lint bench results clean check-lerobot
 
-$(STAMP): pyproject.toml
+# the pinned versions of constraints.txt (scripts/update_constraints.sh refreshes them);
+# `make install CONSTRAINTS=` takes the newest releases instead
+CONSTRAINTS ?= constraints.txt
+
+$(STAMP): pyproject.toml $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
-	$(BIN)/pip install -e '.[test]'
+	$(BIN)/pip install $(if $(CONSTRAINTS),-c $(CONSTRAINTS)) -e '.[test]'
 	touch $(STAMP)
 
 install: $(STAMP)

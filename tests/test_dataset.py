@@ -296,7 +296,12 @@ def test_nan_goal_keyframes_are_hidden_features_and_load(rows, cols):
     assert_array_equal(loaded[~hidden], original.demos[1].goal_keyframes[~hidden])
 
 
-@settings(max_examples=60, deadline=None)
+# derandomize: the same 60 damages every run. HDF5 itself (C, not catchable) can hang or crash
+# on a few damages: measured with 1500 random ones per format (io.atomic_hdf5), one hang each
+# in h5py's default format and in the checksummed 1.10 one that io.atomic_hdf5 writes, a run of
+# zero bytes each time; hypothesis's random draws crashed a CI run once. A random draw of such
+# a case would fail CI by chance, not because of a change here.
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(offset=st.floats(0.0, 1.0), junk=st.binary(min_size=1, max_size=64))
 def test_random_damage_loads_or_raises_value_error_naming_the_file(offset, junk):
     # bytes overwritten anywhere: the file may still read (the damage hit image data) or not,

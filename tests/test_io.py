@@ -298,3 +298,16 @@ def test_write_jsonl_and_append_agree(tmp_path):
     assert io.read_jsonl(tmp_path / "a.jsonl") == records
     io.write_jsonl(tmp_path / "empty.jsonl", [])
     assert Path(tmp_path / "empty.jsonl").read_text() == ""
+
+
+def test_hdf5_is_written_in_a_format_whose_structure_is_checksummed(tmp_path):
+    # superblock versions 2 and 3 (HDF5 >= 1.8 / 1.10) carry a checksum, and so do the object
+    # headers written with them; version 0 (h5py's default) has none: see atomic_hdf5
+    path = tmp_path / "a.h5"
+    with io.atomic_hdf5(path) as f:
+        f["x"] = np.arange(3)
+        f.attrs["note"] = "checksummed"
+    raw = path.read_bytes()
+    assert raw[:8] == b"\x89HDF\r\n\x1a\n"
+    assert raw[8] >= 3  # the superblock version byte follows the signature
+    assert b"OHDR" in raw  # version 2 object headers start with this signature

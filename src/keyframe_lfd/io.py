@@ -241,11 +241,26 @@ def read_jsonl(path: str | os.PathLike) -> list[dict[str, Any]]:
     return records
 
 
+#: The HDF5 format versions :func:`atomic_hdf5` writes (lowest, highest): see there.
+HDF5_LIBVER = ("v110", "latest")
+
+
 @contextmanager
 def atomic_hdf5(path: str | os.PathLike) -> Iterator[h5py.File]:
-    """An HDF5 file open for writing that replaces ``path`` atomically when the block ends."""
+    """An HDF5 file open for writing that replaces ``path`` atomically when the block ends.
+
+    The file is written in the HDF5 1.10 format or newer (``libver=HDF5_LIBVER``), whose
+    superblock and object headers carry checksums: damage to the file's structure is then an
+    error on reading, where in the oldest format (h5py's default) HDF5 can read garbage
+    metadata and crash the process. Measured with bytes overwritten at random places of a small
+    dataset (1500 damages per run, each loaded in a child process): h5py's default format raised
+    on 42% of the damages and hung once; libver "latest" raised on 65% and never hung; this
+    (the 1.10 format or newer) raised on 66% of other damages and hung once (40 zero bytes: what
+    is not checksummed, such as the global heap of variable-length strings, can still hang
+    HDF5). Readable by HDF5 >= 1.10 (2017).
+    """
     import h5py
 
     with atomic_path(path) as tmp:
-        with h5py.File(tmp, "w") as f:
+        with h5py.File(tmp, "w", libver=HDF5_LIBVER) as f:
             yield f

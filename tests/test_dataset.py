@@ -296,11 +296,11 @@ def test_nan_goal_keyframes_are_hidden_features_and_load(rows, cols):
     assert_array_equal(loaded[~hidden], original.demos[1].goal_keyframes[~hidden])
 
 
-# derandomize: the same 60 damages every run. HDF5 itself (C, not catchable) can hang or crash
-# on a few damages: measured with 1500 random ones per format (io.atomic_hdf5), one hang each
-# in h5py's default format and in the checksummed 1.10 one that io.atomic_hdf5 writes, a run of
-# zero bytes each time; hypothesis's random draws crashed a CI run once. A random draw of such
-# a case would fail CI by chance, not because of a change here.
+# derandomize: the same 60 damages every run, so that CI is deterministic. HDF5 itself (C, not
+# catchable) can crash or hang on a damaged file: a CI run's random draws crashed it once in the
+# old format (variable-length strings, no checksums). What is written now (io.atomic_hdf5,
+# dataset._put_text) showed no crash or hang in 3000 random damages; the random search over many
+# more damages than a test can afford is scripts/fuzz_dataset.py, in child processes.
 @settings(max_examples=60, deadline=None, derandomize=True)
 @given(offset=st.floats(0.0, 1.0), junk=st.binary(min_size=1, max_size=64))
 def test_random_damage_loads_or_raises_value_error_naming_the_file(offset, junk):
@@ -354,3 +354,16 @@ def test_a_quaternion_whose_norm_overflows_is_named(name, tmp_path):
         replace(f, f"demos/000001/{name}", values)
     with pytest.raises(ValueError, match=rf"demo 1 .*{name}: expected quaternions of finite norm"):
         ds.load(path)
+
+
+def test_text_attributes_are_fixed_length_in_the_checksummed_object_header(tmp_path):
+    # a variable-length string lives in the global heap, which HDF5 does not checksum (damage
+    # there hung it); a fixed-length one in the object header (see dataset._put_text)
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r") as f:
+        objects = [f, *(f["demos"][k] for k in f["demos"])]
+        for obj in objects:
+            for name in obj.attrs:
+                info = h5py.check_string_dtype(obj.attrs.get_id(name).dtype)
+                assert info is None or info.length is not None, (obj.name, name)
+        assert f.attrs["skill"].decode() == "close-box"

@@ -203,19 +203,19 @@ def save(
         raise ValueError(f"expected an existing folder for {path}, got none at {folder}")
     with atomic_hdf5(path) as f:
         f.attrs["format_version"] = FORMAT_VERSION
-        f.attrs["library"] = "keyframe_lfd"
-        f.attrs["skill"] = skill
-        f.attrs["kind"] = kind
+        _put_text(f.attrs, "library", "keyframe_lfd")
+        _put_text(f.attrs, "skill", skill)
+        _put_text(f.attrs, "kind", kind)
         f.attrs["n_demos"] = len(demos)
         g_demos = f.create_group("demos")
         for i, d in enumerate(demos):
             g = g_demos.create_group(f"{i:06d}")
-            g.attrs["skill"] = d.skill
-            g.attrs["kind"] = d.kind
-            g.attrs["action_kind"] = d.action_kind
-            g.attrs["goal_kind"] = d.goal_kind
+            _put_text(g.attrs, "skill", d.skill)
+            _put_text(g.attrs, "kind", d.kind)
+            _put_text(g.attrs, "action_kind", d.action_kind)
+            _put_text(g.attrs, "goal_kind", d.goal_kind)
             g.attrs["success"] = bool(d.success)
-            g.attrs["reason"] = d.reason
+            _put_text(g.attrs, "reason", d.reason)
             for name in (
                 "action_keyframes",
                 "ee_poses",
@@ -228,6 +228,18 @@ def save(
             _write_images(g, "rgb", np.asarray(d.rgb, dtype=np.uint8))
             _write_images(g, "depth", np.asarray(d.depth, dtype=np.float32))
     return path
+
+
+def _put_text(attrs: h5py.AttributeManager, name: str, text: str) -> None:
+    """Write ``text`` as a fixed-length UTF-8 attribute.
+
+    h5py writes a ``str`` as a variable-length string, whose bytes live in the file's global
+    heap, which HDF5 does not checksum: damage there hung HDF5 in the fuzzing that
+    :func:`keyframe_lfd.io.atomic_hdf5` describes. A fixed-length string lives in the object
+    header, which the 1.10 format checksums. It reads back as bytes (see :func:`_text`).
+    """
+    raw = str(text).encode("utf-8")
+    attrs.create(name, np.bytes_(raw), dtype=h5py.string_dtype("utf-8", max(1, len(raw))))
 
 
 def _text(value) -> str:

@@ -257,7 +257,9 @@ def atomic_hdf5(path: str | os.PathLike) -> Iterator[h5py.File]:
     on 42% of the damages and hung once; libver "latest" raised on 65% and never hung; this
     (the 1.10 format or newer) raised on 66% of other damages and hung once (40 zero bytes: what
     is not checksummed, such as the global heap of variable-length strings, can still hang
-    HDF5). Readable by HDF5 >= 1.10 (2017).
+    HDF5; :func:`keyframe_lfd.dataset.save` writes its strings fixed-length, and then no crash
+    or hang was seen in 2 x 1500 damages: ``scripts/fuzz_dataset.py``). Readable by HDF5 >= 1.10
+    (2017).
     """
     import h5py
 

@@ -8,7 +8,8 @@ prints the table. The experiment times that ``time_experiment.py`` recorded by h
 The file also says what it was measured on (``environment``: CPU, Python, package versions, from
 :func:`keyframe_lfd.provenance.environment`), and each figure keeps, as ``previous``, the value
 the file held before with when and on what CPU it was measured, so a figure that moved because
-the machine changed tells so (the table prints the factor).
+the machine changed tells so (the table prints the factor). A figure that was not measured again
+(the same record, as those of ``experiments.jsonl``) keeps the ``previous`` it had.
 """
 
 from __future__ import annotations
@@ -39,8 +40,12 @@ def main() -> None:
     old = json.loads(Path(dst).read_text()) if Path(dst).is_file() else {}
     old_cpu = (old.get("environment") or {}).get("cpu", "not recorded")
     for name, r in figures.items():
-        before = (old.get("figures") or {}).get(name)
-        if before is not None and "value" in before:
+        before = dict((old.get("figures") or {}).get(name) or {})
+        earlier = before.pop("previous", None)
+        if before == r:  # not measured again (experiments.jsonl): its own previous, if any
+            if earlier is not None:
+                r["previous"] = earlier
+        elif "value" in before:
             r["previous"] = {
                 "value": before["value"],
                 "measured": old.get("measured"),

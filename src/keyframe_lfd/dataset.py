@@ -234,9 +234,9 @@ def _put_text(attrs: h5py.AttributeManager, name: str, text: str) -> None:
     """Write ``text`` as a fixed-length UTF-8 attribute.
 
     h5py writes a ``str`` as a variable-length string, whose bytes live in the file's global
-    heap, which HDF5 does not checksum: damage there hung HDF5 in the fuzzing that
-    :func:`keyframe_lfd.io.atomic_hdf5` describes. A fixed-length string lives in the object
-    header, which the 1.10 format checksums. It reads back as bytes (see :func:`_text`).
+    heap, which HDF5 does not checksum (damage there can hang HDF5: docs/decisions.md, "HDF5: the
+    1.10 format and fixed-length strings"). A fixed-length string lives in the object header,
+    which the 1.10 format checksums. It reads back as bytes (see :func:`_text`).
     """
     raw = str(text).encode("utf-8")
     attrs.create(name, np.bytes_(raw), dtype=h5py.string_dtype("utf-8", max(1, len(raw))))

@@ -23,12 +23,10 @@ the projection, the frame changes and the hemisphere alignment, and the few quat
 operations on the path from a sampled keyframe to the simulated robot (:func:`quat_multiply`,
 :func:`quat_from_axis_angle`, :func:`rotation_distance`, :func:`slerp`).
 
-Why those few are not scipy's: they are computed with the arithmetic every published result was
-computed with. scipy's ``Rotation`` gives the same rotations to within 1e-15 but not bit for
-bit, and the contact simulation amplifies such a difference: moving the keyframes of an execution
-by 1e-15 m changes the final lid angle by up to 1e-3 deg and the perceived point count by up to
-58 points (``benchmarks/ulp_sensitivity.py``), enough to flip an outcome near a threshold and,
-with it, a whole run. The tests check each of them against scipy.
+Those few are not scipy's so that they compute with the arithmetic every published result was
+computed with: scipy agrees to within 1e-15, not bit for bit, and the contact simulation
+amplifies such differences (docs/decisions.md, "Own quaternion arithmetic on the execution
+path"). The tests check each of them against scipy.
 """
 
 from __future__ import annotations

@@ -165,13 +165,9 @@ def _padding(lengths: np.ndarray | None, mask: np.ndarray | None) -> np.ndarray 
 def _one_blas_thread() -> Iterator[None]:
     """Run BLAS on one thread (with threadpoolctl, where it is installed; else unchanged).
 
-    Baum-Welch's BLAS products (the initial covariances, the M-step) are small: on a shared
-    2-core machine waking OpenBLAS's second thread for each costs more than the product (a 71-D
-    covariance of 100 points: 13 ms wall / 4 ms CPU on two threads, 0.6 / 0.15 ms on one). For
-    data of the size the experiments learn from (up to about 100 observations: 10-20 sequences
-    of keyframes) the products are the same numbers on one thread as on two (checked by
-    ``tests/test_hmm.py``); a large product (hundreds of observations, full covariances) may be
-    summed in another order, a relative difference of about 1e-13.
+    Baum-Welch's BLAS products are small, and waking a second BLAS thread for each costs more
+    than the product; for the experiments' data sizes the numbers are the same on one thread as
+    on two (docs/decisions.md, "Baum-Welch's BLAS on one thread").
     """
     try:
         from threadpoolctl import threadpool_limits
@@ -329,16 +325,9 @@ class GaussianHMM:
         Seeds the initialisations.
     tol_per_observation : float, optional
         If given, convergence when the total log-likelihood improves by less than this times
-        the number of observations (instead of ``tol``). An absolute ``tol`` asks more of a
-        larger data set: fitted to 80 demonstrations instead of 20, a model with more states
-        than the data need ran 75-91 Baum-Welch iterations instead of 11-19, so learning grew
-        faster than the data. A training setting: not saved with the model. Measured on the
-        development seeds 50-52 with 1e-4 for every model of every run (``keyframe-lfd
-        experiment fig7 --seed0 50 --seeds 3 --only '^bad'`` and ``fig8 --seed0 50 --seeds 3
-        --only '^(close-box|pour) (adaptive|non-adaptive)$'``, with and without
-        ``--tol-per-observation 1e-4``): fig7 took 431 instead of 520 s and fig8 363 instead of
-        382 s; of the 447 points of their success curves 3 differ (by one evaluation in ten), every
-        final success rate and every first episode at >= 80% is the same.
+        the number of observations (instead of ``tol``, which asks more of a larger data set).
+        A training setting: not saved with the model (docs/decisions.md, "Baum-Welch
+        convergence per observation").
 
     Attributes
     ----------

@@ -252,14 +252,8 @@ def atomic_hdf5(path: str | os.PathLike) -> Iterator[h5py.File]:
     The file is written in the HDF5 1.10 format or newer (``libver=HDF5_LIBVER``), whose
     superblock and object headers carry checksums: damage to the file's structure is then an
     error on reading, where in the oldest format (h5py's default) HDF5 can read garbage
-    metadata and crash the process. Measured with bytes overwritten at random places of a small
-    dataset (1500 damages per run, each loaded in a child process): h5py's default format raised
-    on 42% of the damages and hung once; libver "latest" raised on 65% and never hung; this
-    (the 1.10 format or newer) raised on 66% of other damages and hung once (40 zero bytes: what
-    is not checksummed, such as the global heap of variable-length strings, can still hang
-    HDF5; :func:`keyframe_lfd.dataset.save` writes its strings fixed-length, and then no crash
-    or hang was seen in 2 x 1500 damages: ``scripts/fuzz_dataset.py``). Readable by HDF5 >= 1.10
-    (2017).
+    metadata and crash the process (docs/decisions.md, "HDF5: the 1.10 format and fixed-length
+    strings"). Readable by HDF5 >= 1.10 (2017).
     """
     import h5py
 

@@ -91,13 +91,9 @@ class ActionModel:
 
         Notes
         -----
-        The paper does not say which covariance type it used. We default to diagonal: a full 7-D
-        covariance costs BIC 35 parameters per state, and with ~10 demonstrations (~10
-        observations per state) BIC then merges keyframes that differ in position by less than
-        tens of noise standard deviations (on a synthetic 4-keyframe skill with 1 cm noise and
-        10 cm between the last two keyframes it picks 3 states; diagonal picks 4, see
-        ``tests/test_models.py``). A merged keyframe is a keyframe the robot never executes.
-        ``covariance_type="full"`` remains available for large sample sets.
+        Diagonal by default (the paper does not say): a full covariance costs BIC so many
+        parameters that, with ~10 demonstrations, it merges distinct keyframes
+        (docs/decisions.md, "Action model: diagonal covariances"); ``"full"`` is for large sets.
         """
         demos = [check_poses(d, name=f"action_demos[{i}]") for i, d in enumerate(action_demos)]
         if not demos:
@@ -117,14 +113,10 @@ class ActionModel:
     def path(self) -> list[int]:
         """The state path that is executed: the most likely path from a prior to a terminal state.
 
-        Among paths with at least :attr:`min_path_length` states. The paper takes the
-        unconstrained most likely path; but when BIC merges a keyframe at the start of some
-        demonstrations (an optional first stop) with a similar one at the end (the retreat),
-        that state is both a prior and a terminal state and the one-state path ties with the
-        whole skill (seen in simulation: close the box, teacher seed 50). No demonstration was
-        that short, so it is not a demonstrated way of doing the skill; requiring as many
-        keyframes as the shortest demonstration rules it out and leaves every non-degenerate
-        case unchanged.
+        Among paths with at least :attr:`min_path_length` states (the paper: unconstrained), so
+        that a state that is both a prior and a terminal state cannot make a one-state path tie
+        with the whole skill (docs/decisions.md, "Executed path: at least as long as the shortest
+        demonstration").
         """
         return self.hmm.most_likely_path(min_length=self.min_path_length)
 
@@ -217,7 +209,7 @@ class Calibration:
 
 
 CALIBRATION_RULES = ("contrast", "fence")
-#: The contrast rule's fraction (see GoalModel.calibrate_threshold): measured on development data.
+#: The contrast rule's fraction (docs/decisions.md, "Goal threshold: contrast = 0.3").
 DEFAULT_CONTRAST = 0.3
 #: Held-out folds of the goal threshold's calibration (leave-one-out up to this many demos).
 DEFAULT_FOLDS = 10
@@ -236,32 +228,20 @@ class GoalModel:
     histogram bin) does not turn a tiny deviation into an enormous one. The transform is kept
     with the model.
 
-    Emission covariances are diagonal by default: 10 demonstrations give about 10 observations per
-    state, far too few for a 71x71 covariance; ``reg_covar`` (in standardised units) keeps each
-    variance at least that large. Its default, 0.03, was chosen on development data of the
-    simulation (teacher seeds 50 and 51, 30 sampled executions per kind, separate from the seeds
-    of every reported experiment) under the threshold rule of that time, ``"fence"`` at
-    ``margin = 3``: monitoring accuracy against the oracle was 0.87 / 0.91 / 0.83 / 0.73 (mean
-    over both skills) for 0.01 / 0.03 / 0.1 / 0.3. It was not re-tuned for the present default
-    rule, ``"contrast"``, which was chosen with ``reg_covar = 0.03`` (see
-    :meth:`calibrate_threshold`).
+    Emission covariances are diagonal by default (about 10 observations per state are far too
+    few for a 71x71 covariance); ``reg_covar`` (standardised units) floors each variance; its
+    default 0.03: docs/decisions.md, "Goal model: reg_covar = 0.03".
 
     Features hidden by the robot
     ----------------------------
-    When the robot's own arm hides much of the object from the camera, the perception marks the
-    features that depend on how much of the object is seen (positions, extent, point count, the
-    VFH) as *hidden* (:attr:`keyframe_lfd.perception.Percept.hidden`): they are NaN in the goal
-    keyframe, and the HMM integrates them out, in the demonstrations it learns from and in the
-    executions it scores. A NaN that is not hidden is an object the perception did not find: the
-    execution is a failure (``-inf``), as before. To keep ``tau_s`` comparable between sequences
-    with and without hidden entries, a hidden entry is scored at its expected log-density under
-    each state (``missing="expected"`` of :meth:`keyframe_lfd.hmm.GaussianHMM.log_likelihood`):
-    pure marginalisation would score it ``log 1 = 0``, which is more than a typical observed
-    feature scores in the states of a 71-D model with standardised features (about -0.9 per
-    feature at a unit variance, more at a smaller one, less at a larger), so hiding would shift
-    a sequence's score by an amount that depends on how many features are hidden rather than on
-    what was seen. With the expectation a hidden keyframe neither gains nor loses on average
-    against the threshold, which was calibrated with the same rule.
+    Features the robot's own arm hid from the camera
+    (:attr:`keyframe_lfd.perception.Percept.hidden`) are NaN in the goal keyframe and integrated
+    out, in the demonstrations and in the executions scored; a NaN that is not hidden is an
+    object the perception did not find, a failure (``-inf``). A hidden entry is scored at its
+    expected log-density under each state (``missing="expected"`` of
+    :meth:`keyframe_lfd.hmm.GaussianHMM.log_likelihood`), so that hiding neither raises nor
+    lowers a score on average against ``tau_s`` (docs/decisions.md, "Goal model: hidden features
+    scored at their expected log-density").
 
     Attributes
     ----------
@@ -412,37 +392,15 @@ class GoalModel:
             demonstration the others do not explain well is common and scores hundreds of nats
             below the rest.
 
-        Why ``"contrast"`` is the default: on development data of the simulation (teacher seeds
-        50, 51 and 52, 30 sampled executions of each kind of initial model per seed, none of them
-        a seed of a reported experiment; ``benchmarks/goal_threshold_dev.py``), monitoring
-        accuracy against the oracle was 0.95 (close the box) and 0.95 (pour) with
-        ``"contrast"`` at halfway, 0.87 and 0.94 with ``"fence"``: the fence is too tight
-        wherever the ten held-out scores happen to agree closely (one seed rejected 28% of the
-        successes), while failures of close the box score a thousand nats below the successes.
-        Medians, not minima, for the same robustness reason as the fence.
+        Why ``"contrast"`` is the default and ``contrast = 0.3``: docs/decisions.md, "Goal
+        threshold: the contrast rule" and "Goal threshold: contrast = 0.3". Held-out models see
+        one demonstration fewer than the final model, so the threshold errs towards accepting.
 
-        Why ``contrast = 0.3``, not halfway: halfway lets pour's goal model accept partial pours
-        (12-20 of 30 pellets: precision 0.62 over the executions below). Measured on samples of
-        the robot experiment's bad models (development seeds 50-52, 45 executions per seed and
-        configuration, lambda 1 to 1.5; ``benchmarks/robot_conditions_dev.py``, five
-        configurations of pour and close the box: stiff or compliant arm, teacher variation
-        x1 to x2, self-filter and perceived frame), the mean over configurations of
-        ``min(precision, recall)`` was 0.75 at 0.5, 0.83 at 0.35, 0.84 at 0.3, 0.83 at 0.25 and
-        0.82 at 0.2. At 0.3, pour's precision / recall were 0.79-0.95 / 0.91-1.0 and close the
-        box's 0.88-0.94 / 0.71-1.0.
-
-        Held-out models see one demonstration fewer than the final model, so the held-out scores
-        are, if anything, pessimistic: the threshold errs towards accepting.
-
-        Folds: leave-one-out refits one model per demonstration, so its cost grows with the
-        square of their number. With ``folds = k`` demonstration ``d`` (0-based) is in fold
-        ``d mod k`` and one model is refitted per fold, on the demonstrations of the other folds
-        in their order: k models, whatever the number of demonstrations. With at most k
-        demonstrations every fold holds one and this *is* leave-one-out, number for number
-        (the default, 10, leaves the paper's 10 demonstrations' threshold unchanged). With
-        more, each held-out model sees ``(k - 1) / k`` of them instead of all but one; measured
-        on development data (``benchmarks/calibration_dev.py``) the thresholds and the verdicts
-        they give agree with leave-one-out's (see there).
+        Folds: with ``folds = k`` demonstration ``d`` (0-based) is in fold ``d mod k`` and one
+        model is refitted per fold, on the other folds' demonstrations in their order: k models,
+        whatever the number of demonstrations (leave-one-out's cost grows with its square). With
+        at most k demonstrations this *is* leave-one-out, number for number (docs/decisions.md,
+        "Goal threshold: 10 calibration folds").
 
         Parameters
         ----------
@@ -669,10 +627,8 @@ def learn_models(
         Explicit goal threshold ``tau_s``; calibrated from the demonstrations if None.
     tol_per_observation : float, optional
         Baum-Welch convergence per observation for both models (see
-        :class:`keyframe_lfd.hmm.GaussianHMM`): for many or long demonstrations, where the
-        default absolute tolerance makes the fits' cost grow faster than the data
-        (``benchmarks/bench_scaling.py``). None: the absolute default, with which every
-        published result was computed.
+        :class:`keyframe_lfd.hmm.GaussianHMM`), for many or long demonstrations. None: the
+        absolute default, with which every published result was computed.
 
     Returns
     -------

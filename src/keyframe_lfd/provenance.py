@@ -1,12 +1,10 @@
 """What a run ran on: the software and the machine, written beside its results.
 
-A run is reproducible from its seed and config *on the same software and CPU*. Across them it
-may not be, value for value: the Baum-Welch sums and MuJoCo's solver round differently when
-BLAS picks another kernel for another CPU, or when a release changes the physics, and a
-self-improvement run is chaotic (one different verdict changes every later sample). Seen here:
-the same test data gave a different BIC model on an AMD EPYC (Zen 1) machine than on the
-machine of the sessions before it (``tests/test_models.py``). So every ``config.json`` carries
-:func:`environment`, and a result can be traced to what made it.
+A run is reproducible from its seed and config *on the same software and CPU*; across them it
+may not be, value for value (BLAS kernels and physics releases round differently, and a
+self-improvement run is chaotic). So every ``config.json`` carries :func:`environment`, and a
+result can be traced to what made it (docs/decisions.md, "Every run records its software and
+machine").
 """
 
 from __future__ import annotations

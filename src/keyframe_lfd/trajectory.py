@@ -1,29 +1,18 @@
 """Quintic (5th-order) trajectories through execution keyframes: the paper's *execute* step.
 
-Boundary conditions: rest to rest at every keyframe
----------------------------------------------------
-The paper (Sec. III-C) fits "a 5th order spline between the execution keyframes". A quintic has
-six coefficients per segment, so one can impose position, velocity and acceleration at both ends
-of each segment. We impose **zero velocity and zero acceleration at every keyframe**, i.e. each
-segment is the rest-to-rest quintic (minimum-jerk) time scaling
+The paper (Sec. III-C) fits "a 5th order spline between the execution keyframes". We impose **zero
+velocity and zero acceleration at every keyframe**: each segment is the rest-to-rest quintic
+(minimum-jerk) time scaling
 
     s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5,    tau = (t - t_k) / (t_{k+1} - t_k) in [0, 1],
 
-rather than a C2 spline that stops only at the first and last keyframe. Why:
-
-* It is what keyframe demonstrations are: the teacher moves the arm, stops, and marks the pose.
-  Keyframes are rest poses; the paper's robot "extracts object data at each execution keyframe
-  it passes through", which needs a still scene for the overhead camera.
-* The path between two keyframes is the straight line (position) and the shortest great-circle
-  arc (orientation), with ``s`` monotone in [0, 1]: no overshoot beyond a keyframe, hence no
-  surprise collisions with the box or the bowl the keyframes were placed around. A C2 spline
-  through keyframes overshoots between them, the more so the more irregular the keyframes are
-  (and samples drawn with a large step size lambda are irregular).
-* Speed limits are exact: the peak of ``ds/dtau`` is 15/8 (at ``tau = 1/2``), so a segment of
-  length ``d`` and rotation ``theta`` lasting ``T`` peaks at ``15/8 d/T`` and ``15/8 theta/T``.
-  :func:`allocate_times` chooses ``T`` from these, so the limits hold exactly (and are reached
-  on the binding segment).
-* Segments are independent: a bad sampled keyframe changes only its two adjacent segments.
+rather than a C2 spline that stops only at the first and last keyframe: keyframes are rest poses
+(the camera sees a still scene at each), the path never overshoots a keyframe, and a bad sampled
+keyframe changes only its two adjacent segments (docs/decisions.md, "Rest-to-rest quintic
+segments"). Positions move along the straight line, ``s`` monotone in [0, 1]. The peak of
+``ds/dtau`` is 15/8 (at ``tau = 1/2``), so a segment of length ``d`` and rotation ``theta`` lasting
+``T`` peaks at ``15/8 d/T`` and ``15/8 theta/T``; :func:`allocate_times` chooses ``T`` from these,
+so speed limits hold exactly (and are reached on the binding segment).
 
 Orientation is interpolated by SLERP with the same time scaling, ``q(t) = slerp(q_k, q_{k+1},
 s(tau))`` (:func:`keyframe_lfd.geometry.slerp`), so every commanded quaternion is unit (no

@@ -244,7 +244,7 @@ def smallest_eigenvector(cov: NDArray[np.float64]) -> NDArray[np.float64]:
     """Unit eigenvectors of the smallest eigenvalues of symmetric 3x3 matrices, closed form.
 
     The eigenvalue by the trigonometric solution of the characteristic cubic, the vector as the
-    largest cross product of two rows of ``cov - lambda I`` (about 5x faster than a batched
+    largest cross product of two rows of ``cov - lambda I`` (faster than a batched
     ``numpy.linalg.eigh``). Where the smallest eigenvalue is not simple (isotropic or line-like
     neighbourhoods) the normal is ill defined and any unit vector of the eigenspace may come back;
     an exactly isotropic matrix gives NaN.

@@ -23,12 +23,9 @@ Feature order (indices into the 71-D goal keyframe; all lengths in metres, robot
 25     volume-to-point-count ratio = volume / N
 ====== ===================================================================================
 
-Why the orientation is folded: the goal model fits Gaussians to these features, so a feature
-must not jump between demonstrations of one situation. The length-axis yaw jumps by pi where the
-long axis crosses robot y (the closed box of the close-the-box scene lies exactly there, its
-long side along y) and by pi/2 when length and width swap (the open box with its lid up is
-almost square). Folded modulo pi/2 the orientation of objects placed roughly along the robot's
-axes is continuous; which side is longer is still told by features 18-20 together with the
+The orientation is folded because the goal model fits Gaussians to these features, and the
+length-axis yaw jumps by pi or pi/2 between demonstrations of one scene (docs/decisions.md, "Box
+orientation folded modulo pi/2"); which side is longer is still told by features 18-20 with the
 points' extents (7-12).
 
 Degenerate segments: denominators are floored so every feature is finite: width at 1 mm in the

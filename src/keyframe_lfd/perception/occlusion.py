@@ -18,15 +18,9 @@ Definitions
   features that depend on how much of the object is seen cannot be trusted: positions, extents,
   the point count and the VFH. They are *hidden* (:data:`HIDDEN_WHEN_OCCLUDED`); only the
   colour statistics (mean RGB and hue, features 13-16) are kept, since the visible part of a
-  solidly coloured object has the object's colour.
-
-Why so many: measured on development seeds 50-52 (fig8's close the box, adaptive; recognition
-over each run's monitored executions), hiding only the VFH gave precision 0.91 / recall 0.83,
-hiding nothing 1.00 / 0.50, this rule 0.81 / 0.95; keeping the segment's minima (features 7-9)
-cost recall as the VFH does, keeping centre, yaw, maxima and size changed nothing. What tells a
-lid 12 deg open from one closed at the "press" keyframe is what the pressing hand spoils, so
-recall (accepting the successes Algorithm 1 learns from) decides; the lost precision is lids
-10-20 deg open (the experiment reports' lid-angle table).
+  solidly coloured object has the object's colour. Why so many: recall, accepting the successes
+  Algorithm 1 learns from, decides (docs/decisions.md, "Features hidden when the robot occludes
+  the object").
 """
 
 from __future__ import annotations

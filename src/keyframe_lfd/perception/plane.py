@@ -1,9 +1,9 @@
 """The supporting table plane, found by RANSAC and refined by least squares.
 
 Performance note for the whole package: products of large arrays are written with
-``numpy.einsum`` or element-wise arithmetic, not ``@``. On this shared 2-core machine a BLAS
-product wakes OpenBLAS's worker threads, which costs milliseconds per call when the threads
-have gone to sleep between calls; a frame took about 30 ms with ``@`` and about 12 ms without.
+``numpy.einsum`` or element-wise arithmetic, not ``@``, which wakes BLAS's worker threads at a
+cost of milliseconds per call (docs/decisions.md, "Perception: no BLAS products, closed-form
+normals").
 """
 
 from __future__ import annotations

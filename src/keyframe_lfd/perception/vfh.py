@@ -19,13 +19,10 @@ Steps 1 and 2 are those of PCL's ``VFHEstimation``; step 3 bins as the paper (an
    sums to 1 (PCL scales to 100 instead). If no pair is valid (fewer than one usable point, or a
    zero mean normal) each histogram is uniform, ``1 / B`` per bin, so the feature stays finite.
 
-PCL 1.10.1 and later (Debian's 1.13 too) bin f2 and f3 in ``VFHEstimation`` with f1's formula,
-``floor(45 (f + pi) / (2 pi))``, so that these cosines reach only bins 15-29 of their 45 (bins
-5-9 at 15 bins); we keep the paper's [-1, 1]. Read as 15-bin histograms, that signature differs
-from ours in f2 and f3 only, f1 being binned alike. Given our points and normals, PCL 1.13's
-``computePairFeatures`` binned as in step 3 matches :func:`vfh` to float32 rounding, and
-``VFHEstimation``'s 45-bin histograms are our pair features binned its way
-(``tests/test_vfh_pcl.py``; the L1 table: ``benchmarks/vfh_vs_pcl.py``).
+PCL 1.10.1 and later bin f2 and f3 in ``VFHEstimation`` with f1's formula,
+``floor(45 (f + pi) / (2 pi))``; we keep the paper's [-1, 1], so the signatures differ in f2 and
+f3 only (docs/decisions.md, "VFH: the paper's binning, not PCL 1.10.1's";
+``tests/test_vfh_pcl.py`` checks the pair features against PCL 1.13).
 
 The distance component (f4) and the viewpoint component of PCL's 308-bin signature are not
 part of the paper's goal keyframe and are not computed.

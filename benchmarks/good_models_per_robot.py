@@ -16,8 +16,8 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from keyframe_lfd.experiments import ROBOT  # noqa: E402
 from keyframe_lfd.models import learn_models  # noqa: E402
+from keyframe_lfd.run import ROBOT  # noqa: E402
 from keyframe_lfd.sim import TeacherConfig, evaluate, generate_demos, make_env  # noqa: E402
 
 

@@ -11,16 +11,13 @@ from numpy.testing import assert_allclose, assert_array_equal
 from scipy.spatial.transform import Rotation
 
 from keyframe_lfd.baselines import (
-    BUDGETS,
     CMAES,
     METHODS,
     PIBB,
     REWARDS,
     BaselineConfig,
-    BudgetConfig,
     Optimizer,
     PoWER,
-    SuccessRegion,
     exploration_covariance,
     goal_reward,
     keyframes_to_params,
@@ -28,13 +25,13 @@ from keyframe_lfd.baselines import (
     params_to_keyframes,
     rollout_rewards,
     run_baseline,
-    run_search,
     search_start,
 )
 from keyframe_lfd.geometry import quat_multiply, rotation_distance
 from keyframe_lfd.hmm import GaussianHMM
 from keyframe_lfd.improve import read_log
 from keyframe_lfd.models import ActionModel
+from synthetic_search import ROLLOUTS, UPDATES, SuccessRegion, run_search
 from test_improve import CrashingEnv, PushEnv, demo, push_goal_model
 
 # Claims about the optimisers are medians over seeds. A run with a binary reward either finds the
@@ -272,16 +269,16 @@ def success_rate_at_start(start, cov, region):
     return float(region.success(rng.multivariate_normal(start, cov, size=100_000)).mean())
 
 
-def search(method, d, seed, reward_kind, budget, **region):
+def search(method, d, seed, reward_kind, n_updates, **region):
     start, cov, reg = problem(d, seed, **region)
     opts = {"reward_transform": "exp"} if (method, reward_kind) == ("power", "clipped") else {}
-    opt = make_optimizer(method, start, cov, budget.n_rollouts, **opts)
+    opt = make_optimizer(method, start, cov, ROLLOUTS, **opts)
 
     def reward(X):
         return goal_reward(reg.log_likelihood(X), reg.threshold, reward_kind)
 
-    hist = run_search(opt, reward, budget, np.random.default_rng(seed))
-    succ = reg.success(hist.candidates.reshape(-1, d)).reshape(budget.n_updates, -1)
+    hist = run_search(opt, reward, n_updates, np.random.default_rng(seed))
+    succ = reg.success(hist.candidates.reshape(-1, d)).reshape(n_updates, -1)
     return reg, start, cov, hist, succ
 
 
@@ -296,9 +293,9 @@ CLIPPED = dict(d=24, offset=3.0, n_tight=3, tight_radius=2.5, loose_radius=8.0)
 
 @pytest.mark.parametrize("method", METHODS)
 def test_binary_reward_concentrates_rollouts_on_the_success_region(method):
-    budget = BUDGETS["fig8"]  # 10 updates of 5
+    n = UPDATES["fig8"]  # 10 updates of 5
     runs = [
-        search(method, reward_kind="binary", budget=budget, seed=s, **BINARY) for s in SEEDS_BINARY
+        search(method, reward_kind="binary", n_updates=n, seed=s, **BINARY) for s in SEEDS_BINARY
     ]
     reg, start, cov, _, _ = runs[0]
     p0 = success_rate_at_start(start, cov, reg)
@@ -311,8 +308,8 @@ def test_binary_reward_concentrates_rollouts_on_the_success_region(method):
 
 @pytest.mark.parametrize("method", METHODS)
 def test_clipped_reward_finds_the_success_region_in_24d(method):
-    budget = BUDGETS["fig7"]  # 20 updates of 5
-    runs = [search(method, reward_kind="clipped", budget=budget, seed=s, **CLIPPED) for s in SEEDS]
+    n = UPDATES["fig7"]  # 20 updates of 5
+    runs = [search(method, reward_kind="clipped", n_updates=n, seed=s, **CLIPPED) for s in SEEDS]
     reg, start, cov, _, _ = runs[0]
     p0 = success_rate_at_start(start, cov, reg)
     q0 = reg.q(start)[0]
@@ -325,10 +322,10 @@ def test_clipped_reward_finds_the_success_region_in_24d(method):
 
 @pytest.mark.parametrize("method", METHODS)
 def test_runs_are_reproduced_by_the_generator_alone(method):
-    a = search(method, reward_kind="binary", budget=BudgetConfig(4), seed=7, **BINARY)[3]
+    a = search(method, reward_kind="binary", n_updates=4, seed=7, **BINARY)[3]
     saved = np.random.get_state()  # noqa: NPY002 - the legacy generator is what is checked
     np.random.seed(123)  # noqa: NPY002 - the global generator plays no part
-    b = search(method, reward_kind="binary", budget=BudgetConfig(4), seed=7, **BINARY)[3]
+    b = search(method, reward_kind="binary", n_updates=4, seed=7, **BINARY)[3]
     np.random.set_state(saved)  # noqa: NPY002
     assert_array_equal(a.candidates, b.candidates)
     assert_array_equal(a.means, b.means)
@@ -485,13 +482,11 @@ def test_unknown_method_is_named():
 )
 def test_budget_below_one_update_is_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        BudgetConfig(**kwargs)
+        BaselineConfig(**kwargs)
 
 
-def test_budgets_are_algorithm_1s():
-    assert BUDGETS["fig7"] == BudgetConfig(n_updates=20, n_rollouts=5)
-    assert BUDGETS["fig8"] == BudgetConfig(n_updates=10, n_rollouts=5)
-    assert BUDGETS["fig7"].n_executions == 100
+def test_the_budget_counts_executions():
+    assert BaselineConfig(n_updates=20, n_rollouts=5).n_executions == 100
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -509,18 +504,6 @@ def test_nan_reward_is_named(method):
     opt.tell(X, np.zeros(5))  # the refused tells changed nothing; this one is accepted
     with pytest.raises(ValueError, match="ask"):
         opt.tell(X, np.zeros(5))  # nothing pending
-
-
-def test_run_search_checks_the_budget_against_the_optimizer():
-    opt = make_optimizer("pi-bb", np.zeros(3), np.eye(3), n_rollouts=5)
-    with pytest.raises(ValueError, match="n_rollouts"):
-        run_search(opt, lambda X: np.zeros(len(X)), BudgetConfig(2, 4), np.random.default_rng(0))
-
-    def nan_reward(X):
-        return np.full(len(X), np.nan)
-
-    with pytest.raises(ValueError, match="NaN"):
-        run_search(opt, nan_reward, BudgetConfig(2), np.random.default_rng(0))
 
 
 @pytest.mark.parametrize(
@@ -594,6 +577,34 @@ def test_a_baseline_run_is_its_seed(push_goal, push_action):
     # the object poses come from the run's generator, the candidates from the optimiser's
     poses = [it["object_pose"] for it in a.iterations]
     assert len({tuple(p) for p in poses}) == len(poses)
+
+
+class ContraryGoal:
+    """A goal model that disagrees with the oracle on every push: it accepts exactly the
+    executions whose last observation looks like a failure (PushEnv's -1)."""
+
+    threshold = 0.0
+
+    def monitor(self, Q, hidden=None, return_log_likelihood=False):
+        ll = -float(Q[-1].mean())  # > 0 where the push fell short
+        return (ll > self.threshold, ll) if return_log_likelihood else ll > self.threshold
+
+
+@pytest.mark.parametrize("reward", REWARDS)
+def test_the_searches_are_rewarded_by_the_goal_model_not_the_oracle(reward, push_action):
+    cfg = BaselineConfig("power", reward, n_updates=3, n_eval=1)
+    result = run_baseline(ContraryGoal(), push_action, PushEnv(), cfg, rng=0)
+    for u, episode in enumerate(result.episodes[1:], start=1):
+        batch = [it for it in result.iterations if it["episode"] == u]
+        g = np.array([it["g"] for it in batch])
+        oracle = np.array([it["oracle"] for it in batch])
+        assert_array_equal(g, ~oracle)  # the goal model says the opposite of the oracle
+        told = np.array(episode["rewards"])
+        if reward == "binary":
+            assert_array_equal(told, g)
+        else:
+            lls = [it["log_likelihood"] for it in batch]
+            assert_allclose(told, rollout_rewards(lls, ContraryGoal.threshold, "clipped"))
 
 
 def test_a_crashed_execution_is_a_failed_rollout(push_goal, push_action):

@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from keyframe_lfd import dataset as ds
-from keyframe_lfd import experiments
+from keyframe_lfd import run
 from keyframe_lfd.cli import _episode_line, build_parser, main
-from keyframe_lfd.experiments import Setup
 from keyframe_lfd.models import ActionModel, GoalModel
+from keyframe_lfd.run import Setup
 from test_dataset import make_demo
 from test_improve import Crash, PushEnv, WriteFaults, demo
 
@@ -177,7 +177,7 @@ def use_fake_world(monkeypatch) -> None:
     import keyframe_lfd.sim
 
     monkeypatch.setattr(keyframe_lfd.sim, "make_env", lambda skill, **kw: PushEnv())
-    monkeypatch.setattr(experiments, "prepare_skill", fake_setup)
+    monkeypatch.setattr(run, "prepare_skill", fake_setup)
     monkeypatch.setattr(keyframe_lfd.plots, "plot_run", lambda out: [])
     monkeypatch.setattr(keyframe_lfd.report, "write_report", lambda out: Path(out) / "report.html")
 
@@ -188,7 +188,13 @@ def fake_world(monkeypatch):
 
 
 def files(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+    """Every file's bytes; the summary without its wall time (the one value that may differ)."""
+    out = {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+    if "summary.json" in out:
+        summary = json.loads(out["summary.json"])
+        summary.pop("wall_time_s", None)
+        out["summary.json"] = json.dumps(summary).encode()
+    return out
 
 
 @pytest.fixture(scope="module")
@@ -358,3 +364,75 @@ def test_clipped_is_an_option_of_the_baselines_experiment(tmp_path, capsys):
     assert one_error_line(capsys).startswith("--clipped is an option of the baselines experiment")
     args = build_parser().parse_args(["experiment", "baselines", "--clipped", "pi-bb,power"])
     assert args.name == "baselines" and args.clipped == "pi-bb,power"
+
+
+# ------------------------------------------------------------------------------------ --method
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--method", "power", "--alpha", "1"], "--alpha: options of Algorithm 1, not of"),
+        (["--method", "cma-es", "--non-adaptive"], "--non-adaptive: options of Algorithm 1"),
+        (["--method", "alg1", "--reward", "clipped"], "--reward is an option of the searches"),
+        (["--method", "power", "--use-failures"], "--use-failures is --method failure-aware"),
+    ],
+)
+def test_method_options_that_do_not_fit_are_refused(argv, message, tmp_path, capsys):
+    assert main(["improve", *argv, "--out", str(tmp_path / "run")]) == 2
+    assert one_error_line(capsys).startswith(message)
+    assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("method", ["failure-aware", "pi-bb"])
+def test_improve_runs_and_resumes_any_method(method, fake_world, tmp_path, monkeypatch, capsys):
+    budget = ["--episodes", "2", "--iterations", "3", "--n-eval", "2", "--seed", "3", "--no-video"]
+    base = ["improve", *budget] if method == "pi-bb" else IMPROVE  # a search: the budget only
+    argv = [*base, "--method", method, "--out", str(tmp_path / "reference")]
+    assert main(argv) == 0
+    summary = json.loads((tmp_path / "reference" / "summary.json").read_text())
+    assert summary["method"] == method and summary["done"]
+    with monkeypatch.context() as m:
+        WriteFaults(m, crash_at=12, mode="torn")
+        with pytest.raises(Crash):
+            main([*argv[:-1], str(tmp_path / "crashed")])
+    assert main(["improve", "--out", str(tmp_path / "crashed"), "--resume", "--no-video"]) == 0
+    assert files(tmp_path / "crashed") == files(tmp_path / "reference")
+    argv = ["improve", "--out", str(tmp_path / "crashed"), "--resume", "--method", "alg1"]
+    assert main(argv) == 2
+    assert (
+        one_error_line(capsys) == f"--method alg1: the run in {tmp_path / 'crashed'} is '{method}'"
+    )
+
+
+@pytest.mark.slow
+def test_improve_method_power_is_the_baselines_power_run(tmp_path):
+    """``improve --method power --kind bad-robot --robot-conditions --seed N`` is the PoWER run
+    of ``experiment baselines`` for seed N (here with a small budget)."""
+    from keyframe_lfd.improve import read_log
+
+    budget = ["--episodes", "1", "--iterations", "2", "--n-eval", "1"]
+    argv = ["experiment", "baselines", "--seeds", "1", "--seed0", "2", "--workers", "1"]
+    argv += ["--only", "^fig8 close-box, power$", "--out", str(tmp_path / "x"), *budget]
+    assert main(argv) == 0
+    argv = ["improve", "--method", "power", "--skill", "close-box", "--kind", "bad-robot"]
+    argv += ["--robot-conditions", "--seed", "2", "--no-video", "--out", str(tmp_path / "i")]
+    assert main([*argv, *budget]) == 0
+    (experiment_run,) = (tmp_path / "x" / "runs").glob("*/seed_002")
+    assert read_log(tmp_path / "i") == read_log(experiment_run)
+    assert len(read_log(tmp_path / "i")) == 2 + 2  # two rollouts, the start and one update
+
+
+@pytest.mark.slow
+def test_demo_seed_n_writes_the_demonstrations_improve_seed_n_learns_from(tmp_path):
+    from keyframe_lfd.run import teacher_demos
+
+    written = {}
+    for seed in (5, 6):
+        path = tmp_path / f"demos{seed}.h5"
+        argv = ["demo", "--skill", "close-box", "--kind", "bad", "-n", "3", "--seed", str(seed)]
+        assert main([*argv, "--out", str(path)]) == 0
+        written[seed] = [d.action_keyframes for d in ds.load_demos(path)]
+        theirs = [d.action_keyframes for d in teacher_demos("close-box", "bad", 3, seed)]
+        assert len(written[seed]) == 3
+        for a, b in zip(written[seed], theirs, strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(written[5][0], written[6][0])  # another seed, other demonstrations

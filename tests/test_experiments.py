@@ -11,14 +11,14 @@ from numpy.testing import assert_allclose
 
 from keyframe_lfd.experiments import (
     EXPERIMENTS,
-    SIMULATION,
     _aggregate,
     _read_logs,
     _recognition_table,
-    episodes_to_reach,
     run_experiment,
 )
 from keyframe_lfd.improve import step_size
+from keyframe_lfd.metrics import episodes_to_reach
+from keyframe_lfd.run import SIMULATION
 
 
 def test_episodes_to_reach():
@@ -222,15 +222,13 @@ def test_reused_runs_recall_the_wall_time_the_earlier_summary_recorded():
 def test_improve_seed_n_is_experiment_seed_n(tmp_path):
     """``keyframe-lfd improve --seed N`` runs exactly what seed N of an experiment runs."""
     from keyframe_lfd.cli import main
-    from keyframe_lfd.experiments import EXPERIMENTS, RunSpec, run_one
-    from keyframe_lfd.improve import ImproveConfig, read_log
+    from keyframe_lfd.experiments import EXPERIMENTS, _specs, run_in_worker
+    from keyframe_lfd.improve import read_log
 
     tiny = {"n_episodes": 1, "n_iterations": 2, "n_eval": 2}
     (variant,) = [v for v in EXPERIMENTS["fig8"](tiny) if v.name == "close-box adaptive"]
-    spec = RunSpec(
-        "fig8", variant.name, variant.skill, variant.kind, 3, ImproveConfig(**variant.config)
-    )
-    assert run_one(spec, tmp_path / "experiment")["status"] == "ok"
+    (spec,) = _specs("fig8", [variant], [3])
+    assert run_in_worker(spec, tmp_path / "experiment")["status"] == "ok"
     cfg = spec.config
     argv = ["improve", "--skill", spec.skill, "--kind", spec.kind, "--seed", "3", "--no-video"]
     argv += ["--episodes", str(cfg.n_episodes), "--iterations", str(cfg.n_iterations)]
@@ -243,6 +241,17 @@ def test_improve_seed_n_is_experiment_seed_n(tmp_path):
     experiment_log = read_log(tmp_path / "experiment" / spec.name / "log.jsonl")
     assert len(experiment_log) == 2 + 2  # iterations and episode records of episodes 0 and 1
     assert read_log(tmp_path / "improve" / "log.jsonl") == experiment_log
+    # `render --seed 3` (same skill, kind, conditions) shows that run's initial model
+    from keyframe_lfd.cli import _models, build_parser
+    from keyframe_lfd.models import ActionModel
+    from keyframe_lfd.run import ROBOT
+
+    argv = ["render", "--skill", spec.skill, "--kind", spec.kind, "--seed", "3", "--out", "x.gif"]
+    argv += ["--robot-conditions"]
+    assert spec.conditions == ROBOT
+    shown = _models(build_parser().parse_args(argv)).action_model
+    initial = ActionModel.load(tmp_path / "improve" / "models" / "action_initial.json")
+    assert shown.to_dict() == initial.to_dict()
 
 
 # ------------------------------------------------------------------ robot-condition tables
@@ -321,7 +330,8 @@ def test_outcome_bins_refuse_empty_or_reversed_bins():
 
 
 def test_ablation_rows_compare_the_same_seeds():
-    from keyframe_lfd.experiments import ROBOT, Variant, _ablation_table
+    from keyframe_lfd.experiments import Variant, _ablation_table
+    from keyframe_lfd.run import ROBOT
 
     def runs(finals):
         return [
@@ -362,7 +372,8 @@ def test_ablation_rows_compare_the_same_seeds():
 
 
 def test_fig8_variants_run_under_robot_conditions_and_change_each():
-    from keyframe_lfd.experiments import EXPERIMENTS, ROBOT, SIMULATION
+    from keyframe_lfd.experiments import EXPERIMENTS
+    from keyframe_lfd.run import ROBOT, SIMULATION
 
     variants = EXPERIMENTS["fig8"]({})
     main = [v for v in variants if not v.group]
@@ -385,10 +396,10 @@ def test_fig8_variants_run_under_robot_conditions_and_change_each():
 
 
 def test_conditions_and_variant_selection():
-    from keyframe_lfd.cli import _parse_conditions
     from keyframe_lfd.experiments import EXPERIMENTS, _select
+    from keyframe_lfd.run import Conditions
 
-    c = _parse_conditions("robot=stiff,teacher_scale=2,self_filter=false")
+    c = Conditions.parse("robot=stiff,teacher_scale=2,self_filter=false")
     assert c == {"robot": "stiff", "teacher_scale": 2.0, "self_filter": False}
     picked = _select(EXPERIMENTS["fig8"]({}), "close-box adaptive", {"robot": "stiff"})
     names = {v.name for v in picked}
@@ -410,7 +421,9 @@ def test_conditions_and_variant_selection():
 # ------------------------------------------------------------------------ baselines experiment
 def test_baselines_variants_share_the_bad_models_and_budgets():
     from keyframe_lfd.baselines import BaselineConfig
-    from keyframe_lfd.experiments import EXPERIMENTS, ROBOT, SIMULATION, _specs
+    from keyframe_lfd.experiments import EXPERIMENTS, _specs
+    from keyframe_lfd.improve import ImproveConfig
+    from keyframe_lfd.run import ROBOT, SIMULATION, method_config
 
     variants = EXPERIMENTS["baselines"]({})
     names = [v.name for v in variants]
@@ -434,9 +447,11 @@ def test_baselines_variants_share_the_bad_models_and_budgets():
         alg1 = mine["alg1"].config
         assert (alg1["alpha"], alg1["window"], alg1["n_episodes"]) == (0.5, 10, n_updates)
         assert alg1["evaluation"] == "mean"  # like the searches: the current mean is evaluated
-        assert mine["alg1 failure-aware"].config == {**alg1, "use_failures": True}
+        assert mine["alg1 failure-aware"].config == alg1
+        assert (mine["alg1"].method, mine["alg1 failure-aware"].method) == ("alg1", "failure-aware")
         for m in ("cma-es", "pi-bb", "power", "cma-es clipped"):
-            cfg = BaselineConfig(**mine[m].config)
+            cfg = method_config(mine[m].method, **mine[m].config)
+            assert isinstance(cfg, BaselineConfig) and cfg.method == m.split()[0]
             assert (cfg.n_updates, cfg.n_rollouts, cfg.n_eval) == (n_updates, 5, 10)
             assert cfg.reward == ("clipped" if m.endswith("clipped") else "binary")
     # the fig7 variant is fig7's own "bad a=0.5 w=10" run, evaluated by its mean path
@@ -444,7 +459,10 @@ def test_baselines_variants_share_the_bad_models_and_budgets():
     assert {**fig7.config, "adaptive": True, "evaluation": "mean"} == variants[0].config
     # one seed, one set of demonstrations: every spec of a setting has the same skill, kind, seed
     specs = _specs("baselines", variants[:6], [3])
-    assert [s.baseline is None for s in specs] == [True, True, False, False, False, False]
+    assert [isinstance(s.config, ImproveConfig) for s in specs] == [True] * 2 + [False] * 4
+    assert [s.method for s in specs] == ["alg1", "failure-aware", "cma-es", "pi-bb", "power"] + [
+        "cma-es"
+    ]
     assert {(s.skill, s.kind, s.seed, s.conditions) for s in specs} == {
         ("close-box", "bad", 3, SIMULATION)
     }
@@ -452,7 +470,8 @@ def test_baselines_variants_share_the_bad_models_and_budgets():
     # overrides reach the baselines as updates, rollouts and evaluations
     small = EXPERIMENTS["baselines"]({"n_episodes": 2, "n_iterations": 3, "n_eval": 1}, clipped=())
     assert len(small) == 3 * 5
-    cfg = BaselineConfig(**next(v for v in small if v.algorithm == "baseline").config)
+    search = next(v for v in small if v.method == "power")
+    cfg = method_config(search.method, **search.config)
     assert (cfg.n_updates, cfg.n_rollouts, cfg.n_eval) == (2, 3, 1)
     everything = EXPERIMENTS["baselines"]({}, clipped=("cma-es", "pi-bb", "power"))
     assert len(everything) == 3 * 8

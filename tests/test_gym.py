@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import importlib.util
 import re
+import subprocess
+import sys
 import tomllib
 import warnings
-from importlib.metadata import EntryPoint
 from pathlib import Path
 
 import gymnasium
@@ -42,22 +43,24 @@ def test_importing_the_module_registers_both_ids():
     assert set(kgym.ENV_IDS) == {"keyframe_lfd/CloseBox-v0", "keyframe_lfd/Pour-v0"}
 
 
-def test_the_declared_entry_point_registers_the_environments():
-    """The ``gymnasium.envs`` entry point of pyproject.toml, loaded as importlib.metadata loads
-    an installed one, names the function that registers the ids."""
-    groups = tomllib.loads(PYPROJECT.read_text())["project"]["entry-points"]
-    (name, value), *rest = groups["gymnasium.envs"].items()
-    assert rest == [] and name == "keyframe_lfd"
-    fn = EntryPoint(name=name, value=value, group="gymnasium.envs").load()
-    assert fn is kgym.register_envs
-    saved = {i: gymnasium.registry.pop(i) for i in kgym.ENV_IDS}
-    try:
-        assert not any(i in gymnasium.registry for i in kgym.ENV_IDS)
-        fn()
-        assert all(i in gymnasium.registry for i in kgym.ENV_IDS)
-        fn()  # idempotent: registering again neither raises nor warns
-    finally:
-        gymnasium.registry.update(saved)
+@pytest.mark.parametrize(
+    "registration",
+    ["import keyframe_lfd.gym", "import keyframe_lfd.gym as m; gymnasium.register_envs(m)"],
+)
+def test_registration_as_gymnasium_1_users_do_it(registration):
+    """In a fresh interpreter: the ids are unknown until the module is imported, then made."""
+    code = (
+        "import gymnasium\n"
+        "assert 'keyframe_lfd/CloseBox-v0' not in gymnasium.registry\n"
+        f"{registration}\n"
+        "env = gymnasium.make('keyframe_lfd/CloseBox-v0')\n"
+        "print(env.unwrapped.skill)\n"
+        "env.close()\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "close-box"
+    # no dead plugin entry point: Gymnasium 1.x loads none
+    assert "entry-points" not in tomllib.loads(PYPROJECT.read_text())["project"]
 
 
 def test_make_with_the_module_prefix():
@@ -277,6 +280,8 @@ def test_quaternions_are_normalised():
         ({"max_keyframes": 0}, "max_keyframes: expected a positive integer"),
         ({"n_keyframes": 7}, "n_keyframes: expected an integer"),
         ({"robot": "soft"}, "robot: expected one of"),
+        ({"arm": "stiff"}, r"conditions: unknown \['arm'\]"),
+        ({"self_filter": "yes"}, "self_filter: expected true or false"),
         ({"skill": "juggle"}, "juggle"),
     ],
 )

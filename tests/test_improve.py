@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from keyframe_lfd import improve, models
+from keyframe_lfd import models, runfolder
 from keyframe_lfd.environment import Execution, attempt
 from keyframe_lfd.geometry import to_object_frame
 from keyframe_lfd.improve import (
@@ -394,12 +394,13 @@ class Crash(BaseException):
     """A simulated kill -9: not an ``Exception``, so nothing on the way up catches it."""
 
 
-#: Every binding through which a run writes a file: RunStore's io functions and the models'.
+#: Every binding through which a run writes a file: the run folder's io functions and the
+#: models'.
 WRITERS = [
-    (improve, "write_json"),
-    (improve, "write_jsonl"),
-    (improve, "append_jsonl"),
-    (improve, "truncate_jsonl"),
+    (runfolder, "write_json"),
+    (runfolder, "write_jsonl"),
+    (runfolder, "append_jsonl"),
+    (runfolder, "truncate_jsonl"),
     (models, "write_json"),
 ]
 

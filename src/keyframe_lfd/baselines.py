@@ -1,53 +1,26 @@
 """Black-box policy search over the keyframes of the executed path: baselines for Algorithm 1.
 
-Algorithm 1 improves a skill by sampling its action model and relearning the model from the
-executions the goal model calls successful. The baselines here search instead, episodically,
-over one fixed-length parameter vector: the object-frame keyframes of the executed state path.
-Their only reward is the goal model: its verdict, or its log-likelihood clipped at ``tau_s``
-(:func:`goal_reward`). This module is the optimiser core, independent of the simulator.
+Instead of sampling and relearning the action model, a baseline searches, episodically, over one
+fixed-length vector, the object-frame keyframes of the executed state path, rewarded by the goal
+model only (its verdict, or its log-likelihood clipped at ``tau_s``: :func:`goal_reward`). The
+optimiser core is independent of the simulator.
 
-Parametrisation (:func:`keyframes_to_params`, :func:`params_to_keyframes`)
-    ``m`` keyframes ``[x, y, z, qw, qx, qy, qz]`` become ``6 m`` parameters: per keyframe, the
-    position and the rotation vector of the keyframe's rotation relative to a fixed reference
-    orientation (the action model's mean orientation of that keyframe),
-    ``R_keyframe = R_reference @ exp([rotvec]_x)``. Rotation vectors are unconstrained in R^3
-    and never leave SO(3), so every parameter vector is a valid keyframe sequence.
+- Parameters (:func:`keyframes_to_params`): per keyframe its position and the rotation vector of
+  its rotation relative to a reference (the action model's mean orientation),
+  ``R = R_ref @ exp([r]_x)``; unconstrained, so every vector is a valid keyframe sequence.
+- Start (:func:`search_start`): the model's ``optimalPath``, explored with the model's own state
+  covariances (:func:`exploration_covariance`).
+- Optimisers (:func:`make_optimizer`, one ask/tell :class:`Optimizer` protocol, maximising):
+  ``"cma-es"`` (:class:`CMAES`, pycma), ``"pi-bb"`` (:class:`PIBB`) and ``"power"``
+  (:class:`PoWER`).
+- Runs (:class:`BaselineConfig`, :func:`run_baseline`): Algorithm 1's protocol and budget,
+  ``n_rollouts`` executions per update, each at a new object pose and monitored by the goal model
+  (:func:`keyframe_lfd.environment.execute_keyframes`), then the updated mean evaluated with
+  ``n_eval`` executions (the oracle recorded, never rewarded). Run folders and records are those
+  of :func:`keyframe_lfd.improve.self_improve`; a run resumes from its last complete update.
 
-Start (:func:`search_start`)
-    The bad model's ``optimalPath`` (zero rotation vectors), with the exploration covariance of
-    the action model's state covariances along the path (:func:`exploration_covariance`).
-
-Optimisers (:func:`make_optimizer`), all maximising the reward through one ask/tell protocol
-(:class:`Optimizer`):
-
-``"cma-es"`` (:class:`CMAES`)
-    pycma's ``CMAEvolutionStrategy`` (N. Hansen et al., the reference implementation).
-``"pi-bb"`` (:class:`PIBB`)
-    PI^BB: reward-weighted averaging with covariance matrix adaptation (F. Stulp and O. Sigaud,
-    "Path Integral Policy Improvement with Covariance Matrix Adaptation", ICML 2012; "Robot Skill
-    Learning: From Reinforcement Learning to Evolution Strategies", Paladyn 2013), with the
-    weighting and update options of dmpbbo's ``UpdaterCovarAdaptation``.
-``"power"`` (:class:`PoWER`)
-    Episodic PoWER with importance sampling over the best rollouts so far (J. Kober and
-    J. Peters, "Policy Search for Motor Primitives in Robotics", NIPS 21, 2009; Machine
-    Learning 84, 2011).
-
-Protocol and budget (:class:`BudgetConfig`, :func:`run_search`)
-    As Algorithm 1: ``n_r = 5`` executions per update, then the updated :attr:`Optimizer.mean`
-    is what gets evaluated; 10 updates for fig8's skills and 20 for fig7's (:data:`BUDGETS`).
-
-Runs in an environment (:class:`BaselineConfig`, :func:`run_baseline`)
-    The search executed where Algorithm 1 runs: each candidate's keyframes at a new object pose,
-    monitored by the goal model (:func:`keyframe_lfd.environment.execute_keyframes`, lines 8-9
-    of Algorithm 1); a crashed execution is a failed rollout. After every update the mean is
-    evaluated with 10 executions at new object poses, judged by the oracle (recorded, never
-    rewarded), as Algorithm 1's episodes are. Evaluations do not count as the budget. A run
-    writes its folder as :func:`keyframe_lfd.improve.self_improve` does (the same record fields)
-    and resumes from its last complete update.
-
-Randomness: every optimiser draws only from the ``numpy.random.Generator`` handed to
-:meth:`Optimizer.ask`, so a run is reproduced by reproducing that generator (pycma's own
-``seed`` option and the global numpy generator are not used).
+Every optimiser draws only from the ``numpy.random.Generator`` handed to :meth:`Optimizer.ask`
+(neither pycma's ``seed`` option nor the global numpy generator is used).
 """
 
 from __future__ import annotations
@@ -56,8 +29,6 @@ import math
 import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
-from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import cma
@@ -66,34 +37,30 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from keyframe_lfd.environment import Attempt, Environment, execute_keyframes
-from keyframe_lfd.io import append_jsonl, read_json, read_jsonl, truncate_jsonl, write_json
-from keyframe_lfd.provenance import environment
+from keyframe_lfd.runfolder import RunWriter
 
 if TYPE_CHECKING:  # pragma: no cover
     from keyframe_lfd.models import ActionModel, GoalModel
 
 __all__ = [
-    "BUDGETS",
     "CMAES",
     "METHODS",
     "PIBB",
     "REWARDS",
     "BaselineConfig",
     "BaselineResult",
-    "BudgetConfig",
+    "BaselineState",
     "Optimizer",
     "PoWER",
-    "SearchHistory",
     "SearchStart",
-    "SuccessRegion",
     "exploration_covariance",
     "goal_reward",
     "keyframes_to_params",
     "make_optimizer",
     "params_to_keyframes",
+    "resume_state",
     "rollout_rewards",
     "run_baseline",
-    "run_search",
     "search_start",
 ]
 
@@ -199,23 +166,15 @@ def keyframes_to_params(keyframes: ArrayLike, reference_quats: ArrayLike) -> np.
     Parameters
     ----------
     keyframes : array_like, shape (..., m, 7)
-        Object-frame keyframes ``[x, y, z, qw, qx, qy, qz]``; quaternions need not be unit, and
-        their sign does not matter.
+        Object-frame keyframes; quaternions need not be unit, their sign does not matter.
     reference_quats : array_like, shape (m, 4)
-        The reference orientation of each keyframe ``[w, x, y, z]`` (e.g. the action model's
-        mean orientation); normalised here, sign irrelevant.
+        Each keyframe's reference orientation ``[w, x, y, z]`` (normalised here, sign irrelevant).
 
     Returns
     -------
     params : ndarray, shape (..., 6 m)
-        Per keyframe ``[x, y, z, rx, ry, rz]``, keyframe after keyframe, where ``r`` is the
-        rotation vector of ``R_ref^T R_keyframe`` (angle in ``[0, pi]``), i.e.
-        ``R_keyframe = R_ref @ exp([r]_x)``: the rotation in the reference's own frame.
-
-    Raises
-    ------
-    ValueError
-        Wrong shapes, non-finite values, zero quaternions.
+        Per keyframe ``[x, y, z, r]``, ``r`` the rotation vector of ``R_ref^T R_keyframe`` (angle in
+        ``[0, pi]``). Wrong shapes, non-finite values or zero quaternions raise ``ValueError``.
     """
     kf = _float_array(keyframes, "keyframes")
     if kf.ndim < 2 or kf.shape[-1] != 7:
@@ -240,20 +199,15 @@ def params_to_keyframes(params: ArrayLike, reference_quats: ArrayLike) -> np.nda
     Parameters
     ----------
     params : array_like, shape (..., 6 m)
-        Per keyframe ``[x, y, z, rx, ry, rz]`` (see :func:`keyframes_to_params`). Any rotation
-        vector is valid; those of norm ``>= pi`` give the same rotation as a shorter one.
+        Any rotation vectors are valid.
     reference_quats : array_like, shape (m, 4)
-        The reference orientations ``[w, x, y, z]``.
 
     Returns
     -------
     keyframes : ndarray, shape (..., m, 7)
-        Unit quaternions, scalar first (MuJoCo order), each on the hemisphere of its reference
-        quaternion as given (``q . ref >= 0``), so they are sign-consistent with an action model
-        whose quaternions were aligned to the same hemisphere. ``keyframes_to_params`` of the
-        result returns ``params`` exactly for rotation vectors of norm ``< pi``, and
-        ``params_to_keyframes(keyframes_to_params(k))`` returns ``k`` for unit quaternions on
-        the references' hemispheres (else ``k`` normalised and sign-flipped).
+        Unit quaternions, each on its reference's hemisphere (``q . ref >= 0``), as an action model
+        aligned to it has them. Round trips are exact for rotation vectors of norm ``< pi`` and
+        for unit quaternions on those hemispheres.
     """
     p = _float_array(params, "params")
     if p.ndim < 1 or p.shape[-1] % 6 != 0 or p.shape[-1] == 0:
@@ -289,42 +243,19 @@ def exploration_covariance(state_covariances: ArrayLike, reference_quats: ArrayL
     Parameters
     ----------
     state_covariances : array_like, shape (m, 7, 7)
-        The emission covariances of the states along the executed path, over
-        ``[x, y, z, qw, qx, qy, qz]``.
+        Emission covariances of the states along the executed path.
     reference_quats : array_like, shape (m, 4)
-        The quaternion parts ``mu_q`` of the same states' means, as the Gaussians have them
-        (their norm is in general slightly below 1): the linearisation points. The parameters'
-        reference orientations are their directions, ``mu_q / |mu_q|``. Unit quaternions give
-        the plain formula below.
+        The quaternion parts ``mu_q`` of the same states' means, as the Gaussians have them (not
+        quite unit): the linearisation points; the references are ``mu_q / |mu_q|``.
 
     Returns
     -------
     covariance : ndarray, shape (6 m, 6 m)
-        Block diagonal (keyframes along a path are sampled independently); per keyframe
-        ``T S T^T`` with ``S`` the 7x7 state covariance and ``T = blockdiag(I_3, J)``: the
-        position block and the position-quaternion cross terms are carried over, the rotation
-        block is ``J S_q J^T``.
-
-    Notes
-    -----
-    The action model samples a keyframe quaternion as ``q = (mu_q + dq) / |mu_q + dq|`` with
-    ``dq ~ N(0, S_q)``; its parameter is ``rotvec(r^* (x) q)`` with ``r = mu_q / |mu_q|``. To
-    first order in ``dq``,
-
-    * ``q = r + (I - r r^T) dq / |mu_q|`` (normalisation removes the radial part),
-    * ``r^* (x) q = 1 + r^* (x) (I - r r^T) dq / |mu_q|``, whose vector part is
-      ``vec(r^* (x) dq) / |mu_q|`` because ``r^* (x) r = 1`` has no vector part,
-    * near the identity, ``rotvec(u) = 2 vec(u)`` (the rotation by ``theta`` about ``n`` is
-      ``u = [cos(theta/2), sin(theta/2) n]``).
-
-    Hence ``rotvec = J dq`` with ``J = (2 / |mu_q|) M(r)`` and, for ``r = [w, v]``,
-    ``M(r) = [-v | w I_3 - [v]_x]`` (3x4; ``vec(r^* (x) dq) = w dq_v - dq_w v - v x dq_v``). For a
-    unit ``mu_q`` this is the familiar ``rotvec = 2 vec(q^-1 dq)``. ``J r = 0``: quaternion
-    variance along ``mu_q`` (a change of norm) is no rotation. ``J`` changes sign with
-    ``mu_q``, and the parameters do not, so pass ``mu_q`` with the sign its Gaussian has. The
-    second-order error is relative ``O(|dq|^2)``: for rotation spreads of a few degrees, well
-    below the sampling error of any estimate of the covariance (checked against Monte Carlo in
-    ``tests/test_baselines.py``).
+        Block diagonal; per keyframe ``T S T^T``, ``T = blockdiag(I_3, J)`` with
+        ``J = (2 / |mu_q|) [-v | w I_3 - [v]_x]`` for ``mu_q / |mu_q| = [w, v]``: the linearised map
+        from a quaternion deviation to a rotation vector. ``J`` changes sign with ``mu_q``, so pass
+        ``mu_q`` with its Gaussian's sign (derivation: docs/decisions.md, "Exploration covariance of
+        the keyframe search").
     """
     covs = _float_array(state_covariances, "state_covariances")
     if covs.ndim != 3 or covs.shape[1:] != (7, 7) or covs.shape[0] < 1:
@@ -349,8 +280,7 @@ class SearchStart:
     Attributes
     ----------
     reference_quats : ndarray, shape (m, 4)
-        Unit reference orientations (the mean keyframes' quaternions), for
-        :func:`params_to_keyframes`.
+        Unit reference orientations (the mean keyframes' quaternions).
     mean : ndarray, shape (6 m,)
         The parameters of the model's ``optimalPath`` (rotation vectors zero).
     covariance : ndarray, shape (6 m, 6 m)
@@ -368,16 +298,8 @@ class SearchStart:
 def search_start(action_model: ActionModel) -> SearchStart:
     """The start of a baseline search: an action model's ``optimalPath`` and its spreads.
 
-    Parameters
-    ----------
-    action_model : ActionModel
-        The (bad) model Algorithm 1 would start from.
-
-    Returns
-    -------
-    SearchStart
-        Mean at :meth:`ActionModel.mean_keyframes`; covariance from the emission covariances of
-        the states on :meth:`ActionModel.path`, linearised at their quaternion means.
+    The mean is :meth:`ActionModel.mean_keyframes`, the covariance that of the states on
+    :meth:`ActionModel.path`, linearised at their quaternion means.
     """
     path = tuple(int(s) for s in action_model.path())
     keyframes = action_model.mean_keyframes()
@@ -406,29 +328,19 @@ def goal_reward(
     Parameters
     ----------
     log_likelihoods : array_like, shape (n,)
-        ``log p(Q; theta_G)`` of each execution (``-inf`` where the goal model finds it
-        impossible, e.g. the object was not seen).
+        ``log p(Q; theta_G)`` of each execution (``-inf``: impossible under the goal model).
     threshold : float
         ``tau_s``.
     kind : {"binary", "clipped"}
-        ``"binary"``: 1 if ``log p > tau_s`` else 0, exactly
-        :meth:`keyframe_lfd.models.GoalModel.monitor`. ``"clipped"``: ``min(log p, tau_s)``: a
-        graded reward below the threshold and the same reward for every success, so the search
-        gains nothing from pushing an execution deeper into the goal model than monitoring
-        requires.
+        ``"binary"``: 1 if ``log p > tau_s`` else 0, :meth:`GoalModel.monitor`. ``"clipped"``:
+        ``min(log p, tau_s)``, graded below the threshold, equal for every success.
     floor : float
-        ``"clipped"`` only: log-likelihoods below ``floor`` count as ``floor``. The default
-        (none) lets ``-inf`` through, which the optimisers refuse.
+        ``"clipped"``: the smallest reward (default none: a ``-inf`` raises ``ValueError``, as do an
+        unknown kind and NaNs).
 
     Returns
     -------
     rewards : ndarray, shape (n,)
-
-    Raises
-    ------
-    ValueError
-        An unknown ``kind``, a NaN log-likelihood or threshold, or (``"clipped"``) a ``-inf``
-        log-likelihood with no finite ``floor``.
     """
     ll = np.atleast_1d(_float_array(log_likelihoods, "log_likelihoods"))
     if ll.ndim != 1:
@@ -500,26 +412,10 @@ class _BatchOptimizer:
     def dim(self) -> int:
         return int(self._mean0.size)
 
-    @property
-    def initial_mean(self) -> np.ndarray:
-        return self._mean0.copy()
-
-    @property
-    def initial_covariance(self) -> np.ndarray:
-        return self._cov0.copy()
-
     def ask(self, rng: np.random.Generator) -> np.ndarray:
-        """Propose ``n_rollouts`` candidates.
+        """Propose ``n_rollouts`` candidates, shape (n_rollouts, d), drawn from ``rng`` only.
 
-        Parameters
-        ----------
-        rng : numpy.random.Generator
-            The only source of randomness.
-
-        Returns
-        -------
-        candidates : ndarray, shape (n_rollouts, d)
-            A new ask replaces candidates not yet told.
+        A new ask replaces candidates not yet told.
         """
         X = np.array(self._ask(_check_rng(rng)), dtype=float)
         if X.shape != (self.n_rollouts, self.dim):  # pragma: no cover - a subclass bug
@@ -528,20 +424,10 @@ class _BatchOptimizer:
         return X
 
     def tell(self, candidates: ArrayLike, rewards: ArrayLike) -> None:
-        """Update from the rewards of the candidates of the last :meth:`ask`.
+        """Update from the rewards, shape (n_rollouts,), of exactly the last :meth:`ask`'s batch.
 
-        Parameters
-        ----------
-        candidates : array_like, shape (n_rollouts, d)
-            Exactly the batch the last :meth:`ask` returned.
-        rewards : array_like, shape (n_rollouts,)
-            Finite; higher is better.
-
-        Raises
-        ------
-        ValueError
-            No pending ask, candidates that are not the asked batch, rewards of the wrong shape
-            or not finite (a NaN reward is named with its index).
+        Rewards must be finite (higher is better); no pending ask, another batch or bad rewards
+        raise ``ValueError``.
         """
         if self._pending is None:
             raise ValueError("tell: no candidates pending; call ask() first")
@@ -577,51 +463,24 @@ class CMAES(_BatchOptimizer):
     Parameters
     ----------
     mean : array_like, shape (d,)
-        ``x0``, the start (the bad model's ``optimalPath``).
+        ``x0``, the start.
     covariance : array_like, shape (d, d)
-        The exploration covariance; its standard deviations ``s = sqrt(diag(covariance))``
-        scale the coordinates through pycma's ``CMA_stds`` option ("multipliers for sigma0 in
-        each coordinate"), so the initial search distribution is
-        ``N(x0, sigma0^2 diag(s)^2)``. Its correlations are not used (pycma takes per-coordinate
-        scalings; the position and rotation blocks of one keyframe are correlated only through
-        the linearisation of the quaternion spread, and keyframes not at all).
+        Its standard deviations ``s`` are pycma's ``CMA_stds``: the search starts as
+        ``N(x0, sigma0^2 diag(s)^2)`` (correlations are not used).
     n_rollouts : int
-        pycma's ``popsize`` (lambda), >= 2; 5 as Algorithm 1's ``n_r``.
+        pycma's ``popsize``, >= 2.
     sigma0 : float
-        pycma's initial step size, in units of ``s``. pycma's documentation of
-        ``CMAEvolutionStrategy`` (https://cma-es.github.io/apidocs-pycma/
-        cma.evolution_strategy.CMAEvolutionStrategy.html, argument ``sigma0``) recommends that
-        "the problem variables should have been scaled, such that a single standard deviation
-        on all variables is useful and the optimum is expected to lie within about
-        ``x0 +- 3*sigma0``". The scaling is ``CMA_stds = s``, and the successes the search is
-        after are expected within about three of the action model's standard deviations of its
-        ``optimalPath`` (where the model's own samples, at Algorithm 1's step sizes 1 to 1.5,
-        find them), hence the default ``sigma0 = 1``: a keyframe coordinate with a 1 cm spread
-        starts with a 1 cm step (optimum expected within +-3 cm), a rotation coordinate with a
-        0.05 rad spread with 0.05 rad.
+        pycma's initial step size in units of ``s``; 1 expects the optimum within about
+        ``x0 +- 3 s`` (docs/decisions.md, "CMA-ES: sigma0 = 1 and pycma's defaults").
     options : dict, optional
-        More pycma options. They may override ``CMA_stds`` and the silencing defaults set here
-        (``verbose=-9``, ``verb_disp=0``, ``verb_log=0``: no output, no files), not
-        ``popsize``, ``randn`` or ``seed`` (ValueError). Everything else is pycma's default,
-        including active CMA (negative weights for the worst candidates) and, because
-        ``popsize < 6``, selective mirrored sampling with delay (``CMA_mirrors``,
-        ``CMA_mirrormethod=2``: one candidate of each batch mirrors one of the previous batch's
-        worst through the new mean).
+        More pycma options, overriding ``CMA_stds`` and the silencing defaults (``verbose=-9``,
+        ``verb_disp=0``, ``verb_log=0``) if given; ``popsize``, ``randn`` and ``seed`` raise
+        ValueError. The rest is pycma's default (active CMA, mirrored sampling).
 
     Notes
     -----
-    pycma minimises; :meth:`tell` passes it ``-rewards``. With a binary reward most ranks are
-    ties, which pycma's sort orders arbitrarily (not by quality): an update with no success
-    moves the mean by a random recombination of failures, and active CMA weights some of them
-    negatively. On the synthetic problems of ``benchmarks/baselines_synthetic.py`` this makes
-    CMA-ES lose a success region it had found more often than the other two, most in 24-D
-    (turning active CMA off did not change that); it is left at pycma's defaults so that the
-    baseline is the reference implementation as published.
-
-    Determinism: pycma draws its normal deviates through the ``randn`` option; here that is the
-    generator passed to :meth:`ask`, so the run depends on that generator only (pycma's
-    ``seed`` option is unused and set to NaN, which also stops pycma from reseeding the global
-    numpy generator).
+    pycma minimises: :meth:`tell` passes ``-rewards``. Its normal deviates come through ``randn``
+    from the generator given to :meth:`ask`; ``seed`` is NaN, so pycma never reseeds numpy.
     """
 
     def __init__(
@@ -710,12 +569,9 @@ def _exp_range_weights(rewards: np.ndarray, eliteness: float) -> np.ndarray:
 class _CovarianceBounds:
     """Floor (and optional cap) of an adapted covariance, relative to the initial one.
 
-    Diagonal covariances: each standard deviation is kept within ``[lo, hi]`` times its initial
-    value (dmpbbo's ``diagonal_min`` / ``diagonal_max``, made relative so they are unit-free:
-    the parameters mix metres and radians). Full covariances: the same bounds on the
-    eigenvalues of the covariance whitened by the initial one, ``L^-1 C L^-T`` with
-    ``L L^T = C_0`` (in the old dmpbbo the floor was relative to the largest eigenvalue, which
-    mixes units).
+    Diagonal: each standard deviation within ``[lo, hi]`` times its initial value (dmpbbo's
+    ``diagonal_min`` / ``diagonal_max``, made relative: the parameters mix metres and radians).
+    Full: the same bounds on the eigenvalues of ``L^-1 C L^-T``, ``L L^T = C_0``.
     """
 
     def __init__(self, cov0: np.ndarray, lo: float, hi: float | None) -> None:
@@ -752,57 +608,31 @@ _COVARIANCE_UPDATES = ("diagonal", "full", "none")
 class PIBB(_BatchOptimizer):
     """PI^BB: reward-weighted averaging with covariance matrix adaptation.
 
-    One update (Stulp & Sigaud 2012/2013; the options are those of dmpbbo's
-    ``UpdaterCovarAdaptation`` with PI-BB weighting):
-
-    1. sample ``theta_k ~ N(theta, Sigma)``, ``k = 1..K``;
-    2. weights ``P_k = exp(-h (R_max - R_k) / (R_max - R_min))``, normalised to sum 1 (the
-       exponentiated, range-normalised cost of PI^2 with cost ``-R``); all equal when every
-       reward is the same, as with a binary reward and no success;
-    3. ``theta' = sum_k P_k theta_k``;
-    4. ``Sigma_new = sum_k P_k (theta_k - theta)(theta_k - theta)^T`` about the *old* mean
-       (PI^2-CMA's covariance update: a step that moved the mean far widens the search);
-       ``Sigma' = (1 - lr) Sigma + lr Sigma_new``, then bounded (see below).
+    Stulp & Sigaud, "Path Integral Policy Improvement with Covariance Matrix Adaptation", ICML 2012
+    (and Paladyn 2013); the options are dmpbbo's ``UpdaterCovarAdaptation``'s. One update: sample
+    ``theta_k ~ N(theta, Sigma)``, ``k = 1..K``; weight ``P_k = exp(-h (R_max - R_k) / (R_max -
+    R_min))``, normalised (all equal if the rewards are); ``theta' = sum_k P_k theta_k``;
+    ``Sigma' = (1 - lr) Sigma + lr sum_k P_k (theta_k - theta)(theta_k - theta)^T``, about the *old*
+    mean (a long step widens the search), bounded. No memory: after a batch of failures the mean
+    moves to their average.
 
     Parameters
     ----------
     mean : array_like, shape (d,)
     covariance : array_like, shape (d, d)
-        Initial exploration covariance ``Sigma_0``.
+        ``Sigma_0``.
     n_rollouts : int
         ``K``.
     eliteness : float
-        ``h``; 10 as in Stulp & Sigaud and dmpbbo's default.
+        ``h``; 10 as in Stulp & Sigaud and dmpbbo.
     covariance_update : {"diagonal", "full", "none"}
-        ``"diagonal"`` (default) keeps only the diagonal of ``Sigma_new``, dmpbbo's
-        ``diag_only`` (the default of its Matlab ``UpdaterPIBB``): with ``K = 5`` samples in
-        ``d = 6 m`` (24 and more) dimensions, the full weighted scatter has rank <= 5 and would
-        leave all but five directions at the floor after one update. ``"full"`` keeps it all;
-        ``"none"`` keeps ``Sigma_0`` (PI^BB without adaptation).
+        Adapt the diagonal (default, dmpbbo's ``diag_only``), the full matrix, or nothing.
     learning_rate : float
-        ``lr`` in (0, 1], dmpbbo's low-pass filter on covariance updates; default 1 (no filter,
-        dmpbbo's default).
-    min_std_ratio : float
-        Floor against collapse: every standard deviation (``"diagonal"``) or whitened eigenvalue
-        (``"full"``) is kept at least ``min_std_ratio`` times its initial value (default 0.1,
-        the 0.01 relative eigenvalue bound of dmpbbo's Matlab ``UpdaterPIBB`` as a ratio of
-        standard deviations). With binary rewards the weights of an update with one success
-        sit on that one sample, and ``Sigma_new`` is then its single squared deviation.
-    max_std_ratio : float or None
-        Optional cap, likewise relative to the start (dmpbbo's ``diagonal_max``); default none.
-
-    Notes
-    -----
-    dmpbbo bounds the diagonal in absolute units (``diagonal_min``, ``diagonal_max``); here
-    the bounds are relative to the initial exploration because the parameters mix metres and
-    radians. On the synthetic problems of ``tests/test_baselines.py`` (16 seeds),
-    ``learning_rate=0.5`` and ``covariance_update="full"`` gave results within the spread over
-    seeds, and ``"none"`` (no adaptation) clearly worse ones: the adaptation is what
-    concentrates the rollouts on a success region once one is found.
-
-    PI^BB keeps no memory: after an update whose rollouts all fail a binary verdict, the
-    weights are uniform and the mean moves to the average of five failures, so a success
-    region found once can be lost again.
+        ``lr`` in (0, 1].
+    min_std_ratio, max_std_ratio : float, float or None
+        Every standard deviation (whitened eigenvalue for ``"full"``) stays within these
+        multiples of its initial value (docs/decisions.md, "PI^BB: diagonal covariance update,
+        bounds relative to the start").
     """
 
     def __init__(
@@ -875,45 +705,30 @@ _REWARD_TRANSFORMS = ("identity", "exp")
 class PoWER(_BatchOptimizer):
     """Episodic PoWER (Policy learning by Weighting Exploration with the Returns).
 
-    Kober & Peters derive an EM update of the policy parameters; with exploration
-    ``theta_j = theta + eps_j``, ``eps_j ~ N(0, Sigma)``, held constant over an episode, it is
-    ``theta' = theta + sum_j R_j eps_j / sum_j R_j``, the returns acting as improper
-    probabilities (hence ``R_j >= 0``), and they use importance sampling over the best
-    ``sigma`` rollouts seen so far instead of only the last batch. Here:
-
-    * after each batch, the ``n_best`` rollouts with the highest rewards among all rollouts so
-      far (this batch included) are kept; ties go to the more recent rollout, so the memory
-      follows the search when many rollouts tie (a binary reward);
-    * ``eps_j = theta_j - theta`` is measured from the current mean, so
-      ``theta' = sum_j R_j theta_j / sum_j R_j``, the reward-weighted average of the kept
-      parameter vectors;
-    * when every kept reward is 0 (a binary reward before any success) the mean stays.
+    Kober & Peters, "Policy Search for Motor Primitives in Robotics", NIPS 2009 (and Machine
+    Learning 84, 2011): with
+    ``theta_j = theta + eps_j``, ``eps_j ~ N(0, Sigma)``,
+    ``theta' = theta + sum_j R_j eps_j / sum_j R_j`` (returns ``R_j >= 0``) over the best
+    rollouts so far. Here the ``n_best`` highest rewards of all rollouts are kept (ties to the
+    more recent, so the memory follows a binary reward's search), ``theta'`` is their
+    reward-weighted average, and the mean stays while every kept reward is 0.
 
     Parameters
     ----------
     mean : array_like, shape (d,)
     covariance : array_like, shape (d, d)
         The exploration covariance ``Sigma``.
-    n_rollouts : int
-        Rollouts per update.
-    n_best : int
-        ``sigma``, how many of the best rollouts the update uses (default 10, two batches).
+    n_rollouts, n_best : int
+        Rollouts per update; rollouts the update uses (default 10, two batches).
     reward_transform : {"identity", "exp"}
-        ``"identity"``: the rewards are the returns and must be >= 0 (the goal model's binary
-        verdict is); a negative reward raises ValueError. ``"exp"``: returns
-        ``exp(-h (R_max - R) / (R_max - R_min))`` over the kept rollouts (the PI^BB weighting),
-        for rewards of any sign such as the clipped log-likelihood; all ones if the kept
-        rewards are all equal.
+        The rewards as returns (>= 0, else ValueError), or ``exp(-h (R_max - R) / (R_max - R_min))``
+        over the kept rollouts, for rewards of any sign.
     eliteness : float
-        ``h`` of ``"exp"`` (default 10).
+        ``h`` of ``"exp"``.
     adapt_covariance : bool
-        False (default): ``Sigma`` stays fixed. True: ``Sigma`` becomes the reward-weighted
-        second moment of the kept ``eps_j`` about the current mean, ``sum_j R_j eps_j eps_j^T /
-        sum_j R_j`` (the same EM weighting applied to the exploration), diagonal only and
-        floored at ``min_std_ratio`` times the initial standard deviations, for the reasons
-        given at :class:`PIBB`.
+        ``Sigma`` becomes the reward-weighted second moment of the kept ``eps_j``, diagonal, floored
+        at ``min_std_ratio`` times the initial standard deviations (as :class:`PIBB`).
     min_std_ratio : float
-        See ``adapt_covariance``.
     """
 
     def __init__(
@@ -991,89 +806,6 @@ class PoWER(_BatchOptimizer):
 
 
 # ---------------------------------------------------------------------------------------------
-# a synthetic problem with a known optimum
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class SuccessRegion:
-    """A synthetic success region with a known optimum, to check the optimisers.
-
-    An execution "succeeds" iff ``q(x) = sum_i ((x_i - optimum_i) / radii_i)^2 < 1``; its
-    "log-likelihood" is ``-q(x) / 2`` and the threshold ``-1/2``, so :func:`goal_reward` turns
-    it into the baselines' binary or clipped reward exactly as it does a goal model's. Not a
-    model of any task.
-
-    Attributes
-    ----------
-    optimum : ndarray, shape (d,)
-    radii : ndarray, shape (d,)
-        Half-axes of the region, > 0.
-    """
-
-    optimum: np.ndarray
-    radii: np.ndarray
-
-    #: ``tau_s`` of the region's log-likelihood.
-    threshold = -0.5
-
-    @classmethod
-    def around(
-        cls,
-        start: ArrayLike,
-        stds: ArrayLike,
-        rng: np.random.Generator,
-        offset: float = 3.0,
-        n_tight: int | None = None,
-        tight_radius: float = 2.8,
-        loose_radius: float = 8.0,
-    ) -> SuccessRegion:
-        """A region whose optimum is ``offset`` exploration standard deviations from a start.
-
-        Parameters
-        ----------
-        start : array_like, shape (d,)
-        stds : array_like, shape (d,)
-            The initial exploration's standard deviations; every length below is in them.
-        rng : numpy.random.Generator
-            Draws the direction of the offset.
-        offset : float
-            Mahalanobis distance of the optimum from ``start``, along a random direction of the
-            first ``n_tight`` coordinates (the others' optimum is the start).
-        n_tight : int, optional
-            How many coordinates (the first ones) the task is sensitive to; all by default.
-        tight_radius, loose_radius : float
-            Radii of the tight and the other coordinates.
-        """
-        x0 = _float_array(start, "start")
-        s = _float_array(stds, "stds")
-        if x0.ndim != 1 or s.shape != x0.shape or np.any(s <= 0):
-            raise ValueError(f"start, stds: expected two (d,) arrays, stds > 0; got {x0.shape}")
-        d = x0.size
-        k = d if n_tight is None else _check_positive_int(n_tight, "n_tight")
-        if k > d:
-            raise ValueError(f"n_tight: expected at most d = {d}, got {k}")
-        u = rng.standard_normal(k)
-        a = np.zeros(d)
-        a[:k] = offset * u / np.linalg.norm(u)
-        radii = s * np.where(np.arange(d) < k, tight_radius, loose_radius)
-        return cls(optimum=x0 + s * a, radii=radii)
-
-    def q(self, X: ArrayLike) -> np.ndarray:
-        """Squared scaled distance to the optimum, shape (n,) for X (n, d) or (d,)."""
-        z = (np.atleast_2d(_float_array(X, "X")) - self.optimum) / self.radii
-        return np.sum(z**2, axis=-1)
-
-    def log_likelihood(self, X: ArrayLike) -> np.ndarray:
-        """``-q / 2``, shape (n,)."""
-        return -0.5 * self.q(X)
-
-    def success(self, X: ArrayLike) -> np.ndarray:
-        """``log_likelihood > threshold``, shape (n,) of bool."""
-        return self.log_likelihood(X) > self.threshold
-
-
-# ---------------------------------------------------------------------------------------------
 # construction, budget, loop
 # ---------------------------------------------------------------------------------------------
 
@@ -1085,30 +817,17 @@ def make_optimizer(
     n_rollouts: int = 5,
     **options: Any,
 ) -> CMAES | PIBB | PoWER:
-    """Build a baseline optimiser by name.
+    """Build a baseline optimiser by name (an unknown one raises ``ValueError``).
 
     Parameters
     ----------
     method : {"cma-es", "pi-bb", "power"}
-    mean : array_like, shape (d,)
-        The start.
-    covariance : array_like, shape (d, d)
-        The initial exploration covariance.
+    mean, covariance : array_like, shapes (d,), (d, d)
     n_rollouts : int
         Candidates per update (Algorithm 1's ``n_r``).
     **options
-        Passed to the optimiser's constructor (e.g. ``sigma0`` for CMA-ES,
-        ``reward_transform="exp"`` for PoWER with the clipped log-likelihood).
-
-    Returns
-    -------
-    CMAES, PIBB or PoWER
-        Randomness comes only from the generator given to ``ask``, so no seed is taken here.
-
-    Raises
-    ------
-    ValueError
-        An unknown method (the message names it), or bad arguments.
+        The optimiser's own (``sigma0``, ``reward_transform``, ...). No seed: randomness comes only
+        from the generator given to ``ask``.
     """
     classes: dict[str, type[CMAES] | type[PIBB] | type[PoWER]] = {
         "cma-es": CMAES,
@@ -1118,103 +837,6 @@ def make_optimizer(
     if not isinstance(method, str) or method.lower() not in classes:
         raise ValueError(f"method: expected one of {METHODS}, got unknown method {method!r}")
     return classes[method.lower()](mean, covariance, n_rollouts, **options)
-
-
-@dataclass(frozen=True)
-class BudgetConfig:
-    """How much a baseline may execute: the protocol of Algorithm 1.
-
-    Attributes
-    ----------
-    n_updates : int
-        Updates (Algorithm 1's episodes, ``n_e``), >= 1.
-    n_rollouts : int
-        Executions per update (``n_r``), >= 1; 5 as in the paper.
-    """
-
-    n_updates: int
-    n_rollouts: int = 5
-
-    def __post_init__(self) -> None:
-        _check_positive_int(self.n_updates, "n_updates", 1, " (a budget of at least one update)")
-        _check_positive_int(self.n_rollouts, "n_rollouts", 1, " (executions per update)")
-
-    @property
-    def n_executions(self) -> int:
-        """Total executions, ``n_updates * n_rollouts``."""
-        return self.n_updates * self.n_rollouts
-
-
-#: Algorithm 1's budgets in the experiments: fig7 (close the box) 20 episodes, fig8 (close the
-#: box and pour) 10, each of ``n_r = 5`` executions.
-BUDGETS: Mapping[str, BudgetConfig] = MappingProxyType(
-    {"fig7": BudgetConfig(n_updates=20), "fig8": BudgetConfig(n_updates=10)}
-)
-
-
-@dataclass(frozen=True)
-class SearchHistory:
-    """What :func:`run_search` did.
-
-    Attributes
-    ----------
-    means : ndarray, shape (n_updates + 1, d)
-        The optimiser's mean before the first update and after each.
-    candidates : ndarray, shape (n_updates, n_rollouts, d)
-    rewards : ndarray, shape (n_updates, n_rollouts)
-    """
-
-    means: np.ndarray
-    candidates: np.ndarray
-    rewards: np.ndarray
-
-
-def run_search(
-    optimizer: Optimizer,
-    reward: Callable[[np.ndarray], ArrayLike],
-    budget: BudgetConfig,
-    rng: np.random.Generator,
-    callback: Callable[[int, Optimizer], None] | None = None,
-) -> SearchHistory:
-    """Run ``budget.n_updates`` ask/execute/tell updates.
-
-    Parameters
-    ----------
-    optimizer : Optimizer
-        Its ``n_rollouts`` must equal ``budget.n_rollouts``.
-    reward : callable
-        ``reward(candidates (n_rollouts, d)) -> (n_rollouts,)``, e.g. execute each candidate's
-        keyframes and score them with :func:`goal_reward`.
-    budget : BudgetConfig
-    rng : numpy.random.Generator
-        Passed to every ``ask``.
-    callback : callable, optional
-        ``callback(update_index, optimizer)`` after each update (e.g. to evaluate the mean).
-
-    Returns
-    -------
-    SearchHistory
-    """
-    if not isinstance(budget, BudgetConfig):
-        raise TypeError(f"budget: expected a BudgetConfig, got {type(budget).__name__}")
-    if optimizer.n_rollouts != budget.n_rollouts:
-        raise ValueError(
-            f"budget.n_rollouts: expected the optimizer's {optimizer.n_rollouts}, "
-            f"got {budget.n_rollouts}"
-        )
-    _check_rng(rng)
-    means = [optimizer.mean]
-    cands, rews = [], []
-    for i in range(budget.n_updates):
-        X = optimizer.ask(rng)
-        r = _float_array(reward(X.copy()), "rewards")
-        optimizer.tell(X, r)
-        cands.append(X)
-        rews.append(r)
-        means.append(optimizer.mean)
-        if callback is not None:
-            callback(i, optimizer)
-    return SearchHistory(np.array(means), np.array(cands), np.array(rews))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1232,23 +854,15 @@ class BaselineConfig:
     Attributes
     ----------
     method : {"cma-es", "pi-bb", "power"}
-        See :func:`make_optimizer`.
     reward : {"binary", "clipped"}
-        The goal model's verdict, or its log-likelihood clipped at ``tau_s``
-        (:func:`goal_reward`; an execution the goal model cannot score, ``-inf``, gets one nat
-        less than the worst finite reward of its batch, so it ranks last and does not stretch
-        the reward range of PI^BB's and PoWER's weights).
-    n_updates : int
-        Updates, >= 1 (Algorithm 1's episodes ``n_e``).
-    n_rollouts : int
-        Executions per update (``n_r``), >= 2 for CMA-ES.
+        See :func:`goal_reward` and :func:`rollout_rewards`.
+    n_updates, n_rollouts : int
+        Algorithm 1's ``n_e`` (>= 1) and ``n_r`` (>= 2 for CMA-ES).
     n_eval : int
-        Executions of the current mean after each update (and of the start), >= 0; they
-        measure, they are not told to the optimiser and do not count as its budget.
+        Executions of the current mean after each update (and of the start), >= 0: measured, not
+        told to the optimiser, not counted as its budget.
     options : dict
-        Passed to :func:`make_optimizer` (e.g. ``{"sigma0": 1.0}``). With ``reward="clipped"``,
-        PoWER gets ``reward_transform="exp"`` unless given (its identity transform needs
-        rewards >= 0).
+        For :func:`make_optimizer`; PoWER gets ``reward_transform="exp"`` with ``"clipped"``.
     """
 
     method: str = "cma-es"
@@ -1265,7 +879,8 @@ class BaselineConfig:
             )
         if self.reward not in REWARDS:
             raise ValueError(f"reward: expected one of {REWARDS}, got {self.reward!r}")
-        self.budget  # noqa: B018 - validates n_updates and n_rollouts
+        _check_positive_int(self.n_updates, "n_updates", 1, " (a budget of at least one update)")
+        _check_positive_int(self.n_rollouts, "n_rollouts", 1, " (executions per update)")
         _check_positive_int(self.n_eval, "n_eval", 0)
         if not isinstance(self.options, Mapping) or not all(
             isinstance(k, str) for k in self.options
@@ -1273,9 +888,9 @@ class BaselineConfig:
             raise ValueError(f"options: expected a dict with str keys, got {self.options!r}")
 
     @property
-    def budget(self) -> BudgetConfig:
-        """The executions the optimiser may use."""
-        return BudgetConfig(n_updates=self.n_updates, n_rollouts=self.n_rollouts)
+    def n_executions(self) -> int:
+        """The executions the optimiser may use, ``n_updates * n_rollouts``."""
+        return self.n_updates * self.n_rollouts
 
     def optimizer_options(self) -> dict[str, Any]:
         """The options :func:`make_optimizer` gets."""
@@ -1298,26 +913,12 @@ class BaselineConfig:
 def rollout_rewards(
     log_likelihoods: ArrayLike, threshold: float, kind: str = "binary"
 ) -> np.ndarray:
-    """The rewards of one batch of executions (see :attr:`BaselineConfig.reward`).
+    """The rewards of one batch of executions (see :attr:`BaselineConfig.reward`), finite.
 
-    Parameters
-    ----------
-    log_likelihoods : array_like, shape (n,)
-        ``log p(Q; theta_G)`` of each execution; ``-inf`` where the goal model cannot score it
-        (a crashed execution, the object not seen).
-    threshold : float
-        ``tau_s``.
-    kind : {"binary", "clipped"}
-
-    Returns
-    -------
-    rewards : ndarray, shape (n,)
-        Finite.
-
-    Raises
-    ------
-    ValueError
-        A NaN log-likelihood (named with its index), an unknown kind.
+    ``log_likelihoods`` (n,) are ``log p(Q; theta_G)``, ``-inf`` where the goal model cannot
+    score an execution; with ``kind="clipped"`` those get one nat less than the batch's worst
+    finite reward (than ``threshold`` if none is finite), so they rank last without stretching
+    the reward range. A NaN (named with its index) or an unknown kind raises ``ValueError``.
     """
     ll = np.atleast_1d(_float_array(log_likelihoods, "log_likelihoods"))
     if kind != "clipped":
@@ -1336,24 +937,16 @@ class BaselineResult:
     start : SearchStart
     means : ndarray, shape (n_updates + 1, d)
         The optimiser's mean at the start and after each update.
-    episodes : list of dict
-        The start's evaluation (``episode`` 0), then one record per update, with the fields of
-        :class:`keyframe_lfd.improve.EpisodeRecord` (``coverage``, ``mean_lambda`` None) and
-        ``rewards``, ``mean_reward``, ``step_size`` (CMA-ES's sigma, else None).
-    iterations : list of dict
-        One record per rollout (``type`` ``"iteration"``, ``episode`` = update, ``params``, and
-        :meth:`keyframe_lfd.environment.Attempt.record`'s fields).
+    episodes, iterations : list of dict
+        One record per update (0: the start's evaluation), with the fields of
+        :class:`keyframe_lfd.improve.EpisodeRecord`, ``rewards``, ``mean_reward`` and ``step_size``;
+        one per rollout, with ``params`` and :meth:`keyframe_lfd.environment.Attempt.record`'s.
     """
 
     start: SearchStart
     means: np.ndarray
     episodes: list[dict[str, Any]]
     iterations: list[dict[str, Any]]
-
-    @property
-    def final_keyframes(self) -> np.ndarray:
-        """The last mean as keyframes, shape (m, 7), object frame."""
-        return params_to_keyframes(self.means[-1], self.start.reference_quats)
 
 
 def run_baseline(
@@ -1369,54 +962,43 @@ def run_baseline(
 ) -> BaselineResult:
     """A black-box search over the keyframes, rewarded by the goal model, as Algorithm 1 runs.
 
-    Start at ``action_model``'s ``optimalPath`` with its exploration covariance
-    (:func:`search_start`); evaluate the start; then ``n_updates`` times: ask ``n_rollouts``
-    candidates, execute each at a new object pose and monitor it
-    (:func:`keyframe_lfd.environment.execute_keyframes`: a crashed execution is a failed
-    rollout), tell the optimiser the rewards (:func:`rollout_rewards`), and evaluate the new
-    mean with ``n_eval`` executions at new object poses. The oracle is recorded, never used.
+    Start at ``action_model``'s ``optimalPath`` (:func:`search_start`) and evaluate it; then
+    ``n_updates`` times: ask ``n_rollouts`` candidates, execute and monitor each at a new object
+    pose (a crash is a failed rollout), tell their rewards (:func:`rollout_rewards`), evaluate the
+    new mean with ``n_eval`` executions. The oracle is recorded, never used.
 
     Parameters
     ----------
     goal_model : GoalModel
-        The only reward.
     action_model : ActionModel or None
-        The (bad) initial model; None when resuming (the saved start is used).
+        The (bad) initial model; None when resuming.
     env : Environment
     config : BaselineConfig, optional
-        When resuming, the saved config is used and a given one must equal it.
+        When resuming, a given config must equal the saved one.
     rng : Generator or int
-        The run's one source of randomness: object poses here, and one draw that seeds the
-        optimiser's own generator (so that a resumed run can rebuild the optimiser by replaying
-        its asks and tells from the log, without executing anything). Ignored when resuming.
+        Object poses, and one draw that seeds the optimiser's generator (a resumed run rebuilds the
+        optimiser by replaying the log). Ignored when resuming.
     out_dir : path, optional
-        Run folder: ``config.json``, ``log.jsonl`` (one ``"iteration"`` record per rollout, one
-        ``"episode"`` record per update with its evaluation), ``state.json`` (after every
-        update), ``summary.json``, ``models/`` (``action_initial.json``, ``goal.json``), all
-        written atomically; the records have the fields of :func:`keyframe_lfd.improve.
-        self_improve`'s, so the report and the experiment tables read both.
+        Run folder, written atomically, with the records of
+        :func:`keyframe_lfd.improve.self_improve`.
     resume : bool
         Continue the run in ``out_dir`` from its last complete update.
     progress : callable(kind, record), optional
         ``("iteration", record)`` after each rollout, ``("episode", record)`` after each update.
     metadata : dict, optional
-        JSON-able facts about the run, written into ``config.json`` and ``summary.json``.
+        JSON-able facts for ``config.json`` and ``summary.json``.
 
     Returns
     -------
     BaselineResult
-
-    Raises
-    ------
-    ValueError
-        Bad config (unknown method, a budget below one update), a NaN log-likelihood from the
-        goal model (the reward would be NaN), resuming without a run or with another config.
+        ``ValueError`` for a bad config, a NaN log-likelihood, or resuming without a run or
+        with another config.
     """
-    store = _BaselineStore(out_dir)
+    store = RunWriter(out_dir)
     if resume:
-        state = store.resume(config)
+        state = resume_state(store, config)
         start = state.start
-        opt = _rebuild(state, store.read_log())
+        opt = _rebuild(state, store.iterations())
     else:
         if action_model is None:
             raise ValueError("action_model: expected the initial ActionModel, got None")
@@ -1425,7 +1007,7 @@ def run_baseline(
         own = np.random.default_rng()  # a private copy: the caller's generator is not advanced
         own.bit_generator.state = gen.bit_generator.state
         start = search_start(action_model)
-        state = _BaselineState(
+        state = BaselineState(
             config=cfg,
             rng=own,
             optimizer_seed=int(own.integers(2**63 - 1)),
@@ -1433,7 +1015,8 @@ def run_baseline(
             metadata=dict(metadata or {}),
         )
         opt = _make(state)
-        store.start(state, action_model, goal_model)
+        store.start(state, "baseline", {"action_initial": action_model, "goal": goal_model})
+        store.save_state(state)
     cfg = state.config
     if state.update == 0 and not state.episodes:
         rec = _evaluate(state, store, opt, goal_model, env, [], None)
@@ -1465,11 +1048,16 @@ def run_baseline(
         rec = _evaluate(state, store, opt, goal_model, env, batch, rewards)
         if progress:
             progress("episode", rec)
-    return store.result(state)
+    return BaselineResult(
+        start=state.start,
+        means=np.array(state.means, dtype=float),
+        episodes=list(state.episodes),
+        iterations=store.iterations(),
+    )
 
 
 @dataclass(eq=False)
-class _BaselineState:
+class BaselineState:
     """What :func:`run_baseline` saves after every update (the optimiser is rebuilt by replay)."""
 
     config: BaselineConfig
@@ -1507,7 +1095,7 @@ class _BaselineState:
         }
 
     @classmethod
-    def from_json(cls, d: dict[str, Any]) -> _BaselineState:
+    def from_json(cls, d: dict[str, Any]) -> BaselineState:
         rng = np.random.default_rng()
         rng.bit_generator.state = d["rng"]
         s = d["start"]
@@ -1531,7 +1119,18 @@ class _BaselineState:
         )
 
 
-def _make(state: _BaselineState) -> Optimizer:
+def resume_state(
+    store: RunWriter | str | os.PathLike, config: BaselineConfig | None
+) -> BaselineState:
+    """The saved state of the search in a run folder (or a :class:`RunWriter` of it), the folder
+    brought back to it; ``config``, if given, must be the saved one (else a ``ValueError``)."""
+    writer = store if isinstance(store, RunWriter) else RunWriter(store)
+    state = writer.resume(BaselineState.from_json, config)
+    writer.write_summary(state, **_summary_extra(state))
+    return state
+
+
+def _make(state: BaselineState) -> Optimizer:
     cfg = state.config
     return make_optimizer(
         cfg.method,
@@ -1542,10 +1141,9 @@ def _make(state: _BaselineState) -> Optimizer:
     )
 
 
-def _rebuild(state: _BaselineState, log: list[dict[str, Any]]) -> Optimizer:
+def _rebuild(state: BaselineState, rollouts: list[dict[str, Any]]) -> Optimizer:
     """The optimiser after ``state.update`` updates: its asks replayed, the logged rewards told."""
     opt = _make(state)
-    rollouts = [r for r in log if r["type"] == "iteration"]
     for u in range(1, state.update + 1):
         X = opt.ask(state.opt_rng)
         logged = np.array([r["params"] for r in rollouts if r["episode"] == u], dtype=float)
@@ -1559,8 +1157,8 @@ def _rebuild(state: _BaselineState, log: list[dict[str, Any]]) -> Optimizer:
 
 
 def _evaluate(
-    state: _BaselineState,
-    store: _BaselineStore,
+    state: BaselineState,
+    store: RunWriter,
     opt: Optimizer,
     goal_model: GoalModel,
     env: Environment,
@@ -1599,89 +1197,24 @@ def _evaluate(
     state.means.append(mean.tolist())
     state.done = state.update >= cfg.n_updates
     store.save_state(state)
-    store.write_summary(state)
+    store.write_summary(state, **_summary_extra(state))
     return rec
 
 
-class _BaselineStore:
-    """A baseline's run folder (or nothing, for ``out_dir=None``); see :func:`run_baseline`."""
-
-    def __init__(self, out_dir: str | os.PathLike | None) -> None:
-        self.out = Path(out_dir) if out_dir is not None else None
-        self._log: list[dict[str, Any]] = []
-
-    def start(self, state: _BaselineState, action: ActionModel, goal: GoalModel) -> None:
-        if self.out is None:
-            return
-        (self.out / "models").mkdir(parents=True, exist_ok=True)
-        config = {"baseline": state.config.to_dict(), **state.metadata}
-        write_json(self.out / "config.json", {**config, "environment": environment()})
-        (self.out / "log.jsonl").write_text("")
-        action.save(self.out / "models" / "action_initial.json")
-        goal.save(self.out / "models" / "goal.json")
-        self.save_state(state)
-
-    def resume(self, config: BaselineConfig | None) -> _BaselineState:
-        if self.out is None:
-            raise ValueError("resume=True needs the out_dir of the run to resume")
-        path = self.out / "state.json"
-        if not path.exists():
-            raise ValueError(f"resume: no run to resume in {self.out} (no state.json)")
-        state = _BaselineState.from_json(read_json(path))
-        if config is not None and config != state.config:
-            raise ValueError(f"resume: the run was started with {state.config}, not {config}")
-        truncate_jsonl(self.out / "log.jsonl", state.n_log_lines)
-        return state
-
-    def read_log(self) -> list[dict[str, Any]]:
-        return read_jsonl(self.out / "log.jsonl") if self.out is not None else []
-
-    def log(self, state: _BaselineState, record: dict[str, Any]) -> None:
-        self._log.append(record)
-        if self.out is not None:
-            append_jsonl(self.out / "log.jsonl", record)
-        state.n_log_lines += 1
-
-    def save_state(self, state: _BaselineState) -> None:
-        if self.out is not None:
-            write_json(self.out / "state.json", state.to_json())
-
-    def write_summary(self, state: _BaselineState) -> None:
-        if self.out is None:
-            return
-        cfg = state.config
-        stds = np.sqrt(np.diag(state.start.covariance)).reshape(-1, 6)
-        search = {
-            "dim": int(state.start.mean.size),
-            "n_keyframes": len(state.start.path),
-            "position_std_mm": _spread(1000 * stds[:, :3]),
-            "rotation_std_deg": _spread(np.degrees(stds[:, 3:])),
-        }
-        if cfg.method.lower() == "cma-es":
-            search["sigma0"] = float(cfg.options.get("sigma0", 1.0))
-        write_json(
-            self.out / "summary.json",
-            {
-                **state.metadata,
-                "config": cfg.to_dict(),
-                "method": cfg.method.lower(),
-                "reward": cfg.reward,
-                "search": search,
-                "initial": state.episodes[0] if state.episodes else None,
-                "episodes": state.episodes[1:],
-                "stopped_early": False,
-                "done": state.done,
-            },
-        )
-
-    def result(self, state: _BaselineState) -> BaselineResult:
-        log = self.read_log() if self.out is not None else self._log
-        return BaselineResult(
-            start=state.start,
-            means=np.array(state.means, dtype=float),
-            episodes=list(state.episodes),
-            iterations=[r for r in log if r["type"] == "iteration"],
-        )
+def _summary_extra(state: BaselineState) -> dict[str, Any]:
+    """What a baseline's summary says beside the episodes: the method, the reward and the
+    search's start (dimension, exploration standard deviations, CMA-ES's sigma0)."""
+    cfg = state.config
+    stds = np.sqrt(np.diag(state.start.covariance)).reshape(-1, 6)
+    search = {
+        "dim": int(state.start.mean.size),
+        "n_keyframes": len(state.start.path),
+        "position_std_mm": _spread(1000 * stds[:, :3]),
+        "rotation_std_deg": _spread(np.degrees(stds[:, 3:])),
+    }
+    if cfg.method.lower() == "cma-es":
+        search["sigma0"] = float(cfg.options.get("sigma0", 1.0))
+    return {"method": cfg.method.lower(), "reward": cfg.reward, "search": search}
 
 
 def _spread(x: np.ndarray) -> dict[str, float]:

@@ -65,69 +65,74 @@ def _existing_file(text: str) -> Path:
 
 
 def _add_conditions(p: argparse.ArgumentParser) -> None:
-    """The robot-condition options of the commands that build a simulated robot."""
+    """The robot-condition options, one per field of :class:`keyframe_lfd.run.Conditions`."""
+    import dataclasses
+
+    from keyframe_lfd.run import ROBOT, Conditions
+    from keyframe_lfd.sim.control import ROBOTS
+
     g = p.add_argument_group("robot conditions (default: the paper's simulation)")
     g.add_argument(
         "--robot-conditions",
         action="store_true",
-        help="the paper's robot, as fig8 runs it: self-filter and perceived object frame "
-        "(keyframe_lfd.experiments.ROBOT); the options below change single conditions",
+        help=f"the paper's robot, as fig8 runs it: {ROBOT.describe()} (keyframe_lfd.run.ROBOT); "
+        "the options below change single conditions",
     )
-    g.add_argument(
-        "--robot", choices=("stiff", "compliant"), default=None, help="the arm (default: stiff)"
-    )
-    g.add_argument(
-        "--self-filter",
-        action="store_true",
-        default=None,
-        help="the camera knows the robot's pixels; hidden features are integrated out",
-    )
-    g.add_argument(
-        "--perceived-frame",
-        action="store_true",
-        default=None,
-        help="the object frame comes from perception at reset, not from the simulator",
-    )
-    g.add_argument(
-        "--teacher-scale",
-        type=_positive_float,
-        default=None,
-        help="multiply the scripted teacher's variation (default 1)",
-    )
+    for f in dataclasses.fields(Conditions):
+        flag = "--" + f.name.replace("_", "-")
+        kw: dict[str, Any] = {"default": None, "help": f"{f.metadata['help']} (simulation: "}
+        if isinstance(f.default, bool):
+            kw.update(action=argparse.BooleanOptionalAction)
+            kw["help"] += f"{'on' if f.default else 'off'})"
+        else:
+            kw["help"] += f"{f.default})"
+            kw.update(choices=ROBOTS) if f.name == "robot" else kw.update(type=_positive_float)
+        g.add_argument(flag, **kw)
 
 
 def _conditions(args: argparse.Namespace) -> Any:
     """The Conditions the robot-condition options ask for."""
     import dataclasses
 
-    from keyframe_lfd.experiments import ROBOT, SIMULATION
+    from keyframe_lfd.run import ROBOT, SIMULATION, Conditions
 
-    changes = {
-        k: getattr(args, k)
-        for k in ("robot", "self_filter", "perceived_frame", "teacher_scale")
-        if getattr(args, k) is not None
-    }
-    return dataclasses.replace(ROBOT if args.robot_conditions else SIMULATION, **changes)
+    names = [f.name for f in dataclasses.fields(Conditions)]
+    changes = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
+    return (ROBOT if args.robot_conditions else SIMULATION).replace(**changes)
+
+
+def _check_kind(skill: str, kind: str) -> None:
+    from keyframe_lfd.sim.skills import get_skill
+
+    kinds = tuple(get_skill(skill).kinds)
+    if kind not in kinds:
+        raise ValueError(f"--kind for {skill} must be one of {kinds}, got {kind!r}")
+
+
+def _models(args: argparse.Namespace, env: Any = None) -> Any:
+    """The Setup of ``--demos`` (the user's file) or of the teacher's ``--kind`` demonstrations
+    of ``--seed`` (those ``improve --seed`` learns from)."""
+    from keyframe_lfd.run import prepare_skill
+
+    if args.demos is None:
+        _check_kind(args.skill, args.kind)
+    cond = _conditions(args)
+    return prepare_skill(
+        args.skill, args.kind, 10, args.seed, env=env, demos_path=args.demos, conditions=cond
+    )
 
 
 # ------------------------------------------------------------------------------------- demo
 def cmd_demo(args: argparse.Namespace) -> int:
     from keyframe_lfd.dataset import save_demos
-    from keyframe_lfd.sim.skills import get_skill
-    from keyframe_lfd.sim.teacher import generate_demos
-
-    kinds = tuple(get_skill(args.skill).kinds)
-    if args.kind not in kinds:
-        print(f"error: --kind for {args.skill} must be one of {kinds}", file=sys.stderr)
-        return 2
+    from keyframe_lfd.run import teacher_demos
     from keyframe_lfd.sim import make_env
-    from keyframe_lfd.sim.teacher import TeacherConfig
 
+    _check_kind(args.skill, args.kind)
     t0 = time.perf_counter()
     cond = _conditions(args)
     env = make_env(args.skill, **cond.env())
-    teacher = TeacherConfig(scale=cond.teacher_scale)
-    demos = generate_demos(args.skill, args.kind, args.n, rng=args.seed, env=env, config=teacher)
+    demos = teacher_demos(args.skill, args.kind, args.n, args.seed, env, cond)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     save_demos(args.out, demos)
     lengths = [len(d.action_keyframes) for d in demos]
@@ -140,15 +145,16 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------------- evaluate
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from keyframe_lfd.experiments import prepare_skill
+    from keyframe_lfd.run import seed_streams
     from keyframe_lfd.sim import make_env
     from keyframe_lfd.sim.evaluate import evaluate
 
-    # the demonstration file is read (and checked) before the simulation starts
-    setup = prepare_skill(args.skill, demos_path=args.demos, seed=args.seed)
-    _check_demo_skill(args.demos, setup.demos, args.skill)
+    # a demonstration file is read (and checked) before the simulation starts
+    setup = _models(args) if args.demos else None
     env = make_env(args.skill, **_conditions(args).env())
-    ev = evaluate(env, setup.action_model, setup.goal_model, n=args.n, rng=args.seed)
+    setup = setup or _models(args, env)
+    rng = seed_streams(args.seed).view
+    ev = evaluate(env, setup.action_model, setup.goal_model, n=args.n, rng=rng)
     result = {
         "oracle_success_rate": ev.oracle_success_rate,
         "goal_acceptance_rate": ev.goal_acceptance_rate,
@@ -158,7 +164,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"{args.skill}: {ev.n} executions of the action model learned from {args.demos}")
+        src = args.demos or f"the teacher's {args.kind} demonstrations of seed {args.seed}"
+        print(f"{args.skill}: {ev.n} executions of the action model learned from {src}")
         print(f"  oracle success rate      {100 * ev.oracle_success_rate:5.1f}%")
         print(f"  goal-model acceptance     {100 * ev.goal_acceptance_rate:5.1f}%")
         print(f"  agreement                {100 * ev.agreement:5.1f}%")
@@ -167,24 +174,23 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------------- render
 def cmd_render(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from keyframe_lfd.experiments import prepare_skill
     from keyframe_lfd.models import ActionModel
+    from keyframe_lfd.run import seed_streams
     from keyframe_lfd.sim import make_env
 
     goal = None
     if args.model is not None:
         action = _load_model(ActionModel, args.model)
-    else:  # the demonstration file is read (and checked) before the simulation starts
-        setup = prepare_skill(args.skill, demos_path=args.demos, seed=args.seed)
-        _check_demo_skill(args.demos, setup.demos, args.skill)
+        env = make_env(args.skill, **_conditions(args).env())
+    else:  # a demonstration file is read (and checked) before the simulation starts
+        setup = _models(args) if args.demos else None
+        env = make_env(args.skill, **_conditions(args).env())
+        setup = setup or _models(args, env)
         action, goal = setup.action_model, setup.goal_model
-    env = make_env(args.skill, **_conditions(args).env())
     recorder = _open_recorder(args.rerun, f"render {args.skill} seed {args.seed}")
     if recorder is False:
         return 2
-    rng = np.random.default_rng(args.seed)
+    rng = seed_streams(args.seed).view
     keyframes = action.mean_keyframes() if args.mean else action.sample(1.0, rng)
     run_env = env if recorder is None else _recording_env(env, recorder)
     try:
@@ -238,13 +244,15 @@ def _episode_line(rec: dict[str, Any]) -> str:
     def pct(x: float | None) -> str:
         return "    -" if x is None else f"{100 * x:4.0f}%"
 
-    lam = rec.get("mean_lambda")
+    def num(x: float | None, fmt: str, width: int) -> str:
+        return "-".rjust(width) if x is None else format(x, fmt).rjust(width)
+
     return (
         f"{rec['episode']:>7d} {pct(rec['goal_acceptance_rate'])} "
         f"{pct(rec['oracle_success_rate'])} "
-        f"{pct(rec.get('sample_acceptance_rate'))} {'    -' if lam is None else f'{lam:5.2f}'} "
-        f"{rec['coverage']:10.3e} {rec['accepted_samples']:>7d} {rec['n_states']:>6d} "
-        f"{'yes' if rec['forgotten'] else 'no':>9s}"
+        f"{pct(rec.get('sample_acceptance_rate'))} {num(rec.get('mean_lambda'), '.2f', 5)} "
+        f"{num(rec.get('coverage'), '.3e', 10)} {rec['accepted_samples']:>7d} "
+        f"{rec['n_states']:>6d} {'yes' if rec['forgotten'] else 'no':>9s}"
     )
 
 
@@ -253,27 +261,67 @@ HEADER = (
     "            (evaluation)    (episode's samples)"
 )
 
+#: The options of ``improve`` (and, where marked, ``experiment``) that set the method's
+#: settings: option, field of ImproveConfig, type, help, shared with ``experiment``. A search
+#: (``--method cma-es`` ...) takes the first three as its budget: updates, executions per
+#: update, evaluations.
+_SETTINGS = (
+    ("--episodes", "n_episodes", _positive_int, "n_e, episodes (a search: updates)", True),
+    (
+        "--iterations",
+        "n_iterations",
+        _positive_int,
+        "n_r, sampled executions per episode (a search: per update)",
+        True,
+    ),
+    ("--n-eval", "n_eval", _non_negative_int, "evaluation executions after each episode", True),
+    (
+        "--tol-per-observation",
+        "tol_per_observation",
+        _positive_float,
+        "Baum-Welch convergence per observation for every model the run learns, for many or "
+        "long demonstrations (e.g. 1e-4: learning then grows about linearly with the data); "
+        "default: an absolute tolerance",
+        True,
+    ),
+    ("--alpha", "alpha", _non_negative_float, "Eq. 1's maximum step", False),
+    ("--h", "h", _positive_float, "Eq. 1's width", False),
+    ("--window", "window", _positive_int, "w, the monitoring results r is the mean of", False),
+    ("--k", "k", _positive_int, "accepted samples before the user data is forgotten", False),
+    (
+        "--max-redraws",
+        "max_redraws",
+        _non_negative_int,
+        "failure-aware: redraws of a rejected sample",
+        False,
+    ),
+    (
+        "--stop-at",
+        "stop_acceptance_rate",
+        _fraction,
+        "stop once the goal model accepts this fraction of an episode's evaluation",
+        False,
+    ),
+)
+#: The settings a search takes (its budget): options of both methods.
+_BUDGET = ("n_episodes", "n_iterations", "n_eval")
 
-#: ``improve`` options that set a field of ImproveConfig: option dest -> field.
-_CONFIG_OPTIONS = {
-    "episodes": "n_episodes",
-    "iterations": "n_iterations",
-    "alpha": "alpha",
-    "h": "h",
-    "window": "window",
-    "k": "k",
-    "n_eval": "n_eval",
-    "stop_at": "stop_acceptance_rate",
-    "max_redraws": "max_redraws",
-    "tol_per_observation": "tol_per_observation",
-}
+
+def _add_settings(p: argparse.ArgumentParser, shared_only: bool = False) -> None:
+    from keyframe_lfd.improve import ImproveConfig
+
+    dflt = ImproveConfig()
+    for flag, name, kind, text, shared in _SETTINGS:
+        if shared or not shared_only:
+            default = getattr(dflt, name)
+            suffix = "" if default is None or shared_only else f" (default: {default})"
+            p.add_argument(flag, dest=name, type=kind, default=None, help=text + suffix)
 
 
 def _given_config(args: argparse.Namespace) -> dict[str, Any]:
-    """The ImproveConfig fields the user set on the command line (options left out are None)."""
-    given = {
-        f: getattr(args, a) for a, f in _CONFIG_OPTIONS.items() if getattr(args, a) is not None
-    }
+    """The method settings the user set on the command line (options left out are None)."""
+    given = {name: getattr(args, name) for _, name, *_ in _SETTINGS}
+    given = {k: v for k, v in given.items() if v is not None}
     if args.non_adaptive:
         given["adaptive"] = False
     if args.use_failures:
@@ -281,146 +329,132 @@ def _given_config(args: argparse.Namespace) -> dict[str, Any]:
     return given
 
 
-def cmd_improve(args: argparse.Namespace) -> int:
+def _method(args: argparse.Namespace) -> str:
+    method = args.method or ("failure-aware" if args.use_failures else "alg1")
+    if args.use_failures and method != "failure-aware":
+        raise ValueError(f"--use-failures is --method failure-aware, not --method {method}")
+    return method
+
+
+def _method_config(method: str, args: argparse.Namespace) -> Any:
+    """The settings of ``method`` that the options ask for."""
+    from keyframe_lfd.run import method_config
+
+    given = _given_config(args)
+    given.pop("use_failures", None)  # the method says it
+    if method in ("alg1", "failure-aware"):
+        if args.reward is not None:
+            raise ValueError(f"--reward is an option of the searches, not of --method {method}")
+        return method_config(method, **given)
+    alg1_only = [name for name in given if name not in _BUDGET]
+    if alg1_only:
+        flags = {name: flag for flag, name, *_ in _SETTINGS} | {"adaptive": "--non-adaptive"}
+        raise ValueError(
+            f"{', '.join(flags[n] for n in alg1_only)}: options of Algorithm 1, not of "
+            f"--method {method}"
+        )
+    if args.reward is not None:
+        given["reward"] = args.reward
+    return method_config(method, **given)
+
+
+def _improve_spec(args: argparse.Namespace) -> tuple[Any, Path]:
+    """The run ``improve`` is asked for and its folder: a new one from the options, or the one
+    saved in ``--out`` with ``--resume`` (a setting given must be the saved one)."""
     import dataclasses
 
+    from keyframe_lfd.run import RunFolder, RunSpec, run_one
+    from keyframe_lfd.runfolder import CONFIG
+
+    method = _method(args)
+    skill, kind = args.skill or "close-box", args.kind or "bad"
+    tag = "" if method == "alg1" else f"-{method}"
+    out = args.out or Path("runs") / f"{skill}-{kind}-seed{args.seed}{tag}"
+    folder = RunFolder(out)
+    if args.resume:
+        if not folder.has_state():
+            raise ValueError(f"--resume: no run to resume in {out} (no state.json)")
+        spec = RunSpec.from_config(folder.config(), str(folder.file(CONFIG)))
+        for name, value in (("skill", args.skill), ("kind", args.kind), ("method", args.method)):
+            if value is not None and value != getattr(spec, name):
+                raise ValueError(f"--{name} {value}: the run in {out} is {getattr(spec, name)!r}")
+        given = _given_config(args)
+        given.pop("use_failures", None)
+        if given:  # run_one says which differ from the saved ones
+            spec = dataclasses.replace(spec, config=_with_settings(spec.config, given))
+        print(f"resuming the run in {out}")
+        return spec, out
+    if args.demos is None:
+        _check_kind(skill, kind)
+    spec = RunSpec(
+        skill,
+        kind,
+        args.seed,
+        _method_config(method, args),
+        _conditions(args),
+        n_demos=args.n_demos,
+        demos=None if args.demos is None else str(args.demos),
+        threshold=args.threshold,
+    )
+    if folder.has_state():  # refused before anything is learned
+        run_one(spec, out, resume=False)
+    src = args.demos or f"{args.n_demos} {kind} demonstrations of the scripted teacher"
+    print(f"learning the action and goal models from {src} ...")
+    return spec, out
+
+
+def cmd_improve(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from keyframe_lfd.experiments import Conditions, prepare_skill, seed_streams
-    from keyframe_lfd.improve import ImproveConfig, RunStore, self_improve
-    from keyframe_lfd.io import read_json
-    from keyframe_lfd.models import ActionModel, GoalModel
     from keyframe_lfd.plots import plot_run
     from keyframe_lfd.report import write_report
-    from keyframe_lfd.sim import make_env
+    from keyframe_lfd.run import run_one
 
-    skill, kind = args.skill or "close-box", args.kind or "bad"
-    out = args.out or Path("runs") / f"{skill}-{kind}-seed{args.seed}"
-    has_run = (out / "state.json").exists()
-    if args.resume and not has_run:
-        raise ValueError(f"--resume: no run to resume in {out} (no state.json)")
-    if has_run and not args.resume:
-        summary = out / "summary.json"
-        if summary.exists() and read_json(summary).get("done"):
-            raise ValueError(f"{out} holds a finished run; choose another --out")
-        raise ValueError(f"{out} holds an unfinished run; add --resume to continue it")
-    given = _given_config(args)
-    if args.resume:
-        saved = _saved_run(out)
-        for name, value in (("skill", args.skill), ("kind", args.kind)):
-            if value is not None and value != saved[name]:
-                raise ValueError(f"--{name} {value}: the run in {out} is {saved[name]!r}")
-        skill, kind, seed = saved["skill"], saved["kind"], saved["seed"]
-        conditions = Conditions(**saved.get("conditions", {}))
-        config = ImproveConfig(**saved["improve"])
-        resume_config = dataclasses.replace(config, **given) if given else None
-        goal = _load_model(GoalModel, out / "models" / "goal.json")
-        action = _load_model(ActionModel, out / "models" / "action_initial.json")
-        # the saved state and log are checked (and the log cut back) before the simulation
-        # starts; self_improve does it again, which changes nothing
-        RunStore(out).resume(resume_config)
-        user_demos = None  # restored from the saved state
-        env = make_env(skill, **conditions.env())
-        print(f"resuming the run in {out}")
-    else:
-        config = ImproveConfig(**given)
-        conditions = _conditions(args)
-        src = args.demos or f"{args.n_demos} {kind} demonstrations of the scripted teacher"
-        # a demonstration file is read (and checked) before the simulation starts
-        env = None if args.demos else make_env(skill, **conditions.env())
-        print(f"learning the action and goal models from {src} ...")
-        setup = prepare_skill(
-            skill,
-            kind,
-            args.n_demos,
-            args.seed,
-            env=env,
-            demos_path=args.demos,
-            threshold=args.threshold,
-            teacher_scale=conditions.teacher_scale,
-            tol_per_observation=config.tol_per_observation,
-        )
-        _check_demo_skill(args.demos, setup.demos, skill)
-        env = env or make_env(skill, **conditions.env())
-        goal, action, user_demos = setup.goal_model, setup.action_model, setup.action_demos
-        seed, resume_config = args.seed, None
-        print(
-            f"action model: {action.n_states} states; goal model: {goal.hmm.n_states} states, "
-            f"threshold tau_s = {goal.threshold:.1f}"
-        )
+    spec, out = _improve_spec(args)
     recorder = _open_recorder(args.rerun, f"improve {out.name}")
     if recorder is False:
         return 2
-    total = config.n_episodes * config.n_iterations
+    n_r = spec.n_per_episode
     bar = tqdm(
-        total=total,
-        desc="iterations",
-        unit="it",
+        total=spec.n_episodes * n_r,
+        desc="executions",
+        unit="ex",
         leave=False,
         file=sys.stderr,
         disable=not sys.stderr.isatty(),
     )
-    print(HEADER)
 
     def progress(kind: str, rec: dict[str, Any]) -> None:
-        if kind == "iteration":
-            bar.n = (rec["episode"] - 1) * config.n_iterations + rec["iteration"]
-            bar.set_postfix(lam=f"{rec['lambda']:.2f}", g=rec["g"])
+        if kind == "prepared":
+            print(
+                f"action model: {rec['action_states']} states; goal model: "
+                f"{rec['goal_states']} states, threshold tau_s = {rec['threshold']:.1f}"
+            )
+            print(HEADER)
+        elif kind == "iteration":
+            bar.n = (rec["episode"] - 1) * n_r + rec["iteration"]
+            if "lambda" in rec:
+                bar.set_postfix(lam=f"{rec['lambda']:.2f}", g=rec["g"])
             bar.refresh()
         else:
             bar.write(_episode_line(rec))
-        if recorder is not None:
+        if recorder is not None and kind != "prepared":
             recorder.progress(kind, rec)
 
-    resuming = bool(args.resume)
+    if args.resume:
+        print(HEADER)
+    wrap = None if recorder is None else (lambda env: _recording_env(env, recorder))
     try:
-        result = self_improve(
-            goal,
-            action,
-            user_demos,
-            env if recorder is None else _recording_env(env, recorder),
-            resume_config if resuming else config,
-            rng=seed_streams(seed)[1],  # the same run as seed `seed` of an experiment
-            out_dir=out,
-            resume=resuming,
-            progress=progress,
-            metadata={
-                "skill": skill,
-                "kind": kind,
-                "seed": seed,
-                "demos": str(args.demos) if args.demos else f"teacher:{kind}",
-                "conditions": dataclasses.asdict(conditions),
-            },
-        )
+        summary = run_one(spec, out, resume=bool(args.resume), progress=progress, wrap_env=wrap)
     finally:
         if recorder is not None:  # an interrupted run keeps what it recorded
             recorder.close()
     bar.close()
     written = plot_run(out)
     if not args.no_video:
-        written += _before_after_video(env, out, result.action_model, seed)
+        written += _before_after_video(spec, out)
     written.append(write_report(out))
-    first = result.episodes[0]
-    last = result.episodes[-1]
-    reached = next(
-        (
-            e.episode
-            for e in result.episodes[1:]
-            if (
-                e.oracle_success_rate
-                if e.oracle_success_rate is not None
-                else e.goal_acceptance_rate
-            )
-            >= 0.8
-        ),
-        None,
-    )
-    print(
-        f"\n{skill}: oracle success {_pct(first.oracle_success_rate)} -> "
-        f"{_pct(last.oracle_success_rate)} (goal model {_pct(first.goal_acceptance_rate)} -> "
-        f"{_pct(last.goal_acceptance_rate)}); first >= 80% at episode "
-        f"{reached if reached is not None else 'never'}"
-    )
+    _print_outcome(spec, summary)
     print(
         f"results in {out}/: summary.json, log.jsonl, models/, "
         + ", ".join(p.name for p in written)
@@ -430,63 +464,59 @@ def cmd_improve(args: argparse.Namespace) -> int:
     return 0
 
 
-def _saved_run(out: Path) -> dict[str, Any]:
-    """The ``config.json`` of the run in ``out``, checked for what ``--resume`` reads."""
-    from keyframe_lfd.io import read_json
+def _print_outcome(spec: Any, summary: dict[str, Any]) -> None:
+    from keyframe_lfd.metrics import curve, episodes_to_reach
 
-    path = out / "config.json"
-    if not path.is_file():
-        raise ValueError(f"--resume: {out} has a state.json but no config.json")
-    saved = read_json(path)
-    if not isinstance(saved, dict):
-        raise ValueError(f"{path}: expected a JSON object, got {type(saved).__name__}")
-    for name, want in (("skill", str), ("kind", str), ("seed", int), ("improve", dict)):
-        if not isinstance(saved.get(name), want):
-            got = "none" if name not in saved else repr(saved[name])
-            raise ValueError(f"{path}: expected {name} of type {want.__name__}, got {got}")
-    return saved
+    oracle, goal = curve(summary, "oracle_success_rate"), curve(summary, "goal_acceptance_rate")
+    judged = oracle if None not in oracle else goal  # the oracle where the environment has one
+    reached = episodes_to_reach(judged)
+    print(
+        f"\n{spec.skill}: oracle success {_pct(oracle[0])} -> {_pct(oracle[-1])} (goal model "
+        f"{_pct(goal[0])} -> {_pct(goal[-1])}); first >= 80% at episode "
+        f"{reached if reached is not None else 'never'}"
+    )
+
+
+def _with_settings(config: Any, given: dict[str, Any]) -> Any:
+    """``config`` with the settings of the command line (a search's budget by its names)."""
+    import dataclasses
+
+    from keyframe_lfd.improve import ImproveConfig
+
+    if not isinstance(config, ImproveConfig):
+        names = {"n_episodes": "n_updates", "n_iterations": "n_rollouts"}
+        given = {names.get(k, k): v for k, v in given.items()}
+    return dataclasses.replace(config, **given)
 
 
 def _load_model(cls: Any, path: Path) -> Any:
     """``cls.load(path)`` with a file that is not such a model reported as bad input."""
-    try:
-        return cls.load(path)
-    except (KeyError, TypeError, AttributeError, IndexError, ValueError) as exc:
-        if isinstance(exc, ValueError) and str(path) in str(exc):
-            raise  # read_json's: it names the file
-        what = f"field {exc.args[0]!r} missing" if isinstance(exc, KeyError) else str(exc)
-        raise ValueError(f"{path}: expected a saved {cls.__name__}, got {what}") from None
+    from keyframe_lfd.runfolder import load_model
 
-
-def _check_demo_skill(path: Path | None, demos: list[Any], skill: str) -> None:
-    """A demonstration file must hold demonstrations of the skill it is used for."""
-    if path is None:
-        return
-    if not demos:
-        raise ValueError(f"{path}: expected demonstrations, got none")
-    other = sorted({d.skill for d in demos} - {skill})
-    if other:
-        raise ValueError(f"{path}: expected demonstrations of {skill}, got {', '.join(other)}")
+    return load_model(cls, path)
 
 
 def _pct(x: float | None) -> str:
     return "-" if x is None else f"{100 * x:.0f}%"
 
 
-def _before_after_video(env: Any, out: Path, final: Any, seed: int) -> list[Path]:
-    """Execute the initial and the final model's mean keyframes at one object pose; save GIFs."""
-    import numpy as np
+def _before_after_video(spec: Any, out: Path) -> list[Path]:
+    """Execute the initial and the final model (or search mean) at one object pose, drawn from
+    the seed's view stream; save before.gif and after.gif."""
+    from keyframe_lfd.geometry import to_robot_frame
+    from keyframe_lfd.run import final_keyframes, seed_streams
+    from keyframe_lfd.sim import make_env
 
-    from keyframe_lfd.models import ActionModel
-
+    env = make_env(spec.skill, **spec.conditions.env())
     written = []
-    initial = ActionModel.load(out / "models" / "action_initial.json")
-    for name, model in (("before", initial), ("after", final)):
-        rng = np.random.default_rng(seed + 10_000)  # the same object pose for both
-        pose = env.reset(rng)
-        path = out / f"{name}.gif"
-        _write_video(env, model.to_robot_frame(model.mean_keyframes(), pose), path)
-        written.append(path)
+    try:
+        for name, which in (("before", "initial"), ("after", "final")):
+            pose = env.reset(seed_streams(spec.seed).view)  # the same object pose for both
+            path = out / f"{name}.gif"
+            _write_video(env, to_robot_frame(final_keyframes(out, which), pose), path)
+            written.append(path)
+    finally:
+        env.close()
     return written
 
 
@@ -502,12 +532,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------------- experiment
 def cmd_experiment(args: argparse.Namespace) -> int:
     from keyframe_lfd.experiments import run_experiment
+    from keyframe_lfd.run import Conditions
 
-    overrides = {}
-    for name in ("n_episodes", "n_iterations", "n_eval", "tol_per_observation"):
-        v = getattr(args, name)
-        if v is not None:
-            overrides[name] = v
+    names = [name for _, name, _, _, shared in _SETTINGS if shared]
+    overrides = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
     out = args.out or Path("runs") / "experiments" / args.name
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
     extra: dict[str, Any] = {}
@@ -522,7 +550,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         workers=args.workers,
         ray_address=args.ray,
         only=args.only,
-        conditions=_parse_conditions(args.conditions),
+        conditions=None if not args.conditions else Conditions.parse(args.conditions),
         **extra,
         **overrides,
     )
@@ -531,27 +559,6 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if n_err:
         print(f"{n_err} run(s) failed; see {out}/summary.json", file=sys.stderr)
     return 1 if n_err else 0
-
-
-def _parse_conditions(text: str | None) -> dict[str, Any] | None:
-    """``"robot=stiff,teacher_scale=2"`` -> ``{"robot": "stiff", "teacher_scale": 2.0}``."""
-    if not text:
-        return None
-    out: dict[str, Any] = {}
-    for item in text.split(","):
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ValueError(f"--conditions: expected KEY=VALUE items, got {item!r}")
-        key = key.strip()
-        if key == "teacher_scale":
-            out[key] = float(value)
-        elif key in ("self_filter", "perceived_frame"):
-            if value not in ("true", "false"):
-                raise ValueError(f"--conditions: {key} must be true or false, got {value!r}")
-            out[key] = value == "true"
-        else:
-            out[key] = value
-    return out
 
 
 # ------------------------------------------------------------------------- export, import, report
@@ -624,13 +631,6 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from keyframe_lfd.experiments import EXPERIMENTS
-    from keyframe_lfd.improve import ImproveConfig
-    from keyframe_lfd.sim.skills import SKILLS
-
-    skills = tuple(SKILLS)
-    kinds = "; ".join(f"{name}: {', '.join(s.kinds)}" for name, s in SKILLS.items())
-    dflt = ImproveConfig()
     p = _Parser(
         prog="keyframe-lfd",
         description=(
@@ -641,56 +641,122 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("-v", "--verbose", action="store_true", help="log more")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in (
+        _demo_parser,
+        _evaluate_parser,
+        _render_parser,
+        _improve_parser,
+        _plot_parser,
+        _experiment_parser,
+        _export_parser,
+        _import_parser,
+        _report_parser,
+    ):
+        add(sub)
+    return p
 
-    d = sub.add_parser("demo", help="record scripted keyframe demonstrations to an HDF5 file")
+
+_SEED_HELP = (
+    "the run's seed: the teacher's demonstrations and the models are those of `improve --seed` "
+    "(keyframe_lfd.run.SeedStreams)"
+)
+
+
+def _skills() -> tuple[tuple[str, ...], str]:
+    from keyframe_lfd.sim.skills import SKILLS
+
+    kinds = "; ".join(f"{name}: {', '.join(s.kinds)}" for name, s in SKILLS.items())
+    return tuple(SKILLS), kinds
+
+
+def _add_source(p: argparse.ArgumentParser, model: bool = False) -> None:
+    """Where the models come from: the user's file, the teacher's demonstrations of a seed, or
+    (``model``) a saved action model."""
+    skills, kinds = _skills()
+    p.add_argument("--skill", choices=skills, required=True)
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--demos", type=_existing_file, help="learn the models from these (HDF5)")
+    if model:
+        src.add_argument("--model", type=_existing_file, help="an action model JSON (from a run)")
+    p.add_argument(
+        "--kind",
+        default="bad",
+        help="without --demos: the scripted teacher's demonstrations of this kind, per skill: "
+        + kinds
+        + " (default: bad, as improve)",
+    )
+    p.add_argument("--seed", type=_non_negative_int, default=0, help=_SEED_HELP + " (default 0)")
+    _add_conditions(p)
+
+
+def _demo_parser(sub: Any) -> None:
+    skills, kinds = _skills()
+    d = sub.add_parser(
+        "demo",
+        help="record scripted keyframe demonstrations to an HDF5 file",
+        description="Record the scripted teacher's demonstrations of a seed: exactly those "
+        "that `improve --seed N` (same skill, kind, count and conditions) learns from.",
+    )
     d.add_argument("--skill", choices=skills, required=True)
     d.add_argument(
-        "--kind",
-        default="good",
-        help="kind of demonstrations, per skill: " + kinds + " (default: good)",
+        "--kind", default="bad", help=f"kind of demonstrations, per skill: {kinds} (default: bad)"
     )
     d.add_argument("-n", type=_positive_int, default=10, help="demonstrations (default: 10)")
-    d.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    d.add_argument("--seed", type=_non_negative_int, default=0, help="the seed (default: 0)")
     d.add_argument("--out", type=Path, required=True, help="HDF5 file to write")
     _add_conditions(d)
     d.set_defaults(func=cmd_demo)
 
+
+def _evaluate_parser(sub: Any) -> None:
     e = sub.add_parser(
-        "evaluate", help="learn models from a demonstration file and measure their success"
+        "evaluate",
+        help="learn models from demonstrations and measure their success",
+        description="Learn the action and goal models (from --demos, or the teacher's "
+        "--kind demonstrations of --seed) and execute -n samples at new object poses (the "
+        "seed's view stream): the oracle's success, the goal model's acceptance, agreement.",
     )
-    e.add_argument("--skill", choices=skills, required=True)
-    e.add_argument("--demos", type=_existing_file, required=True, help="HDF5 demonstrations")
+    _add_source(e)
     e.add_argument("-n", type=_positive_int, default=20, help="executions (default: 20)")
-    e.add_argument("--seed", type=int, default=0)
     e.add_argument("--json", action="store_true", help="print one JSON object")
-    _add_conditions(e)
     e.set_defaults(func=cmd_evaluate)
 
-    r = sub.add_parser("render", help="write a GIF/MP4 of one execution (side + overhead view)")
-    r.add_argument("--skill", choices=skills, required=True)
-    src = r.add_mutually_exclusive_group(required=True)
-    src.add_argument("--demos", type=_existing_file, help="learn the action model from these")
-    src.add_argument("--model", type=_existing_file, help="an action model JSON (from a run)")
+
+def _render_parser(sub: Any) -> None:
+    r = sub.add_parser(
+        "render",
+        help="write a GIF/MP4 of one execution (side + overhead view)",
+        description="Execute one sample (or, --mean, the mean keyframes) of an action model "
+        "and write the side view beside the overhead view. Without --model, the model is the "
+        "initial model of `improve --seed` (from --demos or the teacher's --kind).",
+    )
+    _add_source(r, model=True)
     r.add_argument(
         "--mean",
         action="store_true",
         help="execute the mean keyframes (optimalPath) instead of a sample",
     )
-    r.add_argument("--seed", type=int, default=0)
     r.add_argument("--fps", type=_positive_float, default=15.0)
     r.add_argument("--out", type=Path, required=True, help=".gif or .mp4")
     r.add_argument("--rerun", type=Path, metavar="FILE.rrd", help=_RERUN_HELP)
-    _add_conditions(r)
     r.set_defaults(func=cmd_render)
 
+
+def _improve_parser(sub: Any) -> None:
+    from keyframe_lfd.baselines import REWARDS
+    from keyframe_lfd.run import METHODS
+
+    skills, kinds = _skills()
     i = sub.add_parser(
         "improve",
-        help="self-improvement (Algorithm 1) in simulation",
+        help="self-improvement (Algorithm 1, or a search) in simulation",
         description=(
             "Run Algorithm 1: sample from the action model with the adaptive step size (Eq. 1), "
-            "execute, let the goal model judge, keep what it accepts, relearn after every episode. "
-            "Without --demos the scripted teacher demonstrates (bad kind). Prints one line per "
-            "episode; writes the log, models, plots and a before/after video to --out."
+            "execute, let the goal model judge, keep what it accepts, relearn after every episode "
+            "(or, --method, Algorithm 1 learning from its failures, or a black-box search "
+            "rewarded by the goal model alone). Without --demos the scripted teacher demonstrates "
+            "(bad kind). Prints one line per episode; writes the log, models, plots and a "
+            "before/after video to --out."
         ),
     )
     i.add_argument("--skill", choices=skills, default=None, help="the skill (default: close-box)")
@@ -701,50 +767,30 @@ def build_parser() -> argparse.ArgumentParser:
         help="teacher demonstrations when no --demos: " + kinds + " (default: bad)",
     )
     i.add_argument("--n-demos", type=_positive_int, default=10)
-    i.add_argument("--episodes", type=_positive_int, help=f"n_e (default: {dflt.n_episodes})")
-    i.add_argument("--iterations", type=_positive_int, help=f"n_r (default: {dflt.n_iterations})")
     i.add_argument(
-        "--non-adaptive", action="store_true", default=None, help="sample with lambda = 1"
+        "--method",
+        choices=METHODS,
+        default=None,
+        help="what improves the model: alg1 (the paper's Algorithm 1, default), failure-aware "
+        "(Alg. 1 steering away from its failures), or a black-box search over the keyframes "
+        "(cma-es, pi-bb, power) with the same budget: --episodes updates of --iterations "
+        "executions, each evaluated with --n-eval executions",
     )
-    i.add_argument(
-        "--alpha", type=_non_negative_float, help=f"Eq. 1 maximum step (default {dflt.alpha})"
-    )
-    i.add_argument("--h", type=_positive_float, help=f"Eq. 1 width (default {dflt.h})")
-    i.add_argument("--window", type=_positive_int, help=f"w (default: {dflt.window})")
-    i.add_argument(
-        "--k",
-        type=_positive_int,
-        help=f"accepted samples before the user data is forgotten (default: {dflt.k})",
-    )
-    i.add_argument(
-        "--n-eval",
-        type=_non_negative_int,
-        help=f"evaluation executions after each episode (default: {dflt.n_eval})",
-    )
-    i.add_argument(
-        "--tol-per-observation",
-        type=_positive_float,
-        metavar="NATS",
-        help="Baum-Welch convergence per observation, for many or long demonstrations (e.g. "
-        "1e-4: learning then grows about linearly with the data); default: an absolute "
-        "tolerance",
-    )
-    i.add_argument(
+    g = i.add_argument_group("the method's settings (defaults: the paper's robot experiments)")
+    _add_settings(g)
+    g.add_argument("--non-adaptive", action="store_true", default=None, help="sample at lambda 1")
+    g.add_argument(
         "--use-failures",
         action="store_true",
         default=None,
-        help="steer sampling away from the failed samples (the paper's future work; see "
-        "keyframe_lfd.improve, 'Learning from failures'); default: the paper's Algorithm 1",
+        help="the same as --method failure-aware (keyframe_lfd.improve, 'Learning from failures')",
     )
-    i.add_argument(
-        "--max-redraws",
-        type=_non_negative_int,
-        help=f"with --use-failures: redraws of a rejected sample (default: {dflt.max_redraws})",
-    )
-    i.add_argument(
-        "--stop-at",
-        type=_fraction,
-        help="stop once the goal model accepts this fraction of an episode's evaluation",
+    g.add_argument(
+        "--reward",
+        choices=REWARDS,
+        default=None,
+        help="a search's reward: the goal model's verdict (binary, default) or its "
+        "log-likelihood clipped at tau_s",
     )
     i.add_argument(
         "--threshold",
@@ -753,17 +799,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="explicit goal threshold tau_s (default: calibrated from the demos)",
     )
     _add_conditions(i)
-    i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--seed", type=_non_negative_int, default=0, help=_SEED_HELP)
     i.add_argument(
         "--out",
         type=Path,
         default=None,
-        help="run folder (default: runs/<skill>-<kind>-seed<seed>)",
+        help="run folder (default: runs/<skill>-<kind>-seed<seed>[-<method>])",
     )
     i.add_argument(
         "--resume",
         action="store_true",
-        help="continue an interrupted run in --out (its skill, kind, seed and settings; "
+        help="continue an interrupted run in --out (its skill, kind, seed, method and settings; "
         "a setting given here must match)",
     )
     i.add_argument("--no-video", action="store_true", help="skip the before/after GIFs")
@@ -776,14 +822,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     i.set_defaults(func=cmd_improve)
 
+
+def _plot_parser(sub: Any) -> None:
     pl = sub.add_parser("plot", help="redraw the figures of a run folder")
     pl.add_argument("run", type=Path)
     pl.set_defaults(func=cmd_plot)
 
+
+def _experiment_parser(sub: Any) -> None:
+    from keyframe_lfd.experiments import EXPERIMENTS
+
     x = sub.add_parser("experiment", help="reproduce one of the paper's experiments over seeds")
     x.add_argument("name", choices=tuple(EXPERIMENTS))
     x.add_argument("--seeds", type=_positive_int, default=5, help="number of seeds (default 5)")
-    x.add_argument("--seed0", type=int, default=0, help="first seed (default 0)")
+    x.add_argument("--seed0", type=_non_negative_int, default=0, help="first seed (default 0)")
     x.add_argument(
         "--workers", type=_positive_int, default=None, help="local processes (default: all cores)"
     )
@@ -796,24 +848,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument(
         "--out", type=Path, default=None, help="output folder (default: runs/experiments/<name>)"
     )
-    x.add_argument(
-        "--episodes",
-        dest="n_episodes",
-        type=_positive_int,
-        default=None,
-        help="override n_e (e.g. for a quick look)",
-    )
-    x.add_argument("--iterations", dest="n_iterations", type=_positive_int, default=None)
-    x.add_argument("--n-eval", dest="n_eval", type=_non_negative_int, default=None)
-    x.add_argument(
-        "--tol-per-observation",
-        dest="tol_per_observation",
-        type=_positive_float,
-        default=None,
-        metavar="NATS",
-        help="Baum-Welch convergence per observation for every model the runs learn (e.g. "
-        "1e-4); default: the absolute tolerance the published results use",
-    )
+    g = x.add_argument_group("settings changed in every run (e.g. for a quick look)")
+    _add_settings(g, shared_only=True)
     x.add_argument(
         "--only",
         default=None,
@@ -825,7 +861,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="KEY=VALUE,...",
         help="change the robot conditions of the robot variants, e.g. robot=stiff,"
-        "teacher_scale=2 (keys: robot, self_filter, perceived_frame, teacher_scale)",
+        "teacher_scale=2 (keys: the fields of keyframe_lfd.run.Conditions)",
     )
     x.add_argument(
         "--clipped",
@@ -836,6 +872,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     x.set_defaults(func=cmd_experiment)
 
+
+def _export_parser(sub: Any) -> None:
     ex = sub.add_parser(
         "export",
         help="write demonstrations or a run's executions as a LeRobotDataset (v3.0)",
@@ -871,6 +909,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--overwrite", action="store_true", help="replace an existing dataset folder")
     ex.set_defaults(func=cmd_export)
 
+
+def _import_parser(sub: Any) -> None:
     im = sub.add_parser(
         "import",
         help="turn a LeRobotDataset's keyframes into an HDF5 demonstration file",
@@ -885,19 +925,20 @@ def build_parser() -> argparse.ArgumentParser:
     im.add_argument("--out", type=Path, required=True, help="HDF5 file to write")
     im.set_defaults(func=cmd_import)
 
+
+def _report_parser(sub: Any) -> None:
     rp = sub.add_parser(
         "report",
-        help="write a self-contained report.html of a run or an experiment folder",
+        help="write a self-contained report.html (and report.md) of a run or an experiment",
         description=(
-            "Write DIR/report.html: one file with the figures and before/after videos inline, "
-            "the per-episode table, the recognition confusion table, the paper's values beside "
-            "ours and, for a run, every iteration's sample, verdict, oracle and lambda in a "
-            "table that can be filtered. Nothing in it is fetched."
+            "Write DIR/report.html and DIR/report.md: the figures and before/after videos "
+            "(inline in the HTML), the per-episode table, the recognition confusion table, the "
+            "paper's values beside ours and, for a run, every iteration's sample, verdict, "
+            "oracle and lambda in a table that can be filtered. Nothing in it is fetched."
         ),
     )
     rp.add_argument("dir", type=Path, help="a run folder or an experiment folder")
     rp.set_defaults(func=cmd_report)
-    return p
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,10 +1,11 @@
 """The environment contract: where an action model is executed, a simulation or a real robot.
 
 A driver for a real robot implements :class:`Environment` (``reset``, ``execute``) and imports
-only this module; Algorithm 1 (:mod:`keyframe_lfd.improve`) and the simulation
-(:mod:`keyframe_lfd.sim`) both build on it from above. What crosses the contract is recorded in
-two records: a :class:`Demonstration` (what a teacher showed, stored by
-:mod:`keyframe_lfd.dataset`) and an :class:`Execution` (what running a sample produced).
+only this module, which imports nothing else of the package; Algorithm 1
+(:mod:`keyframe_lfd.improve`) and the simulation (:mod:`keyframe_lfd.sim`) both build on it.
+What crosses the contract is recorded in two records: a :class:`Demonstration` (what a teacher
+showed, stored by :mod:`keyframe_lfd.dataset`) and an :class:`Execution` (what running a
+sample produced).
 
 :func:`attempt` is lines 7-9 of Algorithm 1 -- sample, execute, monitor -- the one place where a
 sample of an action model meets an environment and the goal model judges what happened. Its
@@ -17,11 +18,12 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from keyframe_lfd.models import ActionModel, GoalModel
+if TYPE_CHECKING:  # pragma: no cover - a driver that imports this module loads nothing else
+    from keyframe_lfd.models import ActionModel, GoalModel
 
 __all__ = ["Attempt", "Demonstration", "Environment", "Execution", "attempt", "execute_keyframes"]
 
@@ -249,7 +251,7 @@ def execute_keyframes(
     execution: Execution | None = None
     try:
         object_pose = np.asarray(env.reset(rng), dtype=float)
-        execution = env.execute(ActionModel.to_robot_frame(sample, object_pose))
+        execution = env.execute(_to_robot_frame(sample, object_pose))
         reason, oracle = execution.reason, execution.success
     except Exception as exc:
         logger.warning("execution failed: %s", exc)
@@ -275,4 +277,14 @@ def execute_keyframes(
         reason=reason,
         execution=execution,
         measured=dict(execution.info.get("record", {})) if execution is not None else {},
+    )
+
+
+def _to_robot_frame(keyframes: np.ndarray, object_pose: np.ndarray) -> np.ndarray:
+    """Object-frame keyframes (m, 7) in the robot frame, both checked (the keyframes may come
+    from anywhere); imported when first needed, so that a driver loads only this module."""
+    from keyframe_lfd.geometry import check_pose, check_poses, to_robot_frame
+
+    return to_robot_frame(
+        check_poses(keyframes, "keyframes"), check_pose(object_pose, "object_pose")
     )

@@ -46,301 +46,60 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from keyframe_lfd.improve import ImproveConfig, read_log, self_improve, step_size
+from keyframe_lfd.baselines import METHODS as SEARCHES
+from keyframe_lfd.improve import ImproveConfig, step_size
 from keyframe_lfd.io import write_json
-from keyframe_lfd.models import ActionModel, GoalModel, learn_models
+from keyframe_lfd.metrics import curve, episodes_to_reach, median
 from keyframe_lfd.paper import PAPER
 from keyframe_lfd.provenance import environment
-from keyframe_lfd.report import SAMPLING_COLUMNS, VARIANT_COLUMNS
-from keyframe_lfd.report import write_report as write_html_report
+from keyframe_lfd.report import write_report
+from keyframe_lfd.run import (
+    ROBOT,
+    SIMULATION,
+    Conditions,
+    RunFolder,
+    RunSpec,
+    method_config,
+    run_one,
+)
+from keyframe_lfd.runfolder import CONFIG, SUMMARY
 
 if TYPE_CHECKING:  # pragma: no cover
-    from keyframe_lfd.baselines import BaselineConfig
     from keyframe_lfd.sim.skills import OutcomeBins
 
 __all__ = [
     "BASELINE_SETTINGS",
     "EXPERIMENTS",
-    "PAPER",
-    "RunSpec",
-    "Setup",
     "Variant",
-    "episodes_to_reach",
-    "prepare_skill",
     "run_experiment",
-    "run_one",
+    "run_in_worker",
     "run_specs",
-    "seed_streams",
 ]
 
 logger = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
-class Conditions:
-    """Under which conditions a run's robot works (see :class:`keyframe_lfd.sim.env.SimConfig`).
-
-    Attributes
-    ----------
-    robot : str
-        ``"stiff"`` (position servos) or ``"compliant"`` (Cartesian impedance, soft pads).
-    self_filter : bool
-        The camera knows the robot's pixels; the goal model integrates out what it hides.
-    perceived_frame : bool
-        The object frame comes from perception at reset, not from the simulator.
-    teacher_scale : float
-        Multiplies the scripted teacher's variation (:class:`keyframe_lfd.sim.TeacherConfig`).
-    """
-
-    robot: str = "stiff"
-    self_filter: bool = False
-    perceived_frame: bool = False
-    teacher_scale: float = 1.0
-
-    def env(self) -> dict[str, Any]:
-        """The :func:`keyframe_lfd.sim.make_env` options."""
-        return {
-            "robot": self.robot,
-            "self_filter": self.self_filter,
-            "perceived_frame": self.perceived_frame,
-        }
-
-    def changes(self) -> dict[str, Conditions]:
-        """These conditions with one changed at a time, by what is changed: each condition that
-        differs from the simulation's switched back, and the other arm (the ablation table)."""
-        out = {}
-        if self.robot == "compliant":
-            out["stiff arm"] = dataclasses.replace(self, robot="stiff")
-        else:
-            out["compliant arm"] = dataclasses.replace(self, robot="compliant")
-        if self.self_filter:
-            out["no self-filter"] = dataclasses.replace(self, self_filter=False)
-        if self.perceived_frame:
-            out["true object frame"] = dataclasses.replace(self, perceived_frame=False)
-        if self.teacher_scale != 1.0:
-            out["teacher variation x1"] = dataclasses.replace(self, teacher_scale=1.0)
-        return out
-
-
-#: The paper's simulation (fig7): a stiff arm, the true object frame, a camera that does not
-#: know the robot.
-SIMULATION = Conditions()
-#: The paper's robot (fig8): perceiving the object frame and filtering itself out of the
-#: camera image. The arm stays the stiff one: on development seeds (50-52, 90 samples of the
-#: robot-style bad close-the-box models at lambda 1 to 1.5, benchmarks/robot_conditions_dev.py)
-#: the compliant arm closed the box 0 times (at 150, 1000 and 3000 N/m) against 8 for the
-#: stiff arm, and poured as often (11% against 10%); the fig8 ablation measures it again.
-#: The teacher varies as in the simulation (x1), measured on development seeds 50-52: x2
-#: (the paper's robot models had a larger covariance, Sec. V-B) took the robot-style bad
-#: close-the-box model from a median final success of 10% to 40% (teacher-variance experiment,
-#: ``--seed0 50``), but it also took the *good* close-the-box model from 100% to 52% (20
-#: executions at lambda 1 per seed, ``benchmarks/good_models_per_robot.py --seeds 50,51,52``):
-#: a teacher that varies x2 misses the lid often enough that what is learned from it fails.
-#: The bad pour model's outcome was the same at x1 and x2 (80%, 2 of 3 seeds >= 80%).
-ROBOT = Conditions(robot="stiff", self_filter=True, perceived_frame=True)
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One self-improvement run of an experiment.
-
-    Attributes
-    ----------
-    experiment, variant : str
-        Names used for folders and aggregation.
-    skill : str
-        ``"close-box"`` or ``"pour"``.
-    kind : str
-        Kind of the initial action demonstrations (``good``, ``bad``, ``bad-robot``).
-    seed : int
-    config : ImproveConfig
-    n_demos : int
-    conditions : Conditions
-    baseline : BaselineConfig or None
-        A black-box baseline run (:func:`keyframe_lfd.baselines.run_baseline`) instead of
-        Algorithm 1; ``config`` is then unused.
-    """
-
-    experiment: str
-    variant: str
-    skill: str
-    kind: str
-    seed: int
-    config: ImproveConfig = field(default_factory=ImproveConfig)
-    n_demos: int = 10
-    conditions: Conditions = SIMULATION
-    baseline: BaselineConfig | None = None
-
-    @property
-    def name(self) -> str:
-        return f"{self.variant}/seed_{self.seed:03d}"
-
-    @property
-    def n_episodes(self) -> int:
-        """Episodes (Algorithm 1) or updates (a baseline) the run has."""
-        return self.config.n_episodes if self.baseline is None else self.baseline.n_updates
-
-
-@dataclass(frozen=True)
-class Setup:
-    """Everything a self-improvement run starts from."""
-
-    skill: str
-    kind: str
-    action_demos: list[np.ndarray]
-    goal_demos: list[np.ndarray]
-    action_model: ActionModel
-    goal_model: GoalModel
-    demos: list[Any] = field(repr=False, default_factory=list)
-
-
-def seed_streams(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
-    """What a run's seed means: ``(teacher, algorithm)`` generators, ``SeedSequence(seed)``'s
-    children 0 and 1. The teacher's draws the demonstrations; the algorithm's draws every sample,
-    object pose and relearning seed of Algorithm 1."""
-    a, b = np.random.SeedSequence(seed).spawn(2)
-    return np.random.default_rng(a), np.random.default_rng(b)
-
-
-def prepare_skill(
-    skill: str,
-    kind: str = "bad",
-    n_demos: int = 10,
-    seed: int = 0,
-    env: Any | None = None,
-    demos_path: str | os.PathLike | None = None,
-    threshold: float | None = None,
-    teacher_scale: float = 1.0,
-    tol_per_observation: float | None = None,
-) -> Setup:
-    """Demonstrations (scripted teacher or a file) and the two models learned from them.
-
-    Parameters
-    ----------
-    skill : str
-    kind : str
-        Kind of teacher demonstrations when ``demos_path`` is None.
-    n_demos : int
-    seed : int
-        Seeds the teacher (``SeedSequence(seed)`` child 0) and the model learning.
-    env : SimEnv, optional
-        Reused by the teacher.
-    demos_path : path, optional
-        An HDF5 file written by :mod:`keyframe_lfd.dataset` (the user's own demonstrations);
-        then ``seed`` seeds only the model learning.
-    threshold : float, optional
-        Explicit goal threshold ``tau_s``; calibrated from the demonstrations if None.
-    teacher_scale : float
-        Multiplies the scripted teacher's variation.
-    tol_per_observation : float, optional
-        Baum-Welch convergence per observation (:func:`keyframe_lfd.models.learn_models`).
-    """
-    if demos_path is not None:
-        from keyframe_lfd.dataset import load_demos
-
-        demos = load_demos(demos_path)
-    else:
-        from keyframe_lfd.sim.teacher import TeacherConfig, generate_demos
-
-        teacher = TeacherConfig(scale=teacher_scale)
-        demos = generate_demos(
-            skill, kind, n_demos, rng=seed_streams(seed)[0], env=env, config=teacher
-        )
-    action, goal = learn_models(
-        demos, random_state=seed, threshold=threshold, tol_per_observation=tol_per_observation
-    )
-    action_demos = [np.asarray(d.action_keyframes) for d in demos]
-    goal_demos = [np.asarray(d.goal_keyframes) for d in demos]
-    return Setup(skill, kind, action_demos, goal_demos, action, goal, list(demos))
-
-
-def run_one(spec: RunSpec, out_root: str | os.PathLike) -> dict[str, Any]:
-    """Run one spec into ``out_root/<variant>/seed_<seed>``; resume it if it was interrupted.
-
-    Returns the run's summary (with ``"status": "ok"``), or ``{"status": "error", ...}`` with
-    the traceback: a failing run never stops the others.
-    """
-    out = Path(out_root) / spec.name
-    t0 = time.perf_counter()
+def run_in_worker(spec: RunSpec, out_root: str | os.PathLike) -> dict[str, Any]:
+    """:func:`keyframe_lfd.run.run_one` into ``out_root/<variant>/seed_<seed>``, as a pool or
+    Ray worker calls it: the run's summary with ``"status": "ok"``, or ``{"status": "error",
+    ...}`` with the traceback (a failing run never stops the others)."""
     try:
-        summary_path = out / "summary.json"
-        if summary_path.exists():
-            summary = json.loads(summary_path.read_text())
-            if summary.get("done"):  # its own wall time is in it if this code ran it
-                return {"status": "ok", "spec": _spec_dict(spec), **summary, "reused": True}
-        from keyframe_lfd.sim import make_env
-
-        cond = spec.conditions
-        env = make_env(spec.skill, **cond.env())
-        setup = prepare_skill(
-            spec.skill,
-            spec.kind,
-            spec.n_demos,
-            spec.seed,
-            env=env,
-            teacher_scale=cond.teacher_scale,
-            tol_per_observation=spec.config.tol_per_observation,
-        )
-        metadata = {
-            "skill": spec.skill,
-            "kind": spec.kind,
-            "seed": spec.seed,
-            "experiment": spec.experiment,
-            "variant": spec.variant,
-            "conditions": dataclasses.asdict(cond),
-        }
-        resume = (out / "state.json").exists()
-        if spec.baseline is not None:  # the same demonstrations, models and seed as Alg. 1's
-            from keyframe_lfd.baselines import run_baseline
-
-            run_baseline(
-                setup.goal_model,
-                setup.action_model,
-                env,
-                spec.baseline,
-                rng=seed_streams(spec.seed)[1],
-                out_dir=out,
-                resume=resume,
-                metadata=metadata,
-            )
-        else:
-            self_improve(
-                setup.goal_model,
-                setup.action_model,
-                setup.action_demos,
-                env,
-                spec.config,
-                rng=seed_streams(spec.seed)[1],
-                out_dir=out,
-                resume=resume,
-                metadata=metadata,
-            )
-        env.close()
-        summary = json.loads(summary_path.read_text())
-        summary["wall_time_s"] = time.perf_counter() - t0
-        write_json(summary_path, summary)  # kept for a later invocation that reuses the run
-        return {"status": "ok", "spec": _spec_dict(spec), **summary}
+        summary = run_one(spec, Path(out_root) / spec.name)
+        return {"status": "ok", "spec": spec.to_dict(), **summary}
     except Exception as exc:
         return {
             "status": "error",
-            "spec": _spec_dict(spec),
+            "spec": spec.to_dict(),
             "error": f"{type(exc).__name__}: {exc}",
             "traceback": traceback.format_exc(),
         }
 
 
-def _spec_dict(spec: RunSpec) -> dict[str, Any]:
-    d = dataclasses.asdict(spec)
-    d["name"] = spec.name
-    return d
-
-
 def _count_episodes(out_root: Path, specs: Sequence[RunSpec]) -> int:
     n = 0
     for s in specs:
-        p = out_root / s.name / "summary.json"
         try:
-            n += len(json.loads(p.read_text())["episodes"])
+            n += len(RunFolder(out_root / s.name).summary()["episodes"])
         except (OSError, ValueError, KeyError):
             pass
     return n
@@ -391,7 +150,7 @@ def run_specs(
             # the workers render offscreen as this process does
             runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}},
         )
-        remote = ray.remote(num_cpus=1)(run_one)
+        remote = ray.remote(num_cpus=1)(run_in_worker)
         refs = {remote.remote(s, str(out)): i for i, s in enumerate(specs)}
         pending = list(refs)
         while pending:
@@ -406,12 +165,12 @@ def run_specs(
         n = workers or os.cpu_count() or 1
         if n == 1:
             for i, s in enumerate(specs):
-                done(i, run_one(s, out))
+                done(i, run_in_worker(s, out))
                 bars.set_episodes(_count_episodes(out, specs))
         else:
             ctx = mp.get_context("spawn")  # fresh interpreters: no inherited GL context
             with cf.ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-                futs = {pool.submit(run_one, s, str(out)): i for i, s in enumerate(specs)}
+                futs = {pool.submit(run_in_worker, s, str(out)): i for i, s in enumerate(specs)}
                 pending = set(futs)
                 while pending:
                     finished, pending = cf.wait(pending, timeout=1.0)
@@ -454,24 +213,6 @@ class _Progress:
 
 
 # ------------------------------------------------------------------------------------ analysis
-def episodes_to_reach(rates: Sequence[float | None], level: float = 0.8) -> int | None:
-    """First episode (1-based; index 0 is the initial model) whose rate is >= ``level``."""
-    for e, r in enumerate(rates):
-        if e >= 1 and r is not None and r >= level:
-            return e
-    return None
-
-
-def _curve(summary: dict[str, Any], key: str) -> list[float | None]:
-    eps = ([summary["initial"]] if summary.get("initial") else []) + summary["episodes"]
-    return [e.get(key) for e in eps]
-
-
-def _median(values: Sequence[float | None]) -> float | None:
-    v = [x for x in values if x is not None]
-    return float(np.median(v)) if v else None
-
-
 Logs = dict[str, list[dict[str, Any]]]
 
 
@@ -479,7 +220,7 @@ def _read_logs(out_root: Path, results: list[dict[str, Any]]) -> Logs:
     """The ``log.jsonl`` records of every successful run, by run name: read once, used by the
     aggregation, the recognition table and the coverage curves."""
     return {
-        r["spec"]["name"]: read_log(out_root / r["spec"]["name"] / "log.jsonl")
+        r["spec"]["name"]: RunFolder(out_root / r["spec"]["name"]).log()
         for r in results
         if r["status"] == "ok"
     }
@@ -506,8 +247,8 @@ def _aggregate(results: list[dict[str, Any]], logs: Logs | None = None) -> dict[
         if r["status"] != "ok":
             v["errors"].append({"seed": r["spec"]["seed"], "error": r["error"]})
             continue
-        oracle = _curve(r, "oracle_success_rate")
-        goal = _curve(r, "goal_acceptance_rate")
+        oracle = curve(r, "oracle_success_rate")
+        goal = curve(r, "goal_acceptance_rate")
         v["runs"].append(
             {
                 "seed": r["spec"]["seed"],
@@ -538,8 +279,8 @@ def _aggregate_runs(v: dict[str, Any]) -> dict[str, Any]:
         float(np.median([math.inf if f is None else f for f in firsts])) if runs else None
     )
     v["seeds_reaching_80_within_10"] = sum(1 for f in firsts if f is not None and f <= 10)
-    v["median_initial_oracle"] = _median([r["oracle_success_rate"][0] for r in runs])
-    v["median_final_oracle"] = _median([r["oracle_success_rate"][-1] for r in runs])
+    v["median_initial_oracle"] = median([r["oracle_success_rate"][0] for r in runs])
+    v["median_final_oracle"] = median([r["oracle_success_rate"][-1] for r in runs])
     v["min_oracle_after_start"] = min(
         (x for r in runs for x in r["oracle_success_rate"][1:] if x is not None), default=None
     )
@@ -548,17 +289,9 @@ def _aggregate_runs(v: dict[str, Any]) -> dict[str, Any]:
     v["median_episode_forgotten"] = float(np.median(forgot)) if forgot else None
     if runs and all("samples" in r for r in runs):
         for key in ("oracle_successes", "goal_accepted"):
-            v[f"median_sample_{key}"] = _median([r["samples"][key] for r in runs])
-        v["median_samples"] = _median([r["samples"]["n"] for r in runs])
+            v[f"median_sample_{key}"] = median([r["samples"][key] for r in runs])
+        v["median_samples"] = median([r["samples"]["n"] for r in runs])
     return v
-
-
-def _fmt(x: float | None, pct: bool = True) -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, float) and math.isinf(x):
-        return "never"
-    return f"{100 * x:.0f}%" if pct else f"{x:g}"
 
 
 # ------------------------------------------------------------------------------------ experiments
@@ -586,9 +319,9 @@ class Variant:
         belongs to (``"ablation"``, ``"teacher variance"``): kept out of the recognition table.
     max_seeds : int or None
         Runs on only the first this many seeds (the ablations: 3).
-    algorithm : {"alg1", "baseline"}
-        ``"alg1"``: ``config`` holds :class:`~keyframe_lfd.improve.ImproveConfig` fields;
-        ``"baseline"``: :class:`~keyframe_lfd.baselines.BaselineConfig` fields.
+    method : str
+        One of :data:`keyframe_lfd.run.METHODS`; ``config`` holds its settings
+        (:func:`keyframe_lfd.run.method_config`).
     """
 
     name: str
@@ -601,7 +334,7 @@ class Variant:
     figure: str | None = None
     group: str = ""
     max_seeds: int | None = None
-    algorithm: str = "alg1"
+    method: str = "alg1"
 
 
 #: Algorithm 1's settings of the paper's robot experiments (fig8): alpha 0.5, w 10, h 1.75.
@@ -744,8 +477,8 @@ CLIPPED_DEFAULT = ("cma-es",)
 #: episode's model is evaluated by its mean path (optimalPath), as the black-box searches
 #: evaluate their current mean: like for like (the figures evaluate samples instead).
 ALG1_VARIANTS = {
-    "alg1": {"adaptive": True, "evaluation": "mean"},
-    "alg1 failure-aware": {"adaptive": True, "use_failures": True, "evaluation": "mean"},
+    "alg1": ("alg1", {"adaptive": True, "evaluation": "mean"}),
+    "alg1 failure-aware": ("failure-aware", {"adaptive": True, "evaluation": "mean"}),
 }
 
 
@@ -756,15 +489,13 @@ def _baselines(over: Mapping[str, Any], clipped: Sequence[str] = CLIPPED_DEFAULT
     ``over``: ImproveConfig overrides; for the baselines ``n_episodes``, ``n_iterations`` and
     ``n_eval`` become ``n_updates``, ``n_rollouts`` and ``n_eval``.
     """
-    from keyframe_lfd.baselines import METHODS
-
-    unknown = [m for m in clipped if m not in METHODS]
+    unknown = [m for m in clipped if m not in SEARCHES]
     if unknown:
-        raise ValueError(f"clipped: expected methods among {METHODS}, got unknown {unknown}")
+        raise ValueError(f"clipped: expected methods among {SEARCHES}, got unknown {unknown}")
     out = []
     for st in BASELINE_SETTINGS:
         alg1 = {**st.alg1, **over}
-        for name, cfg in ALG1_VARIANTS.items():
+        for name, (method, cfg) in ALG1_VARIANTS.items():
             out.append(
                 Variant(
                     f"{st.label}, {name}",
@@ -772,6 +503,7 @@ def _baselines(over: Mapping[str, Any], clipped: Sequence[str] = CLIPPED_DEFAULT
                     st.kind,
                     {**alg1, **cfg},
                     conditions=st.conditions,
+                    method=method,
                 )
             )
         budget = {
@@ -779,8 +511,8 @@ def _baselines(over: Mapping[str, Any], clipped: Sequence[str] = CLIPPED_DEFAULT
             "n_rollouts": alg1["n_iterations"],
             "n_eval": alg1.get("n_eval", ImproveConfig().n_eval),
         }
-        methods = [(m, "binary") for m in METHODS] + [
-            (m, "clipped") for m in METHODS if m in clipped
+        methods = [(m, "binary") for m in SEARCHES] + [
+            (m, "clipped") for m in SEARCHES if m in clipped
         ]
         for method, reward in methods:
             out.append(
@@ -788,9 +520,9 @@ def _baselines(over: Mapping[str, Any], clipped: Sequence[str] = CLIPPED_DEFAULT
                     f"{st.label}, {method}" + (" clipped" if reward == "clipped" else ""),
                     st.skill,
                     st.kind,
-                    {"method": method, "reward": reward, **budget},
+                    {"reward": reward, **budget},
                     conditions=st.conditions,
-                    algorithm="baseline",
+                    method=method,
                 )
             )
     return out
@@ -808,32 +540,19 @@ EXPERIMENTS: dict[str, Any] = {
 
 
 def _specs(name: str, variants: Sequence[Variant], seeds: Sequence[int]) -> list[RunSpec]:
-    from keyframe_lfd.baselines import BaselineConfig
-
-    out = []
-    for v in variants:
-        for s in list(seeds)[: v.max_seeds]:
-            if v.algorithm == "baseline":
-                baseline = BaselineConfig(**v.config)
-                out.append(
-                    RunSpec(
-                        name, v.name, v.skill, v.kind, s, conditions=v.conditions, baseline=baseline
-                    )
-                )
-            else:
-                out.append(
-                    RunSpec(
-                        name,
-                        v.name,
-                        v.skill,
-                        v.kind,
-                        s,
-                        ImproveConfig(**v.config),
-                        10,
-                        v.conditions,
-                    )
-                )
-    return out
+    return [
+        RunSpec(
+            v.skill,
+            v.kind,
+            seed,
+            method_config(v.method, **v.config),
+            v.conditions,
+            experiment=name,
+            variant=v.name,
+        )
+        for v in variants
+        for seed in list(seeds)[: v.max_seeds]
+    ]
 
 
 def _monitored(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -1033,8 +752,8 @@ def _baselines_summary(
         if d.name not in variants:
             continue
         label, method = d.name.split(", ", 1)
-        n_r = d.config["n_rollouts" if d.algorithm == "baseline" else "n_iterations"]
-        n_up = d.config["n_updates" if d.algorithm == "baseline" else "n_episodes"]
+        n_r = d.config["n_rollouts" if d.method in SEARCHES else "n_iterations"]
+        n_up = d.config["n_updates" if d.method in SEARCHES else "n_episodes"]
         runs = variants[d.name]["runs"]
         firsts = {r["seed"]: episodes_to_reach(r["oracle_success_rate"]) for r in runs}
         execs = [None if f is None else n_r * f for f in firsts.values()]
@@ -1135,293 +854,6 @@ def _coverage_curves(
     return curves
 
 
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
-    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    return out + ["| " + " | ".join(r) + " |" for r in rows] + [""]
-
-
-def _baselines_report(summary: dict[str, Any]) -> list[str]:
-    """The baselines experiment's section of ``report.md``."""
-
-    def ex(x: float | None) -> str:
-        return "never" if x is None else f"{x:g}"
-
-    n_r = ", ".join(str(n) for n in sorted({r["n_per_update"] for r in summary["baselines"]}))
-
-    lines = [
-        "## Executions to fix the bad model",
-        "",
-        "Executions counted as the budget: Algorithm 1's sampled executions, the baselines' "
-        f"rollouts ({n_r} per episode or update); the evaluation executions after each episode "
-        "or update (judged by the oracle, at new object poses) measure and are not counted. A "
-        f"run's executions to 80% = {n_r} x the first episode (update) whose evaluation reaches "
-        "80%; 'never': not within the budget. Every method's evaluation executes its current "
-        "mean: Algorithm 1's model's optimalPath, a baseline's search mean (fig7 and fig8 "
-        "evaluate Algorithm 1's samples instead). Every method starts from the same "
-        "demonstrations, goal model and seed; the baselines' only reward is the goal model "
-        "(binary verdict, or the log-likelihood clipped at tau_s).",
-        "",
-    ]
-    lines += _table(
-        [
-            "setting",
-            "method",
-            "seeds",
-            "median executions to first >= 80%",
-            "spread: quartiles; min-max",
-            "seeds >= 80% within the budget",
-            "oracle initial -> final (median)",
-        ],
-        [
-            [
-                r["setting"],
-                r["method"],
-                f"{r['seeds']}" + (f" (errors {r['errors']})" if r["errors"] else ""),
-                ex(r["executions_first_80_stats"]["median"]),
-                f"{ex(r['executions_first_80_stats']['q25'])}-"
-                f"{ex(r['executions_first_80_stats']['q75'])}; "
-                f"{ex(r['executions_first_80_stats']['min'])}-"
-                f"{ex(r['executions_first_80_stats']['max'])}",
-                f"{r['seeds_reaching_80']}/{r['seeds']} (budget {r['budget_executions']})",
-                f"{_fmt(r['median_initial_oracle'])} -> {_fmt(r['median_final_oracle'])}",
-            ]
-            for r in summary["baselines"]
-        ],
-    )
-    ratios = summary.get("ratios", {})
-    if ratios:
-        names = list(dict.fromkeys(k for v in ratios.values() for k in v))
-        lines += [
-            "Ratio of the median executions to 80%, Algorithm 1 over CMA-ES (the aim: <= 0.5). "
-            "'< x': CMA-ES did not reach 80% within the budget, so the ratio is below x.",
-            "",
-        ]
-        lines += _table(
-            ["setting", *names],
-            [
-                [label, *(v[n]["text"] if n in v else "-" for n in names)]
-                for label, v in ratios.items()
-            ],
-        )
-    step = summary.get("cma_es_step", {})
-    if step:
-        lines += [
-            "CMA-ES's step size: pycma's documentation of CMAEvolutionStrategy asks for variables "
-            "scaled so that the optimum lies within about x0 +- 3 sigma0. The coordinates are "
-            "scaled by the action model's standard deviations along the path (CMA_stds), where "
-            "the bad model's own samples find the successes, so sigma0 = 1 (in those units):",
-            "",
-        ]
-        lines += _table(
-            ["setting", "sigma0", "position std (mm): min, median, max", "rotation std (deg)"],
-            [
-                [
-                    label,
-                    ", ".join(f"{x:g}" for x in e["sigma0"]),
-                    ", ".join(f"{e['position_std_mm'][k]:.2g}" for k in ("min", "median", "max")),
-                    ", ".join(f"{e['rotation_std_deg'][k]:.2g}" for k in ("min", "median", "max")),
-                ]
-                for label, e in step.items()
-            ],
-        )
-    return lines
-
-
-def _write_report(
-    name: str,
-    out: Path,
-    summary: dict[str, Any],
-    figures: list[str],
-    papers: Mapping[str, str] | None = None,
-) -> None:
-    papers = papers or {}
-    lines = [f"# Experiment `{name}`", ""]
-    lines.append(f"Seeds: {summary.get('seeds')}; wall time {summary.get('wall_time_s', 0):.0f} s.")
-    if summary.get("reused_runs"):
-        n_runs = summary.get("n_runs")
-        spent = summary.get("runs_wall_time_s")
-        earlier = summary.get("earlier_wall_time_s")
-        lines[-1] += (
-            f" {summary['reused_runs']} of {n_runs} runs were done already (an earlier "
-            "invocation into this folder) and were reused, not rerun"
-            + (f"; the earlier invocations took {earlier:.0f} s in all" if earlier else "")
-            + (f"; the runs' own wall times sum to {spent:.0f} s" if spent else "")
-            + "."
-        )
-    if summary.get("conditions"):
-        lines.append("")
-        lines.append(
-            "Conditions: " + "; ".join(f"{v}: {c}" for v, c in summary["conditions"].items()) + "."
-        )
-    lines.append("")
-    variants = summary.get("variants", {})
-    if variants:
-        lines += _table(
-            list(VARIANT_COLUMNS),
-            [
-                [
-                    vname,
-                    f"{len(v['runs'])} (errors {len(v['errors'])})",
-                    _fmt(v["median_initial_oracle"]),
-                    _fmt(v["median_final_oracle"]),
-                    _fmt(v["median_episode_first_80_oracle"], pct=False),
-                    f"{v['seeds_reaching_80_within_10']}/{len(v['runs'])}",
-                    papers.get(vname, ""),
-                ]
-                for vname, v in variants.items()
-            ],
-        )
-        if all("median_samples" in v for v in variants.values()):
-            lines += [
-                "Sampling and forgetting (Alg. 1): the user data is forgotten once the goal model "
-                "has accepted k samples; until then the action model is learned from the "
-                "demonstrations plus the accepted samples.",
-                "",
-            ]
-            lines += _table(
-                list(SAMPLING_COLUMNS),
-                [
-                    [
-                        vname,
-                        ", ".join(map(str, sorted({r["k"] for r in v["runs"] if r.get("k")})))
-                        or "-",
-                        _fmt(v["median_samples"], pct=False),
-                        _fmt(v["median_sample_oracle_successes"], pct=False),
-                        _fmt(v["median_sample_goal_accepted"], pct=False),
-                        f"{v['seeds_forgetting_user_data']}/{len(v['runs'])}",
-                        _fmt(v["median_episode_forgotten"], pct=False),
-                    ]
-                    for vname, v in variants.items()
-                ],
-            )
-    if summary.get("baselines"):
-        lines += _baselines_report(summary)
-    rec = summary.get("recognition")
-    if rec:
-        lines += [
-            "Recognition: the goal model's verdict against the oracle, over every monitored "
-            "execution (sampled and evaluation) of the experiment's own variants.",
-            "",
-        ]
-        lines += _table(
-            ["skill", "executions", "accuracy", "precision", "recall", "paper (recognition)"],
-            [
-                [
-                    skill,
-                    str(t["n"]),
-                    _fmt(t["accuracy"]),
-                    _fmt(t["precision"]),
-                    _fmt(t["recall"]),
-                    _fmt(PAPER["recognition"].get(skill)),
-                ]
-                for skill, t in rec.items()
-            ],
-        )
-    for skill, table in (summary.get("verdicts_by_outcome") or {}).items():
-        if not table["rows"]:
-            continue
-        lines += [
-            f"{skill}: the goal model's verdicts by the {table['label']} ({table['note']}).",
-            "",
-        ]
-        lines += _table(
-            [table["label"], "executions", "accepted", "oracle successes"],
-            [
-                [
-                    r["bin"],
-                    str(r["n"]),
-                    f"{r['accepted']} ({_fmt(r['accepted'] / r['n'])})",
-                    str(r["oracle"]),
-                ]
-                for r in table["rows"]
-            ],
-        )
-    pose = summary.get("pose_error")
-    if pose:
-        lines += [
-            "The perceived object frame against the simulator's (every execution; the "
-            "mean is mostly a constant offset of the frame, the spread is what varies).",
-            "",
-        ]
-        lines += _table(
-            ["skill", "executions", "position (mm): mean, std, max", "yaw (deg): mean, std, max"],
-            [
-                [
-                    skill,
-                    str(e["n"]),
-                    ", ".join(_fmt(e[f"mm_{k}"], pct=False) for k in ("mean", "std", "max")),
-                    ", ".join(_fmt(e[f"deg_{k}"], pct=False) for k in ("mean", "std", "max"))
-                    if e["deg_mean"] is not None
-                    else "- (symmetric object: no yaw)",
-                ]
-                for skill, e in pose.items()
-            ],
-        )
-    ablation = summary.get("ablation")
-    if ablation:
-        lines += [
-            "Ablation: the adaptive variant with all robot conditions, then with each "
-            "switched off in turn, on the same seeds.",
-            "",
-        ]
-        lines += _table(
-            [
-                "skill",
-                "conditions",
-                "seeds",
-                "initial oracle",
-                "final oracle (median)",
-                "median episode first >= 80%",
-                "seeds >= 80% within 10",
-                "succeeded / accepted samples (median)",
-            ],
-            [
-                [
-                    r["skill"],
-                    r["condition"],
-                    str(r["seeds"]),
-                    _fmt(r["median_initial_oracle"]),
-                    _fmt(r["median_final_oracle"]),
-                    _fmt(r["median_episode_first_80_oracle"], pct=False),
-                    f"{r['seeds_reaching_80_within_10']}/{r['seeds']}",
-                    f"{_fmt(r['median_sample_oracle_successes'], pct=False)} / "
-                    f"{_fmt(r['median_sample_goal_accepted'], pct=False)}",
-                ]
-                for r in ablation
-            ],
-        )
-    variance = summary.get("teacher_variance")
-    if variance:
-        lines += _table(
-            [
-                "skill",
-                "teacher variation",
-                "seeds",
-                "initial oracle (median)",
-                "sample success rate",
-                "final oracle (median)",
-                "median episode first >= 80%",
-                "seeds >= 80% within 10",
-            ],
-            [
-                [
-                    r["skill"],
-                    f"x{r['scale']:g}",
-                    str(r["seeds"]),
-                    _fmt(r["median_initial_oracle"]),
-                    _fmt(r["sample_success_rate"]),
-                    _fmt(r["median_final_oracle"]),
-                    _fmt(r["median_episode_first_80_oracle"], pct=False),
-                    f"{r['seeds_reaching_80_within_10']}/{r['seeds']}",
-                ]
-                for r in variance
-            ],
-        )
-    for f in figures:
-        lines.append(f"![{f}]({f})")
-    (out / "report.md").write_text("\n".join(lines) + "\n")
-
-
 def run_experiment(
     name: str,
     out_dir: str | os.PathLike,
@@ -1457,19 +889,8 @@ def run_experiment(
         test); in ``baselines``, ``n_episodes``, ``n_iterations`` and ``n_eval`` also set the
         black-box runs' updates, rollouts per update and evaluations.
     """
-    from keyframe_lfd import plots
-
     if name not in EXPERIMENTS:
         raise ValueError(f"expected an experiment in {sorted(EXPERIMENTS)}, got {name!r}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    try:  # the invocation before this one, whose done runs this one reuses
-        before = json.loads((out / "summary.json").read_text())
-    except (OSError, ValueError):
-        before = {}
-    figures: list[str] = []
-    summary: dict[str, Any] = {"experiment": name, "seeds": list(seeds), "overrides": overrides}
     if clipped is not None and name != "baselines":
         raise ValueError(f"clipped: only the baselines experiment has it, not {name!r}")
     if overrides.get("tol_per_observation") is not None and name == "baselines":
@@ -1477,77 +898,127 @@ def run_experiment(
             "tol_per_observation: an option of the Algorithm 1 experiments (fig7, fig8, "
             "teacher-variance); the baselines' runs would learn their initial models without it"
         )
-    build = EXPERIMENTS[name]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    summary: dict[str, Any] = {"experiment": name, "seeds": list(seeds), "overrides": overrides}
     if name == "baselines":
         summary["clipped"] = list(CLIPPED_DEFAULT if clipped is None else clipped)
-        variants = _select(build(overrides, clipped=summary["clipped"]), only, conditions)
+        variants = _select(_baselines(overrides, clipped=summary["clipped"]), only, conditions)
     else:
-        variants = _select(build(overrides), only, conditions)
+        variants = _select(EXPERIMENTS[name](overrides), only, conditions)
     summary["papers"] = {v.name: v.paper for v in variants if v.paper}
-
-    def save(fig: Any, fname: str) -> None:
-        fig.savefig(out / fname, dpi=120)
-        figures.append(fname)
-
+    figures = _Figures(out)
     if name == "fig5":
-        save(plots.plot_step_size(), "fig5.png")
-        r = np.linspace(0, 1, 11)
-        summary["values"] = {
-            f"alpha={a:g},h={h:g}": step_size(r, h, a).tolist()
-            for a, h in ((0.5, 1.75), (1.0, 1.75), (0.5, 1.0), (1.0, 3.0))
-        }
-        summary["r"] = r.tolist()
+        _fig5(summary, figures)
     else:
         specs = _specs(name, variants, seeds)
         write_json(
-            out / "config.json",
+            out / CONFIG,
             {
                 "experiment": name,
                 "seeds": list(seeds),
                 "overrides": overrides,
-                "runs": [_spec_dict(s) for s in specs],
+                "runs": [s.to_dict() for s in specs],
                 "environment": environment(),
             },
         )
+        before = _earlier_summary(out)  # of the invocation whose done runs this one reuses
         results = run_specs(specs, out / "runs", workers, ray_address, show_progress)
         _recall_wall_times(results, before)
         logs = _read_logs(out / "runs", results)
         summary["variants"] = _aggregate(results, logs)
-        reused = [r for r in results if r.get("reused")]
-        summary["reused_runs"], summary["n_runs"] = len(reused), len(results)
-        if reused:
-            recorded = [r["wall_time_s"] for r in results if r.get("wall_time_s") is not None]
-            summary["runs_wall_time_s"] = float(sum(recorded)) if recorded else None
-            # every earlier invocation into this folder, in all (each summary carries the sum
-            # of those before it)
-            times = [before.get("earlier_wall_time_s"), before.get("wall_time_s")]
-            times = [t for t in times if isinstance(t, int | float)]
-            summary["earlier_wall_time_s"] = float(sum(times)) if times else None
+        summary.update(_reuse(results, before))
         summary["errors"] = [r for r in results if r["status"] != "ok"]
         summary["conditions"] = {
-            v.name: _describe(v.conditions) for v in variants if v.conditions != SIMULATION
+            v.name: v.conditions.describe() for v in variants if v.conditions != SIMULATION
         }
         _analyse(summary, variants, results, logs)
-        for fig_name, curves, paper in _success_figures(summary, variants):
-            fig = plots.plot_success_across_seeds(curves, title=f"{name}: {fig_name}", paper=paper)
-            save(fig, f"{name}_{fig_name}_success.png")
-        if name == "fig7":  # the paper's Fig. 7(b) and 7(c)
-            for kind, panel in (("bad", "b"), ("good", "c")):
-                names = {v.name for v in variants if v.kind == kind}
-                curves = {k: c for k, c in _coverage_curves(results, logs).items() if k in names}
-                title = f"Fig. 7({panel}): coverage from the {kind} model, after forgetting"
-                save(plots.plot_coverage_variants(curves, title=title), f"fig7_coverage_{kind}.png")
-        if summary.get("teacher_variance"):
-            save(plots.plot_teacher_variance(summary["teacher_variance"]), "teacher_variance.png")
         if name == "baselines":
             summary.update(_baselines_summary(summary["variants"], variants, results))
-            for label, curves in summary["curves"].items():
-                save(_plot_executions(label, curves), f"baselines_{label.replace(' ', '_')}.png")
+        _draw(name, summary, variants, results, logs, figures)
+    summary["figures"] = figures.names
     summary["wall_time_s"] = time.perf_counter() - t0
-    write_json(out / "summary.json", summary)
-    _write_report(name, out, summary, figures, {v.name: v.paper for v in variants})
-    write_html_report(out)
+    write_json(out / SUMMARY, summary)
+    write_report(out)
     return summary
+
+
+class _Figures:
+    """Saves an experiment's figures into its folder and keeps their names, in order."""
+
+    def __init__(self, out: Path) -> None:
+        self.out, self.names = out, []
+
+    def save(self, fig: Any, name: str) -> None:
+        fig.savefig(self.out / name, dpi=120)
+        self.names.append(name)
+
+
+def _fig5(summary: dict[str, Any], figures: _Figures) -> None:
+    """Eq. 1 (the paper's Fig. 5): lambda against r for the paper's alpha and h."""
+    from keyframe_lfd import plots
+
+    figures.save(plots.plot_step_size(), "fig5.png")
+    r = np.linspace(0, 1, 11)
+    summary["values"] = {
+        f"alpha={a:g},h={h:g}": step_size(r, h, a).tolist()
+        for a, h in ((0.5, 1.75), (1.0, 1.75), (0.5, 1.0), (1.0, 3.0))
+    }
+    summary["r"] = r.tolist()
+
+
+def _earlier_summary(out: Path) -> dict[str, Any]:
+    try:
+        return json.loads((out / SUMMARY).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _reuse(results: list[dict[str, Any]], before: Mapping[str, Any]) -> dict[str, Any]:
+    """How many runs an earlier invocation had done, their own wall times and the earlier
+    invocations' (each summary carries the sum of those before it)."""
+    reused = [r for r in results if r.get("reused")]
+    out: dict[str, Any] = {"reused_runs": len(reused), "n_runs": len(results)}
+    if reused:
+        recorded = [r["wall_time_s"] for r in results if r.get("wall_time_s") is not None]
+        out["runs_wall_time_s"] = float(sum(recorded)) if recorded else None
+        times = [before.get("earlier_wall_time_s"), before.get("wall_time_s")]
+        times = [t for t in times if isinstance(t, int | float)]
+        out["earlier_wall_time_s"] = float(sum(times)) if times else None
+    return out
+
+
+def _draw(
+    name: str,
+    summary: dict[str, Any],
+    variants: Sequence[Variant],
+    results: list[dict[str, Any]],
+    logs: Logs,
+    figures: _Figures,
+) -> None:
+    """The experiment's figures: success across seeds, fig7's coverage panels, the teacher
+    variance, the baselines' success by executions."""
+    from keyframe_lfd import plots
+
+    for fig_name, curves, paper in _success_figures(summary, variants):
+        fig = plots.plot_success_across_seeds(curves, title=f"{name}: {fig_name}", paper=paper)
+        figures.save(fig, f"{name}_{fig_name}_success.png")
+    if name == "fig7":  # the paper's Fig. 7(b) and 7(c)
+        coverage = _coverage_curves(results, logs)
+        for kind, panel in (("bad", "b"), ("good", "c")):
+            names = {v.name for v in variants if v.kind == kind}
+            curves = {k: c for k, c in coverage.items() if k in names}
+            title = f"Fig. 7({panel}): coverage from the {kind} model, after forgetting"
+            figures.save(
+                plots.plot_coverage_variants(curves, title=title), f"fig7_coverage_{kind}.png"
+            )
+    if summary.get("teacher_variance"):
+        figures.save(
+            plots.plot_teacher_variance(summary["teacher_variance"]), "teacher_variance.png"
+        )
+    for label, curves in summary.get("curves", {}).items():
+        figures.save(_plot_executions(label, curves), f"baselines_{label.replace(' ', '_')}.png")
 
 
 def _recall_wall_times(results: list[dict[str, Any]], before: Mapping[str, Any]) -> None:
@@ -1567,11 +1038,7 @@ def _select(
     variants: list[Variant], only: str | None, conditions: Mapping[str, Any] | None
 ) -> list[Variant]:
     if conditions:
-        names = {f.name for f in dataclasses.fields(Conditions)}
-        unknown = sorted(set(conditions) - names)
-        if unknown:
-            raise ValueError(f"conditions: unknown {unknown}; expected some of {sorted(names)}")
-        base = dataclasses.replace(ROBOT, **conditions)
+        base = ROBOT.replace(**conditions)
         changed, ablated = [], set()
         for v in variants:
             if v.conditions == SIMULATION:
@@ -1595,15 +1062,6 @@ def _select(
         if not variants:
             raise ValueError(f"only: no variant of this experiment matches {only!r}")
     return variants
-
-
-def _describe(c: Conditions) -> str:
-    parts = [f"{c.robot} arm"]
-    parts.append("self-filter" if c.self_filter else "no self-filter")
-    parts.append("perceived object frame" if c.perceived_frame else "true object frame")
-    if c.teacher_scale != 1.0:
-        parts.append(f"teacher variation x{c.teacher_scale:g}")
-    return ", ".join(parts)
 
 
 def _analyse(

@@ -79,7 +79,8 @@ import numpy as np
 
 from keyframe_lfd import geometry
 from keyframe_lfd.environment import Demonstration
-from keyframe_lfd.io import floats_from_json, read_json, read_jsonl
+from keyframe_lfd.io import floats_from_json, read_json
+from keyframe_lfd.runfolder import CONFIG, LOG, RunFolder
 
 __all__ = [
     "CODEBASE_VERSION",
@@ -270,26 +271,27 @@ def _execution_episode(rec: Mapping[str, Any], skill: str, meta: dict[str, Any])
 
 
 def _run_episodes(run_dir: Path, config: LeRobotExportConfig) -> tuple[list[_Episode], dict]:
-    log, cfg = run_dir / "log.jsonl", run_dir / "config.json"
-    if not log.is_file() or not cfg.is_file():
+    run = RunFolder(run_dir)
+    if not run.file(LOG).is_file() or not run.file(CONFIG).is_file():
         raise ValueError(
-            f"{run_dir}: expected a run folder (config.json and log.jsonl of keyframe-lfd "
-            f"improve), got none"
+            f"{run_dir}: expected a run folder ({CONFIG} and {LOG} of keyframe-lfd improve), "
+            "got none"
         )
-    run_config = read_json(cfg)
+    run_config = run.config()
     skill, kind = str(run_config.get("skill", "")), str(run_config.get("kind", ""))
     if not skill:
-        raise ValueError(f"{cfg}: expected the run's skill, got none")
+        raise ValueError(f"{run.file(CONFIG)}: expected the run's skill, got none")
     episodes = []
-    for rec in read_jsonl(log):
+    for rec in run.log():
         if rec.get("type") == "iteration":
             meta = {
                 "source": "iteration",
                 "kind": kind,
                 "run_episode": int(rec["episode"]),
                 "run_iteration": int(rec["iteration"]),
-                "lambda": float(rec["lambda"]),
-                "r": float(rec["r"]),
+                # a search's rollouts have no step size: NaN, as the feature's default
+                "lambda": float(rec.get("lambda", math.nan)),
+                "r": float(rec.get("r", math.nan)),
             }
             episodes.append(_execution_episode(rec, skill, meta))
         elif rec.get("type") == "episode" and config.evaluations:
@@ -303,7 +305,7 @@ def _run_episodes(run_dir: Path, config: LeRobotExportConfig) -> tuple[list[_Epi
                 }
                 episodes.append(_execution_episode(ev, skill, meta))
     if not episodes:
-        raise ValueError(f"{log}: expected executions to export, got none")
+        raise ValueError(f"{run.file(LOG)}: expected executions to export, got none")
     return episodes, {"source": "run", "run": str(run_dir), "config": run_config}
 
 

@@ -12,12 +12,17 @@ id                                 skill
 ``keyframe_lfd/Pour-v0``           ``pour``: pour the pellets from the held cup into the bowl
 =================================  ===========================================================
 
-Registration: ``import keyframe_lfd.gym`` registers both ids with Gymnasium (so does the
-package's ``gymnasium.envs`` entry point, :func:`register_envs`, for the Gymnasium versions
-that load plugins: Gymnasium 1.x no longer does), or name the module in the id::
+Registration, as Gymnasium 1.x expects of a package of environments (gymnasium-robotics does
+the same): importing this module registers both ids, so ``import keyframe_lfd.gym`` (or
+``gymnasium.register_envs(keyframe_lfd.gym)``, which says so to a linter), or the module named
+in the id::
 
     import gymnasium
     env = gymnasium.make("keyframe_lfd.gym:keyframe_lfd/CloseBox-v0", robot="compliant")
+
+The robot's conditions are the fields of :class:`keyframe_lfd.run.Conditions`, given as
+keywords (``robot``, ``self_filter``, ``perceived_frame``; ``teacher_scale`` matters only to
+:func:`teacher_goal_model`) or as one ``conditions=`` record.
 
 Spaces
 ------
@@ -83,10 +88,12 @@ from keyframe_lfd.environment import Execution
 from keyframe_lfd.geometry import check_pose, check_poses, project_pose, to_robot_frame
 from keyframe_lfd.models import GoalModel
 from keyframe_lfd.perception import N_FEATURES
+from keyframe_lfd.run import SIMULATION, Conditions
 
 __all__ = [
     "ENV_IDS",
     "KeyframeEnv",
+    "conditions_of",
     "goal_observations",
     "register_envs",
     "teacher_goal_model",
@@ -106,7 +113,7 @@ OBS_MODES = ("pose", "rgbd")
 
 
 def register_envs() -> None:
-    """Register :data:`ENV_IDS` with Gymnasium (the ``gymnasium.envs`` entry point).
+    """Register :data:`ENV_IDS` with Gymnasium (done when this module is imported).
 
     Idempotent: ids already registered are left as they are.
     """
@@ -119,35 +126,45 @@ def register_envs() -> None:
             )
 
 
+def conditions_of(conditions: Conditions | None = None, **fields: Any) -> Conditions:
+    """One :class:`~keyframe_lfd.run.Conditions` from a record and/or its fields as keywords
+    (a field that is not one raises a ``ValueError`` naming the fields)."""
+    return (conditions or SIMULATION).replace(**fields)
+
+
 def teacher_goal_model(
-    skill: str, n_demos: int = 10, seed: int = 0, **env_options: Any
+    skill: str,
+    n_demos: int = 10,
+    seed: int = 0,
+    conditions: Conditions | None = None,
+    **condition_fields: Any,
 ) -> GoalModel:
     """A goal model learned from the scripted teacher's good demonstrations of a skill.
 
-    Learned as ``keyframe-lfd improve`` learns its own, by
-    :func:`keyframe_lfd.experiments.prepare_skill` (the teacher drawn from ``seed``'s stream),
-    for ``KeyframeEnv(goal_model=...)``.
+    Learned as ``keyframe-lfd improve --seed`` learns its own
+    (:func:`keyframe_lfd.run.prepare_skill`), for ``KeyframeEnv(goal_model=...)``.
 
     Parameters
     ----------
     skill : str
     n_demos : int
     seed : int
-    **env_options
-        :func:`keyframe_lfd.sim.make_env` options of the environment the teacher demonstrates
-        in (``robot``, ``self_filter``, ``perceived_frame``, ...): those of the environment the
-        model will judge.
+    conditions : Conditions, optional
+    **condition_fields
+        Fields of :class:`~keyframe_lfd.run.Conditions` (``robot``, ``self_filter``,
+        ``perceived_frame``, ``teacher_scale``): those of the environment the model will judge.
 
     Returns
     -------
     GoalModel
     """
-    from keyframe_lfd.experiments import prepare_skill
+    from keyframe_lfd.run import prepare_skill
     from keyframe_lfd.sim import make_env
 
-    env = make_env(skill, **env_options)
+    cond = conditions_of(conditions, **condition_fields)
+    env = make_env(skill, **cond.env())
     try:
-        return prepare_skill(skill, "good", n_demos, seed, env=env).goal_model
+        return prepare_skill(skill, "good", n_demos, seed, env=env, conditions=cond).goal_model
     finally:
         env.close()
 
@@ -200,16 +217,15 @@ class KeyframeEnv(gymnasium.Env):
         Rewards an execution by its verdict; a path is a model saved by
         :meth:`GoalModel.save` (``runs/.../models/goal.json``). None: the oracle rewards.
         :func:`teacher_goal_model` learns one from the scripted teacher.
-    robot : {"stiff", "compliant"}
-    self_filter : bool
-    perceived_frame : bool
-        The conditions of :class:`keyframe_lfd.sim.SimConfig`.
     render_mode : {"rgb_array"}, optional
     render_size : (int, int)
         Width and height of the side view in :meth:`render`.
     sim_config : mapping, optional
         Other :class:`~keyframe_lfd.sim.SimConfig` fields (``width``, ``height``,
         ``position_range``, ...).
+    conditions : Conditions, optional
+        The robot's conditions (default: the simulation's), changed by ``**condition_fields``
+        (``robot="compliant"``, ``self_filter=True``, ...).
 
     Attributes
     ----------
@@ -230,12 +246,11 @@ class KeyframeEnv(gymnasium.Env):
         n_keyframes: int | None = None,
         obs_mode: str = "pose",
         goal_model: GoalModel | str | os.PathLike | None = None,
-        robot: str = "stiff",
-        self_filter: bool = False,
-        perceived_frame: bool = False,
         render_mode: str | None = None,
         render_size: tuple[int, int] = (480, 360),
         sim_config: Mapping[str, Any] | None = None,
+        conditions: Conditions | None = None,
+        **condition_fields: Any,
     ) -> None:
         from keyframe_lfd.sim import get_skill, make_env
 
@@ -259,9 +274,8 @@ class KeyframeEnv(gymnasium.Env):
         if goal_model is not None and not isinstance(goal_model, GoalModel):
             goal_model = GoalModel.load(goal_model)
         self.goal_model: GoalModel | None = goal_model
-        options = dict(sim_config or {})
-        options.update(robot=robot, self_filter=self_filter, perceived_frame=perceived_frame)
-        self.sim = make_env(skill, **options)
+        self.conditions = conditions_of(conditions, **condition_fields)
+        self.sim = make_env(skill, **{**dict(sim_config or {}), **self.conditions.env()})
         self.skill = self.sim.skill
         cfg = self.sim.config
 

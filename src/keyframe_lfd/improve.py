@@ -1,11 +1,9 @@
 """Self-improvement of a learned action model guided by a learned goal model (paper, Sec. IV).
 
-:func:`step_size` is Eq. 1, :func:`self_improve` is Algorithm 1 (one screen, the paper's line
-numbers as comments) and :func:`forget_user_data` its ``forgetUserData``. Lines 7-9 (sample,
-execute, monitor) are :func:`keyframe_lfd.environment.attempt`. This module knows only the
-:class:`~keyframe_lfd.environment.Environment` contract, never the simulator.
-
-Algorithm 1, as the paper lists it::
+:func:`step_size` is Eq. 1, :func:`self_improve` is Algorithm 1 (the paper's line numbers as
+comments) and :func:`forget_user_data` its ``forgetUserData``; lines 7-9 are
+:func:`keyframe_lfd.environment.attempt`. Only the :class:`~keyframe_lfd.environment.Environment`
+contract is known here, never the simulator. Algorithm 1, as the paper lists it::
 
     1  sigma <- D_A                       the training set starts as the user's demonstrations
     2  G <- [0, 1, ..., 0, 1]             w entries, half 0s and half 1s
@@ -21,83 +19,17 @@ Algorithm 1, as the paper lists it::
     15   if forgetUserData(G, k): sigma = sigma \\ D_A
     18   theta_A = learn(sigma)
 
-The paper's sigma, the set the action model is learned from, is :attr:`RunState.examples` here.
+sigma is :attr:`RunState.examples`. Where the paper is silent (:class:`ImproveConfig`): G starts
+alternating 0, 1 (the first r is 0.5 for an even ``window``, 0.4 for w = 5); ``forgetUserData``
+is true, for good, once ``k`` samples were accepted; after every episode ``n_eval`` executions at
+lambda = 1 evaluate the model (episode 0: the initial one) and never feed the training set;
+``stop_acceptance_rate`` may end the run early.
 
-Choices where the paper is silent, each a field of :class:`ImproveConfig`:
-
-- The initial G has ``window`` entries alternating 0, 1. For an even window (the paper's w = 10)
-  the first r is exactly 0.5, the minimum of Eq. 1, so the first samples stay near the model;
-  for an odd window (w = 5: 0, 1, 0, 1, 0) it is 0.4.
-- ``forgetUserData(G, k)`` is true once the goal model has accepted ``k`` samples (the 1s in G
-  beyond its initial entries), i.e. once the training set holds ``k`` robot-made examples.
-  Once forgotten, always forgotten.
-- After every episode the new model is evaluated with ``n_eval`` executions at ``lambda = 1``
-  (the plain *sample* procedure, at new object poses), judged by the goal model and, where the
-  environment knows it, the oracle; the evaluation never feeds the training set. Episode 0 is
-  the evaluation of the initial model.
-- The optional stopping condition ends the run after an episode whose goal-model evaluation
-  acceptance rate reaches ``stop_acceptance_rate``.
-
-Learning from failures (``ImproveConfig(use_failures=True)``, off by default)
--------------------------------------------------------------------------------
-The paper names this as future work (Sec. VI): Algorithm 1 throws its failed executions away,
-"however, they can be used to deter the method from sampling near the failed regions". With
-``use_failures`` every executed sample is kept with its verdict (:attr:`RunState.samples`, beside
-G), and lines 7-9 become: draw ``T = sample(theta_A, lambda)``; reject it and draw again, up to
-``max_redraws`` times, while the failures explain it better than the executions do
-(:class:`FailureModel`); execute and monitor the one kept. If every draw is rejected, the least
-failure-like draw is executed. Only the goal model's verdicts are used, never the oracle.
-
-The choice: a *failure density* with rejection, where the failure density is compared with the
-density of all executed samples, not with the action model's. A candidate ``x`` is rejected iff
-``p_fail(x) > p_all(x)``, the density of the failed samples against that of every executed
-sample. Why this ratio: by Bayes, ``p_fail(x) / p_all(x) = P(fail | x) / P(fail)``, whatever
-models drew the samples, so the rule rejects exactly the candidates whose estimated failure
-probability is above the run's average: the regions where executions failed more often than
-elsewhere. ``p_all`` is the mixture ``P(fail) p_fail + P(success) p_success``, so the rule is
-``p_fail(x) > p_success(x)``: a two-class discriminant of failed against accepted samples
-(:class:`FailureModel`: per-keyframe diagonal Gaussians over the samples of the current path
-length, the action model's family, with one pooled variance and shrunken class means).
-
-Measured on the synthetic tasks of ``tests/test_improve.py`` (not tuned on the simulation): on the
-two-keyframe task whose failed region holds half of the model's samples, 0-13% of the kept
-samples fall in it after 10 or 40 executions (10 fits); 4-25% without shrinkage, and 16-32% if
-``p_all`` is fitted as one Gaussian instead of the mixture (that puts the boundary halfway
-between the failures' mean and the overall mean, inside the failed region). On the push task
-(8 seeds, 6 episodes), the samples succeed 87% of the time instead of Algorithm 1's 56% (the
-median first episode at >= 80% is 2 instead of 3), and from a worse start 20% instead of 6%
-(3 seeds of 8 reach 80% instead of 1). The shrinkage threshold, 1 standard error, was chosen
-there among 0, 1, 2 and 3: 2 did about as well; 0 steered more from few successes (24% from the
-worse start) but let noise steer on the two-keyframe task; 3 steered too little.
-
-Why not the two examples of the issue as they stand:
-
-- ``log p_fail(x) > log p_action(x)`` (against the action model): the failures were drawn by
-  earlier models at lambda up to 1 + alpha, so while nearly every sample fails (the bad models'
-  start: 0-30%), ``p_fail`` is just a wider copy of the action model, larger than it in its
-  tails and smaller at its mean. The rule would then reject the far samples and keep the ones
-  near the failing mean, the opposite of steering away from failures, and would cancel the
-  adaptive step size. Comparing with ``p_all`` removes the sampling distribution from both
-  sides: with no success at all nothing is rejected (failures alone do not say where success
-  lies; the adaptive step size widens the search then).
-- A mean shift away from the failures' centroid: the centroid of the failures differs from that
-  of the samples only by ``P(success) / P(fail)`` times the successes' offset, which at a 5%
-  success rate is far below the sampling noise of the centroid in 20-35 dimensions. Rejection
-  uses the same information without moving the model: the model itself still moves only by
-  relearning from accepted samples, as in Algorithm 1.
-
-Costs and limits: rejected draws cost no execution, only draws from the one generator (so runs
-stay reproducible and resumable); a fit needs at least 2 failures and 1 success of the current
-path length (samples of another length, from models with another state path, are not used).
-
-Run storage (:class:`RunStore`): after every iteration and every episode the whole
-:class:`RunState` (G, the training set, the current model, the random generator's state,
-counters) is written atomically to ``state.json``, after the iteration's line is appended to
-``log.jsonl``. A run killed at any moment restarts from the last complete iteration (log lines
-the state does not count, a torn one included, are discarded; the summary is rewritten from the
-state), and because every random draw comes from the one saved generator, it ends exactly as an
-uninterrupted run: ``tests/test_improve.py`` kills a run at each of its file writes in turn and
-compares every file of the resumed run with the uninterrupted one, byte for byte.
+With ``use_failures`` (the paper's future work, Sec. VI; off by default) every executed sample is
+kept with its verdict, and a sample that :class:`FailureModel` rejects, ``p_fail(x) >
+p_success(x)``, is drawn again up to ``max_redraws`` times (docs/decisions.md, "Learning from
+failures"). The whole :class:`RunState` is saved atomically after every iteration and episode, so
+a killed run resumes from its last complete iteration and ends as an uninterrupted run would.
 """
 
 from __future__ import annotations
@@ -114,16 +46,9 @@ from numpy.typing import ArrayLike
 
 from keyframe_lfd.environment import Attempt, Environment, attempt, execute_keyframes
 from keyframe_lfd.geometry import align_hemisphere
-from keyframe_lfd.io import (
-    append_jsonl,
-    read_json,
-    read_jsonl,
-    truncate_jsonl,
-    write_json,
-    write_jsonl,
-)
+from keyframe_lfd.io import read_jsonl
 from keyframe_lfd.models import ActionModel, GoalModel
-from keyframe_lfd.provenance import environment
+from keyframe_lfd.runfolder import RunFolder, RunWriter
 
 __all__ = [
     "EpisodeRecord",
@@ -131,9 +56,9 @@ __all__ = [
     "ImproveConfig",
     "ImproveResult",
     "RunState",
-    "RunStore",
     "forget_user_data",
     "read_log",
+    "resume_state",
     "sample_avoiding_failures",
     "self_improve",
     "step_size",
@@ -219,7 +144,7 @@ class ImproveConfig:
     n_restarts : int
         Baum-Welch restarts per state count when relearning the action model.
     use_failures : bool
-        Steer sampling away from the failed samples (see "Learning from failures"); False is the
+        Steer sampling away from the failed samples (:class:`FailureModel`); False is the
         paper's Algorithm 1.
     max_redraws : int
         With ``use_failures``: how many times a rejected sample is drawn again, >= 0.
@@ -355,7 +280,7 @@ def self_improve(
         The single source of randomness of the run (sampling, object poses, relearning seeds);
         ignored when resuming (the saved generator state continues).
     out_dir : path, optional
-        Run folder (:class:`RunStore`); required for ``resume``.
+        Run folder (:class:`keyframe_lfd.runfolder.RunFolder`); required for ``resume``.
     resume : bool
         Continue the run saved in ``out_dir``.
     progress : callable(kind, record), optional
@@ -374,12 +299,12 @@ def self_improve(
     Iteration records hold ``episode``, ``iteration`` (1-based), ``r``, ``lambda``,
     ``coverage`` (of the model that drew the sample) and :meth:`Attempt.record`'s fields.
     """
-    store = RunStore(out_dir)
+    store = RunWriter(out_dir)
     if resume:
-        state = store.resume(config)
+        state = resume_state(store, config)
     else:
         state = RunState.start(action_model, user_demos, config or ImproveConfig(), rng, metadata)
-        store.start(state, goal_model)
+        store.start(state, "improve", {"action_initial": action_model, "goal": goal_model})
     cfg = state.config
     if state.episode == 0:  # the initial model's evaluation is "episode 0"
         _end_episode(state, store, goal_model, env, progress)
@@ -422,12 +347,43 @@ def self_improve(
             tol_per_observation=cfg.tol_per_observation,
         )
         _end_episode(state, store, goal_model, env, progress)
-    return store.result(state)
+    return ImproveResult(
+        action_model=state.action,
+        episodes=[EpisodeRecord(**e) for e in state.episodes],
+        iterations=store.iterations(),
+        examples=[np.asarray(s) for s in state.examples],
+        G=list(state.G),
+        stopped_early=state.stopped_early,
+    )
+
+
+def resume_state(store: RunWriter | str | os.PathLike, config: ImproveConfig | None) -> RunState:
+    """The saved state of the run in a folder (or a :class:`RunWriter` of it), the folder
+    brought back to it (:meth:`RunWriter.resume`); ``config``, if given, must be the saved one.
+
+    Raises
+    ------
+    ValueError
+        No run there, a state or log that is not what a run wrote, or other settings (named).
+    """
+    writer = store if isinstance(store, RunWriter) else RunWriter(store)
+    state = writer.resume(RunState.from_json, config, _config_changes)
+    writer.write_summary(state)
+    return state
+
+
+def _config_changes(saved: ImproveConfig, given: ImproveConfig) -> str:
+    """The settings of ``given`` that differ from the ``saved`` ones, for an error message."""
+    return ", ".join(
+        f"{f.name}={getattr(saved, f.name)!r} (not {getattr(given, f.name)!r})"
+        for f in fields(ImproveConfig)
+        if getattr(given, f.name) != getattr(saved, f.name)
+    )
 
 
 def _end_episode(
     state: RunState,
-    store: RunStore,
+    store: RunWriter,
     goal_model: GoalModel,
     env: Environment,
     progress: Progress | None,
@@ -451,6 +407,8 @@ def _end_episode(
     state.stopped_early = state.episode >= 1 and None not in (rate, goal) and goal >= rate
     state.episode, state.iteration = state.episode + 1, 0
     state.done = state.stopped_early or state.episode > cfg.n_episodes
+    if state.done:  # before the state and summary say so: a done run has its final model
+        store.save_model(state.action, "action_final")
     store.save_state(state)
     store.write_summary(state)
     if progress:
@@ -470,8 +428,7 @@ class FailureModel:
     Narasimhan & Chu, "Diagnosis of multiple cancer types by shrunken centroids of gene
     expression", PNAS 99, 2002): each coordinate's difference from the overall mean, in
     standard errors, is soft-thresholded at ``shrinkage``, so a coordinate in which failures and
-    successes do not differ clearly does not steer. See "Learning from failures" in the module
-    docstring for the rule and why.
+    successes do not differ clearly does not steer (docs/decisions.md, "Learning from failures").
 
     Attributes
     ----------
@@ -654,7 +611,7 @@ def _attempt_avoiding_failures(
 # ------------------------------------------------------------------------------------- run state
 @dataclass(eq=False)
 class RunState:
-    """Everything needed to continue a run (serialised by :class:`RunStore`).
+    """Everything needed to continue a run (serialised into ``state.json``).
 
     Attributes
     ----------
@@ -780,114 +737,8 @@ class RunState:
         return cls(**d)
 
 
-class RunStore:
-    """A run folder, written atomically as the run goes (or nothing, for ``out_dir=None``).
-
-    Files: ``config.json`` (the config and the run's metadata), ``log.jsonl`` (one record per
-    iteration and per episode, appended), ``state.json`` (:class:`RunState`, after every step),
-    ``summary.json`` (the episode records so far) and ``models/`` (``goal.json``,
-    ``action_initial.json``, ``action_episode_NNN.json``, ``action_final.json``).
-    """
-
-    def __init__(self, out_dir: str | os.PathLike | None) -> None:
-        self.out = Path(out_dir) if out_dir is not None else None
-        self._iterations: list[dict[str, Any]] = []
-
-    def start(self, state: RunState, goal_model: GoalModel) -> None:
-        """A new run: the folder, its config, an empty log and the initial models."""
-        if self.out is None:
-            return
-        (self.out / "models").mkdir(parents=True, exist_ok=True)
-        config = {"improve": state.config.to_dict(), **state.metadata}
-        write_json(self.out / "config.json", {**config, "environment": environment()})
-        write_jsonl(self.out / "log.jsonl", [])
-        self.save_model(state.action, "action_initial")
-        goal_model.save(self.out / "models" / "goal.json")
-
-    def resume(self, config: ImproveConfig | None) -> RunState:
-        """The saved state; the folder brought back to it.
-
-        The log is cut back to the lines the state knows of (a line appended after the last
-        saved state, or torn by a crash, goes) and the summary is rewritten from the state (a
-        crash between writing the state and the summary leaves the summary one episode behind).
-
-        Raises
-        ------
-        ValueError
-            No ``out_dir``, no saved run in it, a ``state.json`` or ``log.jsonl`` that is not
-            what the run wrote (each named), or a ``config`` that differs from the saved one.
-        """
-        if self.out is None:
-            raise ValueError("resume=True needs the out_dir of the run to resume")
-        path = self.out / "state.json"
-        if not path.exists():
-            raise ValueError(f"resume: no run to resume in {self.out} (no state.json)")
-        saved = read_json(path)
-        if not isinstance(saved, dict):
-            kind = "array" if isinstance(saved, list) else type(saved).__name__
-            raise ValueError(f"{path}: expected the state of a run, got a JSON {kind}")
-        try:
-            state = RunState.from_json(saved)
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:
-            what = f"field {exc.args[0]!r} missing" if isinstance(exc, KeyError) else str(exc)
-            raise ValueError(f"{path}: expected the state of a run, got {what}") from None
-        if config is not None and config != state.config:
-            changed = ", ".join(
-                f"{f.name}={getattr(state.config, f.name)!r} (not {getattr(config, f.name)!r})"
-                for f in fields(ImproveConfig)
-                if getattr(config, f.name) != getattr(state.config, f.name)
-            )
-            raise ValueError(f"resume: the run in {self.out} was started with {changed}")
-        truncate_jsonl(self.out / "log.jsonl", state.n_log_lines)
-        self.write_summary(state)
-        return state
-
-    def log(self, state: RunState, record: dict[str, Any]) -> None:
-        """Append a record to the log (and count it in the state)."""
-        if record["type"] == "iteration":
-            self._iterations.append(record)
-        if self.out is not None:
-            append_jsonl(self.out / "log.jsonl", record)
-        state.n_log_lines += 1
-
-    def save_state(self, state: RunState) -> None:
-        if self.out is not None:
-            write_json(self.out / "state.json", state.to_json())
-
-    def save_model(self, action: ActionModel, name: str) -> None:
-        if self.out is not None:
-            action.save(self.out / "models" / f"{name}.json")
-
-    def write_summary(self, state: RunState) -> None:
-        if self.out is not None:
-            write_json(
-                self.out / "summary.json",
-                {
-                    **state.metadata,
-                    "config": state.config.to_dict(),
-                    "initial": state.episodes[0] if state.episodes else None,
-                    "episodes": state.episodes[1:],
-                    "stopped_early": state.stopped_early,
-                    "done": state.done,
-                },
-            )
-
-    def result(self, state: RunState) -> ImproveResult:
-        """The run's :class:`ImproveResult`; its final model is saved as ``action_final``."""
-        self.save_model(state.action, "action_final")
-        iterations = self._iterations
-        if self.out is not None:  # a resumed run also returns the iterations before it resumed
-            iterations = [r for r in read_log(self.out / "log.jsonl") if r["type"] == "iteration"]
-        return ImproveResult(
-            action_model=state.action,
-            episodes=[EpisodeRecord(**e) for e in state.episodes],
-            iterations=iterations,
-            examples=[np.asarray(s) for s in state.examples],
-            G=list(state.G),
-            stopped_early=state.stopped_early,
-        )
-
-
 def read_log(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """The records of a run's ``log.jsonl`` (iterations and episodes, in order)."""
-    return read_jsonl(path)
+    """The records of a run's ``log.jsonl`` (iterations and episodes, in order); ``path`` is
+    the log or its run folder."""
+    p = Path(path)
+    return RunFolder(p).log() if p.is_dir() else read_jsonl(p)

@@ -9,7 +9,6 @@ window is opened, so the module works on a headless robot computer and sets noth
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -19,7 +18,8 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from keyframe_lfd.improve import read_log, step_size
+from keyframe_lfd.improve import step_size
+from keyframe_lfd.runfolder import RunFolder
 
 __all__ = [
     "plot_coverage",
@@ -254,17 +254,16 @@ def plot_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike | None = Non
     list of Path
         The files written: ``success.png`` and ``coverage.png``.
     """
-    run = Path(run_dir)
-    out = Path(out_dir) if out_dir is not None else run
-    summary = json.loads((run / "summary.json").read_text())
-    episodes = ([summary["initial"]] if summary.get("initial") else []) + summary["episodes"]
-    iterations = [r for r in read_log(run / "log.jsonl") if r["type"] == "iteration"]
-    skill = summary.get("skill", "")
+    run = RunFolder(run_dir)
+    out = Path(out_dir) if out_dir is not None else run.path
+    episodes = run.episodes()
+    iterations = run.iterations()
+    skill = run.summary().get("skill", "")
     written = []
     fig = plot_success(episodes, title=f"Self-improvement {skill}".strip())
     written.append(out / "success.png")
     fig.savefig(written[-1], dpi=120)
-    if iterations:
+    if iterations and all("coverage" in it for it in iterations):  # a search has no model
         fig = plot_coverage(iterations, episodes)
         written.append(out / "coverage.png")
         fig.savefig(written[-1], dpi=120)

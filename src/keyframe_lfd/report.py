@@ -1,17 +1,21 @@
-"""One self-contained ``report.html`` of a run folder or of an experiment folder.
+"""One report of a run folder or of an experiment folder, written as report.md and report.html.
 
-Everything is in the one file: the figures (PNG) and the before/after videos (GIF, or MP4/WebM)
-as base64 ``data:`` URIs, the styles, and a small script that filters the iterations table;
-nothing is fetched, so the file can be mailed or opened offline.
+A report is built once, as a :class:`Document` (titled sections of text, tables and figures),
+and rendered twice: :func:`to_markdown` for ``report.md`` (figures linked) and :func:`to_html`
+for ``report.html``, one self-contained file (figures and videos as base64 ``data:`` URIs, the
+styles, and a small script that filters the iterations table; nothing is fetched, so it can be
+mailed or opened offline).
 
-A **run folder** (``keyframe-lfd improve``) gets: the settings, what the paper reports for the
-skill beside our numbers, the figures, the before/after videos, the per-episode table, the goal
-model's recognition (its verdict against the oracle, as a confusion table) and every iteration's
-sample, verdict, oracle, log-likelihood and lambda in a table that can be filtered.
+A **run folder** (``keyframe-lfd improve``, any method) gets: the settings, what the paper
+reports for the skill beside this run, the figures, the before/after videos, the per-episode
+table, the goal model's recognition (its verdict against the oracle, a confusion table) and
+every execution's sample, verdict, oracle, log-likelihood and lambda, in a table that can be
+filtered.
 
 An **experiment folder** (``keyframe-lfd experiment``) gets: the variants beside the paper, the
-sampling and forgetting counts, the recognition confusion table per skill, the figures, the
-median success rate per episode of every variant, and one line per run.
+sampling and forgetting counts, the searches' executions to 80% (baselines), the recognition per
+skill, the goal model's verdicts by outcome, the perceived frame's error, the ablation and the
+teacher-variance tables, the figures, the median success per episode and one line per run.
 """
 
 from __future__ import annotations
@@ -22,34 +26,16 @@ import json
 import math
 import os
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from keyframe_lfd.io import atomic_path, read_json, read_jsonl
+from keyframe_lfd.io import atomic_path, read_json
+from keyframe_lfd.metrics import episodes_to_reach, median
 from keyframe_lfd.paper import PAPER
+from keyframe_lfd.runfolder import CONFIG, LOG, SUMMARY, RunFolder
 
-#: The columns of an experiment's table of variants (here and in its report.md).
-VARIANT_COLUMNS = (
-    "variant",
-    "seeds ok",
-    "initial oracle (median)",
-    "final oracle (median)",
-    "median episode first >= 80%",
-    "seeds >= 80% within 10",
-    "paper",
-)
-#: The columns of an experiment's table of sampling and forgetting (Alg. 1), in both reports.
-SAMPLING_COLUMNS = (
-    "variant",
-    "k",
-    "samples (median)",
-    "succeeded, oracle (median)",
-    "accepted, goal model (median)",
-    "seeds that forgot the user data",
-    "median episode forgotten",
-)
-
-__all__ = ["detect", "write_report"]
+__all__ = ["Document", "detect", "to_html", "to_markdown", "write_report"]
 
 _MIME = {
     ".png": "image/png",
@@ -60,6 +46,67 @@ _MIME = {
 }
 
 
+# ---------------------------------------------------------------------------------- the document
+@dataclass(frozen=True)
+class Cell:
+    """A table cell: ``text`` (both renderings), a CSS class and, for the HTML only, richer
+    markup instead of the escaped text."""
+
+    text: str
+    cls: str = ""
+    html: str | None = None
+
+
+@dataclass(frozen=True)
+class Row:
+    """A table row with HTML attributes (``class``, ``data-*``: the iterations filter)."""
+
+    cells: Sequence[str | Cell]
+    attrs: Mapping[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Table:
+    header: Sequence[str]
+    rows: Sequence[Sequence[str | Cell] | Row]
+    cls: str = ""
+    id: str = ""
+
+
+@dataclass(frozen=True)
+class Text:
+    text: str
+    muted: bool = False
+
+
+@dataclass(frozen=True)
+class Media:
+    """Figures and videos of the folder: ``(file name, caption)``; ``empty`` if there are none."""
+
+    items: Sequence[tuple[str, str]]
+    empty: str = "no figures"
+
+
+@dataclass(frozen=True)
+class Raw:
+    """HTML for the page only (the filter's controls)."""
+
+    html: str
+
+
+Block = Text | Table | Media | Raw
+
+
+@dataclass(frozen=True)
+class Document:
+    """A report: a title and its sections (title, blocks), and the page's script."""
+
+    title: str
+    sections: Sequence[tuple[str, Sequence[Block]]]
+    script: str = ""
+
+
+# ------------------------------------------------------------------------------------- entry
 def detect(folder: str | os.PathLike) -> str:
     """``"run"`` or ``"experiment"``: what kind of folder ``folder`` is.
 
@@ -69,7 +116,7 @@ def detect(folder: str | os.PathLike) -> str:
         A folder that is neither (the message says what each needs).
     """
     path = Path(folder)
-    summary = path / "summary.json"
+    summary = path / SUMMARY
     if summary.is_file():
         try:
             s = read_json(summary)
@@ -77,7 +124,7 @@ def detect(folder: str | os.PathLike) -> str:
             raise ValueError(f"{summary}: expected JSON, got {exc}") from None
         if isinstance(s, dict) and "experiment" in s and "episodes" not in s:
             return "experiment"
-        if isinstance(s, dict) and "episodes" in s and (path / "log.jsonl").is_file():
+        if isinstance(s, dict) and "episodes" in s and (path / LOG).is_file():
             return "run"
     raise ValueError(
         f"{path}: not a run folder (summary.json and log.jsonl of keyframe-lfd improve) nor an "
@@ -86,16 +133,8 @@ def detect(folder: str | os.PathLike) -> str:
 
 
 def write_report(folder: str | os.PathLike) -> Path:
-    """Write ``folder/report.html`` (atomically) for a run or an experiment folder.
-
-    Parameters
-    ----------
-    folder : path
-
-    Returns
-    -------
-    Path
-        The report.
+    """Write ``folder/report.md`` and ``folder/report.html`` (atomically) for a run or an
+    experiment folder; return the HTML's path.
 
     Raises
     ------
@@ -103,131 +142,114 @@ def write_report(folder: str | os.PathLike) -> Path:
         ``folder`` is neither a run nor an experiment folder.
     """
     path = Path(folder)
-    kind = detect(path)
-    body = _run_page(path) if kind == "run" else _experiment_page(path)
-    out = path / "report.html"
-    with atomic_path(out) as tmp:
-        tmp.write_text(body, encoding="utf-8")
-    return out
+    doc = run_document(path) if detect(path) == "run" else experiment_document(path)
+    for name, text in (("report.md", to_markdown(doc)), ("report.html", to_html(doc, path))):
+        with atomic_path(path / name) as tmp:
+            tmp.write_text(text, encoding="utf-8")
+    return path / "report.html"
 
 
-# ------------------------------------------------------------------------------------ helpers
+# ---------------------------------------------------------------------------------- rendering
+def _text(c: str | Cell) -> str:
+    return c.text if isinstance(c, Cell) else c
+
+
+def to_markdown(doc: Document) -> str:
+    """The document as Markdown; figures and videos are links to the folder's files."""
+    out = [f"# {doc.title}", ""]
+    for title, blocks in doc.sections:
+        out += [f"## {title}", ""]
+        for b in blocks:
+            if isinstance(b, Text):
+                out += [f"*{b.text}*" if b.muted else b.text, ""]
+            elif isinstance(b, Table):
+                rows = [r.cells if isinstance(r, Row) else r for r in b.rows]
+                cell = lambda c: _text(c).replace("|", "\\|").replace("\n", " ")  # noqa: E731
+                out.append("| " + " | ".join(map(cell, b.header)) + " |")
+                out.append("|" + "---|" * len(b.header))
+                out += ["| " + " | ".join(map(cell, r)) + " |" for r in rows]
+                out.append("")
+            elif isinstance(b, Media):
+                for name, caption in b.items:
+                    video = _MIME.get(Path(name).suffix.lower(), "").startswith("video/")
+                    out.append(f"[{caption}]({name})" if video else f"![{caption}]({name})")
+                out += ([b.empty] if not b.items else []) + [""]
+    return "\n".join(out).rstrip() + "\n"
+
+
 def _e(x: object) -> str:
     return html.escape(str(x), quote=True)
 
 
-def _pct(x: float | None) -> str:
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return "-"
-    return f"{100 * x:.0f}%"
+def _cell_html(c: str | Cell) -> str:
+    if not isinstance(c, Cell):
+        return f"<td>{_e(c)}</td>"
+    cls = f' class="{c.cls}"' if c.cls else ""
+    return f"<td{cls}>{c.html if c.html is not None else _e(c.text)}</td>"
 
 
-def _num(x: float | None, fmt: str = ".3g") -> str:
-    if x is None:
-        return "-"
-    if isinstance(x, float) and math.isinf(x):
-        return "never" if x > 0 else "-inf"
-    return format(x, fmt)
+def _table_html(t: Table) -> str:
+    head = "".join(f"<th>{_e(h)}</th>" for h in t.header)
+    rows = []
+    for r in t.rows:
+        cells, attrs = (r.cells, r.attrs) if isinstance(r, Row) else (r, {})
+        a = "".join(f' {k}="{_e(v)}"' for k, v in attrs.items())
+        rows.append(f"<tr{a}>" + "".join(_cell_html(c) for c in cells) + "</tr>")
+    cls = f' class="{t.cls}"' if t.cls else ""
+    tid = f' id="{t.id}"' if t.id else ""
+    return (
+        f"<table{cls}{tid}><thead><tr>{head}</tr></thead><tbody>\n"
+        + "\n".join(rows)
+        + ("\n</tbody></table>")
+    )
 
 
-def _table(header: Sequence[str], rows: Iterable[Sequence[str]], attrs: str = "") -> str:
-    """An HTML table; cells are given as HTML (escape text with :func:`_e`)."""
-    head = "".join(f"<th>{_e(h)}</th>" for h in header)
-    body = "\n".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
-    return f"<table {attrs}><thead><tr>{head}</tr></thead><tbody>\n{body}\n</tbody></table>"
-
-
-def _data_uri(path: Path) -> str:
+def _media_html(folder: Path, name: str, caption: str) -> str:
+    path = folder / name
     mime = _MIME[path.suffix.lower()]
-    return f"data:{mime};base64,{base64.b64encode(path.read_bytes()).decode('ascii')}"
-
-
-def _media(path: Path, caption: str) -> str:
-    """A figure, GIF or video file, inline."""
-    uri = _data_uri(path)
-    if _MIME[path.suffix.lower()].startswith("video/"):
+    uri = f"data:{mime};base64,{base64.b64encode(path.read_bytes()).decode('ascii')}"
+    if mime.startswith("video/"):
         el = f'<video src="{uri}" controls muted loop autoplay playsinline></video>'
     else:
         el = f'<img src="{uri}" alt="{_e(caption)}">'
     return f"<figure>{el}<figcaption>{_e(caption)}</figcaption></figure>"
 
 
-def _figures(folder: Path, names: Sequence[str] | None = None) -> list[Path]:
-    found = sorted(folder.glob("*.png"))
-    if names is not None:
-        order = {n: i for i, n in enumerate(names)}
-        found.sort(key=lambda p: order.get(p.name, len(order)))
-    return found
-
-
-def _confusion(pairs: Iterable[tuple[int | None, bool | None]]) -> dict[str, Any]:
-    """The goal model's verdicts against the oracle: tp, fp, fn, tn and the rates."""
-    t = {"tp": 0, "fp": 0, "fn": 0, "tn": 0}
-    for g, oracle in pairs:
-        if g is None or oracle is None:
-            continue
-        t[("t" if bool(g) == oracle else "f") + ("p" if g else "n")] += 1
-    n = sum(t.values())
-    return {
-        **t,
-        "n": n,
-        "accuracy": (t["tp"] + t["tn"]) / n if n else None,
-        "precision": t["tp"] / (t["tp"] + t["fp"]) if t["tp"] + t["fp"] else None,
-        "recall": t["tp"] / (t["tp"] + t["fn"]) if t["tp"] + t["fn"] else None,
-    }
-
-
-def _confusion_table(tables: Mapping[str, Mapping[str, Any]], paper: Mapping[str, float]) -> str:
-    rows = []
-    for skill, t in tables.items():
-        rows.append(
-            [
-                _e(skill),
-                str(t["n"]),
-                str(t["tp"]),
-                str(t["fp"]),
-                str(t["fn"]),
-                str(t["tn"]),
-                _pct(t["accuracy"]),
-                _pct(t["precision"]),
-                _pct(t["recall"]),
-                _pct(paper.get(skill)),
-            ]
+def to_html(doc: Document, folder: Path) -> str:
+    """The document as one self-contained HTML page (the figures read from ``folder``)."""
+    parts = []
+    for i, (title, blocks) in enumerate(doc.sections):
+        body = []
+        for b in blocks:
+            if isinstance(b, Text):
+                body.append(
+                    f'<p class="muted">{_e(b.text)}</p>' if b.muted else f"<p>{_e(b.text)}</p>"
+                )
+            elif isinstance(b, Table):
+                body.append(_table_html(b))
+            elif isinstance(b, Media):
+                figs = [_media_html(folder, n, c) for n, c in b.items]
+                body.append("".join(figs) or f'<p class="muted">{_e(b.empty)}</p>')
+            else:
+                body.append(b.html)
+        parts.append(
+            f'<section id="s{i}"><h2>{_e(title)}</h2>\n' + "\n".join(body) + "\n</section>"
         )
-    header = [
-        "skill",
-        "executions",
-        "accepted & succeeded (TP)",
-        "accepted, failed (FP)",
-        "rejected, succeeded (FN)",
-        "rejected & failed (TN)",
-        "accuracy",
-        "precision",
-        "recall",
-        "paper (accuracy)",
-    ]
-    return _table(header, rows, 'class="confusion"')
-
-
-def _page(title: str, sections: Sequence[tuple[str, str]], script: str = "") -> str:
-    nav = " · ".join(f'<a href="#s{i}">{_e(h)}</a>' for i, (h, _) in enumerate(sections))
-    parts = "\n".join(
-        f'<section id="s{i}"><h2>{_e(h)}</h2>\n{content}\n</section>'
-        for i, (h, content) in enumerate(sections)
-    )
+    nav = " · ".join(f'<a href="#s{i}">{_e(h)}</a>' for i, (h, _) in enumerate(doc.sections))
+    script = f"<script>{doc.script}</script>" if doc.script else ""
     return f"""<!DOCTYPE html>
 <html lang="en">
 <head>
 <meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
-<title>{_e(title)}</title>
+<title>{_e(doc.title)}</title>
 <style>{_CSS}</style>
 </head>
 <body>
-<header><h1>{_e(title)}</h1><nav>{nav}</nav></header>
-{parts}
+<header><h1>{_e(doc.title)}</h1><nav>{nav}</nav></header>
+{chr(10).join(parts)}
 <footer>Written by keyframe_lfd.report; self-contained, nothing is fetched.</footer>
-{f"<script>{script}</script>" if script else ""}
+{script}
 </body>
 </html>
 """
@@ -284,31 +306,75 @@ _FILTER_SCRIPT = """
 """
 
 
-# ---------------------------------------------------------------------------------------- runs
-def _yes_no(x: bool | None, yes: str, no: str) -> tuple[str, str]:
-    """(text, css class) of a truth value that may be unknown."""
+# ------------------------------------------------------------------------------------ numbers
+def _pct(x: float | None) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "-"
+    return f"{100 * x:.0f}%"
+
+
+def _num(x: float | None, fmt: str = "g") -> str:
     if x is None:
-        return "-", ""
-    return (yes, "ok") if x else (no, "bad")
+        return "-"
+    if isinstance(x, float) and math.isinf(x):
+        return "never" if x > 0 else "-inf"
+    return format(x, fmt)
 
 
-def _sample_cell(sample: Sequence[Sequence[float]]) -> str:
-    lines = "\n".join(
-        f"{i + 1}: "
-        + " ".join(f"{v: .3f}" for v in kf[:3])
-        + " | "
-        + " ".join(f"{v: .3f}" for v in kf[3:])
-        for i, kf in enumerate(sample)
-    )
-    return (
-        f"<details><summary>{len(sample)} keyframes</summary>"
-        f'<pre title="x y z | qw qx qy qz, object frame">{_e(lines)}</pre></details>'
-    )
+def _confusion(pairs: Iterable[tuple[int | None, bool | None]]) -> dict[str, Any]:
+    """The goal model's verdicts against the oracle: tp, fp, fn, tn and the rates."""
+    t = {"tp": 0, "fp": 0, "fn": 0, "tn": 0}
+    for g, oracle in pairs:
+        if g is None or oracle is None:
+            continue
+        t[("t" if bool(g) == oracle else "f") + ("p" if g else "n")] += 1
+    n = sum(t.values())
+    return {
+        **t,
+        "n": n,
+        "accuracy": (t["tp"] + t["tn"]) / n if n else None,
+        "precision": t["tp"] / (t["tp"] + t["fp"]) if t["tp"] + t["fp"] else None,
+        "recall": t["tp"] / (t["tp"] + t["fn"]) if t["tp"] + t["fn"] else None,
+    }
 
 
+def _confusion_table(tables: Mapping[str, Mapping[str, Any]]) -> Table:
+    paper = PAPER["recognition"]
+    header = [
+        "skill",
+        "executions",
+        "accepted & succeeded (TP)",
+        "accepted, failed (FP)",
+        "rejected, succeeded (FN)",
+        "rejected & failed (TN)",
+        "accuracy",
+        "precision",
+        "recall",
+        "paper (accuracy)",
+    ]
+    rows = [
+        [
+            skill,
+            str(t["n"]),
+            *(str(t[k]) for k in ("tp", "fp", "fn", "tn")),
+            *(_pct(t[k]) for k in ("accuracy", "precision", "recall")),
+            _pct(paper.get(skill)),
+        ]
+        for skill, t in tables.items()
+    ]
+    return Table(header, rows, cls="confusion")
+
+
+def _figures(folder: Path, first: Sequence[str] = ()) -> list[tuple[str, str]]:
+    """The folder's PNG figures, ``first`` first."""
+    order = {n: i for i, n in enumerate(first)}
+    found = sorted(folder.glob("*.png"), key=lambda p: (order.get(p.name, len(order)), p.name))
+    return [(p.name, p.stem) for p in found]
+
+
+# ---------------------------------------------------------------------------------------- runs
 def _paper_for_run(skill: str, kind: str, adaptive: bool) -> list[tuple[str, str]]:
     """What the paper reports for a run of this skill and initial model: (what, value)."""
-
     out: list[tuple[str, str]] = []
     if skill == "close-box":
         f7, f8 = PAPER["fig7"], PAPER["fig8"]
@@ -331,164 +397,149 @@ def _paper_for_run(skill: str, kind: str, adaptive: bool) -> list[tuple[str, str
     return out
 
 
-def _first_at(rates: Sequence[float | None], level: float = 0.8) -> int | None:
-    return next((e for e, r in enumerate(rates) if e >= 1 and r is not None and r >= level), None)
+def _monitored(log: Sequence[Mapping[str, Any]]) -> Iterable[Mapping[str, Any]]:
+    """Every monitored execution of a run's log: its sampled executions and evaluations."""
+    for r in log:
+        yield from ([r] if r.get("type") == "iteration" else r.get("evaluation", []))
 
 
-def _run_page(folder: Path) -> str:
-    summary = read_json(folder / "summary.json")
-    config = read_json(folder / "config.json") if (folder / "config.json").is_file() else {}
-    log = read_jsonl(folder / "log.jsonl")
-    iterations = [r for r in log if r.get("type") == "iteration"]
-    episodes = ([summary["initial"]] if summary.get("initial") else []) + summary.get(
-        "episodes", []
-    )
+def run_document(folder: Path) -> Document:
+    """The report of a run folder."""
+    run = RunFolder(folder)
+    summary = run.summary()
+    config = run.config() if run.file(CONFIG).is_file() else {}
+    log = run.log()
+    episodes = run.episodes()
     skill = summary.get("skill", config.get("skill", "?"))
     kind = summary.get("kind", config.get("kind", "?"))
-    cfg = summary.get("config", config.get("improve", {}))
+    cfg = summary.get("config", config.get("improve", config.get("baseline", {})))
+    method = summary.get("method", "alg1")
     title = f"Self-improvement run: {skill}, {kind} demonstrations, seed {summary.get('seed', '?')}"
-    sections: list[tuple[str, str]] = []
-
     settings = [
-        ["skill", _e(skill)],
-        ["initial demonstrations", _e(summary.get("demos", kind))],
-        ["seed", _e(summary.get("seed", "-"))],
-        *([[_e(k), _e(v)] for k, v in cfg.items()]),
+        ["skill", skill],
+        ["method", str(method)],
+        ["initial demonstrations", str(summary.get("demos", kind))],
+        ["seed", str(summary.get("seed", "-"))],
+        *([k, json.dumps(v) if isinstance(v, dict) else str(v)] for k, v in cfg.items()),
         ["finished", "yes" if summary.get("done") else "no (still running, or stopped)"],
         ["stopped early", "yes" if summary.get("stopped_early") else "no"],
     ]
-    sections.append(("Settings", _table(["setting", "value"], settings, 'class="text"')))
-
     oracle = [e.get("oracle_success_rate") for e in episodes]
-    rec = _confusion(
-        (it.get("g"), it.get("oracle"))
-        for r in log
-        for it in ([r] if r.get("type") == "iteration" else r.get("evaluation", []))
-    )
-    first = _first_at(oracle)
-    ours = {
-        "initial": _pct(oracle[0]) if oracle else "-",
-        "final": _pct(oracle[-1]) if oracle else "-",
-        "first": "never" if first is None else f"episode {first}",
-        "rec": f"{_pct(rec['accuracy'])} of {rec['n']} monitored executions",
-    }
-    paper = _paper_for_run(skill, kind, bool(cfg.get("adaptive", True)))
+    rec = _confusion((it.get("g"), it.get("oracle")) for it in _monitored(log))
+    first = episodes_to_reach(oracle)
+    final = _pct(oracle[-1]) if oracle else "-"
     rows = []
-    for what, value in paper:
+    for what, value in _paper_for_run(skill, kind, bool(cfg.get("adaptive", True))):
         if what.startswith("initial"):
-            mine = ours["initial"]
+            mine = _pct(oracle[0]) if oracle else "-"
         elif what.startswith("goal-model"):
-            mine = ours["rec"]
+            mine = f"{_pct(rec['accuracy'])} of {rec['n']} monitored executions"
         else:
-            mine = f"final {ours['final']}; first >= 80%: {ours['first']}"
-        rows.append([_e(what), _e(value), _e(mine)])
-    if not rows:
-        rows.append(["-", "the paper has no experiment on this skill", _e(ours["final"])])
-    sections.append(
-        ("The paper and this run", _table(["", "paper", "this run"], rows, 'class="text"'))
-    )
-
-    figs = [_media(p, p.stem) for p in _figures(folder, ["success.png", "coverage.png"])]
-    sections.append(("Figures", "".join(figs) or '<p class="muted">no figures in the folder</p>'))
-    vids = [
-        _media(
-            p,
-            f"{p.stem}: the {'initial' if p.stem == 'before' else 'final'} model's mean keyframes",
-        )
-        if p.stem in ("before", "after")
-        else _media(p, p.stem)
+            mine = f"final {final}; first >= 80%: " + (
+                "never" if first is None else f"episode {first}"
+            )
+        rows.append([what, value, mine])
+    rows = rows or [["-", "the paper has no experiment on this skill", final]]
+    videos = [
+        (p.name, f"{p.stem}: the {'initial' if p.stem == 'before' else 'final'} model's keyframes")
         for name in ("before", "after")
         for p in sorted(folder.glob(f"{name}.*"))
         if p.suffix.lower() in (".gif", ".mp4", ".webm")
     ]
-    sections.append(
-        (
-            "Before and after",
-            "".join(vids) or '<p class="muted">no before/after videos (run with videos on)</p>',
-        )
-    )
-
-    ep_rows = []
-    for e in episodes:
-        ep_rows.append(
-            [
-                str(e["episode"]),
-                _pct(e.get("oracle_success_rate")),
-                _pct(e.get("goal_acceptance_rate")),
-                _pct(e.get("sample_acceptance_rate")),
-                _num(e.get("mean_lambda"), ".2f"),
-                _num(e.get("coverage"), ".3e"),
-                str(e.get("accepted_samples", "-")),
-                str(e.get("n_states", "-")),
-                "yes" if e.get("forgotten") else "no",
-            ]
-        )
-    sections.append(
+    ep_header = [
+        "episode",
+        "oracle success",
+        "goal acceptance",
+        "samples accepted",
+        "mean lambda",
+        "coverage",
+        "accepted samples (total)",
+        "states",
+        "user data forgotten",
+    ]
+    ep_rows = [
+        [
+            str(e["episode"]),
+            _pct(e.get("oracle_success_rate")),
+            _pct(e.get("goal_acceptance_rate")),
+            _pct(e.get("sample_acceptance_rate")),
+            _num(e.get("mean_lambda"), ".2f"),
+            _num(e.get("coverage"), ".3e"),
+            str(e.get("accepted_samples", "-")),
+            str(e.get("n_states", "-")),
+            "yes" if e.get("forgotten") else "no",
+        ]
+        for e in episodes
+    ]
+    iterations = [r for r in log if r.get("type") == "iteration"]
+    sections: list[tuple[str, Sequence[Block]]] = [
+        ("Settings", [Table(["setting", "value"], settings, cls="text")]),
+        ("The paper and this run", [Table(["", "paper", "this run"], rows, cls="text")]),
+        ("Figures", [Media(_figures(folder, ["success.png", "coverage.png"]))]),
+        ("Before and after", [Media(videos, "no before/after videos (run with videos on)")]),
         (
             "Episodes",
-            '<p class="muted">Episode 0 is the initial model. Success and acceptance are of the '
-            "evaluation executions after the episode; samples and lambda of the episode's "
-            "sampled executions.</p>"
-            + _table(
-                [
-                    "episode",
-                    "oracle success",
-                    "goal acceptance",
-                    "samples accepted",
-                    "mean lambda",
-                    "coverage",
-                    "accepted samples (total)",
-                    "states",
-                    "user data forgotten",
-                ],
-                ep_rows,
-            ),
-        )
+            [
+                Text(
+                    "Episode 0 is the initial model. Success and acceptance are of the "
+                    "evaluation executions after the episode; samples and lambda of the "
+                    "episode's sampled executions.",
+                    muted=True,
+                ),
+                Table(ep_header, ep_rows),
+            ],
+        ),
+        ("Recognition", [_confusion_table({skill: rec})]),
+        ("Iterations", [Raw(_filters(iterations)), _iterations_table(iterations)]),
+    ]
+    return Document(title, sections, _FILTER_SCRIPT)
+
+
+def _yes_no(x: bool | None, yes: str, no: str) -> Cell:
+    if x is None:
+        return Cell("-")
+    return Cell(yes, "ok") if x else Cell(no, "bad")
+
+
+def _sample_cell(sample: Sequence[Sequence[float]]) -> Cell:
+    lines = "\n".join(
+        f"{i + 1}: "
+        + " ".join(f"{v: .3f}" for v in kf[:3])
+        + " | "
+        + " ".join(f"{v: .3f}" for v in kf[3:])
+        for i, kf in enumerate(sample)
     )
-    sections.append(("Recognition", _confusion_table({skill: rec}, _paper_recognition())))
-    sections.append(("Iterations", _iterations_table(iterations)))
-    return _page(title, sections, _FILTER_SCRIPT)
+    markup = (
+        f"<details><summary>{len(sample)} keyframes</summary>"
+        f'<pre title="x y z | qw qx qy qz, object frame">{_e(lines)}</pre></details>'
+    )
+    return Cell(f"{len(sample)} keyframes", html=markup)
 
 
-def _paper_recognition() -> dict[str, float]:
-
-    return dict(PAPER["recognition"])
-
-
-def _iterations_table(iterations: Sequence[Mapping[str, Any]]) -> str:
+def _iterations_table(iterations: Sequence[Mapping[str, Any]]) -> Table:
     rows = []
     for it in iterations:
         g, oracle = it.get("g"), it.get("oracle")
-        gt, gc = _yes_no(None if g is None else bool(g), "accepted", "rejected")
-        ot, oc = _yes_no(oracle, "success", "failure")
+        verdict = _yes_no(None if g is None else bool(g), "accepted", "rejected")
         ll = it.get("log_likelihood")
         cells = [
             str(it["episode"]),
             str(it["iteration"]),
             _num(it.get("r"), ".2f"),
             _num(it.get("lambda"), ".3f"),
-            gt,
-            ot,
+            Cell(verdict.text, f"g {verdict.cls}".strip()),
+            _yes_no(oracle, "success", "failure"),
             "-inf" if ll is None and g is not None else _num(ll, ".1f"),
-            _e(it.get("reason", "")),
+            Cell(str(it.get("reason", "")), "text"),
             _sample_cell(it.get("sample", [])),
         ]
-        state = "" if g is None else ("accepted" if g else "rejected")
-        rows.append((cells, state, gc, oc, g, oracle, it["episode"]))
-    body = []
-    for cells, state, gc, oc, g, oracle, ep in rows:
-        data = (
-            f'data-g="{"" if g is None else int(g)}" '
-            f'data-oracle="{"unknown" if oracle is None else int(bool(oracle))}" '
-            f'data-episode="{ep}"'
-        )
-        tds = [f"<td>{c}</td>" for c in cells]
-        tds[4] = f'<td class="g {gc}">{cells[4]}</td>'
-        tds[5] = f'<td class="{oc}">{cells[5]}</td>'
-        tds[7] = f'<td class="text">{cells[7]}</td>'
-        body.append(f'<tr class="{state}" {data}>{"".join(tds)}</tr>')
-    episodes = sorted({int(it["episode"]) for it in iterations})
-    options = "".join(f'<option value="{e}">episode {e}</option>' for e in episodes)
+        attrs = {
+            "class": "" if g is None else ("accepted" if g else "rejected"),
+            "data-g": "" if g is None else str(int(g)),
+            "data-oracle": "unknown" if oracle is None else str(int(bool(oracle))),
+            "data-episode": str(it["episode"]),
+        }
+        rows.append(Row(cells, attrs))
     header = [
         "episode",
         "iteration",
@@ -500,9 +551,13 @@ def _iterations_table(iterations: Sequence[Mapping[str, Any]]) -> str:
         "reason",
         "sample (object frame)",
     ]
-    head = "".join(f"<th>{_e(h)}</th>" for h in header)
-    return f"""
-<div class="filters">
+    return Table(header, rows, id="iterations")
+
+
+def _filters(iterations: Sequence[Mapping[str, Any]]) -> str:
+    episodes = sorted({int(it["episode"]) for it in iterations})
+    options = "".join(f'<option value="{e}">episode {e}</option>' for e in episodes)
+    return f"""<div class="filters">
 <label>contains <input id="filter-text" type="search" placeholder="e.g. lid open"></label>
 <label>goal model <select id="filter-verdict"><option value="">any</option>
 <option value="1">accepted</option><option value="0">rejected</option></select></label>
@@ -511,127 +566,359 @@ def _iterations_table(iterations: Sequence[Mapping[str, Any]]) -> str:
 <option value="unknown">unknown</option></select></label>
 <label>episode <select id="filter-episode"><option value="">any</option>{options}</select></label>
 <span id="filter-count" class="muted"></span>
-</div>
-<table id="iterations"><thead><tr>{head}</tr></thead><tbody>
-{chr(10).join(body)}
-</tbody></table>"""
+</div>"""
 
 
 # ---------------------------------------------------------------------------------- experiments
-def _experiment_page(folder: Path) -> str:
-    summary = read_json(folder / "summary.json")
+#: The columns of an experiment's table of variants.
+VARIANT_COLUMNS = (
+    "variant",
+    "seeds ok",
+    "initial oracle (median)",
+    "final oracle (median)",
+    "median episode first >= 80%",
+    "seeds >= 80% within 10",
+    "paper",
+)
+#: The columns of an experiment's table of sampling and forgetting (Alg. 1).
+SAMPLING_COLUMNS = (
+    "variant",
+    "k",
+    "samples (median)",
+    "succeeded, oracle (median)",
+    "accepted, goal model (median)",
+    "seeds that forgot the user data",
+    "median episode forgotten",
+)
+
+
+def experiment_document(folder: Path) -> Document:
+    """The report of an experiment folder (its ``summary.json`` and figures)."""
+    summary = read_json(folder / SUMMARY)
     name = summary["experiment"]
-    papers = summary.get("papers", {})
-    overrides = summary.get("overrides", {})
     variants = summary.get("variants", {})
-    title = f"Experiment {name}"
-    sections: list[tuple[str, str]] = []
-    about = [
-        ["experiment", _e(name)],
-        ["seeds", _e(summary.get("seeds"))],
-        ["settings changed from the paper's", _e(json.dumps(overrides) if overrides else "none")],
+    sections: list[tuple[str, Sequence[Block]]] = [("Settings", _about(summary))]
+    if variants:
+        sections.append(("Variants and the paper", [_variants_table(summary)]))
+        if all("median_samples" in v for v in variants.values()):
+            sections.append(("Sampling and forgetting", _sampling(variants)))
+    if summary.get("baselines"):
+        sections.append(("Executions to fix the bad model", _baselines(summary)))
+    if summary.get("recognition"):
+        text = (
+            "The goal model's verdict against the oracle, over every monitored execution "
+            "(sampled and evaluation) of the experiment's own variants."
+        )
+        sections.append(("Recognition", [Text(text), _confusion_table(summary["recognition"])]))
+    by_outcome = [
+        _by_outcome(skill, t)
+        for skill, t in summary.get("verdicts_by_outcome", {}).items()
+        if t["rows"]
+    ]
+    if by_outcome:
+        sections.append(("Verdicts by outcome", [b for pair in by_outcome for b in pair]))
+    if summary.get("pose_error"):
+        sections.append(("The perceived object frame", _pose_error(summary["pose_error"])))
+    if summary.get("ablation"):
+        sections.append(("Ablation", _ablation(summary["ablation"])))
+    if summary.get("teacher_variance"):
+        sections.append(("Teacher variance", [_variance(summary["teacher_variance"])]))
+    sections.append(("Figures", [Media(_figures(folder, summary.get("figures", [])))]))
+    if variants:
+        sections.append(("Episodes (median over seeds)", _episode_medians(variants)))
+        sections.append(("Runs", [_runs_table(variants)]))
+    if "values" in summary:  # fig5: Eq. 1
+        r = summary.get("r", [])
+        rows = [[k] + [_num(x, ".3f") for x in vals] for k, vals in summary["values"].items()]
+        sections.append(
+            ("Eq. 1: lambda against r", [Table(["r ="] + [_num(x, ".1f") for x in r], rows)])
+        )
+    return Document(f"Experiment {name}", sections)
+
+
+def _about(summary: Mapping[str, Any]) -> list[Block]:
+    overrides = summary.get("overrides", {})
+    rows = [
+        ["experiment", str(summary["experiment"])],
+        ["seeds", str(summary.get("seeds"))],
+        ["settings changed from the paper's", json.dumps(overrides) if overrides else "none"],
         ["wall time", f"{summary.get('wall_time_s', 0):.0f} s"],
         ["failed runs", str(len(summary.get("errors", [])))],
     ]
-    sections.append(("Settings", _table(["setting", "value"], about, 'class="text"')))
-    if variants:
+    rows += [[f"conditions: {v}", c] for v, c in (summary.get("conditions") or {}).items()]
+    blocks: list[Block] = [Table(["setting", "value"], rows, cls="text")]
+    if summary.get("reused_runs"):
+        spent, earlier = summary.get("runs_wall_time_s"), summary.get("earlier_wall_time_s")
+        blocks.append(
+            Text(
+                f"{summary['reused_runs']} of {summary.get('n_runs')} runs were done already (an "
+                "earlier invocation into this folder) and were reused, not rerun"
+                + (f"; the earlier invocations took {earlier:.0f} s in all" if earlier else "")
+                + (f"; the runs' own wall times sum to {spent:.0f} s" if spent else "")
+                + "."
+            )
+        )
+    return blocks
+
+
+def _variants_table(summary: Mapping[str, Any]) -> Table:
+    papers = summary.get("papers", {})
+    rows = [
+        [
+            vname,
+            f"{len(v['runs'])} (errors {len(v['errors'])})",
+            _pct(v.get("median_initial_oracle")),
+            _pct(v.get("median_final_oracle")),
+            _num(v.get("median_episode_first_80_oracle")),
+            f"{v.get('seeds_reaching_80_within_10', 0)}/{len(v['runs'])}",
+            papers.get(vname, ""),
+        ]
+        for vname, v in summary["variants"].items()
+    ]
+    return Table(VARIANT_COLUMNS, rows)
+
+
+def _sampling(variants: Mapping[str, Any]) -> list[Block]:
+    rows = [
+        [
+            vname,
+            ", ".join(str(k) for k in sorted({r.get("k") for r in v["runs"]} - {None})) or "-",
+            _num(v.get("median_samples")),
+            _num(v.get("median_sample_oracle_successes")),
+            _num(v.get("median_sample_goal_accepted")),
+            f"{v.get('seeds_forgetting_user_data', 0)}/{len(v['runs'])}",
+            _num(v.get("median_episode_forgotten")),
+        ]
+        for vname, v in variants.items()
+    ]
+    text = (
+        "The user data is forgotten once the goal model has accepted k samples (Alg. 1); until "
+        "then the action model is learned from the demonstrations plus the accepted samples."
+    )
+    return [Text(text), Table(SAMPLING_COLUMNS, rows)]
+
+
+def _baselines(summary: Mapping[str, Any]) -> list[Block]:
+    def ex(x: float | None) -> str:
+        return "never" if x is None else f"{x:g}"
+
+    n_r = ", ".join(str(n) for n in sorted({r["n_per_update"] for r in summary["baselines"]}))
+    blocks: list[Block] = [
+        Text(
+            "Executions counted as the budget: Algorithm 1's sampled executions, the baselines' "
+            f"rollouts ({n_r} per episode or update); the evaluation executions after each "
+            "episode or update (judged by the oracle, at new object poses) measure and are not "
+            f"counted. A run's executions to 80% = {n_r} x the first episode (update) whose "
+            "evaluation reaches 80%; 'never': not within the budget. Every method's evaluation "
+            "executes its current mean: Algorithm 1's model's optimalPath, a baseline's search "
+            "mean (fig7 and fig8 evaluate Algorithm 1's samples instead). Every method starts "
+            "from the same demonstrations, goal model and seed; the baselines' only reward is "
+            "the goal model (binary verdict, or the log-likelihood clipped at tau_s)."
+        )
+    ]
+    rows = []
+    for r in summary["baselines"]:
+        st = r["executions_first_80_stats"]
+        rows.append(
+            [
+                r["setting"],
+                r["method"],
+                f"{r['seeds']}" + (f" (errors {r['errors']})" if r["errors"] else ""),
+                ex(st["median"]),
+                f"{ex(st['q25'])}-{ex(st['q75'])}; {ex(st['min'])}-{ex(st['max'])}",
+                f"{r['seeds_reaching_80']}/{r['seeds']} (budget {r['budget_executions']})",
+                f"{_pct(r['median_initial_oracle'])} -> {_pct(r['median_final_oracle'])}",
+            ]
+        )
+    header = [
+        "setting",
+        "method",
+        "seeds",
+        "median executions to first >= 80%",
+        "spread: quartiles; min-max",
+        "seeds >= 80% within the budget",
+        "oracle initial -> final (median)",
+    ]
+    blocks.append(Table(header, rows))
+    ratios = summary.get("ratios", {})
+    if ratios:
+        names = list(dict.fromkeys(k for v in ratios.values() for k in v))
+        blocks.append(
+            Text(
+                "Ratio of the median executions to 80%, Algorithm 1 over CMA-ES (the aim: "
+                "<= 0.5). '< x': CMA-ES did not reach 80% within the budget, so the ratio is "
+                "below x."
+            )
+        )
+        rows = [
+            [label, *(v[n]["text"] if n in v else "-" for n in names)]
+            for label, v in ratios.items()
+        ]
+        blocks.append(Table(["setting", *names], rows))
+    step = summary.get("cma_es_step", {})
+    if step:
+        blocks.append(
+            Text(
+                "CMA-ES's step size: pycma's documentation of CMAEvolutionStrategy asks for "
+                "variables scaled so that the optimum lies within about x0 +- 3 sigma0. The "
+                "coordinates are scaled by the action model's standard deviations along the "
+                "path (CMA_stds), where the bad model's own samples find the successes, so "
+                "sigma0 = 1 (in those units):"
+            )
+        )
         rows = [
             [
-                _e(vname),
-                f"{len(v['runs'])} (errors {len(v['errors'])})",
-                _pct(v.get("median_initial_oracle")),
-                _pct(v.get("median_final_oracle")),
-                _num(v.get("median_episode_first_80_oracle"), "g"),
-                f"{v.get('seeds_reaching_80_within_10', 0)}/{len(v['runs'])}",
-                _e(papers.get(vname, "")),
+                label,
+                ", ".join(f"{x:g}" for x in e["sigma0"]),
+                ", ".join(f"{e['position_std_mm'][k]:.2g}" for k in ("min", "median", "max")),
+                ", ".join(f"{e['rotation_std_deg'][k]:.2g}" for k in ("min", "median", "max")),
             ]
-            for vname, v in variants.items()
+            for label, e in step.items()
         ]
-        sections.append(("Variants and the paper", _table(VARIANT_COLUMNS, rows)))
-        if all("median_samples" in v for v in variants.values()):
-            rows = [
-                [
-                    _e(vname),
-                    _e(", ".join(str(k) for k in sorted({r.get("k") for r in v["runs"]} - {None}))),
-                    _num(v.get("median_samples"), "g"),
-                    _num(v.get("median_sample_oracle_successes"), "g"),
-                    _num(v.get("median_sample_goal_accepted"), "g"),
-                    f"{v.get('seeds_forgetting_user_data', 0)}/{len(v['runs'])}",
-                    _num(v.get("median_episode_forgotten"), "g"),
-                ]
-                for vname, v in variants.items()
-            ]
-            sections.append(("Sampling and forgetting", _table(SAMPLING_COLUMNS, rows)))
-    if summary.get("recognition"):
-        sections.append(
-            ("Recognition", _confusion_table(summary["recognition"], PAPER["recognition"]))
-        )
-    figs = [_media(p, p.stem) for p in _figures(folder)]
-    videos = [
-        _media(p, p.stem)
-        for p in sorted(folder.glob("*"))
-        if p.suffix.lower() in (".gif", ".mp4", ".webm")
+        header = ["setting", "sigma0", "position std (mm): min, median, max", "rotation std (deg)"]
+        blocks.append(Table(header, rows))
+    return blocks
+
+
+def _by_outcome(skill: str, table: Mapping[str, Any]) -> tuple[Text, Table]:
+    rows = [
+        [
+            r["bin"],
+            str(r["n"]),
+            f"{r['accepted']} ({_pct(r['accepted'] / r['n'])})",
+            str(r["oracle"]),
+        ]
+        for r in table["rows"]
     ]
-    sections.append(("Figures", "".join(figs + videos) or '<p class="muted">no figures</p>'))
-    if variants:
-        sections.append(("Episodes (median over seeds)", _episode_medians(variants)))
-        sections.append(("Runs", _runs_table(variants)))
-    if "values" in summary:  # fig5: Eq. 1
-        r = summary.get("r", [])
-        rows = [[_e(k)] + [_num(x, ".3f") for x in vals] for k, vals in summary["values"].items()]
-        sections.append(
-            ("Eq. 1: lambda against r", _table(["r ="] + [_num(x, ".1f") for x in r], rows))
-        )
-    return _page(title, sections)
+    text = Text(f"{skill}: the goal model's verdicts by the {table['label']} ({table['note']}).")
+    return text, Table([table["label"], "executions", "accepted", "oracle successes"], rows)
 
 
-def _median(values: Sequence[float]) -> float | None:
-    v = sorted(values)
-    if not v:
-        return None
-    mid = len(v) // 2
-    return v[mid] if len(v) % 2 else (v[mid - 1] + v[mid]) / 2
+def _pose_error(pose: Mapping[str, Any]) -> list[Block]:
+    rows = [
+        [
+            skill,
+            str(e["n"]),
+            ", ".join(_num(e[f"mm_{k}"], ".3g") for k in ("mean", "std", "max")),
+            ", ".join(_num(e[f"deg_{k}"], ".3g") for k in ("mean", "std", "max"))
+            if e["deg_mean"] is not None
+            else "- (symmetric object: no yaw)",
+        ]
+        for skill, e in pose.items()
+    ]
+    text = (
+        "The perceived object frame against the simulator's (every execution; the mean is "
+        "mostly a constant offset of the frame, the spread is what varies)."
+    )
+    header = ["skill", "executions", "position (mm): mean, std, max", "yaw (deg): mean, std, max"]
+    return [Text(text), Table(header, rows)]
 
 
-def _episode_medians(variants: Mapping[str, Any]) -> str:
+def _ablation(rows_in: Sequence[Mapping[str, Any]]) -> list[Block]:
+    rows = [
+        [
+            r["skill"],
+            r["condition"],
+            str(r["seeds"]),
+            _pct(r["median_initial_oracle"]),
+            _pct(r["median_final_oracle"]),
+            _num(r["median_episode_first_80_oracle"]),
+            f"{r['seeds_reaching_80_within_10']}/{r['seeds']}",
+            f"{_num(r['median_sample_oracle_successes'])} / "
+            f"{_num(r['median_sample_goal_accepted'])}",
+        ]
+        for r in rows_in
+    ]
+    header = [
+        "skill",
+        "conditions",
+        "seeds",
+        "initial oracle",
+        "final oracle (median)",
+        "median episode first >= 80%",
+        "seeds >= 80% within 10",
+        "succeeded / accepted samples (median)",
+    ]
+    text = (
+        "The adaptive variant with all robot conditions, then with each switched off in turn, "
+        "on the same seeds."
+    )
+    return [Text(text), Table(header, rows)]
+
+
+def _variance(rows_in: Sequence[Mapping[str, Any]]) -> Table:
+    rows = [
+        [
+            r["skill"],
+            f"x{r['scale']:g}",
+            str(r["seeds"]),
+            _pct(r["median_initial_oracle"]),
+            _pct(r["sample_success_rate"]),
+            _pct(r["median_final_oracle"]),
+            _num(r["median_episode_first_80_oracle"]),
+            f"{r['seeds_reaching_80_within_10']}/{r['seeds']}",
+        ]
+        for r in rows_in
+    ]
+    header = [
+        "skill",
+        "teacher variation",
+        "seeds",
+        "initial oracle (median)",
+        "sample success rate",
+        "final oracle (median)",
+        "median episode first >= 80%",
+        "seeds >= 80% within 10",
+    ]
+    return Table(header, rows)
+
+
+def _episode_medians(variants: Mapping[str, Any]) -> list[Block]:
     n = max(
         (len(r["oracle_success_rate"]) for v in variants.values() for r in v["runs"]), default=0
     )
-    rows = []
-    for e in range(n):
-        cells = [str(e)]
-        for v in variants.values():
-            vals = [
-                r["oracle_success_rate"][e]
-                for r in v["runs"]
-                if e < len(r["oracle_success_rate"]) and r["oracle_success_rate"][e] is not None
-            ]
-            cells.append(_pct(_median(vals)))
-        rows.append(cells)
-    return (
-        '<p class="muted">Oracle success rate of each episode\'s model (episode 0: the initial '
-        "model), median over the seeds.</p>" + _table(["episode", *variants], rows)
+    rows = [
+        [str(e)]
+        + [
+            _pct(
+                median(
+                    [
+                        r["oracle_success_rate"][e]
+                        for r in v["runs"]
+                        if e < len(r["oracle_success_rate"])
+                    ]
+                )
+            )
+            for v in variants.values()
+        ]
+        for e in range(n)
+    ]
+    text = (
+        "Oracle success rate of each episode's model (episode 0: the initial model), median "
+        "over the seeds."
     )
+    return [Text(text, muted=True), Table(["episode", *variants], rows)]
 
 
-def _runs_table(variants: Mapping[str, Any]) -> str:
+def _runs_table(variants: Mapping[str, Any]) -> Table:
     rows = []
     for vname, v in variants.items():
         for r in v["runs"]:
             samples = r.get("samples", {})
             rows.append(
                 [
-                    _e(vname),
+                    vname,
                     str(r["seed"]),
-                    _e(" ".join(_pct(x) for x in r["oracle_success_rate"])),
-                    _num(r.get("episode_first_80_oracle"), "g"),
-                    _num(r.get("forgotten_at"), "g"),
-                    _e(f"{samples.get('oracle_successes', '-')}/{samples.get('n', '-')}"),
+                    " ".join(_pct(x) for x in r["oracle_success_rate"]),
+                    _num(r.get("episode_first_80_oracle")),
+                    _num(r.get("forgotten_at")),
+                    f"{samples.get('oracle_successes', '-')}/{samples.get('n', '-')}",
                     _num(r.get("wall_time_s"), ".0f"),
                 ]
             )
-        for err in v.get("errors", []):
-            rows.append([_e(vname), str(err["seed"]), _e(err["error"]), "", "", "", ""])
+        rows += [
+            [vname, str(err["seed"]), err["error"], "", "", "", ""] for err in v.get("errors", [])
+        ]
     header = [
         "variant",
         "seed",
@@ -641,4 +928,4 @@ def _runs_table(variants: Mapping[str, Any]) -> str:
         "samples succeeded (oracle)",
         "wall time (s)",
     ]
-    return _table(header, rows)
+    return Table(header, rows)

@@ -1,0 +1,302 @@
+"""A run folder, the one place that knows its files, and the writer every method records with.
+
+Every run, whatever improves the skill (Algorithm 1 or a black-box search), writes one folder:
+
+============  ===================================================================================
+config.json   what the run is (its method's settings, skill, kind, seed, conditions, where the
+              demonstrations came from) and what it ran on (:mod:`keyframe_lfd.provenance`)
+log.jsonl     one record per execution (``"iteration"``) and per episode (``"episode"``, with its
+              evaluation), appended as the run goes
+state.json    everything needed to continue the run, rewritten after every step
+summary.json  the episode records so far (``initial``: episode 0, the initial model), ``done``
+models/       ``goal.json``, ``action_initial.json``, ``action_episode_NNN.json``,
+              ``action_final.json``
+============  ===================================================================================
+
+Every file is written atomically (:mod:`keyframe_lfd.io`). A run killed at any moment restarts
+from its last saved state: :meth:`RunWriter.resume` cuts the log back to the lines that state
+counts and rewrites the summary from it. This module sits below :mod:`keyframe_lfd.improve` and
+:mod:`keyframe_lfd.baselines`, which write through it, and is what
+:class:`keyframe_lfd.run.RunFolder` is.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, Protocol, TypeVar
+
+from keyframe_lfd import metrics
+from keyframe_lfd.io import (
+    append_jsonl,
+    read_json,
+    read_jsonl,
+    truncate_jsonl,
+    write_json,
+    write_jsonl,
+)
+from keyframe_lfd.provenance import environment
+
+__all__ = [
+    "CONFIG",
+    "LOG",
+    "MODELS",
+    "STATE",
+    "SUMMARY",
+    "RunFolder",
+    "RunWriter",
+    "load_model",
+]
+
+CONFIG = "config.json"
+LOG = "log.jsonl"
+STATE = "state.json"
+SUMMARY = "summary.json"
+MODELS = "models"
+
+
+class _Saveable(Protocol):
+    def save(self, path: str | os.PathLike) -> None: ...
+
+
+class RunFolder:
+    """The files of one run (see the module docstring); reads them and writes them atomically.
+
+    Parameters
+    ----------
+    path : path
+        The folder (it need not exist yet).
+    """
+
+    def __init__(self, path: str | os.PathLike) -> None:
+        self.path = Path(path)
+
+    def __repr__(self) -> str:
+        return f"RunFolder({str(self.path)!r})"
+
+    def file(self, name: str) -> Path:
+        """The path of one of the run's files (:data:`CONFIG`, :data:`LOG`, ...)."""
+        return self.path / name
+
+    def model_path(self, name: str) -> Path:
+        """``models/<name>.json``."""
+        return self.path / MODELS / f"{name}.json"
+
+    # ---------------------------------------------------------------------------- what is there
+    def has_state(self) -> bool:
+        """Whether a run was started here (its ``state.json`` exists)."""
+        return self.file(STATE).is_file()
+
+    def is_run(self) -> bool:
+        """Whether the folder holds a run's summary and log (a run to report on)."""
+        if not (self.file(SUMMARY).is_file() and self.file(LOG).is_file()):
+            return False
+        try:
+            return "episodes" in self.summary()
+        except ValueError:
+            return False
+
+    def is_done(self) -> bool:
+        """Whether the run here finished (its summary says ``done``)."""
+        if not self.file(SUMMARY).is_file():
+            return False
+        try:
+            return bool(self.summary().get("done"))
+        except ValueError:
+            return False
+
+    # ----------------------------------------------------------------------------------- reading
+    def _object(self, name: str, what: str) -> dict[str, Any]:
+        path = self.file(name)
+        d = read_json(path)
+        if not isinstance(d, dict):
+            kind = "array" if isinstance(d, list) else type(d).__name__
+            raise ValueError(f"{path}: expected {what}, got a JSON {kind}")
+        return d
+
+    def config(self) -> dict[str, Any]:
+        """``config.json``."""
+        return self._object(CONFIG, "the config of a run")
+
+    def summary(self) -> dict[str, Any]:
+        """``summary.json``."""
+        return self._object(SUMMARY, "the summary of a run")
+
+    def state(self) -> dict[str, Any]:
+        """``state.json``."""
+        return self._object(STATE, "the state of a run")
+
+    def log(self) -> list[dict[str, Any]]:
+        """The records of ``log.jsonl``, in order."""
+        return read_jsonl(self.file(LOG))
+
+    def iterations(self) -> list[dict[str, Any]]:
+        """The log's execution records (``"iteration"``)."""
+        return [r for r in self.log() if r.get("type") == "iteration"]
+
+    def episodes(self) -> list[dict[str, Any]]:
+        """The summary's episode records, episode 0 (the initial model) first."""
+        return metrics.episodes(self.summary())
+
+    def curve(self, key: str) -> list[Any]:
+        """One quantity per episode (:func:`keyframe_lfd.metrics.curve`)."""
+        return metrics.curve(self.summary(), key)
+
+    def load_model(self, cls: Any, name: str) -> Any:
+        """``cls.load(models/<name>.json)`` (:func:`load_model`)."""
+        return load_model(cls, self.model_path(name))
+
+    # ----------------------------------------------------------------------------------- writing
+    def create(self, config: Mapping[str, Any], models: Mapping[str, _Saveable]) -> None:
+        """A new run: the folder, ``config.json`` (with what it runs on), an empty log, and
+        ``models/<name>.json`` of each of ``models``."""
+        (self.path / MODELS).mkdir(parents=True, exist_ok=True)
+        write_json(self.file(CONFIG), {**config, "environment": environment()})
+        write_jsonl(self.file(LOG), [])
+        for name, model in models.items():
+            self.save_model(model, name)
+
+    def append(self, record: Mapping[str, Any]) -> None:
+        """Append one record to the log."""
+        append_jsonl(self.file(LOG), dict(record))
+
+    def truncate_log(self, n: int) -> None:
+        """Keep the first ``n`` complete lines of the log."""
+        truncate_jsonl(self.file(LOG), n)
+
+    def write_state(self, state: Mapping[str, Any]) -> None:
+        write_json(self.file(STATE), state)
+
+    def write_summary(self, summary: Mapping[str, Any]) -> None:
+        write_json(self.file(SUMMARY), summary)
+
+    def save_model(self, model: _Saveable, name: str) -> None:
+        model.save(self.model_path(name))
+
+
+def load_model(cls: Any, path: str | os.PathLike) -> Any:
+    """``cls.load(path)``, a file that is not such a model reported as a ``ValueError`` naming
+    it (a missing field, a wrong type)."""
+    try:
+        return cls.load(path)
+    except (KeyError, TypeError, AttributeError, IndexError, ValueError) as exc:
+        if isinstance(exc, ValueError) and str(path) in str(exc):
+            raise  # read_json's: it names the file
+        what = f"field {exc.args[0]!r} missing" if isinstance(exc, KeyError) else str(exc)
+        raise ValueError(f"{path}: expected a saved {cls.__name__}, got {what}") from None
+
+
+class _State(Protocol):
+    """What a method's run state offers :class:`RunWriter` (``improve.RunState``,
+    ``baselines.BaselineState``)."""
+
+    config: Any
+    metadata: dict[str, Any]
+    episodes: list[dict[str, Any]]
+    n_log_lines: int
+    done: bool
+
+    def to_json(self) -> dict[str, Any]: ...
+
+
+S = TypeVar("S", bound=_State)
+
+
+class RunWriter:
+    """Records a run as it goes: into a :class:`RunFolder`, or in memory only (``out_dir=None``).
+
+    Parameters
+    ----------
+    out_dir : path or None
+    """
+
+    def __init__(self, out_dir: str | os.PathLike | None) -> None:
+        self.folder = RunFolder(out_dir) if out_dir is not None else None
+        self._records: list[dict[str, Any]] = []
+
+    def start(self, state: _State, config_key: str, models: Mapping[str, _Saveable]) -> None:
+        """A new run: ``config.json`` holds the method's settings under ``config_key`` and the
+        state's metadata; the initial models are saved."""
+        if self.folder is not None:
+            config = {config_key: state.config.to_dict(), **state.metadata}
+            self.folder.create(config, models)
+
+    def resume(
+        self,
+        from_json: Callable[[dict[str, Any]], S],
+        config: Any | None,
+        describe: Callable[[Any, Any], str] | None = None,
+    ) -> S:
+        """The saved state, the folder brought back to it.
+
+        The log is cut back to the lines the state counts (a line appended after the last saved
+        state, or torn by a crash, goes) and the summary is rewritten from the state.
+
+        Parameters
+        ----------
+        from_json : callable
+            Builds the state from ``state.json``'s object.
+        config : optional
+            The method's settings the caller expects; must equal the saved ones.
+        describe : callable, optional
+            ``describe(saved, given) -> str``: what differs, for the error message.
+
+        Raises
+        ------
+        ValueError
+            No folder, no saved run in it, a ``state.json`` that is not a run's state, or a
+            ``config`` that differs from the saved one (each named).
+        """
+        if self.folder is None:
+            raise ValueError("resume=True needs the out_dir of the run to resume")
+        path = self.folder.file(STATE)
+        if not path.exists():
+            raise ValueError(f"resume: no run to resume in {self.folder.path} (no {STATE})")
+        saved = self.folder.state()
+        try:
+            state = from_json(saved)
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            what = f"field {exc.args[0]!r} missing" if isinstance(exc, KeyError) else str(exc)
+            raise ValueError(f"{path}: expected the state of a run, got {what}") from None
+        if config is not None and config != state.config:
+            diff = describe(state.config, config) if describe else f"{state.config}, not {config}"
+            raise ValueError(f"resume: the run in {self.folder.path} was started with {diff}")
+        self.folder.truncate_log(state.n_log_lines)
+        return state
+
+    def log(self, state: _State, record: dict[str, Any]) -> None:
+        """Append a record to the log (and count it in the state)."""
+        self._records.append(record)
+        if self.folder is not None:
+            self.folder.append(record)
+        state.n_log_lines += 1
+
+    def save_state(self, state: _State) -> None:
+        if self.folder is not None:
+            self.folder.write_state(state.to_json())
+
+    def save_model(self, model: _Saveable, name: str) -> None:
+        if self.folder is not None:
+            self.folder.save_model(model, name)
+
+    def write_summary(self, state: _State, **extra: Any) -> None:
+        """``summary.json``: the metadata, the settings, ``extra``, the episodes, ``done``."""
+        if self.folder is not None:
+            self.folder.write_summary(
+                {
+                    **state.metadata,
+                    "config": state.config.to_dict(),
+                    **extra,
+                    "initial": state.episodes[0] if state.episodes else None,
+                    "episodes": state.episodes[1:],
+                    "stopped_early": bool(getattr(state, "stopped_early", False)),
+                    "done": state.done,
+                }
+            )
+
+    def iterations(self) -> list[dict[str, Any]]:
+        """The execution records of the whole run (a resumed run's earlier ones included)."""
+        if self.folder is not None:
+            return self.folder.iterations()
+        return [r for r in self._records if r["type"] == "iteration"]

@@ -18,7 +18,7 @@ Main entry points
     Side view next to the overhead view with the segmentation drawn, for a GIF/MP4.
 """
 
-from .camera import Camera, RGBDFrame, intrinsics
+from .camera import Camera, RenderError, RGBDFrame, intrinsics
 from .env import SimConfig, SimEnv, default_config, make_env
 from .evaluate import Evaluation, evaluate
 from .skills import SKILLS, OracleResult, Posture, Skill, get_skill, register_skill
@@ -32,6 +32,7 @@ __all__ = [
     "OracleResult",
     "Posture",
     "RGBDFrame",
+    "RenderError",
     "SimConfig",
     "SimEnv",
     "Skill",

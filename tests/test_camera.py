@@ -250,6 +250,26 @@ def test_a_pass_whose_framebuffer_was_freed_under_it_refuses_the_frame(which, wh
         env.close()
 
 
+def test_an_mjrcontext_freed_out_of_order_after_the_camera_drew_deletes_nothing_of_its():
+    """Another library's ``MjrContext`` that outlives its OpenGL context and is destroyed after
+    the camera drew frees its objects in the idle context, not in the camera's."""
+    env = make_env("close-box", self_filter=True)
+    try:
+        gl = mujoco.GLContext(64, 48)
+        gl.make_current()
+        leaked = mujoco.MjrContext(env.model, mujoco.mjtFontScale.mjFONTSCALE_150)
+        gl.free()
+        ref = env.render_overhead()
+        del leaked
+        gc.collect()
+        frame = env.render_overhead()
+        assert_array_equal(frame.robot_mask, ref.robot_mask)
+        assert_array_equal(frame.depth, ref.depth)
+        assert ref.robot_mask.sum() > 0
+    finally:
+        env.close()
+
+
 def test_closed_and_collected_cameras_leave_the_others_right():
     """A camera closes idempotently, refuses to draw after, and one dropped unclosed frees
     its contexts in its own: the one that drew last keeps its frame."""

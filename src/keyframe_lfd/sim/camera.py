@@ -16,11 +16,11 @@ Conventions
   MuJoCo's segmentation rendering of the geoms the camera was told are the robot's. It is the
   simulation's equivalent of a real robot's self-filter (its own model rendered at its joint
   angles); it never says where the object is.
-* Every pass has its own OpenGL context, current only while the pass draws or frees (the one
-  current before is restored), and frees its ``MjrContext`` in that context, even when
-  garbage-collected unclosed. A pass whose read did not happen, or whose segmentation holds a
-  value that is no object id, raises :class:`RenderError`: the frame is refused, never returned
-  wrong (``docs/decisions.md``, "The robot mask is right or the frame is refused").
+* Every pass has its own OpenGL context, current only while the pass draws or frees (an idle
+  context without objects is current otherwise), and frees its ``MjrContext`` in that context,
+  even when garbage-collected unclosed. A pass whose read did not happen, or whose segmentation
+  holds a value that is no object id, raises :class:`RenderError`: the frame is refused, never
+  returned wrong (``docs/decisions.md``, "The robot mask is right or the frame is refused").
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import math
+import threading
 from dataclasses import dataclass
 
 import mujoco
@@ -211,16 +212,32 @@ def _owned_gl_context_class() -> type:
     return type("_OwnedGLContext", (base,), {"__del__": lambda self: None})
 
 
+_THREAD = threading.local()  # per thread: the pass whose context is current, the idle context
+
+
+def _idle_context():
+    """This thread's idle OpenGL context, current whenever no pass draws or frees.
+
+    It holds no objects, so an ``MjrContext`` freed without its own context current (another
+    library's, or ``mujoco.Renderer.close`` in MuJoCo 3.17) deletes nothing there.
+    """
+    gl = getattr(_THREAD, "idle", None)
+    if gl is None:
+        gl = _THREAD.idle = _owned_gl_context_class()(1, 1)
+    return gl
+
+
 class _Pass:
     """One offscreen render pass of a fixed camera, with its own OpenGL and MuJoCo contexts.
 
     Why not ``mujoco.Renderer``: an ``MjrContext`` frees its OpenGL objects by name in whatever
     context is current, and every context numbers its objects alike. Freed after its own
-    context (the order of ``_RGBDPass``'s collection before, and of ``Renderer.close`` in
-    MuJoCo < 4.1), it deletes the framebuffer of the renderer that drew last, whose reads then
-    fail and leave the output buffer as it was. A pass here is current only inside
-    :meth:`_current`, frees its ``MjrContext`` in its own context, and its reads go into
-    buffers filled with values no read can leave, checked after each read.
+    context (``_RGBDPass`` collected unclosed, before) or without making it current
+    (``Renderer.close`` in MuJoCo 3.17), it deletes the framebuffer of the renderer that drew
+    last, whose reads then fail and leave the output buffer as it was. A pass here is current
+    only inside :meth:`_current` (an idle context, or the pass it interrupted, after), frees its
+    ``MjrContext`` in its own context, and reads into buffers filled with values no read
+    leaves, checked after each read.
     """
 
     def __init__(self, model: mujoco.MjModel, width: int, height: int, label: str) -> None:
@@ -234,6 +251,7 @@ class _Pass:
         self.width, self.height = width, height
         self.label = label
         self._ctx: mujoco.MjrContext | None = None
+        _idle_context()
         self._gl = _owned_gl_context_class()(width, height)
         with self._current():
             self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150)
@@ -250,15 +268,20 @@ class _Pass:
 
     @contextlib.contextmanager
     def _current(self):
-        """This pass's context current inside, the previous one restored after (MuJoCo >= 4.1:
-        ``GLContext.as_current``; before, ours stays current, as ``mujoco.Renderer``'s does)."""
-        as_current = getattr(self._gl, "as_current", None)
-        if as_current is None:
-            self._gl.make_current()
+        """This pass's context current inside; after, the pass that was current before (a
+        collection in between can close another pass), else this thread's idle context."""
+        before = getattr(_THREAD, "current", None)
+        self._gl.make_current()
+        _THREAD.current = self
+        try:
             yield
-        else:
-            with as_current():
-                yield
+        finally:
+            if before is not None and not before.closed:
+                before._gl.make_current()
+                _THREAD.current = before
+            else:
+                _idle_context().make_current()
+                _THREAD.current = None
 
     def _draw(self, data: mujoco.MjData, cam_id: int, option: mujoco.MjvOption) -> None:
         """Update the scene and draw it into the offscreen buffer (context current)."""

@@ -45,16 +45,19 @@ bench: $(STAMP)
 # Open an export with LeRobot's own LeRobotDataset (not part of `make test`): its own venv, since
 # LeRobot needs Python >= 3.12 and torch (a CUDA build from the package index, several GB).
 # the first Python >= 3.12 found (pyenv's shims answer only for the selected version)
-LEROBOT_PYTHON ?= $(shell for p in python3.13 python3.12 $(HOME)/.pyenv/versions/3.1[23]*/bin/python3; do \
+LEROBOT_PYTHON ?= $(shell for p in python3.12 $(HOME)/.pyenv/versions/3.12*/bin/python3 python3.13; do \
 	$$p -c 'import sys; assert sys.version_info >= (3, 12)' 2>/dev/null && { echo $$p; break; }; done)
 LEROBOT_VENV := .venv-lerobot
 LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
 
-$(LEROBOT_STAMP): pyproject.toml
+# the pinned versions of constraints-lerobot.txt (scripts/update_constraints.sh --lerobot)
+LEROBOT_CONSTRAINTS ?= constraints-lerobot.txt
+
+$(LEROBOT_STAMP): pyproject.toml $(LEROBOT_CONSTRAINTS)
 	@test -n "$(LEROBOT_PYTHON)" || { echo "check-lerobot needs Python >= 3.12 (set LEROBOT_PYTHON)"; exit 1; }
 	$(LEROBOT_PYTHON) -m venv $(LEROBOT_VENV)
 	$(LEROBOT_VENV)/bin/pip install --upgrade pip
-	$(LEROBOT_VENV)/bin/pip install -e '.[lerobot]'
+	$(LEROBOT_VENV)/bin/pip install $(if $(LEROBOT_CONSTRAINTS),-c $(LEROBOT_CONSTRAINTS)) -e '.[lerobot]'
 	touch $(LEROBOT_STAMP)
 
 check-lerobot: $(LEROBOT_STAMP)

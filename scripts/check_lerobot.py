@@ -11,7 +11,9 @@ suite. It
    ``save_episode``) and compares the two folders field by field: info.json, the parquet schemas
    of data/ and meta/episodes/, meta/tasks.parquet and meta/stats.json;
 4. imports LeRobot's copy with our importer (the same keyframes);
-5. runs a two-iteration self-improvement, exports the run and opens that too.
+5. runs a two-iteration self-improvement, exports the run and opens that too;
+6. renders the overhead camera and imports torch, torchvision and LeRobot, and the reverse
+   order, each in a fresh process: both must live.
 
 Prints ``check-lerobot: OK`` at the end, or stops at the first failed check (exit status 1).
 """
@@ -154,6 +156,45 @@ def compare_layouts(ours: Path, ref: Path) -> None:
         check(all(close.values()), f"stats.json {key}: min/max/mean/std/count agree ({close})")
 
 
+#: A fresh interpreter that renders the overhead camera, then imports ``modules``, or imports
+#: them first; it prints OK if it lives (a segmentation fault kills it with status -11).
+_ORDER = """
+import os, sys
+os.environ.setdefault("MUJOCO_GL", "egl")
+modules = sys.argv[2].split(",")
+if sys.argv[1] == "imports-first":
+    for m in modules:
+        __import__(m)
+import numpy as np
+from keyframe_lfd.sim import make_env
+env = make_env("close-box", self_filter=True)
+env.reset(np.random.default_rng(0))
+env.render_overhead()
+if sys.argv[1] == "render-first":
+    for m in modules:
+        __import__(m)
+env.render_overhead()
+env.close()
+print("OK")
+"""
+
+
+def check_import_orders() -> None:
+    """torch, torchvision and LeRobot beside an EGL context, in both orders, each in a fresh
+    process (Mesa's LLVM and triton's clashed when triton came second: keyframe_lfd.sim.camera
+    imports triton before the first OpenGL context)."""
+    import subprocess
+
+    modules = "torch,torchvision,lerobot.datasets.lerobot_dataset"
+    print(f"\nimport orders ({modules}) beside a rendering environment, fresh processes:")
+    for order in ("render-first", "imports-first"):
+        p = subprocess.run(
+            [sys.executable, "-c", _ORDER, order, modules], capture_output=True, text=True
+        )
+        lived = p.returncode == 0 and p.stdout.strip().endswith("OK")
+        check(lived, f"{order}: exit status {p.returncode}")
+
+
 def main() -> int:
     from keyframe_lfd.export import export_lerobot, import_lerobot
     from keyframe_lfd.sim.teacher import generate_demos
@@ -229,6 +270,7 @@ def main() -> int:
     )
     check(ds.num_episodes == n_exec, f"{n_exec} executions as episodes")
     print(f"  last frame:\n    {show(ds[len(ds) - 1])}")
+    check_import_orders()
     print("\ncheck-lerobot: OK")
     return 0
 

@@ -291,3 +291,35 @@ def test_closed_and_collected_cameras_leave_the_others_right():
         assert_array_equal(frame.rgb, ref.rgb)
     finally:
         env.close()
+
+
+def test_triton_is_imported_before_the_first_opengl_context(tmp_path):
+    """Where triton (torch's compiler, with an LLVM of its own) is installed, the camera imports
+    it before this process's first OpenGL context, so that Mesa's LLVM cannot take its symbols
+    (a fake triton records when it was imported; the real one crashed otherwise)."""
+    import os
+    import subprocess
+    import sys
+
+    fake = tmp_path / "triton"
+    fake.mkdir()
+    (fake / "__init__.py").write_text(
+        "import sys\n"
+        "camera = sys.modules.get('keyframe_lfd.sim.camera')\n"
+        "BEFORE_ANY_CONTEXT = camera is None or not hasattr(camera._THREAD, 'idle')\n"
+    )
+    code = (
+        "import os, sys\n"
+        "os.environ.setdefault('MUJOCO_GL', 'egl')\n"
+        "from keyframe_lfd.sim import make_env\n"
+        "assert 'triton' not in sys.modules\n"
+        "env = make_env('close-box')\n"
+        "import triton\n"
+        "print(triton.BEFORE_ANY_CONTEXT)\n"
+        "env.close()\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
+    assert out.stdout.strip() == "True"

@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib.util
 import math
+import sys
 import threading
 from dataclasses import dataclass
 
@@ -209,7 +211,26 @@ def _owned_gl_context_class() -> type:
     base = mujoco.GLContext
     if base is None:  # pragma: no cover - MUJOCO_GL names no available backend
         raise RuntimeError("no OpenGL backend: set MUJOCO_GL to egl, osmesa or glfw")
+    _import_triton_first()
     return type("_OwnedGLContext", (base,), {"__del__": lambda self: None})
+
+
+def _import_triton_first() -> None:
+    """Import triton (torch's compiler), if it is installed and not imported yet, before this
+    process's first OpenGL context.
+
+    Mesa loads its renderer, and with llvmpipe its LLVM, into the process's global symbol scope;
+    triton carries an LLVM of its own whose symbols, when it is imported after, bind to Mesa's,
+    and its static constructors crash (a segmentation fault in ``import torchvision`` or
+    LeRobot). Imported first, triton keeps its own. It costs about 0.2 s, once, where triton is
+    installed (docs/decisions.md, "torch beside an EGL context").
+    """
+    if "triton" in sys.modules or importlib.util.find_spec("triton") is None:
+        return
+    try:
+        import triton  # noqa: F401
+    except Exception:  # a broken triton is the user's to see when they import it
+        pass
 
 
 _THREAD = threading.local()  # per thread: the pass whose context is current, the idle context

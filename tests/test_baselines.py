@@ -30,9 +30,18 @@ from keyframe_lfd.baselines import (
 from keyframe_lfd.geometry import quat_multiply, rotation_distance
 from keyframe_lfd.hmm import GaussianHMM
 from keyframe_lfd.improve import read_log
+from keyframe_lfd.layout import KeyframeLayout
 from keyframe_lfd.models import ActionModel
 from synthetic_search import ROLLOUTS, UPDATES, SuccessRegion, run_search
-from test_improve import CrashingEnv, PushEnv, demo, push_goal_model
+from test_improve import (
+    GRIPPER,
+    CrashingEnv,
+    GripperPushEnv,
+    PushEnv,
+    demo,
+    gripper_demo,
+    push_goal_model,
+)
 
 # Claims about the optimisers are medians over seeds. A run with a binary reward either finds the
 # success region or does not (per seed, 76 % to 100 % of the runs end with a successful mean,
@@ -232,6 +241,92 @@ def test_search_start_from_an_action_model():
     emp = np.cov(keyframes_to_params(draws, start.reference_quats), rowvar=False)
     # 3000 draws: each whitened entry has a standard error of ~1/sqrt(3000) = 0.018
     assert_allclose(whitened(emp, start.covariance), np.eye(6 * m), atol=0.1)
+
+
+# ---------------------------------------------------------------------------------------------
+# other keyframe layouts: positions and extra dimensions as they are, a quaternion as before
+# ---------------------------------------------------------------------------------------------
+POSE_GRIPPER = KeyframeLayout(extra=("gripper",))
+
+
+def test_without_orientation_the_parameters_are_the_keyframes():
+    rng = np.random.default_rng(0)
+    kf = rng.normal(size=(2, 3, 5))
+    ref = np.zeros((3, 0))
+    params = keyframes_to_params(kf, ref, GRIPPER)
+    assert_array_equal(params, kf.reshape(2, 15))
+    assert_array_equal(params_to_keyframes(params, ref, GRIPPER), kf)
+    with pytest.raises(ValueError, match=r"reference_quats: expected shape \(3, 0\)"):
+        keyframes_to_params(kf, np.zeros((3, 4)), GRIPPER)
+    with pytest.raises(ValueError, match=r"\(\.\.\., m, 5\) \(x, y, z, w_goal, gripper\)"):
+        keyframes_to_params(np.zeros((3, 7)), ref, GRIPPER)
+    with pytest.raises(ValueError, match=r"\(\.\.\., 5 m\)"):
+        params_to_keyframes(np.zeros(7), ref, GRIPPER)
+
+
+def test_a_pose_with_extra_dimensions_adds_them_after_the_rotation_vector():
+    rng = np.random.default_rng(1)
+    m = 3
+    ref = random_quats(rng, m)
+    poses = np.hstack([rng.normal(size=(m, 3)), random_quats(rng, m)])
+    kf = np.hstack([poses, rng.uniform(-1, 1, (m, 1))])
+    params = keyframes_to_params(kf, ref, POSE_GRIPPER).reshape(m, 7)
+    assert_allclose(params[:, :6], keyframes_to_params(poses, ref).reshape(m, 6))
+    assert_array_equal(params[:, 6], kf[:, 7])
+    back = params_to_keyframes(params.ravel(), ref, POSE_GRIPPER)
+    assert_allclose(back[:, :7], params_to_keyframes(params[:, :6].ravel(), ref))
+    assert_array_equal(back[:, 7], kf[:, 7])
+
+
+def test_exploration_covariance_of_other_layouts():
+    rng = np.random.default_rng(2)
+    m = 2
+    covs5 = np.stack([random_spd(rng, 5, np.full(5, 0.01)) for _ in range(m)])
+    out = exploration_covariance(covs5, np.zeros((m, 0)), GRIPPER)
+    assert out.shape == (10, 10)
+    assert_array_equal(out[:5, :5], covs5[0])
+    assert_array_equal(out[:5, 5:], 0.0)
+    # a pose with a gripper: the pose block is the 7-D one, the gripper keeps its variance and
+    # its covariance with the position
+    covs8 = np.stack([random_spd(rng, 8, np.full(8, 0.01)) for _ in range(m)])
+    mu_q = 0.97 * random_quats(rng, m)
+    out = exploration_covariance(covs8, mu_q, POSE_GRIPPER)
+    pose = exploration_covariance(covs8[:, :7, :7], mu_q)
+    assert out.shape == (14, 14)
+    for k in range(m):
+        assert_allclose(
+            out[7 * k : 7 * k + 6, 7 * k : 7 * k + 6], pose[6 * k : 6 * k + 6, 6 * k : 6 * k + 6]
+        )
+        assert out[7 * k + 6, 7 * k + 6] == pytest.approx(covs8[k, 7, 7])
+        assert_allclose(out[7 * k + 6, 7 * k : 7 * k + 3], covs8[k, 7, :3])
+
+
+@pytest.fixture(scope="module")
+def gripper_action():
+    rng = np.random.default_rng(1)
+    return ActionModel.learn(
+        [gripper_demo(rng, push_x=0.02) for _ in range(10)],
+        random_state=0,
+        n_restarts=2,
+        layout=GRIPPER,
+    )
+
+
+@pytest.mark.parametrize("method", ["cma-es", "power"])
+def test_the_searches_fix_a_bad_model_of_another_layout(method, push_goal, gripper_action):
+    """Positions, a goal weight and a gripper command, searched as they are; the budget of
+    fig8 (10 updates of 5), at least 8 of 12 seeds."""
+    start = search_start(gripper_action)
+    assert start.layout == GRIPPER and start.reference_quats.shape == (2, 0)
+    assert_array_equal(start.mean, gripper_action.mean_keyframes().ravel())
+    cfg = BaselineConfig(method, "binary", n_updates=10, n_eval=4)
+    firsts = []
+    for seed in range(12):
+        result = run_baseline(push_goal, gripper_action, GripperPushEnv(), cfg, rng=seed)
+        assert result.episodes[0]["oracle_success_rate"] == 0.0
+        assert all(len(it["params"]) == 10 for it in result.iterations)
+        firsts.append(first_at_80(result.episodes))
+    assert sum(f is not None for f in firsts) >= 8, firsts
 
 
 # ---------------------------------------------------------------------------------------------

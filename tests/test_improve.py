@@ -22,12 +22,14 @@ from keyframe_lfd import models, runfolder
 from keyframe_lfd.environment import Execution, attempt
 from keyframe_lfd.geometry import to_object_frame
 from keyframe_lfd.improve import (
+    FailureModel,
     ImproveConfig,
     forget_user_data,
     read_log,
     self_improve,
     step_size,
 )
+from keyframe_lfd.layout import KeyframeLayout
 from keyframe_lfd.models import ActionModel, GoalModel
 
 # ------------------------------------------------------------------------------------- Eq. 1
@@ -833,3 +835,96 @@ def test_mean_evaluation_executes_the_mean_path(goal_model, bad_demos, tmp_path)
         assert len(poses) == cfg.n_eval  # ... at new object poses
     with pytest.raises(ValueError, match="evaluation: expected 'sample' or 'mean'"):
         ImproveConfig(evaluation="best")
+
+
+# ------------------------------------------------------ keyframes of another layout (two frames)
+GRIPPER = KeyframeLayout(orientation=False, frames=("object", "goal"), extra=("gripper",))
+
+
+class GripperPushEnv:
+    """The push task in positions, a goal frame and a gripper command (no orientation): the
+    object and the goal are placed independently; the skill grasps at the object (gripper
+    closed, > 0) and pushes: it succeeds iff its last keyframe, robot frame, is more than
+    SUCCESS_X beyond the *goal* in x and its first keyframe's gripper is closed."""
+
+    layout = GRIPPER
+
+    def reset(self, rng):
+        obj = rng.uniform([0.4, -0.1, 0.0], [0.6, 0.1, 0.0])
+        goal = rng.uniform([0.7, -0.2, 0.0], [0.9, 0.2, 0.1])
+        self.frames = np.array([[*obj, 1, 0, 0, 0], [*goal, 1, 0, 0, 0]])
+        return self.frames
+
+    def execute(self, keyframes_robot):
+        kr = np.asarray(keyframes_robot)
+        assert kr.shape[1] == 5  # the layout's columns reach the environment
+        success = bool(kr[-1, 0] - self.frames[1, 0] > SUCCESS_X and kr[0, 4] > 0)
+        rng = np.random.default_rng(zlib.crc32(np.round(kr, 9).tobytes()))
+        Q = 0.1 * rng.standard_normal((len(kr), GOAL_DIM))
+        Q[-1] += 1.0 if success else -1.0
+        return Execution(Q, kr[:, :4], success, "reached" if success else "short")
+
+
+def gripper_demo(rng, push_x):
+    """Grasp 10 cm above the object (weight 0, closed), push to push_x beyond the goal
+    (weight 1)."""
+    return np.array(
+        [
+            [0.01 * rng.standard_normal(), 0.0, 0.1, 0.0, 1.0 + 0.1 * rng.standard_normal()],
+            [push_x + 0.02 * rng.standard_normal(), 0.0, 0.05, 1.0, 1.0],
+        ]
+    )
+
+
+@pytest.fixture(scope="module")
+def gripper_bad_demos():
+    rng = np.random.default_rng(1)
+    return [gripper_demo(rng, push_x=0.02) for _ in range(10)]
+
+
+def run_gripper(goal_model, demos, config=SMALL, seed=0):
+    action = ActionModel.learn(demos, random_state=0, n_restarts=2, layout=GRIPPER)
+    return self_improve(goal_model, action, demos, GripperPushEnv(), config, rng=seed)
+
+
+@pytest.mark.parametrize("config", [SMALL, FAILURE_AWARE], ids=["alg1", "failure-aware"])
+def test_self_improvement_fixes_a_bad_model_of_another_layout(
+    goal_model, gripper_bad_demos, config
+):
+    """Algorithm 1 (and its failure-aware variant) on keyframes of positions, a goal weight and
+    a gripper command: the same claim over seeds as on the 7-D push task."""
+    initial, final = [], []
+    for seed in SEEDS:
+        result = run_gripper(goal_model, gripper_bad_demos, config, seed)
+        initial.append(result.episodes[0].oracle_success_rate)
+        final.append(result.episodes[-1].oracle_success_rate)
+        mk = result.action_model.mean_keyframes()
+        assert result.action_model.layout == GRIPPER and mk.shape == (2, 5)
+        assert mk[-1, 0] > SUCCESS_X  # the push keyframe moved into the success region
+        assert mk[-1, 3] == pytest.approx(1.0, abs=0.01)  # and still follows the goal
+        assert all(np.shape(x) == (2, 5) for x in result.examples)
+        if config.use_failures:
+            assert sum(it["rejected"] for it in result.iterations) > 0
+    assert np.median(initial) <= 0.4 and np.median(final) >= 0.8, (initial, final)
+
+
+def test_failure_model_of_another_layout_has_no_quaternions(gripper_bad_demos):
+    action = ActionModel.learn(gripper_bad_demos, random_state=0, n_restarts=2, layout=GRIPPER)
+    rng = np.random.default_rng(0)
+    xs = [action.sample(1.0, rng) for _ in range(40)]
+    verdicts = [int(x[1, 0] > 0.02) for x in xs]
+    ref = GRIPPER.quaternions(action.mean_keyframes())
+    assert ref.shape == (2, 0)
+    fm = FailureModel.fit(xs, verdicts, ref, layout=GRIPPER, shrinkage=0.0)
+    assert fm.var.shape == (2, 5)
+    # no alignment: the class means are the plain means of the samples (shrinkage 0)
+    X = np.stack(xs)
+    failed = ~np.array(verdicts, dtype=bool)
+    assert_allclose(fm.fail_mean, X[failed].mean(axis=0))
+    probe = action.mean_keyframes()
+    probe[1, 0] = 0.0
+    assert fm.rejects(probe)
+    probe[1, 0] = 0.04
+    assert not fm.rejects(probe)
+    with pytest.raises(ValueError, match=r"reference: expected shape \(m, 0\)"):
+        FailureModel.fit(xs, verdicts, np.zeros((2, 4)), layout=GRIPPER)

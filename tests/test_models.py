@@ -13,6 +13,7 @@ from keyframe_lfd.geometry import (
     to_object_frame,
 )
 from keyframe_lfd.hmm import GaussianHMM
+from keyframe_lfd.layout import POSE, KeyframeLayout
 from keyframe_lfd.models import ActionModel, GoalModel
 
 # a 4-keyframe skill in the object frame: approach, above, push, retreat; gripper pointing down
@@ -107,6 +108,74 @@ def test_action_model_rejects_bad_demos():
         ActionModel.learn([])
     with pytest.raises(ValueError, match=r"action_demos\[1\]"):
         ActionModel.learn([np.zeros((3, 7)) + [0, 0, 0, 1, 0, 0, 0], np.zeros((3, 6))])
+
+
+# --------------------------------------------------------- a layout without orientation, two frames
+GRIPPER = KeyframeLayout(orientation=False, frames=("object", "goal"), extra=("gripper",))
+# approach above the object (open), grasp (closed), carry to 2 cm above the goal (closed)
+TRUE_GRIPPER = np.array(
+    [[0.0, 0.0, 0.1, 0.0, -1.0], [0.0, 0.0, 0.01, 0.0, 1.0], [0.0, 0.0, 0.02, 1.0, 1.0]]
+)
+
+
+def gripper_demos(n=12, seed=0):
+    rng = np.random.default_rng(seed)
+    noise = np.array([POS_NOISE, POS_NOISE, POS_NOISE, 0.01, 0.05])
+    return [TRUE_GRIPPER + noise * rng.standard_normal(TRUE_GRIPPER.shape) for _ in range(n)]
+
+
+@pytest.fixture(scope="module")
+def gripper_model():
+    return ActionModel.learn(gripper_demos(), random_state=0, layout=GRIPPER)
+
+
+def test_a_layout_without_orientation_is_learned_as_it_is(gripper_model):
+    mk = gripper_model.mean_keyframes()
+    assert mk.shape == (3, 5) and gripper_model.layout == GRIPPER
+    # the means are the demonstrations' column means: nothing normalised, nothing aligned
+    path = gripper_model.path()
+    assert len(path) == 3
+    assert_allclose(mk, np.mean(gripper_demos(), axis=0), atol=2e-3)
+    # one state per keyframe: each state's variances are the demonstrations' (ddof 0), the
+    # gripper's included, plus reg_covar
+    var = np.stack([np.diag(c) for c in gripper_model.hmm.covars_[path]])
+    assert_allclose(var, np.var(gripper_demos(), axis=0) + 1e-6, rtol=1e-3)
+    rng = np.random.default_rng(0)
+    s = np.stack([gripper_model.sample(1.0, rng) for _ in range(4000)])
+    assert s.shape == (4000, 3, 5)
+    assert_allclose(s.var(axis=0), var, rtol=0.1)
+
+
+def test_a_layout_model_goes_to_the_robot_frame_through_its_frames(gripper_model):
+    obj = np.array([0.1, 0.6, 0.0, 1.0, 0.0, 0.0, 0.0])
+    goal = np.array([-0.1, 0.8, 0.1, 1.0, 0.0, 0.0, 0.0])
+    kf = gripper_model.mean_keyframes()
+    robot = ActionModel.to_robot_frame(kf, np.stack([obj, goal]), GRIPPER)
+    # by hand: origin = (1 - w) obj + w goal, the frames are not rotated
+    origin = (1 - kf[:, 3:4]) * obj[:3] + kf[:, 3:4] * goal[:3]
+    assert_allclose(robot[:, :3], origin + kf[:, :3])
+    assert_array_equal(robot[:, 3:], kf[:, 3:])
+    with pytest.raises(ValueError, match=r"frames \['object', 'goal'\]"):
+        ActionModel.to_robot_frame(kf, obj, GRIPPER)
+
+
+def test_a_layout_model_saves_its_layout_and_old_files_are_poses(tmp_path, gripper_model):
+    gripper_model.save(tmp_path / "g.json")
+    loaded = ActionModel.load(tmp_path / "g.json")
+    assert loaded.layout == GRIPPER
+    assert_array_equal(loaded.mean_keyframes(), gripper_model.mean_keyframes())
+    old = ActionModel.learn(demos(4), random_state=0, n_states=[4], n_restarts=1).to_dict()
+    del old["layout"]  # written before layouts
+    assert ActionModel.from_dict(old).layout == POSE
+    wrong = gripper_model.to_dict()
+    wrong["layout"] = POSE.to_dict()
+    with pytest.raises(ValueError, match="the HMM has 5 columns"):
+        ActionModel.from_dict(wrong)
+
+
+def test_a_layout_model_rejects_keyframes_of_another_layout():
+    with pytest.raises(ValueError, match=r"action_demos\[0\].*\(m, 5\)"):
+        ActionModel.learn(demos(2), layout=GRIPPER)
 
 
 # ---------------------------------------------------------------------------------- goal model

@@ -7,7 +7,10 @@ optimiser core is independent of the simulator.
 
 - Parameters (:func:`keyframes_to_params`): per keyframe its position and the rotation vector of
   its rotation relative to a reference (the action model's mean orientation),
-  ``R = R_ref @ exp([r]_x)``; unconstrained, so every vector is a valid keyframe sequence.
+  ``R = R_ref @ exp([r]_x)``; unconstrained, so every vector is a valid keyframe sequence. A
+  keyframe layout with extra dimensions (:class:`keyframe_lfd.layout.KeyframeLayout`) adds them
+  (and its frame weights) as they are; without orientation the parameters are the positions and
+  those dimensions.
 - Start (:func:`search_start`): the model's ``optimalPath``, explored with the model's own state
   covariances (:func:`exploration_covariance`).
 - Optimisers (:func:`make_optimizer`, one ask/tell :class:`Optimizer` protocol, maximising):
@@ -37,6 +40,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from keyframe_lfd.environment import Attempt, Environment, execute_keyframes
+from keyframe_lfd.layout import POSE, KeyframeLayout
 from keyframe_lfd.runfolder import RunWriter
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -160,22 +164,36 @@ def _rotations(quats: np.ndarray) -> Rotation:
     return Rotation.from_quat(quats, scalar_first=True)
 
 
-def keyframes_to_params(keyframes: ArrayLike, reference_quats: ArrayLike) -> np.ndarray:
+def _param_dim(layout: KeyframeLayout) -> int:
+    """Search parameters per keyframe: a quaternion becomes a rotation vector (one fewer)."""
+    return layout.dim - 1 if layout.orientation else layout.dim
+
+
+def keyframes_to_params(
+    keyframes: ArrayLike, reference_quats: ArrayLike, layout: KeyframeLayout = POSE
+) -> np.ndarray:
     """Keyframes -> search parameters: positions and rotation vectors about the references.
 
     Parameters
     ----------
-    keyframes : array_like, shape (..., m, 7)
-        Object-frame keyframes; quaternions need not be unit, their sign does not matter.
-    reference_quats : array_like, shape (m, 4)
+    keyframes : array_like, shape (..., m, D)
+        Object-frame keyframes (D = 7 for poses); quaternions need not be unit, their sign does
+        not matter.
+    reference_quats : array_like, shape (m, 4), or (m, 0) without orientation
         Each keyframe's reference orientation ``[w, x, y, z]`` (normalised here, sign irrelevant).
+    layout : KeyframeLayout
+        The columns of the keyframes (default: the 7-D pose).
 
     Returns
     -------
-    params : ndarray, shape (..., 6 m)
-        Per keyframe ``[x, y, z, r]``, ``r`` the rotation vector of ``R_ref^T R_keyframe`` (angle in
-        ``[0, pi]``). Wrong shapes, non-finite values or zero quaternions raise ``ValueError``.
+    params : ndarray, shape (..., P m)
+        Per keyframe ``[x, y, z, r]`` (P = 6), ``r`` the rotation vector of ``R_ref^T
+        R_keyframe`` (angle in ``[0, pi]``), then the layout's frame weights and extra
+        dimensions; without orientation the keyframe itself (P = D). Wrong shapes, non-finite
+        values or zero quaternions raise ``ValueError``.
     """
+    if not layout.is_pose:
+        return _layout_to_params(keyframes, reference_quats, layout)
     kf = _float_array(keyframes, "keyframes")
     if kf.ndim < 2 or kf.shape[-1] != 7:
         raise ValueError(f"keyframes: expected shape (..., m, 7), got {kf.shape}")
@@ -193,22 +211,55 @@ def keyframes_to_params(keyframes: ArrayLike, reference_quats: ArrayLike) -> np.
     return params.reshape(*lead, 6 * m)
 
 
-def params_to_keyframes(params: ArrayLike, reference_quats: ArrayLike) -> np.ndarray:
+def _layout_to_params(
+    keyframes: ArrayLike, reference_quats: ArrayLike, layout: KeyframeLayout
+) -> np.ndarray:
+    kf = _float_array(keyframes, "keyframes")
+    if kf.ndim < 2 or kf.shape[-1] != layout.dim:
+        raise ValueError(
+            f"keyframes: expected shape (..., m, {layout.dim}) ({', '.join(layout.names)}), "
+            f"got {kf.shape}"
+        )
+    _check_finite(kf, "keyframes")
+    m = kf.shape[-2]
+    if not layout.orientation:
+        _check_no_reference(reference_quats, m)
+        return kf.reshape(*kf.shape[:-2], m * layout.dim)
+    rot = keyframes_to_params(kf[..., :7], reference_quats).reshape(*kf.shape[:-1], 6)
+    return np.concatenate([rot, kf[..., 7:]], axis=-1).reshape(*kf.shape[:-2], m * (layout.dim - 1))
+
+
+def _check_no_reference(reference_quats: ArrayLike, m: int) -> None:
+    ref = np.asarray(reference_quats, dtype=float)
+    if ref.shape != (m, 0):
+        raise ValueError(
+            f"reference_quats: expected shape ({m}, 0) for keyframes without orientation, "
+            f"got {ref.shape}"
+        )
+
+
+def params_to_keyframes(
+    params: ArrayLike, reference_quats: ArrayLike, layout: KeyframeLayout = POSE
+) -> np.ndarray:
     """Search parameters -> keyframes; the inverse of :func:`keyframes_to_params`.
 
     Parameters
     ----------
-    params : array_like, shape (..., 6 m)
+    params : array_like, shape (..., P m)
         Any rotation vectors are valid.
-    reference_quats : array_like, shape (m, 4)
+    reference_quats : array_like, shape (m, 4), or (m, 0) without orientation
+    layout : KeyframeLayout
+        The columns of the keyframes (default: the 7-D pose).
 
     Returns
     -------
-    keyframes : ndarray, shape (..., m, 7)
+    keyframes : ndarray, shape (..., m, D)
         Unit quaternions, each on its reference's hemisphere (``q . ref >= 0``), as an action model
         aligned to it has them. Round trips are exact for rotation vectors of norm ``< pi`` and
         for unit quaternions on those hemispheres.
     """
+    if not layout.is_pose:
+        return _params_to_layout(params, reference_quats, layout)
     p = _float_array(params, "params")
     if p.ndim < 1 or p.shape[-1] % 6 != 0 or p.shape[-1] == 0:
         raise ValueError(f"params: expected shape (..., 6 m) with m >= 1, got {p.shape}")
@@ -227,6 +278,23 @@ def params_to_keyframes(params: ArrayLike, reference_quats: ArrayLike) -> np.nda
     return keyframes.reshape(*lead, m, 7)
 
 
+def _params_to_layout(
+    params: ArrayLike, reference_quats: ArrayLike, layout: KeyframeLayout
+) -> np.ndarray:
+    p = _float_array(params, "params")
+    n_p = _param_dim(layout)
+    if p.ndim < 1 or p.shape[-1] % n_p != 0 or p.shape[-1] == 0:
+        raise ValueError(f"params: expected shape (..., {n_p} m) with m >= 1, got {p.shape}")
+    _check_finite(p, "params")
+    m = p.shape[-1] // n_p
+    flat = p.reshape(*p.shape[:-1], m, n_p)
+    if not layout.orientation:
+        _check_no_reference(reference_quats, m)
+        return flat
+    pose = params_to_keyframes(flat[..., :6].reshape(*p.shape[:-1], 6 * m), reference_quats)
+    return np.concatenate([pose, flat[..., 6:]], axis=-1)
+
+
 def _quat_to_rotvec_jacobian(mu: np.ndarray) -> np.ndarray:
     """``d rotvec / d q`` at ``q = mu`` (4,), shape (3, 4); see :func:`exploration_covariance`."""
     norm = float(np.linalg.norm(mu))
@@ -237,20 +305,25 @@ def _quat_to_rotvec_jacobian(mu: np.ndarray) -> np.ndarray:
     return (2.0 / norm) * M
 
 
-def exploration_covariance(state_covariances: ArrayLike, reference_quats: ArrayLike) -> np.ndarray:
+def exploration_covariance(
+    state_covariances: ArrayLike, reference_quats: ArrayLike, layout: KeyframeLayout = POSE
+) -> np.ndarray:
     """The action model's keyframe covariances in the search parameters, to first order.
 
     Parameters
     ----------
-    state_covariances : array_like, shape (m, 7, 7)
+    state_covariances : array_like, shape (m, D, D)
         Emission covariances of the states along the executed path.
-    reference_quats : array_like, shape (m, 4)
+    reference_quats : array_like, shape (m, 4), or (m, 0) without orientation
         The quaternion parts ``mu_q`` of the same states' means, as the Gaussians have them (not
         quite unit): the linearisation points; the references are ``mu_q / |mu_q|``.
+    layout : KeyframeLayout
+        The columns of the keyframes (default: the 7-D pose); its frame weights and extra
+        dimensions keep their covariances.
 
     Returns
     -------
-    covariance : ndarray, shape (6 m, 6 m)
+    covariance : ndarray, shape (P m, P m)
         Block diagonal; per keyframe ``T S T^T``, ``T = blockdiag(I_3, J)`` with
         ``J = (2 / |mu_q|) [-v | w I_3 - [v]_x]`` for ``mu_q / |mu_q| = [w, v]``: the linearised map
         from a quaternion deviation to a rotation vector. ``J`` changes sign with ``mu_q``, so pass
@@ -258,18 +331,28 @@ def exploration_covariance(state_covariances: ArrayLike, reference_quats: ArrayL
         the keyframe search").
     """
     covs = _float_array(state_covariances, "state_covariances")
-    if covs.ndim != 3 or covs.shape[1:] != (7, 7) or covs.shape[0] < 1:
-        raise ValueError(f"state_covariances: expected shape (m, 7, 7), got {covs.shape}")
+    D = layout.dim
+    if covs.ndim != 3 or covs.shape[1:] != (D, D) or covs.shape[0] < 1:
+        raise ValueError(f"state_covariances: expected shape (m, {D}, {D}), got {covs.shape}")
     _check_finite(covs, "state_covariances")
     m = covs.shape[0]
-    ref = _check_reference(reference_quats, m)
-    out = np.zeros((6 * m, 6 * m))
-    T = np.zeros((6, 7))
+    if layout.orientation:
+        ref = _check_reference(reference_quats, m)
+    else:
+        _check_no_reference(reference_quats, m)
+    n_p = _param_dim(layout)
+    out = np.zeros((n_p * m, n_p * m))
+    T = np.zeros((n_p, D))
     T[:3, :3] = np.eye(3)
+    if layout.orientation:
+        T[6:, 7:] = np.eye(D - 7)
+    else:
+        T[3:, 3:] = np.eye(D - 3)
     for k in range(m):
-        T[3:, 3:] = _quat_to_rotvec_jacobian(ref[k])
+        if layout.orientation:
+            T[3:6, 3:7] = _quat_to_rotvec_jacobian(ref[k])
         block = T @ covs[k] @ T.T
-        out[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] = 0.5 * (block + block.T)
+        out[n_p * k : n_p * k + n_p, n_p * k : n_p * k + n_p] = 0.5 * (block + block.T)
     return out
 
 
@@ -279,20 +362,27 @@ class SearchStart:
 
     Attributes
     ----------
-    reference_quats : ndarray, shape (m, 4)
+    reference_quats : ndarray, shape (m, 4), or (m, 0) without orientation
         Unit reference orientations (the mean keyframes' quaternions).
-    mean : ndarray, shape (6 m,)
+    mean : ndarray, shape (P m,)
         The parameters of the model's ``optimalPath`` (rotation vectors zero).
-    covariance : ndarray, shape (6 m, 6 m)
+    covariance : ndarray, shape (P m, P m)
         The exploration covariance (:func:`exploration_covariance`).
     path : tuple of int
         The state path the keyframes come from.
+    layout : KeyframeLayout
+        The columns of the keyframes (default: the 7-D pose).
     """
 
     reference_quats: np.ndarray
     mean: np.ndarray
     covariance: np.ndarray
     path: tuple[int, ...]
+    layout: KeyframeLayout = POSE
+
+    def keyframes(self, params: ArrayLike) -> np.ndarray:
+        """The keyframes (..., m, D) of parameters (..., P m) of this search."""
+        return params_to_keyframes(params, self.reference_quats, self.layout)
 
 
 def search_start(action_model: ActionModel) -> SearchStart:
@@ -302,16 +392,21 @@ def search_start(action_model: ActionModel) -> SearchStart:
     :meth:`ActionModel.path`, linearised at their quaternion means.
     """
     path = tuple(int(s) for s in action_model.path())
+    layout = action_model.layout
     keyframes = action_model.mean_keyframes()
-    ref = keyframes[:, 3:].copy()
     hmm = action_model.hmm
     means = np.asarray(hmm.means_)[list(path)]
     covs = np.asarray(hmm.covars_)[list(path)]
+    if layout.is_pose:
+        ref, mean_quats = keyframes[:, 3:].copy(), means[:, 3:]
+    else:
+        ref, mean_quats = layout.quaternions(keyframes).copy(), layout.quaternions(means)
     return SearchStart(
         reference_quats=ref,
-        mean=keyframes_to_params(keyframes, ref),
-        covariance=exploration_covariance(covs, means[:, 3:]),
+        mean=keyframes_to_params(keyframes, ref, layout),
+        covariance=exploration_covariance(covs, mean_quats, layout),
         path=path,
+        layout=layout,
     )
 
 
@@ -1026,9 +1121,7 @@ def run_baseline(
         X = opt.ask(state.opt_rng)
         batch = []
         for j, x in enumerate(X):
-            a = execute_keyframes(
-                params_to_keyframes(x, start.reference_quats), goal_model, env, state.rng
-            )
+            a = execute_keyframes(start.keyframes(x), goal_model, env, state.rng)
             record = {
                 "type": "iteration",
                 "episode": state.update + 1,
@@ -1085,6 +1178,7 @@ class BaselineState:
                 "mean": self.start.mean.tolist(),
                 "covariance": self.start.covariance.tolist(),
                 "path": list(self.start.path),
+                "layout": self.start.layout.to_dict(),
             },
             "update": self.update,
             "episodes": self.episodes,
@@ -1104,6 +1198,7 @@ class BaselineState:
             mean=np.array(s["mean"], dtype=float),
             covariance=np.array(s["covariance"], dtype=float),
             path=tuple(s["path"]),
+            layout=KeyframeLayout.from_dict(s.get("layout")),
         )
         return cls(
             config=BaselineConfig(**d["config"]),
@@ -1168,7 +1263,7 @@ def _evaluate(
     """Evaluate the current mean (``n_eval`` executions), record the update, save the state."""
     cfg = state.config
     mean = opt.mean
-    keyframes = params_to_keyframes(mean, state.start.reference_quats)
+    keyframes = state.start.keyframes(mean)
     evaluation = [
         execute_keyframes(keyframes, goal_model, env, state.rng) for _ in range(cfg.n_eval)
     ]
@@ -1205,13 +1300,17 @@ def _summary_extra(state: BaselineState) -> dict[str, Any]:
     """What a baseline's summary says beside the episodes: the method, the reward and the
     search's start (dimension, exploration standard deviations, CMA-ES's sigma0)."""
     cfg = state.config
-    stds = np.sqrt(np.diag(state.start.covariance)).reshape(-1, 6)
+    layout = state.start.layout
+    stds = np.sqrt(np.diag(state.start.covariance)).reshape(-1, _param_dim(layout))
     search = {
         "dim": int(state.start.mean.size),
         "n_keyframes": len(state.start.path),
         "position_std_mm": _spread(1000 * stds[:, :3]),
-        "rotation_std_deg": _spread(np.degrees(stds[:, 3:])),
     }
+    if layout.is_pose:
+        search["rotation_std_deg"] = _spread(np.degrees(stds[:, 3:]))
+    elif layout.orientation:
+        search["rotation_std_deg"] = _spread(np.degrees(stds[:, 3:6]))
     if cfg.method.lower() == "cma-es":
         search["sigma0"] = float(cfg.options.get("sigma0", 1.0))
     return {"method": cfg.method.lower(), "reward": cfg.reward, "search": search}

@@ -40,9 +40,10 @@ class Demonstration:
         E.g. ``"close-box"``, ``"pour"``.
     kind : str
         ``good``, ``bad``, ``bad-robot`` (how the teacher made it).
-    action_keyframes : array, shape (m, 7)
-        End-effector poses in the object frame (the action demonstration X^d).
-    ee_poses : array, shape (m, 7)
+    action_keyframes : array, shape (m, D)
+        End-effector poses in the object frame (the action demonstration X^d); D = 7, or the
+        environment's layout (:class:`keyframe_lfd.layout.KeyframeLayout`).
+    ee_poses : array, shape (m, D)
         The same keyframes in the robot frame.
     goal_keyframes : array, shape (k, D)
         Goal keyframes recorded at the keyframes (the goal demonstration Z^d).
@@ -100,7 +101,8 @@ class Execution:
         execution did not produce (keyframe not reached, object not perceived) is NaN; so are
         the entries the robot hid from the camera (``hidden``).
     trajectory : array, shape (T, 7)
-        The commanded end-effector poses that ran, robot frame.
+        The commanded end-effector poses that ran, robot frame (or the environment's own
+        commands, e.g. positions and a gripper command).
     success : bool or None
         The ground-truth outcome where the environment knows it (the simulation's oracle), else
         None. Only the oracle's truth is called success; the goal model gives a verdict.
@@ -123,14 +125,21 @@ class Execution:
 
 
 class Environment(Protocol):
-    """Where an action model is executed: a simulation or a real robot."""
+    """Where an action model is executed: a simulation or a real robot.
+
+    An environment whose keyframes are not 7-D poses of one object frame declares their layout
+    in an attribute ``layout`` (a :class:`keyframe_lfd.layout.KeyframeLayout`); without one they
+    are 7-D poses. With a layout of several frames ``reset`` returns their poses,
+    ``(n_frames, 7)``.
+    """
 
     def reset(self, rng: np.random.Generator) -> np.ndarray:
         """Start a new trial; return the target object's pose ``rho_obj`` (7,), robot frame."""
         ...
 
     def execute(self, keyframes_robot: np.ndarray) -> Execution:
-        """Run a trajectory through the execution keyframes (m, 7), robot frame."""
+        """Run a trajectory through the execution keyframes (m, D), robot frame (D = 7 for
+        poses)."""
         ...
 
 
@@ -140,10 +149,11 @@ class Attempt:
 
     Attributes
     ----------
-    sample : array, shape (m, 7)
+    sample : array, shape (m, D)
         ``T``, the sampled keyframes, object frame.
-    object_pose : array, shape (7,)
-        ``rho_obj``, where the environment put the object, robot frame.
+    object_pose : array, shape (7,), or (n_frames, 7)
+        ``rho_obj``, where the environment put the object (and the other frames of its
+        layout), robot frame.
     g : int or None
         The goal model's verdict (1 accepted, 0 rejected); None when not monitored.
     log_likelihood : float or None
@@ -234,8 +244,9 @@ def execute_keyframes(
 
     Parameters
     ----------
-    keyframes : array, shape (m, 7)
-        ``T``, object frame.
+    keyframes : array, shape (m, D)
+        ``T``, object frame, in the environment's layout (``env.layout``; 7-D poses without
+        one).
     goal : GoalModel or None
         None: not monitored (``g`` and ``log_likelihood`` are None).
     env : Environment
@@ -251,7 +262,7 @@ def execute_keyframes(
     execution: Execution | None = None
     try:
         object_pose = np.asarray(env.reset(rng), dtype=float)
-        execution = env.execute(_to_robot_frame(sample, object_pose))
+        execution = env.execute(_to_robot_frame(sample, object_pose, getattr(env, "layout", None)))
         reason, oracle = execution.reason, execution.success
     except Exception as exc:
         logger.warning("execution failed: %s", exc)
@@ -280,11 +291,16 @@ def execute_keyframes(
     )
 
 
-def _to_robot_frame(keyframes: np.ndarray, object_pose: np.ndarray) -> np.ndarray:
-    """Object-frame keyframes (m, 7) in the robot frame, both checked (the keyframes may come
-    from anywhere); imported when first needed, so that a driver loads only this module."""
-    from keyframe_lfd.geometry import check_pose, check_poses, to_robot_frame
+def _to_robot_frame(keyframes: np.ndarray, object_pose: np.ndarray, layout: Any) -> np.ndarray:
+    """Object-frame keyframes (m, D) in the robot frame, both checked (the keyframes may come
+    from anywhere), through ``layout`` (None: 7-D poses); imported when first needed, so that a
+    driver loads only this module."""
+    if layout is None:
+        from keyframe_lfd.geometry import check_pose, check_poses, to_robot_frame
 
-    return to_robot_frame(
-        check_poses(keyframes, "keyframes"), check_pose(object_pose, "object_pose")
+        return to_robot_frame(
+            check_poses(keyframes, "keyframes"), check_pose(object_pose, "object_pose")
+        )
+    return layout.to_robot_frame(
+        layout.check(keyframes, "keyframes"), layout.check_frames(object_pose, "object_pose")
     )

@@ -47,6 +47,7 @@ from numpy.typing import ArrayLike
 from keyframe_lfd.environment import Attempt, Environment, attempt, execute_keyframes
 from keyframe_lfd.geometry import align_hemisphere
 from keyframe_lfd.io import read_jsonl
+from keyframe_lfd.layout import POSE, KeyframeLayout
 from keyframe_lfd.models import ActionModel, GoalModel
 from keyframe_lfd.runfolder import RunFolder, RunWriter
 
@@ -232,7 +233,7 @@ class ImproveResult:
         Episode 0 (the initial model) then one per episode run.
     iterations : list of dict
         One record per sampled execution (see :func:`self_improve`).
-    examples : list of array, each shape (m, 7)
+    examples : list of array, each shape (m, D)
         The final training set, the paper's sigma (object frame).
     G : list of int
         All monitoring results including the initial entries.
@@ -268,9 +269,9 @@ def self_improve(
         ``theta_G``, fixed during the run.
     action_model : ActionModel
         ``theta_A``, the initial action model (usually learned from ``user_demos``).
-    user_demos : list of array, each shape (m_d, 7)
-        ``D_A``, the user's action demonstrations in the object frame (None when resuming: the
-        saved state holds them).
+    user_demos : list of array, each shape (m_d, D)
+        ``D_A``, the user's action demonstrations in the object frame, in ``action_model``'s
+        layout (None when resuming: the saved state holds them).
     env : Environment
         Where samples are executed.
     config : ImproveConfig, optional
@@ -345,6 +346,7 @@ def self_improve(
             random_state=int(state.rng.integers(2**31 - 1)),
             n_restarts=cfg.n_restarts,
             tol_per_observation=cfg.tol_per_observation,
+            layout=state.action.layout,
         )
         _end_episode(state, store, goal_model, env, progress)
     return ImproveResult(
@@ -421,7 +423,8 @@ class FailureModel:
     """Where executions failed more often than elsewhere: ``p_fail`` against ``p_success``.
 
     A two-class Gaussian model of the executed samples of one path length (object-frame
-    keyframes, the quaternions put on the hemisphere of ``reference`` first): per keyframe and
+    keyframes of any layout, their quaternions, if they have any, put on the hemisphere of
+    ``reference`` first): per keyframe and
     coordinate, the failed samples are ``N(fail_mean, var)``, the accepted ones
     ``N(success_mean, var)``, with one within-class variance (linear discriminant analysis with
     diagonal covariances). The class means are shrunken centroids (Tibshirani, Hastie,
@@ -432,14 +435,16 @@ class FailureModel:
 
     Attributes
     ----------
-    reference : array, shape (m, 4)
+    reference : array, shape (m, 4), or (m, 0) for a layout without orientation
         The quaternions the samples are aligned to (the action model's mean keyframes).
-    fail_mean, success_mean : array, shape (m, 7)
+    fail_mean, success_mean : array, shape (m, D)
         The shrunken class means.
-    var : array, shape (m, 7)
+    var : array, shape (m, D)
         The pooled within-class variances, floored at :attr:`VAR_FLOOR`.
     n_failed, n_executed : int
         The samples behind the model.
+    layout : KeyframeLayout
+        The columns of the samples (default: the 7-D pose).
     """
 
     reference: np.ndarray
@@ -448,6 +453,7 @@ class FailureModel:
     var: np.ndarray
     n_failed: int
     n_executed: int
+    layout: KeyframeLayout = POSE
 
     #: Floor on every variance (metres^2, quaternion units^2): ActionModel's ``reg_covar``.
     VAR_FLOOR = 1e-6
@@ -461,28 +467,33 @@ class FailureModel:
         min_failures: int = 2,
         min_successes: int = 1,
         shrinkage: float = 1.0,
+        layout: KeyframeLayout = POSE,
     ) -> FailureModel | None:
         """Fit to the executed samples of the path length of ``reference``.
 
         Parameters
         ----------
-        samples : list of array, each shape (m_i, 7)
+        samples : list of array, each shape (m_i, D)
             Executed samples, object frame; those with ``m_i != len(reference)`` are left out.
         verdicts : sequence of {0, 1, None}
             The goal model's verdict of each (``g``; 0 and None are failures).
-        reference : array, shape (m, 4)
+        reference : array, shape (m, 4), or (m, 0) without orientation
+            ``layout.quaternions`` of the action model's mean keyframes.
         min_failures, min_successes : int
             Fewer failed (accepted) samples of length m than this: None, nothing to steer by.
         shrinkage : float
             The soft threshold on the class means' t-statistics, >= 0 (0: plain class means).
+        layout : KeyframeLayout
+            The columns of the samples.
 
         Returns
         -------
         FailureModel or None
         """
         ref = np.asarray(reference, dtype=float)
-        if ref.ndim != 2 or ref.shape[1] != 4:
-            raise ValueError(f"reference: expected shape (m, 4), got {ref.shape}")
+        n_quat = 4 if layout.orientation else 0
+        if ref.ndim != 2 or ref.shape[1] != n_quat:
+            raise ValueError(f"reference: expected shape (m, {n_quat}), got {ref.shape}")
         if not (math.isfinite(shrinkage) and shrinkage >= 0):
             raise ValueError(f"shrinkage: expected a finite value >= 0, got {shrinkage!r}")
         if len(samples) != len(verdicts):
@@ -490,10 +501,10 @@ class FailureModel:
                 f"samples and verdicts: expected one verdict per sample, got {len(samples)} "
                 f"samples and {len(verdicts)} verdicts"
             )
-        keep = [i for i, x in enumerate(samples) if np.shape(x) == (len(ref), 7)]
+        keep = [i for i, x in enumerate(samples) if np.shape(x) == (len(ref), layout.dim)]
         if not keep:
             return None
-        X = cls._aligned(np.stack([samples[i] for i in keep]), ref)
+        X = cls._aligned(np.stack([samples[i] for i in keep]), ref, layout)
         failed = np.array([not verdicts[i] for i in keep])
         n, n_f = len(keep), int(failed.sum())
         if n_f < min_failures or n - n_f < min_successes:
@@ -517,13 +528,17 @@ class FailureModel:
             var=var,
             n_failed=n_f,
             n_executed=n,
+            layout=layout,
         )
 
     @staticmethod
-    def _aligned(X: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        """(..., m, 7) with every keyframe's quaternion on its reference's hemisphere."""
+    def _aligned(X: np.ndarray, reference: np.ndarray, layout: KeyframeLayout) -> np.ndarray:
+        """(..., m, D) with every keyframe's quaternion (if any) on its reference's hemisphere."""
         out = np.array(X, dtype=float)
-        out[..., 3:] = align_hemisphere(out[..., 3:], reference)
+        if layout.is_pose:
+            out[..., 3:] = align_hemisphere(out[..., 3:], reference)
+        elif layout.orientation:
+            out[..., 3:7] = align_hemisphere(out[..., 3:7], reference)
         return out
 
     def log_ratio(self, x: np.ndarray) -> float | np.ndarray:
@@ -531,7 +546,7 @@ class FailureModel:
 
         Parameters
         ----------
-        x : array, shape (m, 7) or (n, m, 7)
+        x : array, shape (m, D) or (n, m, D)
 
         Returns
         -------
@@ -539,8 +554,10 @@ class FailureModel:
         """
         X = np.asarray(x, dtype=float)
         if X.shape[-2:] != self.fail_mean.shape:
-            raise ValueError(f"x: expected shape (..., {len(self.reference)}, 7), got {X.shape}")
-        X = self._aligned(X, self.reference)
+            raise ValueError(
+                f"x: expected shape (..., {len(self.reference)}, {self.layout.dim}), got {X.shape}"
+            )
+        X = self._aligned(X, self.reference, self.layout)
         # -(x - mf)^2 / 2v + (x - ms)^2 / 2v = (mf - ms) (x - (mf + ms) / 2) / v
         mf, ms = self.fail_mean, self.success_mean
         lr = np.sum((mf - ms) * (X - 0.5 * (mf + ms)) / self.var, axis=(-2, -1))
@@ -573,7 +590,7 @@ def sample_avoiding_failures(
 
     Returns
     -------
-    sample : array, shape (m, 7)
+    sample : array, shape (m, D)
         The first draw not rejected; if every draw was rejected, the one with the smallest
         :meth:`FailureModel.log_ratio`.
     rejected : int
@@ -599,8 +616,12 @@ def _attempt_avoiding_failures(
     state: RunState, goal_model: GoalModel, env: Environment, lam: float
 ) -> tuple[Attempt, int]:
     """Lines 7-9 with ``use_failures``: the sample (after rejections), reset, execute, monitor."""
+    layout = state.action.layout
     failures = FailureModel.fit(
-        state.samples, state.G[state.config.window :], state.action.mean_keyframes()[:, 3:]
+        state.samples,
+        state.G[state.config.window :],
+        layout.quaternions(state.action.mean_keyframes()),
+        layout=layout,
     )
     sample, rejected = sample_avoiding_failures(
         state.action, lam, state.rng, failures, state.config.max_redraws
@@ -620,7 +641,7 @@ class RunState:
         The run's one source of randomness.
     G : list of int
         Monitoring results, the ``window`` initial entries first (Alg. 1, line 2).
-    examples : list of array, each shape (m, 7)
+    examples : list of array, each shape (m, D)
         The paper's sigma: the user's demonstrations (until forgotten), then accepted samples.
     n_user : int
         How many of ``examples`` are the user's demonstrations (the first ones).
@@ -638,7 +659,7 @@ class RunState:
         Lines of ``log.jsonl`` that belong to this state.
     lambdas : list of float
         The lambda of every sample drawn.
-    samples : list of array, each shape (m, 7)
+    samples : list of array, each shape (m, D)
         With ``use_failures`` only: every executed sample, in the order of ``G[window:]`` (the
         failed ones included); empty otherwise.
     metadata : dict

@@ -1,10 +1,12 @@
 """The action model and the goal model of a keyframe skill (paper, Sec. III).
 
-:class:`ActionModel` is a Gaussian HMM over 7-D action keyframes ``x = [x, y, z, qw, qx, qy, qz]``
-expressed in the target object's frame; it executes the skill (``sample`` and ``optimalPath``,
-Sec. III-C). :class:`GoalModel` is a Gaussian HMM over the 71-D goal keyframes the perception
-extracts at each keyframe; it monitors an execution by thresholding ``log p(Q; theta_G)`` at
-``tau_s`` (:attr:`GoalModel.threshold`).
+:class:`ActionModel` is a Gaussian HMM over action keyframes expressed in the target object's
+frame, by default 7-D poses ``x = [x, y, z, qw, qx, qy, qz]``, otherwise of the layout the
+environment declares (:class:`keyframe_lfd.layout.KeyframeLayout`: a pose, possibly without
+orientation, plus extra dimensions such as a gripper command); it executes the skill
+(``sample`` and ``optimalPath``, Sec. III-C). :class:`GoalModel` is a Gaussian HMM over the goal
+keyframes (71-D from the perception) extracted at each keyframe; it monitors an execution by
+thresholding ``log p(Q; theta_G)`` at ``tau_s`` (:attr:`GoalModel.threshold`).
 
 Both are learned with :func:`keyframe_lfd.hmm.select_by_bic` (Baum-Welch, 10 restarts per state
 count, the state count chosen by BIC); :func:`learn_models` learns both from demonstrations.
@@ -22,9 +24,10 @@ from typing import Protocol
 import numpy as np
 
 from keyframe_lfd import geometry
-from keyframe_lfd.geometry import align_sequences, check_pose, check_poses, project_pose
+from keyframe_lfd.geometry import check_pose, check_poses
 from keyframe_lfd.hmm import GaussianHMM, check_sequences, select_by_bic
 from keyframe_lfd.io import floats_from_json, read_json, write_json
+from keyframe_lfd.layout import POSE, KeyframeLayout
 
 __all__ = ["ActionModel", "Calibration", "GoalModel", "learn_models"]
 
@@ -47,22 +50,25 @@ def _check_format(d: dict, name: str) -> None:
 class ActionModel:
     """An HMM over object-frame end-effector keyframes.
 
-    Build it with :meth:`learn`. Quaternions are put on one hemisphere before fitting
-    (:func:`keyframe_lfd.geometry.align_sequences`), so every state's Gaussian sees ``q`` and
-    never ``-q``; samples drawn from it stay on that hemisphere and can be fed back to
-    :meth:`learn` (self-improvement does).
+    Build it with :meth:`learn`. Quaternions (where the layout has them) are put on one
+    hemisphere before fitting (:func:`keyframe_lfd.geometry.align_sequences`), so every state's
+    Gaussian sees ``q`` and never ``-q``; samples drawn from it stay on that hemisphere and can be
+    fed back to :meth:`learn` (self-improvement does).
 
     Attributes
     ----------
     hmm : GaussianHMM
-        The fitted 7-D HMM.
+        The fitted HMM over D = ``layout.dim`` columns.
     min_path_length : int
         The executed state path has at least this many states: the fewest keyframes of any
         demonstration it was learned from (see :meth:`path`).
+    layout : KeyframeLayout
+        The columns of a keyframe (default: the 7-D pose, :data:`keyframe_lfd.layout.POSE`).
     """
 
     hmm: GaussianHMM
     min_path_length: int = 1
+    layout: KeyframeLayout = POSE
 
     @classmethod
     def learn(
@@ -74,13 +80,15 @@ class ActionModel:
         covariance_type: str = "diag",
         reg_covar: float = 1e-6,
         tol_per_observation: float | None = None,
+        layout: KeyframeLayout = POSE,
     ) -> ActionModel:
         """Learn from action demonstrations (``theta_A <- BWA(D_A)``, BIC over ``n_states``).
 
         Parameters
         ----------
-        action_demos : list of array, each shape (m_d, 7)
-            Keyframes in the object frame; quaternions need not be unit or sign-consistent.
+        action_demos : list of array, each shape (m_d, D)
+            Keyframes in the object frame, D = ``layout.dim`` (7 by default); quaternions need
+            not be unit or sign-consistent.
         random_state : int, Generator or None
         n_states, n_restarts, covariance_type, reg_covar
             See :func:`keyframe_lfd.hmm.select_by_bic`. ``reg_covar`` is in metres^2 and
@@ -95,10 +103,10 @@ class ActionModel:
         parameters that, with ~10 demonstrations, it merges distinct keyframes
         (docs/decisions.md, "Action model: diagonal covariances"); ``"full"`` is for large sets.
         """
-        demos = [check_poses(d, name=f"action_demos[{i}]") for i, d in enumerate(action_demos)]
+        demos = [layout.check(d, name=f"action_demos[{i}]") for i, d in enumerate(action_demos)]
         if not demos:
             raise ValueError("action_demos: expected at least one demonstration, got none")
-        demos = [project_pose(d) for d in align_sequences(demos)]
+        demos = [layout.project(d) for d in layout.align(demos)]
         hmm = select_by_bic(
             demos,
             n_states=n_states,
@@ -108,7 +116,7 @@ class ActionModel:
             reg_covar=reg_covar,
             tol_per_observation=tol_per_observation,
         )
-        return cls(hmm=hmm, min_path_length=min(len(d) for d in demos))
+        return cls(hmm=hmm, min_path_length=min(len(d) for d in demos), layout=layout)
 
     def path(self) -> list[int]:
         """The state path that is executed: the most likely path from a prior to a terminal state.
@@ -126,28 +134,35 @@ class ActionModel:
         """The paper's ``sample`` procedure with step size ``lambda = scale``.
 
         Draws from N(mu_i, scale * Sigma_i) along the most likely state path and projects each
-        keyframe onto SE(3).
+        keyframe's pose onto SE(3) (normalises its quaternion, where the layout has one).
 
         Returns
         -------
-        array, shape (m, 7)
+        array, shape (m, D)
             Object-frame keyframes with unit quaternions.
         """
-        return project_pose(self.hmm.sample(scale=scale, rng=rng, path=self.path()))
+        return self.layout.project(self.hmm.sample(scale=scale, rng=rng, path=self.path()))
 
     def mean_keyframes(self) -> np.ndarray:
-        """The paper's ``optimalPath``: the state means along the most likely path, (m, 7)."""
-        return project_pose(self.hmm.mean_path(self.path()))
+        """The paper's ``optimalPath``: the state means along the most likely path, (m, D)."""
+        return self.layout.project(self.hmm.mean_path(self.path()))
 
     @staticmethod
-    def to_robot_frame(keyframes: np.ndarray, object_pose: np.ndarray) -> np.ndarray:
-        """Object-frame keyframes (m, 7) -> execution keyframes (m, 7) in the robot frame.
+    def to_robot_frame(
+        keyframes: np.ndarray, object_pose: np.ndarray, layout: KeyframeLayout = POSE
+    ) -> np.ndarray:
+        """Object-frame keyframes (m, D) -> execution keyframes (m, D) in the robot frame.
 
-        Both are checked (:func:`keyframe_lfd.geometry.check_poses`, ``check_pose``): the
-        object pose comes from an environment, the keyframes may come from a user.
+        Both are checked (:meth:`KeyframeLayout.check`, :meth:`KeyframeLayout.check_frames`):
+        the object pose (the frames' poses, for a layout of several) comes from an environment,
+        the keyframes may come from a user.
         """
-        return geometry.to_robot_frame(
-            check_poses(keyframes, "keyframes"), check_pose(object_pose, "object_pose")
+        if layout.is_pose:
+            return geometry.to_robot_frame(
+                check_poses(keyframes, "keyframes"), check_pose(object_pose, "object_pose")
+            )
+        return layout.to_robot_frame(
+            layout.check(keyframes, "keyframes"), layout.check_frames(object_pose, "object_pose")
         )
 
     def coverage(self) -> float:
@@ -164,12 +179,22 @@ class ActionModel:
             "format_version": _FORMAT_VERSION,
             "hmm": self.hmm.to_dict(),
             "min_path_length": self.min_path_length,
+            "layout": self.layout.to_dict(),
         }
 
     @classmethod
     def from_dict(cls, d: dict) -> ActionModel:
+        """The model of :meth:`to_dict`; a file without a layout (written before layouts) holds
+        7-D poses."""
         _check_format(d, _ACTION_FORMAT)
-        return cls(hmm=GaussianHMM.from_dict(d["hmm"]), min_path_length=d.get("min_path_length", 1))
+        layout = KeyframeLayout.from_dict(d.get("layout"))
+        hmm = GaussianHMM.from_dict(d["hmm"])
+        if hmm.n_features != layout.dim:
+            raise ValueError(
+                f"{_ACTION_FORMAT}: the HMM has {hmm.n_features} columns, the layout "
+                f"{layout.names} {layout.dim}"
+            )
+        return cls(hmm=hmm, min_path_length=d.get("min_path_length", 1), layout=layout)
 
     def save(self, path: str | os.PathLike) -> None:
         """Write as versioned JSON, atomically."""
@@ -612,13 +637,15 @@ def learn_models(
     random_state: np.random.Generator | int | None = 0,
     threshold: float | None = None,
     tol_per_observation: float | None = None,
+    layout: KeyframeLayout = POSE,
 ) -> tuple[ActionModel, GoalModel]:
     """Learn the action model and the goal model from the same demonstrations (Fig. 2).
 
     Parameters
     ----------
     demos : sequence of Demonstration
-        Anything with ``action_keyframes`` (m_d, 7) and ``goal_keyframes`` (k_d, D), such as
+        Anything with ``action_keyframes`` (m_d, ``layout.dim``) and ``goal_keyframes``
+        (k_d, D), such as
         :class:`keyframe_lfd.dataset.Demonstration`. The action keyframes train the action
         model, the goal keyframes the goal model.
     random_state : int, Generator or None
@@ -629,6 +656,8 @@ def learn_models(
         Baum-Welch convergence per observation for both models (see
         :class:`keyframe_lfd.hmm.GaussianHMM`), for many or long demonstrations. None: the
         absolute default, with which every published result was computed.
+    layout : KeyframeLayout
+        The columns of the action keyframes (default: the 7-D pose).
 
     Returns
     -------
@@ -640,6 +669,7 @@ def learn_models(
         [d.action_keyframes for d in demos],
         random_state=random_state,
         tol_per_observation=tol_per_observation,
+        layout=layout,
     )
     goal = GoalModel.learn(
         [d.goal_keyframes for d in demos],

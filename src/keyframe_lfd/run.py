@@ -38,6 +38,7 @@ from keyframe_lfd.baselines import METHODS as SEARCHES
 from keyframe_lfd.baselines import BaselineConfig, params_to_keyframes, run_baseline
 from keyframe_lfd.environment import Environment
 from keyframe_lfd.improve import ImproveConfig, self_improve
+from keyframe_lfd.layout import KeyframeLayout
 from keyframe_lfd.models import ActionModel, GoalModel, learn_models
 from keyframe_lfd.runfolder import CONFIG, RunFolder
 
@@ -614,13 +615,14 @@ def _prepare(spec: RunSpec, env: Any | None) -> Setup:
 
 def final_keyframes(out: str | os.PathLike, which: str = "final") -> np.ndarray:
     """The keyframes a run's model (``which``: ``"initial"`` or ``"final"``) executes when it
-    is shown: Alg. 1's model's mean path (optimalPath), a search's mean; shape (m, 7), object
-    frame."""
+    is shown: Alg. 1's model's mean path (optimalPath), a search's mean; shape (m, D) (7 for
+    poses), object frame."""
     folder = RunFolder(out)
     if which not in ("initial", "final"):
         raise ValueError(f"which: expected 'initial' or 'final', got {which!r}")
     if which == "final" and "baseline" in folder.config():
         s = folder.state()
         quats = np.asarray(s["start"]["reference_quats"], dtype=float)
-        return params_to_keyframes(np.asarray(s["means"][-1], dtype=float), quats)
+        layout = KeyframeLayout.from_dict(s["start"].get("layout"))
+        return params_to_keyframes(np.asarray(s["means"][-1], dtype=float), quats, layout)
     return folder.load_model(ActionModel, f"action_{which}").mean_keyframes()

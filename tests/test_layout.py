@@ -1,0 +1,136 @@
+"""Tests of keyframe_lfd.layout: the 7-D pose is geometry's, value for value; other layouts
+change frames by independent arithmetic."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from keyframe_lfd import geometry
+from keyframe_lfd.layout import POSE, KeyframeLayout
+
+GRIPPER = KeyframeLayout(orientation=False, frames=("object", "goal"), extra=("gripper",))
+POSE_GRIPPER = KeyframeLayout(extra=("gripper",))
+
+
+def random_poses(rng, m):
+    q = rng.standard_normal((m, 4))
+    return np.hstack([rng.uniform(-0.5, 0.5, (m, 3)), q / np.linalg.norm(q, axis=1)[:, None]])
+
+
+def test_columns_of_each_layout():
+    assert POSE.dim == 7 and POSE.is_pose and POSE.names == ["x", "y", "z", "qw", "qx", "qy", "qz"]
+    assert GRIPPER.dim == 5 and not GRIPPER.is_pose
+    assert GRIPPER.names == ["x", "y", "z", "w_goal", "gripper"]
+    assert GRIPPER.quaternion is None and GRIPPER.weights == slice(3, 4)
+    assert GRIPPER.extras == slice(4, 5)
+    assert POSE_GRIPPER.dim == 8 and POSE_GRIPPER.quaternion == slice(3, 7)
+    assert POSE_GRIPPER.extras == slice(7, 8) and POSE_GRIPPER.weights == slice(7, 7)
+
+
+def test_the_pose_layout_is_geometry_bit_for_bit():
+    rng = np.random.default_rng(0)
+    X = random_poses(rng, 5) * np.array([1, 1, 1, 2, 2, 2, 2])  # not unit quaternions
+    obj = random_poses(rng, 1)[0]
+    assert_array_equal(POSE.project(X), geometry.project_pose(X))
+    assert_array_equal(POSE.to_robot_frame(X, obj), geometry.to_robot_frame(X, obj))
+    assert_array_equal(POSE.to_object_frame(X, obj), geometry.to_object_frame(X, obj))
+    seqs = [X, -X[:3]]
+    for a, b in zip(POSE.align(seqs), geometry.align_sequences(seqs), strict=True):
+        assert_array_equal(a, b)
+
+
+def test_two_frames_blend_the_origin_and_keep_the_extra_dimensions():
+    obj = np.array([0.1, 0.6, 0.02, 1, 0, 0, 0])
+    goal = np.array([0.2, 0.8, 0.13, 1, 0, 0, 0])
+    X = np.array(
+        [
+            [0.0, 0.0, 0.05, 0.0, -1.0],  # 5 cm above the object, gripper open
+            [0.01, -0.02, 0.03, 1.0, 1.0],  # beside the goal, closed
+            [0.0, 0.0, 0.0, 0.25, 0.5],  # a quarter of the way from object to goal
+        ]
+    )
+    R = GRIPPER.to_robot_frame(X, np.stack([obj, goal]))
+    assert_allclose(R[0, :3], [0.1, 0.6, 0.07])
+    assert_allclose(R[1, :3], [0.21, 0.78, 0.16])
+    assert_allclose(R[2, :3], 0.75 * obj[:3] + 0.25 * goal[:3])
+    assert_array_equal(R[:, 3:], X[:, 3:])  # weights and the gripper untouched
+    back = GRIPPER.to_object_frame(R, np.stack([obj, goal]))
+    assert_allclose(back, X, atol=1e-15)
+
+
+def test_a_rotated_first_frame_rotates_the_position_only():
+    yaw = np.pi / 2
+    obj = np.array([0.5, 0.0, 0.0, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+    layout = KeyframeLayout(orientation=False, extra=("gripper",))
+    R = layout.to_robot_frame(np.array([[0.1, 0.0, 0.2, 0.3]]), obj)
+    assert_allclose(R, [[0.5, 0.1, 0.2, 0.3]], atol=1e-15)  # x of the object is y of the robot
+
+
+def test_a_pose_with_extra_dimensions_composes_like_a_pose():
+    rng = np.random.default_rng(1)
+    P = random_poses(rng, 4)
+    obj = random_poses(rng, 1)[0]
+    X = np.hstack([P, rng.uniform(-1, 1, (4, 1))])
+    R = POSE_GRIPPER.to_robot_frame(X, obj)
+    assert_allclose(R[:, :7], geometry.to_robot_frame(P, obj))
+    assert_array_equal(R[:, 7], X[:, 7])
+    # only the quaternions are aligned and projected; the gripper is no quaternion part
+    aligned = POSE_GRIPPER.align([X, -X])
+    assert_array_equal(aligned[1][:, 7], -X[:, 7])
+    assert_allclose(aligned[1][:, :7], geometry.align_sequences([P, -P])[1])
+    scaled = X.copy()
+    scaled[:, 3:7] *= 3.0
+    assert_allclose(POSE_GRIPPER.project(scaled), X)
+
+
+def test_no_orientation_is_never_normalised_nor_aligned():
+    X = np.array([[0.1, 0.2, 0.3, 0.9, -0.5]])
+    assert_array_equal(GRIPPER.project(X), X)
+    assert_array_equal(GRIPPER.align([X, -X])[1], -X)
+    assert GRIPPER.quaternions(X).shape == (1, 0)
+
+
+@pytest.mark.parametrize(
+    "X, match",
+    [
+        (np.zeros((2, 7)), r"shape \(m, 5\) \(x, y, z, w_goal, gripper\)"),
+        (np.zeros((0, 5)), "at least 1 keyframe"),
+        (np.array([[0, 0, 0, 0, np.nan]]), "finite"),
+    ],
+)
+def test_check_names_what_was_expected(X, match):
+    with pytest.raises(ValueError, match=match):
+        GRIPPER.check(X)
+
+
+def test_check_frames_wants_one_pose_per_frame():
+    good = np.tile([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], (2, 1))
+    assert_array_equal(GRIPPER.check_frames(good), good)
+    with pytest.raises(ValueError, match=r"frames \['object', 'goal'\], shape \(2, 7\)"):
+        GRIPPER.check_frames(good[0])
+    bad = good.copy()
+    bad[1, 3:] = 0.0
+    with pytest.raises(ValueError, match=r"\[1\] \(goal\).*non-zero quaternion"):
+        GRIPPER.check_frames(bad)
+
+
+def test_round_trip_through_a_dict_and_the_default():
+    for layout in (POSE, GRIPPER, POSE_GRIPPER):
+        assert KeyframeLayout.from_dict(layout.to_dict()) == layout
+    assert KeyframeLayout.from_dict(None) == POSE
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"frames": ()}, "at least the object's frame"),
+        ({"extra": ("x",)}, "distinct column names"),
+        ({"extra": ["gripper"]}, "tuple of non-empty names"),
+        ({"orientation": 1}, "true or false"),
+    ],
+)
+def test_bad_layouts_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        KeyframeLayout(**kwargs)

@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: run test lint bench results clean check-lerobot
+.PHONY: run test lint bench results clean check-lerobot check-metaworld
 
 # the pinned versions of constraints.txt (scripts/update_constraints.sh refreshes them);
 # `make install CONSTRAINTS=` takes the newest releases instead
@@ -63,5 +63,21 @@ $(LEROBOT_STAMP): pyproject.toml $(LEROBOT_CONSTRAINTS)
 check-lerobot: $(LEROBOT_STAMP)
 	$(LEROBOT_VENV)/bin/python scripts/check_lerobot.py
 
+# Meta-World's tasks (not part of `make test`): its own venv, since metaworld 3.1.1 pins
+# mujoco 3.3.0; installed from the package index. The check runs every task with a scripted
+# policy by name and a short self-improvement run (scripts/check_metaworld.py).
+METAWORLD_PYTHON ?= $(PYTHON)
+METAWORLD_VENV := .venv-metaworld
+METAWORLD_STAMP := $(METAWORLD_VENV)/.installed
+
+$(METAWORLD_STAMP): pyproject.toml
+	$(METAWORLD_PYTHON) -m venv $(METAWORLD_VENV)
+	$(METAWORLD_VENV)/bin/pip install --upgrade pip
+	$(METAWORLD_VENV)/bin/pip install -e '.[metaworld]'
+	touch $(METAWORLD_STAMP)
+
+check-metaworld: $(METAWORLD_STAMP)
+	$(METAWORLD_VENV)/bin/python scripts/check_metaworld.py
+
 clean:
-	rm -rf $(VENV) $(LEROBOT_VENV) build *.egg-info src/*.egg-info
+	rm -rf $(VENV) $(LEROBOT_VENV) $(METAWORLD_VENV) build *.egg-info src/*.egg-info

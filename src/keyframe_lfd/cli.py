@@ -543,6 +543,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         if args.name != "baselines":
             raise ValueError("--clipped is an option of the baselines experiment")
         extra["clipped"] = [] if args.clipped == "none" else args.clipped.split(",")
+    if args.tasks is not None:
+        if args.name != "metaworld":
+            raise ValueError("--tasks is an option of the metaworld experiment")
+        extra["tasks"] = [t.strip() for t in args.tasks.split(",") if t.strip()]
     summary = run_experiment(
         args.name,
         out,
@@ -869,6 +873,14 @@ def _experiment_parser(sub: Any) -> None:
         metavar="METHODS",
         help="baselines: the black-box methods that also run with the clipped log-likelihood "
         "reward, comma-separated (cma-es, pi-bb, power), or 'none' (default: cma-es)",
+    )
+    x.add_argument(
+        "--tasks",
+        default=None,
+        metavar="T1,T2,...",
+        help="metaworld: Meta-World's names of the tasks, comma-separated, e.g. "
+        "box-close-v3,drawer-open-v3 (default: the tasks reported in README.md; needs the "
+        "metaworld extra)",
     )
     x.set_defaults(func=cmd_experiment)
 

@@ -19,6 +19,10 @@ the runs in progress), and the experiment aggregates them into ``summary.json``,
                (adaptive, and failure-aware) against CMA-ES, PI^BB and PoWER rewarded by the goal
                model only, on fig7's bad close-box model (20 updates) and fig8's two (10), with
                the same demonstrations, models and seeds (:data:`BASELINE_SETTINGS`).
+``metaworld``  Meta-World v3 tasks (``--tasks``, default :data:`METAWORLD_TASKS`), demonstrated
+               by their scripted experts: per task the good model's success, the bad model
+               under Algorithm 1 (fig8's settings) and the searches beside it, and the goal
+               model's recognition; ``summary.json``'s ``tasks`` is keyed by Meta-World's names.
 =============  ==============================================================================
 
 Seeds: run seed ``s`` draws its demonstrations with ``SeedSequence(s)`` child 0 and runs
@@ -49,7 +53,7 @@ import numpy as np
 from keyframe_lfd.baselines import METHODS as SEARCHES
 from keyframe_lfd.improve import ImproveConfig, step_size
 from keyframe_lfd.io import write_json
-from keyframe_lfd.metrics import curve, episodes_to_reach, median
+from keyframe_lfd.metrics import curve, episode_held, episodes_to_reach, median
 from keyframe_lfd.paper import PAPER
 from keyframe_lfd.provenance import environment
 from keyframe_lfd.report import write_report
@@ -70,6 +74,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "BASELINE_SETTINGS",
     "EXPERIMENTS",
+    "METAWORLD_TASKS",
     "Variant",
     "run_experiment",
     "run_in_worker",
@@ -864,6 +869,7 @@ def run_experiment(
     only: str | None = None,
     conditions: Mapping[str, Any] | None = None,
     clipped: Sequence[str] | None = None,
+    tasks: Sequence[str] | None = None,
     **overrides: Any,
 ) -> dict[str, Any]:
     """Run one of :data:`EXPERIMENTS` and write ``summary.json``, figures and ``report.md``.
@@ -871,7 +877,8 @@ def run_experiment(
     Parameters
     ----------
     name : str
-        ``fig5``, ``fig7``, ``fig8``, ``recognition``, ``teacher-variance`` or ``baselines``.
+        ``fig5``, ``fig7``, ``fig8``, ``recognition``, ``teacher-variance``, ``baselines`` or
+        ``metaworld``.
     out_dir : path
     seeds : sequence of int
     workers, ray_address
@@ -884,6 +891,8 @@ def run_experiment(
     clipped : sequence of str, optional
         ``baselines`` only: the black-box methods that also run with the clipped
         log-likelihood reward (default :data:`CLIPPED_DEFAULT`; ``()`` for none).
+    tasks : sequence of str, optional
+        ``metaworld`` only: Meta-World's names of the tasks (default :data:`METAWORLD_TASKS`).
     **overrides
         :class:`ImproveConfig` fields applied to every run (e.g. ``n_episodes=2`` for a smoke
         test); in ``baselines``, ``n_episodes``, ``n_iterations`` and ``n_eval`` also set the
@@ -893,6 +902,10 @@ def run_experiment(
         raise ValueError(f"expected an experiment in {sorted(EXPERIMENTS)}, got {name!r}")
     if clipped is not None and name != "baselines":
         raise ValueError(f"clipped: only the baselines experiment has it, not {name!r}")
+    if tasks is not None and name != "metaworld":
+        raise ValueError(f"tasks: only the metaworld experiment has them, not {name!r}")
+    if conditions and name == "metaworld":
+        raise ValueError("conditions: Meta-World's Sawyer has no robot conditions to change")
     if overrides.get("tol_per_observation") is not None and name == "baselines":
         raise ValueError(
             "tol_per_observation: an option of the Algorithm 1 experiments (fig7, fig8, "
@@ -905,6 +918,9 @@ def run_experiment(
     if name == "baselines":
         summary["clipped"] = list(CLIPPED_DEFAULT if clipped is None else clipped)
         variants = _select(_baselines(overrides, clipped=summary["clipped"]), only, conditions)
+    elif name == "metaworld":
+        summary["tasks_run"] = list(tasks or METAWORLD_TASKS)
+        variants = _select(_metaworld(overrides, summary["tasks_run"]), only, conditions)
     else:
         variants = _select(EXPERIMENTS[name](overrides), only, conditions)
     summary["papers"] = {v.name: v.paper for v in variants if v.paper}
@@ -933,7 +949,10 @@ def run_experiment(
         summary["conditions"] = {
             v.name: v.conditions.describe() for v in variants if v.conditions != SIMULATION
         }
-        _analyse(summary, variants, results, logs)
+        if name == "metaworld":
+            summary.update(_metaworld_summary(summary, variants, results, logs))
+        else:
+            _analyse(summary, variants, results, logs)
         if name == "baselines":
             summary.update(_baselines_summary(summary["variants"], variants, results))
         _draw(name, summary, variants, results, logs, figures)
@@ -1111,3 +1130,131 @@ def _success_figures(
         curves[v.name] = [r["oracle_success_rate"] for r in summary["variants"][v.name]["runs"]]
         paper[v.name] = dict(v.paper_points)
     return [(k, c, p) for k, (c, p) in figs.items()]
+
+
+# ------------------------------------------------------------------------------------ Meta-World
+#: The Meta-World tasks ``experiment metaworld`` reports by default (docs/decisions.md,
+#: "Meta-World: the tasks reported"); any task with a scripted policy runs by name.
+METAWORLD_TASKS = ("box-close-v3",)
+#: The searches run beside Algorithm 1 on each Meta-World task, with its budget.
+METAWORLD_SEARCHES = ("cma-es", "pi-bb", "power")
+
+
+def _metaworld(over: Mapping[str, Any], tasks: Sequence[str] = METAWORLD_TASKS) -> list[Variant]:
+    """Per task: the good model (its evaluation and one episode), the bad model under
+    Algorithm 1 with fig8's settings, and the searches of ``baselines`` with its budget.
+
+    ``over``: ImproveConfig overrides; for the searches ``n_episodes``, ``n_iterations`` and
+    ``n_eval`` become ``n_updates``, ``n_rollouts`` and ``n_eval``.
+    """
+    from keyframe_lfd.adapters.metaworld import SKILL_PREFIX, task_names
+
+    try:
+        known = set(task_names())
+    except ImportError as exc:
+        raise ValueError(
+            f"the metaworld experiment needs Meta-World (pip install 'keyframe_lfd[metaworld]', "
+            f"or make check-metaworld): {exc}"
+        ) from None
+    unknown = [t for t in tasks if t not in known]
+    if unknown or not tasks:
+        raise ValueError(
+            f"tasks: expected Meta-World v3 tasks with a scripted policy, got {list(tasks)}; "
+            f"unknown: {unknown}; the tasks: {', '.join(sorted(known))}"
+        )
+    alg1 = {**_ROBOT_RUN, **over}
+    budget = {
+        "n_updates": alg1["n_episodes"],
+        "n_rollouts": alg1["n_iterations"],
+        "n_eval": alg1.get("n_eval", ImproveConfig().n_eval),
+    }
+    out = []
+    for task in tasks:
+        skill = SKILL_PREFIX + task
+        out.append(Variant(f"{task}, good", skill, "good", {**alg1, "n_episodes": 1}))
+        out.append(Variant(f"{task}, alg1", skill, "bad", alg1, figure="alg1"))
+        out += [
+            Variant(
+                f"{task}, {m}", skill, "bad", {"reward": "binary", **budget}, figure=m, method=m
+            )
+            for m in METAWORLD_SEARCHES
+        ]
+    return out
+
+
+def _metaworld_summary(
+    summary: Mapping[str, Any],
+    variants: Sequence[Variant],
+    results: list[dict[str, Any]],
+    logs: Logs,
+) -> dict[str, Any]:
+    """The ``tasks`` table (keyed by Meta-World's names): the good model's success, the bad
+    model's initial and final success under Algorithm 1 and the searches, the episodes of the
+    first >= 80% and from which it held, and the goal model's recognition over every monitored
+    execution of the task's runs; and how many tasks meet each of issue 27's criteria."""
+    from keyframe_lfd.adapters.metaworld import SKILL_PREFIX
+
+    agg = summary["variants"]
+    recognition = _recognition_table(results, logs)
+    tasks: dict[str, Any] = {}
+    for task in dict.fromkeys(v.skill[len(SKILL_PREFIX) :] for v in variants):
+        row: dict[str, Any] = {}
+        good = agg.get(f"{task}, good", {}).get("runs", [])
+        row["good_success"] = median([r["oracle_success_rate"][0] for r in good])
+        row["good_success_per_seed"] = {str(r["seed"]): r["oracle_success_rate"][0] for r in good}
+        for method in ("alg1", *METAWORLD_SEARCHES):
+            v = agg.get(f"{task}, {method}")
+            if v is None:
+                continue
+            runs = v["runs"]
+            held = [episode_held(r["oracle_success_rate"]) for r in runs]
+            row[method] = {
+                "initial": v["median_initial_oracle"],
+                "final": v["median_final_oracle"],
+                "episode_first_80": _finite(v["median_episode_first_80_oracle"]),
+                "seeds_80_within_10": v["seeds_reaching_80_within_10"],
+                "episode_held": _finite(
+                    float(np.median([math.inf if h is None else h for h in held]))
+                )
+                if runs
+                else None,
+                "seeds": len(runs),
+                "curves": {str(r["seed"]): r["oracle_success_rate"] for r in runs},
+            }
+        row["recognition"] = recognition.get(SKILL_PREFIX + task)
+        row["criteria"] = _metaworld_criteria(row)
+        tasks[task] = row
+    met = {
+        name: sum(1 for row in tasks.values() if row["criteria"].get(name))
+        for name in (
+            "good >= 90%",
+            "bad initial <= 40%",
+            "alg1 >= 80% within 10",
+            "recognition >= 90%",
+        )
+    }
+    return {"tasks": tasks, "criteria_met": {"n_tasks": len(tasks), **met}}
+
+
+def _finite(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else x
+
+
+def _metaworld_criteria(row: Mapping[str, Any]) -> dict[str, bool | None]:
+    """Issue 27's acceptance criteria, per task (None: not measured)."""
+    alg1 = row.get("alg1") or {}
+    rec = row.get("recognition") or {}
+
+    def at_least(x: float | None, level: float) -> bool | None:
+        return None if x is None else x >= level
+
+    first = alg1.get("episode_first_80")
+    return {
+        "good >= 90%": at_least(row.get("good_success"), 0.9),
+        "bad initial <= 40%": None if alg1.get("initial") is None else alg1["initial"] <= 0.4,
+        "alg1 >= 80% within 10": None if not alg1 else first is not None and first <= 10,
+        "recognition >= 90%": at_least(rec.get("accuracy"), 0.9),
+    }
+
+
+EXPERIMENTS["metaworld"] = _metaworld

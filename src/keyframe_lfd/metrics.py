@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SUCCESS_LEVEL", "curve", "episodes", "episodes_to_reach", "median"]
+__all__ = ["SUCCESS_LEVEL", "curve", "episode_held", "episodes", "episodes_to_reach", "median"]
 
 #: The level the paper calls a successful model ("a successful (>= 80%) state", Sec. V-A).
 SUCCESS_LEVEL = 0.8
@@ -43,3 +43,17 @@ def median(values: Sequence[float | None]) -> float | None:
     """The median of the values that are not None; None if there are none."""
     v = [x for x in values if x is not None]
     return float(np.median(v)) if v else None
+
+
+def episode_held(rates: Sequence[float | None], level: float = SUCCESS_LEVEL) -> int | None:
+    """The first episode (>= 1) from which every later evaluation stays >= ``level``; None if
+    the last one is below it (or missing). A run that reaches the level once, by a lucky
+    evaluation, and falls back is not held there: 0.8, 0.0, 0.8, 0.9 (episodes 1-4) holds from
+    episode 3."""
+    held = None
+    for e in range(len(rates) - 1, 0, -1):
+        r = rates[e]
+        if r is None or r < level:
+            break
+        held = e
+    return held

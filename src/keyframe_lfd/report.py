@@ -604,6 +604,8 @@ def experiment_document(folder: Path) -> Document:
             sections.append(("Sampling and forgetting", _sampling(variants)))
     if summary.get("baselines"):
         sections.append(("Executions to fix the bad model", _baselines(summary)))
+    if summary.get("tasks"):
+        sections.append(("Meta-World tasks", _tasks(summary)))
     if summary.get("recognition"):
         text = (
             "The goal model's verdict against the oracle, over every monitored execution "
@@ -778,6 +780,71 @@ def _baselines(summary: Mapping[str, Any]) -> list[Block]:
         header = ["setting", "sigma0", "position std (mm): min, median, max", "rotation std (deg)"]
         blocks.append(Table(header, rows))
     return blocks
+
+
+#: The columns of the Meta-World tasks table, after the task.
+TASK_COLUMNS = (
+    "good model",
+    "bad: initial",
+    "alg1: final",
+    "alg1: first >= 80%",
+    "alg1: held from",
+    "alg1: seeds >= 80% within 10",
+    "recognition",
+)
+
+
+def _tasks(summary: Mapping[str, Any]) -> list[Block]:
+    """The Meta-World table: one row per task (medians over seeds), the searches beside."""
+    tasks = summary["tasks"]
+    searches = sorted(
+        {m for row in tasks.values() for m in row if m in ("cma-es", "pi-bb", "power")}
+    )
+
+    def episode(x: float | None) -> str:
+        return "never" if x is None else _num(x)
+
+    rows = []
+    for task, row in tasks.items():
+        alg1 = row.get("alg1") or {}
+        rec = row.get("recognition") or {}
+        crit = row.get("criteria", {})
+
+        def mark(text: str, key: str, crit: Mapping[str, Any] = crit) -> Cell:
+            ok = crit.get(key)
+            return Cell(text, "" if ok is None else ("ok" if ok else "bad"))
+
+        cells: list[str | Cell] = [
+            task,
+            mark(_pct(row.get("good_success")), "good >= 90%"),
+            mark(_pct(alg1.get("initial")), "bad initial <= 40%"),
+            _pct(alg1.get("final")),
+            mark(episode(alg1.get("episode_first_80")), "alg1 >= 80% within 10"),
+            episode(alg1.get("episode_held")),
+            f"{alg1.get('seeds_80_within_10', 0)}/{alg1.get('seeds', 0)}",
+            mark(
+                f"{_pct(rec.get('accuracy'))} of {rec.get('n', 0)}" if rec else "-",
+                "recognition >= 90%",
+            ),
+        ]
+        for m in searches:
+            s = row.get(m) or {}
+            cells.append(f"{_pct(s.get('final'))}; {episode(s.get('episode_first_80'))}")
+        rows.append(cells)
+    met = summary.get("criteria_met", {})
+    text = (
+        "Medians over seeds. The good model's success is its evaluation before any episode; "
+        "the bad model's initial and final success, the first episode at >= 80% and the "
+        "episode from which it held (metrics.episode_held) are of Algorithm 1 (the paper's "
+        "sample evaluation); each search's cell is its mean's final success and first episode "
+        "at >= 80%, with the same budget. Recognition: the goal model's verdict against "
+        "Meta-World's info['success'] over every monitored execution of the task's runs. "
+        f"Criteria met, of {met.get('n_tasks', len(tasks))} tasks: "
+        + ", ".join(f"{k}: {v}" for k, v in met.items() if k != "n_tasks")
+        + "."
+    )
+    header = ["task", *TASK_COLUMNS, *(f"{m}: final; first >= 80%" for m in searches)]
+    return [Text(text), Table(header, rows)]
 
 
 def _by_outcome(skill: str, table: Mapping[str, Any]) -> tuple[Text, Table]:

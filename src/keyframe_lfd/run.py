@@ -12,6 +12,9 @@ Gymnasium environments' goal models.
 - :func:`seed_streams`: what a seed means (:class:`SeedStreams`).
 - :func:`prepare_skill`: the demonstrations and the two models learned from them.
 - :func:`run_one`: a spec run into its :class:`RunFolder` (started, resumed, or reused when done).
+- :func:`make_skill_env`: the environment of a skill: the simulation's, or, for a skill
+  ``"metaworld:<task>"``, the Meta-World task's (:mod:`keyframe_lfd.adapters.metaworld`, whose
+  scripted expert is then the teacher).
 
 The methods (:data:`METHODS`): the paper's Algorithm 1 (``alg1``), Algorithm 1 that learns from
 its failures (``failure-aware``), and the black-box searches of :mod:`keyframe_lfd.baselines`
@@ -38,7 +41,7 @@ from keyframe_lfd.baselines import METHODS as SEARCHES
 from keyframe_lfd.baselines import BaselineConfig, params_to_keyframes, run_baseline
 from keyframe_lfd.environment import Environment
 from keyframe_lfd.improve import ImproveConfig, self_improve
-from keyframe_lfd.layout import KeyframeLayout
+from keyframe_lfd.layout import POSE, KeyframeLayout
 from keyframe_lfd.models import ActionModel, GoalModel, learn_models
 from keyframe_lfd.runfolder import CONFIG, RunFolder
 
@@ -52,6 +55,7 @@ __all__ = [
     "SeedStreams",
     "Setup",
     "final_keyframes",
+    "make_skill_env",
     "method_config",
     "prepare_skill",
     "run_one",
@@ -275,7 +279,8 @@ class RunSpec:
     Attributes
     ----------
     skill : str
-        A registered skill (``"close-box"``, ``"pour"``).
+        A registered skill (``"close-box"``, ``"pour"``) or a Meta-World task
+        (``"metaworld:box-close-v3"``).
     kind : str
         The kind of the scripted teacher's demonstrations (``good``, ``bad``, ``bad-robot``);
         ignored with ``demos``.
@@ -397,6 +402,39 @@ class RunSpec:
             raise ValueError(f"{where}: {exc}") from None
 
 
+# ---------------------------------------------------------------------------------------- skills
+def _metaworld_task(skill: str) -> str | None:
+    """The Meta-World task of a skill ``"metaworld:<task>"``, None for the simulation's."""
+    from keyframe_lfd.adapters.metaworld import SKILL_PREFIX
+
+    return skill[len(SKILL_PREFIX) :] if skill.startswith(SKILL_PREFIX) else None
+
+
+def make_skill_env(skill: str, conditions: Conditions = SIMULATION) -> Any:
+    """The environment a skill runs in: :func:`keyframe_lfd.sim.make_env` under
+    ``conditions``, or the Meta-World task of ``"metaworld:<task>"`` (whose robot has no
+    conditions to change: anything but :data:`SIMULATION` raises ``ValueError``)."""
+    task = _metaworld_task(skill)
+    if task is None:
+        from keyframe_lfd.sim import make_env
+
+        return make_env(skill, **conditions.env())
+    if conditions != SIMULATION:
+        raise ValueError(f"{skill}: Meta-World's Sawyer has no robot conditions, got {conditions}")
+    from keyframe_lfd.adapters.metaworld import make_env as make_metaworld_env
+
+    return make_metaworld_env(task)
+
+
+def _skill_layout(skill: str) -> KeyframeLayout:
+    """The layout of a skill's action keyframes."""
+    if _metaworld_task(skill) is None:
+        return POSE
+    from keyframe_lfd.adapters.metaworld import LAYOUT
+
+    return LAYOUT
+
+
 # ---------------------------------------------------------------------------------------- set-up
 @dataclass(frozen=True)
 class Setup:
@@ -421,13 +459,17 @@ def teacher_demos(
 ) -> list[Any]:
     """The scripted teacher's demonstrations of seed ``seed`` (its :attr:`SeedStreams.teacher`),
     under ``conditions`` (the simulation and the teacher's variation); ``env``, a simulation of
-    these conditions, is reused if given."""
-    from keyframe_lfd.sim import make_env
-    from keyframe_lfd.sim.teacher import generate_demos
-
+    these conditions, is reused if given. For a Meta-World skill the teacher is the task's
+    scripted expert (:func:`keyframe_lfd.adapters.metaworld.expert_demos`)."""
     own = env is None
-    env = make_env(skill, **conditions.env()) if own else env
+    env = make_skill_env(skill, conditions) if own else env
     try:
+        if _metaworld_task(skill) is not None:
+            from keyframe_lfd.adapters.metaworld import expert_demos
+
+            return expert_demos(env, kind, n, rng=seed_streams(seed).teacher)
+        from keyframe_lfd.sim.teacher import generate_demos
+
         return generate_demos(
             skill, kind, n, rng=seed_streams(seed).teacher, env=env, config=conditions.teacher()
         )
@@ -482,7 +524,11 @@ def prepare_skill(
     else:
         demos = teacher_demos(skill, kind, n_demos, seed, env, conditions)
     action, goal = learn_models(
-        demos, random_state=seed, threshold=threshold, tol_per_observation=tol_per_observation
+        demos,
+        random_state=seed,
+        threshold=threshold,
+        tol_per_observation=tol_per_observation,
+        layout=_skill_layout(skill),
     )
     action_demos = [np.asarray(d.action_keyframes) for d in demos]
     goal_demos = [np.asarray(d.goal_keyframes) for d in demos]
@@ -542,8 +588,6 @@ def run_one(
         if folder.is_done():
             raise ValueError(f"{folder.path} holds a finished run; choose another --out")
         raise ValueError(f"{folder.path} holds an unfinished run; add --resume to continue it")
-    from keyframe_lfd.sim import make_env
-
     setup: Setup | None = None
     if started:
         saved = RunSpec.from_config(folder.config(), str(folder.file(CONFIG)))
@@ -557,12 +601,12 @@ def run_one(
         # the saved state and log are checked (the log cut back) before the simulation starts
         resume = baselines.resume_state if isinstance(spec.config, BaselineConfig) else None
         (resume or improve.resume_state)(folder.path, spec.config)
-        env = make_env(spec.skill, **spec.conditions.env())
+        env = make_skill_env(spec.skill, spec.conditions)
     else:
         env = None
         if spec.demos is not None:  # the file is read (and checked) before the simulation starts
             setup = _prepare(spec, None)
-        env = make_env(spec.skill, **spec.conditions.env())
+        env = make_skill_env(spec.skill, spec.conditions)
         setup = setup or _prepare(spec, env)
         goal, action = setup.goal_model, setup.action_model
         if progress:

@@ -1,0 +1,379 @@
+"""Tests of keyframe_lfd.adapters.metaworld against a small fake with Meta-World's interface.
+
+Meta-World itself is not installed for `make test` (it pins its own MuJoCo: `make
+check-metaworld` runs the adapter on the real tasks). The fake has what the adapter uses of a
+Meta-World v3 environment -- ``seed``, ``reset``, ``step`` with a 4-D action (mocap displacement
+times ``action_scale``, gripper effort), ``data.mocap_pos``, ``dt``, ``max_path_length``,
+``curr_path_length``, the 39-D observation, ``info["success"]`` -- and a scripted expert: a
+hand that lags its mocap, a gripper that closes over a few steps, a puck that is carried when
+grasped and must be brought to a goal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose, assert_array_equal
+
+from keyframe_lfd.adapters import metaworld as mw
+from keyframe_lfd.trajectory import QuinticTrajectory
+
+HAND_START = np.array([0.0, 0.6, 0.2])
+SAG = np.array([0.0, 0.0, -0.005])  # the hand hangs 5 mm below its mocap at rest
+GRASP_Z = 0.03  # the hand is 3 cm above the puck's centre when it holds it
+
+
+class _Data:
+    def __init__(self) -> None:
+        self.mocap_pos = np.zeros((1, 3))
+
+
+class FakeMetaWorld:
+    """A pick-and-place task with Meta-World's interface (see the module docstring)."""
+
+    action_scale = 1.0 / 100
+    dt = 0.0125
+    max_path_length = 500
+
+    def __init__(self) -> None:
+        self.data = _Data()
+        self.seeded_rand_vec = False
+        self._freeze_rand_vec = True
+        self.np_random = np.random.default_rng(0)
+        self.curr_path_length = 0
+        self.seeds: list[int] = []
+
+    def seed(self, seed: int) -> list[int]:
+        self.np_random = np.random.default_rng(seed)
+        self.seeds.append(seed)
+        return [seed]
+
+    def reset(self, seed=None, options=None):
+        assert self.seeded_rand_vec and not self._freeze_rand_vec  # a new placement per reset
+        self.curr_path_length = 0
+        self.obj = np.r_[self.np_random.uniform([-0.1, 0.5], [0.1, 0.6]), 0.02]
+        self.obj[2] += 0.05  # dropped into place: it lands in the first steps
+        self.goal = np.r_[self.np_random.uniform([-0.1, 0.75], [0.1, 0.85]), 0.1]
+        self.data.mocap_pos[0] = HAND_START
+        self.hand = HAND_START + SAG
+        self.opening = 1.0
+        self.held = False
+        return self._obs(), {}
+
+    def _obs(self) -> np.ndarray:
+        obs = np.zeros(39)
+        obs[:3], obs[3] = self.hand, self.opening
+        obs[4:7], obs[7:11] = self.obj, [1.0, 0.0, 0.0, 0.0]
+        obs[36:39] = self.goal
+        return obs
+
+    def step(self, action):
+        assert len(action) == 4
+        if self.curr_path_length >= self.max_path_length:
+            raise ValueError("You must reset the env manually once truncate==True")
+        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+        self.data.mocap_pos[0] = self.data.mocap_pos[0] + a[:3] * self.action_scale
+        self.hand = self.hand + 0.5 * (self.data.mocap_pos[0] + SAG - self.hand)
+        target_opening = 1.0 - 0.7 * (a[3] + 1.0) / 2.0
+        self.opening += 0.25 * (target_opening - self.opening)
+        near = np.linalg.norm(self.hand - (self.obj + [0, 0, GRASP_Z])) < 0.015
+        self.held = self.opening < 0.5 and (self.held or near)
+        if self.held:
+            self.obj = self.hand - [0, 0, GRASP_Z]
+        else:
+            self.obj[2] = max(0.02, self.obj[2] - 0.01)
+        self.curr_path_length += 1
+        success = float(np.linalg.norm(self.obj - self.goal) < 0.03)
+        truncated = self.curr_path_length == self.max_path_length
+        return self._obs(), 0.0, False, truncated, {"success": success}
+
+
+class FakeExpert:
+    """Above the puck, down to it, close, lift, to the goal: Meta-World's policy style (a
+    proportional move towards the current waypoint, the gripper a function of the state)."""
+
+    def get_action(self, obs):
+        hand, opening, puck, goal = obs[:3], obs[3], obs[4:7], obs[36:39]
+        grasp = puck + [0, 0, GRASP_Z]
+        if np.linalg.norm(hand[:2] - puck[:2]) > 0.01 and hand[2] > grasp[2] + 0.02:
+            to, grip = np.r_[puck[:2], 0.15], -1.0
+        elif puck[2] < 0.04 and opening > 0.45:
+            to = grasp
+            grip = 1.0 if np.linalg.norm(hand - grasp) < 0.01 else -1.0
+        else:
+            to, grip = goal + [0, 0, GRASP_Z], 1.0
+        return np.r_[np.clip(25.0 * (to - hand), -1, 1), grip]
+
+
+@pytest.fixture()
+def env():
+    return mw.MetaWorldEnv("fake-pick-place", FakeMetaWorld(), FakeExpert())
+
+
+# ------------------------------------------------------------------------------------ reset
+def test_reset_draws_one_seed_and_reads_the_scene_at_rest(env):
+    rng = np.random.default_rng(7)
+    frames = env.reset(rng)
+    seed = int(np.random.default_rng(7).integers(2**31 - 1))
+    assert env.env.seeds == [seed] and env.placement_seed == seed
+    # Meta-World's own placement of that seed, the puck landed (it was dropped 5 cm)
+    placement = np.random.default_rng(seed)
+    obj = np.r_[placement.uniform([-0.1, 0.5], [0.1, 0.6]), 0.02]
+    goal = np.r_[placement.uniform([-0.1, 0.75], [0.1, 0.85]), 0.1]
+    assert frames.shape == (2, 7)
+    assert_allclose(frames[0], np.r_[obj, 1, 0, 0, 0])
+    assert_allclose(frames[1], np.r_[goal, 1, 0, 0, 0])
+    # the hand held still: the offset of the mocap at rest is measured
+    assert_allclose(env.offset, -SAG, atol=1e-9)
+    assert not np.array_equal(env.reset(rng), frames)  # the next reset: a new placement
+    assert_array_equal(env.place(seed), frames)  # the same seed: the same placement
+
+
+# ---------------------------------------------------------------------------------- execute
+def robot_keyframes(frames):
+    """Pick the puck (open above it, closing when at it) and bring it to the goal, robot
+    frame."""
+    obj, goal = frames[0, :3], frames[1, :3]
+    return np.array(
+        [
+            [*(obj + [0, 0, 0.1]), 0.0, -1.0],
+            [*(obj + [0, 0, GRASP_Z]), 0.0, 1.0],
+            [*(obj + [0, 0, 0.1]), 0.0, 1.0],
+            [*(goal + [0, 0, GRASP_Z]), 1.0, 1.0],
+        ]
+    )
+
+
+def test_execute_drives_the_hand_along_the_quintic_and_succeeds(env):
+    frames = env.reset(np.random.default_rng(1))
+    start_hand, start_grip, start = env.hand(), env.grip, env.obs.copy()
+    X = robot_keyframes(frames)
+    ex = env.execute(X)
+    assert ex.success is True and ex.reason == "info['success'] at the end"
+    # the commands: the quintic through the keyframes from the hand, as trajectory.py makes it
+    poses = np.hstack([np.vstack([start_hand, X[:, :3]]), np.tile([1.0, 0, 0, 0], (5, 1))])
+    traj = QuinticTrajectory.fit(poses, max_linear_speed=0.5, min_segment_time=0.1)
+    t, expected = traj.sample(1 / env.env.dt)
+    # every point of the quintic is commanded, in order; the holds at keyframes repeat one
+    C = ex.trajectory
+    assert C.shape[1] == 4
+    new = np.r_[True, np.any(C[1:, :3] != C[:-1, :3], axis=1)]
+    assert_array_equal(C[new, :3], expected[1:, :3])
+    # a keyframe's gripper command is given when it is reached and holds until the next
+    segment = np.searchsorted(traj.keyframe_sample_indices(1 / env.env.dt), np.arange(1, len(t)))
+    assert_array_equal(C[new, 3], np.r_[start_grip, X[:, 4]][segment - 1])
+    # one goal keyframe per keyframe, the scene's state at it
+    assert ex.observations.shape == (4, 10)
+    last = ex.observations[-1]
+    assert_allclose(last, mw.goal_features(env.obs, start, 1), atol=1e-3)  # and still after
+    assert np.linalg.norm(last[:3]) < 0.03  # the puck at the goal
+    assert_allclose(last[3:6], env.obs[4:7] - start[4:7], atol=1e-3)
+    assert ex.info["record"]["placement_seed"] == env.placement_seed
+    assert ex.info["record"]["steps"] == len(C)
+
+
+def test_an_execution_that_misses_the_puck_fails(env):
+    frames = env.reset(np.random.default_rng(2))
+    X = robot_keyframes(frames)
+    X[1, 2] += 0.05  # closes 5 cm above the puck
+    ex = env.execute(X)
+    assert ex.success is False and "no info['success']" in ex.reason
+
+
+def test_bad_keyframes_are_refused_not_raised(env):
+    env.reset(np.random.default_rng(3))
+    ex = env.execute(np.zeros((3, 7)))
+    assert ex.success is False and ex.reason.startswith("invalid keyframes")
+    assert ex.observations.shape == (3, 10) and np.isnan(ex.observations).all()
+    env.env.max_path_length = 60  # Meta-World's episode has too few steps left
+    env.reset(np.random.default_rng(3))
+    ex = env.execute(robot_keyframes(env.frames()))
+    assert ex.success is False and ex.reason.startswith("trajectory too long")
+    assert env.env.curr_path_length < 60  # nothing ran past Meta-World's limit
+
+
+def test_goal_features_by_hand():
+    start, obs = np.zeros(39), np.zeros(39)
+    start[4:7] = [0.1, 0.5, 0.02]
+    obs[4:11] = [0.2, 0.7, 0.1, 0.0, 1.0, 0.0, 0.0]
+    obs[11:18] = [0.3, 0.6, 0.05, 1.0, 0.0, 0.0, 0.0]
+    obs[36:39] = [0.2, 0.8, 0.1]
+    assert_allclose(mw.goal_features(obs, start, 1), [0, -0.1, 0, 0.1, 0.2, 0.08, 0, 1, 0, 0])
+    two = mw.goal_features(obs, start, 2)
+    assert two.shape == (20,)
+    assert_allclose(two[10:], [0.1, -0.2, -0.05, 0.3, 0.6, 0.05, 1, 0, 0, 0])
+
+
+# -------------------------------------------------------------------------- demonstrations
+def test_keyframes_where_the_hand_rests_the_path_turns_and_the_gripper_acts():
+    # an L: 20 steps along x, then 20 along y; the gripper closes at step 30 on the way and
+    # acts where the hand comes to rest, at 40, until the end
+    hand = np.vstack(
+        [
+            np.c_[np.linspace(0, 0.2, 21), np.zeros(21), np.zeros(21)],
+            np.c_[np.full(20, 0.2), np.linspace(0.01, 0.2, 20), np.zeros(20)],
+            np.tile([0.2, 0.2, 0.0], (10, 1)),
+        ]
+    )
+    grip = np.where(np.arange(len(hand) - 1) < 30, -1.0, 1.0)
+    keys, commands = mw.extract_keyframes(hand, grip)
+    assert keys == [20, 40, len(grip)]
+    # the command given at each keyframe: the change acts at the rest, not at the corner
+    assert_array_equal(commands, [-1.0, 1.0, 1.0])
+    # a tolerance wider than the L: no corner; keyframes closer than min_gap merge into the later
+    wide = mw.extract_keyframes(hand, grip, mw.MetaWorldConfig(path_tolerance=0.5))
+    assert wide[0] == [40, 50]
+    cfg = mw.MetaWorldConfig(path_tolerance=0.5, min_gap=12)
+    assert mw.extract_keyframes(hand, grip, cfg)[0] == [len(grip)]
+    # a change that no rest follows acts where it happens
+    moving = np.c_[np.linspace(0, 0.5, 51), np.zeros(51), np.zeros(51)]
+    keys, commands = mw.extract_keyframes(moving, grip)
+    assert keys == [30, 50]
+    assert_array_equal(commands, [1.0, 1.0])
+    with pytest.raises(ValueError, match=r"\(T \+ 1, 3\) and \(T,\)"):
+        mw.extract_keyframes(hand, grip[:-1])
+
+
+def test_debounce_removes_short_runs_but_the_first():
+    g = np.array([0.5] * 3 + [1.0] * 10 + [0.5] * 2 + [1.0] * 6 + [0.5] * 12)
+    assert_array_equal(
+        mw.debounce(g, min_run=5), [0.5] * 3 + [1.0] * 10 + [1.0] * 2 + [1.0] * 6 + [0.5] * 12
+    )
+    assert_array_equal(mw.debounce(g, min_run=1), g)
+
+
+def test_frame_weights_and_the_bias_rule_by_hand():
+    frames = np.array([[0, 0, 0, 1, 0, 0, 0], [0.3, 0.4, 0, 1, 0, 0, 0]], dtype=float)
+    p = np.array([[0, 0, 0], [0.3, 0.4, 0], [0.15, 0.2, 0], [0, 0.1, 0]])
+    # d_o^2 / (d_o^2 + d_g^2): 0 at the object, 1 at the goal, 1/2 halfway
+    assert_allclose(mw.frame_weights(p, frames), [0, 1, 0.5, 0.01 / (0.01 + 0.09 + 0.09)])
+    X = np.c_[p, mw.frame_weights(p, frames), [-1, 1, 1, 1]]
+    bad = mw.bias_keyframes(X, frames, 0.027)
+    assert_allclose(bad[0], X[0] + [0, -0.027, 0.027, 0, 0])  # the keyframe at the object
+    assert_array_equal(bad[1:], X[1:])
+
+
+def test_expert_demonstrations_are_executed_keyframes_of_the_expert(env):
+    good = mw.expert_demos(env, "good", 3, np.random.default_rng(5))
+    bad = mw.expert_demos(env, "bad", 3, np.random.default_rng(5))
+    assert len(good) == 3 and len({d.info["placement_seed"] for d in good}) == 3
+    for g, b in zip(good, bad, strict=True):
+        assert g.skill == "metaworld:fake-pick-place" and g.success
+        assert g.action_keyframes.shape[1] == 5
+        # the object-frame keyframes are the robot-frame ones through the placement's frames
+        assert_allclose(mw.LAYOUT.to_robot_frame(g.action_keyframes, g.object_pose), g.ee_poses)
+        assert g.goal_keyframes.shape == (len(g.action_keyframes), 10)
+        # the keyframes end where the expert brought the puck: the goal keyframe says so
+        assert np.linalg.norm(g.goal_keyframes[-1, :3]) < 0.03
+        assert g.action_keyframes[-1, 3] > 0.9  # the last keyframe follows the goal
+        # the same placements: a bad demonstration is the good one, one keyframe biased, its
+        # goal keyframes the good execution's
+        assert b.info["placement_seed"] == g.info["placement_seed"]
+        assert_array_equal(b.goal_keyframes, g.goal_keyframes)
+        assert_allclose(b.ee_poses, mw.bias_keyframes(g.ee_poses, g.object_pose, 0.027))
+    with pytest.raises(ValueError, match="kind: expected one of"):
+        mw.expert_demos(env, "bad-robot", 1, np.random.default_rng(0))
+
+
+def test_a_placement_whose_expert_fails_is_replaced(env):
+    class Lazy(FakeExpert):
+        def __init__(self):
+            self.calls = 0
+
+        def get_action(self, obs):
+            self.calls += 1
+            return np.zeros(4) if self.calls < 500 else super().get_action(obs)
+
+    env.expert = Lazy()  # fails its first placement (500 steps at rest), then demonstrates
+    (demo,) = mw.expert_demos(env, "good", 1, np.random.default_rng(6))
+    assert [r["why"] for r in demo.info["replaced"]] == ["the expert did not succeed"]
+    env.expert = type("Never", (), {"get_action": lambda self, obs: np.zeros(4)})()
+    with pytest.raises(RuntimeError, match="no demonstration on 2 placements in a row"):
+        mw.expert_demos(
+            mw.MetaWorldEnv("x", FakeMetaWorld(), env.expert, mw.MetaWorldConfig(max_tries=2)),
+            "good",
+            1,
+            np.random.default_rng(6),
+        )
+
+
+# ------------------------------------------------------------------ the run layer, the experiment
+@pytest.fixture()
+def fake_metaworld(monkeypatch):
+    """Meta-World's tasks as the fake: ``metaworld:fake-pick-place`` resolves to it."""
+    monkeypatch.setattr(mw, "task_names", lambda: ["fake-pick-place"])
+    monkeypatch.setattr(
+        mw,
+        "make_env",
+        lambda task, config=None: mw.MetaWorldEnv(task, FakeMetaWorld(), FakeExpert()),
+    )
+
+
+def test_a_metaworld_skill_runs_through_the_run_layer(fake_metaworld, tmp_path):
+    from keyframe_lfd.run import RunFolder, RunSpec, method_config, run_one, seed_streams
+
+    cfg = method_config("alg1", n_episodes=1, n_iterations=2, n_eval=2, n_restarts=2)
+    spec = RunSpec("metaworld:fake-pick-place", "bad", 3, cfg)
+    summary = run_one(spec, tmp_path / "run")
+    assert summary["skill"] == "metaworld:fake-pick-place" and len(summary["episodes"]) == 1
+    folder = RunFolder(tmp_path / "run")
+    from keyframe_lfd.models import ActionModel
+
+    action = folder.load_model(ActionModel, "action_initial")
+    assert action.layout == mw.LAYOUT
+    # the teacher's stream of the seed drew the demonstrations' placements
+    demos = mw.expert_demos(mw.make_env("fake-pick-place"), "bad", 10, seed_streams(3).teacher)
+    again = ActionModel.learn([d.action_keyframes for d in demos], random_state=3, layout=mw.LAYOUT)
+    assert_allclose(again.mean_keyframes(), action.mean_keyframes())
+    with pytest.raises(ValueError, match="no robot conditions"):
+        from keyframe_lfd.run import ROBOT, make_skill_env
+
+        make_skill_env("metaworld:fake-pick-place", ROBOT)
+
+
+@pytest.mark.slow
+def test_the_metaworld_experiment_tables_each_task(fake_metaworld, tmp_path):
+    from keyframe_lfd.experiments import run_experiment
+    from keyframe_lfd.metrics import episode_held
+
+    summary = run_experiment(
+        "metaworld",
+        tmp_path,
+        seeds=[0, 1],
+        workers=1,
+        show_progress=False,
+        tasks=["fake-pick-place"],
+        n_episodes=2,
+        n_iterations=2,
+        n_eval=2,
+        n_restarts=1,
+    )
+    assert not summary["errors"], summary["errors"]
+    row = summary["tasks"]["fake-pick-place"]
+    v = summary["variants"]
+    # the table is read off the variants' runs, medians over the seeds
+    good = [r["oracle_success_rate"][0] for r in v["fake-pick-place, good"]["runs"]]
+    assert row["good_success"] == np.median(good)
+    alg1 = v["fake-pick-place, alg1"]["runs"]
+    assert row["alg1"]["initial"] == np.median([r["oracle_success_rate"][0] for r in alg1])
+    assert row["alg1"]["final"] == np.median([r["oracle_success_rate"][-1] for r in alg1])
+    held = [episode_held(r["oracle_success_rate"]) for r in alg1]
+    expected_held = np.median([np.inf if h is None else h for h in held])
+    assert row["alg1"]["episode_held"] == (None if np.isinf(expected_held) else expected_held)
+    for m in ("cma-es", "pi-bb", "power"):
+        assert row[m]["seeds"] == 2 and len(row[m]["curves"]["0"]) == 3
+    rec = row["recognition"]
+    assert rec["n"] == rec["tp"] + rec["tn"] + rec["fp"] + rec["fn"] > 0
+    assert set(row["criteria"]) == {
+        "good >= 90%",
+        "bad initial <= 40%",
+        "alg1 >= 80% within 10",
+        "recognition >= 90%",
+    }
+    report = (tmp_path / "report.md").read_text()
+    assert "## Meta-World tasks" in report and "fake-pick-place" in report
+    assert (tmp_path / "report.html").is_file()
+    with pytest.raises(ValueError, match="unknown: \\['box-close-v3'\\]"):
+        run_experiment("metaworld", tmp_path / "x", tasks=["box-close-v3"], show_progress=False)
+    with pytest.raises(ValueError, match="only the metaworld experiment"):
+        run_experiment("fig7", tmp_path / "y", tasks=["fake-pick-place"], show_progress=False)

@@ -377,3 +377,14 @@ def test_the_metaworld_experiment_tables_each_task(fake_metaworld, tmp_path):
         run_experiment("metaworld", tmp_path / "x", tasks=["box-close-v3"], show_progress=False)
     with pytest.raises(ValueError, match="only the metaworld experiment"):
         run_experiment("fig7", tmp_path / "y", tasks=["fake-pick-place"], show_progress=False)
+
+
+def test_the_metaworld_experiment_evaluates_each_episode_with_5_executions(fake_metaworld):
+    """As the paper's robot experiments (Sec. V-B); the searches get the same evaluation, and an
+    override reaches both."""
+    from keyframe_lfd.experiments import METAWORLD_EVALUATIONS, _metaworld
+
+    assert METAWORLD_EVALUATIONS == 5
+    for over, n in (({}, 5), ({"n_eval": 3}, 3)):
+        for v in _metaworld(over, tasks=["fake-pick-place"]):
+            assert v.config["n_eval"] == n, v.name

@@ -1138,11 +1138,14 @@ def _success_figures(
 METAWORLD_TASKS = ("box-close-v3",)
 #: The searches run beside Algorithm 1 on each Meta-World task, with its budget.
 METAWORLD_SEARCHES = ("cma-es", "pi-bb", "power")
+#: Executions that evaluate each episode's model: 5, as the paper's robot experiments (Sec. V-B).
+METAWORLD_EVALUATIONS = 5
 
 
 def _metaworld(over: Mapping[str, Any], tasks: Sequence[str] = METAWORLD_TASKS) -> list[Variant]:
     """Per task: the good model (its evaluation and one episode), the bad model under
-    Algorithm 1 with fig8's settings, and the searches of ``baselines`` with its budget.
+    Algorithm 1 with fig8's settings (each episode evaluated with 5 executions, as the paper's
+    robot experiments), and the searches of ``baselines`` with its budget.
 
     ``over``: ImproveConfig overrides; for the searches ``n_episodes``, ``n_iterations`` and
     ``n_eval`` become ``n_updates``, ``n_rollouts`` and ``n_eval``.
@@ -1162,11 +1165,11 @@ def _metaworld(over: Mapping[str, Any], tasks: Sequence[str] = METAWORLD_TASKS) 
             f"tasks: expected Meta-World v3 tasks with a scripted policy, got {list(tasks)}; "
             f"unknown: {unknown}; the tasks: {', '.join(sorted(known))}"
         )
-    alg1 = {**_ROBOT_RUN, **over}
+    alg1 = {**_ROBOT_RUN, "n_eval": METAWORLD_EVALUATIONS, **over}
     budget = {
         "n_updates": alg1["n_episodes"],
         "n_rollouts": alg1["n_iterations"],
-        "n_eval": alg1.get("n_eval", ImproveConfig().n_eval),
+        "n_eval": alg1["n_eval"],
     }
     out = []
     for task in tasks:

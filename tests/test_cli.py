@@ -242,6 +242,9 @@ def corrupt(folder: Path, how: str) -> None:
         (folder / "config.json").write_text('{"improve": {}}')
     elif how == "goal-not-a-model":
         (folder / "models" / "goal.json").write_text('{"hmm": {}}')
+    elif how in ("config-another-version", "state-another-version"):  # a later release's run
+        path = folder / f"{how.split('-')[0]}.json"
+        path.write_text(json.dumps({**json.loads(path.read_text()), "format_version": 2}))
 
 
 @pytest.mark.parametrize(
@@ -260,6 +263,15 @@ def corrupt(folder: Path, how: str) -> None:
         ("log-short", "{run}/log.jsonl: expected at least {n} complete lines, got 3"),
         ("config-not-a-run", "{run}/config.json: expected skill of type str, got none"),
         ("goal-not-a-model", "{run}/models/goal.json: expected a saved GoalModel, got"),
+        (
+            "config-another-version",
+            "{run}/config.json: expected a run folder of format_version 1 (what this "
+            "keyframe_lfd reads and writes), got format_version 2",
+        ),
+        (
+            "state-another-version",
+            "{run}/state.json: expected a run folder of format_version 1",
+        ),
     ],
 )
 def test_resume_of_a_corrupt_run_folder_is_one_line_naming_the_file(
@@ -272,6 +284,19 @@ def test_resume_of_a_corrupt_run_folder_is_one_line_naming_the_file(
     line = one_error_line(capsys)
     assert line.startswith(message.format(run=crashed, n=n_lines)), line
     assert files(crashed) == before  # a refused resume changes nothing
+
+
+def test_a_run_folder_from_before_the_format_version_resumes_as_version_1(
+    fake_world, runs, crashed, capsys
+):
+    for name in ("config.json", "state.json"):  # what every folder written before it holds
+        d = json.loads((crashed / name).read_text())
+        assert d.pop("format_version") == 1
+        (crashed / name).write_text(json.dumps(d))
+    assert main(["improve", "--out", str(crashed), "--resume", "--no-video"]) == 0
+    got, reference = files(crashed), files(runs / "reference")
+    for name in ("log.jsonl", "summary.json", "models/action_final.json"):
+        assert got[name] == reference[name], name
 
 
 def test_resume_with_other_settings_is_refused(fake_world, crashed, capsys):

@@ -26,12 +26,19 @@ def pins() -> dict[str, str]:
     return out
 
 
-def test_every_dependency_of_the_project_and_its_tests_is_pinned():
+def required() -> list[Requirement]:
+    """What pyproject asks `make install` for: the dependencies, the test extra and the extras
+    it pulls in."""
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     extras = project["optional-dependencies"]
     wanted = [Requirement(r) for r in project["dependencies"] + extras["test"]]
     for extra in ("lerobot-export", "rerun"):  # the test extra pulls these in
         wanted += [Requirement(r) for r in extras[extra]]
+    return wanted
+
+
+def test_every_dependency_of_the_project_and_its_tests_is_pinned():
+    wanted = required()
     pinned = pins()
     missing = sorted({canonicalize_name(r.name) for r in wanted} - set(pinned) - {"keyframe-lfd"})
     assert not missing, f"not in constraints.txt: {missing} (scripts/update_constraints.sh)"
@@ -48,12 +55,19 @@ def test_every_dependency_of_the_project_and_its_tests_is_pinned():
     reason="not installed by `make install` (CI sets KEYFRAME_LFD_REQUIRE_PINNED)",
 )
 def test_the_installed_versions_are_the_pinned_ones():
+    # what pyproject requires (on this platform) must be installed; a dependency of a
+    # dependency may be left out by a platform's marker
+    direct = {
+        canonicalize_name(r.name) for r in required() if r.marker is None or r.marker.evaluate()
+    }
     wrong = {}
     for name, version in pins().items():
         try:
             got = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
-            continue  # a platform's marker may leave one out
+            if name in direct:
+                wrong[name] = (version, "not installed")
+            continue
         if got != version:
             wrong[name] = (version, got)
     assert not wrong, f"pinned (constraints.txt) vs installed: {wrong}"

@@ -3,6 +3,7 @@ every way hypothesis can think of, which must fail at load naming the file and t
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 import tempfile
@@ -303,19 +304,45 @@ def test_nan_goal_keyframes_are_hidden_features_and_load(rows, cols):
 # more damages than a test can afford is scripts/fuzz_dataset.py, in child processes.
 @settings(max_examples=60, deadline=None, derandomize=True)
 @given(offset=st.floats(0.0, 1.0), junk=st.binary(min_size=1, max_size=64))
-def test_random_damage_loads_or_raises_value_error_naming_the_file(offset, junk):
-    # bytes overwritten anywhere: the file may still read (the damage hit image data) or not,
-    # but nothing else than a ValueError naming it may come out
+def test_random_damage_loads_the_original_values_or_raises_value_error_naming_the_file(
+    offset, junk
+):
+    # bytes overwritten anywhere: the file may still read (the damage hit bytes no value
+    # depends on, or wrote the same bytes) or not; what loads is the original, value for value
+    # (every dataset is checksummed), and nothing else than a ValueError naming it comes out
     with tempfile.TemporaryDirectory() as folder:
-        path, _ = valid_file(Path(folder))
+        path, original = valid_file(Path(folder))
         data = bytearray(path.read_bytes())
         at = int(offset * (len(data) - len(junk)))
         data[at : at + len(junk)] = junk
         path.write_bytes(bytes(data))
         try:
-            ds.load(path)
+            loaded = ds.load(path)
         except ValueError as exc:
             assert str(exc).startswith(f"{path}: "), exc
+            return
+    assert_same_dataset(loaded, original)
+
+
+def assert_same_dataset(a: ds.Dataset, b: ds.Dataset) -> None:
+    """Every attribute and array of two datasets equal (NaN equal to NaN, dtypes too)."""
+    assert (a.skill, a.kind, len(a.demos)) == (b.skill, b.kind, len(b.demos))
+    for x, y in zip(a.demos, b.demos, strict=True):
+        for f in dataclasses.fields(x):
+            u, v = getattr(x, f.name), getattr(y, f.name)
+            if isinstance(v, np.ndarray):
+                assert u.dtype == v.dtype and u.shape == v.shape, f.name
+                assert np.array_equal(u, v, equal_nan=u.dtype.kind == "f"), f.name
+            else:
+                assert u == v, f.name
+
+
+def test_every_dataset_of_a_file_is_checksummed(tmp_path):
+    # what makes a damaged value fail at load: HDF5's fletcher32 filter on every non-empty array
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r") as f:
+        checked = {f"{k}/{n}": f[f"demos/{k}/{n}"].fletcher32 for k in f["demos"] for n in FIELDS}
+    assert len(checked) == 2 * len(FIELDS) and all(checked.values()), checked
 
 
 def test_goal_dimensions_must_agree_and_counts_match(tmp_path):

@@ -71,6 +71,29 @@ def test_aggregate_medians_by_hand():
     assert v["errors"] == [{"seed": 3, "error": "boom"}]
 
 
+def test_a_lucky_evaluation_is_first_but_not_held(tmp_path):
+    """Evaluations 80%, 0%, 80%, 90% (after the initial 20%): first >= 80% at episode 1, held
+    from episode 3; the report leads with the held figure."""
+    from keyframe_lfd.report import experiment_document, to_markdown
+
+    results = [fake_result("a", 0, [0.2, 0.8, 0.0, 0.8, 0.9])]
+    for r in results:
+        r["config"] = {"n_eval": 10}
+    v = _aggregate(results)["a"]
+    (run,) = v["runs"]
+    assert (run["episode_first_80_oracle"], run["episode_held_80_oracle"]) == (1, 3)
+    assert (v["median_episode_first_80_oracle"], v["median_episode_held_80_oracle"]) == (1, 3)
+    assert v["final_oracle_pooled"]["k"] == 9 and v["final_oracle_pooled"]["n"] == 10
+    (tmp_path / "summary.json").write_text(
+        json.dumps({"experiment": "fig7", "seeds": [0], "variants": {"a": v}})
+    )
+    table = to_markdown(experiment_document(tmp_path)).split("## Variants and the paper")[1]
+    header, _, row = table.strip().splitlines()[:3]
+    assert header.split(" | ")[2] == "held >= 80% from episode (median, 95% CI)"
+    assert row.split(" | ")[2:5] == ["3", "1/1", "1"]
+    assert "90% (60-98%), 9/10" in row  # the final evaluation with its Wilson interval
+
+
 def test_aggregate_counts_samples_from_the_logs(tmp_path):
     # seed 0: 3 samples, 2 oracle successes, 1 accepted; seed 1: 2 samples, 0 and 2;
     # seed 2 never forgets
@@ -566,3 +589,113 @@ def test_baselines_experiment_ray_local_gives_the_process_pool_summary(tmp_path)
     assert (tmp_path / "pool" / "baselines_fig8_pour.png").exists()
     report = (tmp_path / "pool" / "report.md").read_text()
     assert "Executions to fix the bad model" in report and "alg1 failure-aware / cma-es" in report
+
+
+# ------------------------------------------------------------------ a worker that dies
+#: One run of fig8 (robot conditions), small: killed mid-run, it must end as the uninterrupted.
+KILL_TINY = dict(seeds=[0], only=r"^close-box adaptive$", n_episodes=2, n_iterations=2, n_eval=2)
+KILLED_RUN = "close-box adaptive/seed_000"
+#: The run folder's writes: config and log (1), the goal and initial models (2, 3); episode 0's
+#: log line, model, state, summary (4-7); iteration 1's log line and state (8, 9); iteration 2's
+#: log line (10) and state (11). Killed before write 11: iteration 2 is in the log, not in the
+#: state, so the resumed run must cut that line and execute the iteration again.
+KILL_AT_WRITE = 11
+
+
+def _compare_results():
+    """benchmarks/compare_results.py's ``compare`` (the script the acceptance runs)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "compare_results.py"
+    spec = importlib.util.spec_from_file_location("compare_results", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.compare
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("uninterrupted")
+    summary = run_experiment("fig8", out, workers=1, show_progress=False, **KILL_TINY)
+    assert not summary["errors"] and summary["restarts"] == []
+    return out
+
+
+def _killed_experiment(out, monkeypatch, capsys, uninterrupted, **engine):
+    from keyframe_lfd.runfolder import CRASH_AT_WRITE
+
+    monkeypatch.setenv(CRASH_AT_WRITE, f"{KILLED_RUN}@{KILL_AT_WRITE}")
+    summary = run_experiment("fig8", out, show_progress=False, **KILL_TINY, **engine)
+    assert not summary["errors"]
+    (restart,) = summary["restarts"]
+    assert restart["run"] == KILLED_RUN and restart["attempt"] == 2
+    capsys.readouterr()
+    identical = _compare_results()(uninterrupted, out)
+    printed = capsys.readouterr().out
+    print(printed)  # shown with -s: the acceptance's "identical"
+    assert identical and f"{KILLED_RUN}" in printed and "identical, value for value" in printed
+    report = (out / "report.md").read_text()
+    assert "| restarted runs | 1 |" in report and restart["why"] in report
+    return restart
+
+
+@pytest.mark.slow
+def test_a_killed_pool_worker_costs_its_run_a_restart_not_the_experiment(
+    tmp_path, monkeypatch, capsys, uninterrupted
+):
+    restart = _killed_experiment(tmp_path, monkeypatch, capsys, uninterrupted, workers=2)
+    assert restart["why"] == "worker died (exit code -9, SIGKILL)"
+
+
+@pytest.mark.slow
+def test_a_killed_ray_worker_costs_its_run_a_restart_not_the_experiment(
+    tmp_path, monkeypatch, capsys, uninterrupted
+):
+    import ray  # a test dependency: missing, this fails instead of skipping
+
+    assert ray.__version__
+    restart = _killed_experiment(tmp_path, monkeypatch, capsys, uninterrupted, ray_address="local")
+    assert restart["why"].startswith("Ray worker failed (")
+
+
+@pytest.mark.slow
+def test_a_run_that_keeps_killing_its_worker_is_an_error_and_the_others_finish(
+    tmp_path, monkeypatch
+):
+    from keyframe_lfd.experiments import _specs, run_specs
+    from keyframe_lfd.runfolder import CRASH_AT_WRITE
+
+    tiny = {"n_episodes": 1, "n_iterations": 2, "n_eval": 1}
+    names = ("close-box adaptive", "close-box non-adaptive")
+    variants = [v for v in EXPERIMENTS["fig8"](tiny) if v.name in names]
+    specs = _specs("fig8", variants, [0])
+    monkeypatch.setenv(CRASH_AT_WRITE, f"{KILLED_RUN}@{KILL_AT_WRITE}")
+    results = run_specs(specs, tmp_path, workers=2, show_progress=False, max_restarts=0)
+    by_name = {r["spec"]["name"]: r for r in results}
+    killed, other = by_name[KILLED_RUN], by_name["close-box non-adaptive/seed_000"]
+    assert killed["status"] == "error" and other["status"] == "ok" and other["done"]
+    assert killed["error"] == "worker died (exit code -9, SIGKILL); given up after 0 restarts"
+    # the folder as the kill left it: iteration 2's log line written, the state not yet
+    folder = tmp_path / KILLED_RUN
+    log_lines = (folder / "log.jsonl").read_text().splitlines()
+    state = json.loads((folder / "state.json").read_text())
+    assert len(log_lines) == state["n_log_lines"] + 1 == 3
+    assert json.loads(log_lines[-1])["iteration"] == 2
+
+
+def test_an_experiment_refuses_a_run_folder_of_another_version_and_leaves_it(tmp_path):
+    run = tmp_path / "runs" / "close-box adaptive" / "seed_000"  # a later release's run
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"format_version": 2, "skill": "close-box"}))
+    (run / "state.json").write_text(json.dumps({"format_version": 2, "episode": 3}))
+    before = {p.name: p.read_bytes() for p in run.iterdir()}
+    tiny = dict(n_episodes=1, n_iterations=1, n_eval=1, only=r"^close-box adaptive$")
+    summary = run_experiment("fig8", tmp_path, seeds=[0], workers=1, show_progress=False, **tiny)
+    (error,) = summary["errors"]
+    assert error["error"].startswith(
+        f"ValueError: {run / 'config.json'}: expected a run folder of format_version 1"
+    )
+    assert "got format_version 2" in error["error"]
+    assert {p.name: p.read_bytes() for p in run.iterdir()} == before  # nothing lost
+    assert "| failed runs | 1 |" in (tmp_path / "report.md").read_text()

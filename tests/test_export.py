@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import av  # av and pyarrow: test dependencies (the lerobot-export extra), never skipped
@@ -550,3 +551,127 @@ def test_round_trip_of_simulated_demonstrations_learns_the_same_models(tmp_path)
     (a1, g1), (a2, g2) = learn_models(demos, random_state=0), learn_models(back, random_state=0)
     assert a1.to_dict() == a2.to_dict()
     assert g1.to_dict() == g2.to_dict()
+
+
+def test_exported_camera_columns_are_the_simulators_camera_by_their_names(tmp_path):
+    """``observation.camera_intrinsics`` and ``observation.camera_pose``, read with pyarrow and
+    taken by the names info.json gives their values (``K<r><c>``, ``T<r><c>``: row r, column
+    c), are the MuJoCo camera's pinhole matrix and pose, computed here from the model."""
+    from keyframe_lfd.sim import make_env
+
+    env = make_env("close-box")
+    try:
+        m, d, cam = env.model, env.data, env.camera
+        cid = m.camera("overhead").id
+        fovy, w, h = float(m.cam_fovy[cid]), env.config.width, env.config.height
+        position, axes = d.cam_xpos[cid].copy(), d.cam_xmat[cid].reshape(3, 3).copy()
+        K, T_cam = cam.K.copy(), cam.T_cam(d)
+    finally:
+        env.close()
+    demo = make_demos(lengths=(2,))[0]
+    demo = Demonstration(**{**demo.__dict__, "K": K, "T_cam": T_cam})
+    out = export_lerobot(tmp_path / "ds", demos=[demo])
+    info = _info(out)
+    table = pq.read_table(out / info["data_path"].format(chunk_index=0, file_index=0))
+
+    def by_name(key):
+        names = info["features"][key]["names"]
+        values = table[key].to_pylist()
+        assert all(v == values[0] for v in values)  # the same camera at every frame
+        return dict(zip(names, values[0], strict=True))
+
+    k = by_name("observation.camera_intrinsics")
+    f = 0.5 * h / math.tan(math.radians(fovy) / 2)  # MuJoCo's fovy is vertical
+    expected_k = {"K00": f, "K01": 0, "K02": (w - 1) / 2, "K10": 0, "K11": f, "K12": (h - 1) / 2}
+    expected_k.update({"K20": 0, "K21": 0, "K22": 1})
+    assert k == pytest.approx(expected_k, abs=1e-9)
+    t = by_name("observation.camera_pose")
+    pose = np.array([[t[f"T{r}{c}"] for c in range(4)] for r in range(4)])
+    assert_allclose(pose[:3, 3], position, atol=1e-12)  # where the camera is, robot frame
+    assert_array_equal(pose[3], [0, 0, 0, 1])
+    # OpenCV's optical frame: x right as MuJoCo's camera x, y down, z along the view (MuJoCo's
+    # camera looks along its -z)
+    assert_allclose(pose[:3, :3], axes * [1, -1, -1], atol=1e-12)
+    assert pose[2, 2] < -0.5  # the overhead camera looks down
+    back = import_lerobot(out)[0]
+    assert_array_equal(back.K, K)
+    assert_array_equal(back.T_cam, T_cam)
+
+
+def _rewrite_parquet(path: Path, change) -> None:
+    pq.write_table(change(pq.read_table(path)), path)
+
+
+def _data_file(root: Path) -> Path:
+    return root / _info(root)["data_path"].format(chunk_index=0, file_index=0)
+
+
+@pytest.mark.parametrize(
+    "change, named",
+    [
+        (
+            lambda t: t.drop_columns(["observation.environment_state"]),
+            "observation.environment_state",
+        ),
+        # misnamed: the column is there under another name (listed in the message)
+        (
+            lambda t: t.rename_columns(
+                ["observation.State" if c == "observation.state" else c for c in t.column_names]
+            ),
+            "observation.State",
+        ),
+        (lambda t: t.drop_columns(["frame_index"]), "frame_index"),
+    ],
+    ids=["missing", "misnamed", "no-frame-index"],
+)
+def test_import_of_frames_missing_a_column_names_the_file_and_the_column(
+    tmp_path, demos, change, named
+):
+    root = export_lerobot(tmp_path / "ds", demos=demos)
+    _rewrite_parquet(_data_file(root), change)
+    with pytest.raises(ValueError, match="expected the columns") as exc:
+        import_lerobot(root)
+    assert str(exc.value).startswith(f"{_data_file(root)}: ") and named in str(exc.value)
+
+
+def test_import_of_a_column_of_the_wrong_width_names_it(tmp_path, demos):
+    root = export_lerobot(tmp_path / "ds", demos=demos)
+
+    def six_values(t):
+        i = t.column_names.index("observation.state")
+        short = pa.array([row[:6] for row in t["observation.state"].to_pylist()])
+        return t.set_column(i, "observation.state", short)
+
+    _rewrite_parquet(_data_file(root), six_values)
+    with pytest.raises(ValueError, match="observation.state: expected 7 values per frame") as exc:
+        import_lerobot(root)
+    assert str(exc.value).startswith(str(root)) and "got 6 values at episode 0 frame 0" in str(
+        exc.value
+    )
+
+
+def test_import_of_episodes_without_their_video_columns_names_the_file(tmp_path, demos):
+    root = export_lerobot(tmp_path / "ds", demos=demos)
+    episodes = root / "meta/episodes/chunk-000/file-000.parquet"
+    column = "videos/observation.images.overhead/from_timestamp"
+    _rewrite_parquet(episodes, lambda t: t.drop_columns([column]))
+    with pytest.raises(ValueError, match=re.escape(f"{episodes}: expected the columns")) as exc:
+        import_lerobot(root)
+    assert column in str(exc.value)
+    (root / "meta/tasks.parquet").unlink()
+    with pytest.raises(ValueError, match="tasks.parquet: expected a parquet file"):
+        import_lerobot(root)
+
+
+def test_a_failed_import_leaves_the_output_file_as_it_was(tmp_path, demos, capsys):
+    root = export_lerobot(tmp_path / "ds", demos=demos)
+    _rewrite_parquet(_data_file(root), lambda t: t.drop_columns(["observation.state"]))
+    out = save_demos(tmp_path / "mine.h5", demos[:1])
+    before = out.read_bytes()
+    assert main(["import", "--from", "lerobot", str(root), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "observation.state" in err
+    assert out.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == [
+        "ds",
+        "mine.h5",
+    ]

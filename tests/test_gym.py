@@ -246,18 +246,47 @@ def test_an_action_of_the_wrong_size_names_the_expected_shape(shape):
     env.close()
 
 
-def test_a_zero_or_nan_keyframe_is_a_failed_execution():
+def test_a_zero_quaternion_is_a_failed_execution():
+    # an action of the space (0 is within the bounds) that no robot can execute
     env = kgym.KeyframeEnv("close-box")
-    for bad in (np.zeros(4), np.array([np.nan, 0, 0, 1.0])):
-        env.reset(seed=0)
-        X = script("close-box").copy()
-        X[1, 3:] = bad
-        action = np.concatenate([X.ravel(), np.zeros(14)])
-        obs, reward, terminated, _, info = env.step(action)
-        assert (reward, terminated, info["success"]) == (0.0, True, False)
-        assert info["reason"].startswith("invalid keyframes")
-        assert not info["observation_valid"].any()
-        assert np.isfinite(info["keyframes"]).all()
+    env.reset(seed=0)
+    X = script("close-box").copy()
+    X[1, 3:] = 0.0
+    action = np.concatenate([X.ravel(), np.zeros(14)])
+    assert env.action_space.contains(action)
+    obs, reward, terminated, _, info = env.step(action)
+    assert (reward, terminated, info["success"]) == (0.0, True, False)
+    assert info["reason"].startswith("invalid keyframes")
+    assert not info["observation_valid"].any()
+    assert np.isfinite(info["keyframes"]).all()
+    env.close()
+
+
+@pytest.mark.parametrize(
+    "where, value, named",
+    [
+        ((1, 3), np.nan, "nan at keyframe 1 qw (flat index 10"),
+        ((0, 0), np.inf, "inf at keyframe 0 x (flat index 0"),
+        ((5, 2), -np.inf, "-inf at keyframe 5 z (flat index 37"),  # a row not executed: too
+    ],
+)
+def test_a_non_finite_action_is_refused_and_the_trial_goes_on(where, value, named):
+    env = gymnasium.make("keyframe_lfd/CloseBox-v0")
+    obs, _ = env.reset(seed=0)
+    X = script("close-box")
+    good = np.concatenate([X.ravel(), np.tile(X[-1], 2)])
+    bad = good.reshape(6, 7).copy()
+    bad[where] = value
+    assert not env.action_space.contains(bad.ravel())
+    for action in (bad.ravel(), bad):  # flat, and (max_keyframes, 7)
+        with pytest.raises(ValueError, match="action: expected finite values") as exc:
+            env.step(action)
+        assert named in str(exc.value) and "nothing was executed" in str(exc.value)
+    # nothing ran: the same trial takes the good action and closes the box
+    assert env.unwrapped.last_execution is None
+    obs_after, reward, terminated, _, info = env.step(good)
+    assert (reward, terminated) == (1.0, True)
+    assert_array_equal(info["object_pose"], obs)
     env.close()
 
 

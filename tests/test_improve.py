@@ -259,7 +259,8 @@ def test_run_folder_contents(goal_model, bad_demos, tmp_path):
     assert (summary["done"], summary["stopped_early"]) == (True, False)
     config = json.loads((tmp_path / "config.json").read_text())
     env = config.pop("environment")  # what it ran on: keyframe_lfd.provenance
-    assert config == {"improve": cfg.to_dict(), "seed": 0}
+    assert config == {"format_version": 1, "improve": cfg.to_dict(), "seed": 0}
+    assert json.loads((tmp_path / "state.json").read_text())["format_version"] == 1
     assert env["packages"]["numpy"] == np.__version__ and env["python"] == platform.python_version()
     # the models: the final one is the result's, each episode's is the one it evaluated
     final = ActionModel.load(tmp_path / "models" / "action_final.json")

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 import platform
+import re
+import sys
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import scipy
 
-from keyframe_lfd import __version__
+from keyframe_lfd import __version__, provenance
 from keyframe_lfd.provenance import cpu_model, environment, package_versions
 
 
@@ -36,11 +39,24 @@ def test_environment_is_json_and_names_the_machine():
     assert 1 <= env["cpus"]
 
 
-def test_cpu_model_reads_proc_cpuinfo_where_there_is_one():
-    try:
-        text = open("/proc/cpuinfo", encoding="utf-8").read()
-    except OSError:
+def test_cpu_model_is_the_first_model_name_of_proc_cpuinfo():
+    # an independent reading: on Linux /proc/cpuinfo must be there, and its first "model name"
+    # is the answer (a CPU whose cpuinfo has none gets the documented fallback)
+    if not sys.platform.startswith("linux"):
+        assert cpu_model() == (platform.processor() or "unknown")
         return
-    names = [ln.split(":", 1)[1].strip() for ln in text.splitlines() if ln.startswith("model name")]
-    if names:
-        assert cpu_model() == names[0]
+    text = Path("/proc/cpuinfo").read_text(encoding="utf-8")
+    names = re.findall(r"^model name\s*:\s*(.*?)\s*$", text, flags=re.M)
+    assert cpu_model() == (names[0] if names else platform.processor() or "unknown")
+    assert environment()["cpu"] == cpu_model()
+
+
+def test_without_proc_cpuinfo_the_cpu_is_platform_processor_else_unknown(monkeypatch):
+    def no_cpuinfo(path, *args, **kwargs):
+        raise FileNotFoundError(2, "No such file or directory", str(path))
+
+    monkeypatch.setattr(provenance, "open", no_cpuinfo, raising=False)
+    monkeypatch.setattr(platform, "processor", lambda: "Some CPU 3000")
+    assert cpu_model() == "Some CPU 3000" == environment()["cpu"]
+    monkeypatch.setattr(platform, "processor", lambda: "")
+    assert cpu_model() == "unknown"

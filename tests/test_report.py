@@ -70,6 +70,19 @@ ITERATIONS = [
 ]
 
 
+#: (width, height) in pixels of each figure the folders below save, by file name: the figure's
+#: size in inches times the dots per inch it was saved with.
+FIGURE_PIXELS: dict[str, tuple[int, int]] = {}
+#: The frames of the before/after videos: (width, height) and how many.
+VIDEO_SIZE, VIDEO_FRAMES = (32, 24), 4
+
+
+def _save(fig, path: Path, dpi: int = 60) -> None:
+    fig.savefig(path, dpi=dpi)
+    w, h = fig.get_size_inches() * dpi
+    FIGURE_PIXELS[path.name] = (round(w), round(h))
+
+
 def make_run(path: Path, videos: bool = True) -> Path:
     import imageio.v2 as imageio
 
@@ -104,12 +117,11 @@ def make_run(path: Path, videos: bool = True) -> Path:
         log.append({"type": "episode", **episodes[e], "evaluation": evaluation})
     (path / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in log))
     iterations = [r for r in log if r["type"] == "iteration"]
-    plot_success(episodes, title="Self-improvement close-box").savefig(path / "success.png", dpi=60)
-    plot_coverage(iterations, episodes).savefig(path / "coverage.png", dpi=60)
+    _save(plot_success(episodes, title="Self-improvement close-box"), path / "success.png")
+    _save(plot_coverage(iterations, episodes), path / "coverage.png")
     if videos:
-        frames = [
-            np.full((24, 32, 3), (40 * i, 90, 200 - 40 * i), dtype=np.uint8) for i in range(4)
-        ]
+        (w, h), n = VIDEO_SIZE, VIDEO_FRAMES
+        frames = [np.full((h, w, 3), (40 * i, 90, 200 - 40 * i), dtype=np.uint8) for i in range(n)]
         imageio.mimsave(path / "before.gif", frames, duration=0.2)
         _webm(path / "after.webm", frames)
     return path
@@ -179,7 +191,7 @@ def make_experiment(path: Path) -> Path:
     (path / "summary.json").write_text(json.dumps(summary))
     curves = {"pour adaptive": [r["oracle_success_rate"] for r in runs]}
     fig = plot_success_across_seeds(curves, title="fig8: pour", paper={"pour adaptive": {3: 0.8}})
-    fig.savefig(path / "fig8_pour_success.png", dpi=60)
+    _save(fig, path / "fig8_pour_success.png")
     return path
 
 
@@ -220,6 +232,8 @@ def test_run_report_holds_every_iteration_and_the_paper(run_report):
     assert "1.300" in text  # lambda of iteration 3 (1.0 + 0.1 * 3)
     # the paper's close-box values (experiments.PAPER) beside ours: fig7 from the bad model
     assert "initial success (bad model, Fig. 7)" in text and ">40%<" in text and ">20%<" in text
+    # the run's held and first episodes at >= 80% (0.2, 0.5, 0.9: both episode 2)
+    assert "held &gt;= 80% from episode 2; first &gt;= 80%: 2" in text
     assert "93%" in text  # the paper's recognition accuracy for close-box
     # the recognition table counts every monitored execution: 5 iterations + 3 x 2 evaluations
     tp = sum(1 for _, _, g, o, _ in ITERATIONS if g and o) + 3
@@ -233,7 +247,8 @@ def test_experiment_report_pairs_variants_with_the_paper(tmp_path):
     text = write_report(make_experiment(tmp_path / "exp")).read_text()
     # the paper's text, as run_experiment stores it
     assert "initial 0%, successful after 3 episodes" in text
-    assert ">85%<" in text and ">91%<" in text  # our recognition beside the paper's for pour
+    # our recognition (17 of 20, with its 95% Wilson interval) beside the paper's for pour
+    assert ">85% (64-95%), 17/20<" in text and ">91%<" in text
     assert "data:image/png;base64," in text
     assert "0% 30% 80%" in text  # a run's curve
 
@@ -245,6 +260,82 @@ def test_cli_report(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and err.count("\n") == 1 and "not a run folder" in err
+
+
+# ------------------------------------------------------------------ every image and video decodes
+def _decode(data: bytes, suffix: str) -> tuple[tuple[int, int], int]:
+    """(width, height) and the number of frames of an image or video, every frame decoded:
+    Pillow for PNG and GIF (a truncated or damaged file raises), PyAV for videos."""
+    import io
+
+    if suffix in (".png", ".gif"):
+        from PIL import Image, ImageSequence
+
+        with Image.open(io.BytesIO(data)) as img:
+            img.verify()  # the chunks' checksums
+        with Image.open(io.BytesIO(data)) as img:
+            assert img.format == suffix[1:].upper()
+            n = 0
+            for frame in ImageSequence.Iterator(img):
+                frame.load()
+                n += 1
+            return img.size, n
+    import av
+
+    with av.open(io.BytesIO(data)) as c:
+        frames = [f.to_ndarray(format="rgb24") for f in c.decode(video=0)]
+    assert frames and len({f.shape for f in frames}) == 1
+    return (frames[0].shape[1], frames[0].shape[0]), len(frames)
+
+
+def assert_media_whole(folder: Path, expected: dict[str, tuple[tuple[int, int], int]]) -> None:
+    """Every figure and video of ``folder``'s reports decodes whole, at ``expected`` (name ->
+    ((width, height), frames)): the files report.md links, and report.html's data URIs, which
+    must be those files byte for byte."""
+    import base64
+
+    md = (folder / "report.md").read_text()
+    linked = re.findall(r"\]\(([^)\s]+)\)", md)
+    assert sorted(linked) == sorted(expected)
+    for name in linked:
+        assert _decode((folder / name).read_bytes(), Path(name).suffix) == expected[name], name
+    html = (folder / "report.html").read_text()
+    uris = re.findall(r'\ssrc="data:([a-z]+/[a-z0-9]+);base64,([^"]*)"', html)
+    assert len(uris) == len(linked)
+    by_bytes = {(folder / name).read_bytes(): name for name in linked}
+    for mime, b64 in uris:
+        data = base64.b64decode(b64, validate=True)
+        assert data in by_bytes, f"a {mime} of report.html is none of the folder's files"
+        name = by_bytes[data]
+        assert _decode(data, Path(name).suffix) == expected[name], name
+
+
+def test_every_figure_and_video_of_a_run_report_decodes_whole(run_report):
+    folder = run_report.parent
+    figures = {n: (FIGURE_PIXELS[n], 1) for n in ("success.png", "coverage.png")}
+    videos = {n: (VIDEO_SIZE, VIDEO_FRAMES) for n in ("before.gif", "after.webm")}
+    assert_media_whole(folder, {**figures, **videos})
+
+
+def test_every_figure_of_an_experiment_report_decodes_whole(tmp_path):
+    from keyframe_lfd import plots
+    from keyframe_lfd.experiments import run_experiment
+
+    folder = make_experiment(tmp_path / "exp")
+    write_report(folder)
+    assert_media_whole(
+        folder, {"fig8_pour_success.png": (FIGURE_PIXELS["fig8_pour_success.png"], 1)}
+    )
+    # an experiment's own figure, saved by run_experiment: the size matplotlib gives it at the
+    # dots per inch the PNG declares
+    folder = tmp_path / "fig5"
+    run_experiment("fig5", folder, show_progress=False)
+    from PIL import Image
+
+    with Image.open(folder / "fig5.png") as img:
+        dpi = img.info["dpi"]
+    w, h = plots.plot_step_size().get_size_inches() * np.asarray(dpi)
+    assert_media_whole(folder, {"fig5.png": ((round(w), round(h)), 1)})
 
 
 # ---------------------------------------------------------------------------------- the browser

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -181,3 +182,32 @@ def test_run_one_refuses_what_the_folder_contradicts(fake_world, tmp_path):
             (killed / "summary.json").read_text().replace('"done": true', '"done": false')
         )
         run_one(other, killed)
+
+
+def test_every_entry_point_names_a_skill_that_is_not_registered(tmp_path, capsys):
+    import gymnasium
+
+    import keyframe_lfd.gym as kgym
+    from keyframe_lfd.cli import main
+
+    named = re.escape("expected skill in ('close-box', 'pour'")  # and those registered later
+    with pytest.raises(ValueError, match=named + r".*got 'juggle'"):
+        RunSpec("juggle")
+    config = {"skill": "juggle", "kind": "bad", "seed": 0, "improve": {}}
+    with pytest.raises(ValueError, match=r"^config.json: " + named):
+        RunSpec.from_config(config)
+    with pytest.raises(ValueError, match=named):
+        run.prepare_skill("juggle")
+    with pytest.raises(ValueError, match=named):
+        kgym.KeyframeEnv("juggle")
+    with pytest.raises(ValueError, match=named):
+        gymnasium.make("keyframe_lfd/CloseBox-v0", skill="juggle")
+    with pytest.raises(ValueError, match=named):
+        kgym.teacher_goal_model("juggle")
+    for command in ("improve", "demo", "evaluate", "render"):
+        with pytest.raises(SystemExit) as exc:
+            main([command, "--skill", "juggle", "--out", str(tmp_path / "x")])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert "--skill: invalid choice: 'juggle' (choose from 'close-box', 'pour')" in err
+    assert list(tmp_path.iterdir()) == []  # nothing written

@@ -62,6 +62,23 @@ def push_script(kind: str, style: float) -> np.ndarray:
     return np.array([[*p, *QUAT_DOWN] for p in P])
 
 
+def _site_script(points) -> np.ndarray:
+    return np.array([[*p, *QUAT_DOWN] for p in points])
+
+
+#: Pushes that miss the area (block frame, four keyframes as :func:`push_script`): from the
+#: block's side, about 8 cm sideways; from behind, over 20 cm forward (the area is 5 to 11 cm
+#: ahead).
+MISSES = {
+    "sideways": _site_script(
+        [[0.0, -0.10, 0.12], [0.0, -0.065, 0.05], [0.0, 0.04, 0.05], [0.0, 0.0, 0.16]]
+    ),
+    "past the area": _site_script(
+        [[-0.10, 0.0, 0.12], [-0.065, 0.0, 0.05], [0.20, 0.0, 0.05], [0.15, 0.0, 0.16]]
+    ),
+}
+
+
 class BlockScene:
     def __init__(self, env):
         import mujoco
@@ -116,6 +133,7 @@ def push_block():
 
 @pytest.mark.slow
 def test_a_third_skill_demo_learn_evaluate(push_block):
+    from keyframe_lfd.geometry import to_robot_frame
     from keyframe_lfd.models import learn_models
     from keyframe_lfd.sim import evaluate, generate_demos, make_env
 
@@ -126,9 +144,19 @@ def test_a_third_skill_demo_learn_evaluate(push_block):
         assert all(np.isfinite(d.goal_keyframes).all() for d in demos)
         action, goal = learn_models(demos, random_state=0)
         ev = evaluate(env, action, goal, n=6, rng=4)
+        # pushes that miss the area: the block pushed sideways, and pushed far past it
+        rng, misses = np.random.default_rng(5), []
+        for script in MISSES.values():
+            for _ in range(2):
+                env.reset(rng)
+                ex = env.execute(to_robot_frame(script, env.true_object_pose))
+                misses.append((ex.success, goal.monitor(ex.observations), ex.reason))
     finally:
         env.close()
     # the learned skill pushes the block into the area, and the goal model, which has only ever
     # seen successes, accepts most of them
     assert ev.oracle_success_rate >= 5 / 6, ev.trials
     assert ev.goal_acceptance_rate >= 4 / 6, ev.trials
+    # and it rejects every push that misses the area (the oracle agrees they missed)
+    assert not any(oracle for oracle, _, _ in misses), misses
+    assert not any(accepted for _, accepted, _ in misses), misses

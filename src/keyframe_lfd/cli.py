@@ -465,15 +465,16 @@ def cmd_improve(args: argparse.Namespace) -> int:
 
 
 def _print_outcome(spec: Any, summary: dict[str, Any]) -> None:
-    from keyframe_lfd.metrics import curve, episodes_to_reach
+    from keyframe_lfd.metrics import curve, episode_held, episodes_to_reach
 
     oracle, goal = curve(summary, "oracle_success_rate"), curve(summary, "goal_acceptance_rate")
     judged = oracle if None not in oracle else goal  # the oracle where the environment has one
-    reached = episodes_to_reach(judged)
+    reached, held = episodes_to_reach(judged), episode_held(judged)
     print(
         f"\n{spec.skill}: oracle success {_pct(oracle[0])} -> {_pct(oracle[-1])} (goal model "
         f"{_pct(goal[0])} -> {_pct(goal[-1])}); first >= 80% at episode "
-        f"{reached if reached is not None else 'never'}"
+        f"{reached if reached is not None else 'never'}, held from episode "
+        f"{held if held is not None else 'never'}"
     )
 
 

@@ -25,8 +25,10 @@ file. Every demonstration is validated when it is saved and when it is loaded (s
 dtypes, finite poses with non-zero quaternions, finite K and T_cam, NaN only in goal keyframes,
 one goal dimension D for the whole file, as many demonstrations as ``n_demos`` says), so a bad
 file fails at load with its name and the field, not deep in a fit; so does a file HDF5 cannot
-read (truncated, damaged). Loading a file of another ``format_version`` raises
-``ValueError``. (Files of earlier versions may hold an empty ``/samples`` group; it is ignored.)
+read (truncated, damaged). Every non-empty array is checksummed (HDF5's fletcher32 filter), so a
+damaged value fails at load too instead of loading another value. Loading a file of another
+``format_version`` raises ``ValueError``. (Files of earlier versions may hold an empty
+``/samples`` group; it is ignored.)
 """
 
 from __future__ import annotations
@@ -153,16 +155,27 @@ def _check_demos(demos: Sequence[Demonstration], where: str = "") -> None:
         goal_dim = _check_demo(d, f"{where}demo {i}", goal_dim)
 
 
-def _write_images(group: h5py.Group, name: str, data: np.ndarray) -> None:
-    chunks = (1, *data.shape[1:]) if data.shape[0] > 0 and data.size > 0 else None
+def _write_array(group: h5py.Group, name: str, data: np.ndarray, images: bool = False) -> None:
+    """One dataset, every byte of it checksummed (HDF5's fletcher32 filter): a damaged value
+    fails at load instead of loading another value. Frames (``images``) are gzip-compressed,
+    one chunk per frame; an empty array has no bytes to check."""
+    if data.size == 0:
+        group.create_dataset(name, data=data)
+        return
     group.create_dataset(
         name,
         data=data,
-        compression="gzip" if chunks else None,
-        compression_opts=4 if chunks else None,
-        chunks=chunks,
-        shuffle=bool(chunks),
+        chunks=(1, *data.shape[1:]) if images else data.shape,
+        fletcher32=True,
+        compression="gzip" if images else None,
+        compression_opts=4 if images else None,
+        shuffle=images,
     )
+
+
+def _write_images(group: h5py.Group, name: str, data: np.ndarray) -> None:
+    """Frames, shape (k, H, W[, 3]): :func:`_write_array` with one gzip chunk per frame."""
+    _write_array(group, name, data, images=True)
 
 
 def save(
@@ -224,7 +237,7 @@ def save(
                 "K",
                 "T_cam",
             ):
-                g.create_dataset(name, data=np.asarray(getattr(d, name), dtype=np.float64))
+                _write_array(g, name, np.asarray(getattr(d, name), dtype=np.float64))
             _write_images(g, "rgb", np.asarray(d.rgb, dtype=np.uint8))
             _write_images(g, "depth", np.asarray(d.depth, dtype=np.float32))
     return path

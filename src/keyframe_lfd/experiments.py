@@ -3,7 +3,8 @@
 Each experiment is a list of runs (:class:`RunSpec`: a skill, a kind of initial demonstrations,
 an :class:`~keyframe_lfd.improve.ImproveConfig` and a seed). Runs go to a local process pool by
 default or to a Ray cluster, each writes its own run folder (so a stopped experiment loses only
-the runs in progress), and the experiment aggregates them into ``summary.json``, PNG figures and
+the runs in progress, and a run whose worker process dies resumes in another: :func:`run_specs`),
+and the experiment aggregates them into ``summary.json``, PNG figures and
 ``report.md`` beside the paper's numbers.
 
 =============  ==============================================================================
@@ -37,9 +38,10 @@ import logging
 import math
 import os
 import re
+import signal
 import time
 import traceback
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -49,7 +51,15 @@ import numpy as np
 from keyframe_lfd.baselines import METHODS as SEARCHES
 from keyframe_lfd.improve import ImproveConfig, step_size
 from keyframe_lfd.io import write_json
-from keyframe_lfd.metrics import curve, episodes_to_reach, median
+from keyframe_lfd.metrics import (
+    bootstrap_median,
+    curve,
+    episode_held,
+    episodes_to_reach,
+    median,
+    paired_test,
+    wilson_interval,
+)
 from keyframe_lfd.paper import PAPER
 from keyframe_lfd.provenance import environment
 from keyframe_lfd.report import write_report
@@ -62,7 +72,7 @@ from keyframe_lfd.run import (
     method_config,
     run_one,
 )
-from keyframe_lfd.runfolder import CONFIG, SUMMARY
+from keyframe_lfd.runfolder import CONFIG, CRASH_AT_WRITE, SUMMARY
 
 if TYPE_CHECKING:  # pragma: no cover
     from keyframe_lfd.sim.skills import OutcomeBins
@@ -70,6 +80,7 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "BASELINE_SETTINGS",
     "EXPERIMENTS",
+    "MAX_RESTARTS",
     "Variant",
     "run_experiment",
     "run_in_worker",
@@ -79,12 +90,26 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 
-def run_in_worker(spec: RunSpec, out_root: str | os.PathLike) -> dict[str, Any]:
+#: How many times a run whose worker process died (a segfault, ``kill -9``, the OOM killer) is
+#: restarted in a new worker, resuming from its last saved state, before it is reported as an
+#: error: a run that kills every worker it gets does not loop for ever.
+MAX_RESTARTS = 3
+
+
+def run_in_worker(spec: RunSpec, out_root: str | os.PathLike, attempt: int = 1) -> dict[str, Any]:
     """:func:`keyframe_lfd.run.run_one` into ``out_root/<variant>/seed_<seed>``, as a pool or
     Ray worker calls it: the run's summary with ``"status": "ok"``, or ``{"status": "error",
-    ...}`` with the traceback (a failing run never stops the others)."""
+    ...}`` with the traceback (a failing run never stops the others).
+
+    ``attempt`` > 1: the run is restarted after its worker died; it resumes from its run
+    folder, and the test-only crash hook (:data:`keyframe_lfd.runfolder.CRASH_AT_WRITE`) is off.
+    """
+    if attempt > 1:
+        os.environ.pop(CRASH_AT_WRITE, None)
     try:
         summary = run_one(spec, Path(out_root) / spec.name)
+        if attempt > 1:  # it was not done when the experiment started: not an earlier run's
+            summary.pop("reused", None)
         return {"status": "ok", "spec": spec.to_dict(), **summary}
     except Exception as exc:
         return {
@@ -111,75 +136,219 @@ def run_specs(
     workers: int | None = None,
     ray_address: str | None = None,
     show_progress: bool = True,
+    max_restarts: int = MAX_RESTARTS,
 ) -> list[dict[str, Any]]:
     """Run specs in parallel: a local process pool, or Ray when ``ray_address`` is given.
+
+    A run whose worker process dies is restarted in a new worker (it resumes from its run
+    folder's last saved state, so it ends as if it had not been interrupted), up to
+    ``max_restarts`` times; then it is an error result. The other runs go on.
 
     Parameters
     ----------
     workers : int, optional
-        Pool size (default: all cores). Ignored with Ray.
+        Pool size (default: all cores). Ignored with Ray. With 1, the runs run in this process,
+        one after the other (nothing to restart: a crash ends the experiment, which a second
+        invocation resumes).
     ray_address : str, optional
         ``"local"`` starts a Ray instance on this machine; anything else is passed to
         ``ray.init(address=...)``.
+    max_restarts : int
+        Restarts of one run whose worker died (:data:`MAX_RESTARTS`).
 
     Returns
     -------
     list of dict
-        :func:`run_one`'s results, in the order of ``specs``.
+        :func:`run_one`'s results, in the order of ``specs``. A restarted run's result has
+        ``"restarts"``: one ``{"attempt", "why"}`` per restart (``attempt`` 2 is the first).
     """
     out = Path(out_root)
     out.mkdir(parents=True, exist_ok=True)
     total_eps = sum(s.n_episodes for s in specs)
     bars = _Progress(len(specs), total_eps, show_progress)
     results: list[dict[str, Any] | None] = [None] * len(specs)
+    restarts: dict[int, list[dict[str, Any]]] = {}
 
     def done(i: int, res: dict[str, Any]) -> None:
+        if restarts.get(i):
+            res["restarts"] = restarts[i]
         results[i] = res
         if res["status"] != "ok":
             bars.write(f"run {specs[i].name} failed: {res['error']}")
         bars.update_runs(1)
 
+    def died(i: int, attempt: int, why: str) -> bool:
+        """Record that attempt ``attempt`` of run ``i`` died; whether to restart it."""
+        if attempt > max_restarts:
+            error = f"{why}; given up after {max_restarts} restarts"
+            done(i, {"status": "error", "spec": specs[i].to_dict(), "error": error})
+            return False
+        restarts.setdefault(i, []).append({"attempt": attempt + 1, "why": why})
+        bars.write(f"run {specs[i].name}: {why}; restarting it (attempt {attempt + 1})")
+        return True
+
+    def tick() -> None:
+        bars.set_episodes(_count_episodes(out, specs))
+
     if ray_address is not None:
-        import ray
-
-        ray.init(
-            address=None if ray_address == "local" else ray_address,
-            ignore_reinit_error=True,
-            include_dashboard=False,
-            log_to_driver=False,
-            # the workers render offscreen as this process does
-            runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}},
-        )
-        remote = ray.remote(num_cpus=1)(run_in_worker)
-        refs = {remote.remote(s, str(out)): i for i, s in enumerate(specs)}
-        pending = list(refs)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1, timeout=1.0)
-            for r in ready:
-                done(refs[r], ray.get(r))
-            bars.set_episodes(_count_episodes(out, specs))
+        _run_on_ray(specs, out, ray_address, done, died, tick)
     else:
-        import concurrent.futures as cf
-        import multiprocessing as mp
-
         n = workers or os.cpu_count() or 1
         if n == 1:
             for i, s in enumerate(specs):
                 done(i, run_in_worker(s, out))
-                bars.set_episodes(_count_episodes(out, specs))
+                tick()
         else:
-            ctx = mp.get_context("spawn")  # fresh interpreters: no inherited GL context
-            with cf.ProcessPoolExecutor(max_workers=n, mp_context=ctx) as pool:
-                futs = {pool.submit(run_in_worker, s, str(out)): i for i, s in enumerate(specs)}
-                pending = set(futs)
-                while pending:
-                    finished, pending = cf.wait(pending, timeout=1.0)
-                    for f in finished:
-                        done(futs[f], f.result())
-                    bars.set_episodes(_count_episodes(out, specs))
-    bars.set_episodes(_count_episodes(out, specs))
+            _run_on_pool(specs, out, min(n, len(specs)), done, died, tick)
+    tick()
     bars.close()
     return [r for r in results if r is not None]
+
+
+def _run_on_ray(
+    specs: Sequence[RunSpec],
+    out: Path,
+    ray_address: str,
+    done: Callable[[int, dict[str, Any]], None],
+    died: Callable[[int, int, str], bool],
+    tick: Callable[[], None],
+) -> None:
+    """The specs as Ray tasks. A task whose worker died (any Ray error: the task itself never
+    raises) is submitted again if ``died`` says so; Ray's own retries are off, so that each
+    restart is known and its reason kept."""
+    import ray
+
+    # the workers render offscreen as this process does (and see the test-only crash hook)
+    env_vars = {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    if os.environ.get(CRASH_AT_WRITE):
+        env_vars[CRASH_AT_WRITE] = os.environ[CRASH_AT_WRITE]
+    ray.init(
+        address=None if ray_address == "local" else ray_address,
+        ignore_reinit_error=True,
+        include_dashboard=False,
+        log_to_driver=False,
+        runtime_env={"env_vars": env_vars},
+    )
+    # the task's own runtime environment too: a Ray started earlier in this process keeps its own
+    remote = ray.remote(num_cpus=1, max_retries=0, runtime_env={"env_vars": env_vars})(
+        run_in_worker
+    )
+    refs = {remote.remote(s, str(out)): (i, 1) for i, s in enumerate(specs)}
+    while refs:
+        ready, _ = ray.wait(list(refs), num_returns=1, timeout=1.0)
+        for r in ready:
+            i, attempt = refs.pop(r)
+            try:
+                res = ray.get(r)
+            except ray.exceptions.RayError as exc:
+                lines = str(exc).strip().splitlines() or [""]
+                why = f"Ray worker failed ({type(exc).__name__}: {lines[0][:200]})"
+                if died(i, attempt, why):
+                    refs[remote.remote(specs[i], str(out), attempt + 1)] = (i, attempt + 1)
+                continue
+            done(i, res)
+        tick()
+
+
+def _worker_loop(conn: Any) -> None:
+    """A pool worker: runs ``(spec, out_root, attempt)`` tasks from ``conn`` until it closes
+    or sends None, answering each with :func:`run_in_worker`'s result."""
+    while True:
+        try:
+            task = conn.recv()
+        except EOFError:
+            return
+        if task is None:
+            return
+        conn.send(run_in_worker(*task))
+
+
+def _exit_reason(process: Any) -> str:
+    """Why a worker process ended: ``"worker died (exit code -9, SIGKILL)"``."""
+    code = process.exitcode
+    if code is None:
+        return "worker died (its connection closed)"
+    try:
+        sig = f", {signal.Signals(-code).name}" if code < 0 else ""
+    except ValueError:
+        sig = ""
+    return f"worker died (exit code {code}{sig})"
+
+
+def _run_on_pool(
+    specs: Sequence[RunSpec],
+    out: Path,
+    n: int,
+    done: Callable[[int, dict[str, Any]], None],
+    died: Callable[[int, int, str], bool],
+    tick: Callable[[], None],
+) -> None:
+    """The specs on ``n`` spawned worker processes (fresh interpreters: no inherited GL
+    context), each holding one run at a time, so a worker that dies costs only its own run a
+    restart (``died``): a new worker takes the place of the dead one."""
+    import collections
+    import multiprocessing as mp
+    from multiprocessing.connection import wait
+
+    ctx = mp.get_context("spawn")
+    queue = collections.deque((i, 1) for i in range(len(specs)))
+    idle: list[tuple[Any, Any]] = []  # (process, connection)
+    busy: dict[Any, tuple[Any, int, int]] = {}  # connection -> (process, run, attempt)
+
+    def start() -> tuple[Any, Any]:
+        ours, theirs = ctx.Pipe()
+        p = ctx.Process(target=_worker_loop, args=(theirs,), daemon=True)
+        p.start()
+        theirs.close()
+        return p, ours
+
+    try:
+        while queue or busy:
+            while queue and (idle or len(busy) < n):
+                p, conn = idle.pop() if idle else start()
+                i, attempt = queue[0]
+                try:
+                    conn.send((specs[i], str(out), attempt))
+                except OSError:  # it died while idle: another takes the task
+                    conn.close()
+                    continue
+                queue.popleft()
+                busy[conn] = (p, i, attempt)
+            sentinels = {p.sentinel: conn for conn, (p, _, _) in busy.items()}
+            for ready in wait([*busy, *sentinels], timeout=1.0):
+                conn = sentinels.get(ready, ready)
+                if conn not in busy:  # its result and its end both came
+                    continue
+                p, i, attempt = busy.pop(conn)
+                try:
+                    res = conn.recv() if conn.poll() else None
+                except (EOFError, OSError):
+                    res = None
+                if res is not None:
+                    done(i, res)
+                    if p.is_alive():
+                        idle.append((p, conn))
+                    else:
+                        conn.close()
+                    continue
+                conn.close()
+                p.join(5.0)
+                if died(i, attempt, _exit_reason(p)):
+                    queue.appendleft((i, attempt + 1))
+            tick()
+    finally:
+        for conn in [c for _, c in idle] + list(busy):
+            try:
+                conn.send(None)
+            except OSError:
+                pass
+            conn.close()
+        for p, _ in idle:
+            p.join(5.0)
+        for p in [p for p, _ in idle] + [p for p, _, _ in busy.values()]:
+            if p.is_alive():
+                p.terminate()
+                p.join()
 
 
 class _Progress:
@@ -259,9 +428,11 @@ def _aggregate(results: list[dict[str, Any]], logs: Logs | None = None) -> dict[
                 "coverage": [e["coverage"] for e in r["episodes"]],
                 "forgotten_at": next((e["episode"] for e in r["episodes"] if e["forgotten"]), None),
                 "episode_first_80_oracle": episodes_to_reach(oracle),
+                "episode_held_80_oracle": episode_held(oracle),
                 "episode_first_80_goal": episodes_to_reach(goal),
                 "wall_time_s": r.get("wall_time_s"),
                 "k": r.get("config", {}).get("k"),
+                "n_eval": r.get("config", {}).get("n_eval"),
             }
         )
         if logs is not None:
@@ -271,16 +442,35 @@ def _aggregate(results: list[dict[str, Any]], logs: Logs | None = None) -> dict[
     return variants
 
 
+def _pooled(rates: Sequence[tuple[float | None, int | None]]) -> dict[str, Any] | None:
+    """Successes and executions of the seeds' final evaluations together, with the Wilson
+    interval of the pooled rate; None if a run's evaluation count is unknown."""
+    if not rates or any(x is None or n is None or n < 1 for x, n in rates):
+        return None
+    k = sum(round(x * n) for x, n in rates)
+    n = sum(n for _, n in rates)
+    return {"k": int(k), "n": int(n), "rate": k / n, "ci": wilson_interval(k, n)}
+
+
 def _aggregate_runs(v: dict[str, Any]) -> dict[str, Any]:
     """A variant's medians over its runs (in place); the variant."""
     runs = v["runs"]
     firsts = [r["episode_first_80_oracle"] for r in runs]
-    v["median_episode_first_80_oracle"] = (
-        float(np.median([math.inf if f is None else f for f in firsts])) if runs else None
-    )
+    helds = [r.get("episode_held_80_oracle") for r in runs]
+    for key, values in (("first", firsts), ("held", helds)):
+        v[f"median_episode_{key}_80_oracle"] = (
+            float(np.median([math.inf if f is None else f for f in values])) if runs else None
+        )
+        v[f"median_episode_{key}_80_oracle_ci"] = bootstrap_median(values)
     v["seeds_reaching_80_within_10"] = sum(1 for f in firsts if f is not None and f <= 10)
-    v["median_initial_oracle"] = median([r["oracle_success_rate"][0] for r in runs])
-    v["median_final_oracle"] = median([r["oracle_success_rate"][-1] for r in runs])
+    v["seeds_holding_80"] = sum(1 for f in helds if f is not None)
+    for key, index in (("initial", 0), ("final", -1)):
+        rates = [r["oracle_success_rate"][index] for r in runs]
+        v[f"median_{key}_oracle"] = median(rates)
+        v[f"median_{key}_oracle_ci"] = bootstrap_median([x for x in rates if x is not None])
+    v["final_oracle_pooled"] = _pooled(
+        [(r["oracle_success_rate"][-1], r.get("n_eval")) for r in runs]
+    )
     v["min_oracle_after_start"] = min(
         (x for r in runs for x in r["oracle_success_rate"][1:] if x is not None), default=None
     )
@@ -674,6 +864,8 @@ def _ablation_row(
         "median_final_oracle": v["median_final_oracle"],
         "median_episode_first_80_oracle": v["median_episode_first_80_oracle"],
         "seeds_reaching_80_within_10": v["seeds_reaching_80_within_10"],
+        "median_episode_held_80_oracle": v.get("median_episode_held_80_oracle"),
+        "seeds_holding_80": v.get("seeds_holding_80"),
         "median_sample_oracle_successes": v.get("median_sample_oracle_successes"),
         "median_sample_goal_accepted": v.get("median_sample_goal_accepted"),
         "recall": None if rec is None else rec.get("recall"),
@@ -702,6 +894,8 @@ def _variance_table(
                 "median_final_oracle": v["median_final_oracle"],
                 "median_episode_first_80_oracle": v["median_episode_first_80_oracle"],
                 "seeds_reaching_80_within_10": v["seeds_reaching_80_within_10"],
+                "median_episode_held_80_oracle": v.get("median_episode_held_80_oracle"),
+                "seeds_holding_80": v.get("seeds_holding_80"),
             }
         )
     return rows
@@ -757,6 +951,8 @@ def _baselines_summary(
         runs = variants[d.name]["runs"]
         firsts = {r["seed"]: episodes_to_reach(r["oracle_success_rate"]) for r in runs}
         execs = [None if f is None else n_r * f for f in firsts.values()]
+        helds = {r["seed"]: episode_held(r["oracle_success_rate"]) for r in runs}
+        held = [None if f is None else n_r * f for f in helds.values()]
         rows.append(
             {
                 "setting": label,
@@ -769,6 +965,10 @@ def _baselines_summary(
                 "executions_first_80": dict(zip(map(str, firsts), execs, strict=True)),
                 "executions_first_80_stats": _executions_stats(execs),
                 "seeds_reaching_80": sum(x is not None for x in execs),
+                "executions_held_80": dict(zip(map(str, helds), held, strict=True)),
+                "executions_held_80_stats": _executions_stats(held),
+                "executions_held_80_ci": bootstrap_median(held),
+                "seeds_holding_80": sum(x is not None for x in held),
                 "fraction_reaching_80": sum(x is not None for x in execs) / len(runs)
                 if runs
                 else None,
@@ -788,11 +988,13 @@ def _baselines_summary(
         cma = by["cma-es"]
         for alg in ALG1_VARIANTS:
             if alg in by:
-                ratios.setdefault(label, {})[f"{alg} / cma-es"] = _ratio(
-                    by[alg]["executions_first_80_stats"]["median"],
-                    cma["executions_first_80_stats"]["median"],
-                    cma["budget_executions"],
-                )
+                for key, suffix in (("first", ""), ("held", " (held)")):
+                    ratios.setdefault(label, {})[f"{alg} / cma-es{suffix}"] = _ratio(
+                        by[alg][f"executions_{key}_80_stats"]["median"],
+                        cma[f"executions_{key}_80_stats"]["median"],
+                        cma["budget_executions"],
+                    )
+    comparisons = _comparisons(rows)
     step: dict[str, Any] = {}
     for r in results:
         if r["status"] != "ok" or r.get("method") != "cma-es" or "search" not in r:
@@ -816,7 +1018,43 @@ def _baselines_summary(
         }
         for label, e in step.items()
     }
-    return {"baselines": rows, "ratios": ratios, "curves": curves, "cma_es_step": cma_step}
+    return {
+        "baselines": rows,
+        "ratios": ratios,
+        "comparisons": comparisons,
+        "curves": curves,
+        "cma_es_step": cma_step,
+    }
+
+
+def _comparisons(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Per setting, Algorithm 1 (each variant) against each search on the executions until the
+    evaluation holds >= 80%, seed by seed (never: inf): a paired test over the seeds, and
+    whether the bootstrap intervals of the two medians separate."""
+    out = []
+    for label in dict.fromkeys(r["setting"] for r in rows):
+        by = {r["method"]: r for r in rows if r["setting"] == label}
+        for alg in (a for a in ALG1_VARIANTS if a in by):
+            for other in (m for m in by if m not in ALG1_VARIANTS):
+                a, b = by[alg]["executions_held_80"], by[other]["executions_held_80"]
+                seeds = sorted(set(a) & set(b), key=int)
+                inf = math.inf
+                x = [inf if a[s] is None else a[s] for s in seeds]
+                y = [inf if b[s] is None else b[s] for s in seeds]
+                ca, cb = by[alg]["executions_held_80_ci"], by[other]["executions_held_80_ci"]
+                separate = None
+                if ca is not None and cb is not None:
+                    separate = ca[1] < cb[0] or cb[1] < ca[0]
+                out.append(
+                    {
+                        "setting": label,
+                        "a": alg,
+                        "b": other,
+                        **(paired_test(x, y) if seeds else {"n": 0, "p": None}),
+                        "intervals_separate": separate,
+                    }
+                )
+    return out
 
 
 def _plot_executions(label: str, curves: Mapping[str, Any]) -> Any:
@@ -930,6 +1168,10 @@ def run_experiment(
         summary["variants"] = _aggregate(results, logs)
         summary.update(_reuse(results, before))
         summary["errors"] = [r for r in results if r["status"] != "ok"]
+        # which runs lost their worker and were restarted (resumed) in another, and why
+        summary["restarts"] = [
+            {"run": r["spec"]["name"], **x} for r in results for x in r.get("restarts", [])
+        ]
         summary["conditions"] = {
             v.name: v.conditions.describe() for v in variants if v.conditions != SIMULATION
         }

@@ -819,10 +819,24 @@ def export_lerobot(
 
 
 # -------------------------------------------------------------------------------------- reading
-def _parquet_rows(paths: Sequence[Path]) -> Iterator[dict[str, Any]]:
+def _parquet_rows(paths: Sequence[Path], columns: Sequence[str] = ()) -> Iterator[dict[str, Any]]:
+    """The rows of parquet files, each file first checked to have ``columns``."""
     _, pq = _pa()
     for p in paths:
-        yield from pq.read_table(str(p)).to_pylist()
+        if not p.is_file():
+            raise ValueError(f"{p}: expected a parquet file of the dataset, got none")
+        try:
+            table = pq.read_table(str(p))
+        except Exception as exc:  # pyarrow's ArrowInvalid, OSError: not a readable parquet file
+            raise ValueError(f"{p}: expected a parquet file, got {exc}") from None
+        missing = [c for c in columns if c not in table.column_names]
+        if missing:
+            raise ValueError(
+                f"{p}: expected the columns {missing} (named in meta/info.json or by the "
+                f"LeRobotDataset v3.0 layout), got none of that name; its columns: "
+                f"{table.column_names}"
+            )
+        yield from table.to_pylist()
 
 
 def _check_pose_feature(features: Mapping[str, Any], key: str) -> str | None:
@@ -876,6 +890,8 @@ def import_lerobot(in_dir: str | os.PathLike) -> list[Demonstration]:
             f"{info_path}: expected LeRobotDataset codebase_version v3.x, got {version!r}"
         )
     features = info.get("features", {})
+    if not isinstance(features, dict) or not all(isinstance(v, dict) for v in features.values()):
+        raise ValueError(f"{info_path}: expected features, an object of feature objects")
     problems = [p for k in (STATE, OBJECT) if (p := _check_pose_feature(features, k))]
     if problems:
         raise ValueError(
@@ -883,17 +899,30 @@ def import_lerobot(in_dir: str | os.PathLike) -> list[Demonstration]:
             f"pose) and {OBJECT} (object pose), each 7 values named {', '.join(POSE_NAMES)}, "
             f"robot frame; but {'; '.join(problems)} (features: {', '.join(features)})"
         )
-    fps = int(info["fps"])
-    tasks = {r["task_index"]: r["task"] for r in _parquet_rows([root / "meta" / "tasks.parquet"])}
+    fps = info.get("fps")
+    if isinstance(fps, bool) or not isinstance(fps, int | float) or not fps > 0:
+        raise ValueError(f"{info_path}: expected fps, a number > 0, got {fps!r}")
+    fps = int(fps)
+    task_file = [root / "meta" / "tasks.parquet"]
+    tasks = {r["task_index"]: r["task"] for r in _parquet_rows(task_file, ["task_index", "task"])}
+    episode_columns = ["episode_index"]
+    if RGB in features:
+        episode_columns += [f"videos/{RGB}/{c}" for c in ("chunk_index", "file_index")]
+        episode_columns.append(f"videos/{RGB}/from_timestamp")
+    episode_files = sorted((root / "meta" / "episodes").glob("*/*.parquet"))
+    if not episode_files:
+        raise ValueError(f"{root / 'meta' / 'episodes'}: expected parquet files, got none")
     episodes = sorted(
-        _parquet_rows(sorted((root / "meta" / "episodes").glob("*/*.parquet"))),
-        key=lambda r: r["episode_index"],
+        _parquet_rows(episode_files, episode_columns), key=lambda r: r["episode_index"]
     )
     rows: dict[int, list[dict[str, Any]]] = {}
     data_files = sorted((root / "data").glob("*/*.parquet"))
     if not data_files:
         raise ValueError(f"{root / 'data'}: expected parquet files of frames, got none")
-    for r in _parquet_rows(data_files):
+    # every feature info.json declares, except the videos, is a column of the frames
+    frame_columns = ["episode_index", "frame_index", "task_index"]
+    frame_columns += [k for k, ft in features.items() if ft.get("dtype") != "video"]
+    for r in _parquet_rows(data_files, list(dict.fromkeys(frame_columns))):
         rows.setdefault(int(r["episode_index"]), []).append(r)
     videos: dict[Path, dict[int, np.ndarray]] = {}
     video_path = info.get("video_path")
@@ -906,12 +935,36 @@ def import_lerobot(in_dir: str | os.PathLike) -> list[Demonstration]:
         frames = sorted(rows.get(e, []), key=lambda r: r["frame_index"])
         if not frames:
             raise ValueError(f"{root}: episode {e} has no frames in data/")
-        demos.append(_demo(root, ep, frames, features, tasks, fps, video_path, videos, about))
+        try:
+            demos.append(_demo(root, ep, frames, features, tasks, fps, video_path, videos, about))
+        except ValueError as exc:  # name the dataset if the message does not
+            text = str(exc)
+            raise ValueError(text if str(root) in text else f"{root / 'data'}: {text}") from None
     return demos
 
 
-def _stack(frames: list[dict[str, Any]], key: str) -> np.ndarray:
-    return np.asarray([f[key] for f in frames], dtype=np.float64)
+def _stack(frames: list[dict[str, Any]], key: str, width: int | None = None) -> np.ndarray:
+    """Column ``key`` of an episode's frames, shape (n, width): each frame must hold ``width``
+    numbers (info.json's shape of the feature)."""
+    for f in frames:
+        value = f[key]
+        n = len(value) if isinstance(value, list | tuple) else None
+        if width is not None and n != width:
+            got = f"{n} values" if n is not None else repr(value)
+            raise ValueError(
+                f"{key}: expected {width} values per frame (info.json's shape), got {got} at "
+                f"episode {f.get('episode_index')} frame {f.get('frame_index')}"
+            )
+    try:
+        return np.asarray([f[key] for f in frames], dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{key}: expected numbers, got {exc}") from None
+
+
+def _width(features: Mapping[str, Any], key: str) -> int | None:
+    """The number of values info.json says a vector feature has (None: not said)."""
+    shape = features[key].get("shape")
+    return int(shape[0]) if isinstance(shape, list) and len(shape) == 1 else None
 
 
 def _demo(
@@ -926,13 +979,13 @@ def _demo(
     about: Mapping[str, Any],
 ) -> Demonstration:
     n = len(frames)
-    ee = _stack(frames, STATE)
-    pose = _stack(frames[:1], OBJECT)[0]
+    ee = _stack(frames, STATE, 7)
+    pose = _stack(frames[:1], OBJECT, 7)[0]
     if KEYFRAME in features:
-        X = _stack(frames, KEYFRAME)
+        X = _stack(frames, KEYFRAME, _width(features, KEYFRAME))
     else:
         X = geometry.to_object_frame(ee, pose)
-    Z = _stack(frames, GOAL) if GOAL in features else np.zeros((0, 0))
+    Z = _stack(frames, GOAL, _width(features, GOAL)) if GOAL in features else np.zeros((0, 0))
     if RGB in features:
         if not video_path:
             raise ValueError(f"{root}: {RGB} is a video feature but info.json has no video_path")
@@ -958,8 +1011,8 @@ def _demo(
             depth = depth[..., 0]
     else:
         depth = np.full(rgb.shape[:3], np.nan, dtype=np.float32)
-    K = _stack(frames[:1], INTRINSICS)[0].reshape(3, 3) if INTRINSICS in features else None
-    T = _stack(frames[:1], CAMERA_POSE)[0].reshape(4, 4) if CAMERA_POSE in features else None
+    K = _stack(frames[:1], INTRINSICS, 9)[0].reshape(3, 3) if INTRINSICS in features else None
+    T = _stack(frames[:1], CAMERA_POSE, 16)[0].reshape(4, 4) if CAMERA_POSE in features else None
     if ORACLE in features:
         success = int(frames[-1][ORACLE]) == 1
     elif "next.success" in features:

@@ -34,10 +34,13 @@ action : ``Box(-b, b, (max_keyframes * 7,), float64)``
     at construction and changed for one episode with ``reset(options={"n_keyframes": k})``: a
     flat box is what CMA-ES and the usual RL libraries handle, a ``Dict`` with a ``Discrete``
     count is not). An action of shape ``(max_keyframes, 7)`` is accepted too; any other shape
-    raises a ``ValueError`` naming the expected one. Quaternions are normalised; a zero (or
-    non-finite) keyframe is a failed execution (reward 0, ``info["reason"]`` ``"invalid
-    keyframes: ..."``), not an error. Values outside the bounds are executed as given (the
-    inverse kinematics decides what is reachable). float64, so that keyframes (an action
+    raises a ``ValueError`` naming the expected one, and so does a NaN or infinite value
+    anywhere in the action (it is in no box: refused, nothing executed, the trial still in
+    progress), as Gymnasium users expect of an action outside the space. Quaternions are
+    normalised; a zero quaternion (an action of the space that no robot can execute) is a
+    failed execution (reward 0, ``info["reason"]`` ``"invalid keyframes: ..."``), not an error.
+    Finite values outside the bounds are executed as given (the inverse kinematics decides what
+    is reachable; an optimiser need not clip). float64, so that keyframes (an action
     model's sample) run bit for bit as in :func:`keyframe_lfd.environment.attempt`: the contact
     simulation turns a float32 rounding into another outcome now and then.
 observation : ``Box((7,), float64)``, the object's pose, robot frame
@@ -357,6 +360,20 @@ class KeyframeEnv(gymnasium.Env):
             )
         return a.reshape(self.max_keyframes, 7)[: self.n_keyframes].copy()
 
+    def _refuse_non_finite(self, action: np.ndarray) -> None:
+        """A ``ValueError`` naming the first NaN or infinite value of an action (of a valid
+        shape), with where it is: which keyframe, which of ``x, y, z, qw, qx, qy, qz``."""
+        a = np.asarray(action, dtype=float).reshape(self.max_keyframes, 7)
+        bad = ~np.isfinite(a)
+        if bad.any():
+            row, col = (int(i) for i in np.argwhere(bad)[0])
+            name = ("x", "y", "z", "qw", "qx", "qy", "qz")[col]
+            raise ValueError(
+                f"action: expected finite values (the action space is a box), got "
+                f"{a[row, col]} at keyframe {row} {name} (flat index {7 * row + col}; "
+                f"{int(bad.sum())} non-finite value(s)); nothing was executed"
+            )
+
     def _check_count(self, n: Any) -> int:
         if isinstance(n, bool) or int(n) != n or not 1 <= n <= self.max_keyframes:
             raise ValueError(
@@ -413,11 +430,13 @@ class KeyframeEnv(gymnasium.Env):
         Raises
         ------
         ValueError
-            If the action has the wrong shape.
+            If the action has the wrong shape or a NaN or infinite value (nothing is executed;
+            the trial stays in progress).
         RuntimeError
             If no trial is in progress (call :meth:`reset` first, and after every step).
         """
         keyframes = self.action_to_keyframes(action)
+        self._refuse_non_finite(action)
         if self._object_pose is None:
             raise RuntimeError(
                 "step: no trial in progress; call reset() first (an episode is one step)"

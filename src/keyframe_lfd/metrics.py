@@ -1,8 +1,16 @@
-"""The figures read off a run's episodes: its curves, the first episode at a level, medians.
+"""The figures read off a run's episodes: its curves, the first and the held episode at a
+level, medians over seeds, and how uncertain each is.
 
 A run's curve of a quantity is the value of each episode's evaluation, episode 0 (the initial
 model) first, as ``summary.json`` lists them (``initial``, then ``episodes``). Every report,
 plot and experiment table reads them through these functions, so each figure is defined once.
+
+Uncertainty: a success rate of ``k`` in ``n`` executions carries its Wilson score interval
+(:func:`wilson_interval`, good at small ``n`` and at 0 or 1, where the normal interval is not);
+a median over seeds carries a percentile bootstrap interval over the seeds
+(:func:`bootstrap_median`, ``scipy.stats.bootstrap``, seeded so that a report is reproducible);
+two methods run on the same seeds are compared by a paired test over the seeds
+(:func:`paired_test`, Wilcoxon's signed-rank test).
 """
 
 from __future__ import annotations
@@ -12,7 +20,17 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SUCCESS_LEVEL", "curve", "episodes", "episodes_to_reach", "median"]
+__all__ = [
+    "SUCCESS_LEVEL",
+    "bootstrap_median",
+    "curve",
+    "episode_held",
+    "episodes",
+    "episodes_to_reach",
+    "median",
+    "paired_test",
+    "wilson_interval",
+]
 
 #: The level the paper calls a successful model ("a successful (>= 80%) state", Sec. V-A).
 SUCCESS_LEVEL = 0.8
@@ -43,3 +61,109 @@ def median(values: Sequence[float | None]) -> float | None:
     """The median of the values that are not None; None if there are none."""
     v = [x for x in values if x is not None]
     return float(np.median(v)) if v else None
+
+
+def episode_held(rates: Sequence[float | None], level: float = SUCCESS_LEVEL) -> int | None:
+    """The first episode (>= 1) from which every later evaluation stays >= ``level``; None if
+    the last one is below it (or missing). A run that reaches the level once, by a lucky
+    evaluation, and falls back is not held there: 0.8, 0.0, 0.8, 0.9 (episodes 1-4) holds from
+    episode 3."""
+    held = None
+    for e in range(len(rates) - 1, 0, -1):
+        r = rates[e]
+        if r is None or r < level:
+            break
+        held = e
+    return held
+
+
+def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of a success rate ``k / n``.
+
+    ``(p + z^2 / 2n +- z sqrt(p (1 - p) / n + z^2 / 4n^2)) / (1 + z^2 / n)``, ``z`` the normal
+    quantile of ``(1 + confidence) / 2``.
+
+    Raises
+    ------
+    ValueError
+        ``n < 1`` or ``k`` outside ``[0, n]``.
+    """
+    if int(n) != n or n < 1 or int(k) != k or not 0 <= k <= n:
+        raise ValueError(f"expected 0 <= k <= n and n >= 1 (integers), got k={k}, n={n}")
+    from scipy.stats import norm
+
+    z = float(norm.ppf(0.5 + confidence / 2))
+    p = k / n
+    centre = p + z * z / (2 * n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    denom = 1 + z * z / n
+    return float(max(0.0, (centre - half) / denom)), float(min(1.0, (centre + half) / denom))
+
+
+def bootstrap_median(
+    values: Sequence[float | None],
+    confidence: float = 0.95,
+    n_resamples: int = 9999,
+    random_state: int = 0,
+) -> tuple[float, float] | None:
+    """A percentile bootstrap interval of the median over seeds (``scipy.stats.bootstrap``).
+
+    ``None`` values stand for "never" (beyond the budget) and count as ``inf``, so an interval
+    may reach ``inf``. None if fewer than two values.
+    """
+    v = np.array([np.inf if x is None else x for x in values], dtype=float)
+    if v.size < 2:
+        return None
+    if np.all(v == v[0]):
+        return float(v[0]), float(v[0])
+    with np.errstate(invalid="ignore"):  # "never" (inf) in a resample: scipy's spread is NaN
+        res = _bootstrap(v, confidence, n_resamples, random_state)
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def _bootstrap(v: np.ndarray, confidence: float, n_resamples: int, random_state: int) -> Any:
+    from scipy.stats import bootstrap
+
+    return bootstrap(
+        (v,),
+        np.median,
+        confidence_level=confidence,
+        n_resamples=n_resamples,
+        method="percentile",
+        random_state=np.random.default_rng(random_state),
+        vectorized=True,
+    )
+
+
+def paired_test(a: Sequence[float], b: Sequence[float]) -> dict[str, Any]:
+    """Compare two methods run on the same seeds (``a[i]`` and ``b[i]`` of seed ``i``):
+    Wilcoxon's signed-rank test (two-sided, exact for few seeds) on the differences.
+
+    Returns
+    -------
+    dict
+        ``n`` (seeds), ``wins`` / ``losses`` / ``ties`` of ``a`` against ``b`` (``a < b`` is a
+        win: fewer executions), ``p`` (None when every pair ties).
+    """
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ValueError(f"expected two sequences of one length, got {x.shape} and {y.shape}")
+    with np.errstate(invalid="ignore"):  # inf - inf: both never got there, a tie (below)
+        d = x - y
+    finite = np.isfinite(d)
+    # a run that never got there against one that did: a loss or a win by more than any other
+    big = np.nanmax(np.abs(d[finite])) + 1 if finite.any() else 1.0
+    d = np.where(finite, d, np.where(np.isinf(x) & ~np.isinf(y), big, -big))
+    d = np.where(np.isinf(x) & np.isinf(y), 0.0, d)
+    out: dict[str, Any] = {
+        "n": int(d.size),
+        "wins": int((d < 0).sum()),
+        "losses": int((d > 0).sum()),
+        "ties": int((d == 0).sum()),
+        "p": None,
+    }
+    if (d != 0).any():
+        from scipy.stats import wilcoxon
+
+        out["p"] = float(wilcoxon(d[d != 0]).pvalue)
+    return out

@@ -78,7 +78,26 @@ def plot_success(
     return fig
 
 
-def _coverage_axes(ax: Axes, title: str) -> None:
+def _coverage_axes(ax: Axes, title: str, values: Sequence[float]) -> None:
+    """A readable log axis for coverages: at least two decades around the data (a run whose
+    coverage barely changes is otherwise drawn on a sliver of an axis with no tick), ticks at
+    every decade, the decades in between labelled when there are few."""
+    from matplotlib.ticker import LogFormatterSciNotation, LogLocator
+
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v) & (v > 0)]
+    if v.size:
+        lo, hi = np.log10(v.min()), np.log10(v.max())
+        pad = max(0.25 * (hi - lo), (2.0 - (hi - lo)) / 2, 0.1)
+        ax.set_ylim(10 ** (lo - pad), 10 ** (hi + pad))
+        ax.yaxis.set_major_locator(LogLocator(base=10, numticks=15))
+        few = hi - lo + 2 * pad < 3  # few decades: 2x and 5x ticks, labelled
+        subs = (2.0, 5.0) if few else np.arange(2, 10)
+        ax.yaxis.set_minor_locator(LogLocator(base=10, subs=subs, numticks=15))
+        if few:
+            ax.yaxis.set_minor_formatter(
+                LogFormatterSciNotation(labelOnlyBase=False, minor_thresholds=(3, 3))
+            )
     ax.set_xlabel("iteration")
     ax.set_ylabel("coverage (sum of det Sigma)")
     ax.set_title(title)
@@ -107,7 +126,7 @@ def plot_coverage(
         ax.axvline(
             forgotten[0] * per_episode + 0.5, color="k", ls="--", label="user data forgotten"
         )
-    _coverage_axes(ax, title)
+    _coverage_axes(ax, title, cov)
     return fig
 
 
@@ -126,14 +145,16 @@ def plot_coverage_variants(
         as the paper notes), with a dashed vertical line at that iteration.
     """
     fig, ax = _axes(ax, figsize=(7.0, 4.5))
+    shown: list[float] = []
     for i, (name, (cov, forgotten)) in enumerate(runs.items()):
         cov = np.asarray(cov, dtype=float)
         start = forgotten or 0
         x = np.arange(1, len(cov) + 1)
         ax.semilogy(x[start:], cov[start:], ".-", color=f"C{i}", ms=3, label=name)
+        shown += list(cov[start:])
         if forgotten:
             ax.axvline(forgotten + 0.5, color=f"C{i}", ls="--", lw=0.8)
-    _coverage_axes(ax, title)
+    _coverage_axes(ax, title, shown)
     return fig
 
 
@@ -166,7 +187,8 @@ def plot_success_across_seeds(
     paper: Mapping[str, Mapping[int, float]] | None = None,
     target: float | None = 0.8,
 ) -> Figure:
-    """Median and inter-quartile band of per-episode success over seeds, one line per variant.
+    """Median and inter-quartile band of per-episode success over seeds, one line per variant,
+    over each seed's own curve (faint), so that a single seed's fall is seen.
 
     Parameters
     ----------
@@ -187,6 +209,8 @@ def plot_success_across_seeds(
         med = np.nanmedian(a, axis=0)
         lo, hi = np.nanpercentile(a, 25, axis=0), np.nanpercentile(a, 75, axis=0)
         color = f"C{i}"
+        for row in a:
+            ax.plot(ep, 100 * row, "-", color=color, lw=0.7, alpha=0.3)
         ax.plot(ep, 100 * med, "o-", color=color, ms=3, label=f"{name} (median of {len(runs)})")
         ax.fill_between(ep, 100 * lo, 100 * hi, color=color, alpha=0.15)
         if paper and name in paper:

@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from keyframe_lfd.io import atomic_path, read_json
-from keyframe_lfd.metrics import episodes_to_reach, median
+from keyframe_lfd.metrics import episode_held, episodes_to_reach, median, wilson_interval
 from keyframe_lfd.paper import PAPER
 from keyframe_lfd.runfolder import CONFIG, LOG, SUMMARY, RunFolder
 
@@ -321,6 +321,27 @@ def _num(x: float | None, fmt: str = "g") -> str:
     return format(x, fmt)
 
 
+def _pct_ci(x: float | None, ci: Sequence[float] | None) -> str:
+    """A rate with its 95% interval, e.g. ``80% (49-94%)``."""
+    out = _pct(x)
+    if ci is not None and _pct(ci[0]) != _pct(ci[1]):
+        out += f" ({_pct(ci[0])[:-1]}-{_pct(ci[1])})"
+    return out
+
+
+def _num_ci(x: float | None, ci: Sequence[float] | None) -> str:
+    """A median with its bootstrap interval over the seeds, e.g. ``6 (4-never)``."""
+    out = _num(x)
+    if ci is not None and _num(ci[0]) != _num(ci[1]):
+        out += f" ({_num(ci[0])}-{_num(ci[1])})"
+    return out
+
+
+def _rate(k: int, n: int) -> str:
+    """``k`` of ``n`` as a rate with its Wilson interval (``metrics.wilson_interval``)."""
+    return _pct_ci(k / n, wilson_interval(k, n)) + f", {k}/{n}" if n else "-"
+
+
 def _confusion(pairs: Iterable[tuple[int | None, bool | None]]) -> dict[str, Any]:
     """The goal model's verdicts against the oracle: tp, fp, fn, tn and the rates."""
     t = {"tp": 0, "fp": 0, "fn": 0, "tn": 0}
@@ -347,17 +368,22 @@ def _confusion_table(tables: Mapping[str, Mapping[str, Any]]) -> Table:
         "accepted, failed (FP)",
         "rejected, succeeded (FN)",
         "rejected & failed (TN)",
-        "accuracy",
+        "accuracy (95% Wilson)",
         "precision",
         "recall",
         "paper (accuracy)",
     ]
+
+    def rates(t: Mapping[str, Any]) -> list[str]:
+        tp, fp, fn, tn = (t[k] for k in ("tp", "fp", "fn", "tn"))
+        return [_rate(tp + tn, t["n"]), _rate(tp, tp + fp), _rate(tp, tp + fn)]
+
     rows = [
         [
             skill,
             str(t["n"]),
             *(str(t[k]) for k in ("tp", "fp", "fn", "tn")),
-            *(_pct(t[k]) for k in ("accuracy", "precision", "recall")),
+            *rates(t),
             _pct(paper.get(skill)),
         ]
         for skill, t in tables.items()
@@ -425,18 +451,29 @@ def run_document(folder: Path) -> Document:
         ["stopped early", "yes" if summary.get("stopped_early") else "no"],
     ]
     oracle = [e.get("oracle_success_rate") for e in episodes]
+    n_eval = {r["episode"]: len(r.get("evaluation", [])) for r in log if r.get("type") == "episode"}
     rec = _confusion((it.get("g"), it.get("oracle")) for it in _monitored(log))
-    first = episodes_to_reach(oracle)
-    final = _pct(oracle[-1]) if oracle else "-"
+    first, held = episodes_to_reach(oracle), episode_held(oracle)
+
+    def evaluated(e: Mapping[str, Any], key: str = "oracle_success_rate") -> str:
+        """An episode's rate with the Wilson interval of its evaluation's executions."""
+        x, n = e.get(key), n_eval.get(e["episode"], 0)
+        if x is None or not n or abs(x * n - round(x * n)) > 1e-9:  # not k of the n logged
+            return _pct(x)
+        return _rate(round(x * n), n)
+
+    final = evaluated(episodes[-1]) if episodes else "-"
+    never = "never"
     rows = []
     for what, value in _paper_for_run(skill, kind, bool(cfg.get("adaptive", True))):
         if what.startswith("initial"):
-            mine = _pct(oracle[0]) if oracle else "-"
+            mine = evaluated(episodes[0]) if episodes else "-"
         elif what.startswith("goal-model"):
-            mine = f"{_pct(rec['accuracy'])} of {rec['n']} monitored executions"
+            mine = f"{_rate(rec['tp'] + rec['tn'], rec['n'])} monitored executions"
         else:
-            mine = f"final {final}; first >= 80%: " + (
-                "never" if first is None else f"episode {first}"
+            mine = (
+                f"held >= 80% from episode {never if held is None else held}; first >= 80%: "
+                f"{never if first is None else first}; final {final}"
             )
         rows.append([what, value, mine])
     rows = rows or [["-", "the paper has no experiment on this skill", final]]
@@ -448,7 +485,7 @@ def run_document(folder: Path) -> Document:
     ]
     ep_header = [
         "episode",
-        "oracle success",
+        "oracle success (95% Wilson)",
         "goal acceptance",
         "samples accepted",
         "mean lambda",
@@ -460,8 +497,8 @@ def run_document(folder: Path) -> Document:
     ep_rows = [
         [
             str(e["episode"]),
-            _pct(e.get("oracle_success_rate")),
-            _pct(e.get("goal_acceptance_rate")),
+            evaluated(e),
+            evaluated(e, "goal_acceptance_rate"),
             _pct(e.get("sample_acceptance_rate")),
             _num(e.get("mean_lambda"), ".2f"),
             _num(e.get("coverage"), ".3e"),
@@ -570,14 +607,17 @@ def _filters(iterations: Sequence[Mapping[str, Any]]) -> str:
 
 
 # ---------------------------------------------------------------------------------- experiments
-#: The columns of an experiment's table of variants.
+#: The columns of an experiment's table of variants: the held figure first.
 VARIANT_COLUMNS = (
     "variant",
     "seeds ok",
-    "initial oracle (median)",
-    "final oracle (median)",
-    "median episode first >= 80%",
+    "held >= 80% from episode (median, 95% CI)",
+    "seeds holding >= 80%",
+    "first >= 80% at episode (median, 95% CI)",
     "seeds >= 80% within 10",
+    "initial oracle (median)",
+    "final oracle (median, 95% CI)",
+    "final, all seeds' evaluations (95% Wilson)",
     "paper",
 )
 #: The columns of an experiment's table of sampling and forgetting (Alg. 1).
@@ -645,8 +685,24 @@ def _about(summary: Mapping[str, Any]) -> list[Block]:
         ["wall time", f"{summary.get('wall_time_s', 0):.0f} s"],
         ["failed runs", str(len(summary.get("errors", [])))],
     ]
+    restarts = summary.get("restarts") or []
+    rows.append(["restarted runs", str(len({r["run"] for r in restarts})) if restarts else "none"])
     rows += [[f"conditions: {v}", c] for v, c in (summary.get("conditions") or {}).items()]
     blocks: list[Block] = [Table(["setting", "value"], rows, cls="text")]
+    if restarts:
+        blocks.append(
+            Text(
+                "A run whose worker process died was restarted in a new worker, resuming from "
+                "its last saved state:"
+            )
+        )
+        blocks.append(
+            Table(
+                ["run", "attempt", "why"],
+                [[r["run"], str(r["attempt"]), r["why"]] for r in restarts],
+                cls="text",
+            )
+        )
     if summary.get("reused_runs"):
         spent, earlier = summary.get("runs_wall_time_s"), summary.get("earlier_wall_time_s")
         blocks.append(
@@ -663,18 +719,29 @@ def _about(summary: Mapping[str, Any]) -> list[Block]:
 
 def _variants_table(summary: Mapping[str, Any]) -> Table:
     papers = summary.get("papers", {})
-    rows = [
-        [
-            vname,
-            f"{len(v['runs'])} (errors {len(v['errors'])})",
-            _pct(v.get("median_initial_oracle")),
-            _pct(v.get("median_final_oracle")),
-            _num(v.get("median_episode_first_80_oracle")),
-            f"{v.get('seeds_reaching_80_within_10', 0)}/{len(v['runs'])}",
-            papers.get(vname, ""),
-        ]
-        for vname, v in summary["variants"].items()
-    ]
+    rows = []
+    for vname, v in summary["variants"].items():
+        n, pooled = len(v["runs"]), v.get("final_oracle_pooled")
+        rows.append(
+            [
+                vname,
+                f"{n} (errors {len(v['errors'])})",
+                _num_ci(
+                    v.get("median_episode_held_80_oracle"),
+                    v.get("median_episode_held_80_oracle_ci"),
+                ),
+                f"{v.get('seeds_holding_80', '-')}/{n}",
+                _num_ci(
+                    v.get("median_episode_first_80_oracle"),
+                    v.get("median_episode_first_80_oracle_ci"),
+                ),
+                f"{v.get('seeds_reaching_80_within_10', 0)}/{n}",
+                _pct_ci(v.get("median_initial_oracle"), v.get("median_initial_oracle_ci")),
+                _pct_ci(v.get("median_final_oracle"), v.get("median_final_oracle_ci")),
+                "-" if not pooled else _rate(pooled["k"], pooled["n"]),
+                papers.get(vname, ""),
+            ]
+        )
     return Table(VARIANT_COLUMNS, rows)
 
 
@@ -719,11 +786,14 @@ def _baselines(summary: Mapping[str, Any]) -> list[Block]:
     rows = []
     for r in summary["baselines"]:
         st = r["executions_first_80_stats"]
+        held = r.get("executions_held_80_stats", {})
         rows.append(
             [
                 r["setting"],
                 r["method"],
                 f"{r['seeds']}" + (f" (errors {r['errors']})" if r["errors"] else ""),
+                _num_ci(held.get("median"), r.get("executions_held_80_ci")),
+                f"{r.get('seeds_holding_80', '-')}/{r['seeds']}",
                 ex(st["median"]),
                 f"{ex(st['q25'])}-{ex(st['q75'])}; {ex(st['min'])}-{ex(st['max'])}",
                 f"{r['seeds_reaching_80']}/{r['seeds']} (budget {r['budget_executions']})",
@@ -734,12 +804,36 @@ def _baselines(summary: Mapping[str, Any]) -> list[Block]:
         "setting",
         "method",
         "seeds",
+        "median executions until >= 80% holds (95% CI)",
+        "seeds holding >= 80%",
         "median executions to first >= 80%",
-        "spread: quartiles; min-max",
+        "first: quartiles; min-max",
         "seeds >= 80% within the budget",
         "oracle initial -> final (median)",
     ]
     blocks.append(Table(header, rows))
+    comparisons = summary.get("comparisons", [])
+    if comparisons:
+        blocks.append(
+            Text(
+                "Algorithm 1 against each search, seed by seed, on the executions until the "
+                "evaluation holds >= 80% (never: more than the budget): wins and losses of "
+                "Algorithm 1, Wilcoxon's signed-rank test over the seeds (two-sided p), and "
+                "whether the bootstrap intervals of the two medians separate."
+            )
+        )
+        rows = [
+            [
+                c["setting"],
+                f"{c['a']} vs {c['b']}",
+                f"{c.get('wins', 0)} / {c.get('losses', 0)} / {c.get('ties', 0)}",
+                _num(c.get("p"), ".2g"),
+                {True: "yes", False: "no", None: "-"}[c.get("intervals_separate")],
+            ]
+            for c in comparisons
+        ]
+        header = ["setting", "methods", "wins / losses / ties", "p", "intervals separate"]
+        blocks.append(Table(header, rows))
     ratios = summary.get("ratios", {})
     if ratios:
         names = list(dict.fromkeys(k for v in ratios.values() for k in v))
@@ -822,6 +916,7 @@ def _ablation(rows_in: Sequence[Mapping[str, Any]]) -> list[Block]:
             str(r["seeds"]),
             _pct(r["median_initial_oracle"]),
             _pct(r["median_final_oracle"]),
+            _num(r.get("median_episode_held_80_oracle")),
             _num(r["median_episode_first_80_oracle"]),
             f"{r['seeds_reaching_80_within_10']}/{r['seeds']}",
             f"{_num(r['median_sample_oracle_successes'])} / "
@@ -835,6 +930,7 @@ def _ablation(rows_in: Sequence[Mapping[str, Any]]) -> list[Block]:
         "seeds",
         "initial oracle",
         "final oracle (median)",
+        "median episode >= 80% held",
         "median episode first >= 80%",
         "seeds >= 80% within 10",
         "succeeded / accepted samples (median)",
@@ -855,6 +951,7 @@ def _variance(rows_in: Sequence[Mapping[str, Any]]) -> Table:
             _pct(r["median_initial_oracle"]),
             _pct(r["sample_success_rate"]),
             _pct(r["median_final_oracle"]),
+            _num(r.get("median_episode_held_80_oracle")),
             _num(r["median_episode_first_80_oracle"]),
             f"{r['seeds_reaching_80_within_10']}/{r['seeds']}",
         ]
@@ -867,6 +964,7 @@ def _variance(rows_in: Sequence[Mapping[str, Any]]) -> Table:
         "initial oracle (median)",
         "sample success rate",
         "final oracle (median)",
+        "median episode >= 80% held",
         "median episode first >= 80%",
         "seeds >= 80% within 10",
     ]
@@ -910,19 +1008,19 @@ def _runs_table(variants: Mapping[str, Any]) -> Table:
                     vname,
                     str(r["seed"]),
                     " ".join(_pct(x) for x in r["oracle_success_rate"]),
+                    _num(r.get("episode_held_80_oracle")),
                     _num(r.get("episode_first_80_oracle")),
                     _num(r.get("forgotten_at")),
                     f"{samples.get('oracle_successes', '-')}/{samples.get('n', '-')}",
                     _num(r.get("wall_time_s"), ".0f"),
                 ]
             )
-        rows += [
-            [vname, str(err["seed"]), err["error"], "", "", "", ""] for err in v.get("errors", [])
-        ]
+        rows += [[vname, str(err["seed"]), err["error"], *[""] * 5] for err in v.get("errors", [])]
     header = [
         "variant",
         "seed",
         "oracle success by episode",
+        ">= 80% held from",
         "first >= 80%",
         "user data forgotten at",
         "samples succeeded (oracle)",

@@ -305,6 +305,9 @@ class RunSpec:
     variant: str = ""
 
     def __post_init__(self) -> None:
+        from keyframe_lfd.sim.skills import get_skill
+
+        get_skill(self.skill)  # a skill that is not registered: named, with the registered ones
         if not isinstance(self.config, ImproveConfig | BaselineConfig):
             raise ValueError(
                 f"config: expected an ImproveConfig or a BaselineConfig, got {self.config!r}"
@@ -532,6 +535,7 @@ def run_one(
     """
     folder = RunFolder(out)
     t0 = time.perf_counter()
+    folder.check_format()  # a folder of another version is refused, and left as it is
     started = folder.has_state()
     if resume is None and folder.is_done():
         return {**folder.summary(), "reused": True}

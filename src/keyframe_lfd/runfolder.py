@@ -13,6 +13,10 @@ models/       ``goal.json``, ``action_initial.json``, ``action_episode_NNN.json`
               ``action_final.json``
 ============  ===================================================================================
 
+``config.json`` and ``state.json`` carry the folder's ``format_version`` (:data:`FORMAT_VERSION`;
+a folder written before the field is of version 1); reading a folder of another version raises a
+``ValueError`` naming the file, before anything is written into it.
+
 Every file is written atomically (:mod:`keyframe_lfd.io`). A run killed at any moment restarts
 from its last saved state: :meth:`RunWriter.resume` cuts the log back to the lines that state
 counts and rewrites the summary from it. This module sits below :mod:`keyframe_lfd.improve` and
@@ -23,6 +27,7 @@ counts and rewrites the summary from it. This module sits below :mod:`keyframe_l
 from __future__ import annotations
 
 import os
+import signal
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
@@ -40,6 +45,8 @@ from keyframe_lfd.provenance import environment
 
 __all__ = [
     "CONFIG",
+    "CRASH_AT_WRITE",
+    "FORMAT_VERSION",
     "LOG",
     "MODELS",
     "STATE",
@@ -54,6 +61,30 @@ LOG = "log.jsonl"
 STATE = "state.json"
 SUMMARY = "summary.json"
 MODELS = "models"
+
+#: The format of the run folder's files that a run continues from (``config.json``,
+#: ``state.json``); raised when they change so that an older release refuses the folder.
+FORMAT_VERSION = 1
+
+#: Test-only, off by default: ``"<run name>@<n>"`` (a run name is ``<variant>/seed_NNN``) makes
+#: the process kill itself (SIGKILL, as a segfault or the OOM killer would end it) just before
+#: its n-th write into the run folder whose path ends with that name. The tests of a crashed
+#: experiment worker set it; :func:`keyframe_lfd.experiments.run_in_worker` unsets it in the
+#: restarted attempts, so it fires once.
+CRASH_AT_WRITE = "KEYFRAME_LFD_TEST_CRASH_AT_WRITE"
+_writes: dict[str, int] = {}
+
+
+def _crash_hook(folder: Path) -> None:
+    """Count a write into ``folder``; die at the one :data:`CRASH_AT_WRITE` names."""
+    hook = os.environ.get(CRASH_AT_WRITE)
+    if not hook:
+        return
+    name, _, n = hook.rpartition("@")
+    if name and folder.as_posix().endswith(name):
+        _writes[name] = _writes.get(name, 0) + 1
+        if _writes[name] == int(n):
+            os.kill(os.getpid(), signal.SIGKILL)
 
 
 class _Saveable(Protocol):
@@ -115,17 +146,39 @@ class RunFolder:
             raise ValueError(f"{path}: expected {what}, got a JSON {kind}")
         return d
 
+    def _versioned(self, name: str, what: str) -> dict[str, Any]:
+        """``name``'s object, checked to be of :data:`FORMAT_VERSION`."""
+        d = self._object(name, what)
+        version = d.get("format_version", 1)  # folders before the field: version 1
+        if isinstance(version, bool) or version != FORMAT_VERSION:
+            raise ValueError(
+                f"{self.file(name)}: expected a run folder of format_version {FORMAT_VERSION} "
+                f"(what this keyframe_lfd reads and writes), got format_version {version!r}: "
+                f"the run was written by another version of keyframe_lfd; resume it with that "
+                f"version, or start the run again in another folder"
+            )
+        return d
+
+    def check_format(self) -> None:
+        """Raise a ``ValueError`` naming the file if ``config.json`` or ``state.json`` (those
+        there are) is of another :data:`FORMAT_VERSION` (or not JSON)."""
+        for name, what in ((CONFIG, "the config of a run"), (STATE, "the state of a run")):
+            if self.file(name).is_file():
+                self._versioned(name, what)
+
     def config(self) -> dict[str, Any]:
-        """``config.json``."""
-        return self._object(CONFIG, "the config of a run")
+        """``config.json`` (with its ``format_version``, if it has one)."""
+        return self._versioned(CONFIG, "the config of a run")
 
     def summary(self) -> dict[str, Any]:
         """``summary.json``."""
         return self._object(SUMMARY, "the summary of a run")
 
     def state(self) -> dict[str, Any]:
-        """``state.json``."""
-        return self._object(STATE, "the state of a run")
+        """``state.json``, without its ``format_version``: what the method saved."""
+        d = self._versioned(STATE, "the state of a run")
+        d.pop("format_version", None)
+        return d
 
     def log(self) -> list[dict[str, Any]]:
         """The records of ``log.jsonl``, in order."""
@@ -151,27 +204,34 @@ class RunFolder:
     def create(self, config: Mapping[str, Any], models: Mapping[str, _Saveable]) -> None:
         """A new run: the folder, ``config.json`` (with what it runs on), an empty log, and
         ``models/<name>.json`` of each of ``models``."""
+        _crash_hook(self.path)
         (self.path / MODELS).mkdir(parents=True, exist_ok=True)
-        write_json(self.file(CONFIG), {**config, "environment": environment()})
+        config = {"format_version": FORMAT_VERSION, **config, "environment": environment()}
+        write_json(self.file(CONFIG), config)
         write_jsonl(self.file(LOG), [])
         for name, model in models.items():
             self.save_model(model, name)
 
     def append(self, record: Mapping[str, Any]) -> None:
         """Append one record to the log."""
+        _crash_hook(self.path)
         append_jsonl(self.file(LOG), dict(record))
 
     def truncate_log(self, n: int) -> None:
         """Keep the first ``n`` complete lines of the log."""
+        _crash_hook(self.path)
         truncate_jsonl(self.file(LOG), n)
 
     def write_state(self, state: Mapping[str, Any]) -> None:
-        write_json(self.file(STATE), state)
+        _crash_hook(self.path)
+        write_json(self.file(STATE), {"format_version": FORMAT_VERSION, **state})
 
     def write_summary(self, summary: Mapping[str, Any]) -> None:
+        _crash_hook(self.path)
         write_json(self.file(SUMMARY), summary)
 
     def save_model(self, model: _Saveable, name: str) -> None:
+        _crash_hook(self.path)
         model.save(self.model_path(name))
 
 
@@ -281,8 +341,11 @@ class RunWriter:
             self.folder.save_model(model, name)
 
     def write_summary(self, state: _State, **extra: Any) -> None:
-        """``summary.json``: the metadata, the settings, ``extra``, the episodes, ``done``."""
+        """``summary.json``: the metadata, the settings, ``extra``, the episodes, the first and
+        the held episode of the oracle's evaluations at >= 80% (:mod:`keyframe_lfd.metrics`),
+        ``done``."""
         if self.folder is not None:
+            oracle = [e.get("oracle_success_rate") for e in state.episodes]
             self.folder.write_summary(
                 {
                     **state.metadata,
@@ -290,6 +353,8 @@ class RunWriter:
                     **extra,
                     "initial": state.episodes[0] if state.episodes else None,
                     "episodes": state.episodes[1:],
+                    "episode_first_80_oracle": metrics.episodes_to_reach(oracle),
+                    "episode_held_80_oracle": metrics.episode_held(oracle),
                     "stopped_early": bool(getattr(state, "stopped_early", False)),
                     "done": state.done,
                 }

@@ -104,14 +104,23 @@ def test_model_changes(clb):
     np.testing.assert_allclose(d.qfrc_actuator[clb._arm_dadr], tau)
 
 
-def test_stiff_model_untouched():
+def test_stiff_model_changes():
+    """The stiff arm keeps kitchen_franka's servo stiffness, force limits and rigid pads; its
+    damping acts on the velocity error (the servos' kv) and the joints get Menagerie's."""
     env = make_env("close-box", observe=zeros_observe)
     m = env.model
-    assert env._compliant is None
-    np.testing.assert_array_equal(m.actuator_gainprm[env._arm_act, 0], [870] * 4 + [120] * 3)
-    np.testing.assert_array_equal(m.dof_damping[env._arm_dadr], [100] * 4 + [10] * 3)
+    a = env._arm_act
+    assert env._compliant is None and isinstance(env._robot, C.StiffRobot)
+    np.testing.assert_array_equal(m.actuator_gainprm[a, 0], [870] * 4 + [120] * 3)
+    np.testing.assert_array_equal(m.actuator_biasprm[a, 1], [-870] * 4 + [-120] * 3)
+    np.testing.assert_array_equal(m.actuator_biasprm[a, 2], [-100] * 4 + [-10] * 3)
+    np.testing.assert_array_equal(m.actuator_forcerange[a, 1], [87] * 4 + [12] * 3)
+    np.testing.assert_array_equal(m.dof_damping[env._arm_dadr], 1.0)
+    np.testing.assert_array_equal(m.dof_armature[env._arm_dadr], 0.1)
     assert np.all(m.geom_priority[C.pad_geoms(m)] == 0)
     env.close()
+    with pytest.raises(ValueError, match="servo velocity gains"):
+        C.StiffSpec(kv=(1.0,) * 6)
 
 
 def test_post_compile_edit_matches_compiling_the_edited_model():
@@ -289,6 +298,56 @@ def test_sampled_trajectory_is_tracked_without_delay(clb):
         robot.track(d, q, np.zeros(7), clb._nsub)
     assert worst < 3e-3
     assert np.linalg.norm(d.site_xpos[clb._site] - goal[:3]) < 1e-3
+
+
+def _tracking_errors(env, skill: str) -> np.ndarray:
+    """Execute the teacher's nominal keyframes of a skill with the box out of reach; the site's
+    distance (m) to the spline's next sample at the end of every control period in motion."""
+    errs = []
+    orig = env._control_tick
+    ref = mujoco.MjData(env.model)
+
+    def tick(q_target, qdot, timer):
+        fault = orig(q_target, qdot, timer)
+        if np.any(qdot != 0):
+            ref.qpos[env._arm_qadr] = q_target + qdot / env.config.control_rate
+            mujoco.mj_kinematics(env.model, ref)
+            errs.append(np.linalg.norm(ref.site_xpos[env._site] - env.data.site_xpos[env._site]))
+        return fault
+
+    env._control_tick = tick
+    obj = env.reset(np.random.default_rng(53))
+    if skill == "close-box":
+        env.data.joint("box_free").qpos[:3] = FAR
+        mujoco.mj_forward(env.model, env.data)
+    ex = env.execute(to_robot_frame(get_skill(skill).script("good", 0.0), obj))
+    assert not ex.reason.startswith(("physics fault", "unreachable")), ex.reason
+    return np.array(errs)
+
+
+@pytest.mark.parametrize("robot", ["stiff", "compliant"])
+def test_arm_tracks_the_commanded_path_in_free_space(robot):
+    """Either arm follows the spline within 2 mm RMS (a position-controlled Panda: 1-2 mm)."""
+    env = make_env("close-box", robot=robot, observe=zeros_observe)
+    try:
+        e = _tracking_errors(env, "close-box")
+    finally:
+        env.close()
+    assert len(e) > 50
+    assert math.sqrt(np.mean(e**2)) < 2e-3 and e.max() < 5e-3
+
+
+def test_stiff_arm_feedforward_halves_the_tracking_error():
+    """The servos' inverse-dynamics feed-forward takes the lag of the PD alone down."""
+    rms = {}
+    for ff in (True, False):
+        env = make_env("close-box", observe=zeros_observe)
+        env._robot.controller.spec = C.StiffSpec(feedforward=ff)
+        try:
+            rms[ff] = math.sqrt(np.mean(_tracking_errors(env, "close-box") ** 2))
+        finally:
+            env.close()
+    assert rms[True] < 0.5 * rms[False]
 
 
 def test_reference_history_restarts_when_not_chained(clb):

@@ -1,10 +1,27 @@
-"""The compliant robot: a torque-driven Cartesian impedance controller and soft fingertip pads.
+"""The two arms: the stiff (position-controlled) Panda and the compliant one (a torque-driven
+Cartesian impedance controller and soft fingertip pads).
 
 The paper credits its real robot's faster self-improvement to "a compliant robot with soft
-fingers". The default ("stiff") simulated robot drives the Panda's joints with the kitchen_franka
-position servos (kp 870 / 120 N m/rad, 87 / 12 N m force limits, joint damping 100 / 10
-N m s/rad): at the hand it is as stiff as a joint impedance controller. This module turns the same
-model into the "compliant" robot.
+fingers"; its simulation (and the default "stiff" robot here) is position-controlled. Both arms
+are the kitchen_franka Panda with the joint damping and armature of MuJoCo Menagerie's Panda
+(below), gravity-compensated; they differ in the controller and the finger pads.
+
+The stiff robot: joint position servos with an inverse-dynamics feed-forward
+----------------------------------------------------------------------------
+The kitchen_franka position actuators keep their stiffness ``kp`` (870 N m/rad on joints 1-4,
+120 on 5-7) and force limits (87 / 12 N m); the viscous damping the assets put on the joints
+(100 / 10 N m s/rad) moves into the servos as their velocity gain ``kv`` (MuJoCo's position
+actuator ``kv``, integrated implicitly), so that it acts on the velocity *error*. Every physics
+step (:class:`JointServo`) the command is the sampled joint reference continued between samples
+(as for the compliant arm, below) plus the feed-forward ``(kv qdot_ref + M qddot_ref + B qdot_ref
++ c) / kp``: the servo torque is ``kp e + kv (qdot_ref - qdot) + M qddot_ref + B qdot_ref + c``,
+clipped to the force limits, as a real position-controlled robot's joint controller tracks its
+interpolated commands with a model-based feed-forward. With the damping on the joints instead,
+moving joint 2 at 0.9 rad/s took 90 N m of its 87 N m limit and the hand trailed the spline by
+12 mm RMS (57 mm at most) in free space, sweeping its fingers under the path; now 0.4 mm RMS
+(2.6 mm at most; 1.4 mm RMS without the feed-forward), about what a real Panda's position
+control achieves (1-2 mm). ``benchmarks/arm_tracking_dev.py``; ``docs/decisions.md``. At the
+hand the servos are about 1600 N/m stiff (close-box press pose), ten times the compliant arm.
 
 Arm: Cartesian impedance control with gravity compensation
 ----------------------------------------------------------
@@ -58,12 +75,12 @@ practice), its site velocity ``v_des = J(q_ref) qdot_ref``, the posture and the 
 
 Joint damping and armature
 --------------------------
-The kitchen_franka assets give the arm joints a viscous damping of 100 (joints 1-4) and 10 (5-7) N
-m s/rad: seen at the hand (``(J B^-1 J^T)^-1`` at the close-box home pose) that is 120-810 N s/m,
-5-33 times the controller's own ``2 sqrt(150) = 24.5`` N s/m, and moving joint 2 at 0.9 rad/s takes
-90 N m of the 87 N m limit (the stiff robot saturates there and lags the spline by up to 3.5 cm):
-with it the hand would be sluggish and stiff against fast pushes whatever ``K`` is. The compliant
-robot uses MuJoCo Menagerie's Panda values (``franka_emika_panda/panda.xml``: ``<joint
+The kitchen_franka assets give the arm joints a viscous damping of 100 (joints 1-4) and 10 (5-7)
+N m s/rad: seen at the hand (``(J B^-1 J^T)^-1`` at the close-box home pose) that is 120-810 N s/m,
+5-33 times the impedance controller's own ``2 sqrt(150) = 24.5`` N s/m, and moving joint 2 at
+0.9 rad/s takes 90 N m of the 87 N m limit: with it the hand would be sluggish and stiff against
+fast pushes whatever ``K`` is, and the stiff robot's servos saturate. Both arms use
+MuJoCo Menagerie's Panda values (``franka_emika_panda/panda.xml``: ``<joint
 armature="0.1" damping="1"/>``) [2] for the seven arm joints (2-23 N s/m at the hand), and the
 feed-forward cancels the 1 N m s/rad along the reference. The armature (the motors' reflected
 inertia) also makes the controller's damping integrable: with the kitchen_franka link inertias
@@ -151,9 +168,13 @@ __all__ = [
     "ROBOTS",
     "CompliantRobot",
     "CompliantSpec",
-    "ImpedanceGains",
     "ImpedanceController",
+    "ImpedanceGains",
+    "JointServo",
+    "StiffRobot",
+    "StiffSpec",
     "make_compliant",
+    "make_stiff",
     "pad_geoms",
 ]
 
@@ -267,6 +288,40 @@ class CompliantSpec:
             raise ValueError(f"expected a valid solimp, got {self.pad_solimp}")
 
 
+@dataclass(frozen=True)
+class StiffSpec:
+    """How the model is changed for the stiff (position-controlled) robot: see the module
+    docstring, "The stiff robot".
+
+    Attributes
+    ----------
+    kv : tuple of 7 float
+        The servos' velocity gains, N m s/rad (kitchen_franka's joint damping, 100 and 10, now
+        acting on the velocity error instead of the velocity).
+    joint_damping : float
+        Viscous damping of the seven arm joints, N m s/rad (Menagerie Panda: 1).
+    joint_armature : float
+        Armature of the seven arm joints, kg m^2 (Menagerie Panda: 0.1).
+    feedforward : bool
+        Add the reference's inverse dynamics ``M qddot_ref + B qdot_ref + c`` to the servo
+        torque.
+    """
+
+    kv: tuple[float, ...] = (100.0,) * 4 + (10.0,) * 3
+    joint_damping: float = 1.0
+    joint_armature: float = 0.1
+    feedforward: bool = True
+
+    def __post_init__(self) -> None:
+        if len(self.kv) != 7 or not all(math.isfinite(v) and v >= 0 for v in self.kv):
+            raise ValueError(f"expected 7 servo velocity gains >= 0, got {self.kv}")
+        if not (self.joint_damping >= 0 and self.joint_armature >= 0):
+            raise ValueError(
+                f"expected joint damping and armature >= 0, got {self.joint_damping}, "
+                f"{self.joint_armature}"
+            )
+
+
 def pad_geoms(model: mujoco.MjModel) -> np.ndarray:
     """Ids of the finger pad geoms: the colliding capsules of the two finger bodies.
 
@@ -286,6 +341,16 @@ def pad_geoms(model: mujoco.MjModel) -> np.ndarray:
         and (model.geom_contype[g] or model.geom_conaffinity[g])
     ]
     return np.array(ids, dtype=int)
+
+
+def _set_arm_joints(
+    model: mujoco.MjModel, arm_joints: Sequence[str], damping: float, armature: float
+) -> None:
+    """Give the arm joints a viscous damping (N m s/rad) and an armature (kg m^2)."""
+    for name in arm_joints:
+        dof = model.jnt_dofadr[model.joint(name).id]
+        model.dof_damping[dof] = damping
+        model.dof_armature[dof] = armature
 
 
 def make_compliant(
@@ -324,10 +389,7 @@ def make_compliant(
         model.actuator_biasprm[a] = 0.0
         model.actuator_ctrlrange[a] = (lo, hi)
         model.actuator_ctrllimited[a] = 1
-    for name in arm_joints:
-        dof = model.jnt_dofadr[model.joint(name).id]
-        model.dof_damping[dof] = spec.joint_damping
-        model.dof_armature[dof] = spec.joint_armature
+    _set_arm_joints(model, arm_joints, spec.joint_damping, spec.joint_armature)
     pads = pad_geoms(model)
     model.geom_solref[pads] = spec.pad_solref
     model.geom_solimp[pads] = spec.pad_solimp
@@ -340,7 +402,126 @@ def make_compliant(
     mujoco.mj_setConst(model, mujoco.MjData(model))
 
 
-class ImpedanceController:
+class _SampledReference:
+    """A joint trajectory sampled every control period, continued between the samples.
+
+    The environment passes one sample per control period; the controllers evaluate the
+    reference at every physics step (:meth:`_joint_reference`), as a real robot's controller
+    interpolates its commands at 1 kHz.
+    """
+
+    n: int
+
+    def _init_reference(self, n: int) -> None:
+        # the joint-trajectory segment: q(tau) = q0 + v0 tau + a tau^2 / 2, tau in (0, period]
+        self._joint_mode = False
+        self._q0 = np.zeros(n)
+        self._v0 = np.zeros(n)
+        self._a = np.zeros(n)
+        self._period = 0.0
+        self._clock = 0.0
+        # history of the sampled references, for the velocity and acceleration estimates
+        self._last_q: np.ndarray | None = None
+        self._last_u = np.zeros(n)
+        self._last_alpha = np.zeros(n)
+
+    def set_reference(self, q_ref: np.ndarray, qdot_ref: np.ndarray, period: float) -> None:
+        """Follow a joint trajectory sampled every ``period`` seconds, one sample at a time.
+
+        With ``u_i = qdot_ref`` (the backward difference ``(q_i - q_(i-1)) / period``, the
+        velocity half a period ago) and ``alpha_i = (u_i - u_(i-1)) / period`` (the
+        acceleration one period ago), the acceleration over the coming period is extrapolated
+        to its middle, ``a = alpha_i + 1.5 (alpha_i - alpha_(i-1))``, and the reference is the
+        quadratic ``q(tau) = q_i + (u_i + a period / 2) tau + a tau^2 / 2``, ``0 < tau <=
+        period``: it ends within ``O(jerk period^3)`` of the next sample, so the hand follows
+        the samples without a period's delay. When ``q_ref - qdot_ref period`` is not the
+        previous reference (the first sample, or a new trajectory after a reset) the history
+        restarts: ``alpha = 0``.
+
+        Parameters
+        ----------
+        q_ref : array, shape (n,)
+            Joint reference (the IK solution of a trajectory sample); its site pose is the pose
+            target and the reference itself the null-space posture.
+        qdot_ref : array, shape (n,)
+            ``(q_ref - previous q_ref) / period``; zero while holding.
+        period : float
+            Seconds between samples (> 0).
+        """
+        if not period > 0:
+            raise ValueError(f"expected a period > 0, got {period}")
+        q = np.asarray(q_ref, dtype=float).copy()
+        u = np.asarray(qdot_ref, dtype=float).copy()
+        chained = self._last_q is not None and np.allclose(
+            q - u * period, self._last_q, rtol=0.0, atol=1e-9
+        )
+        if chained:
+            alpha = (u - self._last_u) / period
+            a = alpha + 1.5 * (alpha - self._last_alpha)
+        else:
+            alpha = np.zeros(self.n)
+            a = np.zeros(self.n)
+        self._last_q, self._last_u, self._last_alpha = q, u, alpha
+        self._joint_mode = True
+        self._q0 = q
+        self._v0 = u + a * (period / 2)
+        self._a = a
+        self._period = float(period)
+        self._clock = 0.0
+
+    def restart_reference(self) -> None:
+        """Forget the sampled history (a new trajectory from a reset state follows)."""
+        self._last_q = None
+
+    def _joint_reference(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """The reference at the internal clock: ``(q, qdot, qddot, moving)``, each (n,) but
+        ``moving``; held (zero velocity and acceleration) once the period is over."""
+        tau = min(self._clock, self._period)
+        moving = self._clock <= self._period * (1.0 + 1e-9)
+        qr = self._q0 + self._v0 * tau + 0.5 * self._a * tau * tau
+        if moving:
+            return qr, self._v0 + self._a * tau, self._a.copy(), True
+        return qr, np.zeros(self.n), np.zeros(self.n), False
+
+
+def make_stiff(
+    model: mujoco.MjModel,
+    arm_joints: Sequence[str],
+    arm_actuators: Sequence[str],
+    spec: StiffSpec | None = None,
+) -> None:
+    """Change a compiled scene model, in place, into the stiff robot.
+
+    The arm's position actuators keep their stiffness and force limits and get the velocity
+    gains ``spec.kv`` (MuJoCo's ``kv``: ``biasprm[2] = -kv``, integrated implicitly by the
+    implicit-fast integrator) and no control range (the force range is the motor's limit; the
+    feed-forward rides on the position command); the arm joints get ``spec.joint_damping``
+    and ``spec.joint_armature``. ``mj_setConst`` recomputes the inertia-dependent constants.
+
+    Parameters
+    ----------
+    model : mujoco.MjModel
+    arm_joints : sequence of str
+        The seven arm joint names.
+    arm_actuators : sequence of str
+        Their position actuators, same order.
+    spec : StiffSpec, optional
+    """
+    spec = spec or StiffSpec()
+    for name, kv in zip(arm_actuators, spec.kv, strict=True):
+        a = model.actuator(name).id
+        kp = model.actuator_gainprm[a, 0]
+        if not (model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_AFFINE and kp > 0):
+            raise ValueError(f"expected a position actuator {name!r}, got gain {kp}")
+        if not (model.actuator_forcelimited[a] and model.actuator_forcerange[a, 1] > 0):
+            raise ValueError(f"expected a force-limited actuator {name!r}")
+        model.actuator_biasprm[a, 2] = -kv
+        model.actuator_ctrllimited[a] = 0
+    _set_arm_joints(model, arm_joints, spec.joint_damping, spec.joint_armature)
+    mujoco.mj_setConst(model, mujoco.MjData(model))
+
+
+class ImpedanceController(_SampledReference):
     """Cartesian impedance control of one site by the torques of a set of hinge joints.
 
     The reference is either a fixed pose (:meth:`set_pose`) or the continuation of a sampled
@@ -387,17 +568,7 @@ class ImpedanceController:
         self._ref = mujoco.MjData(model)  # scratch data for the reference's kinematics
         self._full = np.zeros(model.nv)
         self._mq = np.zeros(model.nv)
-        # the joint-trajectory segment: q(tau) = q0 + v0 tau + a tau^2 / 2, tau in (0, period]
-        self._joint_mode = False
-        self._q0 = np.zeros(n)
-        self._v0 = np.zeros(n)
-        self._a = np.zeros(n)
-        self._period = 0.0
-        self._clock = 0.0
-        # history of the sampled references, for the velocity and acceleration estimates
-        self._last_q: np.ndarray | None = None
-        self._last_u = np.zeros(n)
-        self._last_alpha = np.zeros(n)
+        self._init_reference(n)
         #: Current reference (updated by :meth:`step`).
         self.pos_des = np.zeros(3)
         self.quat_des = np.array([1.0, 0.0, 0.0, 0.0])
@@ -454,67 +625,19 @@ class ImpedanceController:
         self.qdot_des = np.zeros(self.n)
         self.qacc_des = np.zeros(self.n)
 
-    def set_reference(self, q_ref: np.ndarray, qdot_ref: np.ndarray, period: float) -> None:
-        """Follow a joint trajectory sampled every ``period`` seconds, one sample at a time.
-
-        With ``u_i = qdot_ref`` (the backward difference ``(q_i - q_(i-1)) / period``, the
-        velocity half a period ago) and ``alpha_i = (u_i - u_(i-1)) / period`` (the
-        acceleration one period ago), the acceleration over the coming period is extrapolated
-        to its middle, ``a = alpha_i + 1.5 (alpha_i - alpha_(i-1))``, and the reference is the
-        quadratic ``q(tau) = q_i + (u_i + a period / 2) tau + a tau^2 / 2``, ``0 < tau <=
-        period``: it ends within ``O(jerk period^3)`` of the next sample, so the hand follows
-        the samples without a period's delay. When ``q_ref - qdot_ref period`` is not the
-        previous reference (the first sample, or a new trajectory after a reset) the history
-        restarts: ``alpha = 0``.
-
-        Parameters
-        ----------
-        q_ref : array, shape (n,)
-            Joint reference (the IK solution of a trajectory sample); its site pose is the pose
-            target and the reference itself the null-space posture.
-        qdot_ref : array, shape (n,)
-            ``(q_ref - previous q_ref) / period``; zero while holding.
-        period : float
-            Seconds between samples (> 0).
-        """
-        if not period > 0:
-            raise ValueError(f"expected a period > 0, got {period}")
-        q = np.asarray(q_ref, dtype=float).copy()
-        u = np.asarray(qdot_ref, dtype=float).copy()
-        chained = self._last_q is not None and np.allclose(
-            q - u * period, self._last_q, rtol=0.0, atol=1e-9
-        )
-        if chained:
-            alpha = (u - self._last_u) / period
-            a = alpha + 1.5 * (alpha - self._last_alpha)
-        else:
-            alpha = np.zeros(self.n)
-            a = np.zeros(self.n)
-        self._last_q, self._last_u, self._last_alpha = q, u, alpha
-        self._joint_mode = True
-        self._q0 = q
-        self._v0 = u + a * (period / 2)
-        self._a = a
-        self._period = float(period)
-        self._clock = 0.0
-
     def _evaluate(self) -> None:
         """The joint-trajectory reference at the internal clock (held after the period)."""
-        tau = min(self._clock, self._period)
-        moving = self._clock <= self._period * (1.0 + 1e-9)
-        qr = self._q0 + self._v0 * tau + 0.5 * self._a * tau * tau
+        qr, qd, qa, moving = self._joint_reference()
         pose = self.site_pose(qr)
         self.pos_des = pose[:3]
         self.quat_des = pose[3:]
         self.q_posture = qr
+        self.qdot_des = qd
+        self.qacc_des = qa if self.gains.feedforward else np.zeros(self.n)
         if moving:
-            self.qdot_des = self._v0 + self._a * tau
-            self.qacc_des = self._a.copy() if self.gains.feedforward else np.zeros(self.n)
             mujoco.mj_comPos(self.model, self._ref)
             self.twist_des = self.jacobian(self._ref) @ self.qdot_des
         else:
-            self.qdot_des = np.zeros(self.n)
-            self.qacc_des = np.zeros(self.n)
             self.twist_des = np.zeros(6)
 
     # ------------------------------------------------------------------ control law
@@ -565,6 +688,90 @@ class ImpedanceController:
             mujoco.mj_step2(m, data)
 
 
+class JointServo(_SampledReference):
+    """Joint position servos with an inverse-dynamics feed-forward: the stiff robot's control.
+
+    Each arm joint's position actuator (stiffness ``kp``, velocity gain ``kv``, see
+    :func:`make_stiff`) is commanded, at every physics step,
+
+        ctrl = q_ref + (kv qdot_ref + tau_ff) / kp,   tau_ff = M(q) qddot_ref + B qdot_ref + c
+
+    so that its torque is ``kp (q_ref - q) + kv (qdot_ref - qdot) + tau_ff``, clipped to the
+    motor's force limit: a PD servo on the tracking error plus the torque the reference motion
+    needs (``c`` the Coriolis and centrifugal torque, ``B`` the joint damping; gravity is
+    compensated by ``body_gravcomp``). The reference is the sampled joint trajectory continued
+    between samples (:meth:`set_reference`) or a held posture (:meth:`set_position`).
+
+    Parameters
+    ----------
+    model : mujoco.MjModel
+        Changed by :func:`make_stiff`.
+    joints, actuators : sequence of str
+        Arm joints and their position actuators, same order.
+    spec : StiffSpec, optional
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        joints: Sequence[str],
+        actuators: Sequence[str],
+        spec: StiffSpec | None = None,
+    ) -> None:
+        self.model = model
+        self.spec = spec or StiffSpec()
+        jids = [model.joint(j).id for j in joints]
+        self.qpos_adr = np.array([model.jnt_qposadr[j] for j in jids])
+        self.dof_adr = np.array([model.jnt_dofadr[j] for j in jids])
+        self.act = np.array([model.actuator(a).id for a in actuators])
+        self.kp = model.actuator_gainprm[self.act, 0].copy()
+        self.kv = -model.actuator_biasprm[self.act, 2].copy()
+        self.limit = model.actuator_forcerange[self.act, 1].copy()
+        self.n = len(jids)
+        self._full = np.zeros(model.nv)
+        self._mq = np.zeros(model.nv)
+        self._init_reference(self.n)
+        self.q_des = np.zeros(self.n)
+        self.qdot_des = np.zeros(self.n)
+        self.qacc_des = np.zeros(self.n)
+
+    def set_position(self, q: np.ndarray) -> None:
+        """Hold the joint posture ``q`` (n,) (no trajectory)."""
+        self._joint_mode = False
+        self._last_q = None
+        self.q_des = np.asarray(q, dtype=float).copy()
+        self.qdot_des = np.zeros(self.n)
+        self.qacc_des = np.zeros(self.n)
+
+    def command(self, data: mujoco.MjData) -> np.ndarray:
+        """The position commands for the current state and reference, shape (n,).
+
+        ``data`` must hold the current position- and velocity-dependent quantities (after
+        ``mj_step1`` or ``mj_forward``).
+        """
+        ff = self.kv * self.qdot_des
+        if self.spec.feedforward:
+            dof = self.dof_adr
+            self._full[:] = 0.0
+            self._full[dof] = self.qacc_des
+            mujoco.mj_mulM(self.model, data, self._mq, self._full)
+            ff = ff + self._mq[dof] + self.model.dof_damping[dof] * self.qdot_des
+            ff += data.qfrc_bias[dof] - data.qfrc_gravcomp[dof]
+        return self.q_des + ff / self.kp
+
+    def step(self, data: mujoco.MjData, nstep: int = 1) -> None:
+        """Advance the physics ``nstep`` steps, re-evaluating reference and commands at each."""
+        m = self.model
+        dt = m.opt.timestep
+        for _ in range(nstep):
+            if self._joint_mode:
+                self._clock += dt
+                self.q_des, self.qdot_des, self.qacc_des, _ = self._joint_reference()
+            mujoco.mj_step1(m, data)
+            data.ctrl[self.act] = self.command(data)
+            mujoco.mj_step2(m, data)
+
+
 @dataclass
 class CompliantRobot:
     """The compliant robot of one environment: the model changes and the controller.
@@ -603,6 +810,41 @@ class CompliantRobot:
 
         ``qdot_ref`` is the environment's ``(q_ref - previous q_ref) * control_rate``.
         """
+        period = nstep * self.controller.model.opt.timestep
+        self.controller.set_reference(q_ref, qdot_ref, period)
+        self.controller.step(data, nstep)
+
+
+@dataclass
+class StiffRobot:
+    """The stiff robot of one environment: the model changes and the servos.
+
+    Attributes
+    ----------
+    controller : JointServo
+    spec : StiffSpec
+    """
+
+    controller: JointServo
+    spec: StiffSpec
+
+    @classmethod
+    def install(
+        cls,
+        model: mujoco.MjModel,
+        arm_joints: Sequence[str],
+        arm_actuators: Sequence[str],
+        spec: StiffSpec | None = None,
+    ) -> StiffRobot:
+        """Change ``model`` in place (:func:`make_stiff`) and build its servos."""
+        spec = spec or StiffSpec()
+        make_stiff(model, arm_joints, arm_actuators, spec)
+        return cls(controller=JointServo(model, arm_joints, arm_actuators, spec), spec=spec)
+
+    def track(
+        self, data: mujoco.MjData, q_ref: np.ndarray, qdot_ref: np.ndarray, nstep: int
+    ) -> None:
+        """Follow one control period of the joint reference (``nstep`` physics steps)."""
         period = nstep * self.controller.model.opt.timestep
         self.controller.set_reference(q_ref, qdot_ref, period)
         self.controller.step(data, nstep)

@@ -61,7 +61,7 @@ from keyframe_lfd.trajectory import QuinticTrajectory
 
 from . import scene as sc
 from .camera import Camera, RGBDFrame
-from .control import ROBOTS, CompliantRobot, CompliantSpec, ImpedanceGains
+from .control import ROBOTS, CompliantRobot, CompliantSpec, ImpedanceGains, StiffRobot
 from .ik import IKSolver
 from .skills import OracleResult, Skill, get_skill
 
@@ -273,14 +273,15 @@ class SimEnv:
         self._finger_act = np.array(
             [m.actuator("r_gripper_finger_joint").id, m.actuator("l_gripper_finger_joint").id]
         )
-        kp = m.actuator_gainprm[self._arm_act, 0]
-        self._ff = m.dof_damping[self._arm_dadr] / kp  # damping lag feed-forward, s
-        # the compliant robot drives the arm by torque: its model and controller
+        # the arm's model changes and its controller (sim/control.py)
+        acts = [m.actuator(int(a)).name for a in self._arm_act]
         self._compliant: CompliantRobot | None = None
         if cfg.robot == "compliant":
-            acts = [m.actuator(int(a)).name for a in self._arm_act]
             gains = CompliantSpec(gains=ImpedanceGains(*cfg.stiffness))
             self._compliant = CompliantRobot.install(m, EE_SITE, ARM_JOINTS, acts, gains)
+            self._robot: CompliantRobot | StiffRobot = self._compliant
+        else:
+            self._robot = StiffRobot.install(m, ARM_JOINTS, acts)
         self._site = m.site(EE_SITE).id
         self._nsub = max(1, round(1.0 / (cfg.control_rate * cfg.timestep)))
         self.target_rgb = np.array(spec.target_rgb)
@@ -320,6 +321,7 @@ class SimEnv:
         d.qpos[self._arm_qadr] = self.q_home
         d.qpos[self._finger_qadr] = self._finger_ctrl
         d.ctrl[self._arm_act] = self.q_home if self._compliant is None else 0.0  # torques
+        self._robot.controller.restart_reference()
         d.ctrl[self._finger_act] = self._finger_ctrl
 
     def hold_home(self, nstep: int) -> None:
@@ -694,13 +696,9 @@ class SimEnv:
         return self._fault()
 
     def _step(self, q_target: np.ndarray, qdot: np.ndarray, nstep: int) -> None:
-        """``nstep`` physics steps towards the arm joint target ``q_target`` (rad/s ``qdot``):
-        position servos with a velocity feed-forward (stiff), or the impedance controller."""
-        if self._compliant is not None:
-            self._compliant.track(self.data, q_target, qdot, nstep)
-            return
-        self.data.ctrl[self._arm_act] = q_target + self._ff * qdot
-        mujoco.mj_step(self.model, self.data, nstep=nstep)
+        """``nstep`` physics steps following the arm joint target ``q_target`` (rad/s ``qdot``):
+        the position servos (stiff) or the impedance controller (compliant)."""
+        self._robot.track(self.data, q_target, qdot, nstep)
 
     def _at_rest(self, tolerance: float) -> bool:
         """Whether every joint speed of the scene (all of ``qvel``) is below ``tolerance``."""

@@ -125,20 +125,13 @@ stable only at 0.5 ms. The default 4 ms step is kept: 2 ms changes the keyframe 
 
 What it changes
 ---------------
-Per execution the compliant robot costs 1.5x the wall time of the stiff one (close-box 0.29 vs
-0.19 s, pour 0.85 vs 0.57 s). It pours as well (good demonstrations 10/10, samples of a good
-model 19/20, as the stiff robot), but closes the box less often: the teacher's press keyframe
-leaves the fingertips 3.5 mm above the closed lid, and a 150 N/m hand yields ~1 cm to the
-hinge's friction, so 4 of 10 good demonstrations leave the lid at 11-16 deg (> 10 deg, the
-oracle's tolerance; stiff: 1 of 10); samples of a good model succeed 17/20 (stiff 20/20). The
-soft pads play no part in that (kitchen_franka's pads on the compliant arm: the same 6/10).
-Nor does compliance help from the paper's robot-style bad keyframes ("bad-robot"): samples of
-models learned from them (teacher seeds 50-59, 20 per seed) close the box 0% of the time at
-lambda 1 and 1.5 (stiff: 5% and 4%). Every failure, on either robot, is a lid left open, mostly
-still standing (> 90 deg): the raised push keyframe meets only the lid's tip, which the stiff
-hand drives over now and then and the compliant hand, yielding, slides past; no failure is a
-box pushed or tipped, the failure a compliant hand avoids. franka_ros' default (200 N/m,
-20 N m/rad) and largest (400, 100) gains do no better (0/60 and 1/60 at lambda 1, stiff 8/60).
+Per execution the compliant robot costs about 1.9x the wall time of the stiff one (close-box
+0.17 vs 0.09 s on this machine). On the physical box (a light lid that falls shut once pushed
+past vertical, :mod:`keyframe_lfd.sim.skills.close_box`) the two arms close it alike: good models
+99% on either, the robot-style bad model 13% (compliant) and 17% (stiff) under the robot
+conditions; they pour alike (good models 97%, bad samples 11%). The lid no longer needs
+pressing against friction, so the compliant hand's yielding costs nothing, and the stiff hand no
+longer sweeps under its path. Measurements: ``docs/decisions.md`` ("Which arm fig8 runs").
 
 References
 ----------

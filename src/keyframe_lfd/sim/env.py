@@ -12,8 +12,9 @@ Execution of a keyframe sequence (``execute``)
 3. Every sample is turned into arm joint targets by damped-least-squares IK (warm-started from the
    previous sample). If any sample cannot be reached within the joint limits the execution fails
    before any motion, with ``reason`` ``"unreachable: ..."`` (which keyframe, how far off).
-4. The position actuators track the joint targets (with a velocity feed-forward that cancels the
-   joint damping's lag); physics runs at ``timestep`` seconds. When a keyframe is reached the
+4. The arm's controller (:mod:`keyframe_lfd.sim.control`: position servos or the impedance
+   controller) follows the joint targets, continued between samples at every physics step;
+   physics runs at ``timestep`` seconds. When a keyframe is reached the
    target is held for ``settle_time`` seconds (or, with ``settle_tolerance``, until everything is
    at rest, at most that long), then the overhead camera renders an RGB-D frame and the
    perception pipeline turns it into the goal keyframe (one row of ``Q``).
@@ -131,7 +132,8 @@ class SimConfig:
     home_position : tuple of float, length 3
         End-effector position at reset, robot frame (m).
     robot : str
-        ``"stiff"`` (the kitchen_franka joint position servos: the paper's simulation) or
+        ``"stiff"`` (joint position servos with an inverse-dynamics feed-forward, the
+        kitchen_franka gains: the paper's simulation) or
         ``"compliant"`` (Cartesian impedance control and soft fingertip pads, as the paper's
         robot: :mod:`keyframe_lfd.sim.control`).
     stiffness : tuple of float, length 2

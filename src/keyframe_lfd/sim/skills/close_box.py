@@ -5,31 +5,55 @@ The box
 A box of outer size 0.108 m (depth, along its x axis, which at zero yaw points away from the
 robot) x 0.165 m (width, y) x 0.103 m (height, z, lid included), as in the paper, of one solid
 red. It is an open container (bottom and four 5 mm walls, 0.097 m high; 1.5 kg, most of it in the
-bottom, friction 1 with the table, on a free joint) with a 6 mm lid (50 g) on a hinge along the
-top edge of the wall nearest the robot (box x = -0.054). The hinge angle is the lid's opening
-angle: 0 is closed (the lower joint limit is the closed stop: the lid lies on the walls) and the
-upper limit is ``LID_MAX_OPEN`` (120 deg). The lid starts at ``LID_START_OPEN`` (110 deg): just
-past vertical, leaning towards the robot, its outer face turned to the robot and its tip about
-0.15 m above the box centre. The hinge has dry friction ``LID_FRICTIONLOSS`` (0.1 N m, about four
-times the lid's largest gravity torque) and a little viscous damping, so the lid stays at
-whatever angle it is left (like a stiff cardboard hinge): it stays open until pushed, and it
-closes only when the gripper pushes it over *and* presses it down. A careless push can still
-slide or tip the box, which the oracle checks. The box's pose is its body frame: the geometric
-centre of the closed box (0.0515 m above the table), yaw about z.
+bottom, friction 1 with the table, on a free joint) with a 6 mm lid on a hinge along the top edge
+of the wall nearest the robot (box x = -0.054). The hinge angle is the lid's opening angle: 0 is
+closed, the lid lying on the walls. The box's pose is its body frame: the geometric centre of the
+closed box (0.0515 m above the table), yaw about z.
+
+The lid and its hinge are a cardboard box's (the values' evidence: ``docs/decisions.md``):
+
+* mass ``LID_MASS`` 9 g: corrugated board weighs about 0.5 kg/m^2, times the lid's 0.0178 m^2;
+  its inertia about the hinge is ``m L^2 / 3`` = 3.5e-5 kg m^2 and its largest gravity torque
+  ``m g L / 2`` = 4.8e-3 N m (``L`` = 0.108 m);
+* dry friction ``LID_FRICTIONLOSS`` 5e-4 N m, a tenth of that torque: a crease has little dry
+  friction (and the paper's Gazebo none unless told), so the lid balances only within
+  ``asin(0.1)`` = 6 deg of vertical and falls shut or open beyond (shut from 75 deg in 0.3 s);
+* damping ``LID_DAMPING`` 1e-5 N m s/rad: a time constant ``I / b`` of 3.5 s, far longer than a
+  fall, of the order of the air's drag on a flat lid swinging at a few rad/s;
+* no armature (``LID_ARMATURE``): a crease has no motor inertia to add, and the implicit-fast
+  integrator at the 4 ms step needs none (no physics fault in 1000 random pushes);
+* two stops, the joint's limits: 0 (the walls; MuJoCo does not collide a body with its parent,
+  so the stop is the lid's support) and ``LID_MAX_OPEN``, 110 deg, the open stop the lid starts
+  on (``LID_START_OPEN``: leaning towards the robot, its outer face turned to the robot and its
+  tip about 0.15 m above the box centre). MuJoCo's constraints are soft in proportion to the
+  inverse inertia, so a 9 g lid with the default stop parameters sinks 9 deg into the box under
+  the stiff arm's press; ``LID_STOP_SOLREF`` (a time constant of two physics steps, MuJoCo's
+  smallest recommended) and ``LID_STOP_SOLIMP`` (impedance 0.999) make the stops as rigid for the
+  lid as walls are (< 0.2 deg under the same press).
+
+Pushed past vertical the lid therefore falls shut by itself; left before vertical it falls back
+onto its open stop. A careless push can still slide or tip the box, which the oracle checks.
 
 The teacher
 -----------
 Four keyframes with the gripper pointing down and closed (:data:`POSITIONS`); a quarter of the
-demonstrations stop once more on the way (:data:`EXTRA`). Kinds:
+demonstrations stop once more on the way (:data:`EXTRA`). The press keyframe puts the fingertips
+5 mm into the closed lid: a person pressing a lid shut pushes the hand onto it (the teacher
+records where the hand got to, :mod:`keyframe_lfd.sim.teacher`). Kinds:
 
 ``good``
     The script as designed.
 ``bad``
     The paper's CLB-sim modification (Sec. V-A): a constant bias of 0.027 m added to the second
-    keyframe vertically (up) and horizontally away from the box (towards the robot, box -x).
+    keyframe vertically (up) and horizontally away from the box (towards the robot, box -x),
+    "forcing it away from the box".
 ``bad-robot``
-    The paper's CLB-robot modification (Sec. V-B): the second keyframe pushed 0.03 m away from
-    the robot horizontally (box +x) and 0.03 m up; the third keyframe 0.03 m up.
+    The paper's CLB-robot modification (Sec. V-B), "similar to the simulation case": the second
+    keyframe pushed 0.03 m up and 0.03 m horizontally away from the box (towards the robot,
+    box -x, as in Sec. V-A), the third keyframe 0.03 m up, away from the box. (The other reading
+    of "away from the robot", box +x, moves the push further over the lid, which is hinged on
+    the robot's side, and closes the box 86% of the time: not the paper's 0%; see
+    ``docs/decisions.md``.)
 
 The oracle
 ----------
@@ -56,12 +80,15 @@ BOX_SIZE = (0.108, 0.165, 0.103)
 BOX_RGB = (0.85, 0.08, 0.08)
 BOX_WALL = 0.005
 LID_THICKNESS = 0.006
-LID_MAX_OPEN = math.radians(120.0)
-LID_START_OPEN = math.radians(110.0)
-LID_DAMPING = 0.02
-LID_FRICTIONLOSS = 0.1
+LID_MAX_OPEN = math.radians(110.0)
+LID_START_OPEN = LID_MAX_OPEN
+LID_MASS = 0.009
+LID_FRICTIONLOSS = 5e-4
+LID_DAMPING = 1e-5
+LID_ARMATURE = 0.0
+LID_STOP_SOLREF = (0.008, 1.0)
+LID_STOP_SOLIMP = (0.95, 0.999, 0.001)
 BOX_MASS = 1.5
-LID_MASS = 0.05
 
 LID_TOLERANCE = math.radians(10.0)
 MAX_BOX_SHIFT = 0.05
@@ -78,7 +105,7 @@ POSITIONS = np.array(
     [
         [-0.165, 0.0, 0.165],  # 1 approach: in front of the open lid, fingertips at mid-lid height
         [-0.020, 0.0, 0.194],  # 2 push the lid over, past vertical, near its tip
-        [0.010, 0.0, 0.105],  # 3 press the lid shut, fingertips on the lid's middle
+        [0.010, 0.0, 0.0965],  # 3 press the lid shut: fingertips 5 mm into the lid's middle
         [-0.120, 0.0, 0.260],  # 4 retract up and back, out of the way of the camera
     ]
 )
@@ -91,7 +118,8 @@ EXTRA = (0, np.array([-0.215, 0.0, 0.235]))
 KINDS = {
     "good": "the script as designed",
     "bad": "CLB-sim: keyframe 2 biased 2.7 cm up and towards the robot (paper Sec. V-A)",
-    "bad-robot": "CLB-robot: keyframe 2 3 cm up and away, keyframe 3 3 cm up (paper Sec. V-B)",
+    "bad-robot": "CLB-robot: keyframe 2 3 cm up and towards the robot, keyframe 3 3 cm up "
+    "(paper Sec. V-B)",
 }
 
 
@@ -108,7 +136,7 @@ def script(kind: str = "good", style: float = 0.0) -> np.ndarray:
     if kind == "bad":
         P[1] += [-0.027, 0.0, 0.027]
     elif kind == "bad-robot":
-        P[1] += [0.03, 0.0, 0.03]
+        P[1] += [-0.03, 0.0, 0.03]
         P[2] += [0.0, 0.0, 0.03]
     elif kind != "good":
         raise ValueError(f"expected kind in {tuple(KINDS)}, got {kind!r}")
@@ -147,7 +175,9 @@ def _box_xml() -> str:
       {geoms}
       <body name="lid" pos="{-dx:.5g} 0 {z_top:.5g}">
         <joint name="lid_hinge" type="hinge" axis="0 -1 0" range="0 {LID_MAX_OPEN:.6g}"
-               damping="{LID_DAMPING}" frictionloss="{LID_FRICTIONLOSS}" armature="0.0005"/>
+               damping="{LID_DAMPING:.6g}" frictionloss="{LID_FRICTIONLOSS:.6g}"
+               armature="{LID_ARMATURE:.6g}" solreflimit="{fmt(LID_STOP_SOLREF)}"
+               solimplimit="{fmt(LID_STOP_SOLIMP)}"/>
         <geom name="lid" type="box" size="{dx:.5g} {dy:.5g} {LID_THICKNESS / 2:.5g}"
               pos="{dx:.5g} 0 {LID_THICKNESS / 2:.5g}" rgba="{rgba}" mass="{LID_MASS}"
               friction="0.6 0.01 0.001"/>
@@ -222,7 +252,7 @@ class BoxScene:
         self._lid_qadr = m.jnt_qposadr[m.joint("lid_hinge").id]
 
     def reset(self, position: np.ndarray, quat: np.ndarray) -> np.ndarray:
-        """Robot at home, the closed box's centre above ``position``, the lid open (110 deg)."""
+        """Robot at home, the closed box's centre above ``position``, the lid on its open stop."""
         m, d = self.env.model, self.env.data
         mujoco.mj_resetData(m, d)
         self.env.set_robot_home()

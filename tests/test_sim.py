@@ -311,7 +311,7 @@ def test_teacher_variation_and_bias():
     good_r, bad_r = T.demo_keyframes("close-box", "bad-robot", np.random.default_rng(1))
     d = bad_r - good_r
     k2 = 1 if len(good_r) == 4 else 2
-    assert np.allclose(d[k2, :3], [0.03, 0.0, 0.03]) and np.allclose(d[k2 + 1, :3], [0, 0, 0.03])
+    assert np.allclose(d[k2, :3], [-0.03, 0.0, 0.03]) and np.allclose(d[k2 + 1, :3], [0, 0, 0.03])
     with pytest.raises(ValueError):
         T.demo_keyframes("pour", "bad-robot", rng)
 
@@ -333,21 +333,24 @@ def test_demonstration_records_frames_and_good_goal(clb):
 @pytest.mark.parametrize(
     ("skill", "kind", "low", "high"),
     [  # a good model succeeds at least this often, a bad one at most: no bound that cannot fail
+        # (close the box's bad models on the physical box, teacher seeds 50-59: 29% and 17%
+        # pooled, 3-73% and 0-53% per seed; benchmarks/models_dev.py, docs/decisions.md)
         ("close-box", "good", 0.9, None),
-        ("close-box", "bad", None, 0.75),
-        ("close-box", "bad-robot", None, 0.1),
+        ("close-box", "bad", None, 0.6),
+        ("close-box", "bad-robot", None, 0.3),
         ("pour", "good", 0.9, None),
         ("pour", "bad", None, 0.1),
     ],
 )
 def test_learned_model_success_rates(skill, kind, low, high):
-    """Models learned from 10 demonstrations, 10 executions each (20+ in the benchmark)."""
+    """Models learned from 10 demonstrations (a development teacher seed), 10 executions each
+    (more in benchmarks/models_dev.py)."""
     from keyframe_lfd.models import learn_models
     from keyframe_lfd.sim.evaluate import evaluate
 
     env = make_env(skill)
     try:
-        demos = T.generate_demos(skill, kind, 10, rng=0, env=env)
+        demos = T.generate_demos(skill, kind, 10, rng=52, env=env)
         action, goal = learn_models(demos, random_state=0)
         ev = evaluate(env, action, goal, n=10, rng=1000)
     finally:

@@ -85,6 +85,14 @@ def use_teacher(kf2: str | None, push_style: float) -> None:
         SKILLS["close-box"] = dataclasses.replace(spec, script=script, style_noise=push_style)
 
 
+def use_lid_friction(frictionloss: float | None) -> None:
+    """Rebuild close-box with another hinge dry friction (N m)."""
+    if frictionloss is None:
+        return
+    cb.LID_FRICTIONLOSS = frictionloss
+    SKILLS["close-box"] = dataclasses.replace(SKILLS["close-box"], objects_xml=cb._box_xml())
+
+
 def _seeds(text: str) -> list[int]:
     out: list[int] = []
     for part in text.split(","):
@@ -182,6 +190,7 @@ def main() -> None:
     ap.add_argument("--lambdas", default="1")
     ap.add_argument("--kf2", default=None, help="the teacher's push keyframe, box frame 'x,z'")
     ap.add_argument("--push-style", type=float, default=0.0, help="per-demo push depth std, m")
+    ap.add_argument("--lid-friction", type=float, default=None, help="hinge dry friction, N m")
     ap.add_argument("--json", default=None, help="append the result as a JSON line here")
     args = ap.parse_args()
     seeds = _seeds(args.seeds)
@@ -191,6 +200,7 @@ def main() -> None:
     if ":" in kind:
         kind = use_reading(kind.split(":", 1)[1])
     use_teacher(args.kf2, args.push_style)
+    use_lid_friction(args.lid_friction)
     per_seed = []
     for s in seeds:
         r = measure(args, kind, s)

@@ -28,7 +28,7 @@ from keyframe_lfd.improve import (
     self_improve,
     step_size,
 )
-from keyframe_lfd.models import ActionModel, GoalModel
+from keyframe_lfd.models import TOL_PER_OBSERVATION, ActionModel, GoalModel
 
 # ------------------------------------------------------------------------------------- Eq. 1
 
@@ -235,7 +235,10 @@ def test_relearning_uses_the_configured_convergence_rule(goal_model, bad_demos):
     cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 1, "tol_per_observation": 1e-3})
     result = run(goal_model, bad_demos, config=cfg)
     assert result.action_model.hmm.tol_per_observation == 1e-3
-    assert run(goal_model, bad_demos, config=SMALL).action_model.hmm.tol_per_observation is None
+    default = run(goal_model, bad_demos, config=SMALL).action_model.hmm.tol_per_observation
+    assert default == SMALL.tol_per_observation == TOL_PER_OBSERVATION
+    cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 1, "tol_per_observation": None})
+    assert run(goal_model, bad_demos, config=cfg).action_model.hmm.tol_per_observation is None
     with pytest.raises(ValueError, match="tol_per_observation"):
         ImproveConfig(tol_per_observation=0.0)
 

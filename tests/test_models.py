@@ -368,7 +368,7 @@ def test_a_state_that_is_both_prior_and_terminal_does_not_collapse_the_path():
 def test_learn_models_passes_the_convergence_rule_to_both_models():
     from types import SimpleNamespace
 
-    from keyframe_lfd.models import learn_models
+    from keyframe_lfd.models import TOL_PER_OBSERVATION, learn_models
 
     rng = np.random.default_rng(3)
     pairs = [
@@ -377,4 +377,7 @@ def test_learn_models_passes_the_convergence_rule_to_both_models():
     action, goal = learn_models(pairs, random_state=0, tol_per_observation=1e-3)
     assert action.hmm.tol_per_observation == goal.hmm.tol_per_observation == 1e-3
     default_action, default_goal = learn_models(pairs, random_state=0)
-    assert default_action.hmm.tol_per_observation is default_goal.hmm.tol_per_observation is None
+    assert default_action.hmm.tol_per_observation == TOL_PER_OBSERVATION
+    assert default_goal.hmm.tol_per_observation == TOL_PER_OBSERVATION
+    absolute, _ = learn_models(pairs, random_state=0, tol_per_observation=None)
+    assert absolute.hmm.tol_per_observation is None  # the HMM's absolute tol

@@ -59,7 +59,7 @@ def test_conditions_parse_and_refuse_what_they_do_not_know():
         SIMULATION.replace(robot="soft")
     with pytest.raises(ValueError, match="teacher_scale: expected a finite number > 0"):
         Conditions(teacher_scale=0.0)
-    assert ROBOT.describe() == "stiff arm, self-filter, perceived object frame"
+    assert ROBOT.describe() == "compliant arm, self-filter, perceived object frame"
 
 
 # ------------------------------------------------------------------------------------------ seeds
@@ -211,3 +211,20 @@ def test_every_entry_point_names_a_skill_that_is_not_registered(tmp_path, capsys
         err = capsys.readouterr().err
         assert "--skill: invalid choice: 'juggle' (choose from 'close-box', 'pour')" in err
     assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_a_run_of_another_simulated_world_is_neither_reused_nor_continued(fake_world, tmp_path):
+    from keyframe_lfd.sim import WORLD_VERSION
+
+    spec = small_spec("alg1")
+    out = tmp_path / "run"
+    run_one(spec, out)
+    config = json.loads((out / "config.json").read_text())
+    assert config["world"] == WORLD_VERSION
+    assert run_one(spec, out)["reused"]
+    del config["world"]  # a run from before worlds were recorded: world 1
+    (out / "config.json").write_text(json.dumps(config))
+    before = files(out)
+    with pytest.raises(ValueError, match="a run of simulated world 1, not of this one"):
+        run_one(spec, out)
+    assert files(out) == before

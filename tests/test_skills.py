@@ -139,7 +139,7 @@ def test_a_third_skill_demo_learn_evaluate(push_block):
 
     env = make_env("push-block")
     try:
-        demos = generate_demos("push-block", "good", 6, rng=3, env=env)
+        demos = generate_demos("push-block", "good", 10, rng=3, env=env)  # the paper's count
         assert all(d.success for d in demos)
         assert all(np.isfinite(d.goal_keyframes).all() for d in demos)
         action, goal = learn_models(demos, random_state=0)

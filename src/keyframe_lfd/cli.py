@@ -279,9 +279,8 @@ _SETTINGS = (
         "--tol-per-observation",
         "tol_per_observation",
         _positive_float,
-        "Baum-Welch convergence per observation for every model the run learns, for many or "
-        "long demonstrations (e.g. 1e-4: learning then grows about linearly with the data); "
-        "default: an absolute tolerance",
+        "Baum-Welch convergence per observation for every model the run learns (learning "
+        "grows about linearly with the data)",
         True,
     ),
     ("--alpha", "alpha", _non_negative_float, "Eq. 1's maximum step", False),

@@ -1134,7 +1134,8 @@ def run_experiment(
     if overrides.get("tol_per_observation") is not None and name == "baselines":
         raise ValueError(
             "tol_per_observation: an option of the Algorithm 1 experiments (fig7, fig8, "
-            "teacher-variance); the baselines' runs would learn their initial models without it"
+            "teacher-variance); the searches' runs would learn their initial models with the "
+            "default"
         )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -47,7 +47,7 @@ from numpy.typing import ArrayLike
 from keyframe_lfd.environment import Attempt, Environment, attempt, execute_keyframes
 from keyframe_lfd.geometry import align_hemisphere
 from keyframe_lfd.io import read_jsonl
-from keyframe_lfd.models import ActionModel, GoalModel
+from keyframe_lfd.models import TOL_PER_OBSERVATION, ActionModel, GoalModel
 from keyframe_lfd.runfolder import RunFolder, RunWriter
 
 __all__ = [
@@ -154,8 +154,8 @@ class ImproveConfig:
         (*optimalPath*) at new object poses, as the baselines evaluate their current mean.
     tol_per_observation : float or None
         Baum-Welch convergence per observation for every model the run learns (the initial
-        action and goal models, each relearning; :class:`keyframe_lfd.hmm.GaussianHMM`); for
-        large or dense demonstration sets. None (default): the absolute tolerance.
+        action and goal models, each relearning; :class:`keyframe_lfd.hmm.GaussianHMM`);
+        default :data:`keyframe_lfd.models.TOL_PER_OBSERVATION`; None: the absolute tolerance.
     """
 
     n_episodes: int = 10
@@ -171,7 +171,7 @@ class ImproveConfig:
     use_failures: bool = False
     max_redraws: int = 10
     evaluation: str = "sample"
-    tol_per_observation: float | None = None
+    tol_per_observation: float | None = TOL_PER_OBSERVATION
 
     def __post_init__(self) -> None:
         for name in ("n_episodes", "n_iterations", "window", "k", "n_restarts"):

@@ -31,6 +31,11 @@ __all__ = ["ActionModel", "Calibration", "GoalModel", "learn_models"]
 _ACTION_FORMAT = "keyframe_lfd.ActionModel"
 _GOAL_FORMAT = "keyframe_lfd.GoalModel"
 _FORMAT_VERSION = 1
+#: Baum-Welch's convergence per observation for every model learned here (the initial action and
+#: goal models, each relearning): learning then grows about linearly with the data, with the
+#: same outcomes (docs/decisions.md, "Baum-Welch convergence per observation"). None: the
+#: absolute ``tol`` of :class:`keyframe_lfd.hmm.GaussianHMM`.
+TOL_PER_OBSERVATION = 1e-4
 _log = logging.getLogger(__name__)
 
 
@@ -73,7 +78,7 @@ class ActionModel:
         n_restarts: int = 10,
         covariance_type: str = "diag",
         reg_covar: float = 1e-6,
-        tol_per_observation: float | None = None,
+        tol_per_observation: float | None = TOL_PER_OBSERVATION,
     ) -> ActionModel:
         """Learn from action demonstrations (``theta_A <- BWA(D_A)``, BIC over ``n_states``).
 
@@ -85,9 +90,9 @@ class ActionModel:
         n_states, n_restarts, covariance_type, reg_covar
             See :func:`keyframe_lfd.hmm.select_by_bic`. ``reg_covar`` is in metres^2 and
             quaternion units^2: the default 1e-6 floors each spread at 1 mm / ~0.1 degree.
-        tol_per_observation : float, optional
-            Baum-Welch convergence per observation (see :class:`keyframe_lfd.hmm.GaussianHMM`);
-            None: the absolute default ``tol``.
+        tol_per_observation : float or None
+            Baum-Welch convergence per observation (:data:`TOL_PER_OBSERVATION`; see
+            :class:`keyframe_lfd.hmm.GaussianHMM`); None: the absolute default ``tol``.
 
         Notes
         -----
@@ -276,7 +281,7 @@ class GoalModel:
         reg_covar: float = 3e-2,
         min_std: float = 1e-2,
         folds: int | None = DEFAULT_FOLDS,
-        tol_per_observation: float | None = None,
+        tol_per_observation: float | None = TOL_PER_OBSERVATION,
     ) -> GoalModel:
         """Learn from goal demonstrations (``theta_G <- BWA(D_G)``) and set the threshold.
 
@@ -611,7 +616,7 @@ def learn_models(
     demos: Sequence[_Demonstration],
     random_state: np.random.Generator | int | None = 0,
     threshold: float | None = None,
-    tol_per_observation: float | None = None,
+    tol_per_observation: float | None = TOL_PER_OBSERVATION,
 ) -> tuple[ActionModel, GoalModel]:
     """Learn the action model and the goal model from the same demonstrations (Fig. 2).
 
@@ -626,9 +631,8 @@ def learn_models(
     threshold : float, optional
         Explicit goal threshold ``tau_s``; calibrated from the demonstrations if None.
     tol_per_observation : float, optional
-        Baum-Welch convergence per observation for both models (see
-        :class:`keyframe_lfd.hmm.GaussianHMM`), for many or long demonstrations. None: the
-        absolute default, with which every published result was computed.
+        Baum-Welch convergence per observation for both models (:data:`TOL_PER_OBSERVATION`;
+        see :class:`keyframe_lfd.hmm.GaussianHMM`). None: the absolute default ``tol``.
 
     Returns
     -------

@@ -38,7 +38,7 @@ from keyframe_lfd.baselines import METHODS as SEARCHES
 from keyframe_lfd.baselines import BaselineConfig, params_to_keyframes, run_baseline
 from keyframe_lfd.environment import Environment
 from keyframe_lfd.improve import ImproveConfig, self_improve
-from keyframe_lfd.models import ActionModel, GoalModel, learn_models
+from keyframe_lfd.models import TOL_PER_OBSERVATION, ActionModel, GoalModel, learn_models
 from keyframe_lfd.runfolder import CONFIG, RunFolder
 
 __all__ = [
@@ -199,9 +199,10 @@ class Conditions:
 #: The paper's simulation (fig7): a stiff arm, the true object frame, a camera that does not
 #: know the robot (docs/decisions.md, "The robot conditions").
 SIMULATION = Conditions()
-#: The paper's robot (fig8): perceiving the object frame and filtering itself out of the camera
-#: image, with the arm and the teacher's variation of docs/decisions.md.
-ROBOT = Conditions(robot="stiff", self_filter=True, perceived_frame=True)
+#: The paper's robot (fig8): compliant with soft fingers, perceiving the object frame and
+#: filtering itself out of the camera image; the teacher varies as in the simulation
+#: (docs/decisions.md, "The robot conditions").
+ROBOT = Conditions(robot="compliant", self_filter=True, perceived_frame=True)
 
 
 # ----------------------------------------------------------------------------------------- seeds
@@ -354,6 +355,7 @@ class RunSpec:
             "experiment": self.experiment,
             "variant": self.variant,
             "conditions": dataclasses.asdict(self.conditions),
+            "world": _world(),
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -447,7 +449,7 @@ def prepare_skill(
     demos_path: str | os.PathLike | None = None,
     threshold: float | None = None,
     conditions: Conditions = SIMULATION,
-    tol_per_observation: float | None = None,
+    tol_per_observation: float | None = TOL_PER_OBSERVATION,
 ) -> Setup:
     """Demonstrations (the scripted teacher's, or a file) and the two models learned from them.
 
@@ -537,6 +539,8 @@ def run_one(
     t0 = time.perf_counter()
     folder.check_format()  # a folder of another version is refused, and left as it is
     started = folder.has_state()
+    if started or folder.is_done():
+        _check_world(folder)
     if resume is None and folder.is_done():
         return {**folder.summary(), "reused": True}
     if resume is True and not started:
@@ -601,8 +605,27 @@ def run_one(
     return summary
 
 
+def _world() -> int:
+    from keyframe_lfd.sim import WORLD_VERSION
+
+    return WORLD_VERSION
+
+
+def _check_world(folder: RunFolder) -> None:
+    """A run made in another simulated world (:data:`keyframe_lfd.sim.WORLD_VERSION`; a folder
+    that does not say is of world 1) is neither reused nor continued."""
+    path = folder.file(CONFIG)
+    saved = folder.config().get("world", 1) if path.is_file() else _world()
+    if saved != _world():
+        raise ValueError(
+            f"{path}: a run of simulated world {saved}, not of this one ({_world()}); its "
+            "results would mix two worlds: delete the run folder to run it again"
+        )
+
+
 def _prepare(spec: RunSpec, env: Any | None) -> Setup:
-    tol = spec.config.tol_per_observation if isinstance(spec.config, ImproveConfig) else None
+    # a search starts from the models Algorithm 1 starts from: the same learning
+    tol = getattr(spec.config, "tol_per_observation", TOL_PER_OBSERVATION)
     return prepare_skill(
         spec.skill,
         spec.kind,

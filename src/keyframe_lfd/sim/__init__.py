@@ -25,8 +25,16 @@ from .skills import SKILLS, OracleResult, Posture, Skill, get_skill, register_sk
 from .teacher import TeacherConfig, demonstrate, generate_demos
 from .video import render_execution, save_video
 
+#: The simulated world's version: raised when a change of the objects, the arms, the physics or
+#: the scripted teacher changes what a run computes. Every run records it (``config.json``), and
+#: a finished run of another world is not reused (:func:`keyframe_lfd.run.run_one`), so that one
+#: table never mixes two worlds. 1: the box with a sticky hinge and a lagging stiff arm (up to
+#: 2026-12-21); 2: the physical box and arms (issue 24).
+WORLD_VERSION = 2
+
 __all__ = [
     "SKILLS",
+    "WORLD_VERSION",
     "Camera",
     "Evaluation",
     "OracleResult",

@@ -15,9 +15,11 @@ The lid and its hinge are a cardboard box's (the values' evidence: ``docs/decisi
 * mass ``LID_MASS`` 9 g: corrugated board weighs about 0.5 kg/m^2, times the lid's 0.0178 m^2;
   its inertia about the hinge is ``m L^2 / 3`` = 3.5e-5 kg m^2 and its largest gravity torque
   ``m g L / 2`` = 4.8e-3 N m (``L`` = 0.108 m);
-* dry friction ``LID_FRICTIONLOSS`` 5e-4 N m, a tenth of that torque: a crease has little dry
-  friction (and the paper's Gazebo none unless told), so the lid balances only within
-  ``asin(0.1)`` = 6 deg of vertical and falls shut or open beyond (shut from 75 deg in 0.3 s);
+* dry friction ``LID_FRICTIONLOSS`` 1e-4 N m, a fiftieth of that torque: a crease has almost no
+  dry friction (and the paper's Gazebo none unless told), so the lid balances only within
+  ``asin(0.02)`` = 1.2 deg of vertical and falls shut or open beyond (shut from 75 deg in
+  0.3 s). Ten times that (5e-4) let the lid stand within 6 deg of vertical, where a push often
+  left it, to be shut by the next keyframe;
 * damping ``LID_DAMPING`` 1e-5 N m s/rad: a time constant ``I / b`` of 3.5 s, far longer than a
   fall, of the order of the air's drag on a flat lid swinging at a few rad/s;
 * no armature (``LID_ARMATURE``): a crease has no motor inertia to add, and the implicit-fast
@@ -83,7 +85,7 @@ LID_THICKNESS = 0.006
 LID_MAX_OPEN = math.radians(110.0)
 LID_START_OPEN = LID_MAX_OPEN
 LID_MASS = 0.009
-LID_FRICTIONLOSS = 5e-4
+LID_FRICTIONLOSS = 1e-4
 LID_DAMPING = 1e-5
 LID_ARMATURE = 0.0
 LID_STOP_SOLREF = (0.008, 1.0)

@@ -1,0 +1,192 @@
+"""Print the README's results tables from the published experiments' summaries (docs/results/).
+
+Each figure is read from ``docs/results/<experiment>/summary.json``, which ``keyframe-lfd
+experiment`` recomputes from the committed runs' logs (``docs/results/<experiment>/runs/``) when
+it is given again; nothing here runs a simulation. The held figure (the first episode from which
+every later evaluation stays >= 80%) leads, the first episode at >= 80% beside it; medians over
+seeds carry their bootstrap interval, pooled rates their Wilson interval (keyframe_lfd.metrics).
+
+    python scripts/results_tables.py [--results docs/results]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+
+from keyframe_lfd.metrics import wilson_interval  # noqa: E402
+
+
+def pct(x: float | None) -> str:
+    return "-" if x is None else f"{100 * x:.0f}%"
+
+
+def num(x: float | None) -> str:
+    if x is None:
+        return "-"
+    return "never" if math.isinf(x) else f"{x:g}"
+
+
+def ci(values: list[float] | None, fmt: Any) -> str:
+    if not values:
+        return ""
+    lo, hi = (fmt(v) for v in values)
+    return "" if lo == hi else f" ({lo}-{hi})"
+
+
+def rate(k: int, n: int) -> str:
+    lo, hi = wilson_interval(k, n)
+    return f"{pct(k / n)} ({pct(lo)[:-1]}-{pct(hi)}, {k}/{n})"
+
+
+def variant_row(name: str, v: dict[str, Any]) -> list[str]:
+    n = len(v["runs"])
+    pooled = v.get("final_oracle_pooled")
+    return [
+        name,
+        f"{pct(v['median_initial_oracle'])}{ci(v.get('median_initial_oracle_ci'), pct)}",
+        f"{num(v.get('median_episode_held_80_oracle'))}"
+        f"{ci(v.get('median_episode_held_80_oracle_ci'), num)}, {v.get('seeds_holding_80')}/{n}",
+        f"{num(v['median_episode_first_80_oracle'])}, {v['seeds_reaching_80_within_10']}/{n}",
+        f"{pct(v['median_final_oracle'])}"
+        + (f"; {rate(pooled['k'], pooled['n'])}" if pooled else ""),
+    ]
+
+
+def table(header: list[str], rows: list[list[str]]) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    return "\n".join(out + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+HEADER = [
+    "variant",
+    "initial (median)",
+    ">= 80% held from episode (median, CI), seeds holding",
+    "first >= 80% (median), seeds within 10",
+    "final (median; all seeds' evaluations)",
+]
+
+
+def experiment(results: Path, name: str, own_only: bool = True) -> str:
+    path = results / name / "summary.json"
+    if not path.is_file():
+        return f"({name}: no summary at {path})"
+    s = json.loads(path.read_text())
+    rows = [
+        variant_row(vname, v)
+        for vname, v in s.get("variants", {}).items()
+        if not own_only or ", " not in vname or name == "baselines"
+    ]
+    parts = [f"### {name} (seeds {s.get('seeds')}, {s.get('wall_time_s', 0):.0f} s)", ""]
+    parts.append(table(HEADER, rows))
+    rec = s.get("recognition") or {}
+    if rec:
+        parts += [
+            "",
+            table(
+                ["skill", "executions", "accuracy", "precision", "recall"],
+                [
+                    [
+                        skill,
+                        str(t["n"]),
+                        rate(t["tp"] + t["tn"], t["n"]),
+                        rate(t["tp"], t["tp"] + t["fp"]) if t["tp"] + t["fp"] else "-",
+                        rate(t["tp"], t["tp"] + t["fn"]) if t["tp"] + t["fn"] else "-",
+                    ]
+                    for skill, t in rec.items()
+                ],
+            ),
+        ]
+    if s.get("baselines"):
+        rows = []
+        for r in s["baselines"]:
+            held = r.get("executions_held_80_stats", {})
+            first = r["executions_first_80_stats"]
+            rows.append(
+                [
+                    r["setting"],
+                    r["method"],
+                    f"{num(held.get('median'))}{ci(r.get('executions_held_80_ci'), num)}, "
+                    f"{r.get('seeds_holding_80')}/{r['seeds']}",
+                    f"{num(first['median'])}, {r['seeds_reaching_80']}/{r['seeds']}",
+                    f"{pct(r['median_initial_oracle'])} -> {pct(r['median_final_oracle'])}",
+                ]
+            )
+        parts += [
+            "",
+            table(
+                [
+                    "setting",
+                    "method",
+                    "executions until >= 80% holds (median, CI), seeds",
+                    "to first >= 80% (median), seeds",
+                    "initial -> final (median)",
+                ],
+                rows,
+            ),
+        ]
+        comp = s.get("comparisons", [])
+        if comp:
+            parts += [
+                "",
+                table(
+                    ["setting", "methods", "wins / losses / ties", "p (Wilcoxon)", "CIs separate"],
+                    [
+                        [
+                            c["setting"],
+                            f"{c['a']} vs {c['b']}",
+                            f"{c.get('wins', 0)}/{c.get('losses', 0)}/{c.get('ties', 0)}",
+                            num(c.get("p")),
+                            {True: "yes", False: "no", None: "-"}[c.get("intervals_separate")],
+                        ]
+                        for c in comp
+                    ],
+                ),
+            ]
+    for key in ("ablation", "teacher_variance"):
+        rows_in = s.get(key) or []
+        if rows_in:
+            label = "condition" if key == "ablation" else "scale"
+            parts += [
+                "",
+                table(
+                    ["skill", label, "seeds", "initial", "final (median)", "held from", "first at"],
+                    [
+                        [
+                            r["skill"],
+                            str(r.get("condition", r.get("scale"))),
+                            str(r["seeds"]),
+                            pct(r["median_initial_oracle"]),
+                            pct(r["median_final_oracle"]),
+                            num(r.get("median_episode_held_80_oracle")),
+                            num(r["median_episode_first_80_oracle"]),
+                        ]
+                        for r in rows_in
+                    ],
+                ),
+            ]
+    return "\n".join(parts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--results", type=Path, default=ROOT / "docs" / "results")
+    p.add_argument(
+        "experiments", nargs="*", default=["fig7", "fig8", "baselines", "teacher-variance"]
+    )
+    args = p.parse_args(argv)
+    for name in args.experiments:
+        print(experiment(args.results, name, own_only=name != "teacher-variance"))
+        print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -221,6 +221,59 @@ def default_config(skill: str, **overrides) -> SimConfig:
     return SimConfig(**{**get_skill(skill).config, "skill": skill, **overrides})
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """An execution decided before anything moves (:meth:`SimEnv._plan`)."""
+
+    keyframes: np.ndarray  # (m, 7), quaternions normalised
+    trajectory: QuinticTrajectory
+    poses: np.ndarray  # (T, 7), the spline's samples at the control rate
+    key_idx: np.ndarray  # (m,), the sample at which each keyframe is reached
+    q_traj: np.ndarray  # (T, 7), the arm's joint targets
+
+
+@dataclass
+class _Recording:
+    """What an execution recorded as it ran (:meth:`SimEnv._run`)."""
+
+    Q: np.ndarray  # (m, 71), NaN where not observed
+    hidden: np.ndarray  # (m, 71) bool
+    valid: np.ndarray  # (m,) bool
+    ee_poses: np.ndarray  # (m, 7)
+    frames: list = field(default_factory=list)
+    video: list = field(default_factory=list)
+    notes: list = field(default_factory=list)
+    ticks: int = 0
+    n_obs: int = 0
+    fault: str | None = None
+
+    @classmethod
+    def empty(cls, m: int) -> _Recording:
+        return cls(
+            np.full((m, N_FEATURES), np.nan),
+            np.zeros((m, N_FEATURES), dtype=bool),
+            np.zeros(m, dtype=bool),
+            np.zeros((m, 7)),
+        )
+
+
+class _Refused(Exception):
+    """An execution refused before anything moved: no observation, the poses planned so far."""
+
+    def __init__(self, n_rows: int, reason: str, poses: np.ndarray | None = None, **info) -> None:
+        super().__init__(reason)
+        self.n_rows, self.reason, self.poses, self.info = n_rows, reason, poses, info
+
+    def execution(self, elapsed: float) -> Execution:
+        info = dict(self.info)
+        info["timing"] = {**info.get("timing", {}), "total": elapsed}
+        info["observation_valid"] = np.zeros(self.n_rows, dtype=bool)
+        planned = np.zeros((0, 7)) if self.poses is None else self.poses
+        return Execution(
+            np.full((self.n_rows, N_FEATURES), np.nan), planned, False, self.reason, info
+        )
+
+
 @dataclass
 class _Timer:
     physics: float = 0.0
@@ -516,22 +569,61 @@ class SimEnv:
         wall0 = time.perf_counter()
         timer = _Timer()
         try:
+            plan = self._plan(keyframes_robot, timer)
+        except _Refused as refused:
+            return refused.execution(time.perf_counter() - wall0)
+        rec = self._run(plan, timer, record_frames, video_fps, video_size)
+        info: dict = {
+            "keyframe_times": plan.trajectory.times[1:].copy(),
+            "observation_valid": rec.valid,
+            "ee_poses": rec.ee_poses[: rec.n_obs].copy(),
+            "object_pose": self._object_start.copy(),
+        }
+        if record_frames:
+            info["frames"] = rec.frames
+        if video_fps is not None:
+            info["video"] = rec.video
+        if rec.fault:
+            success, reason = False, f"physics fault: {rec.fault}"
+        else:
+            verdict = self.judge()
+            success, reason = verdict.success, verdict.reason
+            info["oracle"] = verdict.measurements
+        if rec.notes:
+            reason = reason + "; " + "; ".join(rec.notes)
+        timer.sim_time = rec.ticks / self.config.control_rate
+        info["timing"] = {
+            "physics": timer.physics,
+            "ik": timer.ik,
+            "render": timer.render,
+            "perception": timer.perception,
+            "trajectory": timer.trajectory,
+            "total": time.perf_counter() - wall0,
+            "sim_time": timer.sim_time,
+        }
+        info["record"] = self._record(info, rec.hidden)
+        hidden = rec.hidden if self.config.self_filter else None
+        return Execution(rec.Q, plan.poses.copy(), bool(success), reason, info, hidden)
+
+    def _plan(self, keyframes_robot: np.ndarray, timer: _Timer) -> _Plan:
+        """Everything decided before anything moves: the keyframes checked, the quintic spline
+        from the present pose through them, sampled at the control rate, and the joint targets
+        of every sample (IK warm-started from the previous one).
+
+        Raises
+        ------
+        _Refused
+            Malformed keyframes, a trajectory too long, a sample out of reach.
+        """
+        try:
             shape = np.shape(keyframes_robot)
         except Exception:  # a ragged list
             shape = ()
         n_rows = int(shape[0]) if len(shape) == 2 and shape[0] > 0 else 1
-
-        def refuse(reason: str, poses: np.ndarray | None = None, **info) -> Execution:
-            """A failure before anything moved: no observation, the poses planned so far."""
-            info["timing"] = {**info.get("timing", {}), "total": time.perf_counter() - wall0}
-            info["observation_valid"] = np.zeros(n_rows, dtype=bool)
-            planned = np.zeros((0, 7)) if poses is None else poses
-            return Execution(np.full((n_rows, N_FEATURES), np.nan), planned, False, reason, info)
-
         try:
             X = project_pose(check_poses(keyframes_robot, "keyframes_robot"))
         except (ValueError, TypeError) as exc:
-            return refuse(f"invalid keyframes: {exc}")
+            raise _Refused(n_rows, f"invalid keyframes: {exc}") from None
         cfg = self.config
         t_traj = time.perf_counter()
         start = self.ee_pose()
@@ -542,13 +634,14 @@ class SimEnv:
                 max_angular_speed=cfg.max_angular_speed,
             )
         except ValueError as exc:
-            return refuse(f"invalid keyframes: {exc}")
+            raise _Refused(n_rows, f"invalid keyframes: {exc}") from None
         if traj.duration > cfg.max_duration:
-            return refuse(f"trajectory too long: {traj.duration:.1f} s > {cfg.max_duration:.1f} s")
+            raise _Refused(
+                n_rows, f"trajectory too long: {traj.duration:.1f} s > {cfg.max_duration:.1f} s"
+            )
         _, poses = traj.sample(cfg.control_rate)
         key_idx = traj.keyframe_sample_indices(cfg.control_rate)[1:]
         timer.trajectory = time.perf_counter() - t_traj
-        # ---- IK for every sample, before anything moves
         t0 = time.perf_counter()
         q = self.data.qpos[self._arm_qadr].copy()
         q_traj = np.empty((len(poses), 7))
@@ -557,7 +650,8 @@ class SimEnv:
             if not res.ok:
                 k = int(np.searchsorted(key_idx, i))  # the keyframe this sample heads for
                 timer.ik += time.perf_counter() - t0
-                return refuse(
+                raise _Refused(
+                    n_rows,
                     f"unreachable: sample {i}/{len(poses)} towards keyframe {k} is "
                     f"{res.position_error * 100:.1f} cm / {math.degrees(res.rotation_error):.0f}"
                     " deg off within the joint limits",
@@ -568,103 +662,80 @@ class SimEnv:
             q = res.q
             q_traj[i] = q
         timer.ik += time.perf_counter() - t0
-        # ---- run
-        m = len(X)
-        Q = np.full((m, N_FEATURES), np.nan)
-        H = np.zeros((m, N_FEATURES), dtype=bool)
-        valid = np.zeros(m, dtype=bool)
-        ee_poses = np.zeros((m, 7))
-        frames: list[RGBDFrame] = []
-        video: list[tuple[np.ndarray, RGBDFrame]] = []
-        notes: list[str] = []
+        return _Plan(X, traj, poses, key_idx, q_traj)
+
+    def _run(
+        self,
+        plan: _Plan,
+        timer: _Timer,
+        record_frames: bool,
+        video_fps: float | None,
+        video_size: tuple[int, int],
+    ) -> _Recording:
+        """Track the joint targets; at each keyframe hold it (``settle_time``, or until at rest
+        with ``settle_tolerance``) and observe; then the final settle. Stops at a fault."""
+        cfg = self.config
         rate = cfg.control_rate
+        rec = _Recording.empty(len(plan.keyframes))
         settle_ticks = round(cfg.settle_time * rate)
         tol = cfg.settle_tolerance
         video_every = None if video_fps is None else max(1, round(rate / video_fps))
-        tick = 0
         key_pos = 0
-        fault = None
-        n_obs = 0
         settled = False  # the settle in progress has come to rest (settle_tolerance)
         still = np.zeros(7)
+        q_traj, m = plan.q_traj, len(plan.keyframes)
         for i in range(len(q_traj)):
             qdot = (q_traj[i] - q_traj[i - 1]) * rate if i > 0 else np.zeros(7)
             ticks: list = [qdot]
-            while key_pos < m and key_idx[key_pos] == i:
+            while key_pos < m and plan.key_idx[key_pos] == i:
                 ticks.extend([_SETTLE] * settle_ticks)
                 ticks.append(None)  # None: observe the next keyframe now
                 key_pos += 1
             for item in ticks:
                 if item is None:
                     settled = False
-                    k = n_obs
-                    ee_poses[k] = self.ee_pose()
-                    t1 = time.perf_counter()
-                    frame = self.render_overhead()
-                    t2 = time.perf_counter()
-                    try:
-                        Q[k], H[k] = self.observe(frame)
-                        valid[k] = True
-                    except Exception as exc:  # perception must not crash a run: NaN row
-                        notes.append(f"perception failed at keyframe {k}: {exc}")
-                    timer.render += t2 - t1
-                    timer.perception += time.perf_counter() - t2
-                    if record_frames:
-                        frames.append(frame)
-                    n_obs += 1
+                    self._observe_keyframe(rec, timer, record_frames)
                     continue
                 holding = item is _SETTLE
                 if holding:
                     if settled:
                         continue
                     item = still
-                fault = self._control_tick(q_traj[i], item, timer)
-                tick += 1
-                if video_every is not None and tick % video_every == 0:
-                    video.append((self.render_side(*video_size), self.render_overhead()))
-                if fault:
+                rec.fault = self._control_tick(q_traj[i], item, timer)
+                rec.ticks += 1
+                if video_every is not None and rec.ticks % video_every == 0:
+                    rec.video.append((self.render_side(*video_size), self.render_overhead()))
+                if rec.fault:
                     break
                 if holding and tol is not None and self._at_rest(tol):
                     settled = True
-            if fault:
+            if rec.fault:
                 break
-        if not fault:
+        if not rec.fault:
             for _ in range(round(cfg.final_settle_time * rate)):
-                fault = self._control_tick(q_traj[-1], still, timer)
-                if fault or (tol is not None and self._at_rest(tol)):
+                rec.fault = self._control_tick(q_traj[-1], still, timer)
+                if rec.fault or (tol is not None and self._at_rest(tol)):
                     break
-        info: dict = {
-            "keyframe_times": traj.times[1:].copy(),
-            "observation_valid": valid,
-            "ee_poses": ee_poses[:n_obs].copy(),
-            "object_pose": self._object_start.copy(),
-        }
+        return rec
+
+    def _observe_keyframe(self, rec: _Recording, timer: _Timer, record_frames: bool) -> None:
+        """The keyframe's pose, overhead frame and goal keyframe (a NaN row, with a note, if the
+        perception fails: it never crashes a run)."""
+        k = rec.n_obs
+        rec.ee_poses[k] = self.ee_pose()
+        t1 = time.perf_counter()
+        frame = self.render_overhead()
+        t2 = time.perf_counter()
+        try:
+            rec.Q[k], rec.hidden[k] = self.observe(frame)
+            rec.valid[k] = True
+        except Exception as exc:  # perception must not crash a run: NaN row
+            rec.notes.append(f"perception failed at keyframe {k}: {exc}")
+        timer.render += t2 - t1
+        timer.perception += time.perf_counter() - t2
         if record_frames:
-            info["frames"] = frames
-        if video_fps is not None:
-            info["video"] = video
-        if fault:
-            success, reason = False, f"physics fault: {fault}"
-        else:
-            verdict = self.judge()
-            success, reason = verdict.success, verdict.reason
-            info["oracle"] = verdict.measurements
-        if notes:
-            reason = reason + "; " + "; ".join(notes)
-        timer.sim_time = tick / rate
-        total = time.perf_counter() - wall0
-        info["timing"] = {
-            "physics": timer.physics,
-            "ik": timer.ik,
-            "render": timer.render,
-            "perception": timer.perception,
-            "trajectory": timer.trajectory,
-            "total": total,
-            "sim_time": timer.sim_time,
-        }
-        info["record"] = self._record(info, H)
-        hidden = H if self.config.self_filter else None
-        return Execution(Q, poses.copy(), bool(success), reason, info, hidden)
+            rec.frames.append(frame)
+        rec.n_obs += 1
 
     def _record(self, info: dict, hidden: np.ndarray) -> dict:
         """What the run log keeps of an execution: the oracle's measurements, how much of each

@@ -34,11 +34,16 @@ def num(x: float | None) -> str:
     return "never" if math.isinf(x) else f"{x:g}"
 
 
-def ci(values: list[float] | None, fmt: Any) -> str:
+def ci(values: list[float | None] | None, fmt: Any) -> str:
+    """`` (lo-hi)``; a missing end is "never" (stored as null), a rate's % is written once."""
     if not values:
         return ""
-    lo, hi = (fmt(v) for v in values)
-    return "" if lo == hi else f" ({lo}-{hi})"
+    lo, hi = ("never" if v is None else fmt(v) for v in values)
+    if lo == hi:
+        return ""
+    if lo.endswith("%") and hi.endswith("%"):
+        lo = lo[:-1]
+    return f" ({lo}-{hi})"
 
 
 def rate(k: int, n: int) -> str:

@@ -329,11 +329,14 @@ def _pct_ci(x: float | None, ci: Sequence[float] | None) -> str:
     return out
 
 
-def _num_ci(x: float | None, ci: Sequence[float] | None) -> str:
-    """A median with its bootstrap interval over the seeds, e.g. ``6 (4-never)``."""
+def _num_ci(x: float | None, ci: Sequence[float | None] | None) -> str:
+    """A median with its bootstrap interval over the seeds, e.g. ``6 (4-never)``: an interval's
+    missing end is "never" (beyond the budget, stored as null)."""
     out = _num(x)
-    if ci is not None and _num(ci[0]) != _num(ci[1]):
-        out += f" ({_num(ci[0])}-{_num(ci[1])})"
+    if ci is not None:
+        lo, hi = ("never" if v is None else _num(v) for v in ci)
+        if lo != hi:
+            out += f" ({lo}-{hi})"
     return out
 
 

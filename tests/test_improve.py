@@ -30,7 +30,7 @@ from keyframe_lfd.improve import (
     step_size,
 )
 from keyframe_lfd.layout import KeyframeLayout
-from keyframe_lfd.models import ActionModel, GoalModel
+from keyframe_lfd.models import TOL_PER_OBSERVATION, ActionModel, GoalModel
 
 # ------------------------------------------------------------------------------------- Eq. 1
 
@@ -237,7 +237,10 @@ def test_relearning_uses_the_configured_convergence_rule(goal_model, bad_demos):
     cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 1, "tol_per_observation": 1e-3})
     result = run(goal_model, bad_demos, config=cfg)
     assert result.action_model.hmm.tol_per_observation == 1e-3
-    assert run(goal_model, bad_demos, config=SMALL).action_model.hmm.tol_per_observation is None
+    default = run(goal_model, bad_demos, config=SMALL).action_model.hmm.tol_per_observation
+    assert default == SMALL.tol_per_observation == TOL_PER_OBSERVATION
+    cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 1, "tol_per_observation": None})
+    assert run(goal_model, bad_demos, config=cfg).action_model.hmm.tol_per_observation is None
     with pytest.raises(ValueError, match="tol_per_observation"):
         ImproveConfig(tol_per_observation=0.0)
 
@@ -261,7 +264,8 @@ def test_run_folder_contents(goal_model, bad_demos, tmp_path):
     assert (summary["done"], summary["stopped_early"]) == (True, False)
     config = json.loads((tmp_path / "config.json").read_text())
     env = config.pop("environment")  # what it ran on: keyframe_lfd.provenance
-    assert config == {"improve": cfg.to_dict(), "seed": 0}
+    assert config == {"format_version": 1, "improve": cfg.to_dict(), "seed": 0}
+    assert json.loads((tmp_path / "state.json").read_text())["format_version"] == 1
     assert env["packages"]["numpy"] == np.__version__ and env["python"] == platform.python_version()
     # the models: the final one is the result's, each episode's is the one it evaluated
     final = ActionModel.load(tmp_path / "models" / "action_final.json")

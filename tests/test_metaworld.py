@@ -325,6 +325,8 @@ def test_a_metaworld_skill_runs_through_the_run_layer(fake_metaworld, tmp_path):
     demos = mw.expert_demos(mw.make_env("fake-pick-place"), "bad", 10, seed_streams(3).teacher)
     again = ActionModel.learn([d.action_keyframes for d in demos], random_state=3, layout=mw.LAYOUT)
     assert_allclose(again.mean_keyframes(), action.mean_keyframes())
+    with pytest.raises(ValueError, match="got 'no-such-task'; the tasks: fake-pick-place"):
+        RunSpec("metaworld:no-such-task", "bad", 3, cfg)
     with pytest.raises(ValueError, match="no robot conditions"):
         from keyframe_lfd.run import ROBOT, make_skill_env
 

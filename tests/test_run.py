@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -58,7 +59,7 @@ def test_conditions_parse_and_refuse_what_they_do_not_know():
         SIMULATION.replace(robot="soft")
     with pytest.raises(ValueError, match="teacher_scale: expected a finite number > 0"):
         Conditions(teacher_scale=0.0)
-    assert ROBOT.describe() == "stiff arm, self-filter, perceived object frame"
+    assert ROBOT.describe() == "compliant arm, self-filter, perceived object frame"
 
 
 # ------------------------------------------------------------------------------------------ seeds
@@ -181,3 +182,49 @@ def test_run_one_refuses_what_the_folder_contradicts(fake_world, tmp_path):
             (killed / "summary.json").read_text().replace('"done": true', '"done": false')
         )
         run_one(other, killed)
+
+
+def test_every_entry_point_names_a_skill_that_is_not_registered(tmp_path, capsys):
+    import gymnasium
+
+    import keyframe_lfd.gym as kgym
+    from keyframe_lfd.cli import main
+
+    named = re.escape("expected skill in ('close-box', 'pour'")  # and those registered later
+    with pytest.raises(ValueError, match=named + r".*got 'juggle'"):
+        RunSpec("juggle")
+    config = {"skill": "juggle", "kind": "bad", "seed": 0, "improve": {}}
+    with pytest.raises(ValueError, match=r"^config.json: " + named):
+        RunSpec.from_config(config)
+    with pytest.raises(ValueError, match=named):
+        run.prepare_skill("juggle")
+    with pytest.raises(ValueError, match=named):
+        kgym.KeyframeEnv("juggle")
+    with pytest.raises(ValueError, match=named):
+        gymnasium.make("keyframe_lfd/CloseBox-v0", skill="juggle")
+    with pytest.raises(ValueError, match=named):
+        kgym.teacher_goal_model("juggle")
+    for command in ("improve", "demo", "evaluate", "render"):
+        with pytest.raises(SystemExit) as exc:
+            main([command, "--skill", "juggle", "--out", str(tmp_path / "x")])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert "--skill: invalid choice: 'juggle' (choose from 'close-box', 'pour')" in err
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_a_run_of_another_simulated_world_is_neither_reused_nor_continued(fake_world, tmp_path):
+    from keyframe_lfd.sim import WORLD_VERSION
+
+    spec = small_spec("alg1")
+    out = tmp_path / "run"
+    run_one(spec, out)
+    config = json.loads((out / "config.json").read_text())
+    assert config["world"] == WORLD_VERSION
+    assert run_one(spec, out)["reused"]
+    del config["world"]  # a run from before worlds were recorded: world 1
+    (out / "config.json").write_text(json.dumps(config))
+    before = files(out)
+    with pytest.raises(ValueError, match="a run of simulated world 1, not of this one"):
+        run_one(spec, out)
+    assert files(out) == before

@@ -1,9 +1,12 @@
-"""Shared by the ``bench_*.py`` scripts: report a figure against its target.
+"""Shared by the ``bench_*.py`` scripts: report a figure beside its target.
 
-Each figure is printed as ``value unit (target T, ratio R)`` (ratio = value / target; <= 1
-meets the target) and, when the environment variable ``BENCH_RESULTS`` names a file, appended
-to it as one JSON line; ``make bench`` collects the lines into ``benchmarks/results.json``
-(``collect_results.py``).
+Every figure is dimensionless: a ratio of two times measured side by side in one process (ours
+over the physical limit or a peer doing the same work), or a log-log slope. It is printed as
+``FIGURE name: 1.23x (target <= 1.1, MISSED)`` with, in brackets, what it compares and the
+absolute seconds of both sides (reported, never a target: they change with the machine and its
+load; the ratio should not). When the environment variable ``BENCH_RESULTS`` names a file the
+figure is appended to it as one JSON line; ``make bench`` collects the lines into
+``benchmarks/results.json`` with the machine they ran on (``collect_results.py``).
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ import sys
 import time
 from collections.abc import Callable
 
-__all__ = ["command", "median_time", "report"]
+__all__ = ["command", "median_time", "report", "side_by_side"]
 
 
 def command() -> str:
@@ -34,15 +37,68 @@ def median_time(fn: Callable[[], object], repeats: int, clock=time.perf_counter)
     return statistics.median(times)
 
 
-def report(name: str, value: float, target: float, unit: str, note: str = "") -> float:
-    """Print one figure against its target, record it; return the ratio value / target."""
-    ratio = value / target
-    verdict = "ok" if ratio <= 1.0 else "MISSED"
-    extra = f"  [{note}]" if note else ""
-    print(
-        f"FIGURE {name}: {value:.4g} {unit} "
-        f"(target {target:.4g}, ratio {ratio:.2f}, {verdict}){extra}"
-    )
+def side_by_side(
+    ours: Callable[[], object], peer: Callable[[], object], rounds: int, clock=time.perf_counter
+) -> tuple[float, float, float]:
+    """Time ``ours`` and ``peer`` alternately, ``rounds`` times each.
+
+    Returns
+    -------
+    ratio : float
+        The median over rounds of ``time(ours) / time(peer)`` (each round's two calls see the
+        same load, so their ratio holds while the machine's speed moves).
+    t_ours, t_peer : float
+        The median seconds of each (reported beside the ratio).
+    """
+    t_ours, t_peer, ratios = [], [], []
+    for i in range(rounds):
+        # alternate which side goes first, so that neither always runs on a warmer cache
+        order = (ours, peer) if i % 2 == 0 else (peer, ours)
+        times = []
+        for fn in order:
+            t0 = clock()
+            fn()
+            times.append(clock() - t0)
+        a, b = times if i % 2 == 0 else times[::-1]
+        t_ours.append(a)
+        t_peer.append(b)
+        ratios.append(a / b)
+    return statistics.median(ratios), statistics.median(t_ours), statistics.median(t_peer)
+
+
+def report(
+    name: str,
+    value: float,
+    target: float,
+    against: str,
+    note: str = "",
+    unit: str = "x",
+    **seconds: float,
+) -> bool:
+    """Print one figure beside its target and record it; return whether it meets the target.
+
+    Parameters
+    ----------
+    name : str
+        The figure's name (the key in ``results.json``).
+    value : float
+        The ratio (or slope).
+    target : float
+        The largest value that meets the target.
+    against : str
+        What the figure is measured against (the limit or the peer), in words.
+    note : str
+        Anything else worth knowing about the measurement.
+    unit : str
+        ``"x"`` for a ratio, ``""`` for a slope.
+    **seconds : float
+        Absolute times of the two sides (e.g. ``ours_s=0.2, limit_s=0.15``), reported only.
+    """
+    ok = value <= target
+    verdict = "ok" if ok else "MISSED"
+    abs_part = ", ".join(f"{k} {v:.4g}" for k, v in seconds.items())
+    extra = "; ".join(p for p in (f"vs {against}", abs_part, note) if p)
+    print(f"FIGURE {name}: {value:.3g}{unit} (target <= {target:g}{unit}, {verdict})  [{extra}]")
     path = os.environ.get("BENCH_RESULTS")
     if path:
         rec = {
@@ -50,10 +106,12 @@ def report(name: str, value: float, target: float, unit: str, note: str = "") ->
             "value": value,
             "target": target,
             "unit": unit,
-            "ratio": ratio,
+            "ok": ok,
+            "against": against,
+            "seconds": seconds,
             "command": command(),
             "note": note,
         }
         with open(path, "a") as f:
             f.write(json.dumps(rec) + "\n")
-    return ratio
+    return ok

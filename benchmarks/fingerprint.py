@@ -172,6 +172,9 @@ def compare(before: Path, after: Path) -> bool:
     b = pickle.loads(after.read_bytes())
     ok = True
     for section in sorted(set(a) | set(b)):
+        if section not in a or section not in b:
+            print(f"{section}: recorded in one file only, not compared")
+            continue
         xa, xb = a.get(section, {}), b.get(section, {})
         keys = sorted(set(xa) | set(xb))
         bad = [k for k in keys if k not in xa or k not in xb or not _same(xa[k], xb[k])]

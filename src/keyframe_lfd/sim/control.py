@@ -155,7 +155,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from .ik import pose_error
+from .ik import _as_slice, pose_error, solve
 
 __all__ = [
     "ROBOTS",
@@ -445,8 +445,11 @@ class _SampledReference:
             raise ValueError(f"expected a period > 0, got {period}")
         q = np.asarray(q_ref, dtype=float).copy()
         u = np.asarray(qdot_ref, dtype=float).copy()
-        chained = self._last_q is not None and np.allclose(
-            q - u * period, self._last_q, rtol=0.0, atol=1e-9
+        # np.allclose(q - u period, last, rtol=0, atol=1e-9) for finite arguments (the IK's
+        # solutions), without its cost (a fifth of a physics step)
+        chained = (
+            self._last_q is not None
+            and bool((np.abs(q - u * period - self._last_q) <= 1e-9).all())
         )
         if chained:
             alpha = (u - self._last_u) / period
@@ -475,6 +478,34 @@ class _SampledReference:
         if moving:
             return qr, self._v0 + self._a * tau, self._a.copy(), True
         return qr, np.zeros(self.n), np.zeros(self.n), False
+
+    def _joint_references(
+        self, dt: float, nstep: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[bool]]:
+        """:meth:`_joint_reference` at each of the next ``nstep`` physics steps, advancing the
+        clock by ``dt`` before each: ``q, qdot, qddot`` (nstep, n) and ``moving`` (nstep,).
+
+        The same numbers as ``nstep`` calls (the clock summed the same way, each entry by the
+        same element-wise arithmetic), in a few array operations instead of a few per step.
+        """
+        clocks = []
+        clock = self._clock
+        for _ in range(nstep):
+            clock += dt
+            clocks.append(clock)
+        self._clock = clock
+        period = self._period
+        end = period * (1.0 + 1e-9)
+        moving = [c <= end for c in clocks]
+        tau = np.array([min(c, period) for c in clocks])[:, None]
+        qr = self._q0 + self._v0 * tau + 0.5 * self._a * tau * tau
+        qd = np.zeros((nstep, self.n))
+        qa = np.zeros((nstep, self.n))
+        if any(moving):
+            rows = np.flatnonzero(moving)
+            qd[rows] = self._v0 + self._a * tau[rows]
+            qa[rows] = self._a
+        return qr, qd, qa, moving
 
 
 def make_stiff(
@@ -553,9 +584,14 @@ class ImpedanceController(_SampledReference):
         self.dof_adr = np.array([model.jnt_dofadr[j] for j in jids])
         self.act = np.array([model.actuator(a).id for a in actuators])
         self.limit = model.actuator_forcerange[self.act, 1].copy()
+        self._neg_limit = -self.limit
+        self._dof = _as_slice(self.dof_adr)
+        self._qadr = _as_slice(self.qpos_adr)
+        self._act = _as_slice(self.act)
         n = len(jids)
         self.n = n
         self._eye = np.eye(n)
+        self._reg6 = 1e-6 * np.eye(6)
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
         self._ref = mujoco.MjData(model)  # scratch data for the reference's kinematics
@@ -578,7 +614,12 @@ class ImpedanceController(_SampledReference):
         ``data`` must hold current kinematics (``mj_kinematics`` and ``mj_comPos``).
         """
         mujoco.mj_jacSite(self.model, data, self._jacp, self._jacr, self.site_id)
-        return np.vstack([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
+        # a new column-major array: the layout np.vstack gave the fancy-indexed columns this
+        # replaced (the products' BLAS paths, and last bits, depend on it)
+        jac = np.empty((6, self.n), order="F")
+        jac[:3] = self._jacp[:, self._dof]
+        jac[3:] = self._jacr[:, self._dof]
+        return jac
 
     def site_pose(self, q: np.ndarray) -> np.ndarray:
         """Site pose ``[x, y, z, qw, qx, qy, qz]`` at joint angles ``q`` (n,), shape (7,).
@@ -587,7 +628,7 @@ class ImpedanceController(_SampledReference):
         ``mj_comPos``).
         """
         r = self._ref
-        r.qpos[self.qpos_adr] = q
+        r.qpos[self._qadr] = q
         mujoco.mj_kinematics(self.model, r)
         quat = np.empty(4)
         mujoco.mju_mat2Quat(quat, r.site_xmat[self.site_id])
@@ -646,22 +687,28 @@ class ImpedanceController(_SampledReference):
         (kinematics, ``qfrc_bias``, ``qfrc_gravcomp``, the inertia): after ``mj_step1`` or
         ``mj_forward``.
         """
+        dof = self._dof
         jac = self.jacobian(data)
-        qd = data.qvel[self.dof_adr]
+        qd = data.qvel[self.dof_adr]  # a new array, as the products had it
         wrench = self._k * self.error(data) - self._d * (jac @ qd - self.twist_des)
         tau = jac.T @ wrench
         if self._kn > 0 or self._dn > 0:
-            jjt = jac @ jac.T + 1e-6 * np.eye(6)
-            proj = self._eye - jac.T @ np.linalg.solve(jjt, jac)
-            q = data.qpos[self.qpos_adr]
+            jjt = jac @ jac.T + self._reg6
+            proj = self._eye - jac.T @ solve(jjt, jac)
+            q = data.qpos[self._qadr]
             tau += proj @ (self._kn * (self.q_posture - q) - self._dn * qd)
-        tau += data.qfrc_bias[self.dof_adr] - data.qfrc_gravcomp[self.dof_adr]
+        tau += data.qfrc_bias[dof] - data.qfrc_gravcomp[dof]
         if self.gains.feedforward:
-            self._full[:] = 0.0
-            self._full[self.dof_adr] = self.qacc_des
-            mujoco.mj_mulM(self.model, data, self._mq, self._full)
-            tau += self._mq[self.dof_adr] + self.model.dof_damping[self.dof_adr] * self.qdot_des
-        self.tau = np.clip(tau, -self.limit, self.limit)
+            viscous = self.model.dof_damping[dof] * self.qdot_des
+            qacc = self.qacc_des
+            if qacc.any() or np.signbit(qacc).any():
+                self._full[dof] = qacc  # the rest of _full stays 0
+                mujoco.mj_mulM(self.model, data, self._mq, self._full)
+                tau += self._mq[dof] + viscous
+            else:  # M (+0) = +0 (M's diagonal is positive): the sum is what it is with it
+                tau += 0.0 + viscous
+        # np.clip's arithmetic for finite limits, without its wrapper
+        self.tau = np.minimum(np.maximum(tau, self._neg_limit), self.limit)
         return self.tau
 
     def step(self, data: mujoco.MjData, nstep: int = 1) -> None:
@@ -672,13 +719,41 @@ class ImpedanceController(_SampledReference):
         """
         m = self.model
         dt = m.opt.timestep
-        for _ in range(nstep):
-            if self._joint_mode:
-                self._clock += dt
-                self._evaluate()
+        refs = self._references(dt, nstep) if self._joint_mode else None
+        for k in range(nstep):
+            if refs is not None:
+                (
+                    self.pos_des,
+                    self.quat_des,
+                    self.q_posture,
+                    self.qdot_des,
+                    self.qacc_des,
+                    self.twist_des,
+                ) = refs[k]
             mujoco.mj_step1(m, data)
-            data.ctrl[self.act] = self.compute(data)
+            data.ctrl[self._act] = self.compute(data)
             mujoco.mj_step2(m, data)
+
+    def _references(self, dt: float, nstep: int) -> list[tuple[np.ndarray, ...]]:
+        """What :meth:`_evaluate` sets at each of the next ``nstep`` physics steps (the clock
+        advanced by ``dt`` before each): ``(pos_des, quat_des, q_posture, qdot_des, qacc_des,
+        twist_des)`` per step, the same numbers. The reference depends on the clock alone, not
+        on the state, so it is evaluated before the physics runs."""
+        qr, qd, qa, moving = self._joint_references(dt, nstep)
+        out = []
+        n = self.n
+        for k in range(nstep):
+            q = qr[k].copy()
+            pose = self.site_pose(q)
+            if moving[k]:
+                qdot = qd[k].copy()  # a new array, as the product had it
+                mujoco.mj_comPos(self.model, self._ref)
+                twist = self.jacobian(self._ref) @ qdot
+                qacc = qa[k].copy() if self.gains.feedforward else np.zeros(n)
+            else:
+                qdot, qacc, twist = np.zeros(n), np.zeros(n), np.zeros(6)
+            out.append((pose[:3], pose[3:], q, qdot, qacc, twist))
+        return out
 
 
 class JointServo(_SampledReference):
@@ -717,6 +792,9 @@ class JointServo(_SampledReference):
         self.qpos_adr = np.array([model.jnt_qposadr[j] for j in jids])
         self.dof_adr = np.array([model.jnt_dofadr[j] for j in jids])
         self.act = np.array([model.actuator(a).id for a in actuators])
+        # contiguous index arrays as slices (views, not copies: the same values, cheaper)
+        self._dof = _as_slice(self.dof_adr)
+        self._act = _as_slice(self.act)
         self.kp = model.actuator_gainprm[self.act, 0].copy()
         self.kv = -model.actuator_biasprm[self.act, 2].copy()
         self.limit = model.actuator_forcerange[self.act, 1].copy()
@@ -753,16 +831,51 @@ class JointServo(_SampledReference):
         return self.q_des + ff / self.kp
 
     def step(self, data: mujoco.MjData, nstep: int = 1) -> None:
-        """Advance the physics ``nstep`` steps, re-evaluating reference and commands at each."""
+        """Advance the physics ``nstep`` steps, re-evaluating reference and commands at each.
+
+        The commands are :meth:`command`'s, number for number: the reference and its
+        state-independent terms (``kv qdot_ref``, ``B qdot_ref``) for the ``nstep`` steps are
+        computed at once before the physics runs (:meth:`_joint_references`), and where the
+        reference is held (zero acceleration) ``M qddot_ref`` is the zero it is without asking
+        MuJoCo for the product (``M 0`` has only positive zeros: ``M``'s diagonal is positive;
+        docs/decisions.md, "The stiff arm's servo loop").
+        """
         m = self.model
         dt = m.opt.timestep
-        for _ in range(nstep):
-            if self._joint_mode:
-                self._clock += dt
-                self.q_des, self.qdot_des, self.qacc_des, _ = self._joint_reference()
+        if self._joint_mode:
+            q_ref, qd_ref, qa_ref, moving = self._joint_references(dt, nstep)
+        else:
+            q_ref = np.broadcast_to(self.q_des, (nstep, self.n))
+            qd_ref = np.broadcast_to(self.qdot_des, (nstep, self.n))
+            qa_ref = np.broadcast_to(self.qacc_des, (nstep, self.n))
+            moving = [bool(self.qacc_des.any())] * nstep
+        dof, act, kp = self._dof, self._act, self.kp
+        ff_rate = self.kv * qd_ref  # kv qdot_ref
+        feedforward = self.spec.feedforward
+        if feedforward:
+            viscous = self.model.dof_damping[self.dof_adr] * qd_ref  # B qdot_ref
+            held = ff_rate + 0.0  # + M qddot_ref, which is 0 (+0.0) where held
+            held += viscous
+        full, mq = self._full, self._mq
+        for k in range(nstep):
             mujoco.mj_step1(m, data)
-            data.ctrl[self.act] = self.command(data)
+            if not feedforward:
+                ff = ff_rate[k].copy()
+            elif moving[k]:
+                full[dof] = qa_ref[k]  # the rest of full stays 0
+                mujoco.mj_mulM(m, data, mq, full)
+                ff = ff_rate[k] + mq[dof]
+                ff += viscous[k]
+                ff += data.qfrc_bias[dof] - data.qfrc_gravcomp[dof]
+            else:
+                ff = held[k] + (data.qfrc_bias[dof] - data.qfrc_gravcomp[dof])
+            ff /= kp
+            ff += q_ref[k]  # q_ref + ff / kp
+            data.ctrl[act] = ff
             mujoco.mj_step2(m, data)
+        self.q_des = np.array(q_ref[-1])
+        self.qdot_des = np.array(qd_ref[-1])
+        self.qacc_des = np.array(qa_ref[-1])
 
 
 @dataclass

@@ -15,7 +15,28 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-__all__ = ["IKResult", "IKSolver", "pose_error"]
+__all__ = ["IKResult", "IKSolver", "pose_error", "solve"]
+
+try:  # the LAPACK routine np.linalg.solve calls, without its checks (a third of its cost)
+    from numpy.linalg import _umath_linalg as _lapack
+except ImportError:  # pragma: no cover - a numpy without the private module
+    _lapack = None
+
+
+def solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve(a, b)`` for float64 ``a`` (n, n) and ``b`` (n,) or (n, k): the same
+    LAPACK call (``gesv``), the same numbers, without the wrapper's type and shape checks.
+
+    A singular ``a`` (a non-finite solution) is solved again by ``np.linalg.solve``, which
+    raises its ``LinAlgError``. The callers' matrices are ``J J^T + lambda I``, never singular.
+    """
+    if _lapack is None:  # pragma: no cover
+        return np.linalg.solve(a, b)
+    gufunc = _lapack.solve1 if b.ndim == 1 else _lapack.solve
+    x = gufunc(a, b, signature="dd->d")
+    if not np.isfinite(x).all():
+        return np.linalg.solve(a, b)
+    return x
 
 
 @dataclass(frozen=True)
@@ -70,6 +91,15 @@ def pose_error(
     return err
 
 
+def _as_slice(index: np.ndarray) -> slice | np.ndarray:
+    """``index`` as a slice if it is a run of consecutive integers (it selects the same
+    entries), else ``index`` itself."""
+    index = np.asarray(index)
+    if index.size and np.array_equal(index, np.arange(index[0], index[0] + index.size)):
+        return slice(int(index[0]), int(index[0]) + index.size)
+    return index
+
+
 def _norm(v: np.ndarray) -> float:
     """Euclidean norm of a vector, ``sqrt(v . v)``: ``np.linalg.norm``'s arithmetic without its
     overhead (the same number)."""
@@ -118,6 +148,8 @@ class IKSolver:
             raise ValueError(f"expected joints {list(joints)} in the model, got ids {ids}")
         self.qpos_adr = np.array([model.jnt_qposadr[i] for i in ids])
         self.dof_adr = np.array([model.jnt_dofadr[i] for i in ids])
+        self._qadr = _as_slice(self.qpos_adr)  # the same entries, cheaper to index
+        self._dof = _as_slice(self.dof_adr)
         self.lower = model.jnt_range[ids, 0].copy()
         self.upper = model.jnt_range[ids, 1].copy()
         self.q_rest = np.asarray(q_rest, dtype=float).copy()
@@ -160,13 +192,16 @@ class IKSolver:
         IKResult
         """
         m, d = self.model, self.data
-        q = np.clip(np.asarray(q_init, dtype=float), self.lower, self.upper)
+        lower, upper = self.lower, self.upper
+        # np.clip's arithmetic (the same numbers for finite bounds) without its wrapper
+        q = np.minimum(np.maximum(np.asarray(q_init, dtype=float), lower), upper)
         lam2 = self.damping**2
-        eye6, eye_q, sid, dof = self._eye6, self._eye_q, self.site_id, self.dof_adr
+        eye6, eye_q, sid, dof = self._eye6, self._eye_q, self.site_id, self._dof
+        qadr, n = self._qadr, len(self.dof_adr)
         tol_p, tol_r = 0.1 * self.position_tolerance, 0.1 * self.rotation_tolerance
         err = np.zeros(6)
         for _ in range(self.max_iterations):
-            d.qpos[self.qpos_adr] = q
+            d.qpos[qadr] = q
             mujoco.mj_kinematics(m, d)
             err = pose_error(d.site_xpos[sid], d.site_xmat[sid], target_pos, target_quat)
             # |e| as np.linalg.norm computes it for a vector: sqrt(e . e)
@@ -174,19 +209,22 @@ class IKSolver:
                 break
             mujoco.mj_comPos(m, d)
             mujoco.mj_jacSite(m, d, self._jacp, self._jacr, sid)
-            # a new array each time: a reused buffer changed the products' last bits
-            jac = np.vstack([self._jacp[:, dof], self._jacr[:, dof]])
+            # a new array each time, column-major: the layout np.vstack gave the fancy-indexed
+            # columns this replaced; the products' BLAS paths (and last bits) depend on it
+            jac = np.empty((6, n), order="F")
+            jac[:3] = self._jacp[:, dof]
+            jac[3:] = self._jacr[:, dof]
             jjt = jac @ jac.T + lam2 * eye6
-            dq = jac.T @ np.linalg.solve(jjt, err)
+            dq = jac.T @ solve(jjt, err)
             # null-space pull towards the rest posture
-            pinv = jac.T @ np.linalg.solve(jjt, eye6)
+            pinv = jac.T @ solve(jjt, eye6)
             dq += (eye_q - pinv @ jac) @ (self.nullspace_gain * (self.q_rest - q))
-            step = np.max(np.abs(dq))
+            step = np.abs(dq).max()
             if step > 0.3:
                 dq *= 0.3 / step
-            q = np.clip(q + dq, self.lower, self.upper)
+            q = np.minimum(np.maximum(q + dq, lower), upper)
         else:
-            d.qpos[self.qpos_adr] = q
+            d.qpos[qadr] = q
             mujoco.mj_kinematics(m, d)
             err = pose_error(d.site_xpos[sid], d.site_xmat[sid], target_pos, target_quat)
         pe, re = _norm(err[:3]), _norm(err[3:])

@@ -1,110 +1,262 @@
-"""Time keyframe_lfd.perception per frame and per stage at 320x240 and 640x480.
+"""Perception of one frame against PCL doing the same work in C++, side by side in one process.
 
-Frames are ray-cast in numpy by the renderer of ``tests/test_perception.py`` (a red box, a green
-distractor, a grey table; 1 mm depth noise; camera 1 m above the table). Prints, for each size,
-the median over ``--repeats`` runs of each stage of ``perceive`` (timed inside the pipeline by
-``run_pipeline(..., timings=...)``) and of the whole ``perceive`` call. Then the same on frames
-the simulation renders (the overhead camera at each keyframe of a good and a bad teacher
-execution of each skill, teacher seed 52). Figures (``_bench.report``, target 10 ms per 320x240
-frame): ``perception_320x240_ms`` (the ray-cast frame) and ``perception_sim_frames_ms`` (the
-median over the simulation's frames).
+The frames: the overhead camera's view of each object of ``benchmarks/pcl_vfh/scenes.py`` (the
+box and the bowl, three yaws each: the frames the VFH comparison with PCL uses) and the frames at
+the keyframes of a good and a bad teacher execution of each skill (teacher seed 52, a development
+seed). On each frame, ``--rounds`` times, alternately:
+
+- ours: :func:`keyframe_lfd.perception.perceive`, the whole pipeline (checks, back-projection,
+  table plane, colour segmentation, connected components, box fit, 26 generic features, normals,
+  VFH), with its stages timed inside (``run_pipeline(..., timings=)``);
+- PCL (``benchmarks/pcl_vfh/pcl_perception.cpp``, a shared library called through ctypes): the
+  RANSAC table plane on the same points (at most 128 hypotheses, 5 mm, within 30 deg of
+  horizontal, stopping as PCL does once 99% sure, then least squares on the inliers),
+  integral-image normals of the segment (5x5 window) and VFH of the segment (see the C++ file).
+  ``--all-hypotheses`` makes PCL draw all 128 hypotheses, each scored on every point (ours
+  scores its 128 on a subset of 1000 points, then refines on all).
+
+Figures: ``perception_vs_pcl`` (the median over frames of the median over rounds of ours / PCL,
+target <= 1.5, the goal 1) and ``perception_stages_vs_pcl`` (our table plane + normals + VFH
+only, against the same). Printed beside: each stage's ratio, and that both did the same job (the
+angle between the two table normals, the offset difference, the median angle between the two
+normals of a segment pixel).
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_perception.py [--repeats 50]
+    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_perception.py [--rounds 20] [--profile 25]
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
+import os
+import statistics
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-from _bench import report
+os.environ.setdefault("MUJOCO_GL", "egl")
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+import numpy as np  # noqa: E402
+from _bench import report  # noqa: E402
 
-from keyframe_lfd.perception import perceive  # noqa: E402
-from keyframe_lfd.perception.pipeline import PerceptionConfig, run_pipeline  # noqa: E402
-from test_perception import BOX, DISTRACTOR, RED, render  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent / "pcl_vfh"))
 
-BUDGET_MS = 10.0
+import harness  # noqa: E402
+import scenes  # noqa: E402
 
+from keyframe_lfd.perception.cloud import back_project_pixels  # noqa: E402
+from keyframe_lfd.perception.pipeline import (  # noqa: E402
+    PerceptionConfig,
+    _grid_pixels,
+    run_pipeline,
+)
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description="time keyframe_lfd.perception per stage")
-    ap.add_argument("--repeats", type=int, default=50)
-    args = ap.parse_args()
-    print(
-        f"perception benchmark: median of {args.repeats} runs; budget {BUDGET_MS:.0f} ms "
-        "per 320x240 frame"
-    )
-    cfg = PerceptionConfig()
-    for W, H in ((320, 240), (640, 480)):
-        f = render([BOX, DISTRACTOR], W=W, H=H)
-        for _ in range(3):  # warm-up
-            perceive(f.rgb, f.depth, f.K, f.T_cam, RED)
-        runs: list[dict[str, float]] = []
-        for _ in range(args.repeats):
-            t: dict[str, float] = {}
-            p = run_pipeline(f.rgb, f.depth, f.K, f.T_cam, RED, cfg, timings=t)
-            runs.append(t)
-        totals = []
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            perceive(f.rgb, f.depth, f.K, f.T_cam, RED)
-            totals.append((time.perf_counter() - t0) * 1e3)
-        print(f"\n{W}x{H}  (segment: {p.n_points} points)")
-        for name in runs[0]:
-            print(f"  {name:<14s} {float(np.median([r[name] for r in runs])):7.2f} ms")
-        total = float(np.median(totals))
-        print(f"  {'perceive':<14s} {total:7.2f} ms   (min {min(totals):.2f})")
-        if (W, H) == (320, 240):
-            report("perception_320x240_ms", total, BUDGET_MS, "ms", "ray-cast frame, median")
-    sim_frames(args.repeats)
+TARGET = 1.5
+STAGES = ("table_plane", "normals", "vfh_45")
+_D = ctypes.POINTER(ctypes.c_double)
 
 
-def sim_frames(repeats: int) -> None:
-    """The pipeline on frames the simulation renders at the keyframes of teacher executions."""
-    import os
+def load_peer():
+    lib = ctypes.CDLL(str(harness.build_library()))
+    fn = lib.pcl_perception
+    fn.restype = ctypes.c_int
+    fn.argtypes = [_D, ctypes.c_int64, _D, ctypes.c_int64, ctypes.c_int64, _D]
+    fn.argtypes += [ctypes.c_int, ctypes.c_int, ctypes.c_double, _D, _D, _D, _D, _D]
+    return fn
 
-    os.environ.setdefault("MUJOCO_GL", "egl")
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(_D)
+
+
+class Peer:
+    """PCL's work on one frame: its inputs are built from ours once, then timed calls."""
+
+    def __init__(self, fn, frame, percept, cfg: PerceptionConfig, probability: float) -> None:
+        depth = np.asarray(frame.depth, dtype=np.float64)
+        valid = np.isfinite(depth) & (depth > 0.0)
+        rows, cols = _grid_pixels(valid)
+        K, T = np.asarray(frame.K, float), np.asarray(frame.T_cam, float)
+        self.table = np.ascontiguousarray(back_project_pixels(depth, K, T, rows, cols))
+        r = cfg.normal_radius
+        mr, mc = np.nonzero(percept.mask)
+        r0, c0 = max(mr.min() - r, 0), max(mc.min() - r, 0)
+        r1 = min(mr.max() + r + 1, depth.shape[0])
+        c1 = min(mc.max() + r + 1, depth.shape[1])
+        crop = np.full((r1 - r0, c1 - c0, 3), np.nan)
+        crop[mr - r0, mc - c0] = percept.points  # row-major pixel order, as the mask's
+        self.crop = crop
+        self.where = (mr - r0, mc - c0)
+        self.viewpoint = np.ascontiguousarray(T[:3, 3])
+        self.fn, self.radius, self.iterations = fn, r, cfg.plane_iterations
+        self.probability = probability
+        self.times = np.zeros(3)
+        self.plane = np.zeros(4)
+        self.normals = np.zeros(crop.shape)
+        self.vfh308 = np.zeros(308)
+        self.n_iter = np.zeros(1)
+
+    def __call__(self) -> None:
+        h, w = self.crop.shape[:2]
+        code = self.fn(
+            _ptr(self.table),
+            self.table.shape[0],
+            _ptr(self.crop),
+            h,
+            w,
+            _ptr(self.viewpoint),
+            self.radius,
+            self.iterations,
+            self.probability,
+            _ptr(self.times),
+            _ptr(self.plane),
+            _ptr(self.normals),
+            _ptr(self.vfh308),
+            _ptr(self.n_iter),
+        )
+        if code != 0:
+            raise RuntimeError(f"the PCL peer failed (stage {-code})")
+
+
+def all_frames(seed: int):
+    """(label, frame, target_rgb) of the harness's scenes and of teacher executions."""
+    for name, yaw, frame, target in scenes.frames():
+        yield f"{name} {yaw:+.0f} deg", frame, target
     from keyframe_lfd.geometry import to_robot_frame
     from keyframe_lfd.sim import make_env
     from keyframe_lfd.sim import teacher as T
 
-    per_frame = []
     for skill in ("close-box", "pour"):
         env = make_env(skill)
-        rng = np.random.default_rng(52)
-        frames = []
-        for kind in ("good", "bad"):
-            kf, _ = T.demo_keyframes(skill, kind, rng)
-            ex = env.execute(to_robot_frame(kf, env.reset(rng)), record_frames=True)
-            frames += ex.info["frames"]
-        env.close()
-        times = []
-        for f in frames:
-            t = []
-            for _ in range(max(3, repeats // 10)):
+        rng = np.random.default_rng(seed)
+        try:
+            for kind in ("good", "bad"):
+                kf = T.demo_keyframes(skill, kind, rng)[kind == "bad"]
+                ex = env.execute(to_robot_frame(kf, env.reset(rng)), record_frames=True)
+                for k, frame in enumerate(ex.info["frames"]):
+                    yield f"{skill} {kind} keyframe {k}", frame, np.array(env.target_rgb)
+        finally:
+            env.close()
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    cos = np.abs(np.einsum("...i,...i->...", a, b))
+    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=20, help="side-by-side rounds per frame")
+    ap.add_argument("--seed", type=int, default=52)
+    ap.add_argument("--profile", type=int, default=0, help="cProfile ours: the N costliest")
+    ap.add_argument(
+        "--all-hypotheses",
+        action="store_true",
+        help="PCL's RANSAC draws all 128 hypotheses (as ours) instead of stopping early",
+    )
+    args = ap.parse_args()
+    reason = harness.missing_toolchain()
+    if reason is not None:
+        sys.exit(f"bench_perception: cannot build the PCL peer: {reason}")
+    fn = load_peer()
+    cfg = PerceptionConfig()
+    prof = None
+    if args.profile:
+        import cProfile
+
+        prof = cProfile.Profile()
+    rows = []
+    print(f"{'frame':28s} {'N':>5s} {'ours ms':>8s} {'PCL ms':>7s} {'ratio':>6s}  " + "  ".join(
+        f"{s:>11s}" for s in STAGES
+    ) + "   plane deg/mm  normals deg")
+    for label, frame, target in all_frames(args.seed):
+        args_ = (frame.rgb, frame.depth, frame.K, frame.T_cam, target, cfg)
+        try:
+            p = run_pipeline(*args_)
+        except ValueError:
+            print(f"{label:28s} (no object seen: skipped)")
+            continue
+        peer = Peer(fn, frame, p, cfg, 1.0 if args.all_hypotheses else 0.99)
+        peer()  # warm-up
+        ours_t, peer_t, stage_r, whole_r, part_r = [], [], [], [], []
+        for i in range(args.rounds):
+            t: dict[str, float] = {}
+
+            def ours(t=t) -> None:
+                if prof is not None:
+                    prof.enable()
+                run_pipeline(*args_, timings=t)
+                if prof is not None:
+                    prof.disable()
+
+            calls = (ours, peer) if i % 2 == 0 else (peer, ours)
+            spent = {}
+            for c in calls:
                 t0 = time.perf_counter()
-                try:
-                    perceive(f.rgb, f.depth, f.K, f.T_cam, env.target_rgb)
-                except ValueError:
-                    break
-                t.append((time.perf_counter() - t0) * 1e3)
-            if t:
-                times.append(float(np.median(t)))
-        print(f"\n{skill}: {len(times)} rendered frames, median {np.median(times):.2f} ms")
-        per_frame += times
+                c()
+                spent[c] = time.perf_counter() - t0
+            pcl = float(peer.times.sum())
+            ours_t.append(spent[ours])
+            peer_t.append(pcl)
+            whole_r.append(spent[ours] / pcl)
+            part_r.append(sum(t[s] for s in STAGES) * 1e-3 / pcl)
+            stage_r.append([t[s] * 1e-3 / peer.times[k] for k, s in enumerate(STAGES)])
+        n = peer.plane[:3] / np.linalg.norm(peer.plane[:3])
+        d = peer.plane[3] / np.linalg.norm(peer.plane[:3])
+        if n @ peer.viewpoint + d < 0:
+            n, d = -n, -d
+        plane_deg = float(_angle_deg(n, p.plane_normal))
+        plane_mm = 1e3 * abs(d - p.plane_offset)
+        theirs = peer.normals[peer.where]
+        ok = np.isfinite(theirs).all(axis=1) & np.isfinite(p.normals).all(axis=1)
+        normal_deg = float(np.median(_angle_deg(theirs[ok], p.normals[ok])))
+        row = {
+            "label": label,
+            "ratio": statistics.median(whole_r),
+            "stages": statistics.median(part_r),
+            "each": np.median(np.array(stage_r), axis=0),
+            "ours": statistics.median(ours_t),
+            "pcl": statistics.median(peer_t),
+        }
+        rows.append(row)
+        print(
+            f"{label:28s} {p.n_points:5d} {1e3 * row['ours']:8.2f} {1e3 * row['pcl']:7.2f} "
+            f"{row['ratio']:6.2f}  " + "  ".join(f"{x:10.2f}x" for x in row["each"])
+            + f"   {plane_deg:5.2f}/{plane_mm:4.1f}   {normal_deg:5.1f}  "
+            f"(RANSAC {peer.n_iter[0]:.0f} it.)"
+        )
+    each = np.median(np.array([r["each"] for r in rows]), axis=0)
+    print(
+        "median over frames, ours / PCL per stage: "
+        + ", ".join(f"{s} {x:.2f}x" for s, x in zip(STAGES, each, strict=True))
+    )
+    if prof is not None:
+        import pstats
+
+        print("cProfile of our pipeline over every round of every frame")
+        pstats.Stats(prof).sort_stats("tottime").print_stats(args.profile)
+    med = lambda k: statistics.median(r[k] for r in rows)  # noqa: E731
+    against = "PCL's RANSAC plane + integral-image normals + VFH on the same frames"
+    if args.all_hypotheses:
+        against += " (all 128 RANSAC hypotheses)"
+    tag = "_all_hypotheses" if args.all_hypotheses else ""
     report(
-        "perception_sim_frames_ms",
-        float(np.median(per_frame)),
-        BUDGET_MS,
-        "ms",
-        "frames the simulation renders, median",
+        f"perception_vs_pcl{tag}",
+        med("ratio"),
+        TARGET,
+        against,
+        f"our whole perceive; median of {len(rows)} frames x {args.rounds} rounds",
+        ours_s=med("ours"),
+        pcl_s=med("pcl"),
+    )
+    report(
+        f"perception_stages_vs_pcl{tag}",
+        med("stages"),
+        TARGET,
+        against,
+        "our table plane + normals + VFH only",
     )
 
 

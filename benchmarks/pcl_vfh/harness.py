@@ -38,6 +38,10 @@ from numpy.typing import NDArray
 
 SOURCE = Path(__file__).with_name("vfh_reference.cpp")
 PKG_MODULES = ("pcl_features", "pcl_search", "pcl_kdtree", "pcl_common")
+#: The timing peer of ``benchmarks/bench_perception.py`` (a shared library, see
+#: :func:`build_library`) and the PCL modules it links besides :data:`PKG_MODULES`.
+LIBRARY_SOURCE = Path(__file__).with_name("pcl_perception.cpp")
+LIBRARY_MODULES = ("pcl_sample_consensus",)
 CXXFLAGS = ("-O2", "-std=c++17", "-w")
 N_BINS = 15
 
@@ -85,20 +89,20 @@ def _compiler() -> str | None:
     return None
 
 
-def _pkg_config(*args: str) -> subprocess.CompletedProcess[str]:
+def _pkg_config(*args: str, modules: tuple[str, ...] = PKG_MODULES) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        ["pkg-config", *args, *PKG_MODULES], capture_output=True, text=True, check=False
+        ["pkg-config", *args, *modules], capture_output=True, text=True, check=False
     )
 
 
-def _build_flags() -> tuple[list[str], str | None]:
+def _build_flags(modules: tuple[str, ...] = PKG_MODULES) -> tuple[list[str], str | None]:
     """Compiler and linker flags for PCL, and why there are none (or None).
 
     From ``pkg-config`` when it knows PCL; else from the headers' usual place
     (``/usr/include/pcl-*`` and ``/usr/include/eigen3``) with PCL's libraries by name.
     """
     if shutil.which("pkg-config") is not None:
-        probe = _pkg_config("--cflags", "--libs")
+        probe = _pkg_config("--cflags", "--libs", modules=modules)
         if probe.returncode == 0:
             flags = probe.stdout.split()
             includes = [Path(a[2:]) for a in flags if a.startswith("-I")]
@@ -111,7 +115,7 @@ def _build_flags() -> tuple[list[str], str | None]:
     if not eigen.is_file():
         return [], "Eigen's headers are missing (apt-get install libeigen3-dev)"
     includes = [f"-I{pcl[-1].parents[2]}", f"-I{eigen.parents[1]}"]
-    return includes + [f"-l{m}" for m in PKG_MODULES], None
+    return includes + [f"-l{m}" for m in modules], None
 
 
 def missing_toolchain() -> str | None:
@@ -145,17 +149,52 @@ def build(cache_dir: Path | None = None) -> Path:
     RuntimeError
         The toolchain is missing (see :func:`missing_toolchain`) or the compiler failed.
     """
+    return _build(SOURCE, "vfh_reference", PKG_MODULES, (), cache_dir)
+
+
+def build_library(cache_dir: Path | None = None) -> Path:
+    """Compile the timing peer (``pcl_perception.cpp``) as a shared library, unless cached.
+
+    Loaded with :mod:`ctypes` by ``benchmarks/bench_perception.py``, so that PCL runs in the
+    benchmark's own process, side by side with the Python pipeline.
+
+    Parameters
+    ----------
+    cache_dir : Path, optional
+        As :func:`build`.
+
+    Returns
+    -------
+    Path
+        The shared library.
+
+    Raises
+    ------
+    RuntimeError
+        As :func:`build`.
+    """
+    modules = PKG_MODULES + LIBRARY_MODULES
+    return _build(LIBRARY_SOURCE, "libpcl_perception.so", modules, ("-shared", "-fPIC"), cache_dir)
+
+
+def _build(
+    source: Path,
+    name: str,
+    modules: tuple[str, ...],
+    extra: tuple[str, ...],
+    cache_dir: Path | None,
+) -> Path:
     reason = missing_toolchain()
     if reason is not None:
         raise RuntimeError(f"cannot build the PCL VFH harness: {reason}")
     cxx = _compiler()
     assert cxx is not None
-    flags, _ = _build_flags()
+    flags, _ = _build_flags(modules)
     key = hashlib.sha256(
-        SOURCE.read_bytes() + " ".join([cxx, *CXXFLAGS, *flags]).encode()
+        source.read_bytes() + " ".join([cxx, *CXXFLAGS, *extra, *flags]).encode()
     ).hexdigest()[:16]
     root = (cache_dir if cache_dir is not None else _cache_root() / "pcl_vfh") / key
-    exe = root / "vfh_reference"
+    exe = root / name
     if exe.is_file():
         return exe
     try:
@@ -164,12 +203,12 @@ def build(cache_dir: Path | None = None) -> Path:
         if cache_dir is not None:
             raise
         root = Path(tempfile.gettempdir()) / "keyframe_lfd" / "pcl_vfh" / key
-        exe = root / "vfh_reference"
+        exe = root / name
         if exe.is_file():
             return exe
         root.mkdir(parents=True, exist_ok=True)
-    tmp = root / f"vfh_reference.{os.getpid()}.tmp"
-    cmd = [cxx, *CXXFLAGS, str(SOURCE), "-o", str(tmp), *flags]
+    tmp = root / f"{name}.{os.getpid()}.tmp"
+    cmd = [cxx, *CXXFLAGS, *extra, str(source), "-o", str(tmp), *flags]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         raise RuntimeError(f"building the PCL VFH harness failed: {' '.join(cmd)}\n{done.stderr}")

@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
 from keyframe_lfd.perception import Percept, perceive  # noqa: E402
-from keyframe_lfd.sim import SimEnv, make_env  # noqa: E402
+from keyframe_lfd.sim import RGBDFrame, SimEnv, make_env  # noqa: E402
 
 YAWS_DEG = (-10.0, 3.0, 12.0)
 OBJECTS = {"box": "close-box", "cylinder": "pour"}
@@ -57,10 +57,38 @@ def _set_yaw(env: SimEnv, yaw: float) -> None:
     mujoco.mj_forward(env.model, env.data)
 
 
+def frames(
+    names: Sequence[str] = tuple(OBJECTS), yaws_deg: Sequence[float] = YAWS_DEG
+) -> Iterator[tuple[str, float, RGBDFrame, NDArray[np.float64]]]:
+    """Render each object at each yaw (one environment per object).
+
+    Parameters
+    ----------
+    names : sequence of str
+        Keys of :data:`OBJECTS`.
+    yaws_deg : sequence of float
+        Yaws, degrees.
+
+    Yields
+    ------
+    (name, yaw_deg, frame, target_rgb)
+        The overhead camera's :class:`~keyframe_lfd.sim.RGBDFrame` and the object's colour.
+    """
+    for name in names:
+        env = make_env(OBJECTS[name])
+        try:
+            env.reset(np.random.default_rng(0))
+            for yaw in yaws_deg:
+                _set_yaw(env, math.radians(yaw))
+                yield name, float(yaw), env.render_overhead(), np.array(env.target_rgb)
+        finally:
+            env.close()
+
+
 def segments(
     names: Sequence[str] = tuple(OBJECTS), yaws_deg: Sequence[float] = YAWS_DEG
 ) -> Iterator[Segment]:
-    """Render and segment each object at each yaw (one environment per object).
+    """Render and segment each object at each yaw (:func:`frames`).
 
     Parameters
     ----------
@@ -73,14 +101,6 @@ def segments(
     ------
     Segment
     """
-    for name in names:
-        env = make_env(OBJECTS[name])
-        try:
-            env.reset(np.random.default_rng(0))
-            for yaw in yaws_deg:
-                _set_yaw(env, math.radians(yaw))
-                frame = env.render_overhead()
-                p = perceive(frame.rgb, frame.depth, frame.K, frame.T_cam, env.target_rgb)
-                yield Segment(name, float(yaw), p, np.array(frame.T_cam[:3, 3], dtype=float))
-        finally:
-            env.close()
+    for name, yaw, frame, target in frames(names, yaws_deg):
+        p = perceive(frame.rgb, frame.depth, frame.K, frame.T_cam, target)
+        yield Segment(name, yaw, p, np.array(frame.T_cam[:3, 3], dtype=float))

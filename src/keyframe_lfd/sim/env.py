@@ -63,7 +63,7 @@ from keyframe_lfd.trajectory import QuinticTrajectory
 from . import scene as sc
 from .camera import Camera, RGBDFrame
 from .control import ROBOTS, CompliantRobot, CompliantSpec, ImpedanceGains, StiffRobot
-from .ik import IKSolver
+from .ik import IKSolver, _as_slice
 from .skills import OracleResult, Skill, get_skill
 
 __all__ = ["ObserveFn", "SimConfig", "SimEnv", "default_config", "make_env"]
@@ -270,6 +270,7 @@ class SimEnv:
         m = self.model
         self._arm_qadr = np.array([m.jnt_qposadr[m.joint(j).id] for j in ARM_JOINTS])
         self._arm_dadr = np.array([m.jnt_dofadr[m.joint(j).id] for j in ARM_JOINTS])
+        self._arm_dof = _as_slice(self._arm_dadr)  # the same entries, cheaper to index
         self._finger_qadr = np.array([m.jnt_qposadr[m.joint(j).id] for j in FINGER_JOINTS])
         self._arm_act = np.array([m.actuator(f"panda0_joint{i}").id for i in range(1, 8)])
         self._finger_act = np.array(
@@ -711,12 +712,12 @@ class SimEnv:
         if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             return "non-finite state (NaN/inf in qpos or qvel)"
         counts = d.warning.number  # one array read; a list of MjWarningStat objects costs ~0.5 ms
-        new = np.nonzero(counts > self._warnings)[0]
-        if len(new):
-            names = [mujoco.mjtWarning(int(i)).name for i in new]
+        raised = counts > self._warnings
+        if raised.any():
+            names = [mujoco.mjtWarning(int(i)).name for i in np.nonzero(raised)[0]]
             self._warnings = counts.copy()
             return f"MuJoCo warning {', '.join(names)} at t={d.time:.3f} s"
-        arm_speed = float(np.max(np.abs(d.qvel[self._arm_dadr])))
+        arm_speed = float(np.abs(d.qvel[self._arm_dof]).max())
         if arm_speed > self.config.max_speed:
             return f"arm joint speed {arm_speed:.1f} rad/s > {self.config.max_speed}"
         lin = np.abs(d.cvel[1:, 3:]).max() if self.model.nbody > 1 else 0.0

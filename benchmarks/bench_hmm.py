@@ -1,153 +1,144 @@
-"""Time our HMM against hmmlearn's on keyframe-sized data, and the whole BIC selection.
+"""The goal model's monitor and the models' learning against hmmlearn, side by side in one process.
 
-Run by hand (``make bench`` runs it): ``python benchmarks/bench_hmm.py [--rounds 30]``.
+Run by hand (``make bench`` runs it): ``python benchmarks/bench_hmm.py [--rounds 200]``.
 
-Figures (see ``_bench.report``):
+Figures (``_bench.report``):
 
-``hmm_loglik_vs_hmmlearn_71d_diag`` / ``..._7d_full``
-    The time of one sequence's log-likelihood, ours (``GaussianHMM.log_likelihood``) over
-    hmmlearn's (``score``), on the same parameters and the same 10 sequences of 4-6 keyframes:
-    the goal model's case (71-D, diagonal, 4 states) and the action model's (7-D, full).
-    hmmlearn has no end probabilities; ours are set uniform, so that ours is hmmlearn's minus
-    ``log n`` exactly (checked), and both do the same work: one forward pass per sequence.
-    Measured side by side: each round times ours and hmmlearn's on all 10 sequences, the
-    figure is the median over rounds of the ratio. Target 0.5.
-``select_by_bic_71d``
-    ``select_by_bic(range(1, 9), n_restarts=10)`` on 10 sequences of 4-6 standardised 71-D
-    goal keyframes with the goal model's settings (diagonal, ``reg_covar`` 0.03), median
-    seconds. Target 0.5 s.
-
-Also printed: one Baum-Welch fit against hmmlearn's (same states, 20 iterations, no early
-stop), and the 71-D selection with full covariances.
+``monitor_vs_hmmlearn_score``
+    ``GoalModel.monitor(Q)``, the verdict on one execution's goal keyframes (4 keyframes, 71-D:
+    the checks, the standardisation, the forward pass with the end probabilities, the
+    threshold), over hmmlearn's ``score`` of the same standardised sequence with the same
+    parameters (start, transitions, means, diagonal covariances; hmmlearn has no end
+    probabilities). The goal model learned from 10 synthetic demonstrations
+    (``bench_scaling.goal_demos``). The median over ``--rounds`` alternating rounds of the
+    ratio; target <= 0.5. Also printed: the same with 20 entries of a keyframe hidden (the robot
+    conditions' self-filter), and the 7-D full-covariance log-likelihood of the action model's
+    kind.
+``goal_learning_vs_hmmlearn`` / ``action_learning_vs_hmmlearn``
+    The BIC search of ``GoalModel.learn`` / ``ActionModel.learn`` (1-8 states x 10 restarts,
+    the same data as they prepare it; ``_peers.py``) against hmmlearn's ``GaussianHMM`` doing the
+    same search on the same arrays: 10 demonstrations of 4 keyframes (goal, 71-D) and of 5
+    keyframes (action, 7-D), the paper's counts. Target <= 1. How they scale with the data:
+    ``bench_scaling.py``.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-import statistics
-import time
-import warnings
 
 import numpy as np
-from _bench import median_time, report
+from _bench import report, side_by_side
+from _peers import action_inputs, goal_inputs, hmmlearn_search, initial_parameters, our_search
+from bench_scaling import action_demos, goal_demos
 
-from keyframe_lfd.hmm import GaussianHMM, select_by_bic
-
-N_STATES = 4
-N_ITER = 20
-
-
-def keyframe_data(dim: int, rng: np.random.Generator, n: int = 10) -> list[np.ndarray]:
-    centres = rng.normal(0, 3, size=(6, dim))
-    seqs = []
-    for _ in range(n):
-        m = int(rng.integers(4, 7))
-        seqs.append(centres[:m] + 0.2 * rng.standard_normal((m, dim)))
-    return seqs
+from keyframe_lfd.hmm import GaussianHMM
+from keyframe_lfd.models import GoalModel
 
 
-def peer_of(model: GaussianHMM, cov: str):
-    """hmmlearn's GaussianHMM with our model's parameters."""
+def peer_of(model: GaussianHMM):
+    """hmmlearn's GaussianHMM with our model's start, transitions and emissions."""
     from hmmlearn.hmm import GaussianHMM as PeerHMM
 
+    cov = model.covariance_type
     peer = PeerHMM(model.n_states, cov)
     peer.startprob_ = model.startprob_
     peer.transmat_ = model.transmat_
     peer.means_ = model.means_
     peer.covars_ = np.einsum("nii->ni", model.covars_) if cov == "diag" else model.covars_
+    peer.n_features = model.means_.shape[1]
     return peer
 
 
-def loglik_ratio(dim: int, cov: str, rounds: int, rng: np.random.Generator) -> float:
-    seqs = keyframe_data(dim, rng)
-    fitted = GaussianHMM(N_STATES, covariance_type=cov, random_state=0).fit(seqs, 2)
-    n = fitted.n_states
-    ours = GaussianHMM.from_params(
-        fitted.startprob_,
-        fitted.transmat_,
-        np.full(n, 1.0 / n),
-        fitted.means_,
-        fitted.covars_,
-        covariance_type=cov,
-    )
-    peer = peer_of(ours, cov)
-    a = np.array([ours.log_likelihood(s) for s in seqs])
-    b = np.array([peer.score(s) for s in seqs]) - np.log(n)
-    np.testing.assert_allclose(a, b, rtol=1e-9)  # the same numbers
-    t_ours, t_peer, ratios = [], [], []
-    for _ in range(rounds):
-        t0 = time.perf_counter()
-        for s in seqs:
-            ours.log_likelihood(s)
-        t1 = time.perf_counter()
-        for s in seqs:
-            peer.score(s)
-        t2 = time.perf_counter()
-        t_ours.append((t1 - t0) / len(seqs))
-        t_peer.append((t2 - t1) / len(seqs))
-        ratios.append((t1 - t0) / (t2 - t1))
-    to, tp = statistics.median(t_ours), statistics.median(t_peer)
+def monitor(rounds: int) -> None:
+    goal = GoalModel.learn(goal_demos(10), random_state=0)
+    Q = goal_demos(1, seed=7)[0]
+    peer = peer_of(goal.hmm)
+    z = goal.standardise(Q)
+    # the same forward pass: ours is hmmlearn's plus log endprob of the last state, whose
+    # share is what they differ by (checked with uniform end probabilities in tests/)
+    ours_ll = goal.monitor(Q, return_log_likelihood=True)[1]
     print(
-        f"log-likelihood of one sequence, {dim}-D {cov}, {n} states: ours {1e6 * to:.0f} us, "
-        f"hmmlearn {1e6 * tp:.0f} us"
+        f"monitor: {goal.hmm.n_states} states, log p(Q) ours {ours_ll:.3f} "
+        f"(with end probabilities), hmmlearn {peer.score(z):.3f}"
     )
-    return statistics.median(ratios)
+    ratio, to, tp = side_by_side(lambda: goal.monitor(Q), lambda: peer.score(z), rounds)
+    report(
+        "monitor_vs_hmmlearn_score",
+        ratio,
+        0.5,
+        "hmmlearn's score of the same standardised sequence, same parameters",
+        f"{len(Q)} keyframes, 71-D diagonal, {goal.hmm.n_states} states",
+        ours_s=to,
+        hmmlearn_s=tp,
+    )
+    hidden = np.zeros(Q.shape, dtype=bool)
+    hidden[1, 26:46] = True
+    # hmmlearn cannot score missing entries: its side scores the whole sequence
+    ratio, to, tp = side_by_side(lambda: goal.monitor(Q, hidden), lambda: peer.score(z), rounds)
+    print(f"  with 20 entries hidden (self-filter): {ratio:.2f}x ({1e6 * to:.0f} us)")
+    # the action model's kind: 7-D, full covariances (its log-likelihood, as the baselines use)
+    seqs = action_inputs(action_demos(5))
+    full = GaussianHMM(3, covariance_type="full", random_state=0).fit(seqs, 2)
+    pf = peer_of(full)
+    ratio, to, tp = side_by_side(
+        lambda: full.log_likelihood(seqs[0]), lambda: pf.score(seqs[0]), rounds
+    )
+    print(f"  7-D full, 3 states, log_likelihood vs score: {ratio:.2f}x ({1e6 * to:.0f} us)")
 
 
-def fit_table(rng: np.random.Generator) -> None:
-    from hmmlearn.hmm import GaussianHMM as PeerHMM
-
-    print(f"one fit: {N_STATES} states, {N_ITER} iterations, full covariances, 10 sequences")
-    print(f"{'dim':>4} {'ours (ms)':>10} {'hmmlearn (ms)':>14} {'ratio':>6}")
-    for dim in (7, 71):
-        seqs = keyframe_data(dim, rng)
-        X = np.concatenate(seqs)
-        lengths = [len(s) for s in seqs]
-
-        def ours(seqs=seqs):
-            GaussianHMM(N_STATES, n_iter=N_ITER, tol=-np.inf, random_state=0).fit(seqs, 1)
-
-        def peer(X=X, lengths=lengths):
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                PeerHMM(
-                    N_STATES, "full", n_iter=N_ITER, tol=-np.inf, min_covar=1e-6, random_state=0
-                ).fit(X, lengths)
-
-        t_ours, t_peer = median_time(ours, 5), median_time(peer, 5)
-        print(f"{dim:>4} {1e3 * t_ours:>10.2f} {1e3 * t_peer:>14.2f} {t_ours / t_peer:>6.2f}")
+def learning(rounds: int) -> None:
+    for kind, seqs in (
+        ("goal", goal_inputs(goal_demos(10))),
+        ("action", action_inputs(action_demos(5))),
+    ):
+        compare_learning(kind, seqs, rounds, f"10 demonstrations of {len(seqs[0])} keyframes")
 
 
-def goal_like(rng: np.random.Generator) -> list[np.ndarray]:
-    """10 standardised 71-D goal-keyframe sequences (4-6 keyframes, as the goal model sees)."""
-    seqs = keyframe_data(71, rng)
-    X = np.concatenate(seqs)
-    mean, scale = X.mean(axis=0), np.maximum(X.std(axis=0), 1e-2)
-    return [(s - mean) / scale for s in seqs]
+def compare_learning(kind: str, seqs: list[np.ndarray], rounds: int, what: str, tag: str = ""):
+    """Our search against hmmlearn's, whole (its own initialisation) and from our starts
+    (Baum-Welch alone); report both; return the two ratios and our seconds."""
+    starts = initial_parameters(kind, seqs)
+    ours = our_search(kind, seqs)
+    peer = hmmlearn_search(kind, seqs)
+    ratio, to, tp = side_by_side(
+        lambda: our_search(kind, seqs), lambda: hmmlearn_search(kind, seqs), rounds
+    )
+    ratio_em, _, tp_em = side_by_side(
+        lambda: our_search(kind, seqs),
+        lambda: hmmlearn_search(kind, seqs, starts=starts),
+        rounds,
+    )
+    dim = seqs[0].shape[1]
+    report(
+        f"{kind}_learning{tag}_vs_hmmlearn",
+        ratio,
+        1.0,
+        "hmmlearn's GaussianHMM doing the same BIC search on the same data",
+        f"{what}, {dim}-D; states chosen: ours {ours.n_states}, hmmlearn {peer.n_components}",
+        ours_s=to,
+        hmmlearn_s=tp,
+    )
+    report(
+        f"{kind}_learning{tag}_vs_hmmlearn_em",
+        ratio_em,
+        1.0,
+        "the same, hmmlearn starting each restart from our initialisation (Baum-Welch alone)",
+        what,
+        ours_s=to,
+        hmmlearn_s=tp_em,
+    )
+    return ratio, ratio_em, to
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=30, help="side-by-side rounds")
-    ap.add_argument("--repeats", type=int, default=5, help="BIC selections timed")
+    ap.add_argument("--rounds", type=int, default=200, help="side-by-side rounds (monitor)")
+    ap.add_argument("--learning-rounds", type=int, default=2, help="side-by-side searches")
     args = ap.parse_args()
     logging.getLogger("hmmlearn").setLevel(logging.ERROR)
-    rng = np.random.default_rng(0)
-    for dim, cov in ((71, "diag"), (7, "full")):
-        r = loglik_ratio(dim, cov, args.rounds, rng)
-        report(f"hmm_loglik_vs_hmmlearn_{dim}d_{cov}", r, 0.5, "x", "time ratio, side by side")
-    seqs = goal_like(rng)
-    t = median_time(
-        lambda: select_by_bic(
-            seqs, range(1, 9), n_restarts=10, covariance_type="diag", reg_covar=3e-2
-        ),
-        args.repeats,
-    )
-    report("select_by_bic_71d", t, 0.5, "s", "1-8 states x 10 restarts, 10 sequences, diag")
-    t_full = median_time(lambda: select_by_bic(seqs, range(1, 9), n_restarts=10), 3)
-    print(f"select_by_bic 71-D with full covariances: {t_full:.2f} s")
-    fit_table(rng)
+    monitor(args.rounds)
+    learning(args.learning_rounds)
 
 
 if __name__ == "__main__":

@@ -168,9 +168,11 @@ def main() -> None:
 
         prof = cProfile.Profile()
     rows = []
-    print(f"{'frame':28s} {'N':>5s} {'ours ms':>8s} {'PCL ms':>7s} {'ratio':>6s}  " + "  ".join(
-        f"{s:>11s}" for s in STAGES
-    ) + "   plane deg/mm  normals deg")
+    print(
+        f"{'frame':28s} {'N':>5s} {'ours ms':>8s} {'PCL ms':>7s} {'ratio':>6s}  "
+        + "  ".join(f"{s:>11s}" for s in STAGES)
+        + "   plane deg/mm  normals deg"
+    )
     for label, frame, target in all_frames(args.seed):
         args_ = (frame.rgb, frame.depth, frame.K, frame.T_cam, target, cfg)
         try:
@@ -184,7 +186,7 @@ def main() -> None:
         for i in range(args.rounds):
             t: dict[str, float] = {}
 
-            def ours(t=t) -> None:
+            def ours(t=t, args_=args_) -> None:
                 if prof is not None:
                     prof.enable()
                 run_pipeline(*args_, timings=t)
@@ -223,7 +225,8 @@ def main() -> None:
         rows.append(row)
         print(
             f"{label:28s} {p.n_points:5d} {1e3 * row['ours']:8.2f} {1e3 * row['pcl']:7.2f} "
-            f"{row['ratio']:6.2f}  " + "  ".join(f"{x:10.2f}x" for x in row["each"])
+            f"{row['ratio']:6.2f}  "
+            + "  ".join(f"{x:10.2f}x" for x in row["each"])
             + f"   {plane_deg:5.2f}/{plane_mm:4.1f}   {normal_deg:5.1f}  "
             f"(RANSAC {peer.n_iter[0]:.0f} it.)"
         )

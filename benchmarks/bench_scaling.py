@@ -1,21 +1,24 @@
-"""How learning grows with the data: time per size and the slope on a log-log plot.
+"""How learning grows with the data: log-log slopes, and the largest sizes against hmmlearn.
 
-``GoalModel.learn`` (BIC over 1-8 states x 10 restarts, then the threshold calibration) on
-N = 10 ... 160 synthetic 71-D goal demonstrations of 4 keyframes (a fixed feature path with
-noise, features of wildly different scales, as the perception's), and ``ActionModel.learn`` on
-10 demonstrations of m = 4 ... 64 keyframes (a smooth 7-D path with 5 mm / 0.02 noise). Prints
-the CPU and wall seconds per size and the slope of log(time) against log(size) (1: linear,
-2: quadratic), fitted over the sizes >= the second one.
+``GoalModel.learn`` (the BIC search over 1-8 states x 10 restarts, then the threshold's
+calibration on 10 folds) on N = 10 ... 160 synthetic 71-D goal demonstrations of 4 keyframes (a
+fixed feature path with noise, features of wildly different scales, as the perception's), and
+``ActionModel.learn`` on 10 demonstrations of m = 4 ... 64 keyframes (a smooth 7-D path with
+5 mm / 0.02 noise), each with the run layer's default convergence (per observation). Prints the
+wall seconds per size, and the slope of log(time) against log(size) (1: linear), fitted over the
+sizes from the second one, as the previous measurements were.
 
-Figures (``_bench.report``): ``goal_learn_160_s`` (target 5 s), ``goal_learn_slope``
-(target 1), ``action_learn_64_s`` (target 2 s), ``action_learn_slope`` (target 1); times are
-wall seconds. The same again with ``tol_per_observation=1e-4`` (figures ending ``_tpo``; an
-option, not the default: see :class:`keyframe_lfd.hmm.GaussianHMM`), unless ``--no-option``.
+Figures (``_bench.report``): ``goal_learning_slope`` and ``action_learning_slope`` (target
+<= 1.1), and, at the largest size, the BIC search (``_peers.our_search``) against hmmlearn's
+``GaussianHMM`` doing the same search from the same initialisations
+(``goal_learning_160_vs_hmmlearn_em``, ``action_learning_64_vs_hmmlearn_em``, target <= 1;
+hmmlearn's own initialisation, scikit-learn's k-means, is timed at the paper's size by
+``bench_hmm.py``).
 
 Usage::
 
     .venv/bin/python benchmarks/bench_scaling.py [--goal-sizes 10 20 40 80 160]
-        [--action-sizes 4 8 16 32 64]
+        [--action-sizes 4 8 16 32 64] [--no-peer]
 """
 
 from __future__ import annotations
@@ -24,7 +27,8 @@ import argparse
 import time
 
 import numpy as np
-from _bench import report
+from _bench import report, side_by_side
+from _peers import action_inputs, goal_inputs, hmmlearn_search, initial_parameters, our_search
 
 from keyframe_lfd.models import ActionModel, GoalModel
 
@@ -57,10 +61,10 @@ def action_demos(m: int, k: int = 10, seed: int = 0) -> list[np.ndarray]:
     return out
 
 
-def timed(fn) -> tuple[float, float]:
-    c, w = time.process_time(), time.perf_counter()
+def timed(fn) -> float:
+    t0 = time.perf_counter()
     fn()
-    return time.process_time() - c, time.perf_counter() - w
+    return time.perf_counter() - t0
 
 
 def slope(sizes: list[int], times: list[float]) -> float:
@@ -72,9 +76,9 @@ def series(name: str, sizes: list[int], fn) -> tuple[list[float], float]:
     walls = []
     print(f"{name}:")
     for n in sizes:
-        cpu, wall = timed(lambda n=n: fn(n))
+        wall = timed(lambda n=n: fn(n))
         walls.append(wall)
-        print(f"  {n:5d}  wall {wall:7.2f} s  CPU {cpu:7.2f} s", flush=True)
+        print(f"  {n:5d}  wall {wall:7.2f} s", flush=True)
     k = slope(sizes, walls)
     print(f"  log-log slope {k:.2f}")
     return walls, k
@@ -84,27 +88,55 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--goal-sizes", type=int, nargs="+", default=[10, 20, 40, 80, 160])
     ap.add_argument("--action-sizes", type=int, nargs="+", default=[4, 8, 16, 32, 64])
-    ap.add_argument("--no-option", action="store_true", help="skip the tol_per_observation runs")
+    ap.add_argument("--no-peer", action="store_true", help="skip the comparison with hmmlearn")
     args = ap.parse_args()
-    for tpo in (None,) if args.no_option else (None, 1e-4):
-        kw = {} if tpo is None else {"tol_per_observation": tpo}
-        tag = "" if tpo is None else "_tpo"
-        note = "" if tpo is None else f", tol_per_observation={tpo:g}"
-        walls, k = series(
-            f"GoalModel.learn, N demonstrations of 4 x 71-D{note}",
-            args.goal_sizes,
-            lambda n, kw=kw: GoalModel.learn(goal_demos(n), random_state=0, **kw),
+    _, k = series(
+        "GoalModel.learn, N demonstrations of 4 x 71-D",
+        args.goal_sizes,
+        lambda n: GoalModel.learn(goal_demos(n), random_state=0),
+    )
+    n = args.goal_sizes
+    report(
+        "goal_learning_slope",
+        k,
+        1.1,
+        f"log-log slope of GoalModel.learn's wall time against N = {n[1]}..{n[-1]}",
+        unit="",
+    )
+    _, k = series(
+        "ActionModel.learn, 10 demonstrations of m keyframes",
+        args.action_sizes,
+        lambda m: ActionModel.learn(action_demos(m), random_state=0),
+    )
+    m = args.action_sizes
+    report(
+        "action_learning_slope",
+        k,
+        1.1,
+        f"log-log slope of ActionModel.learn's wall time against m = {m[1]}..{m[-1]}",
+        unit="",
+    )
+    if args.no_peer:
+        return
+    for kind, size, seqs in (
+        ("goal", n[-1], goal_inputs(goal_demos(n[-1]))),
+        ("action", m[-1], action_inputs(action_demos(m[-1]))),
+    ):
+        starts = initial_parameters(kind, seqs)
+        ratio, to, tp = side_by_side(
+            lambda kind=kind, seqs=seqs: our_search(kind, seqs),
+            lambda kind=kind, seqs=seqs, starts=starts: hmmlearn_search(kind, seqs, starts=starts),
+            1,
         )
-        report(f"goal_learn_{args.goal_sizes[-1]}_s{tag}", walls[-1], 5.0, "s", "wall" + note)
-        report(f"goal_learn_slope{tag}", k, 1.0, "", "log-log slope of wall time against N" + note)
-        walls, k = series(
-            f"ActionModel.learn, 10 demonstrations of m keyframes{note}",
-            args.action_sizes,
-            lambda m, kw=kw: ActionModel.learn(action_demos(m), random_state=0, **kw),
-        )
-        report(f"action_learn_{args.action_sizes[-1]}_s{tag}", walls[-1], 2.0, "s", "wall" + note)
         report(
-            f"action_learn_slope{tag}", k, 1.0, "", "log-log slope of wall time against m" + note
+            f"{kind}_learning_{size}_vs_hmmlearn_em",
+            ratio,
+            1.0,
+            "hmmlearn's GaussianHMM doing the same BIC search from the same initialisations",
+            f"the BIC search at the largest size ({size} "
+            + ("demonstrations)" if kind == "goal" else "keyframes)"),
+            ours_s=to,
+            hmmlearn_s=tp,
         )
 
 

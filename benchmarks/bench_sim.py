@@ -42,9 +42,9 @@ from mujoco import rollout  # noqa: E402
 
 from keyframe_lfd.geometry import to_robot_frame  # noqa: E402
 from keyframe_lfd.run import ROBOT, SIMULATION  # noqa: E402
+from keyframe_lfd.sim import control as C  # noqa: E402
 from keyframe_lfd.sim import make_env  # noqa: E402
 from keyframe_lfd.sim import teacher as T  # noqa: E402
-from keyframe_lfd.sim import control as C  # noqa: E402
 
 TARGET = 1.1
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS

@@ -89,7 +89,9 @@ def _compiler() -> str | None:
     return None
 
 
-def _pkg_config(*args: str, modules: tuple[str, ...] = PKG_MODULES) -> subprocess.CompletedProcess[str]:
+def _pkg_config(
+    *args: str, modules: tuple[str, ...] = PKG_MODULES
+) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         ["pkg-config", *args, *modules], capture_output=True, text=True, check=False
     )

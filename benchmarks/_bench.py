@@ -98,7 +98,8 @@ def report(
     verdict = "ok" if ok else "MISSED"
     abs_part = ", ".join(f"{k} {v:.4g}" for k, v in seconds.items())
     extra = "; ".join(p for p in (f"vs {against}", abs_part, note) if p)
-    print(f"FIGURE {name}: {value:.3g}{unit} (target <= {target:g}{unit}, {verdict})  [{extra}]")
+    shown = f"{value:.3f}" if unit == "" else f"{value:.3g}"  # a slope: 1.104 is not 1.1
+    print(f"FIGURE {name}: {shown}{unit} (target <= {target:g}{unit}, {verdict})  [{extra}]")
     path = os.environ.get("BENCH_RESULTS")
     if path:
         rec = {

@@ -61,10 +61,11 @@ def action_demos(m: int, k: int = 10, seed: int = 0) -> list[np.ndarray]:
     return out
 
 
-def timed(fn) -> float:
-    t0 = time.perf_counter()
+def timed(fn) -> tuple[float, float]:
+    """(CPU seconds of this process, wall seconds) of one call."""
+    c, w = time.process_time(), time.perf_counter()
     fn()
-    return time.perf_counter() - t0
+    return time.process_time() - c, time.perf_counter() - w
 
 
 def slope(sizes: list[int], times: list[float]) -> float:
@@ -73,15 +74,19 @@ def slope(sizes: list[int], times: list[float]) -> float:
 
 
 def series(name: str, sizes: list[int], fn) -> tuple[list[float], float]:
-    walls = []
+    """Time ``fn(size)`` at each size; the slope of its CPU time (learning runs on one core:
+    its CPU time is its wall time on an idle machine, and moves less with the machine's load
+    while the sizes are measured one after the other)."""
+    cpus, walls = [], []
     print(f"{name}:")
     for n in sizes:
-        wall = timed(lambda n=n: fn(n))
+        cpu, wall = timed(lambda n=n: fn(n))
+        cpus.append(cpu)
         walls.append(wall)
-        print(f"  {n:5d}  wall {wall:7.2f} s", flush=True)
-    k = slope(sizes, walls)
-    print(f"  log-log slope {k:.2f}")
-    return walls, k
+        print(f"  {n:5d}  CPU {cpu:7.2f} s  wall {wall:7.2f} s", flush=True)
+    k = slope(sizes, cpus)
+    print(f"  log-log slope {k:.3f} (CPU), {slope(sizes, walls):.3f} (wall)")
+    return cpus, k
 
 
 def main() -> None:
@@ -100,7 +105,7 @@ def main() -> None:
         "goal_learning_slope",
         k,
         1.1,
-        f"log-log slope of GoalModel.learn's wall time against N = {n[1]}..{n[-1]}",
+        f"log-log slope of GoalModel.learn's CPU time against N = {n[1]}..{n[-1]}",
         unit="",
     )
     _, k = series(
@@ -113,7 +118,7 @@ def main() -> None:
         "action_learning_slope",
         k,
         1.1,
-        f"log-log slope of ActionModel.learn's wall time against m = {m[1]}..{m[-1]}",
+        f"log-log slope of ActionModel.learn's CPU time against m = {m[1]}..{m[-1]}",
         unit="",
     )
     if args.no_peer:

@@ -1,0 +1,194 @@
+"""An experiment on 2 workers against 1, and its overhead against the work it cannot avoid.
+
+One small experiment (default: fig7's ``bad a=0.5 w=10`` variant, 2 seeds, 1 episode of 2
+iterations, 2 evaluations; ``--args`` to change it) is run twice in this process, into fresh
+folders: with ``--workers 1`` (the runs one after the other in this process) and with
+``--workers 2`` (two spawned worker processes). Every execution (``SimEnv.execute``, the
+teacher's demonstrations included) and every fit (``ActionModel.learn``, ``GoalModel.learn``)
+is timed where it runs (this module installs the timers when it is imported, and the spawned
+workers import it as their main module), as is each environment's construction.
+
+Figures (``_bench.report``):
+
+``experiment_workers_2_vs_1``
+    wall time with 2 workers / wall time with 1, target <= 0.55. It needs two free cores:
+    on a loaded machine the figure says how loaded it is, not how the pool scales (the
+    report prints the load average beside it).
+``experiment_overhead``
+    wall time / ((sum of the executions' and fits' times) / workers), target <= 1.15, with 1
+    worker; the 2-worker figure is printed beside it. What the rest is: environment builds,
+    worker start-up (imports), the runs' storage, the monitor, sampling; the smaller the
+    experiment, the larger the fixed share (printed: per run and per worker).
+
+The runs of the two invocations are compared value for value (``compare_results.py``): the
+pool must not change what a run computes.
+
+Usage::
+
+    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_experiment.py [--keep DIR]
+        [--args "fig7 --seeds 2 --episodes 1 --iterations 2 --n-eval 2 --only '^bad a=0.5 w=10$'"]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+#: The file each process appends its timed calls to (set by main(), inherited by the workers).
+TIMES = "KEYFRAME_LFD_BENCH_TIMES"
+DEFAULT = "fig7 --seeds 2 --episodes 1 --iterations 2 --n-eval 2 --only '^bad a=0.5 w=10$'"
+
+
+_installed = False
+
+
+def _install_timers() -> None:
+    """Wrap the calls whose time is the experiment's unavoidable work; append each call's
+    seconds to the file named by ``$KEYFRAME_LFD_BENCH_TIMES`` (read at each call) as a JSON
+    line ``{"what", "s", "pid"}``. Once per process."""
+    global _installed
+    if _installed:
+        return
+    _installed = True
+    from keyframe_lfd.models import ActionModel, GoalModel
+    from keyframe_lfd.sim.env import SimEnv
+
+    def record(what: str, seconds: float) -> None:
+        path = os.environ.get(TIMES)
+        if path:
+            with open(path, "a") as f:
+                f.write(json.dumps({"what": what, "s": seconds, "pid": os.getpid()}) + "\n")
+
+    def timed_method(cls, name: str, what: str) -> None:
+        inner = getattr(cls, name)
+
+        def wrapper(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                record(what, time.perf_counter() - t0)
+
+        setattr(cls, name, wrapper)
+
+    def timed_classmethod(cls, name: str, what: str) -> None:
+        inner = getattr(cls, name).__func__
+
+        def wrapper(klass, *args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return inner(klass, *args, **kwargs)
+            finally:
+                record(what, time.perf_counter() - t0)
+
+        setattr(cls, name, classmethod(wrapper))
+
+    timed_method(SimEnv, "execute", "execution")
+    timed_method(SimEnv, "__init__", "environment")
+    timed_classmethod(ActionModel, "learn", "fit")
+    timed_classmethod(GoalModel, "learn", "fit")
+
+
+if os.environ.get(TIMES):  # the workers spawned from main() import this module as their main
+    _install_timers()
+
+
+def _parse(args: str):
+    from keyframe_lfd.cli import build_parser
+
+    ns = build_parser().parse_args(["experiment", *shlex.split(args)])
+    names = ("n_episodes", "n_iterations", "n_eval", "tol_per_observation")
+    overrides = {k: getattr(ns, k) for k in names if getattr(ns, k, None) is not None}
+    seeds = list(range(ns.seed0, ns.seed0 + ns.seeds))
+    return ns.name, seeds, ns.only, overrides
+
+
+def run(args: str, workers: int, out: Path, times: Path) -> tuple[float, dict]:
+    from keyframe_lfd.experiments import run_experiment
+
+    name, seeds, only, overrides = _parse(args)
+    times.write_text("")
+    os.environ[TIMES] = str(times)
+    t0 = time.perf_counter()
+    run_experiment(
+        name, out, seeds=seeds, workers=workers, show_progress=False, only=only, **overrides
+    )
+    wall = time.perf_counter() - t0
+    totals: dict = defaultdict(float)
+    counts: dict = defaultdict(int)
+    pids = set()
+    for line in times.read_text().splitlines():
+        rec = json.loads(line)
+        totals[rec["what"]] += rec["s"]
+        counts[rec["what"]] += 1
+        pids.add(rec["pid"])
+    return wall, {"totals": dict(totals), "counts": dict(counts), "processes": len(pids)}
+
+
+def main() -> None:
+    from _bench import report
+    from compare_results import compare
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--args", default=DEFAULT, help="the experiment's command-line arguments")
+    ap.add_argument("--keep", type=Path, help="keep the two experiment folders here")
+    a = ap.parse_args()
+    _install_timers()
+    root = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="bench_experiment_"))
+    root.mkdir(parents=True, exist_ok=True)
+    results = {}
+    for workers in (1, 2):
+        out = root / f"workers_{workers}"
+        if out.exists() and any(out.iterdir()):
+            sys.exit(f"{out} is not empty: its done runs would be reused")
+        load = os.getloadavg()[0]
+        wall, rec = run(a.args, workers, out, root / f"times_{workers}.jsonl")
+        work = rec["totals"].get("execution", 0.0) + rec["totals"].get("fit", 0.0)
+        results[workers] = (wall, work, rec, load)
+        t = rec["totals"]
+        c = rec["counts"]
+        print(
+            f"--workers {workers}: wall {wall:.1f} s (load average {load:.1f} before); "
+            f"{c.get('execution', 0)} executions {t.get('execution', 0):.1f} s, "
+            f"{c.get('fit', 0)} fits {t.get('fit', 0):.1f} s, "
+            f"{c.get('environment', 0)} environments built {t.get('environment', 0):.1f} s; "
+            f"overhead {wall / (work / workers):.2f}x"
+        )
+    identical = compare(root / "workers_1", root / "workers_2")
+    (w1, work1, _, load1), (w2, work2, _, load2) = results[1], results[2]
+    report(
+        "experiment_workers_2_vs_1",
+        w2 / w1,
+        0.55,
+        "the same experiment with --workers 1",
+        f"{a.args}; needs 2 free cores: load average {load1:.1f} / {load2:.1f} before the "
+        f"runs; runs identical: {identical}",
+        workers_2_s=w2,
+        workers_1_s=w1,
+    )
+    report(
+        "experiment_overhead",
+        w1 / work1,
+        1.15,
+        "the sum of its executions' and fits' times (1 worker)",
+        f"{a.args}; with 2 workers {w2 / (work2 / 2):.2f}x",
+        wall_s=w1,
+        work_s=work1,
+    )
+    if not a.keep:
+        import shutil
+
+        shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

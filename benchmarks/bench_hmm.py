@@ -135,10 +135,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=200, help="side-by-side rounds (monitor)")
     ap.add_argument("--learning-rounds", type=int, default=2, help="side-by-side searches")
+    ap.add_argument("--monitor-only", action="store_true", help="skip the learning figures")
     args = ap.parse_args()
     logging.getLogger("hmmlearn").setLevel(logging.ERROR)
     monitor(args.rounds)
-    learning(args.learning_rounds)
+    if not args.monitor_only:
+        learning(args.learning_rounds)
 
 
 if __name__ == "__main__":

@@ -432,6 +432,7 @@ class GaussianHMM:
         model.transmat_ = _check_stochastic(transmat, "transmat", (n, n))
         model.means_ = means.copy()
         model.covars_ = covars.copy()
+        model._freeze()
         model.log_likelihood_ = float("nan")
         model.n_iter_ = 0
         model.converged_ = True
@@ -456,26 +457,38 @@ class GaussianHMM:
         return (n - 1) + (n - 1) + n * (n - 1) + n * d + cov
 
     # ------------------------------------------------------------------ emissions
-    def _log_emission(self, X: np.ndarray, missing: str = "marginalise") -> np.ndarray:
+    def _emission_terms(self) -> tuple[np.ndarray, np.ndarray]:
+        """What the complete-row emissions need of the covariances: ``1 / var`` (diag) or the
+        inverse Cholesky factors (full), and the log-determinants (n,)."""
+        if self.covariance_type == "diag":
+            var = np.einsum("nii->ni", self.covars_)
+            return 1.0 / var, np.log(var).sum(axis=1)
+        chol = np.linalg.cholesky(self.covars_)
+        inv_chol = np.linalg.inv(chol)  # lower triangular (n, D, D)
+        return inv_chol, 2.0 * np.log(np.einsum("nii->ni", chol)).sum(axis=1)
+
+    def _log_emission(
+        self,
+        X: np.ndarray,
+        missing: str = "marginalise",
+        terms: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> np.ndarray:
         """log N(x; mu_i, Sigma_i) for every row of X (N, D) and state i -> (N, n).
 
         NaN entries are integrated out (see the module docstring, "Missing entries").
+        ``terms``: :meth:`_emission_terms` if the caller has them (:meth:`_scoring_terms`).
         """
         gaps = np.isnan(X)
         if gaps.any():
             return self._log_emission_missing(X, gaps, missing)
         d = self.means_.shape[1]
         diff = X[:, None, :] - self.means_[None]  # (N, n, D)
+        inv, logdet = self._emission_terms() if terms is None else terms
         if self.covariance_type == "diag":
-            var = np.einsum("nii->ni", self.covars_)
-            maha = np.einsum("Nnd,nd->Nn", diff**2, 1.0 / var)
-            logdet = np.log(var).sum(axis=1)
+            maha = np.einsum("Nnd,nd->Nn", diff**2, inv)
         else:
-            chol = np.linalg.cholesky(self.covars_)
-            inv_chol = np.linalg.inv(chol)  # lower triangular (n, D, D)
-            z = np.einsum("nij,Nnj->Nni", inv_chol, diff)
+            z = np.einsum("nij,Nnj->Nni", inv, diff)
             maha = np.einsum("Nni,Nni->Nn", z, z)
-            logdet = 2.0 * np.log(np.einsum("nii->ni", chol)).sum(axis=1)
         return -0.5 * (d * _LOG_2PI + logdet[None] + maha)
 
     def _log_emission_missing(self, X: np.ndarray, gaps: np.ndarray, missing: str) -> np.ndarray:
@@ -555,13 +568,43 @@ class GaussianHMM:
         with np.errstate(divide="ignore"):
             return np.log(self.startprob_), np.log(self.transmat_), np.log(self.endprob_)
 
+    def _freeze(self) -> None:
+        """Make the parameter arrays read-only: a fitted, built or loaded model's parameters
+        are replaced, never changed in place, and :meth:`_scoring_terms` keeps what it derives
+        from read-only parameters."""
+        for k in self._PARAMS:
+            getattr(self, k).setflags(write=False)
+
+    def _scoring_terms(self) -> tuple:
+        """``(log start, log transmat, log end, emission terms)`` of the present parameters.
+
+        Scoring one sequence after another with one model (the goal model's monitor) derives
+        these anew each time; they are kept while the parameters are the same read-only arrays
+        (:meth:`_freeze`; a new array assigned to a parameter is derived again), the same
+        numbers either way.
+        """
+        arrays = tuple(getattr(self, k) for k in self._PARAMS)
+        cache = self.__dict__.get("_terms_cache")
+        if cache is not None and all(a is b for a, b in zip(cache[0], arrays, strict=True)):
+            return cache[1]
+        terms = (*self._log_parameters(), self._emission_terms())
+        if not any(a.flags.writeable for a in arrays):
+            self._terms_cache = (arrays, terms)
+        return terms
+
     def _forward(
-        self, logb: np.ndarray, lengths: np.ndarray | None, mask: np.ndarray | None
+        self,
+        logb: np.ndarray,
+        lengths: np.ndarray | None,
+        mask: np.ndarray | None,
+        log_parameters: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Log forward variables (S, Tmax, n) and log-likelihoods (S,) of padded emissions
         (``lengths`` and ``mask`` None: nothing is padded; when all sequences have one length
         the mask is not applied either, which changes no number)."""
-        log_start, log_a, log_end = self._log_parameters()
+        if log_parameters is None:
+            log_parameters = self._log_parameters()
+        log_start, log_a, log_end = log_parameters
         return _forward_pass(log_start, log_a, log_end, logb, _padding(lengths, mask))
 
     def _forward_backward(
@@ -591,8 +634,14 @@ class GaussianHMM:
         """
         self._check_fitted()
         (a,) = check_sequences([seq], self.n_features, allow_missing=True)
+        return self._log_likelihood_checked(a, missing)
+
+    def _log_likelihood_checked(self, a: np.ndarray, missing: str = "marginalise") -> float:
+        """:meth:`log_likelihood` of a sequence already checked (float, (T, D), no inf)."""
+        *log_parameters, terms = self._scoring_terms()
+        logb = self._log_emission(a, missing, terms)[None]
         # one sequence: no padding, no mask (the numbers of log_likelihoods([seq]))
-        return float(self._forward(self._log_emission(a, missing)[None], None, None)[1][0])
+        return float(self._forward(logb, None, None, tuple(log_parameters))[1][0])
 
     def log_likelihoods(
         self, sequences: Sequence[np.ndarray], missing: str = "marginalise"
@@ -647,6 +696,7 @@ class GaussianHMM:
         assert best is not None
         for k, v in best.items():
             setattr(self, k, v)
+        self._freeze()
         return self
 
     def _init_params(self, X: np.ndarray, seqs: list[np.ndarray], rng: np.random.Generator) -> None:
@@ -961,6 +1011,7 @@ class GaussianHMM:
         model.transmat_ = np.array(d["transmat"], dtype=float)
         model.means_ = np.array(d["means"], dtype=float)
         model.covars_ = np.array(d["covars"], dtype=float)
+        model._freeze()
         ll = d.get("log_likelihood")
         model.log_likelihood_ = float("nan") if ll is None else float(ll)
         model.n_iter_ = int(d.get("n_iter_run", 0))

@@ -509,15 +509,24 @@ class GoalModel:
         if Q.ndim != 2 or Q.shape[1] != self.n_features or Q.shape[0] == 0:
             raise ValueError(f"Q: expected shape (p >= 1, {self.n_features}), got {Q.shape}")
         if hidden is None:
-            hidden = np.zeros(Q.shape, dtype=bool)
-        hidden = np.asarray(hidden, dtype=bool)
-        if hidden.shape != Q.shape:
-            raise ValueError(f"hidden: expected shape {Q.shape} (that of Q), got {hidden.shape}")
-        if np.isinf(Q).any() or np.isnan(Q[~hidden]).any() or hidden.all():
-            return -math.inf  # not seen, or nothing seen at all: no evidence of success
-        z = self.standardise(Q)
-        z[hidden] = np.nan
-        return self.hmm.log_likelihood(z, missing=MISSING_RULE)
+            if not np.isfinite(Q).all():  # not seen (NaN) or not a number (inf)
+                return -math.inf
+            z = self.standardise(Q)
+        else:
+            hidden = np.asarray(hidden, dtype=bool)
+            if hidden.shape != Q.shape:
+                raise ValueError(
+                    f"hidden: expected shape {Q.shape} (that of Q), got {hidden.shape}"
+                )
+            if np.isinf(Q).any() or np.isnan(Q[~hidden]).any() or hidden.all():
+                return -math.inf  # not seen, or nothing seen at all: no evidence of success
+            z = self.standardise(Q)
+            z[hidden] = np.nan
+        if np.isinf(z).any():  # an overflow: the HMM's checks refuse it, as they say
+            return self.hmm.log_likelihood(z, missing=MISSING_RULE)
+        # z is (p, D) floats without inf: the HMM's checks of a sequence pass, skip them
+        self.hmm._check_fitted()
+        return self.hmm._log_likelihood_checked(z, missing=MISSING_RULE)
 
     def monitor(
         self,

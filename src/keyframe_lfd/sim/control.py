@@ -447,9 +447,8 @@ class _SampledReference:
         u = np.asarray(qdot_ref, dtype=float).copy()
         # np.allclose(q - u period, last, rtol=0, atol=1e-9) for finite arguments (the IK's
         # solutions), without its cost (a fifth of a physics step)
-        chained = (
-            self._last_q is not None
-            and bool((np.abs(q - u * period - self._last_q) <= 1e-9).all())
+        chained = self._last_q is not None and bool(
+            (np.abs(q - u * period - self._last_q) <= 1e-9).all()
         )
         if chained:
             alpha = (u - self._last_u) / period

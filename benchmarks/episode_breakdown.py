@@ -9,12 +9,13 @@ oracle, Python), HMM scoring (``GoalModel.monitor``), relearning (``ActionModel.
 the rest (sampling, run storage). Also prints an estimate of ``experiment fig7 --seeds 5
 --workers 2`` from it: fig7's variants x 5 seeds, each run 1 initial learning + an initial
 evaluation (10 executions) + fig7's episodes (taken from ``keyframe_lfd.experiments``: 10
-variants of 20 episodes), on 2 workers (figure ``fig7_estimate_s``, target 900 s; this assumes
-two free cores and a per-episode cost like close the box's measured here).
+variants of 20 episodes), on 2 workers (absolute seconds of this machine, printed only, not a
+figure with a target; it assumes two free cores and a per-episode cost like close the box's
+measured here). Run by hand: not part of ``make bench``.
 
 Usage::
 
-    .venv/bin/python benchmarks/bench_episode.py [--skills close-box pour] [--episodes 2]
+    .venv/bin/python benchmarks/episode_breakdown.py [--skills close-box pour] [--episodes 2]
 """
 
 from __future__ import annotations
@@ -26,8 +27,6 @@ import time
 from collections import defaultdict
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-
-from _bench import report  # noqa: E402
 
 import keyframe_lfd.improve as improve  # noqa: E402
 from keyframe_lfd.experiments import EXPERIMENTS  # noqa: E402
@@ -169,8 +168,9 @@ def main() -> None:
             for v in variants
         )
         estimate = 5 * seconds / 2
-        note = f"{runs} runs of close the box on 2 workers"
-        report("fig7_estimate_s", estimate, 900.0, "s", note)
+        print(
+            f"estimate of fig7 --seeds 5 --workers 2: {estimate:.0f} s ({runs} runs, 2 free cores)"
+        )
 
 
 if __name__ == "__main__":

@@ -1,15 +1,15 @@
-"""Time one ``keyframe-lfd experiment`` command and record it as a figure against a target.
+"""Time one ``keyframe-lfd experiment`` command and keep its wall time, with the machine.
 
-An experiment takes minutes to an hour, too long for ``make bench``; this script is run by hand
+An experiment takes minutes to hours, too long for ``make bench``; this script is run by hand
 when a change may move an experiment's time. It runs the command (in a subprocess, as a user
-would), prints its wall time as a figure (``_bench.report``) and appends the record to
-``benchmarks/experiments.jsonl``, which is kept in the repository: ``make bench`` merges its last
-record per figure into ``benchmarks/results.json``, so the experiment times stay beside the
-quick benchmarks without being rerun each time.
+would), prints its wall time and appends a record to ``benchmarks/experiments.jsonl`` (kept in
+the repository) with the machine it ran on (:func:`keyframe_lfd.provenance.environment`) and the
+load average. These are absolute seconds of one machine: reported, never a target (the targets
+are ratios: ``bench_experiment.py``).
 
 Usage::
 
-    .venv/bin/python benchmarks/time_experiment.py --name fig7_bad_variants_s --target 900 \\
+    .venv/bin/python benchmarks/time_experiment.py --name fig7_bad_variants_s \\
         -- fig7 --seeds 5 --workers 2 --only '^bad' --out runs/bench/fig7_bad
 
 Everything after ``--`` is passed to ``keyframe-lfd experiment``. Done runs in ``--out`` are
@@ -19,6 +19,7 @@ reused by the experiment, so give a fresh folder to time the whole experiment.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shlex
 import subprocess
@@ -33,7 +34,6 @@ RECORDS = HERE / "experiments.jsonl"
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--name", required=True, help="figure name, e.g. fig7_bad_variants_s")
-    ap.add_argument("--target", type=float, required=True, help="target wall time, s")
     ap.add_argument("--note", default="", help="what the figure measures")
     ap.add_argument("experiment", nargs=argparse.REMAINDER, help="-- then the experiment's args")
     args = ap.parse_args()
@@ -50,12 +50,20 @@ def main() -> None:
     t0 = time.perf_counter()
     subprocess.run(cmd, check=True, env=env)
     wall = time.perf_counter() - t0
-    os.environ["BENCH_RESULTS"] = str(RECORDS)
-    sys.path.insert(0, str(HERE))
-    from _bench import report
+    from keyframe_lfd.provenance import environment
 
-    note = args.note or "keyframe-lfd experiment " + " ".join(shlex.quote(a) for a in exp)
-    report(args.name, wall, args.target, "s", note)
+    rec = {
+        "name": args.name,
+        "seconds": wall,
+        "command": "keyframe-lfd experiment " + " ".join(shlex.quote(a) for a in exp),
+        "note": args.note,
+        "measured": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "load_average": list(os.getloadavg()),
+        "environment": environment(),
+    }
+    with open(RECORDS, "a") as f:
+        f.write(json.dumps(rec) + "\n")
+    print(f"{args.name}: {wall:.0f} s (absolute, this machine; appended to {RECORDS.name})")
 
 
 if __name__ == "__main__":

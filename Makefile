@@ -33,12 +33,17 @@ lint: $(STAMP)
 results: $(STAMP)
 	bash scripts/reproduce_results.sh
 
-# Each bench_*.py prints its figures as ratios to their targets (FIGURE lines) and appends them
-# to benchmarks/results.jsonl; collect_results.py writes them into benchmarks/results.json.
+# Each benchmark prints its figures, ratios measured side by side in one process against a
+# physical limit or a peer, beside their targets (FIGURE lines) and appends them to
+# benchmarks/results.jsonl; collect_results.py writes them into benchmarks/results.json with the
+# machine they ran on. (bench_control.py measures the arms, not speed: run it by hand.)
+BENCHES := "bench_sim.py" "bench_sim.py --robot" "bench_perception.py" "bench_hmm.py" \
+	"bench_scaling.py" "bench_experiment.py"
+
 bench: $(STAMP)
 	rm -f benchmarks/results.jsonl
-	for f in benchmarks/bench_*.py; do \
-		(cd benchmarks && BENCH_RESULTS=results.jsonl $(abspath $(BIN))/python $$(basename $$f)) || exit 1; done
+	for b in $(BENCHES); do \
+		(cd benchmarks && BENCH_RESULTS=results.jsonl $(abspath $(BIN))/python $$b) || exit 1; done
 	$(BIN)/python benchmarks/collect_results.py benchmarks/results.jsonl benchmarks/results.json
 	rm -f benchmarks/results.jsonl
 

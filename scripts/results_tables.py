@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -23,27 +22,10 @@ sys.path.insert(0, str(ROOT / "src"))
 
 from keyframe_lfd.metrics import wilson_interval  # noqa: E402
 
-
-def pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.0f}%"
-
-
-def num(x: float | None) -> str:
-    if x is None:
-        return "-"
-    return "never" if math.isinf(x) else f"{x:g}"
-
-
-def ci(values: list[float | None] | None, fmt: Any) -> str:
-    """`` (lo-hi)``; a missing end is "never" (stored as null), a rate's % is written once."""
-    if not values:
-        return ""
-    lo, hi = ("never" if v is None else fmt(v) for v in values)
-    if lo == hi:
-        return ""
-    if lo.endswith("%") and hi.endswith("%"):
-        lo = lo[:-1]
-    return f" ({lo}-{hi})"
+# the reports' own formatting, so that the README's tables read as the reports do
+from keyframe_lfd.report import _num as num  # noqa: E402
+from keyframe_lfd.report import _num_ci, _pct_ci  # noqa: E402
+from keyframe_lfd.report import _pct as pct  # noqa: E402
 
 
 def rate(k: int, n: int) -> str:
@@ -56,9 +38,9 @@ def variant_row(name: str, v: dict[str, Any]) -> list[str]:
     pooled = v.get("final_oracle_pooled")
     return [
         name,
-        f"{pct(v['median_initial_oracle'])}{ci(v.get('median_initial_oracle_ci'), pct)}",
-        f"{num(v.get('median_episode_held_80_oracle'))}"
-        f"{ci(v.get('median_episode_held_80_oracle_ci'), num)}, {v.get('seeds_holding_80')}/{n}",
+        _pct_ci(v["median_initial_oracle"], v.get("median_initial_oracle_ci")),
+        _num_ci(v.get("median_episode_held_80_oracle"), v.get("median_episode_held_80_oracle_ci"))
+        + f", {v.get('seeds_holding_80')}/{n}",
         f"{num(v['median_episode_first_80_oracle'])}, {v['seeds_reaching_80_within_10']}/{n}",
         f"{pct(v['median_final_oracle'])}"
         + (f"; {rate(pooled['k'], pooled['n'])}" if pooled else ""),
@@ -118,7 +100,7 @@ def experiment(results: Path, name: str, own_only: bool = True) -> str:
                 [
                     r["setting"],
                     r["method"],
-                    f"{num(held.get('median'))}{ci(r.get('executions_held_80_ci'), num)}, "
+                    f"{_num_ci(held.get('median'), r.get('executions_held_80_ci'))}, "
                     f"{r.get('seeds_holding_80')}/{r['seeds']}",
                     f"{num(first['median'])}, {r['seeds_reaching_80']}/{r['seeds']}",
                     f"{pct(r['median_initial_oracle'])} -> {pct(r['median_final_oracle'])}",

@@ -789,3 +789,56 @@ def test_nan_is_missing_for_diag_fits_and_an_error_for_full_ones(model, data):
     # a feature seen in no row keeps its initial estimate, finite
     with pytest.raises(ValueError, match="non-finite value"):
         check_sequences([np.where(np.isnan(seq), np.inf, seq)], allow_missing=True)
+
+
+# ---------------------------------------------------------------------- left-right topology
+def _down_and_back_up(rng: np.random.Generator, n: int = 12) -> list[np.ndarray]:
+    """A hand above a handle (0), down to it (1), back up to where it was (0), away (2): the
+    visit twice of one place that an ergodic model learns as a loop."""
+    places = np.array([[0.0, 0.10], [0.0, 0.0], [0.0, 0.10], [0.3, 0.10]])
+    return [places + rng.normal(scale=0.005, size=places.shape) for _ in range(n)]
+
+
+def test_left_right_keeps_its_transitions_upper_triangular():
+    seqs = _down_and_back_up(np.random.default_rng(0))
+    model = GaussianHMM(4, "diag", random_state=0, topology="left-right").fit(seqs, n_restarts=3)
+    assert_array_equal(np.tril(model.transmat_, -1), 0.0)
+    assert_allclose(model.transmat_.sum(axis=1), 1.0)
+
+
+def test_left_right_learns_a_place_visited_twice_as_two_states_in_order():
+    seqs = _down_and_back_up(np.random.default_rng(1))
+    model = GaussianHMM(4, "diag", random_state=0, topology="left-right").fit(seqs, n_restarts=3)
+    path = model.most_likely_path(min_length=4)
+    assert path == [0, 1, 2, 3]
+    assert_allclose(model.mean_path(path), [[0, 0.1], [0, 0], [0, 0.1], [0.3, 0.1]], atol=0.01)
+
+
+def test_left_right_free_parameters_count_only_the_forward_transitions():
+    seqs = _down_and_back_up(np.random.default_rng(2))
+    lr = GaussianHMM(4, "diag", random_state=0, topology="left-right").fit(seqs, n_restarts=1)
+    # start 3 + end 3 + transitions 4*3/2 + means 4*2 + variances 4*2
+    assert lr.n_free_parameters() == 3 + 3 + 6 + 8 + 8
+    n_obs = sum(len(s) for s in seqs)
+    assert_allclose(lr.bic(seqs), -2 * lr.score(seqs) + 28 * np.log(n_obs))
+
+
+def test_left_right_round_trips_and_bad_topology_raises(tmp_path):
+    seqs = _down_and_back_up(np.random.default_rng(3))
+    model = GaussianHMM(3, "diag", random_state=0, topology="left-right").fit(seqs, n_restarts=1)
+    path = tmp_path / "m.json"
+    model.save(path)
+    again = GaussianHMM.load(path)
+    assert again.topology == "left-right"
+    assert_array_equal(again.transmat_, model.transmat_)
+    with pytest.raises(ValueError, match="topology: expected one of"):
+        GaussianHMM(3, topology="bakis")
+
+
+def test_ergodic_is_the_default_and_unchanged_by_the_option():
+    seqs = _down_and_back_up(np.random.default_rng(4))
+    a = GaussianHMM(3, "diag", random_state=7).fit(seqs, n_restarts=2)
+    b = GaussianHMM(3, "diag", random_state=7, topology="ergodic").fit(seqs, n_restarts=2)
+    assert a.topology == "ergodic"
+    assert_array_equal(a.transmat_, b.transmat_)
+    assert_array_equal(a.means_, b.means_)

@@ -72,6 +72,8 @@ logger = logging.getLogger(__name__)
 FORMAT_VERSION = 1
 _FORMAT_NAME = "keyframe_lfd.GaussianHMM"
 _COVARIANCE_TYPES = ("full", "diag")
+#: The transition structures of :class:`GaussianHMM`.
+TOPOLOGIES = ("ergodic", "left-right")
 #: How missing entries are scored (see the module docstring, "Missing entries").
 _MISSING_RULES = ("marginalise", "expected")
 
@@ -328,6 +330,12 @@ class GaussianHMM:
         the number of observations (instead of ``tol``, which asks more of a larger data set).
         A training setting: not saved with the model (docs/decisions.md, "Baum-Welch
         convergence per observation").
+    topology : {"ergodic", "left-right"}
+        ``"ergodic"`` (the paper's; any transition): initialised by k-means. ``"left-right"``
+        (Bakis): a state leads only to itself or a later one, ``transmat_`` upper triangular;
+        initialised by cutting each sequence into ``n`` equal runs in time, so that a place
+        the skill visits twice (down to a handle and back up) is two states, not a loop
+        (docs/decisions.md, "Meta-World: left-right models").
 
     Attributes
     ----------
@@ -357,6 +365,7 @@ class GaussianHMM:
         tol: float = 1e-4,
         random_state: np.random.Generator | int | None = None,
         tol_per_observation: float | None = None,
+        topology: str = "ergodic",
     ) -> None:
         if int(n_states) != n_states or n_states < 1:
             raise ValueError(f"n_states: expected a positive integer, got {n_states!r}")
@@ -379,6 +388,9 @@ class GaussianHMM:
                 f"tol_per_observation: expected > 0 or None, got {tol_per_observation}"
             )
         self.tol_per_observation = tol_per_observation
+        if topology not in TOPOLOGIES:
+            raise ValueError(f"topology: expected one of {TOPOLOGIES}, got {topology!r}")
+        self.topology = topology
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -450,11 +462,12 @@ class GaussianHMM:
             raise RuntimeError("this GaussianHMM is not fitted yet: call fit() or from_params()")
 
     def n_free_parameters(self) -> int:
-        """Free parameters: start n-1, end n-1, transitions n(n-1), means nD, covariances
-        nD(D+1)/2 (full) or nD (diag)."""
+        """Free parameters: start n-1, end n-1, transitions n(n-1) (left-right: n(n-1)/2),
+        means nD, covariances nD(D+1)/2 (full) or nD (diag)."""
         n, d = self.n_states, self.n_features
         cov = n * d * (d + 1) // 2 if self.covariance_type == "full" else n * d
-        return (n - 1) + (n - 1) + n * (n - 1) + n * d + cov
+        trans = n * (n - 1) // 2 if self.topology == "left-right" else n * (n - 1)
+        return (n - 1) + (n - 1) + trans + n * d + cov
 
     # ------------------------------------------------------------------ emissions
     def _emission_terms(self) -> tuple[np.ndarray, np.ndarray]:
@@ -705,8 +718,19 @@ class GaussianHMM:
         if gaps.any():  # k-means needs complete rows: a missing entry takes its feature's mean
             fill = np.nanmean(np.where(gaps.all(axis=0), 0.0, X), axis=0)
             X = np.where(gaps, fill, X)
-        c = _kmeans(X, n, rng)
-        labels = np.argmin(((X[:, None, :] - c[None]) ** 2).sum(-1), axis=1)
+        if self.topology == "left-right":  # each sequence cut into n equal runs in time
+            labels = np.concatenate([np.arange(len(s)) * n // len(s) for s in seqs])
+            c = np.array(
+                [
+                    X[labels == k].mean(axis=0) if np.any(labels == k) else X.mean(axis=0)
+                    for k in range(n)
+                ]
+            )
+            # restarts differ by a jitter of the means, a tenth of each feature's spread
+            c = c + 0.1 * rng.normal(size=c.shape) * np.sqrt(X.var(axis=0) + self.reg_covar)
+        else:
+            c = _kmeans(X, n, rng)
+            labels = np.argmin(((X[:, None, :] - c[None]) ** 2).sum(-1), axis=1)
         global_var = X.var(axis=0) + self.reg_covar
         covars = np.empty((n, d, d))
         for k in range(n):
@@ -732,6 +756,8 @@ class GaussianHMM:
             start[lab[0]] += 1
             end[lab[-1]] += 1
             np.add.at(trans, (lab[:-1], lab[1:]), 1)
+        if self.topology == "left-right":  # zeros that Baum-Welch keeps
+            trans = np.triu(trans)
         self.means_ = c
         self.covars_ = covars
         self.startprob_ = start / start.sum()
@@ -979,6 +1005,7 @@ class GaussianHMM:
             "reg_covar": self.reg_covar,
             "n_iter": self.n_iter,
             "tol": self.tol,
+            "topology": self.topology,
             "startprob": self.startprob_.tolist(),
             "endprob": self.endprob_.tolist(),
             "transmat": self.transmat_.tolist(),
@@ -1005,6 +1032,7 @@ class GaussianHMM:
             reg_covar=d["reg_covar"],
             n_iter=d["n_iter"],
             tol=d["tol"],
+            topology=d.get("topology", "ergodic"),
         )
         model.startprob_ = np.array(d["startprob"], dtype=float)
         model.endprob_ = np.array(d["endprob"], dtype=float)

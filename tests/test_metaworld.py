@@ -149,7 +149,7 @@ def test_execute_drives_the_hand_along_the_quintic_and_succeeds(env):
     start_hand, start_grip, start = env.hand(), env.grip, env.obs.copy()
     X = robot_keyframes(frames)
     ex = env.execute(X)
-    assert ex.success is True and ex.reason == "info['success'] at the end"
+    assert ex.success is True and ex.reason == "info['success'] seen"
     # the commands: the quintic through the keyframes from the hand, as trajectory.py makes it
     poses = np.hstack([np.vstack([start_hand, X[:, :3]]), np.tile([1.0, 0, 0, 0], (5, 1))])
     traj = QuinticTrajectory.fit(poses, max_linear_speed=0.5, min_segment_time=0.1)
@@ -248,9 +248,31 @@ def test_frame_weights_and_the_bias_rule_by_hand():
     # d_o^2 / (d_o^2 + d_g^2): 0 at the object, 1 at the goal, 1/2 halfway
     assert_allclose(mw.frame_weights(p, frames), [0, 1, 0.5, 0.01 / (0.01 + 0.09 + 0.09)])
     X = np.c_[p, mw.frame_weights(p, frames), [-1, 1, 1, 1]]
-    bad = mw.bias_keyframes(X, frames, 0.027)
+    bad = mw.bias_keyframes(X, frames, 0.027)  # the default: the keyframe nearest the object
     assert_allclose(bad[0], X[0] + [0, -0.027, 0.027, 0, 0])  # the keyframe at the object
     assert_array_equal(bad[1:], X[1:])
+    every = mw.bias_keyframes(X, frames, 0.05, rule="all")
+    assert_allclose(every, X + [0, -0.05, 0.05, 0, 0])
+    with pytest.raises(ValueError, match="rule: expected"):
+        mw.bias_keyframes(X, frames, 0.05, rule="second")
+
+
+def test_success_at_any_step_as_meta_worlds_evaluation_or_at_the_end():
+    # the puck brought to the goal, then carried 10 cm past it: Meta-World's evaluation counts
+    # the first success; "end" asks for the puck still there
+    outcomes = {}
+    for when in ("any", "end"):
+        env = mw.MetaWorldEnv(
+            "fake-pick-place", FakeMetaWorld(), FakeExpert(), mw.MetaWorldConfig(success=when)
+        )
+        frames = env.reset(np.random.default_rng(3))
+        X = robot_keyframes(frames)
+        X = np.vstack([X, X[-1] + [0.1, 0, 0, 0, 0]])
+        ex = env.execute(X)
+        assert ex.info["record"]["success_seen"] is True
+        outcomes[when] = (ex.success, ex.reason)
+    assert outcomes["any"] == (True, "info['success'] seen")
+    assert outcomes["end"] == (False, "no info['success'] at the end (seen on the way)")
 
 
 def test_expert_demonstrations_are_executed_keyframes_of_the_expert(env):
@@ -323,7 +345,9 @@ def test_a_metaworld_skill_runs_through_the_run_layer(fake_metaworld, tmp_path):
     assert action.layout == mw.LAYOUT
     # the teacher's stream of the seed drew the demonstrations' placements
     demos = mw.expert_demos(mw.make_env("fake-pick-place"), "bad", 10, seed_streams(3).teacher)
-    again = ActionModel.learn([d.action_keyframes for d in demos], random_state=3, layout=mw.LAYOUT)
+    again = ActionModel.learn(
+        [d.action_keyframes for d in demos], random_state=3, layout=mw.LAYOUT, topology=mw.TOPOLOGY
+    )
     assert_allclose(again.mean_keyframes(), action.mean_keyframes())
     with pytest.raises(ValueError, match="got 'no-such-task'; the tasks: fake-pick-place"):
         RunSpec("metaworld:no-such-task", "bad", 3, cfg)

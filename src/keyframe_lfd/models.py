@@ -86,6 +86,7 @@ class ActionModel:
         reg_covar: float = 1e-6,
         tol_per_observation: float | None = TOL_PER_OBSERVATION,
         layout: KeyframeLayout = POSE,
+        topology: str = "ergodic",
     ) -> ActionModel:
         """Learn from action demonstrations (``theta_A <- BWA(D_A)``, BIC over ``n_states``).
 
@@ -101,6 +102,10 @@ class ActionModel:
         tol_per_observation : float or None
             Baum-Welch convergence per observation (:data:`TOL_PER_OBSERVATION`; see
             :class:`keyframe_lfd.hmm.GaussianHMM`); None: the absolute default ``tol``.
+        layout : KeyframeLayout
+        topology : {"ergodic", "left-right"}
+            The HMM's transitions (:class:`keyframe_lfd.hmm.GaussianHMM`); the paper's skills
+            are ergodic.
 
         Notes
         -----
@@ -120,6 +125,7 @@ class ActionModel:
             covariance_type=covariance_type,
             reg_covar=reg_covar,
             tol_per_observation=tol_per_observation,
+            topology=topology,
         )
         return cls(hmm=hmm, min_path_length=min(len(d) for d in demos), layout=layout)
 
@@ -307,6 +313,7 @@ class GoalModel:
         min_std: float = 1e-2,
         folds: int | None = DEFAULT_FOLDS,
         tol_per_observation: float | None = TOL_PER_OBSERVATION,
+        topology: str = "ergodic",
     ) -> GoalModel:
         """Learn from goal demonstrations (``theta_G <- BWA(D_G)``) and set the threshold.
 
@@ -335,6 +342,8 @@ class GoalModel:
         tol_per_observation : float, optional
             Baum-Welch convergence per observation, for the model and the held-out models (see
             :class:`keyframe_lfd.hmm.GaussianHMM`); None: the absolute default ``tol``.
+        topology : {"ergodic", "left-right"}
+            The HMM's transitions, of the model and of the held-out models.
         """
         demos = check_sequences(goal_demos, allow_missing=True)
         if len(demos) < 2 and threshold is None:
@@ -361,6 +370,7 @@ class GoalModel:
             covariance_type=covariance_type,
             reg_covar=reg_covar,
             tol_per_observation=tol_per_observation,
+            topology=topology,
         )
         model = cls(
             hmm=hmm,
@@ -473,6 +483,7 @@ class GoalModel:
                 reg_covar=self.hmm.reg_covar,
                 random_state=random_state,
                 tol_per_observation=self.hmm.tol_per_observation,
+                topology=self.hmm.topology,
             ).fit(rest, n_restarts=n_restarts)
             for i in idx:
                 loo[i], null[i] = hmm.log_likelihoods(
@@ -652,6 +663,7 @@ def learn_models(
     threshold: float | None = None,
     tol_per_observation: float | None = TOL_PER_OBSERVATION,
     layout: KeyframeLayout = POSE,
+    topology: str = "ergodic",
 ) -> tuple[ActionModel, GoalModel]:
     """Learn the action model and the goal model from the same demonstrations (Fig. 2).
 
@@ -671,6 +683,8 @@ def learn_models(
         see :class:`keyframe_lfd.hmm.GaussianHMM`). None: the absolute default ``tol``.
     layout : KeyframeLayout
         The columns of the action keyframes (default: the 7-D pose).
+    topology : {"ergodic", "left-right"}
+        Both models' HMM transitions (:class:`keyframe_lfd.hmm.GaussianHMM`).
 
     Returns
     -------
@@ -683,11 +697,13 @@ def learn_models(
         random_state=random_state,
         tol_per_observation=tol_per_observation,
         layout=layout,
+        topology=topology,
     )
     goal = GoalModel.learn(
         [d.goal_keyframes for d in demos],
         random_state=random_state,
         threshold=threshold,
         tol_per_observation=tol_per_observation,
+        topology=topology,
     )
     return action, goal

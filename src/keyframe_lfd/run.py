@@ -453,6 +453,16 @@ def make_skill_env(skill: str, conditions: Conditions = SIMULATION) -> Any:
     return make_metaworld_env(task)
 
 
+def _skill_topology(skill: str) -> str:
+    """The HMM transitions of a skill's models: ergodic (the paper's), left-right for a
+    Meta-World task (:data:`keyframe_lfd.adapters.metaworld.TOPOLOGY`)."""
+    if _metaworld_task(skill) is None:
+        return "ergodic"
+    from keyframe_lfd.adapters.metaworld import TOPOLOGY
+
+    return TOPOLOGY
+
+
 def _skill_layout(skill: str) -> KeyframeLayout:
     """The layout of a skill's action keyframes."""
     if _metaworld_task(skill) is None:
@@ -556,6 +566,7 @@ def prepare_skill(
         threshold=threshold,
         tol_per_observation=tol_per_observation,
         layout=_skill_layout(skill),
+        topology=_skill_topology(skill),
     )
     action_demos = [np.asarray(d.action_keyframes) for d in demos]
     goal_demos = [np.asarray(d.goal_keyframes) for d in demos]

@@ -27,7 +27,8 @@ Keyframes (:data:`LAYOUT`)
     A keyframe's gripper command is given when the keyframe is reached and holds until the
     next, as a keyframe demonstration records it; at each keyframe the hand is held until it
     and the gripper are at rest, then the goal keyframe is observed. The oracle is
-    ``info["success"]`` after the last keyframe and ``final_steps`` more (evaluation only).
+    ``info["success"]`` at any step of the execution and ``final_steps`` more, as Meta-World's
+    own evaluation counts an episode (evaluation only; ``MetaWorldConfig.success``).
 Goal keyframes (:func:`goal_features`)
     The object state of Meta-World's observation, not our perception: per object (one or two),
     its position relative to the goal, relative to where it started, and its quaternion.
@@ -54,6 +55,7 @@ __all__ = [
     "KINDS",
     "LAYOUT",
     "SKILL_PREFIX",
+    "TOPOLOGY",
     "MetaWorldConfig",
     "MetaWorldEnv",
     "bias_keyframes",
@@ -70,6 +72,9 @@ __all__ = [
 SKILL_PREFIX = "metaworld:"
 #: Positions, the goal frame's weight and Meta-World's gripper command; no orientation.
 LAYOUT = KeyframeLayout(orientation=False, frames=("object", "goal"), extra=("gripper",))
+#: The models' HMM transitions for every task (docs/decisions.md, "Meta-World: left-right
+#: models"): an expert goes down to a handle and back up through the same place.
+TOPOLOGY = "left-right"
 #: The demonstrations :func:`expert_demos` makes: the expert's, and one keyframe biased.
 KINDS = ("good", "bad")
 
@@ -125,6 +130,14 @@ class MetaWorldConfig:
         of it (:func:`extract_keyframes`).
     bias : float
         The bad demonstrations' bias, m, up and towards the robot (see :func:`bias_keyframes`).
+    bias_rule : {"nearest", "all"}
+        Which keyframes are biased: the one nearest the object (the paper's Sec. V-A) or every
+        one (a teacher who misjudged where the object is). Neither is right for every task yet:
+        docs/decisions.md, "Meta-World: the bad demonstrations".
+    success : {"any", "end"}
+        The oracle: ``info["success"]`` at any step of the execution (Meta-World's own
+        evaluation, ``metaworld.evaluation``, ends an episode at its first success), or at the
+        end (after ``final_steps``).
     max_tries : int
         Placements tried per demonstration before giving up on an expert that keeps failing.
     """
@@ -147,6 +160,8 @@ class MetaWorldConfig:
     min_grip_run: int = 20
     max_grip_wait: int = 30
     bias: float = 0.027
+    bias_rule: str = "nearest"
+    success: str = "any"
     max_tries: int = 20
 
 
@@ -332,7 +347,8 @@ class MetaWorldEnv:
         Execution
             ``observations`` (m, 10 n_objects) (NaN rows: keyframes not reached),
             ``trajectory`` (T, 4): the commanded positions and gripper commands, ``success``:
-            ``info["success"]`` at the end, ``info["record"]`` with the placement's seed, the
+            ``info["success"]`` at any step (or at the end: ``MetaWorldConfig.success``),
+            ``info["record"]`` with the placement's seed, the
             steps run and whether success was seen at any step.
         """
         cfg = self.config
@@ -388,7 +404,17 @@ class MetaWorldEnv:
             _, info = self._step(poses[-1, :3], self.grip)
             commands.append([*poses[-1, :3], self.grip])
             seen_success |= bool(info.get("success"))
-        success = bool(info.get("success"))
+        if cfg.success == "any":  # Meta-World's evaluation: an episode ends at its first success
+            success = seen_success
+            reason = "info['success'] seen" if success else "no info['success'] at any step"
+        else:
+            success = bool(info.get("success"))
+            reason = (
+                "info['success'] at the end"
+                if success
+                else "no info['success'] at the end"
+                + (" (seen on the way)" if seen_success else "")
+            )
         record = {
             "placement_seed": self.placement_seed,
             "steps": len(commands),
@@ -398,9 +424,7 @@ class MetaWorldEnv:
             observations=Q,
             trajectory=np.array(commands),
             success=success,
-            reason="info['success'] at the end"
-            if success
-            else "no info['success'] at the end" + (" (seen on the way)" if seen_success else ""),
+            reason=reason,
             info={"record": record, "keyframe_times": traj.times[1:].copy()},
         )
 
@@ -586,10 +610,14 @@ def frame_weights(positions: np.ndarray, frames: np.ndarray) -> np.ndarray:
     return np.divide(d_o, total, out=np.zeros_like(total), where=total > 0)
 
 
-def bias_keyframes(keyframes_robot: np.ndarray, frames: np.ndarray, bias: float) -> np.ndarray:
-    """The bad demonstrations' rule, the same for every task: the keyframe nearest the object
-    moved ``bias`` up (+z) and ``bias`` towards the robot (-y), as the paper's Sec. V-A biases
-    its second keyframe away from the box.
+def bias_keyframes(
+    keyframes_robot: np.ndarray, frames: np.ndarray, bias: float, rule: str = "nearest"
+) -> np.ndarray:
+    """The bad demonstrations' rule, the same for every task: keyframes moved ``bias`` up (+z)
+    and ``bias`` towards the robot (-y). ``rule="nearest"`` (the default of
+    :class:`MetaWorldConfig`): the one nearest the object, as the paper's Sec. V-A biases its
+    second keyframe away from the box; ``"all"``: every keyframe (a teacher who misjudged where
+    the object is).
 
     Parameters
     ----------
@@ -598,6 +626,7 @@ def bias_keyframes(keyframes_robot: np.ndarray, frames: np.ndarray, bias: float)
     frames : array, shape (2, 7)
     bias : float
         Metres.
+    rule : {"all", "nearest"}
 
     Returns
     -------
@@ -605,7 +634,12 @@ def bias_keyframes(keyframes_robot: np.ndarray, frames: np.ndarray, bias: float)
         A copy; the weights and gripper commands unchanged.
     """
     out = np.array(keyframes_robot, dtype=float)
-    k = int(np.argmin(np.linalg.norm(out[:, :3] - frames[0, :3], axis=1)))
+    if rule not in ("all", "nearest"):
+        raise ValueError(f"rule: expected 'all' or 'nearest', got {rule!r}")
+    if rule == "all":
+        k = slice(None)
+    else:
+        k = int(np.argmin(np.linalg.norm(out[:, :3] - frames[0, :3], axis=1)))
     out[k, 1] -= bias
     out[k, 2] += bias
     return out
@@ -717,7 +751,7 @@ def _demonstrate(env: MetaWorldEnv, kind: str, rng: np.random.Generator) -> Any:
     if not execution.success:
         return {"placement_seed": rec.seed, "why": f"its keyframes failed: {execution.reason}"}
     if kind == "bad":
-        robot = bias_keyframes(robot, rec.frames, env.config.bias)
+        robot = bias_keyframes(robot, rec.frames, env.config.bias, env.config.bias_rule)
         action = LAYOUT.to_object_frame(robot, rec.frames)
     return Demonstration(
         skill=SKILL_PREFIX + env.task,

@@ -414,3 +414,10 @@ def test_the_metaworld_experiment_evaluates_each_episode_with_5_executions(fake_
     for over, n in (({}, 5), ({"n_eval": 3}, 3)):
         for v in _metaworld(over, tasks=["fake-pick-place"]):
             assert v.config["n_eval"] == n, v.name
+
+
+def test_a_misspelt_success_or_bias_rule_raises():
+    with pytest.raises(ValueError, match="success: expected 'any' or 'end'"):
+        mw.MetaWorldConfig(success="ANY")
+    with pytest.raises(ValueError, match="bias_rule: expected 'nearest' or 'all'"):
+        mw.MetaWorldConfig(bias_rule="second")

@@ -162,6 +162,14 @@ class MetaWorldConfig:
     bias: float = 0.027
     bias_rule: str = "nearest"
     success: str = "any"
+
+    def __post_init__(self) -> None:
+        # a misspelt value would otherwise silently mean "end" / the last rule
+        if self.success not in ("any", "end"):
+            raise ValueError(f"success: expected 'any' or 'end', got {self.success!r}")
+        if self.bias_rule not in ("nearest", "all"):
+            raise ValueError(f"bias_rule: expected 'nearest' or 'all', got {self.bias_rule!r}")
+
     max_tries: int = 20
 
 

@@ -11,6 +11,8 @@ grasped and must be brought to a goal.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
@@ -288,13 +290,36 @@ def test_expert_demonstrations_are_executed_keyframes_of_the_expert(env):
         # the keyframes end where the expert brought the puck: the goal keyframe says so
         assert np.linalg.norm(g.goal_keyframes[-1, :3]) < 0.03
         assert g.action_keyframes[-1, 3] > 0.9  # the last keyframe follows the goal
-        # the same placements: a bad demonstration is the good one, one keyframe biased, its
-        # goal keyframes the good execution's
+        # the same placements: a bad demonstration is the good one, every keyframe moved by
+        # one bias in [0, 10] cm (the default rule), its goal keyframes the good execution's
         assert b.info["placement_seed"] == g.info["placement_seed"]
         assert_array_equal(b.goal_keyframes, g.goal_keyframes)
-        assert_allclose(b.ee_poses, mw.bias_keyframes(g.ee_poses, g.object_pose, 0.027))
+        moved = b.ee_poses - g.ee_poses
+        assert_allclose(moved[:, 1], -moved[0, 2])
+        assert_allclose(moved[:, 2], moved[0, 2])
+        assert 0.0 <= moved[0, 2] <= 0.1
+        assert_array_equal(moved[:, [0, 3, 4]], 0.0)
     with pytest.raises(ValueError, match="kind: expected one of"):
         mw.expert_demos(env, "bad-robot", 1, np.random.default_rng(0))
+
+
+def test_a_jittered_bias_varies_per_demonstration_at_the_same_placements(env):
+    good = mw.expert_demos(env, "good", 4, np.random.default_rng(5))
+    env.config = dataclasses.replace(env.config, bias=0.04, bias_rule="nearest", bias_jitter=1.0)
+    bad = mw.expert_demos(env, "bad", 4, np.random.default_rng(5))
+    again = mw.expert_demos(env, "bad", 4, np.random.default_rng(5))
+    biases = []
+    for g, b, b2 in zip(good, bad, again, strict=True):
+        assert b.info["placement_seed"] == g.info["placement_seed"]
+        moved = b.ee_poses - g.ee_poses
+        rows = np.flatnonzero(np.any(moved != 0.0, axis=1))
+        assert len(rows) == 1  # the nearest keyframe only, moved -y and +z by one amount
+        dy, dz = moved[rows[0], 1], moved[rows[0], 2]
+        assert_allclose(-dy, dz)
+        biases.append(dz)
+        assert_array_equal(b.ee_poses, b2.ee_poses)  # drawn from the placement: reproducible
+    assert np.all((np.array(biases) >= 0.0) & (np.array(biases) <= 0.08))
+    assert np.ptp(biases) > 0.005  # not the paper's constant bias
 
 
 def test_a_placement_whose_expert_fails_is_replaced(env):
@@ -339,6 +364,10 @@ def test_a_metaworld_skill_runs_through_the_run_layer(fake_metaworld, tmp_path):
     summary = run_one(spec, tmp_path / "run")
     assert summary["skill"] == "metaworld:fake-pick-place" and len(summary["episodes"]) == 1
     folder = RunFolder(tmp_path / "run")
+    # the folder says how the environment made the bad demonstrations and executed
+    recorded = folder.config()["metaworld"]
+    assert recorded["config"] == dataclasses.asdict(mw.MetaWorldConfig())
+    assert recorded["config"]["bias_rule"] == "all" and "version" in recorded
     from keyframe_lfd.models import ActionModel
 
     action = folder.load_model(ActionModel, "action_initial")
@@ -421,3 +450,5 @@ def test_a_misspelt_success_or_bias_rule_raises():
         mw.MetaWorldConfig(success="ANY")
     with pytest.raises(ValueError, match="bias_rule: expected 'nearest' or 'all'"):
         mw.MetaWorldConfig(bias_rule="second")
+    with pytest.raises(ValueError, match=r"bias_jitter: expected a number in \[0, 1\]"):
+        mw.MetaWorldConfig(bias_jitter=1.5)

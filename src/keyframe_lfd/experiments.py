@@ -1377,8 +1377,20 @@ def _success_figures(
 
 # ------------------------------------------------------------------------------------ Meta-World
 #: The Meta-World tasks ``experiment metaworld`` reports by default (docs/decisions.md,
-#: "Meta-World: the tasks reported"); any task with a scripted policy runs by name.
-METAWORLD_TASKS = ("box-close-v3",)
+#: "Meta-World: the tasks reported"): MT10's tasks whose good model is >= 90% and bad model
+#: <= 40% on development seed 50, box-close (the paper's skill), then tasks in MT50's order
+#: that meet the same two conditions, to nine. Any task with a scripted policy runs by name.
+METAWORLD_TASKS = (
+    "button-press-topdown-v3",
+    "door-open-v3",
+    "drawer-close-v3",
+    "drawer-open-v3",
+    "window-open-v3",
+    "window-close-v3",
+    "box-close-v3",
+    "basketball-v3",
+    "button-press-topdown-wall-v3",
+)
 #: The searches run beside Algorithm 1 on each Meta-World task, with its budget.
 METAWORLD_SEARCHES = ("cma-es", "pi-bb", "power")
 #: Executions that evaluate each episode's model: 5, as the paper's robot experiments (Sec. V-B).

@@ -360,6 +360,7 @@ class RunSpec:
             "variant": self.variant,
             "conditions": dataclasses.asdict(self.conditions),
             "world": _world(),
+            **_skill_environment(self.skill),
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -451,6 +452,22 @@ def make_skill_env(skill: str, conditions: Conditions = SIMULATION) -> Any:
     from keyframe_lfd.adapters.metaworld import make_env as make_metaworld_env
 
     return make_metaworld_env(task)
+
+
+def _skill_environment(skill: str) -> dict[str, Any]:
+    """What a run's folder records of an environment not set by ``conditions``: a Meta-World
+    task's :class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` (the bad rule, the
+    execution) and Meta-World's version; nothing for the simulation's skills."""
+    if _metaworld_task(skill) is None:
+        return {}
+    from keyframe_lfd.adapters.metaworld import MetaWorldConfig, metaworld_version
+
+    return {
+        "metaworld": {
+            "config": dataclasses.asdict(MetaWorldConfig()),
+            "version": metaworld_version(),
+        }
+    }
 
 
 def _skill_topology(skill: str) -> str:

@@ -37,7 +37,9 @@ Demonstrations (:func:`expert_demos`)
     ``hold_steps`` more), its trajectory recorded and keyframes extracted from it
     (where the gripper command changes and where the hand's path turns:
     :func:`extract_keyframes`); a placement whose expert fails is replaced. Bad demonstrations
-    are the good ones with one rule for every task (:func:`bias_keyframes`).
+    are the good ones with one rule for every task (:func:`bias_keyframes`): every keyframe
+    moved up and towards the robot by 5 cm, give or take 5 cm (uniform), drawn per
+    demonstration (``MetaWorldConfig.bias``, ``bias_rule``, ``bias_jitter``).
 """
 
 from __future__ import annotations
@@ -65,6 +67,7 @@ __all__ = [
     "frame_weights",
     "goal_features",
     "make_env",
+    "metaworld_version",
     "task_names",
 ]
 
@@ -75,7 +78,7 @@ LAYOUT = KeyframeLayout(orientation=False, frames=("object", "goal"), extra=("gr
 #: The models' HMM transitions for every task (docs/decisions.md, "Meta-World: left-right
 #: models"): an expert goes down to a handle and back up through the same place.
 TOPOLOGY = "left-right"
-#: The demonstrations :func:`expert_demos` makes: the expert's, and one keyframe biased.
+#: The demonstrations :func:`expert_demos` makes: the expert's, and the expert's biased.
 KINDS = ("good", "bad")
 
 # Meta-World's 39-D observation: hand (3), gripper opening (1), two objects of position (3) and
@@ -131,9 +134,18 @@ class MetaWorldConfig:
     bias : float
         The bad demonstrations' bias, m, up and towards the robot (see :func:`bias_keyframes`).
     bias_rule : {"nearest", "all"}
-        Which keyframes are biased: the one nearest the object (the paper's Sec. V-A) or every
-        one (a teacher who misjudged where the object is). Neither is right for every task yet:
-        docs/decisions.md, "Meta-World: the bad demonstrations".
+        Which keyframes are biased: every one (the default: a teacher who misjudged where the
+        object is) or the one nearest the object (the paper's Sec. V-A, whose 2.7 cm the next
+        keyframe undoes on most of Meta-World's tasks). The default rule, 5 cm on every
+        keyframe, jittered, was chosen on development seed 50: docs/decisions.md, "Meta-World:
+        the bad demonstrations".
+    bias_jitter : float
+        Each bad demonstration's bias is ``bias * (1 + bias_jitter * u)``, ``u`` uniform in
+        [-1, 1] and drawn from the demonstration's placement seed (so the good and the bad
+        demonstrations of a seed stay at the same placements). 0: the paper's constant bias.
+        A person's bad demonstrations vary as their good ones do; the scripted expert's do not,
+        and a constant bias then gives a bad model that no sample of Algorithm 1 corrects
+        (docs/decisions.md, "Meta-World: the bad demonstrations").
     success : {"any", "end"}
         The oracle: ``info["success"]`` at any step of the execution (Meta-World's own
         evaluation, ``metaworld.evaluation``, ends an episode at its first success), or at the
@@ -159,8 +171,9 @@ class MetaWorldConfig:
     grip_change: float = 0.2
     min_grip_run: int = 20
     max_grip_wait: int = 30
-    bias: float = 0.027
-    bias_rule: str = "nearest"
+    bias: float = 0.05
+    bias_rule: str = "all"
+    bias_jitter: float = 1.0
     success: str = "any"
 
     def __post_init__(self) -> None:
@@ -169,11 +182,23 @@ class MetaWorldConfig:
             raise ValueError(f"success: expected 'any' or 'end', got {self.success!r}")
         if self.bias_rule not in ("nearest", "all"):
             raise ValueError(f"bias_rule: expected 'nearest' or 'all', got {self.bias_rule!r}")
+        if not 0.0 <= self.bias_jitter <= 1.0:
+            raise ValueError(f"bias_jitter: expected a number in [0, 1], got {self.bias_jitter!r}")
 
     max_tries: int = 20
 
 
 # ------------------------------------------------------------------------------------ Meta-World
+def metaworld_version() -> str | None:
+    """The installed Meta-World's version (None without it), for a run's ``config.json``."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("metaworld")
+    except PackageNotFoundError:
+        return None
+
+
 def task_names() -> list[str]:
     """Meta-World's v3 tasks that have a scripted policy, in Meta-World's order."""
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS
@@ -744,6 +769,14 @@ def expert_demos(
     return demos
 
 
+def _bias(config: MetaWorldConfig, placement_seed: int | None) -> float:
+    """The bias of one bad demonstration (:attr:`MetaWorldConfig.bias_jitter`), m."""
+    if config.bias_jitter == 0.0:
+        return config.bias
+    u = np.random.default_rng([27, placement_seed or 0]).uniform(-1.0, 1.0)
+    return config.bias * (1.0 + config.bias_jitter * u)
+
+
 def _demonstrate(env: MetaWorldEnv, kind: str, rng: np.random.Generator) -> Any:
     """One demonstration at a new placement, or why there is none (a dict)."""
     rec = _record_expert(env, rng)
@@ -759,7 +792,7 @@ def _demonstrate(env: MetaWorldEnv, kind: str, rng: np.random.Generator) -> Any:
     if not execution.success:
         return {"placement_seed": rec.seed, "why": f"its keyframes failed: {execution.reason}"}
     if kind == "bad":
-        robot = bias_keyframes(robot, rec.frames, env.config.bias, env.config.bias_rule)
+        robot = bias_keyframes(robot, rec.frames, _bias(env.config, rec.seed), env.config.bias_rule)
         action = LAYOUT.to_object_frame(robot, rec.frames)
     return Demonstration(
         skill=SKILL_PREFIX + env.task,

@@ -1,0 +1,101 @@
+"""The bad demonstrations' rule on Meta-World, measured on development seeds only
+(docs/decisions.md, "Meta-World: the bad demonstrations").
+
+Per task, development seed and rule: the bad model learned from the rule's demonstrations, then
+Algorithm 1 with ``experiment metaworld``'s settings (fig8's, 5 evaluations per episode). A rule
+is ``<which>:<bias m>:<jitter>`` (``MetaWorldConfig.bias_rule``, ``bias``, ``bias_jitter``),
+e.g. ``nearest:0.05:1``. Runs in the Meta-World venv::
+
+    .venv-metaworld/bin/python benchmarks/metaworld_bias_dev.py --seeds 50 \\
+        --rules nearest:0.05:1,all:0.05:1 --out bias.json --part 0/2
+
+Prints one line per run (the oracle's success per episode) and writes the rows as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+import warnings
+
+
+def run(task: str, seed: int, rule: str) -> dict:
+    from keyframe_lfd.experiments import _ROBOT_RUN, METAWORLD_EVALUATIONS
+    from keyframe_lfd.improve import ImproveConfig, self_improve
+    from keyframe_lfd.run import make_skill_env, prepare_skill, seed_streams
+
+    which, bias, jitter = rule.split(":")
+    skill = "metaworld:" + task
+    env = make_skill_env(skill)
+    row: dict = {"task": task, "seed": seed, "rule": rule}
+    t0 = time.perf_counter()
+    try:
+        env.config = dataclasses.replace(
+            env.config, bias_rule=which, bias=float(bias), bias_jitter=float(jitter)
+        )
+        setup = prepare_skill(skill, "bad", 10, seed, env=env)
+        config = ImproveConfig(**{**_ROBOT_RUN, "n_eval": METAWORLD_EVALUATIONS})
+        result = self_improve(
+            setup.goal_model,
+            setup.action_model,
+            setup.action_demos,
+            env,
+            config,
+            rng=seed_streams(seed).algorithm,
+        )
+        row["curve"] = [e.oracle_success_rate for e in result.episodes]
+        row["accepted"] = [e.accepted_samples for e in result.episodes]
+        oracle = [bool(it.get("oracle")) for it in result.iterations]
+        g = [bool(it.get("g")) for it in result.iterations]
+        row["samples_succeeded"] = int(sum(oracle))
+        row["verdicts"] = [
+            [o, v] for o, v in zip(oracle, g, strict=True)
+        ]  # [oracle, goal model] per sample
+        row["recognition"] = float(
+            sum(a == b for a, b in zip(oracle, g, strict=True)) / max(1, len(g))
+        )
+    except Exception as exc:  # a task whose expert never succeeds, say
+        row["error"] = f"{type(exc).__name__}: {exc}"
+    finally:
+        env.close()
+    row["seconds"] = time.perf_counter() - t0
+    return row
+
+
+def main(argv: list[str] | None = None) -> int:
+    warnings.filterwarnings("ignore", module="metaworld")
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", default="50", help="development seeds (comma-separated)")
+    p.add_argument("--tasks", required=True, help="comma-separated Meta-World task names")
+    p.add_argument("--rules", required=True, help="comma-separated which:bias:jitter")
+    p.add_argument("--part", default="0/1", help="i/n: every n-th run from the i-th")
+    p.add_argument("--out", default=None, help="JSON file of the rows")
+    a = p.parse_args(argv)
+    seeds = [int(s) for s in a.seeds.split(",")]
+    if any(s < 50 for s in seeds):
+        p.error("--seeds: development seeds only (>= 50); seeds 0-4 are the reported ones")
+    jobs = [(t, s, r) for r in a.rules.split(",") for t in a.tasks.split(",") for s in seeds]
+    i, n = (int(x) for x in a.part.split("/"))
+    rows = []
+    for task, seed, rule in jobs[i::n]:
+        row = run(task, seed, rule)
+        rows.append(row)
+        curve = " ".join(f"{x:.0%}" for x in row.get("curve", []))
+        print(
+            f"{task:28s} seed {seed} {rule:16s} [{curve}] "
+            f"succeeded {row.get('samples_succeeded', '-')} "
+            f"recognition {row.get('recognition', float('nan')):.0%} "
+            f"{row['seconds']:.0f} s {row.get('error', '')}",
+            flush=True,
+        )
+        if a.out:
+            with open(a.out, "w") as f:
+                json.dump(rows, f, indent=1)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

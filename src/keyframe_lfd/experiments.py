@@ -1381,15 +1381,15 @@ def _success_figures(
 #: <= 40% on development seed 50, box-close (the paper's skill), then tasks in MT50's order
 #: that meet the same two conditions, to nine. Any task with a scripted policy runs by name.
 METAWORLD_TASKS = (
-    "button-press-topdown-v3",
-    "door-open-v3",
-    "drawer-close-v3",
     "drawer-open-v3",
     "window-open-v3",
-    "window-close-v3",
     "box-close-v3",
     "basketball-v3",
     "button-press-topdown-wall-v3",
+    "dial-turn-v3",
+    "door-unlock-v3",
+    "faucet-open-v3",
+    "faucet-close-v3",
 )
 #: The searches run beside Algorithm 1 on each Meta-World task, with its budget.
 METAWORLD_SEARCHES = ("cma-es", "pi-bb", "power")

@@ -38,7 +38,7 @@ Demonstrations (:func:`expert_demos`)
     (where the gripper command changes and where the hand's path turns:
     :func:`extract_keyframes`); a placement whose expert fails is replaced. Bad demonstrations
     are the good ones with one rule for every task (:func:`bias_keyframes`): every keyframe
-    moved up and towards the robot by 5 cm, give or take 5 cm (uniform), drawn per
+    moved up and towards the robot by 3 cm, give or take 3 cm (uniform), drawn per
     demonstration (``MetaWorldConfig.bias``, ``bias_rule``, ``bias_jitter``).
 """
 
@@ -136,7 +136,7 @@ class MetaWorldConfig:
     bias_rule : {"nearest", "all"}
         Which keyframes are biased: every one (the default: a teacher who misjudged where the
         object is) or the one nearest the object (the paper's Sec. V-A, whose 2.7 cm the next
-        keyframe undoes on most of Meta-World's tasks). The default rule, 5 cm on every
+        keyframe undoes on most of Meta-World's tasks). The default rule, 3 cm on every
         keyframe, jittered, was chosen on development seed 50: docs/decisions.md, "Meta-World:
         the bad demonstrations".
     bias_jitter : float
@@ -171,7 +171,7 @@ class MetaWorldConfig:
     grip_change: float = 0.2
     min_grip_run: int = 20
     max_grip_wait: int = 30
-    bias: float = 0.05
+    bias: float = 0.03
     bias_rule: str = "all"
     bias_jitter: float = 1.0
     success: str = "any"

@@ -1,13 +1,14 @@
 #!/usr/bin/env bash
 # Rerun the published experiments and copy their reports into docs/results/.
 #
-#   bash scripts/reproduce_results.sh [EXPERIMENT ...]     # default: all four
+#   bash scripts/reproduce_results.sh [EXPERIMENT ...]     # default: the four of our own skills
 #   make results                                           # the same, after installing
+#   bash scripts/reproduce_results.sh metaworld            # after make check-metaworld
 #
 # Each experiment runs into runs/results/<name>/ (done runs there are reused, so an interrupted
 # reproduction continues where it stopped; delete the folder to start over) on two workers, with
-# the seeds the README reports: fig7, fig8 and baselines on seeds 0-4, teacher-variance on the
-# development seeds 50-52. The finished runs committed under docs/results/<name>/runs/ (their
+# the seeds the README reports: fig7, fig8, baselines and metaworld on seeds 0-4, teacher-variance
+# on the development seeds 50-52. metaworld runs in Meta-World's own venv (.venv-metaworld). The finished runs committed under docs/results/<name>/runs/ (their
 # config, summary and log: scripts/publish_runs.py) are put back first, so a reproduction longer
 # than a session continues in the next; after the experiment its figures, report and summary
 # replace those in docs/results/ and its finished runs are published there. (A change of the
@@ -21,11 +22,13 @@ WORKERS=${WORKERS:-2}
 experiments=("$@")
 [ ${#experiments[@]} -eq 0 ] && experiments=(fig7 fig8 baselines teacher-variance)
 for name in "${experiments[@]}"; do
+  kl=$KL
   case "$name" in
     fig7|fig8|baselines) seeds=(--seeds 5) ;;
     teacher-variance) seeds=(--seed0 50 --seeds 3) ;;
+    metaworld) seeds=(--seeds 5); kl=${KL_METAWORLD:-.venv-metaworld/bin/keyframe-lfd} ;;
     *) echo "reproduce_results.sh: unknown experiment '$name' (expected fig7, fig8, baselines," \
-            "teacher-variance)" >&2; exit 2 ;;
+            "teacher-variance, metaworld)" >&2; exit 2 ;;
   esac
   out=runs/results/$name
   if [ -d "docs/results/$name/runs" ]; then  # the runs earlier sessions finished and committed
@@ -33,9 +36,12 @@ for name in "${experiments[@]}"; do
     cp -rn "docs/results/$name/runs/." "$out/runs/"
   fi
   echo "== $name -> $out ($(date -u '+%H:%M:%S') UTC)"
-  "$KL" experiment "$name" "${seeds[@]}" --workers "$WORKERS" --out "$out"
+  "$kl" experiment "$name" "${seeds[@]}" --workers "$WORKERS" --out "$out"
   mkdir -p "docs/results/$name"
-  cp "$out"/*.png "$out"/report.md "$out"/report.html "$out"/summary.json "$out"/config.json \
+  shopt -s nullglob
+  figures=("$out"/*.png)
+  shopt -u nullglob
+  cp "${figures[@]}" "$out"/report.md "$out"/report.html "$out"/summary.json "$out"/config.json \
     "docs/results/$name/"
   "$PY" scripts/publish_runs.py "$name"
 done

@@ -137,6 +137,8 @@ def experiment(results: Path, name: str, own_only: bool = True) -> str:
                     ],
                 ),
             ]
+    if s.get("tasks"):
+        parts += ["", metaworld_table(s)]
     for key in ("ablation", "teacher_variance"):
         rows_in = s.get(key) or []
         if rows_in:
@@ -160,6 +162,41 @@ def experiment(results: Path, name: str, own_only: bool = True) -> str:
                 ),
             ]
     return "\n".join(parts)
+
+
+def metaworld_table(s: dict[str, Any]) -> str:
+    """The ``metaworld`` experiment's tasks: medians over seeds, per method, and the criteria."""
+    methods = [
+        m for m in ("alg1", "cma-es", "pi-bb", "power") if any(m in t for t in s["tasks"].values())
+    ]
+    rows = []
+    for task, t in s["tasks"].items():
+        a = t.get("alg1") or {}
+        rec = t.get("recognition") or {}
+        row = [
+            task,
+            pct(t.get("good_success")),
+            f"{pct(a.get('initial'))} -> {pct(a.get('final'))}",
+            f"{num(a.get('episode_first_80'))}, {a.get('seeds_80_within_10')}/{a.get('seeds')}",
+            num(a.get("episode_held")),
+            rate(rec["tp"] + rec["tn"], rec["n"]) if rec.get("n") else "-",
+        ]
+        for m in methods[1:]:
+            b = t.get(m) or {}
+            row.append(f"{pct(b.get('initial'))} -> {pct(b.get('final'))}" if b else "-")
+        rows.append(row)
+    header = [
+        "task",
+        "good",
+        "Alg. 1: initial -> final",
+        "first >= 80% (median), seeds within 10",
+        "held from",
+        "recognition",
+        *(f"{m}: initial -> final" for m in methods[1:]),
+    ]
+    met = s.get("criteria_met") or {}
+    counts = ", ".join(f"{k}: {v}/{met.get('n_tasks')}" for k, v in met.items() if k != "n_tasks")
+    return table(header, rows) + (f"\n\nTasks meeting each criterion: {counts}." if met else "")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -647,10 +647,9 @@ def bias_keyframes(
     keyframes_robot: np.ndarray, frames: np.ndarray, bias: float, rule: str = "nearest"
 ) -> np.ndarray:
     """The bad demonstrations' rule, the same for every task: keyframes moved ``bias`` up (+z)
-    and ``bias`` towards the robot (-y). ``rule="nearest"`` (the default of
-    :class:`MetaWorldConfig`): the one nearest the object, as the paper's Sec. V-A biases its
-    second keyframe away from the box; ``"all"``: every keyframe (a teacher who misjudged where
-    the object is).
+    and ``bias`` towards the robot (-y). ``rule="nearest"``: the one nearest the object, as the
+    paper's Sec. V-A biases its second keyframe away from the box; ``"all"`` (the default of
+    :class:`MetaWorldConfig`): every keyframe (a teacher who misjudged where the object is).
 
     Parameters
     ----------

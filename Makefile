@@ -22,8 +22,11 @@ install: $(STAMP)
 run: $(STAMP)
 	$(BIN)/keyframe-lfd improve --skill close-box --out runs/make-run $(if $(wildcard runs/make-run/state.json),--resume,)
 
+# the suite on every core (pytest-xdist); `make test TEST_WORKERS=0` runs it in this process
+TEST_WORKERS ?= auto
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks scripts

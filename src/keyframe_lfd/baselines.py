@@ -34,7 +34,6 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
-import cma
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.spatial.transform import Rotation
@@ -44,6 +43,8 @@ from keyframe_lfd.layout import POSE, KeyframeLayout
 from keyframe_lfd.runfolder import RunWriter
 
 if TYPE_CHECKING:  # pragma: no cover
+    import cma
+
     from keyframe_lfd.models import ActionModel, GoalModel
 
 __all__ = [
@@ -608,6 +609,10 @@ class CMAES(_BatchOptimizer):
             "verb_log": 0,
         }
         opts.update(dict(options or {}))
+        # pycma imported here, not with the module: it imports scipy.stats and matplotlib.pyplot
+        # (1.1 s), which every worker and command paid for, whatever its method
+        import cma
+
         self._es = cma.CMAEvolutionStrategy(self._mean0.copy(), self.sigma0, opts)
 
     def _randn(self, *shape: int) -> np.ndarray:

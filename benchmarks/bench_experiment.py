@@ -20,12 +20,16 @@ Figures (``_bench.report``):
     worker start-up (imports), the runs' storage, the monitor, sampling; the smaller the
     experiment, the larger the fixed share (printed: per run and per worker).
 
-The runs of the two invocations are compared value for value (``compare_results.py``): the
-pool must not change what a run computes.
+Both invocations are repeated ``--repeats`` times, alternately (1, 2, 1, 2, ...), each in a
+fresh process (as a user's command runs: a repeat in this process would find the figures' and
+the runs' modules already imported) into a fresh folder, and each figure is the median over the
+repeats: one pair moved by 0.56x-0.68x between two runs of ``make bench`` on this 2-core machine,
+with the load the benchmark before it left. The runs of the first pair are compared value for
+value (``compare_results.py``): the pool must not change what a run computes.
 
 Usage::
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_experiment.py [--keep DIR]
+    MUJOCO_GL=egl .venv/bin/python benchmarks/bench_experiment.py [--keep DIR] [--repeats 3]
         [--args "fig7 --seeds 2 --episodes 1 --iterations 2 --n-eval 2 --only '^bad a=0.5 w=10$'"]
 """
 
@@ -112,22 +116,39 @@ def _parse(args: str):
     return ns.name, seeds, ns.only, overrides
 
 
-def run(args: str, workers: int, out: Path, times: Path) -> tuple[float, dict]:
+def _child(args: str, workers: int, out: Path) -> None:
+    """One invocation, in this (fresh) process: its wall time appended to the times file."""
     from keyframe_lfd.experiments import run_experiment
 
     name, seeds, only, overrides = _parse(args)
-    times.write_text("")
-    os.environ[TIMES] = str(times)
     t0 = time.perf_counter()
     run_experiment(
         name, out, seeds=seeds, workers=workers, show_progress=False, only=only, **overrides
     )
     wall = time.perf_counter() - t0
+    with open(os.environ[TIMES], "a") as f:
+        f.write(json.dumps({"what": "wall", "s": wall, "pid": os.getpid()}) + "\n")
+
+
+def run(args: str, workers: int, out: Path, times: Path) -> tuple[float, dict]:
+    """One invocation in a fresh process, timed around ``run_experiment`` (the imports before
+    it excluded, as a user's command pays them whatever the workers): its wall time and the
+    timed calls' totals, counts and processes."""
+    import subprocess
+
+    times.write_text("")
+    env = {**os.environ, TIMES: str(times)}
+    cmd = [sys.executable, __file__, "--child", str(workers), "--out", str(out), "--args", args]
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+    wall = 0.0
     totals: dict = defaultdict(float)
     counts: dict = defaultdict(int)
     pids = set()
     for line in times.read_text().splitlines():
         rec = json.loads(line)
+        if rec["what"] == "wall":
+            wall = rec["s"]
+            continue
         totals[rec["what"]] += rec["s"]
         counts[rec["what"]] += 1
         pids.add(rec["pid"])
@@ -140,47 +161,69 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--args", default=DEFAULT, help="the experiment's command-line arguments")
-    ap.add_argument("--keep", type=Path, help="keep the two experiment folders here")
+    ap.add_argument("--keep", type=Path, help="keep the experiment folders here")
+    ap.add_argument("--repeats", type=int, default=3, help="pairs of invocations (default 3)")
+    ap.add_argument("--child", type=int, metavar="WORKERS", help=argparse.SUPPRESS)
+    ap.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     a = ap.parse_args()
-    _install_timers()
+    if a.child is not None:
+        _child(a.args, a.child, a.out)
+        return
+    if a.repeats < 1:
+        ap.error("--repeats must be at least 1")
     root = Path(a.keep) if a.keep else Path(tempfile.mkdtemp(prefix="bench_experiment_"))
     root.mkdir(parents=True, exist_ok=True)
-    results = {}
-    for workers in (1, 2):
-        out = root / f"workers_{workers}"
-        if out.exists() and any(out.iterdir()):
-            sys.exit(f"{out} is not empty: its done runs would be reused")
-        load = os.getloadavg()[0]
-        wall, rec = run(a.args, workers, out, root / f"times_{workers}.jsonl")
-        work = rec["totals"].get("execution", 0.0) + rec["totals"].get("fit", 0.0)
-        results[workers] = (wall, work, rec, load)
-        t = rec["totals"]
-        c = rec["counts"]
-        print(
-            f"--workers {workers}: wall {wall:.1f} s (load average {load:.1f} before); "
-            f"{c.get('execution', 0)} executions {t.get('execution', 0):.1f} s, "
-            f"{c.get('fit', 0)} fits {t.get('fit', 0):.1f} s, "
-            f"{c.get('environment', 0)} environments built {t.get('environment', 0):.1f} s; "
-            f"overhead {wall / (work / workers):.2f}x"
-        )
+    pairs = []
+    for rep in range(a.repeats):
+        results = {}
+        for workers in (1, 2):
+            out = root / f"workers_{workers}" if rep == 0 else root / f"workers_{workers}_{rep}"
+            if out.exists() and any(out.iterdir()):
+                sys.exit(f"{out} is not empty: its done runs would be reused")
+            load = os.getloadavg()[0]
+            wall, rec = run(a.args, workers, out, root / f"times_{workers}_{rep}.jsonl")
+            work = rec["totals"].get("execution", 0.0) + rec["totals"].get("fit", 0.0)
+            results[workers] = (wall, work, load)
+            t = rec["totals"]
+            c = rec["counts"]
+            print(
+                f"--workers {workers}: wall {wall:.1f} s (load average {load:.1f} before); "
+                f"{c.get('execution', 0)} executions {t.get('execution', 0):.1f} s, "
+                f"{c.get('fit', 0)} fits {t.get('fit', 0):.1f} s, "
+                f"{c.get('environment', 0)} environments built {t.get('environment', 0):.1f} s; "
+                f"overhead {wall / (work / workers):.2f}x",
+                flush=True,
+            )
+        pairs.append(results)
     identical = compare(root / "workers_1", root / "workers_2")
-    (w1, work1, _, load1), (w2, work2, _, load2) = results[1], results[2]
+
+    def median_pair(key):  # the pair whose ratio is the median (the upper one of an even count)
+        return sorted(pairs, key=key)[len(pairs) // 2]
+
+    speedups = [p[2][0] / p[1][0] for p in pairs]
+    overheads = [p[1][0] / p[1][1] for p in pairs]
+    loads = ", ".join(f"{p[1][2]:.1f} / {p[2][2]:.1f}" for p in pairs)
+    mid = median_pair(lambda p: p[2][0] / p[1][0])
+    (w1, _, _), (w2, work2, _) = mid[1], mid[2]
     report(
         "experiment_workers_2_vs_1",
         w2 / w1,
         0.55,
         "the same experiment with --workers 1",
-        f"{a.args}; needs 2 free cores: load average {load1:.1f} / {load2:.1f} before the "
-        f"runs; runs identical: {identical}",
+        f"{a.args}; median of {len(pairs)} alternating pairs "
+        f"({', '.join(f'{r:.3f}' for r in speedups)}); needs 2 free cores: load average "
+        f"{loads} before the runs; runs identical: {identical}",
         workers_2_s=w2,
         workers_1_s=w1,
     )
+    (w1, work1, _) = median_pair(lambda p: p[1][0] / p[1][1])[1]
     report(
         "experiment_overhead",
         w1 / work1,
         1.15,
         "the sum of its executions' and fits' times (1 worker)",
-        f"{a.args}; with 2 workers {w2 / (work2 / 2):.2f}x",
+        f"{a.args}; median of {len(pairs)} ({', '.join(f'{r:.3f}' for r in overheads)}); "
+        f"with 2 workers {w2 / (work2 / 2):.2f}x",
         wall_s=w1,
         work_s=work1,
     )

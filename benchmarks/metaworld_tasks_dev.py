@@ -11,6 +11,13 @@ recognition (its verdict against the oracle) over all of them. Runs in the Meta-
 
 Prints one line per task and writes the table as JSON (``--out``); ``--tasks`` a subset,
 ``--part i/n`` every n-th task from the i-th, to split the screen between processes.
+
+Options the run layer does not expose, to measure alternatives on development seeds (each
+defaults to what ``experiment metaworld`` does): ``--set FIELD=VALUE`` changes a
+:class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` field (``--set path_tolerance=0.02``),
+``--action-states 1-12``, ``13`` or ``median`` (as many as the median demonstration has keyframes)
+the action model's BIC range, and
+``--action-covariance full`` its covariance (``ActionModel.learn`` wrapped in this process).
 """
 
 from __future__ import annotations
@@ -24,7 +31,37 @@ import warnings
 import numpy as np
 
 
-def screen(task: str, seed: int, samples: int, biases: tuple[float, ...] = ()) -> dict:
+def _states(text: str) -> list[int]:
+    """``"1-12"`` -> [1, ..., 12]; ``"13"`` -> [13]."""
+    lo, _, hi = text.partition("-")
+    return list(range(int(lo), int(hi or lo) + 1))
+
+
+def wrap_action_learning(states: list[int] | str | None, covariance: str | None) -> None:
+    """Make ``ActionModel.learn`` search ``states`` with ``covariance`` in this process."""
+    from keyframe_lfd import models
+
+    inner = models.ActionModel.learn.__func__
+
+    def learn(cls, demos, *args, **kwargs):
+        if states == "median":  # one state per keyframe of the median demonstration
+            kwargs["n_states"] = [int(np.median([len(d) for d in demos]))]
+        elif states is not None:
+            kwargs["n_states"] = states
+        if covariance is not None:
+            kwargs["covariance_type"] = covariance
+        return inner(cls, demos, *args, **kwargs)
+
+    models.ActionModel.learn = classmethod(learn)
+
+
+def screen(
+    task: str,
+    seed: int,
+    samples: int,
+    biases: tuple[float, ...] = (),
+    overrides: dict | None = None,
+) -> dict:
     import dataclasses
 
     from keyframe_lfd.environment import attempt
@@ -35,6 +72,8 @@ def screen(task: str, seed: int, samples: int, biases: tuple[float, ...] = ()) -
     row: dict = {"task": task, "seed": seed}
     t0 = time.perf_counter()
     try:
+        if overrides:
+            env.config = dataclasses.replace(env.config, **overrides)
         base = env.config
         for kind in ("good", "bad", *(f"bad@{b}" for b in biases)):
             if "@" in kind:
@@ -48,12 +87,24 @@ def screen(task: str, seed: int, samples: int, biases: tuple[float, ...] = ()) -
             row[kind] = float(np.mean([bool(a.oracle) for a in outcomes]))
             row[f"{kind}_verdicts"] = [[bool(a.oracle), bool(a.g)] for a in outcomes]
             row[f"{kind}_keyframes"] = setup.action_model.n_states
+            row[f"{kind}_path"] = len(setup.action_model.path())
+            row[f"{kind}_demo_lengths"] = [len(d) for d in setup.action_demos]
     except Exception as exc:  # a task whose expert never succeeds, say
         row["error"] = f"{type(exc).__name__}: {exc}"
     finally:
         env.close()
     row["seconds"] = time.perf_counter() - t0
     return row
+
+
+def _span(lengths: list[int] | None) -> str:
+    return "-" if not lengths else f"{min(lengths)}-{max(lengths)}"
+
+
+def _recognition(row: dict) -> float:
+    """The goal model's verdict against the oracle over every sample of the row."""
+    pairs = [v for k, vs in row.items() if k.endswith("_verdicts") for v in vs]
+    return float(np.mean([o == g for o, g in pairs])) if pairs else float("nan")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,7 +118,38 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--part", default="0/1", help="i/n: every n-th task from the i-th")
     p.add_argument("--biases", default="", help="other biases of the bad rule to try, m")
     p.add_argument("--out", default=None, help="JSON file of the rows")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="a MetaWorldConfig field for this screen (repeatable)",
+    )
+    p.add_argument(
+        "--action-states", default=None, help="the action model's BIC range: 1-12, 13, median"
+    )
+    p.add_argument("--action-covariance", choices=("diag", "full"), default=None)
     a = p.parse_args(argv)
+    import dataclasses
+
+    from keyframe_lfd.adapters.metaworld import MetaWorldConfig
+
+    fields = {f.name: f.type for f in dataclasses.fields(MetaWorldConfig)}
+    overrides = {}
+    for item in a.set:
+        key, _, value = item.partition("=")
+        if key not in fields or not value:
+            p.error(f"--set {item!r}: expected FIELD=VALUE with FIELD one of {sorted(fields)}")
+        default = getattr(MetaWorldConfig(), key)
+        overrides[key] = type(default)(value)
+    try:
+        states = (
+            a.action_states if a.action_states in (None, "median") else _states(a.action_states)
+        )
+    except ValueError:
+        p.error(f"--action-states {a.action_states!r}: expected N or LO-HI")
+    if states is not None or a.action_covariance:
+        wrap_action_learning(states, a.action_covariance)
     seeds = [int(s) for s in a.seeds.split(",")]
     if any(s < 50 for s in seeds):
         p.error("--seeds: development seeds only (>= 50); seeds 0-4 are the reported ones")
@@ -78,13 +160,15 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for task in tasks:
         for seed in seeds:
-            row = screen(task, seed, a.samples, biases)
+            row = screen(task, seed, a.samples, biases, overrides)
             rows.append(row)
             print(
                 f"{task:28s} seed {seed}: good {row.get('good', float('nan')):.0%} "
                 f"bad {row.get('bad', float('nan')):.0%} "
                 + "".join(f"bad@{b} {row.get(f'bad@{b}', float('nan')):.0%} " for b in biases)
-                + f"({row.get('good_keyframes', '-')} keyframes) {row['seconds']:.0f} s "
+                + f"({row.get('good_keyframes', '-')} states, path {row.get('good_path', '-')}, "
+                f"demonstrations of {_span(row.get('good_demo_lengths'))} keyframes) "
+                f"recognition {_recognition(row):.0%} {row['seconds']:.0f} s "
                 f"{row.get('error', '')}",
                 flush=True,
             )

@@ -4,7 +4,11 @@ Per development seed, as ``experiment metaworld`` prepares a run (``prepare_skil
 demonstrations): the good model's ``--samples`` samples at lambda = 1, and for each the commanded
 hand position when the gripper first closes (the grasp), relative to the object's position at the
 placement (Meta-World's observation, entries 4-6), split by Meta-World's ``info["success"]``.
-Runs in the Meta-World venv::
+Then the mean path (the paper's ``optimalPath``, no sampling noise) executed at ``--samples`` new
+placements, and the grasp it commands against the demonstrations' own: for each demonstration,
+the lowest keyframe with the gripper closed and the frame nearer the object (``w < 0.5``),
+relative to the object at that demonstration's placement, and the mean path's grasp keyframe
+put in the same placements' frames. Runs in the Meta-World venv::
 
     .venv-metaworld/bin/python benchmarks/metaworld_grasp_dev.py --seeds 50,51,52
 """
@@ -21,6 +25,46 @@ def grasp_offset(commands: np.ndarray, start: np.ndarray) -> np.ndarray | None:
     """(3,) commanded position at the first closed-gripper command, minus the object's start."""
     closed = np.flatnonzero(commands[:, 3] > 0.0)
     return None if len(closed) == 0 else commands[closed[0], :3] - start[4:7]
+
+
+def grasp_index(keyframes: np.ndarray) -> int | None:
+    """The lowest keyframe (m, 5) with the gripper closed and its frame nearer the object."""
+    rows = np.flatnonzero((keyframes[:, 4] > 0.75) & (keyframes[:, 3] < 0.5))
+    return None if len(rows) == 0 else int(rows[np.argmin(keyframes[rows, 2])])
+
+
+def _mm(name: str, offs: list[np.ndarray]) -> str:
+    o = 1000 * np.array(offs)
+    mean, std = o.mean(axis=0), o.std(axis=0)
+    return (
+        f"  {name:24s} n={len(o):3d}  x {mean[0]:6.1f} +- {std[0]:4.1f}  "
+        f"y {mean[1]:6.1f} +- {std[1]:4.1f}  z {mean[2]:6.1f} +- {std[2]:4.1f}"
+    )
+
+
+def mean_path_report(setup, env, seed: int, samples: int) -> None:
+    """The mean path's success at new placements and its grasp against the demonstrations'."""
+    from keyframe_lfd.environment import execute_keyframes
+    from keyframe_lfd.models import ActionModel
+
+    model = setup.action_model
+    mean = model.mean_keyframes()
+    rng = np.random.default_rng([seed, 2])
+    ok = [bool(execute_keyframes(mean, None, env, rng).oracle) for _ in range(samples)]
+    g = grasp_index(mean)
+    demos, path = [], []
+    for d in setup.demos:
+        frames = np.asarray(d.object_pose)
+        k = grasp_index(np.asarray(d.ee_poses))
+        if k is None or g is None:
+            continue
+        demos.append(np.asarray(d.ee_poses)[k, :3] - frames[0, :3])
+        robot = ActionModel.to_robot_frame(mean, frames, model.layout)
+        path.append(robot[g, :3] - frames[0, :3])
+    print(f"seed {seed}: the mean path succeeds {np.mean(ok):.0%} of {samples} placements")
+    if demos:
+        print(_mm("demonstrations' grasps", demos))
+        print(_mm("mean path's, same frames", path))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for seed in seeds:
             setup = prepare_skill(skill, "good", 10, seed, env=env)
+            mean_path_report(setup, env, seed, a.samples)
             rng = np.random.default_rng([seed, 1])
             for _ in range(a.samples):
                 out = attempt(setup.action_model, setup.goal_model, env, 1.0, rng)

@@ -5,8 +5,9 @@ calibration on 10 folds) on N = 10 ... 160 synthetic 71-D goal demonstrations of
 fixed feature path with noise, features of wildly different scales, as the perception's), and
 ``ActionModel.learn`` on 10 demonstrations of m = 4 ... 64 keyframes (a smooth 7-D path with
 5 mm / 0.02 noise), each with the run layer's default convergence (per observation). Prints the
-wall seconds per size, and the slope of log(time) against log(size) (1: linear), fitted over the
-sizes from the second one, as the previous measurements were.
+wall seconds per size (the median of ``--repeats`` rounds over all the sizes), and the slope of
+log(time) against log(size) (1: linear), fitted over the sizes from the second one, as the
+previous measurements were.
 
 Figures (``_bench.report``): ``goal_learning_slope`` and ``action_learning_slope`` (target
 <= 1.1), and, at the largest size, the BIC search (``_peers.our_search``) against hmmlearn's
@@ -18,7 +19,7 @@ hmmlearn's own initialisation, scikit-learn's k-means, is timed at the paper's s
 Usage::
 
     .venv/bin/python benchmarks/bench_scaling.py [--goal-sizes 10 20 40 80 160]
-        [--action-sizes 4 8 16 32 64] [--no-peer]
+        [--action-sizes 4 8 16 32 64] [--no-peer] [--repeats 3]
 """
 
 from __future__ import annotations
@@ -73,20 +74,31 @@ def slope(sizes: list[int], times: list[float]) -> float:
     return float(np.polyfit(x, y, 1)[0])
 
 
-def series(name: str, sizes: list[int], fn) -> tuple[list[float], float]:
-    """Time ``fn(size)`` at each size; the slope of its CPU time (learning runs on one core:
-    its CPU time is its wall time on an idle machine, and moves less with the machine's load
-    while the sizes are measured one after the other)."""
-    cpus, walls = [], []
+def series(name: str, sizes: list[int], fn, repeats: int = 3) -> tuple[list[float], float]:
+    """Time ``fn(size)`` at each size, ``repeats`` rounds over all the sizes (so that a drift of
+    the machine's speed spreads over every size), and fit the slope of the median CPU time
+    (learning runs on one core: its CPU time is its wall time on an idle machine, and moves less
+    with the machine's load). One round's slopes moved by 0.1-0.3 between runs on one day."""
+    cpus: dict[int, list[float]] = {n: [] for n in sizes}
+    walls: dict[int, list[float]] = {n: [] for n in sizes}
     print(f"{name}:")
-    for n in sizes:
-        cpu, wall = timed(lambda n=n: fn(n))
-        cpus.append(cpu)
-        walls.append(wall)
-        print(f"  {n:5d}  CPU {cpu:7.2f} s  wall {wall:7.2f} s", flush=True)
-    k = slope(sizes, cpus)
-    print(f"  log-log slope {k:.3f} (CPU), {slope(sizes, walls):.3f} (wall)")
-    return cpus, k
+    for _ in range(repeats):
+        for n in sizes:
+            cpu, wall = timed(lambda n=n: fn(n))
+            cpus[n].append(cpu)
+            walls[n].append(wall)
+    cpu_med = [float(np.median(cpus[n])) for n in sizes]
+    wall_med = [float(np.median(walls[n])) for n in sizes]
+    for n, c, w in zip(sizes, cpu_med, wall_med, strict=True):
+        spread = ", ".join(f"{x:.2f}" for x in cpus[n])
+        print(f"  {n:5d}  CPU {c:7.2f} s (median of {spread})  wall {w:7.2f} s", flush=True)
+    k = slope(sizes, cpu_med)
+    rounds = [slope(sizes, [cpus[n][r] for n in sizes]) for r in range(repeats)]
+    print(
+        f"  log-log slope {k:.3f} (median CPU), {slope(sizes, wall_med):.3f} (median wall); "
+        f"each round's: {', '.join(f'{x:.3f}' for x in rounds)}"
+    )
+    return cpu_med, k
 
 
 def main() -> None:
@@ -94,31 +106,38 @@ def main() -> None:
     ap.add_argument("--goal-sizes", type=int, nargs="+", default=[10, 20, 40, 80, 160])
     ap.add_argument("--action-sizes", type=int, nargs="+", default=[4, 8, 16, 32, 64])
     ap.add_argument("--no-peer", action="store_true", help="skip the comparison with hmmlearn")
+    ap.add_argument("--repeats", type=int, default=3, help="rounds over the sizes (default 3)")
     args = ap.parse_args()
+    if args.repeats < 1:
+        ap.error("--repeats must be at least 1")
     _, k = series(
         "GoalModel.learn, N demonstrations of 4 x 71-D",
         args.goal_sizes,
         lambda n: GoalModel.learn(goal_demos(n), random_state=0),
+        args.repeats,
     )
     n = args.goal_sizes
     report(
         "goal_learning_slope",
         k,
         1.1,
-        f"log-log slope of GoalModel.learn's CPU time against N = {n[1]}..{n[-1]}",
+        f"log-log slope of GoalModel.learn's median CPU time ({args.repeats} rounds) against "
+        f"N = {n[1]}..{n[-1]}",
         unit="",
     )
     _, k = series(
         "ActionModel.learn, 10 demonstrations of m keyframes",
         args.action_sizes,
         lambda m: ActionModel.learn(action_demos(m), random_state=0),
+        args.repeats,
     )
     m = args.action_sizes
     report(
         "action_learning_slope",
         k,
         1.1,
-        f"log-log slope of ActionModel.learn's CPU time against m = {m[1]}..{m[-1]}",
+        f"log-log slope of ActionModel.learn's median CPU time ({args.repeats} rounds) against "
+        f"m = {m[1]}..{m[-1]}",
         unit="",
     )
     if args.no_peer:

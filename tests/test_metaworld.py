@@ -425,8 +425,25 @@ def test_the_metaworld_experiment_tables_each_task(fake_metaworld, tmp_path):
         "alg1 >= 80% within 10",
         "recognition >= 90%",
     }
+    # what Algorithm 1 had to learn from, counted again from the runs' own log files
+    import json
+
+    for seed, counts in row["alg1_samples"]["per_seed"].items():
+        log = tmp_path / "runs" / "fake-pick-place, alg1" / f"seed_{int(seed):03d}" / "log.jsonl"
+        its = [json.loads(x) for x in log.read_text().splitlines()]
+        its = [x for x in its if x["type"] == "iteration"]
+        assert counts["samples"] == len(its) == 2 * 2  # episodes x iterations
+        assert counts["succeeded"] == sum(x["oracle"] for x in its)
+        assert counts["accepted"] == sum(bool(x["g"]) for x in its)
+        assert counts["accepted_failures"] == sum(bool(x["g"]) and not x["oracle"] for x in its)
+    run = tmp_path / "runs" / "fake-pick-place, alg1" / "seed_000" / "summary.json"
+    assert row["alg1_samples"]["k"] == json.loads(run.read_text())["config"]["k"] == 10
+    # a reason for every unmet criterion, and only for those
+    assert set(row["why"]) == {c for c, ok in row["criteria"].items() if ok is False}
     report = (tmp_path / "report.md").read_text()
     assert "## Meta-World tasks" in report and "fake-pick-place" in report
+    for reason in row["why"].values():
+        assert reason in report
     assert (tmp_path / "report.html").is_file()
     with pytest.raises(ValueError, match="unknown: \\['box-close-v3'\\]"):
         run_experiment("metaworld", tmp_path / "x", tasks=["box-close-v3"], show_progress=False)
@@ -452,3 +469,58 @@ def test_a_misspelt_success_or_bias_rule_raises():
         mw.MetaWorldConfig(bias_rule="second")
     with pytest.raises(ValueError, match=r"bias_jitter: expected a number in \[0, 1\]"):
         mw.MetaWorldConfig(bias_jitter=1.5)
+
+
+def test_each_unmet_criterion_says_why_in_its_own_numbers():
+    from keyframe_lfd.experiments import _metaworld_why
+
+    def row(**kw):
+        base = {
+            "good_success": 1.0,
+            "good_success_per_seed": {"0": 1.0, "1": 1.0},
+            "alg1": {"initial": 0.2, "episode_first_80": 3.0},
+            "alg1_samples": {
+                "median": {
+                    "samples": 50,
+                    "succeeded": 30,
+                    "accepted": 28,
+                    "accepted_failures": 2,
+                    "rejected_successes": 4,
+                },
+                "k": 10,
+            },
+            "recognition": {"n": 100, "fp": 3, "fn": 4, "precision": 0.9, "recall": 0.88},
+            "criteria": {
+                "good >= 90%": True,
+                "bad initial <= 40%": True,
+                "alg1 >= 80% within 10": True,
+                "recognition >= 90%": True,
+            },
+        }
+        for k, v in kw.items():
+            base[k] = v
+        return base
+
+    assert _metaworld_why(row()) == {}
+    crit = dict.fromkeys(row()["criteria"], False)
+    why = _metaworld_why(
+        row(
+            criteria=crit,
+            good_success=0.4,
+            good_success_per_seed={"0": 0.6, "1": 0.2},
+            alg1={"initial": 0.8, "episode_first_80": None},
+        )
+    )
+    assert set(why) == set(crit)
+    assert "seed 0 60%, seed 1 20%" in why["good >= 90%"]
+    assert "starts at 80%" in why["bad initial <= 40%"]
+    assert "accepted 3 failures and rejected 4 successes" in why["recognition >= 90%"]
+    # 30 successes per seed are enough to forget (k = 10) and few failures were accepted:
+    # the counts, and when it reached 80%
+    assert why["alg1 >= 80% within 10"].endswith("the median first >= 80% is never")
+    few = row(criteria=crit)
+    few["alg1_samples"]["median"].update(succeeded=4, accepted=3, accepted_failures=1)
+    assert _metaworld_why(few)["alg1 >= 80% within 10"].startswith("too few successes")
+    lax = row(criteria=crit)
+    lax["alg1_samples"]["median"].update(accepted=30, accepted_failures=15)
+    assert _metaworld_why(lax)["alg1 >= 80% within 10"].startswith("the goal model accepts")

@@ -1480,7 +1480,9 @@ def _metaworld_summary(
                 "curves": {str(r["seed"]): r["oracle_success_rate"] for r in runs},
             }
         row["recognition"] = recognition.get(SKILL_PREFIX + task)
+        row["alg1_samples"] = _sampled_iterations(results, logs, f"{task}, alg1")
         row["criteria"] = _metaworld_criteria(row)
+        row["why"] = _metaworld_why(row)
         tasks[task] = row
     met = {
         name: sum(1 for row in tasks.values() if row["criteria"].get(name))
@@ -1492,6 +1494,108 @@ def _metaworld_summary(
         )
     }
     return {"tasks": tasks, "criteria_met": {"n_tasks": len(tasks), **met}}
+
+
+#: What :func:`_sampled_iterations` counts in each run's sampled iterations.
+SAMPLE_COUNTS = ("samples", "succeeded", "accepted", "accepted_failures", "rejected_successes")
+
+
+def _sampled_iterations(
+    results: list[dict[str, Any]], logs: Logs, variant: str
+) -> dict[str, Any] | None:
+    """What Algorithm 1 had to learn from, per seed of a variant: its sampled iterations
+    (lines 7-9), those the oracle judged a success, those the goal model accepted (the samples
+    it learns from), the failures among them and the successes it rejected; the medians over
+    seeds; and Algorithm 1's ``k`` (the accepted samples after which it forgets the user data).
+    None if the variant has no run."""
+    per_seed: dict[str, dict[str, int]] = {}
+    ks = []
+    for r in _ok_runs(results, {variant}):
+        its = [
+            it
+            for it in logs[r["spec"]["name"]]
+            if it["type"] == "iteration"
+            and it.get("oracle") is not None
+            and it.get("g") is not None
+        ]
+        ok = [bool(it["oracle"]) for it in its]
+        g = [bool(it["g"]) for it in its]
+        per_seed[str(r["seed"])] = {
+            "samples": len(its),
+            "succeeded": sum(ok),
+            "accepted": sum(g),
+            "accepted_failures": sum(a and not o for a, o in zip(g, ok, strict=True)),
+            "rejected_successes": sum(o and not a for a, o in zip(g, ok, strict=True)),
+        }
+        ks.append((r.get("config") or {}).get("k"))
+    if not per_seed:
+        return None
+    medians = {c: median([row[c] for row in per_seed.values()]) for c in SAMPLE_COUNTS}
+    return {"per_seed": per_seed, "median": medians, "k": ks[0] if len(set(ks)) == 1 else None}
+
+
+def _metaworld_why(row: Mapping[str, Any]) -> dict[str, str]:
+    """Why each of a task's unmet criteria is unmet, in the runs' own measurements (criterion ->
+    sentence).
+
+    - The good model: its evaluations per seed (its demonstrations each succeeded when they
+      were made, so what fails is the model at new placements).
+    - The bad model's start: beside the good model's (a bias the task tolerates).
+    - Algorithm 1: what it had to learn from (:func:`_sampled_iterations`): fewer successful
+      samples per seed than the ``k`` accepted ones it needs to forget the user data; else a goal
+      model that accepted at least as many failures as successes; else the counts, and that the
+      evaluations reached 80% late.
+    - Recognition: the false acceptances and the false rejections.
+    """
+    crit = row.get("criteria") or {}
+    alg1 = row.get("alg1") or {}
+    why: dict[str, str] = {}
+
+    def pct(x: float | None) -> str:
+        return "-" if x is None else f"{100 * x:.0f}%"
+
+    if crit.get("good >= 90%") is False:
+        per = row.get("good_success_per_seed") or {}
+        seeds = ", ".join(f"seed {k} {pct(v)}" for k, v in per.items())
+        why["good >= 90%"] = (
+            f"the good model succeeds {pct(row.get('good_success'))} (median; {seeds}) although "
+            "each of its demonstrations succeeded when it was made: the model fails at new "
+            "placements"
+        )
+    if crit.get("bad initial <= 40%") is False:
+        why["bad initial <= 40%"] = (
+            f"the bad model starts at {pct(alg1.get('initial'))} (median), the good model at "
+            f"{pct(row.get('good_success'))}: the task tolerates much of the bias"
+        )
+    samples = row.get("alg1_samples")
+    if crit.get("alg1 >= 80% within 10") is False and samples:
+        m, k = samples["median"], samples.get("k")
+        counts = (
+            f"a median {m['succeeded']:g} of {m['samples']:g} samples per seed succeeded, the "
+            f"goal model accepted {m['accepted']:g}, {m['accepted_failures']:g} of them failures"
+        )
+        first = alg1.get("episode_first_80")
+        if k is not None and m["succeeded"] < k:
+            why["alg1 >= 80% within 10"] = (
+                f"too few successes to learn from: {counts}; Algorithm 1 forgets the "
+                f"demonstrations after k = {k} accepted samples"
+            )
+        elif m["accepted_failures"] >= m["accepted"] - m["accepted_failures"]:
+            why["alg1 >= 80% within 10"] = (
+                f"the goal model accepts as many failures as successes, which Algorithm 1 then "
+                f"learns from: {counts}"
+            )
+        else:
+            reached = "never" if first is None else f"at episode {first:g}"
+            why["alg1 >= 80% within 10"] = f"{counts}; the median first >= 80% is {reached}"
+    rec = row.get("recognition") or {}
+    if crit.get("recognition >= 90%") is False:
+        why["recognition >= 90%"] = (
+            f"of {rec.get('n', 0)} monitored executions the goal model accepted "
+            f"{rec.get('fp', 0)} failures and rejected {rec.get('fn', 0)} successes (precision "
+            f"{pct(rec.get('precision'))}, recall {pct(rec.get('recall'))})"
+        )
+    return why
 
 
 def _finite(x: float | None) -> float | None:

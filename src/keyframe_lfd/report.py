@@ -941,7 +941,22 @@ def _tasks(summary: Mapping[str, Any]) -> list[Block]:
         + "."
     )
     header = ["task", *TASK_COLUMNS, *(f"{m}: final; first >= 80%" for m in searches)]
-    return [Text(text), Table(header, rows)]
+    blocks: list[Block] = [Text(text), Table(header, rows)]
+    why = [
+        [task, crit, reason]
+        for task, row in tasks.items()
+        for crit, reason in row.get("why", {}).items()
+    ]
+    if why:
+        blocks.append(
+            Text(
+                "Why a criterion is not met, from the runs' own logs: the good model's "
+                "evaluations per seed, what Algorithm 1's sampled iterations gave it to learn "
+                "from (successes, the goal model's acceptances), the goal model's errors."
+            )
+        )
+        blocks.append(Table(["task", "criterion", "why (measured)"], why))
+    return blocks
 
 
 def _by_outcome(skill: str, table: Mapping[str, Any]) -> tuple[Text, Table]:

@@ -28,6 +28,20 @@ from keyframe_lfd.report import _num_ci, _pct_ci  # noqa: E402
 from keyframe_lfd.report import _pct as pct  # noqa: E402
 
 
+def wall_time(s: dict) -> str:
+    """An experiment's wall time, counting the earlier invocations whose runs it reused."""
+    wall = s.get("wall_time_s") or 0.0
+    earlier = s.get("earlier_wall_time_s")
+    if earlier:
+        return f"{wall + earlier:.0f} s, {earlier:.0f} s of it earlier invocations"
+    if s.get("reused_runs") and s.get("runs_wall_time_s"):
+        return (
+            f"{wall:.0f} s, and {s['reused_runs']} runs reused from earlier invocations "
+            f"({s['runs_wall_time_s']:.0f} s of the runs' own time)"
+        )
+    return f"{wall:.0f} s"
+
+
 def rate(k: int, n: int) -> str:
     lo, hi = wilson_interval(k, n)
     return f"{pct(k / n)} ({pct(lo)[:-1]}-{pct(hi)}, {k}/{n})"
@@ -71,7 +85,7 @@ def experiment(results: Path, name: str, own_only: bool = True) -> str:
         for vname, v in s.get("variants", {}).items()
         if not own_only or ", " not in vname or name == "baselines"
     ]
-    parts = [f"### {name} (seeds {s.get('seeds')}, {s.get('wall_time_s', 0):.0f} s)", ""]
+    parts = [f"### {name} (seeds {s.get('seeds')}, {wall_time(s)})", ""]
     parts.append(table(HEADER, rows))
     rec = s.get("recognition") or {}
     if rec:

@@ -99,15 +99,7 @@ def main(argv: list[str] | None = None) -> int:
         env.close()
     print(f"{a.task}, seeds {seeds}: grasp position - object position at the placement (mm)")
     for name, offs in rows.items():
-        if not offs:
-            print(f"  {name:8s}  none")
-            continue
-        o = 1000 * np.array(offs)
-        mean, std = o.mean(axis=0), o.std(axis=0)
-        print(
-            f"  {name:8s} n={len(o):3d}  x {mean[0]:6.1f} +- {std[0]:4.1f}  "
-            f"y {mean[1]:6.1f} +- {std[1]:4.1f}  z {mean[2]:6.1f} +- {std[2]:4.1f}"
-        )
+        print(_mm(name, offs) if offs else f"  {name:24s} none")
     return 0
 
 

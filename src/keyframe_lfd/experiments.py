@@ -66,6 +66,7 @@ from keyframe_lfd.metrics import (
 )
 from keyframe_lfd.paper import PAPER
 from keyframe_lfd.provenance import environment
+from keyframe_lfd.report import _pct as pct
 from keyframe_lfd.report import write_report
 from keyframe_lfd.run import (
     ROBOT,
@@ -1511,13 +1512,7 @@ def _sampled_iterations(
     per_seed: dict[str, dict[str, int]] = {}
     ks = []
     for r in _ok_runs(results, {variant}):
-        its = [
-            it
-            for it in logs[r["spec"]["name"]]
-            if it["type"] == "iteration"
-            and it.get("oracle") is not None
-            and it.get("g") is not None
-        ]
+        its = [it for it in _monitored(logs[r["spec"]["name"]]) if it.get("type") == "iteration"]
         ok = [bool(it["oracle"]) for it in its]
         g = [bool(it["g"]) for it in its]
         per_seed[str(r["seed"])] = {
@@ -1550,10 +1545,6 @@ def _metaworld_why(row: Mapping[str, Any]) -> dict[str, str]:
     crit = row.get("criteria") or {}
     alg1 = row.get("alg1") or {}
     why: dict[str, str] = {}
-
-    def pct(x: float | None) -> str:
-        return "-" if x is None else f"{100 * x:.0f}%"
-
     if crit.get("good >= 90%") is False:
         per = row.get("good_success_per_seed") or {}
         seeds = ", ".join(f"seed {k} {pct(v)}" for k, v in per.items())

@@ -259,6 +259,40 @@ def test_frame_weights_and_the_bias_rule_by_hand():
         mw.bias_keyframes(X, frames, 0.05, rule="second")
 
 
+def test_the_contact_rule_puts_the_approach_in_the_objects_frame_and_the_retreat_in_the_goals():
+    frames = np.array([[0, 0, 0, 1, 0, 0, 0], [0.3, 0, 0, 1, 0, 0, 0]], dtype=float)
+    p = np.array(
+        [
+            [0.1, 0, 0.2],  # high over the object: about as far from both frames
+            [0, 0, 0.05],  # the grasp, the nearest approach to the object
+            [0.005, 0, 0.05],  # at rest by it, within the 1 cm radius
+            [0.15, 0, 0.1],  # carried halfway
+            [0.3, 0, 0.02],  # at the goal
+            [0.3, 0, 0.2],  # leaving it
+        ]
+    )
+    d_o = np.sum(p**2, axis=1)
+    d_g = np.sum((p - [0.3, 0, 0]) ** 2, axis=1)
+    shepard = d_o / (d_o + d_g)
+    assert_allclose(mw.frame_weights(p, frames), shepard)
+    contact = mw.frame_weights(p, frames, "contact", radius=0.01)
+    assert_allclose(contact, [0, 0, 0, shepard[3], 1, 1])
+    # with no radius only the nearest approaches themselves are cut to their frame
+    assert_allclose(mw.frame_weights(p, frames, "contact", radius=0.0), [0, 0, *shepard[2:4], 1, 1])
+    # a goal reached before the object is left (a press whose goal is by the object): the
+    # object's frame wins, the later keyframes keep their distance weights
+    near = np.array([[0.3, 0, 0.1], [0.02, 0, 0], [0.0, 0, 0.0], [0.25, 0, 0.1]])
+    w = mw.frame_weights(
+        near, np.array([[0, 0, 0, 1, 0, 0, 0], [0.02, 0, 0, 1, 0, 0, 0]]), "contact"
+    )
+    assert_array_equal(w[:3], 0.0)
+    assert 0.0 < w[3] < 1.0
+    with pytest.raises(ValueError, match="rule: expected"):
+        mw.frame_weights(p, frames, "nearest")
+    with pytest.raises(ValueError, match="frame_rule: expected"):
+        mw.MetaWorldConfig(frame_rule="nearest")
+
+
 def test_success_at_any_step_as_meta_worlds_evaluation_or_at_the_end():
     # the puck brought to the goal, then carried 10 cm past it: Meta-World's evaluation counts
     # the first success; "end" asks for the puck still there
@@ -335,13 +369,18 @@ def test_a_placement_whose_expert_fails_is_replaced(env):
     (demo,) = mw.expert_demos(env, "good", 1, np.random.default_rng(6))
     assert [r["why"] for r in demo.info["replaced"]] == ["the expert did not succeed"]
     env.expert = type("Never", (), {"get_action": lambda self, obs: np.zeros(4)})()
-    with pytest.raises(RuntimeError, match="no demonstration on 2 placements in a row"):
-        mw.expert_demos(
-            mw.MetaWorldEnv("x", FakeMetaWorld(), env.expert, mw.MetaWorldConfig(max_tries=2)),
-            "good",
-            1,
-            np.random.default_rng(6),
-        )
+    for keyframes, message in [
+        ("each", "no demonstration on 2 placements in a row"),
+        ("aligned", "no 1 demonstrations, 2 placements replaced"),
+    ]:
+        config = mw.MetaWorldConfig(max_tries=2, keyframes=keyframes)
+        with pytest.raises(RuntimeError, match=message):
+            mw.expert_demos(
+                mw.MetaWorldEnv("x", FakeMetaWorld(), env.expert, config),
+                "good",
+                1,
+                np.random.default_rng(6),
+            )
 
 
 # ------------------------------------------------------------------ the run layer, the experiment
@@ -462,13 +501,19 @@ def test_the_metaworld_experiment_evaluates_each_episode_with_5_executions(fake_
             assert v.config["n_eval"] == n, v.name
 
 
-def test_a_misspelt_success_or_bias_rule_raises():
+def test_a_misspelt_option_or_an_impossible_value_raises():
     with pytest.raises(ValueError, match="success: expected 'any' or 'end'"):
         mw.MetaWorldConfig(success="ANY")
     with pytest.raises(ValueError, match="bias_rule: expected 'nearest' or 'all'"):
         mw.MetaWorldConfig(bias_rule="second")
     with pytest.raises(ValueError, match=r"bias_jitter: expected a number in \[0, 1\]"):
         mw.MetaWorldConfig(bias_jitter=1.5)
+    with pytest.raises(ValueError, match="keyframes: expected 'each' or 'aligned'"):
+        mw.MetaWorldConfig(keyframes="own")
+    with pytest.raises(ValueError, match="contact_radius: expected a distance >= 0 m"):
+        mw.MetaWorldConfig(contact_radius=-0.01)
+    with pytest.raises(ValueError, match="contact_radius"):
+        mw.MetaWorldConfig(contact_radius=float("nan"))
 
 
 def test_each_unmet_criterion_says_why_in_its_own_numbers():
@@ -524,3 +569,61 @@ def test_each_unmet_criterion_says_why_in_its_own_numbers():
     lax = row(criteria=crit)
     lax["alg1_samples"]["median"].update(accepted=30, accepted_failures=15)
     assert _metaworld_why(lax)["alg1 >= 80% within 10"].startswith("the goal model accepts")
+
+
+# ------------------------------------------------------------------ keyframes aligned by DTW
+def _warping_paths(n: int, m: int):
+    """Every warping path from (0, 0) to (n - 1, m - 1), steps of one row of either or both."""
+    if n == 1 and m == 1:
+        yield [(0, 0)]
+        return
+    for di, dj in ((1, 1), (1, 0), (0, 1)):
+        if n - di >= 1 and m - dj >= 1:
+            for path in _warping_paths(n - di, m - dj):
+                yield [*path, (n - 1, m - 1)]
+
+
+def test_dtw_first_match_follows_an_optimal_warping_path_by_brute_force():
+    rng = np.random.default_rng(0)
+    for n, m in [(1, 1), (1, 4), (4, 1), (3, 5), (5, 3), (5, 5)]:
+        a, b = rng.normal(size=(n, 2)), rng.normal(size=(m, 2))
+        cost = np.linalg.norm(a[:, None] - b[None], axis=2)
+        paths = list(_warping_paths(n, m))
+        totals = np.array([sum(cost[i, j] for i, j in p) for p in paths])
+        optimal = [p for p, t in zip(paths, totals, strict=True) if t <= totals.min() + 1e-12]
+        firsts = {tuple(min(j for i, j in p if i == r) for r in range(n)) for p in optimal}
+        assert tuple(mw.dtw_first_match(a, b)) in firsts
+    # a sequence against itself slowed down: each row meets its first copy
+    a = np.arange(4.0)[:, None]
+    assert_array_equal(mw.dtw_first_match(a, np.repeat(a, 3, axis=0)), [0, 3, 6, 9])
+    with pytest.raises(ValueError, match=r"expected shapes \(n, d\) and \(m, d\)"):
+        mw.dtw_first_match(np.zeros((3, 2)), np.zeros((3, 3)))
+
+
+def test_aligned_keyframes_give_every_demonstration_the_references_keyframes():
+    # three recordings of one motion: over the object, rest; down, rest, close; on through a
+    # bend to the goal, rest. The bend is sharp enough to be a keyframe in one recording only.
+    def track(speed: float, bend: float):
+        points = [[0.05, 0, 0.2], [0, 0, 0.2], [0, 0, 0.05], [0, 0.1, 0.075 + bend], [0, 0.2, 0.1]]
+        hand = [np.array(points[0], dtype=float)]
+        for i, (a, b) in enumerate(zip(points[:-1], points[1:], strict=True)):
+            hand += list(np.linspace(a, b, int(30 / speed) + 1)[1:])
+            if i != 2:  # no rest at the bend
+                hand += [hand[-1]] * 6
+        hand = np.array(hand)
+        grip = np.full(len(hand) - 1, -1.0)
+        grip[int(np.flatnonzero(hand[:, 2] <= 0.05)[0]) :] = 1.0
+        return hand, grip, np.zeros(3)
+
+    tracks = [track(1.0, 0.002), track(0.8, 0.02), track(1.25, 0.002)]
+    own = [mw.extract_keyframes(h, g) for h, g, _ in tracks]
+    counts = [len(k) for k, _ in own]
+    assert counts[1] == counts[0] + 1 == counts[2] + 1  # the bend: a keyframe of one only
+    aligned = mw.align_keyframes(tracks)
+    assert aligned[0][0] == own[0][0]  # the reference: the first with the median count
+    for (keys, commands), (hand, grip, _) in zip(aligned, tracks, strict=True):
+        assert len(keys) == counts[0] and keys[-1] == len(grip)
+        assert np.all(np.diff(keys) > 0) and keys[0] >= 1
+        assert_array_equal(commands, own[0][1])
+        # every carried keyframe lands where the reference's is on the shared path
+        assert_allclose(hand[keys], tracks[0][0][own[0][0]], atol=0.003)

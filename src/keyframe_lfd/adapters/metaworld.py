@@ -11,7 +11,9 @@ Keyframes (:data:`LAYOUT`)
     a position, a frame weight and a gripper command: ``[x, y, z, w_goal, gripper]``. Its frame
     is the object's moved towards the task's goal by ``w_goal`` (:class:`keyframe_lfd.layout.
     KeyframeLayout`): a task such as ``box-close`` places the lid and the box independently, and
-    a keyframe that carries the lid is fixed relative to the box, not to the lid's start.
+    a keyframe that carries the lid is fixed relative to the box, not to the lid's start. The
+    weight is the keyframe's inverse-distance blend of the two (:func:`frame_weights`; its
+    ``"contact"`` rule, an option, puts the approach in the object's frame alone).
 ``reset(rng)``
     A placement drawn by Meta-World's own sampler (its ``_random_reset_space``, seeded with
     ``env.seed``), the seed drawn from ``rng``; returns the frames ``(2, 7)``: the first object's
@@ -36,7 +38,9 @@ Demonstrations (:func:`expert_demos`)
     The task's scripted expert run from a new placement until ``info["success"]`` (and
     ``hold_steps`` more), its trajectory recorded and keyframes extracted from it
     (where the gripper command changes and where the hand's path turns:
-    :func:`extract_keyframes`); a placement whose expert fails is replaced. Bad demonstrations
+    :func:`extract_keyframes`; optionally, ``keyframes="aligned"``, one demonstration's
+    keyframes carried to all by dynamic time warping: :func:`align_keyframes`); a placement
+    whose expert fails is replaced. Bad demonstrations
     are the good ones with one rule for every task (:func:`bias_keyframes`): every keyframe
     moved up and towards the robot by 3 cm, give or take 3 cm (uniform), drawn per
     demonstration (``MetaWorldConfig.bias``, ``bias_rule``, ``bias_jitter``).
@@ -54,14 +58,17 @@ from keyframe_lfd.layout import KeyframeLayout
 from keyframe_lfd.trajectory import QuinticTrajectory
 
 __all__ = [
+    "FRAME_RULES",
     "KINDS",
     "LAYOUT",
     "SKILL_PREFIX",
     "TOPOLOGY",
     "MetaWorldConfig",
     "MetaWorldEnv",
+    "align_keyframes",
     "bias_keyframes",
     "debounce",
+    "dtw_first_match",
     "expert_demos",
     "extract_keyframes",
     "frame_weights",
@@ -85,6 +92,8 @@ KINDS = ("good", "bad")
 # quaternion (4), the previous frame (18), the goal position (3)
 _HAND, _OBJECTS, _GOAL = slice(0, 3), slice(4, 18), slice(36, 39)
 _IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+#: The rules of :func:`frame_weights`.
+FRAME_RULES = ("distance", "contact")
 
 
 @dataclass(frozen=True)
@@ -131,6 +140,14 @@ class MetaWorldConfig:
     max_grip_wait : int
         A demonstration's gripper change acts at the hand's first rest within this many steps
         of it (:func:`extract_keyframes`).
+    frame_rule : {"distance", "contact"}
+        How a demonstration's keyframes choose between the object's and the goal's frame
+        (:func:`frame_weights`). ``"contact"`` with ``keyframes="aligned"`` lifts box-close's
+        good model (42-47% to 75% on development seeds) but leaves Algorithm 1 less to find
+        (80% within 10 episodes on 5 of the nine reported tasks against 6 by distance):
+        docs/decisions.md, "Meta-World: the approach in the object's frame".
+    contact_radius : float
+        The ``"contact"`` rule's neighbourhood of the hand's nearest approach to a frame, m.
     bias : float
         The bad demonstrations' bias, m, up and towards the robot (see :func:`bias_keyframes`).
     bias_rule : {"nearest", "all"}
@@ -152,6 +169,14 @@ class MetaWorldConfig:
         end (after ``final_steps``).
     max_tries : int
         Placements tried per demonstration before giving up on an expert that keeps failing.
+    keyframes : {"each", "aligned"}
+        Each demonstration's own keyframes (:func:`extract_keyframes`), or the keyframes of one
+        of the demonstrations carried to the others along an alignment of their trajectories
+        (:func:`align_keyframes`), so that a keyframe means the same in every demonstration
+        (see ``frame_rule`` for why ``"each"`` stays the default).
+    align_grip_scale : float
+        In the alignment, a unit of the gripper command weighs as this many metres of the
+        hand's path (:func:`align_keyframes`).
     """
 
     max_linear_speed: float = 0.5
@@ -171,21 +196,32 @@ class MetaWorldConfig:
     grip_change: float = 0.2
     min_grip_run: int = 20
     max_grip_wait: int = 30
+    frame_rule: str = "distance"
+    contact_radius: float = 0.01
     bias: float = 0.03
     bias_rule: str = "all"
     bias_jitter: float = 1.0
     success: str = "any"
+    max_tries: int = 20
+    keyframes: str = "each"
+    align_grip_scale: float = 0.05
 
     def __post_init__(self) -> None:
         # a misspelt value would otherwise silently mean "end" / the last rule
         if self.success not in ("any", "end"):
             raise ValueError(f"success: expected 'any' or 'end', got {self.success!r}")
+        if self.frame_rule not in FRAME_RULES:
+            raise ValueError(f"frame_rule: expected one of {FRAME_RULES}, got {self.frame_rule!r}")
+        if not self.contact_radius >= 0.0:
+            raise ValueError(
+                f"contact_radius: expected a distance >= 0 m, got {self.contact_radius!r}"
+            )
         if self.bias_rule not in ("nearest", "all"):
             raise ValueError(f"bias_rule: expected 'nearest' or 'all', got {self.bias_rule!r}")
         if not 0.0 <= self.bias_jitter <= 1.0:
             raise ValueError(f"bias_jitter: expected a number in [0, 1], got {self.bias_jitter!r}")
-
-    max_tries: int = 20
+        if self.keyframes not in ("each", "aligned"):
+            raise ValueError(f"keyframes: expected 'each' or 'aligned', got {self.keyframes!r}")
 
 
 # ------------------------------------------------------------------------------------ Meta-World
@@ -618,29 +654,146 @@ def extract_keyframes(
     return merged, acting[np.minimum(merged, n - 1)]
 
 
-def frame_weights(positions: np.ndarray, frames: np.ndarray) -> np.ndarray:
-    """How much each keyframe follows the goal: inverse-distance weights of the two frames.
+def dtw_first_match(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Dynamic time warping of two sequences: for each row of ``a`` (n, d), the first row of
+    ``b`` (m, d) the optimal warping path matches it to, (n,) int.
 
-    ``w = d_o^2 / (d_o^2 + d_g^2)`` (Shepard's weights, power 2), ``d_o``, ``d_g`` the distances
-    from the keyframe's position to the object's and to the goal's: 0 at the object, 1 at the
-    goal (docs/decisions.md, "Meta-World: a keyframe's frame follows the nearer of object and
-    goal").
+    The path runs from (0, 0) to (n - 1, m - 1) in steps of one row of either or both, and
+    minimises the sum of the Euclidean distances of the rows it matches.
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1] or not len(a) or not len(b):
+        raise ValueError(
+            f"a, b: expected shapes (n, d) and (m, d), n, m >= 1, got {a.shape} and {b.shape}"
+        )
+    n, m = len(a), len(b)
+    cost = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=2)
+    acc = np.full((n + 1, m + 1), np.inf)
+    acc[0, 0] = 0.0
+    for i in range(1, n + 1):
+        # from above or the diagonal, for every column at once; then from the left, in order
+        row = np.minimum(acc[i - 1, 1:], acc[i - 1, :-1]) + cost[i - 1]
+        out = acc[i]
+        left = np.inf
+        for j in range(m):
+            left = min(row[j], left + cost[i - 1, j])
+            out[j + 1] = left
+    first = np.full(n, m, dtype=int)
+    i, j = n, m
+    while i > 0 and j > 0:
+        first[i - 1] = min(first[i - 1], j - 1)
+        step = int(np.argmin([acc[i - 1, j - 1], acc[i - 1, j], acc[i, j - 1]]))
+        i, j = (i - 1, j - 1) if step == 0 else ((i - 1, j) if step == 1 else (i, j - 1))
+    return first
+
+
+def align_keyframes(
+    tracks: list[tuple[np.ndarray, np.ndarray, np.ndarray]],
+    config: MetaWorldConfig | None = None,
+) -> list[tuple[list[int], np.ndarray]]:
+    """Keyframes that mean the same in every demonstration: one demonstration's keyframes
+    carried to the others.
+
+    Each demonstration's own keyframes (:func:`extract_keyframes`) vary in number: a turn or a
+    rest near its threshold is kept in some demonstrations and not in others, and an action
+    model's state then mixes two kinds of keyframe (box-close's grasp with a turn 2 cm after
+    it: docs/decisions.md, "Meta-World: keyframes aligned across demonstrations"). Here the
+    reference is the demonstration with the median number of its own keyframes (the first
+    such). Each other one gets the reference's keyframes at the steps that a dynamic time warping
+    (:func:`dtw_first_match`) matches to them. The warping is over the hand's path relative to
+    the object's start and the gripper command, weighted by ``align_grip_scale`` metres per
+    unit. A carried keyframe lands on the first matched step, one step after the keyframe
+    before it at least, and the last keyframe on the demonstration's end. The gripper commands
+    are the reference's.
+
+    Parameters
+    ----------
+    tracks : list of (hand, grip, object)
+        Per demonstration: the hand's positions (T + 1, 3), the gripper command (T,)
+        (:func:`debounce` it first) and the object's start position (3,).
+    config : MetaWorldConfig, optional
+
+    Returns
+    -------
+    list of (keys, commands)
+        As :func:`extract_keyframes` returns them, one per demonstration, in order, each with
+        the reference's number of keyframes.
+    """
+    cfg = config or MetaWorldConfig()
+    own = [extract_keyframes(hand, grip, cfg) for hand, grip, _ in tracks]
+    if len(own) < 2:
+        return own
+    counts = [len(keys) for keys, _ in own]
+    ref = int(np.flatnonzero(np.array(counts) == int(np.sort(counts)[len(counts) // 2]))[0])
+
+    def features(hand: np.ndarray, grip: np.ndarray, obj: np.ndarray) -> np.ndarray:
+        g = np.concatenate([grip[:1], grip]) * cfg.align_grip_scale  # one per hand position
+        return np.column_stack([np.asarray(hand, dtype=float) - obj, g])
+
+    ref_keys, ref_commands = own[ref]
+    ref_features = features(*tracks[ref])
+    out = []
+    for d, (hand, grip, obj) in enumerate(tracks):
+        if d == ref:
+            out.append((list(ref_keys), ref_commands.copy()))
+            continue
+        match = dtw_first_match(ref_features, features(hand, grip, obj))
+        end = len(grip)
+        keys = []
+        for k in ref_keys[:-1]:
+            keys.append(min(max(int(match[k]), keys[-1] + 1 if keys else 1), end))
+        keys.append(end)
+        out.append((keys, ref_commands.copy()))
+    return out
+
+
+def frame_weights(
+    positions: np.ndarray, frames: np.ndarray, rule: str = "distance", radius: float = 0.01
+) -> np.ndarray:
+    """How much each keyframe of one demonstration follows the goal (0: the object, 1: the goal).
+
+    ``"distance"``: inverse-distance weights of the two frames, ``w = d_o^2 / (d_o^2 + d_g^2)``
+    (Shepard's weights, power 2), ``d_o``, ``d_g`` the distances from the keyframe's position to
+    the object's and to the goal's (docs/decisions.md, "Meta-World: a keyframe's frame follows
+    the nearer of object and goal").
+
+    ``"contact"``: the same between the object and the goal, but the approach follows the object
+    alone (w = 0 up to the last keyframe within ``radius`` of the hand's nearest approach to the
+    object) and what comes after the goal is reached follows the goal alone (w = 1 from the first
+    keyframe within ``radius`` of the nearest approach to the goal, when that comes later). A
+    keyframe high over the object is about as far from both frames; by distance it would move
+    with a third of how the goal's offset from the object changes between placements
+    (docs/decisions.md, "Meta-World: the approach in the object's frame").
 
     Parameters
     ----------
     positions : array, shape (m, 3)
-        Robot frame.
+        Robot frame, in the demonstration's order.
     frames : array, shape (2, 7)
+    rule : {"distance", "contact"}
+    radius : float
+        Metres (``"contact"``).
 
     Returns
     -------
     array, shape (m,)
     """
+    if rule not in FRAME_RULES:
+        raise ValueError(f"rule: expected one of {FRAME_RULES}, got {rule!r}")
     p = np.asarray(positions, dtype=float)
     d_o = np.sum((p - frames[0, :3]) ** 2, axis=1)
     d_g = np.sum((p - frames[1, :3]) ** 2, axis=1)
     total = d_o + d_g
-    return np.divide(d_o, total, out=np.zeros_like(total), where=total > 0)
+    w = np.divide(d_o, total, out=np.zeros_like(total), where=total > 0)
+    if rule == "contact" and len(p):
+        r_o, r_g = np.sqrt(d_o), np.sqrt(d_g)
+        last_at_object = int(np.flatnonzero(r_o <= r_o.min() + radius)[-1])
+        first_at_goal = int(np.flatnonzero(r_g <= r_g.min() + radius)[0])
+        w[: last_at_object + 1] = 0.0
+        if first_at_goal > last_at_object:
+            w[first_at_goal:] = 1.0
+    return w
 
 
 def bias_keyframes(
@@ -751,6 +904,8 @@ def expert_demos(
     if env.expert is None:
         raise ValueError(f"{env.task}: the environment has no scripted expert")
     cfg = env.config
+    if cfg.keyframes == "aligned":
+        return _aligned_demos(env, kind, n, rng)
     demos = []
     while len(demos) < n:
         replaced: list[dict[str, Any]] = []
@@ -781,10 +936,59 @@ def _demonstrate(env: MetaWorldEnv, kind: str, rng: np.random.Generator) -> Any:
     rec = _record_expert(env, rng)
     if rec.success_step is None:
         return {"placement_seed": rec.seed, "why": "the expert did not succeed"}
-    grip = debounce(rec.grip, env.config.min_grip_run, env.config.grip_change)
-    keys, command = extract_keyframes(rec.obs[:, _HAND], grip, env.config)
+    keys, command = extract_keyframes(rec.obs[:, _HAND], _debounced(env, rec), env.config)
+    return _demonstration(env, kind, rec, keys, command)
+
+
+def _debounced(env: MetaWorldEnv, rec: _Recording) -> np.ndarray:
+    return debounce(rec.grip, env.config.min_grip_run, env.config.grip_change)
+
+
+def _aligned_demos(
+    env: MetaWorldEnv, kind: str, n: int, rng: np.random.Generator
+) -> list[Demonstration]:
+    """:func:`expert_demos` with ``keyframes="aligned"``: ``n`` successful recordings of the
+    expert, their keyframes aligned (:func:`align_keyframes`), each executed at its own
+    placement; recordings whose keyframes fail are replaced by new ones and the keyframes of
+    all are aligned again, until every one succeeds."""
+    cfg = env.config
+    recordings: list[_Recording] = []
+    replaced: list[dict[str, Any]] = []
+    while True:
+        while len(recordings) < n:
+            if len(replaced) >= cfg.max_tries * n:
+                raise RuntimeError(
+                    f"{env.task}: no {n} demonstrations, {len(replaced)} placements replaced: "
+                    f"{replaced[-cfg.max_tries :]}"
+                )
+            rec = _record_expert(env, rng)
+            if rec.success_step is None:
+                replaced.append({"placement_seed": rec.seed, "why": "the expert did not succeed"})
+            else:
+                recordings.append(rec)
+        tracks = [(r.obs[:, _HAND], _debounced(env, r), r.frames[0, :3]) for r in recordings]
+        made = [
+            _demonstration(env, kind, r, keys, command)
+            for r, (keys, command) in zip(recordings, align_keyframes(tracks, cfg), strict=True)
+        ]
+        failed = [i for i, d in enumerate(made) if not isinstance(d, Demonstration)]
+        if not failed:
+            break
+        replaced += [made[i] for i in failed]
+        recordings = [r for i, r in enumerate(recordings) if i not in failed]
+    for demo in made:
+        demo.info["replaced"] = list(replaced)
+    return made
+
+
+def _demonstration(
+    env: MetaWorldEnv, kind: str, rec: _Recording, keys: list[int], command: np.ndarray
+) -> Any:
+    """The demonstration of one recording and its keyframes, or why there is none (a dict)."""
     positions = rec.obs[keys][:, _HAND]
-    robot = np.column_stack([positions, frame_weights(positions, rec.frames), command])
+    cfg = env.config
+    weights = frame_weights(positions, rec.frames, cfg.frame_rule, cfg.contact_radius)
+    robot = np.column_stack([positions, weights, command])
     action = LAYOUT.to_object_frame(robot, rec.frames)
     frames = env.place(rec.seed)  # the same placement, at rest as the expert found it
     execution = env.execute(LAYOUT.to_robot_frame(action, frames))

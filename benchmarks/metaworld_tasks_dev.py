@@ -130,18 +130,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--action-covariance", choices=("diag", "full"), default=None)
     a = p.parse_args(argv)
-    import dataclasses
-
     from keyframe_lfd.adapters.metaworld import MetaWorldConfig
 
-    fields = {f.name: f.type for f in dataclasses.fields(MetaWorldConfig)}
-    overrides = {}
-    for item in a.set:
-        key, _, value = item.partition("=")
-        if key not in fields or not value:
-            p.error(f"--set {item!r}: expected FIELD=VALUE with FIELD one of {sorted(fields)}")
-        default = getattr(MetaWorldConfig(), key)
-        overrides[key] = type(default)(value)
+    try:
+        overrides = MetaWorldConfig.parse(",".join(a.set)) if a.set else {}
+    except ValueError as exc:
+        p.error(f"--set: {exc}")
     try:
         states = (
             a.action_states if a.action_states in (None, "median") else _states(a.action_states)

@@ -391,6 +391,16 @@ def test_clipped_is_an_option_of_the_baselines_experiment(tmp_path, capsys):
     assert args.name == "baselines" and args.clipped == "pi-bb,power"
 
 
+def test_metaworld_settings_are_an_option_of_the_metaworld_experiment(tmp_path, capsys):
+    argv = ["experiment", "fig7", "--metaworld", "frame_rule=contact", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    assert one_error_line(capsys).startswith("--metaworld is an option of the metaworld")
+    argv = ["experiment", "metaworld", "--metaworld", "frame_rule=near", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    assert "frame_rule: expected one of" in one_error_line(capsys)
+    assert not any(tmp_path.iterdir())  # refused before anything is written
+
+
 # ------------------------------------------------------------------------------------ --method
 @pytest.mark.parametrize(
     "argv, message",

@@ -391,7 +391,7 @@ def fake_metaworld(monkeypatch):
     monkeypatch.setattr(
         mw,
         "make_env",
-        lambda task, config=None: mw.MetaWorldEnv(task, FakeMetaWorld(), FakeExpert()),
+        lambda task, config=None: mw.MetaWorldEnv(task, FakeMetaWorld(), FakeExpert(), config),
     )
 
 
@@ -423,6 +423,63 @@ def test_a_metaworld_skill_runs_through_the_run_layer(fake_metaworld, tmp_path):
         from keyframe_lfd.run import ROBOT, make_skill_env
 
         make_skill_env("metaworld:fake-pick-place", ROBOT)
+
+
+def test_a_runs_metaworld_settings_reach_its_demonstrations_and_its_folder(
+    fake_metaworld, tmp_path
+):
+    from keyframe_lfd.experiments import _metaworld, run_experiment
+    from keyframe_lfd.models import ActionModel
+    from keyframe_lfd.run import RunFolder, RunSpec, method_config, run_one, seed_streams
+
+    cfg = method_config("alg1", n_episodes=1, n_iterations=2, n_eval=2, n_restarts=2)
+    settings = {"bias_rule": "nearest", "bias": 0.05}
+    spec = RunSpec("metaworld:fake-pick-place", "bad", 3, cfg, metaworld=settings)
+    run_one(spec, tmp_path / "run")
+    folder = RunFolder(tmp_path / "run")
+    recorded = folder.config()["metaworld"]["config"]
+    assert recorded == dataclasses.asdict(mw.MetaWorldConfig(bias_rule="nearest", bias=0.05))
+    # the initial model is the one learned from the demonstrations under these settings
+    env = mw.make_env("fake-pick-place", mw.MetaWorldConfig(bias_rule="nearest", bias=0.05))
+    demos = mw.expert_demos(env, "bad", 10, seed_streams(3).teacher)
+    again = ActionModel.learn(
+        [d.action_keyframes for d in demos], random_state=3, layout=mw.LAYOUT, topology=mw.TOPOLOGY
+    )
+    action = folder.load_model(ActionModel, "action_initial")
+    assert_allclose(again.mean_keyframes(), action.mean_keyframes())
+    default = mw.expert_demos(mw.make_env("fake-pick-place"), "bad", 10, seed_streams(3).teacher)
+    assert not np.allclose(default[0].action_keyframes, demos[0].action_keyframes)
+    # the folder gives the settings back, and a run of other settings is not reused from it
+    assert RunSpec.from_config(folder.config()).metaworld == settings
+    with pytest.raises(ValueError, match="a run with the Meta-World settings"):
+        run_one(RunSpec("metaworld:fake-pick-place", "bad", 3, cfg), tmp_path / "run")
+    assert run_one(spec, tmp_path / "run")["reused"]
+    with pytest.raises(ValueError, match="not one"):
+        RunSpec("close-box", "bad", 3, cfg, metaworld={"bias": 0.05})
+    with pytest.raises(ValueError, match="unknown \\['biass'\\]"):
+        RunSpec("metaworld:fake-pick-place", "bad", 3, cfg, metaworld={"biass": 0.05})
+    # the experiment gives every run the settings, and only the metaworld experiment has them
+    for v in _metaworld({}, ["fake-pick-place"], {"frame_rule": "contact", "bias": 0.03}):
+        assert v.metaworld == {"frame_rule": "contact"}  # 0.03 is the default
+    with pytest.raises(ValueError, match="only the metaworld experiment"):
+        run_experiment("fig7", tmp_path / "y", metaworld={"bias": 0.05}, show_progress=False)
+
+
+def test_metaworld_settings_parse_to_their_fields_types():
+    got = mw.MetaWorldConfig.parse("frame_rule=contact, bias=0.05,max_tries=3")
+    assert got == {"frame_rule": "contact", "bias": 0.05, "max_tries": 3}
+    assert type(got["max_tries"]) is int and type(got["bias"]) is float
+    config = mw.MetaWorldConfig.from_settings(got)
+    assert mw.MetaWorldConfig.from_settings(config.changed()) == config
+    assert mw.MetaWorldConfig().changed() == {}
+    for text, message in (
+        ("frame_rule", "expected FIELD=VALUE"),
+        ("radius=0.01", "unknown 'radius'"),
+        ("max_tries=2.5", "max_tries must be of type int"),
+        ("keyframes=own", "keyframes: expected 'each' or 'aligned'"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            mw.MetaWorldConfig.parse(text)
 
 
 @pytest.mark.slow

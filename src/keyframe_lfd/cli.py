@@ -547,6 +547,12 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         if args.name != "metaworld":
             raise ValueError("--tasks is an option of the metaworld experiment")
         extra["tasks"] = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    if args.metaworld is not None:
+        if args.name != "metaworld":
+            raise ValueError("--metaworld is an option of the metaworld experiment")
+        from keyframe_lfd.adapters.metaworld import MetaWorldConfig
+
+        extra["metaworld"] = MetaWorldConfig.parse(args.metaworld)
     summary = run_experiment(
         args.name,
         out,
@@ -881,6 +887,14 @@ def _experiment_parser(sub: Any) -> None:
         help="metaworld: Meta-World's names of the tasks, comma-separated, e.g. "
         "box-close-v3,drawer-open-v3 (default: the tasks reported in README.md; needs the "
         "metaworld extra)",
+    )
+    x.add_argument(
+        "--metaworld",
+        default=None,
+        metavar="FIELD=VALUE,...",
+        help="metaworld: change fields of keyframe_lfd.adapters.metaworld.MetaWorldConfig in "
+        "every run, e.g. frame_rule=contact,keyframes=aligned (the options of docs/decisions.md, "
+        "'Meta-World: the approach in the object's frame')",
     )
     x.set_defaults(func=cmd_experiment)
 

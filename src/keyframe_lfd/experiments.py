@@ -518,6 +518,8 @@ class Variant:
     method : str
         One of :data:`keyframe_lfd.run.METHODS`; ``config`` holds its settings
         (:func:`keyframe_lfd.run.method_config`).
+    metaworld : mapping
+        A Meta-World task's settings (:attr:`keyframe_lfd.run.RunSpec.metaworld`).
     """
 
     name: str
@@ -531,6 +533,7 @@ class Variant:
     group: str = ""
     max_seeds: int | None = None
     method: str = "alg1"
+    metaworld: Mapping[str, Any] = field(default_factory=dict)
 
 
 #: Algorithm 1's settings of the paper's robot experiments (fig8): alpha 0.5, w 10, h 1.75.
@@ -745,6 +748,7 @@ def _specs(name: str, variants: Sequence[Variant], seeds: Sequence[int]) -> list
             v.conditions,
             experiment=name,
             variant=v.name,
+            metaworld=v.metaworld,
         )
         for v in variants
         for seed in list(seeds)[: v.max_seeds]
@@ -1109,6 +1113,7 @@ def run_experiment(
     conditions: Mapping[str, Any] | None = None,
     clipped: Sequence[str] | None = None,
     tasks: Sequence[str] | None = None,
+    metaworld: Mapping[str, Any] | None = None,
     **overrides: Any,
 ) -> dict[str, Any]:
     """Run one of :data:`EXPERIMENTS` and write ``summary.json``, figures and ``report.md``.
@@ -1132,6 +1137,10 @@ def run_experiment(
         log-likelihood reward (default :data:`CLIPPED_DEFAULT`; ``()`` for none).
     tasks : sequence of str, optional
         ``metaworld`` only: Meta-World's names of the tasks (default :data:`METAWORLD_TASKS`).
+    metaworld : mapping, optional
+        ``metaworld`` only: :class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` fields
+        changed in every run (e.g. ``{"frame_rule": "contact"}``), recorded in ``summary.json``
+        and the report's settings.
     **overrides
         :class:`ImproveConfig` fields applied to every run (e.g. ``n_episodes=2`` for a smoke
         test); in ``baselines``, ``n_episodes``, ``n_iterations`` and ``n_eval`` also set the
@@ -1143,6 +1152,8 @@ def run_experiment(
         raise ValueError(f"clipped: only the baselines experiment has it, not {name!r}")
     if tasks is not None and name != "metaworld":
         raise ValueError(f"tasks: only the metaworld experiment has them, not {name!r}")
+    if metaworld and name != "metaworld":
+        raise ValueError(f"metaworld: only the metaworld experiment has its settings, not {name!r}")
     if conditions and name == "metaworld":
         raise ValueError("conditions: Meta-World's Sawyer has no robot conditions to change")
     if overrides.get("tol_per_observation") is not None and name == "baselines":
@@ -1160,7 +1171,12 @@ def run_experiment(
         variants = _select(_baselines(overrides, clipped=summary["clipped"]), only, conditions)
     elif name == "metaworld":
         summary["tasks_run"] = list(tasks or METAWORLD_TASKS)
-        variants = _select(_metaworld(overrides, summary["tasks_run"]), only, conditions)
+        from keyframe_lfd.adapters.metaworld import MetaWorldConfig
+
+        summary["metaworld"] = MetaWorldConfig.from_settings(metaworld).changed()
+        variants = _select(
+            _metaworld(overrides, summary["tasks_run"], summary["metaworld"]), only, conditions
+        )
     else:
         variants = _select(EXPERIMENTS[name](overrides), only, conditions)
     summary["papers"] = {v.name: v.paper for v in variants if v.paper}
@@ -1175,6 +1191,7 @@ def run_experiment(
                 "experiment": name,
                 "seeds": list(seeds),
                 "overrides": overrides,
+                **({"metaworld": summary["metaworld"]} if "metaworld" in summary else {}),
                 "runs": [s.to_dict() for s in specs],
                 "environment": environment(),
             },
@@ -1398,15 +1415,22 @@ METAWORLD_SEARCHES = ("cma-es", "pi-bb", "power")
 METAWORLD_EVALUATIONS = 5
 
 
-def _metaworld(over: Mapping[str, Any], tasks: Sequence[str] = METAWORLD_TASKS) -> list[Variant]:
+def _metaworld(
+    over: Mapping[str, Any],
+    tasks: Sequence[str] = METAWORLD_TASKS,
+    settings: Mapping[str, Any] | None = None,
+) -> list[Variant]:
     """Per task: the good model (its evaluation and one episode), the bad model under
     Algorithm 1 with fig8's settings (each episode evaluated with 5 executions, as the paper's
     robot experiments), and the searches of ``baselines`` with its budget.
 
     ``over``: ImproveConfig overrides; for the searches ``n_episodes``, ``n_iterations`` and
-    ``n_eval`` become ``n_updates``, ``n_rollouts`` and ``n_eval``.
+    ``n_eval`` become ``n_updates``, ``n_rollouts`` and ``n_eval``. ``settings``: the
+    :class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` fields changed in every run.
     """
-    from keyframe_lfd.adapters.metaworld import SKILL_PREFIX, task_names
+    from keyframe_lfd.adapters.metaworld import SKILL_PREFIX, MetaWorldConfig, task_names
+
+    mw = MetaWorldConfig.from_settings(settings).changed()  # checked before anything runs
 
     try:
         known = set(task_names())
@@ -1430,11 +1454,18 @@ def _metaworld(over: Mapping[str, Any], tasks: Sequence[str] = METAWORLD_TASKS) 
     out = []
     for task in tasks:
         skill = SKILL_PREFIX + task
-        out.append(Variant(f"{task}, good", skill, "good", {**alg1, "n_episodes": 1}))
-        out.append(Variant(f"{task}, alg1", skill, "bad", alg1, figure="alg1"))
+        good = {**alg1, "n_episodes": 1}
+        out.append(Variant(f"{task}, good", skill, "good", good, metaworld=mw))
+        out.append(Variant(f"{task}, alg1", skill, "bad", alg1, figure="alg1", metaworld=mw))
         out += [
             Variant(
-                f"{task}, {m}", skill, "bad", {"reward": "binary", **budget}, figure=m, method=m
+                f"{task}, {m}",
+                skill,
+                "bad",
+                {"reward": "binary", **budget},
+                figure=m,
+                method=m,
+                metaworld=mw,
             )
             for m in METAWORLD_SEARCHES
         ]

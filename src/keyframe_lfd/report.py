@@ -687,6 +687,11 @@ def _about(summary: Mapping[str, Any]) -> list[Block]:
         ["experiment", str(summary["experiment"])],
         ["seeds", str(summary.get("seeds"))],
         ["settings changed from the paper's", json.dumps(overrides) if overrides else "none"],
+    ]
+    if "metaworld" in summary:  # the MetaWorldConfig fields changed in every run
+        mw = summary["metaworld"]
+        rows.append(["Meta-World settings changed", json.dumps(mw) if mw else "none"])
+    rows += [
         ["wall time", f"{summary.get('wall_time_s', 0):.0f} s"],
         ["failed runs", str(len(summary.get("errors", [])))],
     ]

@@ -298,6 +298,10 @@ class RunSpec:
         An explicit goal threshold ``tau_s``; calibrated from the demonstrations if None.
     experiment, variant : str
         The experiment and the line of it the run belongs to ("" for a run of its own).
+    metaworld : mapping
+        A Meta-World task's :class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` fields
+        changed from their defaults (e.g. ``{"frame_rule": "contact"}``); empty for our own
+        skills.
     """
 
     skill: str
@@ -310,9 +314,11 @@ class RunSpec:
     threshold: float | None = None
     experiment: str = ""
     variant: str = ""
+    metaworld: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         _check_skill(self.skill)
+        _metaworld_config(self.skill, self.metaworld)  # validates the settings
         if not isinstance(self.config, ImproveConfig | BaselineConfig):
             raise ValueError(
                 f"config: expected an ImproveConfig or a BaselineConfig, got {self.config!r}"
@@ -360,7 +366,7 @@ class RunSpec:
             "variant": self.variant,
             "conditions": dataclasses.asdict(self.conditions),
             "world": _world(),
-            **_skill_environment(self.skill),
+            **_skill_environment(self.skill, self.metaworld),
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -401,6 +407,7 @@ class RunSpec:
                 threshold=config.get("threshold"),
                 experiment=str(config.get("experiment", "")),
                 variant=str(config.get("variant", "")),
+                metaworld=_saved_metaworld(config),
             )
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{where}: {exc}") from None
@@ -438,11 +445,17 @@ def _check_skill(skill: str) -> None:
         )
 
 
-def make_skill_env(skill: str, conditions: Conditions = SIMULATION) -> Any:
+def make_skill_env(
+    skill: str,
+    conditions: Conditions = SIMULATION,
+    metaworld: Mapping[str, Any] | None = None,
+) -> Any:
     """The environment a skill runs in: :func:`keyframe_lfd.sim.make_env` under
-    ``conditions``, or the Meta-World task of ``"metaworld:<task>"`` (whose robot has no
+    ``conditions``, or the Meta-World task of ``"metaworld:<task>"`` with ``metaworld``'s
+    :class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` fields changed (its robot has no
     conditions to change: anything but :data:`SIMULATION` raises ``ValueError``)."""
     task = _metaworld_task(skill)
+    config = _metaworld_config(skill, metaworld)
     if task is None:
         from keyframe_lfd.sim import make_env
 
@@ -451,20 +464,48 @@ def make_skill_env(skill: str, conditions: Conditions = SIMULATION) -> Any:
         raise ValueError(f"{skill}: Meta-World's Sawyer has no robot conditions, got {conditions}")
     from keyframe_lfd.adapters.metaworld import make_env as make_metaworld_env
 
-    return make_metaworld_env(task)
+    return make_metaworld_env(task, config)
 
 
-def _skill_environment(skill: str) -> dict[str, Any]:
+def _metaworld_config(skill: str, settings: Mapping[str, Any] | None) -> Any:
+    """The :class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` of a Meta-World skill
+    with ``settings`` changed (None for our own skills, which take none: ``ValueError``)."""
+    if _metaworld_task(skill) is None:
+        if settings:
+            raise ValueError(
+                f"metaworld: settings of a Meta-World task, and {skill!r} is not one; got "
+                f"{dict(settings)}"
+            )
+        return None
+    from keyframe_lfd.adapters.metaworld import MetaWorldConfig
+
+    return MetaWorldConfig.from_settings(settings)
+
+
+def _saved_metaworld(config: Mapping[str, Any]) -> dict[str, Any]:
+    """The Meta-World settings a run folder's ``config.json`` records, as the fields that
+    differ from today's defaults (a folder from before a field existed ran with its default)."""
+    saved = config.get("metaworld")
+    if not isinstance(saved, Mapping) or not isinstance(saved.get("config"), Mapping):
+        return {}
+    from keyframe_lfd.adapters.metaworld import MetaWorldConfig
+
+    return MetaWorldConfig.from_settings(saved["config"]).changed()
+
+
+def _skill_environment(skill: str, settings: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """What a run's folder records of an environment not set by ``conditions``: a Meta-World
     task's :class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` (the bad rule, the
-    execution) and Meta-World's version; nothing for the simulation's skills."""
-    if _metaworld_task(skill) is None:
+    execution: all its fields, ``settings`` changed) and Meta-World's version; nothing for the
+    simulation's skills."""
+    config = _metaworld_config(skill, settings)
+    if config is None:
         return {}
-    from keyframe_lfd.adapters.metaworld import MetaWorldConfig, metaworld_version
+    from keyframe_lfd.adapters.metaworld import metaworld_version
 
     return {
         "metaworld": {
-            "config": dataclasses.asdict(MetaWorldConfig()),
+            "config": dataclasses.asdict(config),
             "version": metaworld_version(),
         }
     }
@@ -638,6 +679,7 @@ def run_one(
     started = folder.has_state()
     if started or folder.is_done():
         _check_world(folder)
+        _check_metaworld(folder, spec)
     if resume is None and folder.is_done():
         return {**folder.summary(), "reused": True}
     if resume is True and not started:
@@ -659,12 +701,12 @@ def run_one(
         # the saved state and log are checked (the log cut back) before the simulation starts
         resume = baselines.resume_state if isinstance(spec.config, BaselineConfig) else None
         (resume or improve.resume_state)(folder.path, spec.config)
-        env = make_skill_env(spec.skill, spec.conditions)
+        env = make_skill_env(spec.skill, spec.conditions, spec.metaworld)
     else:
         env = None
         if spec.demos is not None:  # the file is read (and checked) before the simulation starts
             setup = _prepare(spec, None)
-        env = make_skill_env(spec.skill, spec.conditions)
+        env = make_skill_env(spec.skill, spec.conditions, spec.metaworld)
         setup = setup or _prepare(spec, env)
         goal, action = setup.goal_model, setup.action_model
         if progress:
@@ -715,6 +757,20 @@ def _check_world(folder: RunFolder) -> None:
         raise ValueError(
             f"{path}: a run of simulated world {saved}, not of this one ({_world()}); its "
             "results would mix two worlds: delete the run folder to run it again"
+        )
+
+
+def _check_metaworld(folder: RunFolder, spec: RunSpec) -> None:
+    """A run made with other Meta-World settings (:attr:`RunSpec.metaworld`) is neither reused
+    nor continued: its results are not ``spec``'s."""
+    config = _metaworld_config(spec.skill, spec.metaworld)
+    if config is None or not folder.file(CONFIG).is_file():
+        return
+    saved, wanted = _saved_metaworld(folder.config()), config.changed()
+    if saved != wanted:
+        raise ValueError(
+            f"{folder.file(CONFIG)}: a run with the Meta-World settings {saved}, not {wanted}; "
+            "choose another --out, or delete the run folder to run it again"
         )
 
 

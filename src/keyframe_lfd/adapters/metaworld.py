@@ -48,6 +48,8 @@ Demonstrations (:func:`expert_demos`)
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -222,6 +224,49 @@ class MetaWorldConfig:
             raise ValueError(f"bias_jitter: expected a number in [0, 1], got {self.bias_jitter!r}")
         if self.keyframes not in ("each", "aligned"):
             raise ValueError(f"keyframes: expected 'each' or 'aligned', got {self.keyframes!r}")
+
+    @classmethod
+    def from_settings(cls, settings: Mapping[str, Any] | None = None) -> MetaWorldConfig:
+        """The defaults with ``settings`` (field -> value) changed; an unknown field raises
+        ``ValueError`` naming the fields, as a bad value does."""
+        settings = dict(settings or {})
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(settings) - set(names))
+        if unknown:
+            raise ValueError(f"metaworld: unknown {unknown}; expected some of {names}")
+        return cls(**settings)
+
+    @classmethod
+    def parse(cls, text: str) -> dict[str, Any]:
+        """``"frame_rule=contact,keyframes=aligned"`` -> ``{"frame_rule": "contact",
+        "keyframes": "aligned"}``: each value converted to its field's type (int, float, str)
+        and the whole checked (:meth:`from_settings`)."""
+        defaults = {f.name: f.default for f in dataclasses.fields(cls)}
+        out: dict[str, Any] = {}
+        for item in text.split(","):
+            key, sep, value = (part.strip() for part in item.partition("="))
+            if not sep or not key:
+                raise ValueError(f"metaworld: expected FIELD=VALUE items, got {item!r}")
+            if key not in defaults:
+                raise ValueError(f"metaworld: unknown {key!r}; expected some of {list(defaults)}")
+            kind = type(defaults[key])
+            try:
+                out[key] = kind(value)
+            except ValueError:
+                raise ValueError(
+                    f"metaworld: {key} must be of type {kind.__name__}, got {value!r}"
+                ) from None
+        cls.from_settings(out)
+        return out
+
+    def changed(self) -> dict[str, Any]:
+        """The fields that differ from the defaults (what :meth:`from_settings` takes back)."""
+        default = type(self)()
+        return {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if getattr(self, f.name) != getattr(default, f.name)
+        }
 
 
 # ------------------------------------------------------------------------------------ Meta-World

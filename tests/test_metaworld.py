@@ -473,9 +473,9 @@ def test_metaworld_settings_parse_to_their_fields_types():
     assert mw.MetaWorldConfig.from_settings(config.changed()) == config
     assert mw.MetaWorldConfig().changed() == {}
     for text, message in (
-        ("frame_rule", "expected FIELD=VALUE"),
+        ("frame_rule", "expected KEY=VALUE"),
         ("radius=0.01", "unknown 'radius'"),
-        ("max_tries=2.5", "max_tries must be of type int"),
+        ("max_tries=2.5", "max_tries must be an integer"),
         ("keyframes=own", "keyframes: expected 'each' or 'aligned'"),
     ):
         with pytest.raises(ValueError, match=message):

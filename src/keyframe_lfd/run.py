@@ -44,6 +44,7 @@ from keyframe_lfd.improve import ImproveConfig, self_improve
 from keyframe_lfd.layout import POSE, KeyframeLayout
 from keyframe_lfd.models import TOL_PER_OBSERVATION, ActionModel, GoalModel, learn_models
 from keyframe_lfd.runfolder import CONFIG, RunFolder
+from keyframe_lfd.settings import parse_fields
 
 __all__ = [
     "METHODS",
@@ -155,27 +156,7 @@ class Conditions:
     def parse(text: str) -> dict[str, Any]:
         """``"robot=compliant,teacher_scale=2"`` -> ``{"robot": "compliant", "teacher_scale":
         2.0}``, each value converted to its field's type (booleans: ``true`` / ``false``)."""
-        types = {f.name: type(f.default) for f in dataclasses.fields(Conditions)}
-        out: dict[str, Any] = {}
-        for item in text.split(","):
-            key, sep, value = item.partition("=")
-            key, value = key.strip(), value.strip()
-            if not sep:
-                raise ValueError(f"conditions: expected KEY=VALUE items, got {item!r}")
-            if key not in types:
-                raise ValueError(f"conditions: unknown {key!r}; expected some of {list(types)}")
-            if types[key] is bool:
-                if value not in ("true", "false"):
-                    raise ValueError(f"conditions: {key} must be true or false, got {value!r}")
-                out[key] = value == "true"
-            elif types[key] is float:
-                try:
-                    out[key] = float(value)
-                except ValueError:
-                    raise ValueError(f"conditions: {key} must be a number, got {value!r}") from None
-            else:
-                out[key] = value
-        return out
+        return parse_fields(text, Conditions, "conditions")
 
     def changes(self) -> dict[str, Conditions]:
         """These conditions with one changed at a time, by what is changed: each condition that

@@ -57,6 +57,7 @@ import numpy as np
 
 from keyframe_lfd.environment import Demonstration, Execution
 from keyframe_lfd.layout import KeyframeLayout
+from keyframe_lfd.settings import parse_fields
 from keyframe_lfd.trajectory import QuinticTrajectory
 
 __all__ = [
@@ -239,23 +240,10 @@ class MetaWorldConfig:
     @classmethod
     def parse(cls, text: str) -> dict[str, Any]:
         """``"frame_rule=contact,keyframes=aligned"`` -> ``{"frame_rule": "contact",
-        "keyframes": "aligned"}``: each value converted to its field's type (int, float, str)
-        and the whole checked (:meth:`from_settings`)."""
-        defaults = {f.name: f.default for f in dataclasses.fields(cls)}
-        out: dict[str, Any] = {}
-        for item in text.split(","):
-            key, sep, value = (part.strip() for part in item.partition("="))
-            if not sep or not key:
-                raise ValueError(f"metaworld: expected FIELD=VALUE items, got {item!r}")
-            if key not in defaults:
-                raise ValueError(f"metaworld: unknown {key!r}; expected some of {list(defaults)}")
-            kind = type(defaults[key])
-            try:
-                out[key] = kind(value)
-            except ValueError:
-                raise ValueError(
-                    f"metaworld: {key} must be of type {kind.__name__}, got {value!r}"
-                ) from None
+        "keyframes": "aligned"}``: each value converted to its field's type
+        (:func:`keyframe_lfd.settings.parse_fields`) and the whole checked
+        (:meth:`from_settings`)."""
+        out = parse_fields(text, cls, "metaworld")
         cls.from_settings(out)
         return out
 
@@ -942,7 +930,8 @@ def expert_demos(
     Raises
     ------
     RuntimeError
-        ``max_tries`` placements in a row gave no demonstration.
+        ``max_tries`` placements in a row gave no demonstration (``keyframes="aligned"``:
+        ``max_tries * n`` placements were replaced in all).
     """
     if kind not in KINDS:
         raise ValueError(f"kind: expected one of {KINDS}, got {kind!r}")

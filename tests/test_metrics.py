@@ -11,6 +11,7 @@ from scipy.optimize import brentq
 from scipy.stats import bootstrap, norm, wilcoxon
 
 from keyframe_lfd.metrics import (
+    best_threshold_correct,
     bootstrap_median,
     curve,
     episode_held,
@@ -84,3 +85,34 @@ def test_paired_test_is_wilcoxon_on_the_seeds_differences():
     never = paired_test([5.0, math.inf], [math.inf, math.inf])
     assert (never["wins"], never["ties"]) == (1, 1)
     assert paired_test([1.0, 2.0], [1.0, 2.0])["p"] is None
+
+
+def _brute_best(ll: np.ndarray, o: np.ndarray) -> int:
+    """Every threshold: below all, at each value (accepts what is above it), above all."""
+    taus = np.r_[-np.inf, ll[np.isfinite(ll)], np.inf]
+    return max(int(((ll > t) == o).sum()) for t in taus)
+
+
+def test_best_threshold_matches_trying_every_threshold():
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        n = int(rng.integers(1, 12))
+        ll = rng.integers(-3, 4, n).astype(float)  # ties on purpose
+        ll[rng.random(n) < 0.2] = -np.inf
+        o = rng.random(n) < 0.5
+        assert best_threshold_correct(ll, o) == _brute_best(ll, o)
+
+
+def test_best_threshold_by_hand():
+    # separable: every verdict right
+    assert best_threshold_correct([-5.0, -4.0, 1.0, 2.0], [False, False, True, True]) == 4
+    # a success below a failure: one wrong at best
+    assert best_threshold_correct([-5.0, 1.0, 0.0, 2.0], [False, False, True, True]) == 3
+    # tied scores share a verdict; -inf can never be accepted
+    assert best_threshold_correct([0.0, 0.0], [True, False]) == 1
+    assert best_threshold_correct([-np.inf, -np.inf], [True, True]) == 0
+    assert best_threshold_correct([], []) == 0
+    with pytest.raises(ValueError, match="one length"):
+        best_threshold_correct([1.0], [True, False])
+    with pytest.raises(ValueError, match="NaN"):
+        best_threshold_correct([np.nan], [True])

@@ -22,6 +22,7 @@ import numpy as np
 
 __all__ = [
     "SUCCESS_LEVEL",
+    "best_threshold_correct",
     "bootstrap_median",
     "curve",
     "episode_held",
@@ -167,3 +168,41 @@ def paired_test(a: Sequence[float], b: Sequence[float]) -> dict[str, Any]:
 
         out["p"] = float(wilcoxon(d[d != 0]).pvalue)
     return out
+
+
+def best_threshold_correct(log_likelihoods: Sequence[float], oracle: Sequence[bool]) -> int:
+    """How many verdicts the best single threshold on these log-likelihoods gets right.
+
+    The verdict of a threshold ``tau`` is ``log_likelihood > tau``, as the goal model's
+    ``monitor``; over every ``tau`` (below all, between any two, above all), the most verdicts
+    that agree with the oracle. An upper bound on what any threshold rule could do with one goal
+    model: when it is low, the model's log-likelihood does not separate the successes from the
+    failures, whatever its threshold.
+
+    Parameters
+    ----------
+    log_likelihoods : sequence of float, shape (n,)
+        ``-inf`` (an execution the model cannot score) is rejected by every threshold.
+    oracle : sequence of bool, shape (n,)
+
+    Returns
+    -------
+    int
+        In [max(successes, failures), n].
+    """
+    ll = np.asarray(log_likelihoods, dtype=float)
+    o = np.asarray(oracle, dtype=bool)
+    if ll.shape != o.shape or ll.ndim != 1:
+        raise ValueError(f"expected two sequences of one length, got {ll.shape} and {o.shape}")
+    if np.isnan(ll).any():
+        raise ValueError("log_likelihoods: expected numbers or -inf, got NaN")
+    order = np.argsort(ll, kind="stable")
+    ll, o = ll[order], o[order]
+    # a threshold just below the i-th distinct value rejects everything before it
+    cut = np.r_[0, np.flatnonzero(np.diff(ll) > 0) + 1, ll.size]
+    failures_below = np.r_[0, np.cumsum(~o)][cut]
+    successes_above = int(o.sum()) - np.r_[0, np.cumsum(o)][cut]
+    correct = failures_below + successes_above
+    if ll.size and ll[0] == -np.inf:  # -inf is rejected by every threshold: never "above"
+        correct = correct[1:]
+    return int(correct.max())

@@ -3,8 +3,9 @@
 
 Per task, development seed and rule: the bad model learned from the rule's demonstrations, then
 Algorithm 1 with ``experiment metaworld``'s settings (fig8's, 5 evaluations per episode). A rule
-is ``<which>:<bias m>:<jitter>`` (``MetaWorldConfig.bias_rule``, ``bias``, ``bias_jitter``),
-e.g. ``nearest:0.05:1``. Runs in the Meta-World venv::
+is ``<which>:<bias m>:<jitter>[:<direction>]`` (``MetaWorldConfig.bias_rule``, ``bias``,
+``bias_jitter``, ``bias_direction``), e.g. ``nearest:0.05:1`` or ``all:0.03:1:away``. Runs in
+the Meta-World venv::
 
     .venv-metaworld/bin/python benchmarks/metaworld_bias_dev.py --seeds 50 \\
         --rules nearest:0.05:1,all:0.05:1 --out bias.json --part 0/2
@@ -27,14 +28,18 @@ def run(task: str, seed: int, rule: str) -> dict:
     from keyframe_lfd.improve import ImproveConfig, self_improve
     from keyframe_lfd.run import make_skill_env, prepare_skill, seed_streams
 
-    which, bias, jitter = rule.split(":")
+    which, bias, jitter, *direction = rule.split(":")
     skill = "metaworld:" + task
     env = make_skill_env(skill)
     row: dict = {"task": task, "seed": seed, "rule": rule}
     t0 = time.perf_counter()
     try:
         env.config = dataclasses.replace(
-            env.config, bias_rule=which, bias=float(bias), bias_jitter=float(jitter)
+            env.config,
+            bias_rule=which,
+            bias=float(bias),
+            bias_jitter=float(jitter),
+            bias_direction=direction[0] if direction else env.config.bias_direction,
         )
         setup = prepare_skill(skill, "bad", 10, seed, env=env)
         config = ImproveConfig(**{**_ROBOT_RUN, "n_eval": METAWORLD_EVALUATIONS})
@@ -70,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", default="50", help="development seeds (comma-separated)")
     p.add_argument("--tasks", required=True, help="comma-separated Meta-World task names")
-    p.add_argument("--rules", required=True, help="comma-separated which:bias:jitter")
+    p.add_argument("--rules", required=True, help="comma-separated which:bias:jitter[:direction]")
     p.add_argument("--part", default="0/1", help="i/n: every n-th run from the i-th")
     p.add_argument("--out", default=None, help="JSON file of the rows")
     a = p.parse_args(argv)

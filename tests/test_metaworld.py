@@ -259,6 +259,27 @@ def test_frame_weights_and_the_bias_rule_by_hand():
         mw.bias_keyframes(X, frames, 0.05, rule="second")
 
 
+def test_the_away_bias_moves_each_keyframe_along_its_line_from_the_object():
+    frames = np.array([[0.1, 0.6, 0.0, 1, 0, 0, 0], [0.3, 0.8, 0.0, 1, 0, 0, 0]], dtype=float)
+    # at the object (straight up), 0.2 m above it, 0.3 m along +x and 0.4 m along -y of it
+    p = frames[0, :3] + np.array([[0, 0, 0.0005], [0, 0, 0.2], [0.3, 0, 0], [0, -0.4, 0]])
+    X = np.c_[p, [0.0, 0.2, 0.5, 0.9], [-1, -1, 1, 1]]
+    away = mw.bias_keyframes(X, frames, 0.04, rule="all", direction="away")
+    assert_allclose(
+        away[:, :3] - X[:, :3], [[0, 0, 0.04], [0, 0, 0.04], [0.04, 0, 0], [0, -0.04, 0]]
+    )
+    assert_array_equal(away[:, 3:], X[:, 3:])  # the weights and the gripper commands unchanged
+    # each moved keyframe is exactly bias further from the object than it was (if not at it)
+    before = np.linalg.norm(X[1:, :3] - frames[0, :3], axis=1)
+    after = np.linalg.norm(away[1:, :3] - frames[0, :3], axis=1)
+    assert_allclose(after - before, 0.04)
+    nearest = mw.bias_keyframes(X, frames, 0.04, direction="away")
+    assert_allclose(nearest[0, :3] - X[0, :3], [0, 0, 0.04])
+    assert_array_equal(nearest[1:], X[1:])
+    with pytest.raises(ValueError, match="direction: expected one of"):
+        mw.bias_keyframes(X, frames, 0.04, direction="down")
+
+
 def test_the_contact_rule_puts_the_approach_in_the_objects_frame_and_the_retreat_in_the_goals():
     frames = np.array([[0, 0, 0, 1, 0, 0, 0], [0.3, 0, 0, 1, 0, 0, 0]], dtype=float)
     p = np.array(
@@ -565,6 +586,8 @@ def test_a_misspelt_option_or_an_impossible_value_raises():
         mw.MetaWorldConfig(bias_rule="second")
     with pytest.raises(ValueError, match=r"bias_jitter: expected a number in \[0, 1\]"):
         mw.MetaWorldConfig(bias_jitter=1.5)
+    with pytest.raises(ValueError, match="bias_direction: expected one of"):
+        mw.MetaWorldConfig(bias_direction="up")
     with pytest.raises(ValueError, match="keyframes: expected 'each' or 'aligned'"):
         mw.MetaWorldConfig(keyframes="own")
     with pytest.raises(ValueError, match="contact_radius: expected a distance >= 0 m"):
@@ -626,6 +649,12 @@ def test_each_unmet_criterion_says_why_in_its_own_numbers():
     lax = row(criteria=crit)
     lax["alg1_samples"]["median"].update(accepted=30, accepted_failures=15)
     assert _metaworld_why(lax)["alg1 >= 80% within 10"].startswith("the goal model accepts")
+    # the best threshold, chosen with the oracle, tells a wrong threshold from a poor model
+    for best, says in ((0.95, "the threshold rule is what fails"), (0.8, "does not separate")):
+        rec = {**row()["recognition"], "best_threshold_accuracy": best}
+        sentence = _metaworld_why(row(criteria=crit, recognition=rec))["recognition >= 90%"]
+        assert f"would give {best:.0%}" in sentence and says in sentence
+    assert "best threshold" not in why["recognition >= 90%"]  # not measured: not said
 
 
 # ------------------------------------------------------------------ keyframes aligned by DTW

@@ -49,6 +49,7 @@ Demonstrations (:func:`expert_demos`)
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -61,6 +62,7 @@ from keyframe_lfd.settings import parse_fields
 from keyframe_lfd.trajectory import QuinticTrajectory
 
 __all__ = [
+    "BIAS_DIRECTIONS",
     "FRAME_RULES",
     "KINDS",
     "LAYOUT",
@@ -97,6 +99,8 @@ _HAND, _OBJECTS, _GOAL = slice(0, 3), slice(4, 18), slice(36, 39)
 _IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 #: The rules of :func:`frame_weights`.
 FRAME_RULES = ("distance", "contact")
+#: The directions of :func:`bias_keyframes`.
+BIAS_DIRECTIONS = ("up_towards_robot", "away")
 
 
 @dataclass(frozen=True)
@@ -152,7 +156,7 @@ class MetaWorldConfig:
     contact_radius : float
         The ``"contact"`` rule's neighbourhood of the hand's nearest approach to a frame, m.
     bias : float
-        The bad demonstrations' bias, m, up and towards the robot (see :func:`bias_keyframes`).
+        The bad demonstrations' bias, m (see :func:`bias_keyframes`).
     bias_rule : {"nearest", "all"}
         Which keyframes are biased: every one (the default: a teacher who misjudged where the
         object is) or the one nearest the object (the paper's Sec. V-A, whose 2.7 cm the next
@@ -166,6 +170,9 @@ class MetaWorldConfig:
         A person's bad demonstrations vary as their good ones do; the scripted expert's do not,
         and a constant bias then gives a bad model that no sample of Algorithm 1 corrects
         (docs/decisions.md, "Meta-World: the bad demonstrations").
+    bias_direction : {"up_towards_robot", "away"}
+        Which way the bias moves a keyframe (:func:`bias_keyframes`): up and towards the robot
+        (the default), or away from the object's start along the line to the keyframe.
     success : {"any", "end"}
         The oracle: ``info["success"]`` at any step of the execution (Meta-World's own
         evaluation, ``metaworld.evaluation``, ends an episode at its first success), or at the
@@ -204,6 +211,7 @@ class MetaWorldConfig:
     bias: float = 0.03
     bias_rule: str = "all"
     bias_jitter: float = 1.0
+    bias_direction: str = "up_towards_robot"
     success: str = "any"
     max_tries: int = 20
     keyframes: str = "each"
@@ -221,6 +229,10 @@ class MetaWorldConfig:
             )
         if self.bias_rule not in ("nearest", "all"):
             raise ValueError(f"bias_rule: expected 'nearest' or 'all', got {self.bias_rule!r}")
+        if self.bias_direction not in BIAS_DIRECTIONS:
+            raise ValueError(
+                f"bias_direction: expected one of {BIAS_DIRECTIONS}, got {self.bias_direction!r}"
+            )
         if not 0.0 <= self.bias_jitter <= 1.0:
             raise ValueError(f"bias_jitter: expected a number in [0, 1], got {self.bias_jitter!r}")
         if self.keyframes not in ("each", "aligned"):
@@ -830,12 +842,21 @@ def frame_weights(
 
 
 def bias_keyframes(
-    keyframes_robot: np.ndarray, frames: np.ndarray, bias: float, rule: str = "nearest"
+    keyframes_robot: np.ndarray,
+    frames: np.ndarray,
+    bias: float,
+    rule: str = "nearest",
+    direction: str = "up_towards_robot",
 ) -> np.ndarray:
-    """The bad demonstrations' rule, the same for every task: keyframes moved ``bias`` up (+z)
-    and ``bias`` towards the robot (-y). ``rule="nearest"``: the one nearest the object, as the
-    paper's Sec. V-A biases its second keyframe away from the box; ``"all"`` (the default of
-    :class:`MetaWorldConfig`): every keyframe (a teacher who misjudged where the object is).
+    """The bad demonstrations' rule, the same for every task: keyframes moved by ``bias``.
+    ``rule="nearest"``: the one nearest the object, as the paper's Sec. V-A biases its second
+    keyframe away from the box; ``"all"`` (the default of :class:`MetaWorldConfig`): every
+    keyframe (a teacher who misjudged where the object is).
+
+    ``direction="up_towards_robot"`` (the default of :class:`MetaWorldConfig`) moves each by
+    ``bias`` up (+z) and ``bias`` towards the robot (-y); ``"away"`` moves each by ``bias`` along
+    the line from the object's start to the keyframe, away from the object (straight up for a
+    keyframe within 1 mm of it), as the paper's Sec. V-A words it.
 
     Parameters
     ----------
@@ -845,6 +866,7 @@ def bias_keyframes(
     bias : float
         Metres.
     rule : {"all", "nearest"}
+    direction : {"up_towards_robot", "away"}
 
     Returns
     -------
@@ -854,12 +876,20 @@ def bias_keyframes(
     out = np.array(keyframes_robot, dtype=float)
     if rule not in ("all", "nearest"):
         raise ValueError(f"rule: expected 'all' or 'nearest', got {rule!r}")
+    if direction not in BIAS_DIRECTIONS:
+        raise ValueError(f"direction: expected one of {BIAS_DIRECTIONS}, got {direction!r}")
+    offsets = out[:, :3] - frames[0, :3]
     if rule == "all":
-        k = slice(None)
+        k = np.arange(len(out))
     else:
-        k = int(np.argmin(np.linalg.norm(out[:, :3] - frames[0, :3], axis=1)))
-    out[k, 1] -= bias
-    out[k, 2] += bias
+        k = np.array([int(np.argmin(np.linalg.norm(offsets, axis=1)))])
+    if direction == "up_towards_robot":
+        out[k, 1] -= bias
+        out[k, 2] += bias
+    else:
+        norm = np.linalg.norm(offsets[k], axis=1, keepdims=True)
+        unit = np.where(norm > 1e-3, offsets[k] / np.maximum(norm, 1e-12), [0.0, 0.0, 1.0])
+        out[k, :3] += bias * unit
     return out
 
 
@@ -880,18 +910,21 @@ def _record_expert(env: MetaWorldEnv, rng: np.random.Generator) -> _Recording:
     obs = [env.obs]
     grip = []
     first = None
-    while env.steps_left() > 0:
-        action = np.asarray(env.expert.get_action(env.obs), dtype=float)
-        o, _, _, _, info = env.env.step(action)
-        env.obs = np.asarray(o, dtype=float)
-        obs.append(env.obs)
-        grip.append(float(action[3]))
-        if first is None and info.get("success"):
-            first = len(grip)
-        if first is not None and len(grip) >= first + cfg.hold_steps:
-            still = np.linalg.norm(obs[-1][_HAND] - obs[-2][_HAND]) < cfg.rest_speed
-            if still or len(grip) >= first + cfg.max_hold_steps:
-                break
+    with warnings.catch_warnings():
+        # Meta-World's experts warn that their gains exceed the action's [-1, 1]; it clips them
+        warnings.filterwarnings("ignore", message=r"Constant\(s\) may be too high")
+        while env.steps_left() > 0:
+            action = np.asarray(env.expert.get_action(env.obs), dtype=float)
+            o, _, _, _, info = env.env.step(action)
+            env.obs = np.asarray(o, dtype=float)
+            obs.append(env.obs)
+            grip.append(float(action[3]))
+            if first is None and info.get("success"):
+                first = len(grip)
+            if first is not None and len(grip) >= first + cfg.hold_steps:
+                still = np.linalg.norm(obs[-1][_HAND] - obs[-2][_HAND]) < cfg.rest_speed
+                if still or len(grip) >= first + cfg.max_hold_steps:
+                    break
     return _Recording(frames, np.array(obs), np.array(grip), first, env.placement_seed)
 
 
@@ -1029,7 +1062,13 @@ def _demonstration(
     if not execution.success:
         return {"placement_seed": rec.seed, "why": f"its keyframes failed: {execution.reason}"}
     if kind == "bad":
-        robot = bias_keyframes(robot, rec.frames, _bias(env.config, rec.seed), env.config.bias_rule)
+        robot = bias_keyframes(
+            robot,
+            rec.frames,
+            _bias(env.config, rec.seed),
+            env.config.bias_rule,
+            env.config.bias_direction,
+        )
         action = LAYOUT.to_object_frame(robot, rec.frames)
     return Demonstration(
         skill=SKILL_PREFIX + env.task,

@@ -150,6 +150,45 @@ def test_recognition_counts_by_hand(tmp_path):
     assert t["accuracy"] == pytest.approx(3 / 5)
     assert t["precision"] == pytest.approx(2 / 3)
     assert t["recall"] == pytest.approx(2 / 3)
+    assert t["best_threshold_accuracy"] is None  # no log-likelihoods logged
+
+
+def test_the_best_threshold_is_per_seeds_goal_model_across_its_runs(tmp_path):
+    # (log-likelihood, oracle) per run; seed 0's two runs share one goal model
+    runs = {
+        ("good", 0): [(5.0, True), (4.0, True)],
+        ("alg1", 0): [(3.0, False), (4.5, True), (None, False)],  # None: refused, -inf
+        ("alg1", 1): [(-2.0, True), (1.0, False)],  # only inverted: one wrong at best
+    }
+    res = []
+    for (variant, seed), its in runs.items():
+        name = f"{variant}/seed_{seed:03d}"
+        (tmp_path / name).mkdir(parents=True)
+        recs = [
+            {
+                "type": "iteration",
+                "g": int(ll is not None and ll > 0),
+                "oracle": o,
+                "log_likelihood": ll,
+            }
+            for ll, o in its
+        ]
+        (tmp_path / name / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+        res.append({"status": "ok", "spec": {"skill": "s", "name": name, "seed": seed}})
+    t = _recognition_table(res, _read_logs(tmp_path, res))["s"]
+    assert t["n"] == 7
+    # seed 0: a threshold in (3, 4) is right on all 5; seed 1: 1 of 2 at best
+    assert t["best_threshold_accuracy"] == pytest.approx(6 / 7)
+    # seed 0's good run now fails where its alg1 run succeeds: one threshold cannot do both,
+    # though each run alone could be separated by a threshold of its own
+    runs[("good", 0)] = [(5.0, False), (4.0, False)]  # now seed 0 needs two thresholds
+    for (variant, seed), its in runs.items():
+        name = f"{variant}/seed_{seed:03d}"
+        recs = [{"type": "iteration", "g": 0, "oracle": o, "log_likelihood": ll} for ll, o in its]
+        (tmp_path / name / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    t = _recognition_table(res, _read_logs(tmp_path, res))["s"]
+    # seed 0 sorted: None F, 3 F, 4 F, 4.5 T, 5 F: best is 4 (reject all but 4.5, or all)
+    assert t["best_threshold_accuracy"] == pytest.approx((4 + 1) / 7)
 
 
 def test_fig5_values_are_eq1(tmp_path):

@@ -56,6 +56,7 @@ from keyframe_lfd.baselines import METHODS as SEARCHES
 from keyframe_lfd.improve import ImproveConfig, step_size
 from keyframe_lfd.io import write_json
 from keyframe_lfd.metrics import (
+    best_threshold_correct,
     bootstrap_median,
     curve,
     episode_held,
@@ -776,19 +777,51 @@ def _recognition_table(
     results: list[dict[str, Any]], logs: Logs, variants: set[str] | None = None
 ) -> dict[str, Any]:
     """Per skill: the goal model's verdicts against the oracle over every monitored execution
-    of the runs (of ``variants``, if given)."""
+    of the runs (of ``variants``, if given).
+
+    ``best_threshold_accuracy``: the accuracy had each seed's goal model had the best
+    threshold for all of that seed's monitored executions
+    (:func:`keyframe_lfd.metrics.best_threshold_correct`), an upper bound on any threshold rule.
+    A seed's runs share one goal model: it is learned from the same goal demonstrations (the bad
+    demonstrations keep the good ones' goal keyframes) with the seed as its ``random_state``.
+    None unless every execution logged its log-likelihood.
+    """
     table: dict[str, Any] = {}
+    scored: dict[tuple[str, Any], list[tuple[float, bool]] | None] = {}
     for r in _ok_runs(results, variants):
-        t = table.setdefault(r["spec"]["skill"], {"tp": 0, "tn": 0, "fp": 0, "fn": 0})
-        for it in _monitored(logs[r["spec"]["name"]]):
+        skill = r["spec"]["skill"]
+        t = table.setdefault(skill, {"tp": 0, "tn": 0, "fp": 0, "fn": 0})
+        items = _monitored(logs[r["spec"]["name"]])
+        for it in items:
             key = ("t" if bool(it["g"]) == it["oracle"] else "f") + ("p" if it["g"] else "n")
             t[key] += 1
-    for t in table.values():
+        group = (skill, r["spec"].get("seed"))
+        pairs = scored.setdefault(group, [])
+        if pairs is not None and all("log_likelihood" in it for it in items):
+            pairs += [
+                (
+                    -math.inf if it["log_likelihood"] is None else float(it["log_likelihood"]),
+                    bool(it["oracle"]),
+                )
+                for it in items
+            ]
+        else:
+            scored[group] = None
+    best: dict[str, int | None] = {}
+    for (skill, _), pairs in scored.items():
+        if pairs is None or best.get(skill, 0) is None:
+            best[skill] = None
+        else:
+            ll, oracle = zip(*pairs, strict=True) if pairs else ((), ())
+            best[skill] = best.get(skill, 0) + best_threshold_correct(ll, oracle)
+    for skill, t in table.items():
         n = t["tp"] + t["tn"] + t["fp"] + t["fn"]
         t["n"] = n
         t["accuracy"] = (t["tp"] + t["tn"]) / n if n else None
         t["precision"] = t["tp"] / (t["tp"] + t["fp"]) if t["tp"] + t["fp"] else None
         t["recall"] = t["tp"] / (t["tp"] + t["fn"]) if t["tp"] + t["fn"] else None
+        b = best.get(skill)
+        t["best_threshold_accuracy"] = b / n if n and b is not None else None
     return table
 
 
@@ -1571,7 +1604,9 @@ def _metaworld_why(row: Mapping[str, Any]) -> dict[str, str]:
       samples per seed than the ``k`` accepted ones it needs to forget the user data; else a goal
       model that accepted at least as many failures as successes; else the counts, and that the
       evaluations reached 80% late.
-    - Recognition: the false acceptances and the false rejections.
+    - Recognition: the false acceptances and the false rejections, and what the best
+      threshold of each seed's goal model, chosen with the oracle, would have given: at
+      90% or more the threshold rule fails, below it the model's log-likelihood.
     """
     crit = row.get("criteria") or {}
     alg1 = row.get("alg1") or {}
@@ -1617,6 +1652,17 @@ def _metaworld_why(row: Mapping[str, Any]) -> dict[str, str]:
             f"{rec.get('fp', 0)} failures and rejected {rec.get('fn', 0)} successes (precision "
             f"{pct(rec.get('precision'))}, recall {pct(rec.get('recall'))})"
         )
+        best = rec.get("best_threshold_accuracy")
+        if best is not None:
+            why["recognition >= 90%"] += (
+                f"; the best threshold for each seed's goal model, chosen with the oracle, "
+                f"would give {pct(best)}: "
+                + (
+                    "the threshold rule is what fails, not the model's log-likelihood"
+                    if best >= 0.9
+                    else "the model's log-likelihood does not separate them, whatever its threshold"
+                )
+            )
     return why
 
 

@@ -1,0 +1,153 @@
+"""The goal threshold each Meta-World task would need, measured on development seeds only
+(docs/decisions.md, "Meta-World: the goal threshold each task would need").
+
+Reads a development folder of ``experiment metaworld`` (every run keeps its goal model in
+``models/goal.json`` and logs each monitored execution's log-likelihood and oracle), for
+example::
+
+    .venv-metaworld/bin/keyframe-lfd experiment metaworld --seed0 50 --seeds 3 --only alg1 \\
+        --out dev_alg1
+    .venv-metaworld/bin/python benchmarks/metaworld_threshold_dev.py dev_alg1
+
+Per task and seed (one goal model): the recognition of its threshold, of the best threshold
+chosen with the oracle, and that threshold as a contrast (``(median(loo) - tau) / (median(loo)
+- median(null))``, the default rule's 0.3), beside the held-out demonstrations' spread (1.4826
+MAD). ``--refit V;V;...`` also learns goal models with other settings (``GoalModel.learn``
+keywords as Python dicts, e.g. ``{"contrast": 0.1}``) and scores the same executions, executed
+again from their logged placements and samples (deterministic: the logged log-likelihood is
+checked).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import sys
+import warnings
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _monitored(log: Path) -> list[dict]:
+    out = []
+    for line in log.read_text().splitlines():
+        rec = json.loads(line)
+        items = [rec] if rec["type"] == "iteration" else rec.get("evaluation", [])
+        out += [it for it in items if it.get("oracle") is not None and it.get("g") is not None]
+    return out
+
+
+def _best(ll: np.ndarray, oracle: np.ndarray) -> tuple[float, float, float]:
+    """The best accuracy and the interval of thresholds that give it."""
+    u = np.unique(ll[np.isfinite(ll)])
+    if u.size == 0:
+        return float(np.mean(~oracle)), -np.inf, np.inf
+    taus = np.r_[u[0] - 1.0, (u[:-1] + u[1:]) / 2, u[-1] + 1.0]
+    acc = np.array([np.mean((ll > t) == oracle) for t in taus])
+    best = taus[acc >= acc.max() - 1e-12]
+    return float(acc.max()), float(best.min()), float(best.max())
+
+
+def _executions_again(task: str, items: list[dict], config: Any) -> list[np.ndarray]:
+    from keyframe_lfd.adapters.metaworld import LAYOUT, make_env
+    from keyframe_lfd.models import ActionModel
+
+    env = make_env(task, config)
+    try:
+        out = []
+        for it in items:
+            env.place(it["measured"]["placement_seed"])
+            X = ActionModel.to_robot_frame(
+                np.array(it["sample"]), np.array(it["object_pose"]), LAYOUT
+            )
+            out.append(np.asarray(env.execute(X).observations, dtype=float))
+        return out
+    finally:
+        env.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    warnings.filterwarnings("ignore", module="metaworld")
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("folder", type=Path, help="an experiment metaworld folder of dev seeds")
+    p.add_argument("--refit", default=None, help="';'-separated GoalModel.learn keyword dicts")
+    a = p.parse_args(argv)
+    from keyframe_lfd.adapters.metaworld import TOPOLOGY, MetaWorldConfig
+    from keyframe_lfd.models import GoalModel
+
+    variants = [ast.literal_eval(v) for v in a.refit.split(";")] if a.refit else []
+    totals: dict[tuple[str, str], list[int]] = defaultdict(lambda: [0, 0])
+    runs = sorted(a.folder.glob("runs/*/seed_*"))
+    if not runs:
+        p.error(f"{a.folder}: expected runs/<variant>/seed_<n>/, found none")
+    for run in runs:
+        spec = json.loads((run / "config.json").read_text())
+        seed, task = int(spec["seed"]), spec["skill"].removeprefix("metaworld:")
+        if seed < 50:
+            p.error(f"{run}: development seeds only (>= 50); seeds 0-4 are the reported ones")
+        goal = GoalModel.load(run / "models" / "goal.json")
+        items = _monitored(run / "log.jsonl")
+        ll = np.array(
+            [-np.inf if it["log_likelihood"] is None else it["log_likelihood"] for it in items],
+            dtype=float,
+        )
+        oracle = np.array([bool(it["oracle"]) for it in items])
+        cal = goal.calibration
+        loo, null = np.median(cal.loo_log_likelihoods), np.median(cal.null_log_likelihoods)
+        mad = 1.4826 * np.median(np.abs(cal.loo_log_likelihoods - loo))
+        acc = float(np.mean((ll > goal.threshold) == oracle))
+        best, lo, hi = _best(ll, oracle)
+        gap = loo - null
+        print(
+            f"{task:28s} seed {seed} n {len(ll):3d} successes {oracle.mean():4.0%} "
+            f"recognition {acc:4.0%} best {best:4.0%} at contrast "
+            f"[{(loo - hi) / gap:.2f}, {(loo - lo) / gap:.2f}]; loo {loo:7.1f} MAD {mad:5.1f} "
+            f"null {null:7.1f}",
+            flush=True,
+        )
+        totals[(task, "default")][0] += int(round(acc * len(ll)))
+        totals[(task, "default")][1] += len(ll)
+        totals[(task, "best threshold")][0] += int(round(best * len(ll)))
+        totals[(task, "best threshold")][1] += len(ll)
+        if variants:
+            idx = [i for i, it in enumerate(items) if it["log_likelihood"] is not None]
+            config = MetaWorldConfig(**spec["metaworld"]["config"])
+            Q = _executions_again(task, [items[i] for i in idx], config)
+            again = np.array([goal.log_likelihood(q) for q in Q])
+            np.testing.assert_allclose(again, ll[idx], rtol=1e-9)
+            demos = _goal_demos(task, seed, config)
+            for v in variants:
+                gm = GoalModel.learn(demos, random_state=seed, topology=TOPOLOGY, **v)
+                g = np.zeros(len(items), dtype=bool)  # a refused execution: rejected by any
+                g[idx] = [gm.monitor(q) for q in Q]
+                totals[(task, str(v))][0] += int(np.sum(g == oracle))
+                totals[(task, str(v))][1] += len(items)
+    print()
+    names = list(dict.fromkeys(k[1] for k in totals))
+    tasks = list(dict.fromkeys(k[0] for k in totals))
+    for name in names:
+        accs = [totals[(t, name)][0] / totals[(t, name)][1] for t in tasks]
+        print(
+            f"{name:60s} tasks >= 90%: {sum(x >= 0.9 for x in accs)}/{len(tasks)}; "
+            + ", ".join(f"{t} {x:.0%}" for t, x in zip(tasks, accs, strict=True))
+        )
+    return 0
+
+
+def _goal_demos(task: str, seed: int, config: Any) -> list[np.ndarray]:
+    from keyframe_lfd.adapters.metaworld import make_env
+    from keyframe_lfd.run import prepare_skill
+
+    env = make_env(task, config)
+    try:
+        return prepare_skill("metaworld:" + task, "bad", 10, seed, env=env).goal_demos
+    finally:
+        env.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -713,3 +713,49 @@ def test_aligned_keyframes_give_every_demonstration_the_references_keyframes():
         assert_array_equal(commands, own[0][1])
         # every carried keyframe lands where the reference's is on the shared path
         assert_allclose(hand[keys], tracks[0][0][own[0][0]], atol=0.003)
+
+
+# ------------------------------------------------------------------ improve on a Meta-World task
+def test_improve_runs_a_metaworld_task_by_name(fake_metaworld, tmp_path, capsys):
+    from keyframe_lfd.cli import main
+    from keyframe_lfd.run import RunFolder
+
+    out = tmp_path / "run"
+    argv = ["improve", "--skill", "metaworld:fake-pick-place", "--episodes", "1"]
+    argv += ["--iterations", "2", "--n-eval", "2", "--seed", "3", "--out", str(out)]
+    assert main([*argv, "--metaworld", "bias=0.05"]) == 0
+    said = capsys.readouterr().out
+    assert "metaworld:fake-pick-place: oracle success" in said
+    config = RunFolder(out).config()
+    assert (
+        config["skill"] == "metaworld:fake-pick-place"
+        and config["metaworld"]["config"]["bias"] == 0.05
+    )
+    assert not list(out.glob("*.gif"))  # a Meta-World task has no video
+    report = (out / "report.md").read_text()
+    assert '| Meta-World settings changed | {"bias": 0.05} |' in report
+    # a resumed run keeps its settings; other ones are refused, not mixed into the run
+    assert main([*argv, "--resume", "--metaworld", "bias=0.02"]) == 2
+    assert "the run in" in capsys.readouterr().err
+    assert main([*argv, "--resume"]) == 0
+
+
+def test_improve_refuses_what_a_metaworld_task_does_not_have(fake_metaworld, tmp_path, capsys):
+    from keyframe_lfd.cli import main
+
+    base = ["improve", "--out", str(tmp_path / "x")]
+    with pytest.raises(SystemExit):
+        main([*base, "--skill", "metaworld:no-such-task"])
+    assert "got 'no-such-task'; the tasks: fake-pick-place" in capsys.readouterr().err
+    for extra, says in (
+        (
+            ["--skill", "metaworld:fake-pick-place", "--kind", "ugly"],
+            "must be one of ('good', 'bad')",
+        ),
+        (["--skill", "metaworld:fake-pick-place", "--robot-conditions"], "Sawyer has none"),
+        (["--skill", "close-box", "--metaworld", "bias=0.05"], "close-box is not one"),
+        (["--skill", "metaworld:fake-pick-place", "--metaworld", "bias"], "expected KEY=VALUE"),
+    ):
+        assert main(base + extra) == 2, extra
+        assert says in capsys.readouterr().err, extra
+    assert not (tmp_path / "x").exists()

@@ -102,9 +102,10 @@ def _conditions(args: argparse.Namespace) -> Any:
 
 
 def _check_kind(skill: str, kind: str) -> None:
+    from keyframe_lfd.adapters.metaworld import KINDS, SKILL_PREFIX
     from keyframe_lfd.sim.skills import get_skill
 
-    kinds = tuple(get_skill(skill).kinds)
+    kinds = KINDS if skill.startswith(SKILL_PREFIX) else tuple(get_skill(skill).kinds)
     if kind not in kinds:
         raise ValueError(f"--kind for {skill} must be one of {kinds}, got {kind!r}")
 
@@ -362,13 +363,18 @@ def _improve_spec(args: argparse.Namespace) -> tuple[Any, Path]:
     saved in ``--out`` with ``--resume`` (a setting given must be the saved one)."""
     import dataclasses
 
-    from keyframe_lfd.run import RunFolder, RunSpec, run_one
+    from keyframe_lfd.adapters.metaworld import SKILL_PREFIX, MetaWorldConfig
+    from keyframe_lfd.run import SIMULATION, RunFolder, RunSpec, run_one
     from keyframe_lfd.runfolder import CONFIG
 
     method = _method(args)
     skill, kind = args.skill or "close-box", args.kind or "bad"
+    metaworld = None if args.metaworld is None else MetaWorldConfig.parse(args.metaworld)
+    if metaworld is not None and not skill.startswith(SKILL_PREFIX):
+        raise ValueError(f"--metaworld: settings of a Meta-World task, and {skill} is not one")
     tag = "" if method == "alg1" else f"-{method}"
-    out = args.out or Path("runs") / f"{skill}-{kind}-seed{args.seed}{tag}"
+    name = skill.replace(":", "-")  # a folder name without ':' (macOS, Windows)
+    out = args.out or Path("runs") / f"{name}-{kind}-seed{args.seed}{tag}"
     folder = RunFolder(out)
     if args.resume:
         if not folder.has_state():
@@ -377,6 +383,13 @@ def _improve_spec(args: argparse.Namespace) -> tuple[Any, Path]:
         for name, value in (("skill", args.skill), ("kind", args.kind), ("method", args.method)):
             if value is not None and value != getattr(spec, name):
                 raise ValueError(f"--{name} {value}: the run in {out} is {getattr(spec, name)!r}")
+        if metaworld is not None and MetaWorldConfig.from_settings(
+            metaworld
+        ) != MetaWorldConfig.from_settings(spec.metaworld):
+            raise ValueError(
+                f"--metaworld {args.metaworld}: the run in {out} has "
+                f"{dict(spec.metaworld) or 'the default settings'}"
+            )
         given = _given_config(args)
         given.pop("use_failures", None)
         if given:  # run_one says which differ from the saved ones
@@ -385,15 +398,22 @@ def _improve_spec(args: argparse.Namespace) -> tuple[Any, Path]:
         return spec, out
     if args.demos is None:
         _check_kind(skill, kind)
+    conditions = _conditions(args)
+    if skill.startswith(SKILL_PREFIX) and conditions != SIMULATION:
+        raise ValueError(
+            f"the robot-condition options are the simulation's; {skill}'s Sawyer has none, got "
+            f"{conditions.describe()}"
+        )
     spec = RunSpec(
         skill,
         kind,
         args.seed,
         _method_config(method, args),
-        _conditions(args),
+        conditions,
         n_demos=args.n_demos,
         demos=None if args.demos is None else str(args.demos),
         threshold=args.threshold,
+        metaworld=metaworld or {},
     )
     if folder.has_state():  # refused before anything is learned
         run_one(spec, out, resume=False)
@@ -405,6 +425,7 @@ def _improve_spec(args: argparse.Namespace) -> tuple[Any, Path]:
 def cmd_improve(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from keyframe_lfd.adapters.metaworld import SKILL_PREFIX
     from keyframe_lfd.plots import plot_run
     from keyframe_lfd.report import write_report
     from keyframe_lfd.run import run_one
@@ -450,7 +471,7 @@ def cmd_improve(args: argparse.Namespace) -> int:
             recorder.close()
     bar.close()
     written = plot_run(out)
-    if not args.no_video:
+    if not args.no_video and not spec.skill.startswith(SKILL_PREFIX):
         written += _before_after_video(spec, out)
     written.append(write_report(out))
     _print_outcome(spec, summary)
@@ -672,6 +693,17 @@ _SEED_HELP = (
 )
 
 
+def _skill_name(text: str) -> str:
+    """``--skill`` of improve: a skill of the simulation or ``metaworld:<task>``."""
+    from keyframe_lfd.run import check_skill
+
+    try:
+        check_skill(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def _skills() -> tuple[tuple[str, ...], str]:
     from keyframe_lfd.sim.skills import SKILLS
 
@@ -769,7 +801,15 @@ def _improve_parser(sub: Any) -> None:
             "before/after video to --out."
         ),
     )
-    i.add_argument("--skill", choices=skills, default=None, help="the skill (default: close-box)")
+    i.add_argument(
+        "--skill",
+        type=_skill_name,
+        default=None,
+        metavar="SKILL",
+        help=f"the skill: {', '.join(skills)} (default: close-box), or a Meta-World task by its "
+        "name, metaworld:<task> (e.g. metaworld:box-close-v3; in the Meta-World environment, "
+        "make metaworld)",
+    )
     i.add_argument("--demos", type=_existing_file, help="your own demonstrations (HDF5)")
     i.add_argument(
         "--kind",
@@ -822,7 +862,18 @@ def _improve_parser(sub: Any) -> None:
         help="continue an interrupted run in --out (its skill, kind, seed, method and settings; "
         "a setting given here must match)",
     )
-    i.add_argument("--no-video", action="store_true", help="skip the before/after GIFs")
+    i.add_argument(
+        "--metaworld",
+        default=None,
+        metavar="FIELD=VALUE,...",
+        help="a Meta-World task's settings: fields of keyframe_lfd.adapters.metaworld."
+        "MetaWorldConfig, e.g. frame_rule=contact,keyframes=aligned",
+    )
+    i.add_argument(
+        "--no-video",
+        action="store_true",
+        help="skip the before/after GIFs (a Meta-World task has none)",
+    )
     i.add_argument(
         "--rerun",
         type=Path,

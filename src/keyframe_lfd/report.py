@@ -432,6 +432,21 @@ def _monitored(log: Sequence[Mapping[str, Any]]) -> Iterable[Mapping[str, Any]]:
         yield from ([r] if r.get("type") == "iteration" else r.get("evaluation", []))
 
 
+def _metaworld_settings(recorded: Mapping[str, Any] | None) -> list[list[str]]:
+    """The Settings rows of a Meta-World task's run: Meta-World's version and the
+    :class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` fields that differ from the
+    defaults (none for the simulation's skills)."""
+    if not recorded or not isinstance(recorded.get("config"), Mapping):
+        return []
+    from keyframe_lfd.adapters.metaworld import MetaWorldConfig
+
+    changed = MetaWorldConfig.from_settings(recorded["config"]).changed()
+    return [
+        ["Meta-World", str(recorded.get("version") or "-")],
+        ["Meta-World settings changed", json.dumps(changed) if changed else "none"],
+    ]
+
+
 def run_document(folder: Path) -> Document:
     """The report of a run folder."""
     run = RunFolder(folder)
@@ -450,6 +465,7 @@ def run_document(folder: Path) -> Document:
         ["initial demonstrations", str(summary.get("demos", kind))],
         ["seed", str(summary.get("seed", "-"))],
         *([k, json.dumps(v) if isinstance(v, dict) else str(v)] for k, v in cfg.items()),
+        *_metaworld_settings(summary.get("metaworld")),
         ["finished", "yes" if summary.get("done") else "no (still running, or stopped)"],
         ["stopped early", "yes" if summary.get("stopped_early") else "no"],
     ]
@@ -516,7 +532,17 @@ def run_document(folder: Path) -> Document:
         ("Settings", [Table(["setting", "value"], settings, cls="text")]),
         ("The paper and this run", [Table(["", "paper", "this run"], rows, cls="text")]),
         ("Figures", [Media(_figures(folder, ["success.png", "coverage.png"]))]),
-        ("Before and after", [Media(videos, "no before/after videos (run with videos on)")]),
+        (
+            "Before and after",
+            [
+                Media(
+                    videos,
+                    "no before/after videos (a Meta-World task has none)"
+                    if summary.get("metaworld")
+                    else "no before/after videos (run with videos on)",
+                )
+            ],
+        ),
         (
             "Episodes",
             [

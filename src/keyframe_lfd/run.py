@@ -55,6 +55,7 @@ __all__ = [
     "RunSpec",
     "SeedStreams",
     "Setup",
+    "check_skill",
     "final_keyframes",
     "make_skill_env",
     "method_config",
@@ -298,7 +299,7 @@ class RunSpec:
     metaworld: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        _check_skill(self.skill)
+        check_skill(self.skill)
         _metaworld_config(self.skill, self.metaworld)  # validates the settings
         if not isinstance(self.config, ImproveConfig | BaselineConfig):
             raise ValueError(
@@ -402,7 +403,7 @@ def _metaworld_task(skill: str) -> str | None:
     return skill[len(SKILL_PREFIX) :] if skill.startswith(SKILL_PREFIX) else None
 
 
-def _check_skill(skill: str) -> None:
+def check_skill(skill: str) -> None:
     """A skill that is neither registered nor a Meta-World task with a scripted policy raises
     ``ValueError`` naming the known ones."""
     task = _metaworld_task(skill)

@@ -9,6 +9,7 @@ the Meta-World venv::
 
     .venv-metaworld/bin/python benchmarks/metaworld_bias_dev.py --seeds 50 \\
         --rules nearest:0.05:1,all:0.05:1 --out bias.json --part 0/2
+    .venv-metaworld/bin/python benchmarks/metaworld_bias_dev.py --summarise bias0.json,bias1.json
 
 Prints one line per run (the oracle's success per episode) and writes the rows as JSON.
 """
@@ -74,11 +75,22 @@ def main(argv: list[str] | None = None) -> int:
     warnings.filterwarnings("ignore", module="metaworld")
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", default="50", help="development seeds (comma-separated)")
-    p.add_argument("--tasks", required=True, help="comma-separated Meta-World task names")
-    p.add_argument("--rules", required=True, help="comma-separated which:bias:jitter[:direction]")
+    p.add_argument("--tasks", default=None, help="comma-separated Meta-World task names")
+    p.add_argument("--rules", default=None, help="comma-separated which:bias:jitter[:direction]")
+    p.add_argument(
+        "--summarise",
+        default=None,
+        metavar="FILE,...",
+        help="only summarise the rows of these --out files (of the --part runs, say)",
+    )
     p.add_argument("--part", default="0/1", help="i/n: every n-th run from the i-th")
     p.add_argument("--out", default=None, help="JSON file of the rows")
     a = p.parse_args(argv)
+    if a.summarise:
+        summarise([row for f in a.summarise.split(",") for row in json.load(open(f))])
+        return 0
+    if not a.tasks or not a.rules:
+        p.error("--tasks and --rules are required to run (or --summarise FILE,...)")
     seeds = [int(s) for s in a.seeds.split(",")]
     if any(s < 50 for s in seeds):
         p.error("--seeds: development seeds only (>= 50); seeds 0-4 are the reported ones")
@@ -99,7 +111,30 @@ def main(argv: list[str] | None = None) -> int:
         if a.out:
             with open(a.out, "w") as f:
                 json.dump(rows, f, indent=1)
+    summarise(rows)
     return 0
+
+
+def summarise(rows: list[dict]) -> None:
+    """Per rule, over the tasks: how many start bad (median initial <= 40% over the seeds),
+    reach 80% within 10 episodes (median first episode >= 1), and both."""
+    from statistics import median
+
+    def first_80(curve: list[float]) -> float:
+        return next((i for i, x in enumerate(curve) if i >= 1 and x >= 0.8), float("inf"))
+
+    by: dict[tuple[str, str], list[list[float]]] = {}
+    for row in rows:
+        if "curve" in row:
+            by.setdefault((row["rule"], row["task"]), []).append(row["curve"])
+    for rule in dict.fromkeys(r for r, _ in by):
+        tasks = [(t, c) for (r, t), c in by.items() if r == rule]
+        bad = [median(c[0] for c in curves) <= 0.4 for _, curves in tasks]
+        fast = [median(first_80(c) for c in curves) <= 10 for _, curves in tasks]
+        print(
+            f"{rule}: of {len(tasks)} tasks, bad <= 40% {sum(bad)}, Alg. 1 >= 80% within 10 "
+            f"{sum(fast)}, both {sum(b and f for b, f in zip(bad, fast, strict=True))}"
+        )
 
 
 if __name__ == "__main__":

@@ -172,7 +172,10 @@ class MetaWorldConfig:
         (docs/decisions.md, "Meta-World: the bad demonstrations").
     bias_direction : {"up_towards_robot", "away"}
         Which way the bias moves a keyframe (:func:`bias_keyframes`): up and towards the robot
-        (the default), or away from the object's start along the line to the keyframe.
+        (the default), or away from the object's start along the line to the keyframe, which
+        lengthens the motions of pushes and pulls and so starts fewer tasks bad (3 of the nine
+        reported against 7, development seeds 50-52: docs/decisions.md, "Meta-World: the bad
+        demonstrations").
     success : {"any", "end"}
         The oracle: ``info["success"]`` at any step of the execution (Meta-World's own
         evaluation, ``metaworld.evaluation``, ends an episode at its first success), or at the

@@ -245,6 +245,20 @@ def test_relearning_uses_the_configured_convergence_rule(goal_model, bad_demos):
         ImproveConfig(tol_per_observation=0.0)
 
 
+@pytest.mark.parametrize("topology", ["ergodic", "left-right"])
+def test_relearning_keeps_the_models_topology(goal_model, bad_demos, topology):
+    """Line 18 relearns the same kind of model: a left-right model (Meta-World's) stays
+    left-right, its transitions upper triangular, through every episode."""
+    action = ActionModel.learn(bad_demos, random_state=0, n_restarts=2, topology=topology)
+    cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 2})
+    result = self_improve(goal_model, action, bad_demos, PushEnv(), cfg, rng=0)
+    hmm = result.action_model.hmm
+    assert hmm.topology == topology
+    if topology == "left-right":
+        assert_array_equal(np.tril(hmm.transmat_, -1), 0.0)
+        assert np.all(np.diff(result.action_model.path()) >= 0)
+
+
 def test_stopping_condition(goal_model, bad_demos):
     cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 20, "stop_acceptance_rate": 0.8})
     result = run(goal_model, bad_demos, config=cfg)

@@ -341,12 +341,13 @@ def self_improve(
         if not state.forgotten and forget_user_data(state.G, cfg.k, cfg.window):  # line 15
             state.examples = state.examples[state.n_user :]  # line 16
             state.forgotten = True
-        state.action = ActionModel.learn(  # line 18
+        state.action = ActionModel.learn(  # line 18: the same kind of model, relearned
             state.examples,
             random_state=int(state.rng.integers(2**31 - 1)),
             n_restarts=cfg.n_restarts,
             tol_per_observation=cfg.tol_per_observation,
             layout=state.action.layout,
+            topology=state.action.hmm.topology,
         )
         _end_episode(state, store, goal_model, env, progress)
     return ImproveResult(

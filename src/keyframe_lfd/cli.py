@@ -807,8 +807,8 @@ def _improve_parser(sub: Any) -> None:
         default=None,
         metavar="SKILL",
         help=f"the skill: {', '.join(skills)} (default: close-box), or a Meta-World task by its "
-        "name, metaworld:<task> (e.g. metaworld:box-close-v3; in the Meta-World environment, "
-        "make metaworld)",
+        "name, metaworld:<task> (e.g. metaworld:box-close-v3; in Meta-World's own venv, "
+        "which make check-metaworld installs in .venv-metaworld)",
     )
     i.add_argument("--demos", type=_existing_file, help="your own demonstrations (HDF5)")
     i.add_argument(

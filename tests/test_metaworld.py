@@ -89,6 +89,10 @@ class FakeMetaWorld:
         truncated = self.curr_path_length == self.max_path_length
         return self._obs(), 0.0, False, truncated, {"success": success}
 
+    def render(self) -> np.ndarray:
+        """A 16 x 16 frame whose brightness is the hand's height (a camera of the fake)."""
+        return np.full((16, 16, 3), int(np.clip(self.hand[2], 0, 1) * 255), dtype=np.uint8)
+
 
 class FakeExpert:
     """Above the puck, down to it, close, lift, to the goal: Meta-World's policy style (a
@@ -412,7 +416,9 @@ def fake_metaworld(monkeypatch):
     monkeypatch.setattr(
         mw,
         "make_env",
-        lambda task, config=None: mw.MetaWorldEnv(task, FakeMetaWorld(), FakeExpert(), config),
+        lambda task, config=None, camera=None: mw.MetaWorldEnv(
+            task, FakeMetaWorld(), FakeExpert(), config
+        ),
     )
 
 
@@ -731,7 +737,7 @@ def test_improve_runs_a_metaworld_task_by_name(fake_metaworld, tmp_path, capsys)
         config["skill"] == "metaworld:fake-pick-place"
         and config["metaworld"]["config"]["bias"] == 0.05
     )
-    assert not list(out.glob("*.gif"))  # a Meta-World task has no video
+    assert sorted(p.name for p in out.glob("*.gif")) == ["after.gif", "before.gif"]
     report = (out / "report.md").read_text()
     assert '| Meta-World settings changed | {"bias": 0.05} |' in report
     # a resumed run keeps its settings; other ones are refused, not mixed into the run
@@ -759,3 +765,21 @@ def test_improve_refuses_what_a_metaworld_task_does_not_have(fake_metaworld, tmp
         assert main(base + extra) == 2, extra
         assert says in capsys.readouterr().err, extra
     assert not (tmp_path / "x").exists()
+
+
+def test_render_execution_films_the_same_execution_every_stride_steps(env):
+    keys = np.array([[0.0, 0.55, 0.15, 0.0, -1.0], [0.05, 0.7, 0.12, 0.5, -1.0]])
+    env.place(11)
+    plain = env.execute(keys)
+    env.place(11)
+    frames, filmed = env.render_execution(keys, stride=4)
+    assert_array_equal(filmed.trajectory, plain.trajectory)  # filming changes nothing
+    assert filmed.success == plain.success
+    # one frame at each multiple of 4 of Meta-World's step counter, over the execution's steps
+    end = env.env.curr_path_length
+    start = end - len(filmed.trajectory)
+    assert len(frames) == len([t for t in range(start + 1, end + 1) if t % 4 == 0]) > 10
+    assert all(f.shape == (16, 16, 3) and f.dtype == np.uint8 for f in frames)
+    assert env._frames is None  # and stops filming
+    with pytest.raises(ValueError, match="stride"):
+        env.render_execution(keys, stride=0)

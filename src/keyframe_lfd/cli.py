@@ -471,8 +471,9 @@ def cmd_improve(args: argparse.Namespace) -> int:
             recorder.close()
     bar.close()
     written = plot_run(out)
-    if not args.no_video and not spec.skill.startswith(SKILL_PREFIX):
-        written += _before_after_video(spec, out)
+    if not args.no_video:
+        video = _metaworld_video if spec.skill.startswith(SKILL_PREFIX) else _before_after_video
+        written += video(spec, out)
     written.append(write_report(out))
     _print_outcome(spec, summary)
     print(
@@ -535,6 +536,35 @@ def _before_after_video(spec: Any, out: Path) -> list[Path]:
             pose = env.reset(seed_streams(spec.seed).view)  # the same object pose for both
             path = out / f"{name}.gif"
             _write_video(env, to_robot_frame(final_keyframes(out, which), pose), path)
+            written.append(path)
+    finally:
+        env.close()
+    return written
+
+
+#: The camera of a Meta-World run's before/after video (one of Meta-World's own).
+METAWORLD_CAMERA = "corner"
+
+
+def _metaworld_video(spec: Any, out: Path) -> list[Path]:
+    """A Meta-World run's before.gif and after.gif: the initial and the final model's mean
+    keyframes executed at one placement (drawn from the seed's view stream) and filmed by
+    Meta-World's ``corner`` camera, a frame every 4 steps at half resolution."""
+    from keyframe_lfd.adapters.metaworld import LAYOUT, SKILL_PREFIX, MetaWorldConfig, make_env
+    from keyframe_lfd.run import final_keyframes, seed_streams
+    from keyframe_lfd.sim.video import save_video
+
+    task = spec.skill.removeprefix(SKILL_PREFIX)
+    env = make_env(task, MetaWorldConfig.from_settings(spec.metaworld), camera=METAWORLD_CAMERA)
+    stride = 4
+    written = []
+    try:
+        for name, which in (("before", "initial"), ("after", "final")):
+            frames = env.reset(seed_streams(spec.seed).view)  # the same placement for both
+            robot = LAYOUT.to_robot_frame(final_keyframes(out, which), frames)
+            images, _ = env.render_execution(robot, stride=stride)
+            path = out / f"{name}.gif"
+            save_video([im[::2, ::2] for im in images], path, fps=1.0 / (stride * env.env.dt))
             written.append(path)
     finally:
         env.close()
@@ -872,7 +902,7 @@ def _improve_parser(sub: Any) -> None:
     i.add_argument(
         "--no-video",
         action="store_true",
-        help="skip the before/after GIFs (a Meta-World task has none)",
+        help="skip the before/after GIFs",
     )
     i.add_argument(
         "--rerun",

@@ -532,17 +532,7 @@ def run_document(folder: Path) -> Document:
         ("Settings", [Table(["setting", "value"], settings, cls="text")]),
         ("The paper and this run", [Table(["", "paper", "this run"], rows, cls="text")]),
         ("Figures", [Media(_figures(folder, ["success.png", "coverage.png"]))]),
-        (
-            "Before and after",
-            [
-                Media(
-                    videos,
-                    "no before/after videos (a Meta-World task has none)"
-                    if summary.get("metaworld")
-                    else "no before/after videos (run with videos on)",
-                )
-            ],
-        ),
+        ("Before and after", [Media(videos, "no before/after videos (run with videos on)")]),
         (
             "Episodes",
             [

@@ -300,11 +300,25 @@ def _check_task(task: str) -> None:
         )
 
 
-def _meta_env(task: str) -> Any:
-    """Meta-World's goal-observable environment of ``task`` (its own class, seed 0)."""
+def _meta_env(task: str, camera: str | None = None) -> Any:
+    """Meta-World's goal-observable environment of ``task`` (its own class, seed 0); with a
+    ``camera`` (one of Meta-World's: ``"corner"``, ``"corner2"``, ``"topview"``, ...), it renders
+    RGB frames from it."""
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE
 
-    return ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{task}-goal-observable"](seed=0)
+    cls = ALL_V3_ENVIRONMENTS_GOAL_OBSERVABLE[f"{task}-goal-observable"]
+    if camera is None:
+        return cls(seed=0)
+    import mujoco
+
+    env = cls(seed=0, render_mode="rgb_array")
+    cam = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+    if cam < 0:
+        env.close()
+        names = [env.model.camera(i).name for i in range(env.model.ncam)]
+        raise ValueError(f"camera: expected one of Meta-World's {names}, got {camera!r}")
+    env.mujoco_renderer.camera_id = cam
+    return env
 
 
 def _expert(task: str) -> Any:
@@ -313,10 +327,13 @@ def _expert(task: str) -> Any:
     return ENV_POLICY_MAP[task]()
 
 
-def make_env(task: str, config: MetaWorldConfig | None = None) -> MetaWorldEnv:
-    """The :class:`MetaWorldEnv` of a Meta-World task by its name (e.g. ``"box-close-v3"``)."""
+def make_env(
+    task: str, config: MetaWorldConfig | None = None, camera: str | None = None
+) -> MetaWorldEnv:
+    """The :class:`MetaWorldEnv` of a Meta-World task by its name (e.g. ``"box-close-v3"``);
+    with a ``camera`` of Meta-World's, one that can :meth:`~MetaWorldEnv.render_execution`."""
     _check_task(task)
-    return MetaWorldEnv(task, _meta_env(task), _expert(task), config)
+    return MetaWorldEnv(task, _meta_env(task, camera), _expert(task), config)
 
 
 # ------------------------------------------------------------------------------- goal keyframes
@@ -376,6 +393,8 @@ class MetaWorldEnv:
         self.placement_seed: int | None = None
         self.grip = -1.0
         self.offset = np.zeros(3)
+        self._frames: list[np.ndarray] | None = None  # collected by render_execution
+        self._stride = 1
 
     # ------------------------------------------------------------------------------ reset
     def reset(self, rng: np.random.Generator) -> np.ndarray:
@@ -444,6 +463,9 @@ class MetaWorldEnv:
         action[3] = np.clip(grip, -1.0, 1.0)
         obs, _, _, _, info = self.env.step(action)
         self.obs = np.asarray(obs, dtype=float)
+        if self._frames is not None and self.env.curr_path_length % self._stride == 0:
+            # Meta-World's camera frames come upside down (its corner cameras, checked by eye)
+            self._frames.append(np.asarray(self.env.render(), dtype=np.uint8)[::-1])
         cfg = self.config
         self.offset = self.offset + cfg.offset_gain * (target - self.obs[_HAND])
         norm = float(np.linalg.norm(self.offset))
@@ -561,6 +583,27 @@ class MetaWorldEnv:
             reason,
             {"record": {"placement_seed": self.placement_seed, "steps": 0}},
         )
+
+    def render_execution(
+        self, keyframes_robot: np.ndarray, stride: int = 4
+    ) -> tuple[list[np.ndarray], Execution]:
+        """:meth:`execute`, rendering a frame every ``stride`` Meta-World steps from the camera
+        :func:`make_env` was given.
+
+        Returns
+        -------
+        frames : list of array, each (h, w, 3), uint8
+            Upright, at ``1 / (stride * env.dt)`` frames per second of simulated time.
+        execution : Execution
+        """
+        if stride < 1:
+            raise ValueError(f"stride: expected an integer >= 1, got {stride!r}")
+        self._frames, self._stride = [], int(stride)
+        try:
+            execution = self.execute(keyframes_robot)
+            return self._frames, execution
+        finally:
+            self._frames = None
 
     def close(self) -> None:
         close = getattr(self.env, "close", None)

@@ -12,6 +12,7 @@ grasped and must be brought to a goal.
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -744,6 +745,17 @@ def test_improve_runs_a_metaworld_task_by_name(fake_metaworld, tmp_path, capsys)
     assert main([*argv, "--resume", "--metaworld", "bias=0.02"]) == 2
     assert "the run in" in capsys.readouterr().err
     assert main([*argv, "--resume"]) == 0
+
+
+def test_evaluate_scores_a_metaworld_tasks_model_by_name(fake_metaworld, capsys):
+    from keyframe_lfd.cli import main
+
+    argv = ["evaluate", "--skill", "metaworld:fake-pick-place", "--kind", "good", "-n", "3"]
+    assert main([*argv, "--seed", "3", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["n"] == 3 and 0.0 <= result["oracle_success_rate"] <= 1.0
+    assert main([*argv, "--robot-conditions"]) == 2
+    assert "no robot conditions" in capsys.readouterr().err
 
 
 def test_improve_refuses_what_a_metaworld_task_does_not_have(fake_metaworld, tmp_path, capsys):

@@ -146,13 +146,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------------- evaluate
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from keyframe_lfd.run import seed_streams
-    from keyframe_lfd.sim import make_env
+    from keyframe_lfd.run import make_skill_env, seed_streams
     from keyframe_lfd.sim.evaluate import evaluate
 
     # a demonstration file is read (and checked) before the simulation starts
     setup = _models(args) if args.demos else None
-    env = make_env(args.skill, **_conditions(args).env())
+    env = make_skill_env(args.skill, _conditions(args))  # a Meta-World task's, or ours
     setup = setup or _models(args, env)
     rng = seed_streams(args.seed).view
     ev = evaluate(env, setup.action_model, setup.goal_model, n=args.n, rng=rng)
@@ -741,11 +740,21 @@ def _skills() -> tuple[tuple[str, ...], str]:
     return tuple(SKILLS), kinds
 
 
-def _add_source(p: argparse.ArgumentParser, model: bool = False) -> None:
+def _add_source(p: argparse.ArgumentParser, model: bool = False, metaworld: bool = False) -> None:
     """Where the models come from: the user's file, the teacher's demonstrations of a seed, or
-    (``model``) a saved action model."""
+    (``model``) a saved action model; ``metaworld``: ``--skill`` also takes a Meta-World task."""
     skills, kinds = _skills()
-    p.add_argument("--skill", choices=skills, required=True)
+    if metaworld:
+        p.add_argument(
+            "--skill",
+            type=_skill_name,
+            required=True,
+            metavar="SKILL",
+            help=f"{', '.join(skills)}, or a Meta-World task, metaworld:<task> (its expert's "
+            "demonstrations: kinds good, bad)",
+        )
+    else:
+        p.add_argument("--skill", choices=skills, required=True)
     src = p.add_mutually_exclusive_group()
     src.add_argument("--demos", type=_existing_file, help="learn the models from these (HDF5)")
     if model:
@@ -788,7 +797,7 @@ def _evaluate_parser(sub: Any) -> None:
         "--kind demonstrations of --seed) and execute -n samples at new object poses (the "
         "seed's view stream): the oracle's success, the goal model's acceptance, agreement.",
     )
-    _add_source(e)
+    _add_source(e, metaworld=True)
     e.add_argument("-n", type=_positive_int, default=20, help="executions (default: 20)")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.set_defaults(func=cmd_evaluate)

@@ -1044,11 +1044,16 @@ def _bias(config: MetaWorldConfig, placement_seed: int | None) -> float:
     return config.bias * (1.0 + config.bias_jitter * u)
 
 
+def _expert_failed(rec: _Recording) -> dict[str, Any]:
+    """Why a placement was replaced: its expert did not succeed (``info["replaced"]``)."""
+    return {"placement_seed": rec.seed, "why": "the expert did not succeed"}
+
+
 def _demonstrate(env: MetaWorldEnv, kind: str, rng: np.random.Generator) -> Any:
     """One demonstration at a new placement, or why there is none (a dict)."""
     rec = _record_expert(env, rng)
     if rec.success_step is None:
-        return {"placement_seed": rec.seed, "why": "the expert did not succeed"}
+        return _expert_failed(rec)
     keys, command = extract_keyframes(rec.obs[:, _HAND], _debounced(env, rec), env.config)
     return _demonstration(env, kind, rec, keys, command)
 
@@ -1076,7 +1081,7 @@ def _aligned_demos(
                 )
             rec = _record_expert(env, rng)
             if rec.success_step is None:
-                replaced.append({"placement_seed": rec.seed, "why": "the expert did not succeed"})
+                replaced.append(_expert_failed(rec))
             else:
                 recordings.append(rec)
         tracks = [(r.obs[:, _HAND], _debounced(env, r), r.frames[0, :3]) for r in recordings]

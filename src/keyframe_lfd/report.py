@@ -440,7 +440,7 @@ def _metaworld_settings(recorded: Mapping[str, Any] | None) -> list[list[str]]:
         return []
     from keyframe_lfd.adapters.metaworld import MetaWorldConfig
 
-    changed = MetaWorldConfig.from_settings(recorded["config"]).changed()
+    changed = MetaWorldConfig.recorded_changes(recorded)
     return [
         ["Meta-World", str(recorded.get("version") or "-")],
         ["Meta-World settings changed", json.dumps(changed) if changed else "none"],

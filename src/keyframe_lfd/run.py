@@ -467,12 +467,9 @@ def _metaworld_config(skill: str, settings: Mapping[str, Any] | None) -> Any:
 def _saved_metaworld(config: Mapping[str, Any]) -> dict[str, Any]:
     """The Meta-World settings a run folder's ``config.json`` records, as the fields that
     differ from today's defaults (a folder from before a field existed ran with its default)."""
-    saved = config.get("metaworld")
-    if not isinstance(saved, Mapping) or not isinstance(saved.get("config"), Mapping):
-        return {}
     from keyframe_lfd.adapters.metaworld import MetaWorldConfig
 
-    return MetaWorldConfig.from_settings(saved["config"]).changed()
+    return MetaWorldConfig.recorded_changes(config.get("metaworld"))
 
 
 def _skill_environment(skill: str, settings: Mapping[str, Any] | None = None) -> dict[str, Any]:

@@ -271,6 +271,15 @@ class MetaWorldConfig:
             if getattr(self, f.name) != getattr(default, f.name)
         }
 
+    @classmethod
+    def recorded_changes(cls, recorded: Any) -> dict[str, Any]:
+        """The fields a run's record (``{"config": {...}, "version": ...}``, as ``config.json``
+        and ``summary.json`` keep it under ``"metaworld"``) changed from today's defaults; ``{}``
+        without a record. A record from before a field existed ran with its default."""
+        if not isinstance(recorded, Mapping) or not isinstance(recorded.get("config"), Mapping):
+            return {}
+        return cls.from_settings(recorded["config"]).changed()
+
 
 # ------------------------------------------------------------------------------------ Meta-World
 def metaworld_version() -> str | None:

@@ -787,7 +787,8 @@ def _recognition_table(
     None unless every execution logged its log-likelihood.
     """
     table: dict[str, Any] = {}
-    scored: dict[tuple[str, Any], list[tuple[float, bool]] | None] = {}
+    scored: dict[tuple[str, Any], list[dict[str, Any]]] = {}  # per (skill, seed): one goal model
+    unscored: set[str] = set()  # skills with an execution that logged no log-likelihood
     for r in _ok_runs(results, variants):
         skill = r["spec"]["skill"]
         t = table.setdefault(skill, {"tp": 0, "tn": 0, "fp": 0, "fn": 0})
@@ -795,33 +796,24 @@ def _recognition_table(
         for it in items:
             key = ("t" if bool(it["g"]) == it["oracle"] else "f") + ("p" if it["g"] else "n")
             t[key] += 1
-        group = (skill, r["spec"].get("seed"))
-        pairs = scored.setdefault(group, [])
-        if pairs is not None and all("log_likelihood" in it for it in items):
-            pairs += [
-                (
-                    -math.inf if it["log_likelihood"] is None else float(it["log_likelihood"]),
-                    bool(it["oracle"]),
-                )
-                for it in items
-            ]
-        else:
-            scored[group] = None
-    best: dict[str, int | None] = {}
-    for (skill, _), pairs in scored.items():
-        if pairs is None or best.get(skill, 0) is None:
-            best[skill] = None
-        else:
-            ll, oracle = zip(*pairs, strict=True) if pairs else ((), ())
-            best[skill] = best.get(skill, 0) + best_threshold_correct(ll, oracle)
+        if not all("log_likelihood" in it for it in items):
+            unscored.add(skill)
+        scored.setdefault((skill, r["spec"].get("seed")), []).extend(items)
+    best: dict[str, int] = {}
+    for (skill, _), items in scored.items():
+        if skill in unscored:
+            continue
+        ll = [it.get("log_likelihood") for it in items]
+        ll = [-math.inf if x is None else x for x in ll]  # refused: rejected by any threshold
+        correct = best_threshold_correct(ll, [bool(it["oracle"]) for it in items])
+        best[skill] = best.get(skill, 0) + correct
     for skill, t in table.items():
         n = t["tp"] + t["tn"] + t["fp"] + t["fn"]
         t["n"] = n
         t["accuracy"] = (t["tp"] + t["tn"]) / n if n else None
         t["precision"] = t["tp"] / (t["tp"] + t["fp"]) if t["tp"] + t["fp"] else None
         t["recall"] = t["tp"] / (t["tp"] + t["fn"]) if t["tp"] + t["fn"] else None
-        b = best.get(skill)
-        t["best_threshold_accuracy"] = b / n if n and b is not None else None
+        t["best_threshold_accuracy"] = best[skill] / n if n and skill in best else None
     return table
 
 

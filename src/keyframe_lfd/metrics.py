@@ -199,7 +199,7 @@ def best_threshold_correct(log_likelihoods: Sequence[float], oracle: Sequence[bo
     order = np.argsort(ll, kind="stable")
     ll, o = ll[order], o[order]
     # a threshold just below the i-th distinct value rejects everything before it
-    cut = np.r_[0, np.flatnonzero(np.diff(ll) > 0) + 1, ll.size]
+    cut = np.r_[0, np.flatnonzero(ll[1:] > ll[:-1]) + 1, ll.size]  # no inf - inf
     failures_below = np.r_[0, np.cumsum(~o)][cut]
     successes_above = int(o.sum()) - np.r_[0, np.cumsum(o)][cut]
     correct = failures_below + successes_above

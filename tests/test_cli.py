@@ -401,6 +401,18 @@ def test_metaworld_settings_are_an_option_of_the_metaworld_experiment(tmp_path, 
     assert not any(tmp_path.iterdir())  # refused before anything is written
 
 
+def test_experiment_takes_algorithm_1s_settings_but_fig7_its_own(tmp_path, capsys):
+    """--alpha, --h, --window and --k change every run of an experiment; fig7 varies alpha and
+    window itself, so there they are refused rather than lost."""
+    args = build_parser().parse_args(["experiment", "metaworld", "--k", "5", "--alpha", "1"])
+    assert (args.k, args.alpha, args.window, args.h) == (5, 1.0, None, None)
+    for flag in ("--alpha", "--window"):
+        argv = ["experiment", "fig7", flag, "1", "--out", str(tmp_path / "x")]
+        assert main(argv) == 2
+        assert one_error_line(capsys).startswith(f"{flag[2:]}: fig7 varies alpha and window")
+    assert not (tmp_path / "x").exists()
+
+
 # ------------------------------------------------------------------------------------ --method
 @pytest.mark.parametrize(
     "argv, message",

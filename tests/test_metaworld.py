@@ -584,6 +584,11 @@ def test_the_metaworld_experiment_evaluates_each_episode_with_5_executions(fake_
     for over, n in (({}, 5), ({"n_eval": 3}, 3)):
         for v in _metaworld(over, tasks=["fake-pick-place"]):
             assert v.config["n_eval"] == n, v.name
+    # Algorithm 1's own settings reach its runs (the good and the bad model's), not the searches'
+    for v in _metaworld({"k": 5, "alpha": 1.0}, tasks=["fake-pick-place"]):
+        assert (v.config.get("k"), v.config.get("alpha")) == (
+            (5, 1.0) if v.method == "alg1" else (None, None)
+        ), v.name
 
 
 def test_a_misspelt_option_or_an_impossible_value_raises():

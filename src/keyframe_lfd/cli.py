@@ -283,10 +283,10 @@ _SETTINGS = (
         "grows about linearly with the data)",
         True,
     ),
-    ("--alpha", "alpha", _non_negative_float, "Eq. 1's maximum step", False),
-    ("--h", "h", _positive_float, "Eq. 1's width", False),
-    ("--window", "window", _positive_int, "w, the monitoring results r is the mean of", False),
-    ("--k", "k", _positive_int, "accepted samples before the user data is forgotten", False),
+    ("--alpha", "alpha", _non_negative_float, "Eq. 1's maximum step", True),
+    ("--h", "h", _positive_float, "Eq. 1's width", True),
+    ("--window", "window", _positive_int, "w, the monitoring results r is the mean of", True),
+    ("--k", "k", _positive_int, "accepted samples before the user data is forgotten", True),
     (
         "--max-redraws",
         "max_redraws",
@@ -948,7 +948,10 @@ def _experiment_parser(sub: Any) -> None:
     x.add_argument(
         "--out", type=Path, default=None, help="output folder (default: runs/experiments/<name>)"
     )
-    g = x.add_argument_group("settings changed in every run (e.g. for a quick look)")
+    g = x.add_argument_group(
+        "settings changed in every run (e.g. for a quick look; --alpha, --h, --window and --k "
+        "in Algorithm 1's runs only, and fig7 varies alpha and window itself)"
+    )
     _add_settings(g, shared_only=True)
     x.add_argument(
         "--only",

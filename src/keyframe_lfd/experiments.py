@@ -541,6 +541,10 @@ class Variant:
 _ROBOT_RUN = {"n_episodes": 10, "n_iterations": 5, "alpha": 0.5, "window": 10, "h": 1.75, "k": 10}
 
 
+#: The settings fig7's variants vary, so that an override of them would be lost.
+FIG7_VARIED = frozenset({"alpha", "window", "adaptive"})
+
+
 def _fig7(over: Mapping[str, Any]) -> list[Variant]:
     base = {"n_episodes": 20, "n_iterations": 5, "h": 1.75, "k": 10, **over}
     settings = [
@@ -1186,6 +1190,12 @@ def run_experiment(
             "tol_per_observation: an option of the Algorithm 1 experiments (fig7, fig8, "
             "teacher-variance); the searches' runs would learn their initial models with the "
             "default"
+        )
+    varied = sorted(FIG7_VARIED & {k for k, v in overrides.items() if v is not None})
+    if name == "fig7" and varied:
+        raise ValueError(
+            f"{', '.join(varied)}: fig7 varies alpha and window itself (its five settings); "
+            "run improve for one setting"
         )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -473,7 +473,8 @@ class MetaWorldEnv:
         obs, _, _, _, info = self.env.step(action)
         self.obs = np.asarray(obs, dtype=float)
         if self._frames is not None and self.env.curr_path_length % self._stride == 0:
-            # Meta-World's camera frames come upside down (its corner cameras, checked by eye)
+            # Meta-World's frames come bottom row first, from every camera (all seven of
+            # box-close's checked by eye, flipped: topview to gripperPOV upright)
             self._frames.append(np.asarray(self.env.render(), dtype=np.uint8)[::-1])
         cfg = self.config
         self.offset = self.offset + cfg.offset_gain * (target - self.obs[_HAND])

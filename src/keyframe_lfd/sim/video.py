@@ -144,7 +144,9 @@ def save_video(frames: list[np.ndarray], path: str | os.PathLike, fps: float = 1
         raise ValueError(f"expected a .gif or .mp4 path, got {path}")
     with atomic_path(path, keep_suffix=True) as tmp:
         if suffix == ".gif":
-            imageio.mimsave(tmp, frames, duration=1.0 / fps, loop=0)
+            # milliseconds per frame: imageio >= 2.28 writes GIFs with Pillow, whose unit it is
+            # (in seconds every frame was written as 0 ms, which viewers play at their default)
+            imageio.mimsave(tmp, frames, duration=1000.0 / fps, loop=0)
         else:
             imageio.mimsave(tmp, frames, fps=fps)
     return path

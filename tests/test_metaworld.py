@@ -763,6 +763,39 @@ def test_evaluate_scores_a_metaworld_tasks_model_by_name(fake_metaworld, capsys)
     assert "no robot conditions" in capsys.readouterr().err
 
 
+def test_render_films_a_metaworld_tasks_model_by_name(fake_metaworld, tmp_path, capsys):
+    from PIL import Image, ImageSequence
+
+    from keyframe_lfd.cli import main
+    from keyframe_lfd.models import ActionModel
+
+    base = ["render", "--skill", "metaworld:fake-pick-place", "--kind", "good", "--seed", "3"]
+    out = tmp_path / "mean.gif"
+    assert main([*base, "--mean", "--fps", "20", "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert said.startswith(f"wrote {out}: ") and ("success" in said or "failure" in said)
+    with Image.open(out) as gif:
+        # half the fake camera's 16 x 16; a frame every 4 steps of 12.5 ms plays at 20 fps
+        # (Pillow merges repeated frames into one of their summed duration)
+        durations = [f.info["duration"] for f in ImageSequence.Iterator(gif)]
+        assert gif.size == (8, 8) and len(durations) > 10
+        assert min(durations) == pytest.approx(50, abs=1)
+    # a model of another layout (our 7-D poses) is refused by name, before anything is written
+    poses = [np.tile([0.1, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0], (3, 1)) for _ in range(4)]
+    for d in poses:
+        d[:, 0] += np.random.default_rng(len(d)).normal(0, 0.01, 3)
+    model = tmp_path / "pose.json"
+    ActionModel.learn(poses, random_state=0, n_restarts=1).save(model)
+    assert main([*base, "--model", str(model), "--out", str(tmp_path / "x.gif")]) == 2
+    assert "expected a Meta-World model's 5" in capsys.readouterr().err
+    assert main([*base, "--rerun", str(tmp_path / "r.rrd"), "--out", str(tmp_path / "x.gif")]) == 2
+    assert "a Meta-World task has --camera" in capsys.readouterr().err
+    argv = ["render", "--skill", "pour", "--camera", "corner", "--out", str(tmp_path / "x.gif")]
+    assert main(argv) == 2
+    assert "--camera: Meta-World's; pour films" in capsys.readouterr().err
+    assert not (tmp_path / "x.gif").exists()
+
+
 def test_improve_refuses_what_a_metaworld_task_does_not_have(fake_metaworld, tmp_path, capsys):
     from keyframe_lfd.cli import main
 

@@ -209,7 +209,7 @@ def test_every_entry_point_names_a_skill_that_is_not_registered(tmp_path, capsys
             main([command, "--skill", "juggle", "--out", str(tmp_path / "x")])
         assert exc.value.code == 2
         err = capsys.readouterr().err
-        if command in ("improve", "evaluate"):  # which also take metaworld:<task>
+        if command != "demo":  # the others also take metaworld:<task>
             assert re.search("argument --skill: " + named + r".*got 'juggle'", err), err
         else:
             assert "--skill: invalid choice: 'juggle' (choose from 'close-box', 'pour')" in err

@@ -174,10 +174,19 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------------- render
 def cmd_render(args: argparse.Namespace) -> int:
+    from keyframe_lfd.adapters.metaworld import SKILL_PREFIX
     from keyframe_lfd.models import ActionModel
     from keyframe_lfd.run import seed_streams
     from keyframe_lfd.sim import make_env
 
+    if args.skill.startswith(SKILL_PREFIX):
+        return _render_metaworld(args)
+    if args.camera is not None:
+        print(
+            f"error: --camera: Meta-World's; {args.skill} films its side and overhead views",
+            file=sys.stderr,
+        )
+        return 2
     goal = None
     if args.model is not None:
         action = _load_model(ActionModel, args.model)
@@ -206,6 +215,50 @@ def cmd_render(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: {'success' if ex.success else 'failure'} ({ex.reason})")
     if recorder is not None:
         print(f"wrote {recorder.path}")
+    return 0
+
+
+def _render_metaworld(args: argparse.Namespace) -> int:
+    """``render`` of a Meta-World task: one execution filmed by Meta-World's ``--camera``, a
+    frame every ``stride`` steps so that the video plays at about ``--fps`` in simulated time,
+    at half resolution (as ``improve``'s before/after GIFs)."""
+    from keyframe_lfd.adapters.metaworld import LAYOUT
+    from keyframe_lfd.models import ActionModel
+    from keyframe_lfd.run import make_skill_env, seed_streams
+    from keyframe_lfd.sim.video import save_video
+
+    if args.rerun is not None:
+        print(
+            "error: --rerun: recordings of our own skills' RGB-D camera; a Meta-World task "
+            "has --camera",
+            file=sys.stderr,
+        )
+        return 2
+    setup = _models(args) if args.demos else None  # the file is read before the simulation
+    env = make_skill_env(args.skill, _conditions(args), camera=args.camera or METAWORLD_CAMERA)
+    try:
+        if args.model is not None:
+            action = _load_model(ActionModel, args.model)
+        else:
+            action = (setup or _models(args, env)).action_model
+        if action.layout != LAYOUT:
+            raise ValueError(
+                f"--model: keyframes of {action.layout.dim} dimensions, expected a Meta-World "
+                f"model's {LAYOUT.dim} ({', '.join(LAYOUT.names)})"
+            )
+        rng = seed_streams(args.seed).view
+        keyframes = action.mean_keyframes() if args.mean else action.sample(1.0, rng)
+        frames = env.reset(rng)
+        dt = env.env.dt
+        stride = max(1, round(1.0 / (args.fps * dt)))
+        images, ex = env.render_execution(
+            ActionModel.to_robot_frame(keyframes, frames, action.layout), stride=stride
+        )
+    finally:
+        env.close()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    save_video([im[::2, ::2] for im in images], args.out, fps=1.0 / (stride * dt))
+    print(f"wrote {args.out}: {'success' if ex.success else 'failure'} ({ex.reason})")
     return 0
 
 
@@ -808,10 +861,17 @@ def _render_parser(sub: Any) -> None:
         "render",
         help="write a GIF/MP4 of one execution (side + overhead view)",
         description="Execute one sample (or, --mean, the mean keyframes) of an action model "
-        "and write the side view beside the overhead view. Without --model, the model is the "
-        "initial model of `improve --seed` (from --demos or the teacher's --kind).",
+        "and write the side view beside the overhead view (a Meta-World task: its --camera's "
+        "view, at half resolution). Without --model, the model is the initial model of "
+        "`improve --seed` (from --demos or the teacher's --kind).",
     )
-    _add_source(r, model=True)
+    _add_source(r, model=True, metaworld=True)
+    r.add_argument(
+        "--camera",
+        default=None,
+        help=f"a Meta-World task's camera, one of Meta-World's (default: {METAWORLD_CAMERA}); "
+        "our own skills film their side and overhead views",
+    )
     r.add_argument(
         "--mean",
         action="store_true",

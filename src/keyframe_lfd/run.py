@@ -431,14 +431,21 @@ def make_skill_env(
     skill: str,
     conditions: Conditions = SIMULATION,
     metaworld: Mapping[str, Any] | None = None,
+    camera: str | None = None,
 ) -> Any:
     """The environment a skill runs in: :func:`keyframe_lfd.sim.make_env` under
     ``conditions``, or the Meta-World task of ``"metaworld:<task>"`` with ``metaworld``'s
     :class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` fields changed (its robot has no
-    conditions to change: anything but :data:`SIMULATION` raises ``ValueError``)."""
+    conditions to change: anything but :data:`SIMULATION` raises ``ValueError``), filming from
+    Meta-World's ``camera`` if one is given (our own skills film their fixed side and overhead
+    views: a camera for them raises ``ValueError``)."""
     task = _metaworld_task(skill)
     config = _metaworld_config(skill, metaworld)
     if task is None:
+        if camera is not None:
+            raise ValueError(
+                f"camera: Meta-World's cameras; {skill} films its side and overhead views"
+            )
         from keyframe_lfd.sim import make_env
 
         return make_env(skill, **conditions.env())
@@ -446,7 +453,7 @@ def make_skill_env(
         raise ValueError(f"{skill}: Meta-World's Sawyer has no robot conditions, got {conditions}")
     from keyframe_lfd.adapters.metaworld import make_env as make_metaworld_env
 
-    return make_metaworld_env(task, config)
+    return make_metaworld_env(task, config, camera=camera)
 
 
 def _metaworld_config(skill: str, settings: Mapping[str, Any] | None) -> Any:

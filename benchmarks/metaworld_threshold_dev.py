@@ -15,7 +15,10 @@ chosen with the oracle, and that threshold as a contrast (``(median(loo) - tau) 
 MAD). ``--refit V;V;...`` also learns goal models with other settings (``GoalModel.learn``
 keywords as Python dicts, e.g. ``{"contrast": 0.1}``) and scores the same executions, executed
 again from their logged placements and samples (deterministic: the logged log-likelihood is
-checked).
+checked). A dict's ``"features"`` key learns and scores on some of the goal keyframe's
+features only (:func:`keyframe_lfd.adapters.metaworld.goal_features`), per object any of ``g``
+(position minus the goal's), ``s`` (minus its start) and ``q`` (quaternion), e.g.
+``{"features": "gs"}``.
 """
 
 from __future__ import annotations
@@ -50,6 +53,17 @@ def _best(ll: np.ndarray, oracle: np.ndarray) -> tuple[float, float, float]:
     acc = np.array([np.mean((ll > t) == oracle) for t in taus])
     best = taus[acc >= acc.max() - 1e-12]
     return float(acc.max()), float(best.min()), float(best.max())
+
+
+#: The groups of a goal keyframe's 10 features per object (goal_features).
+_GROUPS = {"g": (0, 1, 2), "s": (3, 4, 5), "q": (6, 7, 8, 9)}
+
+
+def _columns(n_features: int, groups: str) -> list[int]:
+    """The columns of ``groups`` (e.g. ``"gs"``) in a goal keyframe of ``n_features``."""
+    if n_features % 10 or not groups or set(groups) - set(_GROUPS):
+        raise ValueError(f"features: expected some of {''.join(_GROUPS)}, got {groups!r}")
+    return [10 * o + c for o in range(n_features // 10) for g in groups for c in _GROUPS[g]]
 
 
 def _executions_again(task: str, items: list[dict], config: Any) -> list[np.ndarray]:
@@ -121,9 +135,13 @@ def main(argv: list[str] | None = None) -> int:
             np.testing.assert_allclose(again, ll[idx], rtol=1e-9)
             demos = _goal_demos(task, seed, config)
             for v in variants:
-                gm = GoalModel.learn(demos, random_state=seed, topology=TOPOLOGY, **v)
+                kw = dict(v)
+                cols = _columns(demos[0].shape[1], kw.pop("features", "gsq"))
+                gm = GoalModel.learn(
+                    [d[:, cols] for d in demos], random_state=seed, topology=TOPOLOGY, **kw
+                )
                 g = np.zeros(len(items), dtype=bool)  # a refused execution: rejected by any
-                g[idx] = [gm.monitor(q) for q in Q]
+                g[idx] = [gm.monitor(q[:, cols]) for q in Q]
                 totals[(task, str(v))][0] += int(np.sum(g == oracle))
                 totals[(task, str(v))][1] += len(items)
     print()

@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from numpy.testing import assert_array_equal
 
 from keyframe_lfd import dataset as ds
+from keyframe_lfd.layout import POSE, KeyframeLayout
 
 
 def make_demo(rng: np.random.Generator, m: int = 4, frames: int = 4, kind: str = "good"):
@@ -84,6 +85,69 @@ def test_wrong_format_version_raises(tmp_path):
         f.create_dataset("x", data=[1, 2])
     with pytest.raises(ValueError, match="format_version"):
         ds.load(tmp_path / "other.h5")
+
+
+#: A layout of two frames and a gripper, no orientation (Meta-World's, written out here).
+TWO_FRAMES = KeyframeLayout(orientation=False, frames=("object", "goal"), extra=("gripper",))
+
+
+def layout_demo(rng: np.random.Generator, m: int = 4) -> ds.Demonstration:
+    X = rng.normal(size=(m, TWO_FRAMES.dim))
+    frames = np.array([[0.0, 0.6, 0.02, 1.0, 0.0, 0.0, 0.0], [0.1, 0.7, 0.1, 1.0, 0.0, 0.0, 0.0]])
+    return dataclasses.replace(
+        make_demo(rng, m=m, frames=0),
+        skill="metaworld:fake",
+        action_keyframes=X,
+        ee_poses=TWO_FRAMES.to_robot_frame(X, frames),
+        goal_keyframes=rng.normal(size=(m + 1, 20)),
+        object_pose=frames,
+        rgb=np.zeros((0, 0, 0, 3), dtype=np.uint8),
+        depth=np.zeros((0, 0, 0), dtype=np.float32),
+    )
+
+
+def test_a_layout_other_than_poses_round_trips_and_is_checked(tmp_path):
+    rng = np.random.default_rng(7)
+    demos = [layout_demo(rng, m=4), layout_demo(rng, m=6)]
+    path = ds.save(tmp_path / "mw.h5", demos, layout=TWO_FRAMES)
+    back = ds.load(path)
+    assert back.layout == TWO_FRAMES and back.skill == "metaworld:fake"
+    for a, b in zip(demos, back.demos, strict=True):
+        for name in ("action_keyframes", "ee_poses", "goal_keyframes", "object_pose"):
+            assert_array_equal(getattr(a, name), getattr(b, name))
+    assert ds.load(ds.save(tmp_path / "p.h5", [make_demo(rng)])).layout == POSE
+    # the keyframes must be the layout's: 5 columns are not 7-D poses, nor two frames one
+    with pytest.raises(ValueError, match=r"demo 0 action_keyframes: expected shape \(n, 7\)"):
+        ds.save(tmp_path / "x.h5", demos)
+    one_frame = dataclasses.replace(demos[0], object_pose=demos[0].object_pose[0])
+    with pytest.raises(ValueError, match=r"demo 0 object_pose: expected shape \(2, 7\)"):
+        ds.save(tmp_path / "x.h5", [one_frame], layout=TWO_FRAMES)
+    bad = dataclasses.replace(demos[0], object_pose=np.zeros((2, 7)))
+    with pytest.raises(ValueError, match="object_pose: expected non-zero quaternions"):
+        ds.save(tmp_path / "x.h5", [bad], layout=TWO_FRAMES)
+    assert not (tmp_path / "x.h5").exists()
+    # a damaged layout attribute is named
+    with h5py.File(path, "r+") as f:
+        del f.attrs["layout"]
+        f.attrs["layout"] = np.bytes_(b'{"frames": 3}')
+    with pytest.raises(ValueError, match="mw.h5: expected the attribute 'layout' a keyframe"):
+        ds.load(path)
+
+
+def test_a_version_1_file_loads_as_poses(tmp_path):
+    """Files written before layouts (format_version 1, no ``layout``) still load."""
+    demos = [make_demo(np.random.default_rng(3))]
+    path = ds.save(tmp_path / "v1.h5", demos)
+    with h5py.File(path, "r+") as f:
+        f.attrs["format_version"] = 1
+        del f.attrs["layout"]
+    back = ds.load(path)
+    assert back.layout == POSE
+    assert_array_equal(back.demos[0].action_keyframes, demos[0].action_keyframes)
+    with h5py.File(path, "r+") as f:
+        f.attrs["format_version"] = 2  # version 2 without its layout
+    with pytest.raises(ValueError, match="expected the attribute 'layout' of /"):
+        ds.load(path)
 
 
 def test_atomic_write_leaves_no_partial_file(tmp_path, monkeypatch):

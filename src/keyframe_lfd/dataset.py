@@ -2,18 +2,20 @@
 
 The format does not depend on the simulator: a real robot's recorder writes the same file.
 
-File layout (``format_version`` 1)
+File layout (``format_version`` 2)
 ----------------------------------
 ::
 
-    /                       attrs: format_version=1, library="keyframe_lfd", skill, kind,
-                                   n_demos
+    /                       attrs: format_version=2, library="keyframe_lfd", skill, kind,
+                                   n_demos, layout (JSON of KeyframeLayout.to_dict())
     /demos/000000/          attrs: skill, kind, action_kind, goal_kind, success, reason
-        action_keyframes    (m, 7)  float64  end-effector poses in the object frame
-        ee_poses            (m, 7)  float64  the same keyframes in the robot frame
+        action_keyframes    (m, A)  float64  end-effector keyframes in the object frame (A = 7
+                                             for the pose layout; a Meta-World task's 5)
+        ee_poses            (m, A)  float64  the same keyframes in the robot frame
         goal_keyframes      (k, D)  float64  goal keyframes (perception: D = 71) at the keyframes;
                                              NaN: a feature the robot's own arm hid
-        object_pose         (7,)    float64  object pose at the start, robot frame
+        object_pose         (7,)    float64  object pose at the start, robot frame; (F, 7) for a
+                                             layout of F frames (object, goal, ...)
         rgb                 (k, H, W, 3) uint8    overhead frames, gzip, one chunk per frame
         depth               (k, H, W)    float32  metres along the optical axis, gzip
         K                   (3, 3)  float64  camera intrinsics
@@ -27,12 +29,14 @@ one goal dimension D for the whole file, as many demonstrations as ``n_demos`` s
 file fails at load with its name and the field, not deep in a fit; so does a file HDF5 cannot
 read (truncated, damaged). Every non-empty array is checksummed (HDF5's fletcher32 filter), so a
 damaged value fails at load too instead of loading another value. Loading a file of another
-``format_version`` raises ``ValueError``. (Files of earlier versions may hold an empty
-``/samples`` group; it is ignored.)
+``format_version`` raises ``ValueError``. Version 1 files (before layouts) hold 7-D poses and
+no ``layout``; they load as :data:`~keyframe_lfd.layout.POSE`. (Files of earlier versions may
+hold an empty ``/samples`` group; it is ignored.)
 """
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -43,10 +47,13 @@ import numpy as np
 
 from keyframe_lfd.environment import Demonstration
 from keyframe_lfd.io import atomic_hdf5
+from keyframe_lfd.layout import POSE, KeyframeLayout
 
 __all__ = ["FORMAT_VERSION", "Dataset", "Demonstration", "load", "load_demos", "save", "save_demos"]
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: The versions this module reads: 1 (7-D poses, no layout) and the current one.
+READABLE_VERSIONS = (1, FORMAT_VERSION)
 
 
 @dataclass(frozen=True)
@@ -57,14 +64,17 @@ class Dataset:
     ----------
     skill, kind : str
     demos : list of Demonstration
+    layout : KeyframeLayout
+        The columns of the action keyframes (:data:`~keyframe_lfd.layout.POSE` for 7-D poses).
     """
 
     skill: str
     kind: str
     demos: list[Demonstration]
+    layout: KeyframeLayout = POSE
 
     def action_demos(self) -> list[np.ndarray]:
-        """Action keyframes of every demonstration, each (m_d, 7), for ``ActionModel.learn``."""
+        """Action keyframes of every demonstration, each (m_d, A), for ``ActionModel.learn``."""
         return [d.action_keyframes for d in self.demos]
 
     def goal_demos(self) -> list[np.ndarray]:
@@ -117,19 +127,24 @@ def _check_quaternions(poses: np.ndarray, name: str) -> None:
         raise ValueError(f"{name}: expected non-zero quaternions, got a zero one at pose {first}")
 
 
-def _check_demo(d: Demonstration, name: str, goal_dim: int | None) -> int:
-    """Validate one demonstration; return its goal dimension D."""
-    X = _array(d.action_keyframes, (None, 7), f"{name} action_keyframes")
+def _check_demo(
+    d: Demonstration, name: str, goal_dim: int | None, layout: KeyframeLayout = POSE
+) -> int:
+    """Validate one demonstration of ``layout``'s keyframes; return its goal dimension D."""
+    dim = layout.dim
+    X = _array(d.action_keyframes, (None, dim), f"{name} action_keyframes")
     if len(X) == 0:
         raise ValueError(f"{name} action_keyframes: expected at least one keyframe, got none")
-    ee = _array(d.ee_poses, (len(X), 7), f"{name} ee_poses")
+    ee = _array(d.ee_poses, (len(X), dim), f"{name} ee_poses")
     Z = _array(d.goal_keyframes, (None, goal_dim), f"{name} goal_keyframes")
-    pose = _array(d.object_pose, (7,), f"{name} object_pose")
+    n_frames = len(layout.frames)
+    pose = _array(d.object_pose, (7,) if n_frames == 1 else (n_frames, 7), f"{name} object_pose")
     K = _array(d.K, (3, 3), f"{name} K")
     T = _array(d.T_cam, (4, 4), f"{name} T_cam")
     for arr, field_name in ((X, "action_keyframes"), (ee, "ee_poses"), (pose, "object_pose")):
         _check_finite(arr, f"{name} {field_name}")
-        _check_quaternions(arr, f"{name} {field_name}")
+        if field_name == "object_pose" or layout.orientation:  # [x, y, z, qw, qx, qy, qz, ...]
+            _check_quaternions(arr[..., :7], f"{name} {field_name}")
     # NaN in a goal keyframe: a feature the robot hid from the camera
     _check_finite(Z, f"{name} goal_keyframes", allow_nan=True)
     _check_finite(K, f"{name} K")
@@ -149,10 +164,12 @@ def _check_demo(d: Demonstration, name: str, goal_dim: int | None) -> int:
     return Z.shape[1]
 
 
-def _check_demos(demos: Sequence[Demonstration], where: str = "") -> None:
+def _check_demos(
+    demos: Sequence[Demonstration], where: str = "", layout: KeyframeLayout = POSE
+) -> None:
     goal_dim: int | None = None
     for i, d in enumerate(demos):
-        goal_dim = _check_demo(d, f"{where}demo {i}", goal_dim)
+        goal_dim = _check_demo(d, f"{where}demo {i}", goal_dim, layout)
 
 
 def _write_array(group: h5py.Group, name: str, data: np.ndarray, images: bool = False) -> None:
@@ -183,6 +200,7 @@ def save(
     demos: Sequence[Demonstration],
     skill: str | None = None,
     kind: str | None = None,
+    layout: KeyframeLayout = POSE,
 ) -> Path:
     """Write demonstrations to an HDF5 file, atomically.
 
@@ -193,6 +211,8 @@ def save(
     demos : sequence of Demonstration
     skill, kind : str, optional
         File attributes; default to the first demonstration's.
+    layout : KeyframeLayout
+        The columns of the action keyframes (a Meta-World task's: its adapter's ``LAYOUT``).
 
     Returns
     -------
@@ -206,7 +226,7 @@ def save(
     """
     path = Path(path)
     demos = list(demos)
-    _check_demos(demos)
+    _check_demos(demos, layout=layout)
     skill = skill if skill is not None else (demos[0].skill if demos else None)
     kind = kind if kind is not None else (demos[0].kind if demos else "")
     if not skill:
@@ -220,6 +240,7 @@ def save(
         _put_text(f.attrs, "skill", skill)
         _put_text(f.attrs, "kind", kind)
         f.attrs["n_demos"] = len(demos)
+        _put_text(f.attrs, "layout", json.dumps(layout.to_dict()))
         g_demos = f.create_group("demos")
         for i, d in enumerate(demos):
             g = g_demos.create_group(f"{i:06d}")
@@ -306,15 +327,13 @@ class _Reader:
     def dataset(self) -> Dataset:
         f = self.f
         version = self.attr(f, "format_version")
-        try:
-            version_ok = int(version) == FORMAT_VERSION
-        except (TypeError, ValueError):
-            version_ok = False
-        if not version_ok:
+        number = _as_int(version) if np.ndim(version) == 0 else None
+        if number not in READABLE_VERSIONS or np.asarray(version).dtype.kind not in "iuf":
             raise self.fail(
-                f"expected keyframe_lfd dataset format_version {FORMAT_VERSION}, "
-                f"got {_show(version)}"
+                f"expected keyframe_lfd dataset format_version "
+                f"{' or '.join(map(str, READABLE_VERSIONS))}, got {_show(version)}"
             )
+        layout = POSE if number == 1 else self.layout(f)
         skill = _text(self.attr(f, "skill"))
         kind = _text(f.attrs.get("kind", ""))
         group = self.group(f, "demos")
@@ -329,9 +348,18 @@ class _Reader:
         for i, key in enumerate(keys):
             g = self.group(group, key)
             d = self.demo(g)
-            goal_dim = _check_demo(d, f"{self.path}: demo {i} ({g.name})", goal_dim)
+            goal_dim = _check_demo(d, f"{self.path}: demo {i} ({g.name})", goal_dim, layout)
             demos.append(d)
-        return Dataset(skill=skill, kind=kind, demos=demos)
+        return Dataset(skill=skill, kind=kind, demos=demos, layout=layout)
+
+    def layout(self, f: h5py.File) -> KeyframeLayout:
+        text = _text(self.attr(f, "layout"))
+        try:
+            return KeyframeLayout.from_dict(json.loads(text))
+        except (ValueError, TypeError) as exc:  # not JSON, or not a layout
+            raise self.fail(
+                f"expected the attribute 'layout' a keyframe layout, got {exc}"
+            ) from None
 
     def attr(self, obj: h5py.HLObject, name: str) -> object:
         if name not in obj.attrs:

@@ -791,10 +791,16 @@ def export_lerobot(
         episodes, about = _run_episodes(Path(run_dir), config)
     else:
         if isinstance(demos, str | os.PathLike):
-            from keyframe_lfd.dataset import load_demos
+            from keyframe_lfd.dataset import load
 
             about = {"source": "demonstrations", "file": str(demos)}
-            demos = load_demos(demos)
+            dataset = load(demos)
+            if not dataset.layout.is_pose:  # the export's features are 7-D poses
+                raise ValueError(
+                    f"{demos}: expected demonstrations of 7-D pose keyframes, got keyframes of "
+                    f"{', '.join(dataset.layout.names)}"
+                )
+            demos = dataset.demos
         else:
             about = {"source": "demonstrations"}
         if not demos:

@@ -62,6 +62,7 @@ __all__ = [
     "prepare_skill",
     "run_one",
     "seed_streams",
+    "skill_layout",
     "teacher_demos",
 ]
 
@@ -507,7 +508,7 @@ def _skill_topology(skill: str) -> str:
     return TOPOLOGY
 
 
-def _skill_layout(skill: str) -> KeyframeLayout:
+def skill_layout(skill: str) -> KeyframeLayout:
     """The layout of a skill's action keyframes."""
     if _metaworld_task(skill) is None:
         return POSE
@@ -592,15 +593,21 @@ def prepare_skill(
         Baum-Welch convergence per observation (:func:`keyframe_lfd.models.learn_models`).
     """
     if demos_path is not None:
-        from keyframe_lfd.dataset import load_demos
+        from keyframe_lfd.dataset import load
 
-        demos = load_demos(demos_path)
+        dataset = load(demos_path)
+        demos = dataset.demos
         if not demos:
             raise ValueError(f"{demos_path}: expected demonstrations, got none")
         other = sorted({d.skill for d in demos} - {skill})
         if other:
             raise ValueError(
                 f"{demos_path}: expected demonstrations of {skill}, got {', '.join(other)}"
+            )
+        if dataset.layout != skill_layout(skill):
+            raise ValueError(
+                f"{demos_path}: expected keyframes of {', '.join(skill_layout(skill).names)} "
+                f"({skill}), got {', '.join(dataset.layout.names)}"
             )
     else:
         demos = teacher_demos(skill, kind, n_demos, seed, env, conditions)
@@ -609,7 +616,7 @@ def prepare_skill(
         random_state=seed,
         threshold=threshold,
         tol_per_observation=tol_per_observation,
-        layout=_skill_layout(skill),
+        layout=skill_layout(skill),
         topology=_skill_topology(skill),
     )
     action_demos = [np.asarray(d.action_keyframes) for d in demos]

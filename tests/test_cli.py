@@ -67,7 +67,7 @@ def test_each_command_has_help(cmd, capsys):
             ["evaluate", "--skill", "pour", "--demos", "/a.h5"],
             "argument --demos: no such file: /a.h5",
         ),
-        (["demo", "--skill", "juggle", "--out", "x.h5"], "argument --skill: invalid choice"),
+        (["demo", "--skill", "juggle", "--out", "x.h5"], "argument --skill: expected skill in"),
         (["improve", "--no-such-option"], "unrecognized arguments: --no-such-option"),
     ],
 )

@@ -796,6 +796,32 @@ def test_render_films_a_metaworld_tasks_model_by_name(fake_metaworld, tmp_path, 
     assert not (tmp_path / "x.gif").exists()
 
 
+def test_demo_writes_the_expert_demonstrations_improve_learns_from(
+    fake_metaworld, tmp_path, capsys
+):
+    from keyframe_lfd.cli import main
+    from keyframe_lfd.dataset import load
+    from keyframe_lfd.run import teacher_demos
+
+    path = tmp_path / "demos.h5"
+    argv = ["demo", "--skill", "metaworld:fake-pick-place", "--kind", "bad", "-n", "3"]
+    assert main([*argv, "--seed", "3", "--out", str(path)]) == 0
+    assert capsys.readouterr().out.startswith("wrote 3 bad demonstrations of metaworld:fake")
+    written = load(path)
+    assert written.layout == mw.LAYOUT and written.skill == "metaworld:fake-pick-place"
+    theirs = teacher_demos("metaworld:fake-pick-place", "bad", 3, 3)
+    for a, b in zip(written.demos, theirs, strict=True):
+        assert_array_equal(a.action_keyframes, b.action_keyframes)
+        assert_array_equal(a.goal_keyframes, b.goal_keyframes)
+        assert_array_equal(a.object_pose, b.object_pose)
+    # the file is what evaluate, improve and render learn from; another skill refuses it
+    argv = ["evaluate", "--skill", "metaworld:fake-pick-place", "--demos", str(path), "-n", "2"]
+    assert main([*argv, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["n"] == 2
+    assert main(["evaluate", "--skill", "close-box", "--demos", str(path)]) == 2
+    assert "expected demonstrations of close-box" in capsys.readouterr().err
+
+
 def test_improve_refuses_what_a_metaworld_task_does_not_have(fake_metaworld, tmp_path, capsys):
     from keyframe_lfd.cli import main
 

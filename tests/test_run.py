@@ -209,10 +209,7 @@ def test_every_entry_point_names_a_skill_that_is_not_registered(tmp_path, capsys
             main([command, "--skill", "juggle", "--out", str(tmp_path / "x")])
         assert exc.value.code == 2
         err = capsys.readouterr().err
-        if command != "demo":  # the others also take metaworld:<task>
-            assert re.search("argument --skill: " + named + r".*got 'juggle'", err), err
-        else:
-            assert "--skill: invalid choice: 'juggle' (choose from 'close-box', 'pour')" in err
+        assert re.search("argument --skill: " + named + r".*got 'juggle'", err), err
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 

@@ -126,16 +126,18 @@ def _models(args: argparse.Namespace, env: Any = None) -> Any:
 # ------------------------------------------------------------------------------------- demo
 def cmd_demo(args: argparse.Namespace) -> int:
     from keyframe_lfd.dataset import save_demos
-    from keyframe_lfd.run import teacher_demos
-    from keyframe_lfd.sim import make_env
+    from keyframe_lfd.run import make_skill_env, skill_layout, teacher_demos
 
     _check_kind(args.skill, args.kind)
     t0 = time.perf_counter()
     cond = _conditions(args)
-    env = make_env(args.skill, **cond.env())
-    demos = teacher_demos(args.skill, args.kind, args.n, args.seed, env, cond)
+    env = make_skill_env(args.skill, cond)  # a Meta-World task's (its expert), or ours
+    try:
+        demos = teacher_demos(args.skill, args.kind, args.n, args.seed, env, cond)
+    finally:
+        env.close()
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    save_demos(args.out, demos)
+    save_demos(args.out, demos, layout=skill_layout(args.skill))
     lengths = [len(d.action_keyframes) for d in demos]
     print(
         f"wrote {len(demos)} {args.kind} demonstrations of {args.skill} to {args.out} "
@@ -793,19 +795,24 @@ def _skills() -> tuple[tuple[str, ...], str]:
     return tuple(SKILLS), kinds
 
 
+def _add_skill(p: argparse.ArgumentParser) -> None:
+    """``--skill``: one of ours, or a Meta-World task by name."""
+    p.add_argument(
+        "--skill",
+        type=_skill_name,
+        required=True,
+        metavar="SKILL",
+        help=f"{', '.join(_skills()[0])}, or a Meta-World task, metaworld:<task> (its expert's "
+        "demonstrations: kinds good, bad)",
+    )
+
+
 def _add_source(p: argparse.ArgumentParser, model: bool = False, metaworld: bool = False) -> None:
     """Where the models come from: the user's file, the teacher's demonstrations of a seed, or
     (``model``) a saved action model; ``metaworld``: ``--skill`` also takes a Meta-World task."""
     skills, kinds = _skills()
     if metaworld:
-        p.add_argument(
-            "--skill",
-            type=_skill_name,
-            required=True,
-            metavar="SKILL",
-            help=f"{', '.join(skills)}, or a Meta-World task, metaworld:<task> (its expert's "
-            "demonstrations: kinds good, bad)",
-        )
+        _add_skill(p)
     else:
         p.add_argument("--skill", choices=skills, required=True)
     src = p.add_mutually_exclusive_group()
@@ -824,14 +831,15 @@ def _add_source(p: argparse.ArgumentParser, model: bool = False, metaworld: bool
 
 
 def _demo_parser(sub: Any) -> None:
-    skills, kinds = _skills()
+    _, kinds = _skills()
     d = sub.add_parser(
         "demo",
         help="record scripted keyframe demonstrations to an HDF5 file",
         description="Record the scripted teacher's demonstrations of a seed: exactly those "
-        "that `improve --seed N` (same skill, kind, count and conditions) learns from.",
+        "that `improve --seed N` (same skill, kind, count and conditions) learns from (a "
+        "Meta-World task's: its expert's, without camera frames).",
     )
-    d.add_argument("--skill", choices=skills, required=True)
+    _add_skill(d)
     d.add_argument(
         "--kind", default="bad", help=f"kind of demonstrations, per skill: {kinds} (default: bad)"
     )

@@ -403,13 +403,22 @@ def test_metaworld_settings_are_an_option_of_the_metaworld_experiment(tmp_path, 
 
 def test_experiment_takes_algorithm_1s_settings_but_fig7_its_own(tmp_path, capsys):
     """--alpha, --h, --window and --k change every run of an experiment; fig7 varies alpha and
-    window itself, so there they are refused rather than lost."""
+    window itself, so there they are refused rather than lost, as --tol-per-observation is where
+    searches run beside Algorithm 1 (baselines, metaworld)."""
     args = build_parser().parse_args(["experiment", "metaworld", "--k", "5", "--alpha", "1"])
     assert (args.k, args.alpha, args.window, args.h) == (5, 1.0, None, None)
     for flag in ("--alpha", "--window"):
         argv = ["experiment", "fig7", flag, "1", "--out", str(tmp_path / "x")]
         assert main(argv) == 2
         assert one_error_line(capsys).startswith(f"{flag[2:]}: fig7 varies alpha and window")
+    assert not (tmp_path / "x").exists()
+    # the searches beside Algorithm 1 learn their initial models with the default convergence
+    for name in ("baselines", "metaworld"):
+        argv = ["experiment", name, "--tol-per-observation", "1e-3", "--out", str(tmp_path / "x")]
+        assert main(argv) == 2
+        assert one_error_line(capsys).startswith(
+            "tol_per_observation: an option of the Algorithm 1 experiments"
+        )
     assert not (tmp_path / "x").exists()
 
 

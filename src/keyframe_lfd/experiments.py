@@ -1185,11 +1185,11 @@ def run_experiment(
         raise ValueError(f"metaworld: only the metaworld experiment has its settings, not {name!r}")
     if conditions and name == "metaworld":
         raise ValueError("conditions: Meta-World's Sawyer has no robot conditions to change")
-    if overrides.get("tol_per_observation") is not None and name == "baselines":
+    if overrides.get("tol_per_observation") is not None and name in ("baselines", "metaworld"):
         raise ValueError(
             "tol_per_observation: an option of the Algorithm 1 experiments (fig7, fig8, "
-            "teacher-variance); the searches' runs would learn their initial models with the "
-            "default"
+            f"teacher-variance); the searches' runs of {name} would learn their initial models "
+            "with the default"
         )
     varied = sorted(FIG7_VARIED & {k for k, v in overrides.items() if v is not None})
     if name == "fig7" and varied:

@@ -792,7 +792,7 @@ def test_render_films_a_metaworld_tasks_model_by_name(fake_metaworld, tmp_path, 
     assert "a Meta-World task has --camera" in capsys.readouterr().err
     argv = ["render", "--skill", "pour", "--camera", "corner", "--out", str(tmp_path / "x.gif")]
     assert main(argv) == 2
-    assert "--camera: Meta-World's; pour films" in capsys.readouterr().err
+    assert "camera: Meta-World's cameras; pour films" in capsys.readouterr().err
     assert not (tmp_path / "x.gif").exists()
 
 

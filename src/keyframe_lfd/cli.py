@@ -178,24 +178,18 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_render(args: argparse.Namespace) -> int:
     from keyframe_lfd.adapters.metaworld import SKILL_PREFIX
     from keyframe_lfd.models import ActionModel
-    from keyframe_lfd.run import seed_streams
-    from keyframe_lfd.sim import make_env
+    from keyframe_lfd.run import make_skill_env, seed_streams
 
     if args.skill.startswith(SKILL_PREFIX):
         return _render_metaworld(args)
-    if args.camera is not None:
-        print(
-            f"error: --camera: Meta-World's; {args.skill} films its side and overhead views",
-            file=sys.stderr,
-        )
-        return 2
     goal = None
+    # make_skill_env refuses a --camera: our skills film their side and overhead views
     if args.model is not None:
         action = _load_model(ActionModel, args.model)
-        env = make_env(args.skill, **_conditions(args).env())
+        env = make_skill_env(args.skill, _conditions(args), camera=args.camera)
     else:  # a demonstration file is read (and checked) before the simulation starts
         setup = _models(args) if args.demos else None
-        env = make_env(args.skill, **_conditions(args).env())
+        env = make_skill_env(args.skill, _conditions(args), camera=args.camera)
         setup = setup or _models(args, env)
         action, goal = setup.action_model, setup.goal_model
     recorder = _open_recorder(args.rerun, f"render {args.skill} seed {args.seed}")
@@ -227,7 +221,6 @@ def _render_metaworld(args: argparse.Namespace) -> int:
     from keyframe_lfd.adapters.metaworld import LAYOUT
     from keyframe_lfd.models import ActionModel
     from keyframe_lfd.run import make_skill_env, seed_streams
-    from keyframe_lfd.sim.video import save_video
 
     if args.rerun is not None:
         print(
@@ -250,16 +243,12 @@ def _render_metaworld(args: argparse.Namespace) -> int:
             )
         rng = seed_streams(args.seed).view
         keyframes = action.mean_keyframes() if args.mean else action.sample(1.0, rng)
-        frames = env.reset(rng)
-        dt = env.env.dt
-        stride = max(1, round(1.0 / (args.fps * dt)))
-        images, ex = env.render_execution(
-            ActionModel.to_robot_frame(keyframes, frames, action.layout), stride=stride
-        )
+        robot = ActionModel.to_robot_frame(keyframes, env.reset(rng), action.layout)
+        stride = max(1, round(1.0 / (args.fps * env.env.dt)))
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        ex = _film_metaworld(env, robot, args.out, stride)
     finally:
         env.close()
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    save_video([im[::2, ::2] for im in images], args.out, fps=1.0 / (stride * dt))
     print(f"wrote {args.out}: {'success' if ex.success else 'failure'} ({ex.reason})")
     return 0
 
@@ -600,25 +589,31 @@ def _before_after_video(spec: Any, out: Path) -> list[Path]:
 METAWORLD_CAMERA = "corner"
 
 
+def _film_metaworld(env: Any, keyframes_robot: Any, path: Path, stride: int) -> Any:
+    """Execute keyframes in a Meta-World environment made with a camera and write its frames,
+    one every ``stride`` steps at half resolution, playing in simulated time; the Execution."""
+    from keyframe_lfd.sim.video import save_video
+
+    images, ex = env.render_execution(keyframes_robot, stride=stride)
+    save_video([im[::2, ::2] for im in images], path, fps=1.0 / (stride * env.env.dt))
+    return ex
+
+
 def _metaworld_video(spec: Any, out: Path) -> list[Path]:
     """A Meta-World run's before.gif and after.gif: the initial and the final model's mean
     keyframes executed at one placement (drawn from the seed's view stream) and filmed by
     Meta-World's ``corner`` camera, a frame every 4 steps at half resolution."""
-    from keyframe_lfd.adapters.metaworld import LAYOUT, SKILL_PREFIX, MetaWorldConfig, make_env
-    from keyframe_lfd.run import final_keyframes, seed_streams
-    from keyframe_lfd.sim.video import save_video
+    from keyframe_lfd.adapters.metaworld import LAYOUT
+    from keyframe_lfd.run import SIMULATION, final_keyframes, make_skill_env, seed_streams
 
-    task = spec.skill.removeprefix(SKILL_PREFIX)
-    env = make_env(task, MetaWorldConfig.from_settings(spec.metaworld), camera=METAWORLD_CAMERA)
-    stride = 4
+    env = make_skill_env(spec.skill, SIMULATION, spec.metaworld, camera=METAWORLD_CAMERA)
     written = []
     try:
         for name, which in (("before", "initial"), ("after", "final")):
             frames = env.reset(seed_streams(spec.seed).view)  # the same placement for both
             robot = LAYOUT.to_robot_frame(final_keyframes(out, which), frames)
-            images, _ = env.render_execution(robot, stride=stride)
             path = out / f"{name}.gif"
-            save_video([im[::2, ::2] for im in images], path, fps=1.0 / (stride * env.env.dt))
+            _film_metaworld(env, robot, path, stride=4)
             written.append(path)
     finally:
         env.close()

@@ -19,6 +19,15 @@ checked). A dict's ``"features"`` key learns and scores on some of the goal keyf
 features only (:func:`keyframe_lfd.adapters.metaworld.goal_features`), per object any of ``g``
 (position minus the goal's), ``s`` (minus its start) and ``q`` (quaternion), e.g.
 ``{"features": "gs"}``.
+
+``--contrasts 0.1,0.5`` also scores the same goal models with other contrasts of the default
+rule (the threshold only: ``median(loo) - c * (median(loo) - median(null))``, no refit). Several
+folders pool their runs.
+
+``--otsu`` also scores a threshold that needs no oracle: Otsu's split of the run's own monitored
+scores, each as a distance ``sqrt(median(loo) - log-likelihood)`` clipped to the null's (a
+success and a failure should fall on either side of the widest gap). It is offline, with every
+score of the run known, so it bounds what such a rule could do online.
 """
 
 from __future__ import annotations
@@ -55,6 +64,20 @@ def _best(ll: np.ndarray, oracle: np.ndarray) -> tuple[float, float, float]:
     return float(acc.max()), float(best.min()), float(best.max())
 
 
+def otsu_threshold(ll: np.ndarray, loo: float, null: float) -> float | None:
+    """Otsu's split of scores ``ll`` (n,) as distances from the held-out median ``loo``, clipped
+    at the null's; as a log-likelihood threshold, or None for fewer than 4 finite scores."""
+    gap = max(loo - null, 0.0)
+    x = np.sort(np.sqrt(np.clip(loo - ll[np.isfinite(ll)], 0.0, gap)))
+    if x.size < 4:
+        return None
+    i = np.arange(1, x.size)  # the split before x[i]
+    c = np.cumsum(x)
+    mean_a, mean_b = c[:-1] / i, (c[-1] - c[:-1]) / (x.size - i)
+    k = int(np.argmax(i * (x.size - i) * (mean_a - mean_b) ** 2))
+    return float(loo - ((x[k] + x[k + 1]) / 2) ** 2)
+
+
 #: The groups of a goal keyframe's 10 features per object (goal_features).
 _GROUPS = {"g": (0, 1, 2), "s": (3, 4, 5), "q": (6, 7, 8, 9)}
 
@@ -87,17 +110,25 @@ def _executions_again(task: str, items: list[dict], config: Any) -> list[np.ndar
 def main(argv: list[str] | None = None) -> int:
     warnings.filterwarnings("ignore", module="metaworld")
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("folder", type=Path, help="an experiment metaworld folder of dev seeds")
+    p.add_argument(
+        "folders", type=Path, nargs="+", help="experiment metaworld folders of dev seeds"
+    )
     p.add_argument("--refit", default=None, help="';'-separated GoalModel.learn keyword dicts")
+    p.add_argument("--otsu", action="store_true", help="also score Otsu's split of each run")
+    p.add_argument("--contrasts", default="", help="other contrasts to score, comma-separated")
     a = p.parse_args(argv)
     from keyframe_lfd.adapters.metaworld import TOPOLOGY, MetaWorldConfig
     from keyframe_lfd.models import GoalModel
 
     variants = [ast.literal_eval(v) for v in a.refit.split(";")] if a.refit else []
     totals: dict[tuple[str, str], list[int]] = defaultdict(lambda: [0, 0])
-    runs = sorted(a.folder.glob("runs/*/seed_*"))
-    if not runs:
-        p.error(f"{a.folder}: expected runs/<variant>/seed_<n>/, found none")
+    contrasts = [float(c) for c in a.contrasts.split(",") if c.strip()]
+    runs = []
+    for folder in a.folders:
+        found = sorted(folder.glob("runs/*/seed_*"))
+        if not found:
+            p.error(f"{folder}: expected runs/<variant>/seed_<n>/, found none")
+        runs += found
     for run in runs:
         spec = json.loads((run / "config.json").read_text())
         seed, task = int(spec["seed"]), spec["skill"].removeprefix("metaworld:")
@@ -127,6 +158,14 @@ def main(argv: list[str] | None = None) -> int:
         totals[(task, "default")][1] += len(ll)
         totals[(task, "best threshold")][0] += int(round(best * len(ll)))
         totals[(task, "best threshold")][1] += len(ll)
+        for c in contrasts:
+            totals[(task, f"contrast {c}")][0] += int(np.sum((ll > loo - c * gap) == oracle))
+            totals[(task, f"contrast {c}")][1] += len(ll)
+        if a.otsu:
+            tau = otsu_threshold(ll, loo, null)
+            tau = goal.threshold if tau is None else tau
+            totals[(task, "otsu")][0] += int(np.sum((ll > tau) == oracle))
+            totals[(task, "otsu")][1] += len(ll)
         if variants:
             idx = [i for i, it in enumerate(items) if it["log_likelihood"] is not None]
             config = MetaWorldConfig(**spec["metaworld"]["config"])

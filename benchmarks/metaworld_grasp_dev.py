@@ -11,6 +11,12 @@ relative to the object at that demonstration's placement, and the mean path's gr
 put in the same placements' frames. Runs in the Meta-World venv::
 
     .venv-metaworld/bin/python benchmarks/metaworld_grasp_dev.py --seeds 50,51,52
+
+``--shift-grasp -8,-4,0,4,8`` measures instead how far the grasp may be off: each
+demonstration's own keyframes, executed again at its own placement with its grasp keyframe
+(``grasp_index``) moved along the object frame's ``--axis`` by each shift (mm; with
+``--approach`` every keyframe before it too, as a model whose approach is off), and the successes
+per shift (the demonstrations succeed unshifted, by construction).
 """
 
 from __future__ import annotations
@@ -67,6 +73,31 @@ def mean_path_report(setup, env, seed: int, samples: int) -> None:
         print(_mm("mean path's, same frames", path))
 
 
+def shift_grasp_report(
+    setup, env, shifts_mm: list[float], axis: int, approach: bool = False
+) -> dict[float, list[bool]]:
+    """Each demonstration's keyframes with the grasp moved by each shift along ``axis``,
+    executed at the demonstration's own placement: the oracle's verdicts per shift. With
+    ``approach``, every keyframe before the grasp moves with it."""
+    from keyframe_lfd.models import ActionModel
+
+    out: dict[float, list[bool]] = {s: [] for s in shifts_mm}
+    for d in setup.demos:
+        keys = np.asarray(d.action_keyframes, dtype=float)
+        k = grasp_index(np.asarray(d.ee_poses))
+        if k is None:
+            continue
+        for s in shifts_mm:
+            moved = keys.copy()
+            moved[k, axis] += s / 1000.0
+            if approach:
+                moved[:k, axis] += s / 1000.0
+            frames = env.place(d.info["placement_seed"])
+            robot = ActionModel.to_robot_frame(moved, frames, setup.action_model.layout)
+            out[s].append(bool(env.execute(robot).success))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     warnings.filterwarnings("ignore", module="metaworld")
     from keyframe_lfd.environment import attempt
@@ -76,6 +107,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--task", default="box-close-v3")
     p.add_argument("--seeds", default="50,51,52", help="development seeds (comma-separated)")
     p.add_argument("--samples", type=int, default=10)
+    p.add_argument("--shift-grasp", default="", help="shifts of the grasp keyframe, mm")
+    p.add_argument(
+        "--approach", action="store_true", help="move the keyframes before the grasp too"
+    )
+    p.add_argument("--axis", type=int, default=1, choices=(0, 1, 2), help="0 x, 1 y, 2 z")
     a = p.parse_args(argv)
     seeds = [int(s) for s in a.seeds.split(",")]
     if any(s < 50 for s in seeds):
@@ -83,6 +119,24 @@ def main(argv: list[str] | None = None) -> int:
     skill = "metaworld:" + a.task
     env = make_skill_env(skill)
     rows: dict[str, list[np.ndarray]] = {"success": [], "failure": []}
+    shifts = [float(x) for x in a.shift_grasp.split(",") if x.strip()]
+    if shifts:
+        totals: dict[float, list[bool]] = {s: [] for s in shifts}
+        try:
+            for seed in seeds:
+                setup = prepare_skill(skill, "good", 10, seed, env=env)
+                for s, ok in shift_grasp_report(setup, env, shifts, a.axis, a.approach).items():
+                    totals[s] += ok
+                    print(
+                        f"seed {seed}: grasp {s:+5.1f} mm along {'xyz'[a.axis]}: "
+                        f"{sum(ok)}/{len(ok)} succeed",
+                        flush=True,
+                    )
+        finally:
+            env.close()
+        for s, ok in totals.items():
+            print(f"{a.task}: grasp {s:+5.1f} mm along {'xyz'[a.axis]}: {sum(ok)}/{len(ok)}")
+        return 0
     try:
         for seed in seeds:
             setup = prepare_skill(skill, "good", 10, seed, env=env)

@@ -120,26 +120,20 @@ def main(argv: list[str] | None = None) -> int:
     env = make_skill_env(skill)
     rows: dict[str, list[np.ndarray]] = {"success": [], "failure": []}
     shifts = [float(x) for x in a.shift_grasp.split(",") if x.strip()]
-    if shifts:
-        totals: dict[float, list[bool]] = {s: [] for s in shifts}
-        try:
-            for seed in seeds:
-                setup = prepare_skill(skill, "good", 10, seed, env=env)
-                for s, ok in shift_grasp_report(setup, env, shifts, a.axis, a.approach).items():
-                    totals[s] += ok
-                    print(
-                        f"seed {seed}: grasp {s:+5.1f} mm along {'xyz'[a.axis]}: "
-                        f"{sum(ok)}/{len(ok)} succeed",
-                        flush=True,
-                    )
-        finally:
-            env.close()
-        for s, ok in totals.items():
-            print(f"{a.task}: grasp {s:+5.1f} mm along {'xyz'[a.axis]}: {sum(ok)}/{len(ok)}")
-        return 0
+    totals: dict[float, list[bool]] = {s: [] for s in shifts}
+    along = "xyz"[a.axis]
     try:
         for seed in seeds:
             setup = prepare_skill(skill, "good", 10, seed, env=env)
+            if shifts:  # how far the grasp may be off, instead of where the model grasps
+                for s, ok in shift_grasp_report(setup, env, shifts, a.axis, a.approach).items():
+                    totals[s] += ok
+                    print(
+                        f"seed {seed}: grasp {s:+5.1f} mm along {along}: "
+                        f"{sum(ok)}/{len(ok)} succeed",
+                        flush=True,
+                    )
+                continue
             mean_path_report(setup, env, seed, a.samples)
             rng = np.random.default_rng([seed, 1])
             for _ in range(a.samples):
@@ -151,6 +145,10 @@ def main(argv: list[str] | None = None) -> int:
                     rows["success" if out.oracle else "failure"].append(off)
     finally:
         env.close()
+    if shifts:
+        for s, ok in totals.items():
+            print(f"{a.task}: grasp {s:+5.1f} mm along {along}: {sum(ok)}/{len(ok)}")
+        return 0
     print(f"{a.task}, seeds {seeds}: grasp position - object position at the placement (mm)")
     for name, offs in rows.items():
         print(_mm(name, offs) if offs else f"  {name:24s} none")

@@ -154,18 +154,16 @@ def main(argv: list[str] | None = None) -> int:
             f"null {null:7.1f}",
             flush=True,
         )
-        totals[(task, "default")][0] += int(round(acc * len(ll)))
-        totals[(task, "default")][1] += len(ll)
-        totals[(task, "best threshold")][0] += int(round(best * len(ll)))
-        totals[(task, "best threshold")][1] += len(ll)
+        correct = {  # of this run's len(ll) verdicts, per threshold or goal model
+            "default": int(round(acc * len(ll))),
+            "best threshold": int(round(best * len(ll))),
+        }
         for c in contrasts:
-            totals[(task, f"contrast {c}")][0] += int(np.sum((ll > loo - c * gap) == oracle))
-            totals[(task, f"contrast {c}")][1] += len(ll)
+            correct[f"contrast {c}"] = int(np.sum((ll > loo - c * gap) == oracle))
         if a.otsu:
             tau = otsu_threshold(ll, loo, null)
             tau = goal.threshold if tau is None else tau
-            totals[(task, "otsu")][0] += int(np.sum((ll > tau) == oracle))
-            totals[(task, "otsu")][1] += len(ll)
+            correct["otsu"] = int(np.sum((ll > tau) == oracle))
         if variants:
             idx = [i for i, it in enumerate(items) if it["log_likelihood"] is not None]
             config = MetaWorldConfig(**spec["metaworld"]["config"])
@@ -181,8 +179,10 @@ def main(argv: list[str] | None = None) -> int:
                 )
                 g = np.zeros(len(items), dtype=bool)  # a refused execution: rejected by any
                 g[idx] = [gm.monitor(q[:, cols]) for q in Q]
-                totals[(task, str(v))][0] += int(np.sum(g == oracle))
-                totals[(task, str(v))][1] += len(items)
+                correct[str(v)] = int(np.sum(g == oracle))
+        for name, n in correct.items():
+            totals[(task, name)][0] += n
+            totals[(task, name)][1] += len(ll)
     print()
     names = list(dict.fromkeys(k[1] for k in totals))
     tasks = list(dict.fromkeys(k[0] for k in totals))

@@ -813,3 +813,25 @@ def test_baseline_run_folder(push_goal, push_action, tmp_path):
     from keyframe_lfd.report import write_report
 
     assert "cma-es" in write_report(tmp_path).read_text()  # the run report reads it
+
+
+def test_accepted_samples_count_the_accepted_rollouts_only(push_goal, push_action, tmp_path):
+    """An update's ``accepted_samples`` is the running count of rollouts the goal model
+    accepted, and ``sample_acceptance_rate`` the share in its batch; the evaluations of the
+    mean (which the goal model also accepts) are not samples. Counted here from the log."""
+    cfg = BaselineConfig("cma-es", n_updates=4, n_rollouts=5, n_eval=4)
+    run_baseline(push_goal, push_action, PushEnv(), cfg, rng=2, out_dir=tmp_path)
+    log = read_log(tmp_path / "log.jsonl")
+    episodes = [r for r in log if r["type"] == "episode"]
+    accepted, counts, rates = 0, [], []
+    for e in range(1, cfg.n_updates + 1):
+        batch = [bool(r["g"]) for r in log if r["type"] == "iteration" and r["episode"] == e]
+        assert len(batch) == cfg.n_rollouts
+        accepted += sum(batch)
+        counts.append(accepted)
+        rates.append(sum(batch) / len(batch))
+    assert [r["accepted_samples"] for r in episodes] == [0, *counts]
+    assert_allclose([r["sample_acceptance_rate"] for r in episodes[1:]], rates)
+    assert episodes[0]["sample_acceptance_rate"] is None
+    # the test can tell: some evaluations were accepted too
+    assert sum(bool(a["g"]) for r in episodes for a in r["evaluation"]) > 0

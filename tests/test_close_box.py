@@ -76,6 +76,48 @@ def test_lid_released_before_vertical_falls_open_onto_its_stop(clb):
     assert trace[-1] == pytest.approx(math.degrees(cb.LID_MAX_OPEN), abs=0.5)
 
 
+def _gravity_torque(env, angle_deg: float) -> float:
+    """The torque gravity puts on the resting lid at ``angle_deg`` (N m, + opens it), as
+    MuJoCo's own inverse dynamics give it: the bias force at rest, sign flipped."""
+    qadr, dof = _lid(env)
+    env.reset(np.random.default_rng(50))
+    env.data.qpos[qadr] = math.radians(angle_deg)
+    env.data.qvel[:] = 0.0
+    mujoco.mj_forward(env.model, env.data)
+    return -float(env.data.qfrc_bias[dof])
+
+
+def test_lid_balances_only_within_a_degree_or_two_of_its_balance_point(clb):
+    """Dry friction holds the lid only where gravity's torque is below it: from the torque
+    curve (MuJoCo's inverse dynamics, not the skill's code) the balance point and the band of
+    angles where |torque| <= frictionloss; the band is under 2 deg each side (the module's
+    asin(1/50) = 1.2 deg), and the lid released 1.5 deg beyond it on either side falls away
+    (shut, or onto its open stop). Five times the friction widens the band to 6 deg: caught."""
+    _, dof = _lid(clb)
+    friction = clb.model.dof_frictionloss[dof]
+    lo, hi = 60.0, 120.0  # the balance point: where gravity's torque changes sign
+    assert _gravity_torque(clb, lo) < 0 < _gravity_torque(clb, hi)
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if _gravity_torque(clb, mid) < 0 else (lo, mid)
+    balance = 0.5 * (lo + hi)
+    # the half-widths of the band: the angle where |torque| reaches the friction, by bisection
+    widths = []
+    for side in (-1.0, 1.0):
+        a, b = 0.0, 30.0
+        for _ in range(40):
+            mid = 0.5 * (a + b)
+            a, b = (
+                (mid, b) if abs(_gravity_torque(clb, balance + side * mid)) < friction else (a, mid)
+            )
+        widths.append(0.5 * (a + b))
+    assert max(widths) < 2.0, widths
+    closed = release(clb, balance - max(widths) - 1.5, 2.0)
+    assert closed[-1] <= 2.0, closed[-1]
+    opened = release(clb, balance + max(widths) + 1.5, 2.0)
+    assert opened[-1] == pytest.approx(math.degrees(cb.LID_MAX_OPEN), abs=0.5)
+
+
 def test_lid_rests_where_it_starts(clb):
     trace = release(clb, math.degrees(cb.LID_START_OPEN), 1.0)
     assert np.ptp(trace) < 0.2

@@ -68,6 +68,34 @@ def test_a_rotated_first_frame_rotates_the_position_only():
     assert_allclose(R, [[0.5, 0.1, 0.2, 0.3]], atol=1e-15)  # x of the object is y of the robot
 
 
+def test_a_blended_keyframe_takes_its_rotation_from_the_first_frame():
+    """Two rotated frames: the keyframe's frame is the blended origin with the *first* frame's
+    rotation, so its position turns and its orientation composes with that rotation only;
+    expected values from scipy's Rotation, not from geometry."""
+    from scipy.spatial.transform import Rotation
+
+    layout = KeyframeLayout(frames=("object", "goal"))
+    r_obj = Rotation.from_euler("xyz", [0.3, -0.2, 1.1])
+    r_goal = Rotation.from_euler("xyz", [-1.0, 0.4, -0.5])
+    t_obj, t_goal = np.array([0.4, -0.1, 0.05]), np.array([0.6, 0.3, 0.2])
+
+    def pose(t, r):
+        x, y, z, w = r.as_quat()
+        return np.array([*t, w, x, y, z])
+
+    frames = np.stack([pose(t_obj, r_obj), pose(t_goal, r_goal)])
+    r_kf = Rotation.from_euler("xyz", [0.5, 0.1, -0.7])
+    X = np.array([[0.02, -0.03, 0.1, *pose(np.zeros(3), r_kf)[3:], w] for w in (0.0, 0.3, 1.0)])
+    R = layout.to_robot_frame(X, frames)
+    for row, w in zip(R, (0.0, 0.3, 1.0), strict=True):
+        origin = (1 - w) * t_obj + w * t_goal
+        assert_allclose(row[:3], origin + r_obj.apply(X[0, :3]), atol=1e-12)
+        expected = pose(np.zeros(3), r_obj * r_kf)[3:]
+        assert_allclose(abs(np.dot(row[3:7], expected)), 1.0, atol=1e-12)
+        assert row[7] == w
+    assert_allclose(layout.to_object_frame(R, frames), X, atol=1e-12)
+
+
 def test_a_pose_with_extra_dimensions_composes_like_a_pose():
     rng = np.random.default_rng(1)
     P = random_poses(rng, 4)

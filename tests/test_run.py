@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from numpy.testing import assert_array_equal
 
 from keyframe_lfd import run
 from keyframe_lfd.baselines import BaselineConfig
@@ -163,6 +164,27 @@ def test_two_seeds_give_two_runs(method, fake_world, tmp_path):
     assert log(tmp_path / "a again") == la
 
 
+@pytest.mark.parametrize("method", ["alg1", "power"])
+def test_run_one_gives_the_method_the_algorithm_stream(method, fake_world, tmp_path, monkeypatch):
+    """The generator a method draws from is child 1 of the seed's SeedSequence (the algorithm
+    stream), not the teacher's (0) or the view's (2): its first draws, computed by numpy alone."""
+    seen = {}
+
+    class Seen(Exception):
+        pass
+
+    def capture(*args, rng, **kwargs):
+        seen["draws"] = rng.random(4)
+        raise Seen
+
+    monkeypatch.setattr(run, "self_improve", capture)
+    monkeypatch.setattr(run, "run_baseline", capture)
+    with pytest.raises(Seen):
+        run_one(small_spec(method, seed=5), tmp_path / "run")
+    children = np.random.SeedSequence(5).spawn(3)
+    assert_array_equal(seen["draws"], np.random.default_rng(children[1]).random(4))
+
+
 def test_run_one_refuses_what_the_folder_contradicts(fake_world, tmp_path):
     spec = small_spec("alg1")
     with pytest.raises(ValueError, match="no run to resume"):
@@ -182,6 +204,13 @@ def test_run_one_refuses_what_the_folder_contradicts(fake_world, tmp_path):
             (killed / "summary.json").read_text().replace('"done": true', '"done": false')
         )
         run_one(other, killed)
+    # nor by another kind of demonstrations or another skill with the same seed
+    for changed, says in (
+        ({"kind": "good"}, "close-box good seed 3"),
+        ({"skill": "pour"}, "pour bad"),
+    ):
+        with pytest.raises(ValueError, match=f"is close-box bad seed 3, not {says}"):
+            run_one(dataclasses.replace(spec, **changed), tmp_path / "done")
 
 
 def test_every_entry_point_names_a_skill_that_is_not_registered(tmp_path, capsys):

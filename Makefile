@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: run test lint bench results clean check-lerobot check-metaworld
+.PHONY: run test lint bench results clean check-lerobot check-metaworld mutate
 
 # the pinned versions of constraints.txt (scripts/update_constraints.sh refreshes them);
 # `make install CONSTRAINTS=` takes the newest releases instead
@@ -27,6 +27,19 @@ TEST_WORKERS ?= auto
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
+
+# Mutation testing (not part of `make test`): mutmut plants one bug at a time in each module the
+# results rest on and runs the tests that mirror it; prints each module's score and writes
+# docs/mutation/README.md. `make mutate MODULES="layout metrics"` runs some; reruns are incremental.
+MUTATE_STAMP := $(VENV)/.installed-mutate
+MODULES ?=
+
+$(MUTATE_STAMP): $(STAMP)
+	$(BIN)/pip install $(if $(CONSTRAINTS),-c $(CONSTRAINTS)) -e '.[test,mutate]'
+	touch $(MUTATE_STAMP)
+
+mutate: $(MUTATE_STAMP)
+	$(BIN)/python scripts/mutate.py $(MODULES)
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks scripts

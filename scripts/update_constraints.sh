@@ -25,7 +25,7 @@ if [ "${1:-}" = "--lerobot" ]; then
 fi
 "$PYTHON" -m venv "$tmp/venv"
 "$tmp/venv/bin/pip" install -q --upgrade pip
-"$tmp/venv/bin/pip" install -q -e '.[test]'
+"$tmp/venv/bin/pip" install -q -e '.[test,mutate]'
 {
   echo "# The versions \`make install\` (and so \`make run\`, \`make test\` and CI) installs: a release"
   echo "# that appears on the package index between two runs changes nothing until this file does."

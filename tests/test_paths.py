@@ -1,0 +1,142 @@
+"""Tests of keyframe_lfd.paths: every search against brute force over all paths and walks of
+small random models (itertools, probabilities multiplied directly, no costs)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_array_equal
+
+from keyframe_lfd.paths import PROB_EPS, best_walk, most_likely_path, path_costs
+
+
+def random_model(rng, n, zeros=0.3):
+    """start, transmat, end of n states, some entries exactly 0 (and a state that is neither
+    prior nor terminal), rows normalised."""
+    A = rng.uniform(0.05, 1.0, (n, n)) * (rng.random((n, n)) > zeros)
+    A[np.arange(n), (np.arange(n) + 1) % n] += 0.1  # a cycle: every state reaches every other
+    A /= A.sum(axis=1, keepdims=True)
+    start = rng.uniform(0.05, 1.0, n) * (rng.random(n) > 0.4)
+    end = rng.uniform(0.05, 1.0, n) * (rng.random(n) > 0.4)
+    start[rng.integers(n)] += 0.5
+    end[rng.integers(n)] += 0.5
+    return start / start.sum(), A, end / end.sum()
+
+
+def probability(path, start, A, end):
+    """start[s_1] prod A[s_{t-1}, s_t] end[s_L], zero with a self-loop or an epsilon factor."""
+    if start[path[0]] <= PROB_EPS or end[path[-1]] <= PROB_EPS:
+        return 0.0
+    p = start[path[0]] * end[path[-1]]
+    for a, b in itertools.pairwise(path):
+        p = 0.0 if a == b else p * A[a, b]
+    return p
+
+
+def best_of(paths, start, A, end):
+    scored = [(probability(p, start, A, end), list(p)) for p in paths]
+    best = max(scored, key=lambda s: s[0], default=(0.0, []))
+    return best[1] if best[0] > 0 else []
+
+
+def simple_paths(n, lo=1):
+    for L in range(lo, n + 1):
+        yield from itertools.permutations(range(n), L)
+
+
+def walks(n, lo, hi):
+    for L in range(lo, hi + 1):
+        yield from itertools.product(range(n), repeat=L)
+
+
+def test_path_costs_are_minus_log_with_epsilon_and_no_self_loops():
+    start = np.array([0.5, PROB_EPS, 2 * PROB_EPS, 0.5 - 3 * PROB_EPS])
+    end = np.array([0.0, 0.25, 0.25, 0.5])
+    A = np.full((4, 4), 0.25)
+    c_start, c_end, c_a = path_costs(start, A, end)
+    assert c_start[1] == np.inf  # at epsilon: not a prior state
+    assert c_start[2] == pytest.approx(-math.log(2 * PROB_EPS))
+    assert c_start[0] == pytest.approx(math.log(2)) and c_end[3] == pytest.approx(math.log(2))
+    assert c_end[0] == np.inf
+    assert_array_equal(np.diag(c_a), np.inf)
+    off = ~np.eye(4, dtype=bool)
+    np.testing.assert_allclose(c_a[off], math.log(4))
+    assert start[1] == PROB_EPS  # the inputs are left as they were
+    assert A[0, 0] == 0.25
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_the_most_likely_path_is_the_most_probable_simple_path(seed):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 6))
+    start, A, end = random_model(rng, n)
+    expected = best_of(simple_paths(n), start, A, end)
+    assert most_likely_path(start, A, end) == expected
+    # no simple path of the unconstrained search is beaten by a walk (costs are non-negative)
+    assert probability(expected, start, A, end) >= probability(
+        best_of(walks(n, 1, n + 1), start, A, end), start, A, end
+    ) * (1 - 1e-12)
+
+
+@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("min_length", [2, 3, 4])
+def test_a_minimum_length_takes_the_best_long_enough_simple_path(seed, min_length):
+    rng = np.random.default_rng(100 + seed)
+    n = int(rng.integers(3, 6))
+    start, A, end = random_model(rng, n)
+    expected = best_of(simple_paths(n, lo=min_length), start, A, end)
+    if not expected:  # no simple path is that long: the best walk of L .. L + n - 1 states
+        expected = best_of(walks(n, min_length, min_length + n - 1), start, A, end)
+    assert most_likely_path(start, A, end, min_length=min_length) == expected
+
+
+def test_longer_than_the_states_a_walk_revisits_them():
+    rng = np.random.default_rng(7)
+    start, A, end = random_model(rng, 3, zeros=0.0)
+    path = most_likely_path(start, A, end, min_length=5)
+    assert path == best_of(walks(3, 5, 7), start, A, end)
+    assert len(path) >= 5 and all(a != b for a, b in itertools.pairwise(path))
+
+
+def test_with_no_long_walk_the_longest_simple_path_is_taken():
+    """A chain 0 -> 1 -> 2 with no way back: no walk of 5 states, the longest path is 3."""
+    start = np.array([1.0, 0.0, 0.0])
+    end = np.array([0.2, 0.3, 0.5])
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    A[2, 2] = 1.0  # a self-loop, which a path never takes
+    assert most_likely_path(start, A, end, min_length=5) == [0, 1, 2]
+    assert most_likely_path(start, A, end, min_length=2) == [0, 1, 2]  # 0.5 beats 0 -> 1's 0.3
+    assert most_likely_path(start, A, end) == [0, 1, 2]
+    end2 = np.array([0.9, 0.07, 0.03])
+    assert most_likely_path(start, A, end2) == [0]  # the one-state path, unconstrained
+    assert most_likely_path(start, A, end2, min_length=2) == [0, 1]  # 0.07 against 0.03
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_best_walk_is_the_most_probable_walk(seed):
+    rng = np.random.default_rng(200 + seed)
+    n = int(rng.integers(2, 5))
+    start, A, end = random_model(rng, n)
+    costs = path_costs(start, A, end)
+    for lo, hi in ((1, 1), (1, 3), (2, 4), (3, 5)):
+        assert best_walk(lo, hi, *costs) == best_of(walks(n, lo, hi), start, A, end), (lo, hi)
+
+
+def test_best_walk_of_lengths_that_exist_nowhere_is_empty():
+    start, end = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+    A = np.array([[0.0, 1.0], [0.0, 0.0]])  # 0 -> 1 only: every walk has 2 states
+    costs = path_costs(start, A, end)
+    assert best_walk(3, 4, *costs) == []
+    assert best_walk(1, 1, *costs) == []
+    assert best_walk(1, 2, *costs) == [0, 1]
+
+
+@pytest.mark.parametrize("min_length", [1, 2, 4])
+def test_no_prior_state_reaching_a_terminal_one_is_an_error(min_length):
+    start, end = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    A = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 2 is unreachable
+    with pytest.raises(RuntimeError, match="no path from a prior state to a terminal state"):
+        most_likely_path(start, A, end, min_length=min_length)

@@ -69,12 +69,7 @@ TARGETS: dict[str, Target] = {
         ("tests/test_close_box.py",),
         why="the box's oracle and its physical constants",
     ),
-    "pour": Target(
-        "sim/skills/pour.py",
-        ("tests/test_skills.py",),
-        functions=("PourSkill.outcome", "PourSkill.*state*", "*count*", "*pellet*"),
-        why="the pour's oracle",
-    ),
+    "pour": Target("sim/skills/pour.py", ("tests/test_pour.py",), why="the pour's oracle"),
     "baselines": Target(
         "baselines.py",
         ("tests/test_baselines.py",),

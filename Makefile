@@ -39,7 +39,7 @@ $(MUTATE_STAMP): $(STAMP)
 	touch $(MUTATE_STAMP)
 
 mutate: $(MUTATE_STAMP)
-	$(BIN)/python scripts/mutate.py $(MODULES)
+	$(BIN)/python scripts/mutate.py --constants $(MODULES)
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks scripts

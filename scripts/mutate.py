@@ -7,13 +7,14 @@ mutants that a test kills; the equivalent ones (no behaviour can tell them apart
 their reason in ``docs/mutation/equivalent/<module>.toml``. The scores, the survivors and the
 equivalents are written to ``docs/mutation/README.md``.
 
-    python scripts/mutate.py                 # every module, then the report
+    python scripts/mutate.py --constants     # every module and the constants, then the report
     python scripts/mutate.py layout metrics  # some modules (the report keeps the others' rows)
     python scripts/mutate.py --report-only   # the report from the work folders as they are
     python scripts/mutate.py --list          # the modules, their sources and tests
 
-mutmut mutates function and method bodies, not module-level assignments: a module's physical
-constants are pinned by their own tests (named in the report), not counted here.
+mutmut mutates function and method bodies, not module-level assignments: a skill's physical
+constants (numbers bound at module level) are each run at 5 and 1/5 times their value, one at a
+time, against the same tests, and reported beside the score.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ class Target:
     tests: tuple[str, ...]
     functions: tuple[str, ...] = ()
     why: str = ""
+    constants: bool = False
 
 
 #: the modules whose numbers the published results rest on (issue: "Tests that catch")
@@ -68,8 +70,14 @@ TARGETS: dict[str, Target] = {
         "sim/skills/close_box.py",
         ("tests/test_close_box.py",),
         why="the box's oracle and its physical constants",
+        constants=True,
     ),
-    "pour": Target("sim/skills/pour.py", ("tests/test_pour.py",), why="the pour's oracle"),
+    "pour": Target(
+        "sim/skills/pour.py",
+        ("tests/test_pour.py",),
+        why="the pour's oracle and its physical constants",
+        constants=True,
+    ),
     "baselines": Target(
         "baselines.py",
         ("tests/test_baselines.py",),
@@ -224,6 +232,67 @@ def _is_equivalent(eqs: list[dict[str, str]], function: str, diff: tuple[str, st
     return None
 
 
+#: each physical constant is run at these multiples of its value (the issue's 5x friction)
+CONSTANT_FACTORS = (5.0, 0.2)
+
+
+def _physical_constants(target: Target) -> list[tuple[str, int, int]]:
+    """The module's numeric module-level constants (an UPPER_CASE name bound to a number, or to
+    a tuple of numbers, colours ``*_RGB`` aside) and their lines: what mutmut does not mutate."""
+    import ast
+    import importlib
+
+    path = ROOT / "src" / "keyframe_lfd" / target.source
+    module = importlib.import_module("keyframe_lfd." + target.source[:-3].replace("/", "."))
+    out = []
+    for node in ast.parse(path.read_text()).body:
+        if not (isinstance(node, ast.Assign) and len(node.targets) == 1):
+            continue
+        name = getattr(node.targets[0], "id", "")
+        if not re.fullmatch(r"[A-Z][A-Z0-9_]*", name) or name.endswith("_RGB"):
+            continue
+        value = getattr(module, name, None)
+        items = value if isinstance(value, tuple) else (value,)
+        numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in items)
+        if numeric and any(v != 0 for v in items):  # scaling a zero changes nothing
+            out.append((name, node.lineno, node.end_lineno))
+    return out
+
+
+def run_constants(name: str, target: Target) -> list[dict]:
+    """Each physical constant scaled by each of :data:`CONSTANT_FACTORS`, one at a time, in a
+    copy of the package; killed when the mirrored tests fail."""
+    copy = WORK / name / "constants"
+    results = []
+    source = ROOT / "src" / "keyframe_lfd" / target.source
+    lines = source.read_text().splitlines(keepends=True)
+    for const, first, last in _physical_constants(target):
+        for factor in CONSTANT_FACTORS:
+            if copy.exists():
+                shutil.rmtree(copy)
+            shutil.copytree(ROOT / "src", copy / "src")
+            expr = "".join(lines[first - 1 : last]).split("=", 1)[1].strip()
+            # an integer (a count) stays an integer: rounded, at least 1
+            each = f"max(1, round({factor!r} * v)) if isinstance(v, int) else {factor!r} * v"
+            scaled = (
+                f"{const} = tuple(({each}) for v in {expr})\n"
+                if expr.startswith("(")
+                else f"{const} = (lambda v: {each})({expr})\n"
+            )
+            mutated = lines[: first - 1] + [scaled] + lines[last:]
+            (copy / "src" / "keyframe_lfd" / target.source).write_text("".join(mutated))
+            env = {**os.environ, "PYTHONPATH": str(copy / "src"), "MUJOCO_GL": "egl"}
+            cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider"]
+            cmd += ["-p", "no:randomly", "-p", "no:xdist", *target.tests]
+            proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+            killed = proc.returncode != 0
+            results.append({"constant": const, "factor": factor, "killed": killed})
+            print(f"   {const} x {factor:g}: {'killed' if killed else 'survived'}", flush=True)
+    if copy.exists():
+        shutil.rmtree(copy)
+    return results
+
+
 def score(name: str, target: Target) -> dict:
     """The module's tally: mutants, killed, equivalent (with reasons) and the survivors."""
     codes = _results(name, target)
@@ -261,7 +330,12 @@ def score(name: str, target: Target) -> dict:
         "survived": survivors,
         "not_checked": unchecked,
         "score": killed / counted if counted else None,
+        "constants": _read_json(WORK / name / "constants.json", []),
     }
+
+
+def _read_json(path: Path, default):
+    return json.loads(path.read_text()) if path.exists() else default
 
 
 def _cell(text: str) -> str:
@@ -281,27 +355,38 @@ def write_report(scores: dict[str, dict]) -> None:
         "non-equivalent mutants that a test kills (a failure, a timeout or a crash); the target is",
         f"{TARGET_SCORE:.0%}. Equivalent mutants change no behaviour any test could see; each is",
         "listed below with its reason (`docs/mutation/equivalent/<module>.toml`). mutmut mutates",
-        "function bodies only: module-level constants are not counted here.",
+        "function bodies only; a skill's physical constants (module-level numbers) are run by the",
+        "script itself at 5 and 1/5 times their value, one at a time, against the same tests.",
         "",
-        "| module | tests | mutants | killed | equivalent | survived | score |",
-        "|---|---|---:|---:|---:|---:|---:|",
+        "| module | tests | mutants | killed | equivalent | survived | score | constants x5, /5 |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for name in TARGETS:
         s = scores.get(name)
         if s is None:
-            lines.append(f"| {name} | | not run | | | | |")
+            lines.append(f"| {name} | | not run | | | | | |")
             continue
         sc = "-" if s["score"] is None else f"{s['score']:.1%}"
+        consts = s.get("constants") or []
+        cs = f"{sum(c['killed'] for c in consts)} of {len(consts)} killed" if consts else ""
         tests = ", ".join(Path(t).name for t in s["tests"])
         lines.append(
             f"| {name} | {tests} | {s['mutants']} | {s['killed']} | {len(s['equivalent'])} "
-            f"| {len(s['survived'])} | {sc} |"
+            f"| {len(s['survived'])} | {sc} | {cs} |"
         )
     for name in TARGETS:
         s = scores.get(name)
-        if not s or not (s["survived"] or s["equivalent"]):
+        lived = [c for c in (s or {}).get("constants", []) if not c["killed"]]
+        if not s or not (s["survived"] or s["equivalent"] or lived):
             continue
         lines += ["", f"## {name}", ""]
+        if lived:
+            lines += [
+                "Physical constants whose change no test noticed: "
+                + ", ".join(f"`{c['constant']}` x {c['factor']:g}" for c in lived)
+                + ".",
+                "",
+            ]
         if s["functions"]:
             lines += [f"Functions counted: {', '.join(s['functions'])}.", ""]
         if s["survived"]:
@@ -330,6 +415,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--list", action="store_true", help="print the modules and their tests")
     p.add_argument("--report-only", action="store_true", help="no mutmut run: the report only")
     p.add_argument("--fresh", action="store_true", help="forget earlier results of these modules")
+    p.add_argument(
+        "--constants",
+        action="store_true",
+        help="also run the skills' physical constants at 5x and 1/5 (make mutate does)",
+    )
     p.add_argument("--max-children", type=int, default=os.cpu_count() or 1, help="parallel mutants")
     args = p.parse_args(argv)
     unknown = [m for m in args.modules if m not in TARGETS]
@@ -355,6 +445,10 @@ def main(argv: list[str] | None = None) -> int:
             if before:  # mutmut keeps a result; the survivors meet today's tests again
                 print(f"   {len(before)} earlier survivors again", flush=True)
                 _mutmut(work, "run", "--max-children", str(args.max_children), *before)
+            if target.constants and args.constants:
+                print("   physical constants", flush=True)
+                out = json.dumps(run_constants(name, target), indent=1)
+                (work / "constants.json").write_text(out + "\n")
             print(f"   {time.perf_counter() - t0:.0f} s", flush=True)
         if (WORK / name).exists():
             fresh[name] = score(name, target)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import warnings
 
 import hmmlearn.hmm
 import numpy as np
@@ -14,7 +15,7 @@ from hypothesis.extra import numpy as hnp
 from numpy.testing import assert_allclose, assert_array_equal
 from scipy.optimize import linear_sum_assignment
 from scipy.special import logsumexp
-from scipy.stats import multivariate_normal
+from scipy.stats import multivariate_normal, norm
 
 from keyframe_lfd.hmm import GaussianHMM, check_sequences, select_by_bic
 
@@ -842,3 +843,833 @@ def test_ergodic_is_the_default_and_unchanged_by_the_option():
     assert a.topology == "ergodic"
     assert_array_equal(a.transmat_, b.transmat_)
     assert_array_equal(a.means_, b.means_)
+
+
+# ------------------------------------------------------------ sampling, paths, persistence
+@pytest.mark.parametrize("diag", [False, True])
+def test_a_draw_is_the_mean_plus_the_scaled_cholesky_factor_times_standard_normals(diag):
+    """sample draws z ~ N(0, I) from the generator, one row per step of the path, and returns
+    mu + sqrt(scale) L z with L the lower Cholesky factor of Sigma (here scipy's)."""
+    from scipy.linalg import cholesky
+
+    model = random_model(np.random.default_rng(21), n=3, d=3, diag=diag)
+    path = [2, 0, 2, 1]
+    z = np.random.default_rng(7).standard_normal((len(path), 3))
+    expected = [
+        model.means_[s] + np.sqrt(2.5) * cholesky(model.covars_[s], lower=True) @ z[t]
+        for t, s in enumerate(path)
+    ]
+    assert_allclose(model.sample(2.5, rng=7, path=path), expected, rtol=1e-12, atol=1e-12)
+    # the default scale is 1
+    assert_array_equal(model.sample(rng=7, path=path), model.sample(1.0, rng=7, path=path))
+
+
+@pytest.mark.parametrize("scale", [0.0, -1.0, float("inf"), float("nan")])
+def test_a_scale_that_is_not_finite_and_positive_raises(scale):
+    model = random_model(np.random.default_rng(22))
+    with pytest.raises(ValueError) as excinfo:
+        model.sample(scale, rng=0)
+    assert str(excinfo.value) == f"scale: expected a finite value > 0, got {scale!r}"
+
+
+@pytest.mark.parametrize("path", [[], [-1], [0, -1], [3], [0, 3]])
+def test_a_path_outside_the_states_raises(path):
+    model = random_model(np.random.default_rng(23), n=3)
+    for draw in (model.sample, model.mean_path):
+        with pytest.raises(ValueError) as excinfo:
+            draw(path=path)
+        assert str(excinfo.value) == "path: expected a non-empty list of states in [0, 3)"
+
+
+def test_the_mean_path_follows_a_given_path():
+    model = random_model(np.random.default_rng(23), n=3)
+    path = [2, 0, 2]
+    assert model.most_likely_path() != path
+    expected = np.stack([model.means_[2], model.means_[0], model.means_[2]])
+    assert_array_equal(model.mean_path(path), expected)
+
+
+def test_repr_names_the_settings_and_whether_fitted():
+    model = GaussianHMM(4, covariance_type="diag", reg_covar=0.01)
+    assert repr(model) == (
+        "GaussianHMM(n_states=4, covariance_type='diag', reg_covar=0.01, not fitted)"
+    )
+    fitted = random_model(np.random.default_rng(24), n=2)
+    assert repr(fitted) == (
+        "GaussianHMM(n_states=2, covariance_type='full', reg_covar=1e-06, fitted)"
+    )
+
+
+def test_the_free_parameter_count_is_an_integer_for_every_structure():
+    # n = 3, D = 2: start 2 + end 2 + transitions 6 (left-right 3) + means 6 + covariances 9 / 6
+    for covariance_type, topology, expected in [
+        ("full", "ergodic", 25),
+        ("full", "left-right", 22),
+        ("diag", "ergodic", 22),
+        ("diag", "left-right", 19),
+    ]:
+        model = random_model(np.random.default_rng(25), n=3, d=2, diag=covariance_type == "diag")
+        model.topology = topology
+        count = model.n_free_parameters()
+        assert type(count) is int and count == expected, (covariance_type, topology)
+
+
+def test_a_description_round_trips_the_settings_and_the_training_record():
+    rng = np.random.default_rng(25)
+    _, seqs = left_to_right_data(rng)
+    model = GaussianHMM(
+        2, "diag", reg_covar=1e-3, n_iter=1, tol=0.5, topology="left-right", random_state=0
+    ).fit(seqs, n_restarts=1)
+    d = model.to_dict()
+    assert set(d) == {
+        "format", "format_version", "n_states", "covariance_type", "reg_covar", "n_iter",
+        "tol", "topology", "startprob", "endprob", "transmat", "means", "covars",
+        "log_likelihood", "n_iter_run", "converged",
+    }  # fmt: skip
+    loaded = GaussianHMM.from_dict(json.loads(json.dumps(d)))
+    assert (loaded.n_states, loaded.covariance_type, loaded.topology) == (2, "diag", "left-right")
+    assert (loaded.reg_covar, loaded.n_iter, loaded.tol) == (1e-3, 1, 0.5)
+    assert loaded.log_likelihood_ == model.log_likelihood_ == model.history_[-1]
+    assert loaded.n_iter_ == model.n_iter_ == 1
+    assert loaded.converged_ is False and model.converged_ is False
+    assert loaded.history_ == []
+    # what an older description leaves out: the defaults
+    for key in ("topology", "log_likelihood", "n_iter_run", "converged"):
+        del d[key]
+    old = GaussianHMM.from_dict(d)
+    assert old.topology == "ergodic"
+    assert np.isnan(old.log_likelihood_)
+    assert old.n_iter_ == 0 and type(old.n_iter_) is int
+    assert old.converged_ is True
+    assert np.isnan(GaussianHMM.from_dict({**d, "log_likelihood": None}).log_likelihood_)
+
+
+def test_a_description_with_integer_lists_gives_float_parameters():
+    d = random_model(np.random.default_rng(26), n=2, d=1).to_dict()
+    d.update(
+        startprob=[1, 0],
+        endprob=[0, 1],
+        transmat=[[0, 1], [0, 1]],
+        means=[[0], [3]],
+        covars=[[[1]], [[2]]],
+    )
+    model = GaussianHMM.from_dict(d)
+    for name in model._PARAMS:
+        assert getattr(model, name).dtype == np.float64, name
+    # the only path is 0 -> 1: log N(0; 0, 1) + log N(3; 3, 2)
+    expected = -0.5 * np.log(2 * np.pi) - 0.5 * np.log(2 * np.pi * 2)
+    assert_allclose(model.log_likelihood(np.array([[0.0], [3.0]])), expected, rtol=1e-12)
+
+
+def test_a_description_of_another_format_raises_naming_what_came():
+    d = random_model(np.random.default_rng(27)).to_dict()
+    with pytest.raises(ValueError) as excinfo:
+        GaussianHMM.from_dict({**d, "format": "other"})
+    assert str(excinfo.value) == (
+        "expected a keyframe_lfd.GaussianHMM description, got format 'other'"
+    )
+    with pytest.raises(ValueError) as excinfo:
+        GaussianHMM.from_dict({**d, "format_version": 99})
+    assert str(excinfo.value) == "expected format_version 1, got 99"
+
+
+# ------------------------------------------------------------------------ model selection
+def _hmm_records(caplog):
+    return [r.getMessage() for r in caplog.records if r.name == "keyframe_lfd.hmm"]
+
+
+def test_select_by_bic_by_default_fits_ten_restarts_per_count_from_seed_zero():
+    """select_by_bic(seqs, counts) is GaussianHMM(n, random_state=rng).fit(seqs, 10) for each
+    count in turn, one generator default_rng(0) for all of them, keeping the lowest BIC."""
+    _, seqs = left_to_right_data(np.random.default_rng(28), n_seq=4, length=4)
+    best = select_by_bic(seqs, n_states=[1, 2])
+    rng = np.random.default_rng(0)
+    fits = {n: GaussianHMM(n, random_state=rng).fit(seqs, n_restarts=10) for n in (1, 2)}
+    bics = {n: m.bic(seqs) for n, m in fits.items()}
+    assert best.bic_scores_ == bics
+    assert best.n_states == min(bics, key=bics.get)
+    assert_array_equal(best.means_, fits[best.n_states].means_)
+    # ten seeds per count were drawn from the generator, and nothing else
+    gen = np.random.default_rng(3)
+    select_by_bic(seqs, n_states=[1], random_state=gen)
+    ref = np.random.default_rng(3)
+    ref.integers(0, 2**63 - 1, size=10)
+    assert gen.integers(2**62) == ref.integers(2**62)
+
+
+def test_select_by_bic_passes_its_settings_and_logs_each_count(caplog):
+    _, seqs = left_to_right_data(np.random.default_rng(29), n_seq=4, length=4)
+    seqs[0][1, 0] = np.nan  # missing entries: accepted, the fits are diagonal
+    with caplog.at_level("DEBUG", logger="keyframe_lfd.hmm"):
+        best = select_by_bic(
+            seqs, [4, 99, 1, 2], n_restarts=2, random_state=5, covariance_type="diag", n_iter=3
+        )
+    rng = np.random.default_rng(5)
+    bics = {
+        n: GaussianHMM(n, "diag", n_iter=3, random_state=rng).fit(seqs, n_restarts=2).bic(seqs)
+        for n in (4, 1, 2)
+    }
+    assert best.bic_scores_ == bics
+    assert best.covariance_type == "diag" and best.n_iter == 3
+    assert _hmm_records(caplog) == [
+        f"select_by_bic: 4 states, BIC {bics[4]:.3f}",
+        "select_by_bic: skipping 99 states: only 16 observations",
+        f"select_by_bic: 1 states, BIC {bics[1]:.3f}",
+        f"select_by_bic: 2 states, BIC {bics[2]:.3f}",
+    ]
+
+
+def test_select_by_bic_with_no_count_that_fits_raises():
+    with pytest.raises(ValueError) as excinfo:
+        select_by_bic([np.zeros((2, 1))], n_states=[3, 4])
+    assert str(excinfo.value) == "no state count in the range can be fitted with 2 observations"
+
+
+def test_bic_counts_the_rows_with_missing_entries():
+    rng = np.random.default_rng(30)
+    model = random_model(rng, n=2, d=2, diag=True)
+    seqs = [rng.normal(size=(3, 2)), rng.normal(size=(2, 2))]
+    seqs[0][1, 0] = np.nan
+    seqs[1][0] = np.nan
+    # start 1 + end 1 + transitions 2 + means 4 + variances 4 = 12 parameters, 5 observations
+    loglik = sum(brute_force_missing(model, s) for s in seqs)
+    assert_allclose(model.bic(seqs), -2 * loglik + 12 * np.log(5), rtol=1e-10)
+
+
+# ------------------------------------------------------------------------ scoring details
+def test_the_missing_rule_reaches_every_scoring_path_and_marginalise_is_the_default():
+    rng = np.random.default_rng(31)
+    model = random_model(rng, n=3, d=3)
+    seqs = [rng.normal(size=(3, 3)), rng.normal(size=(2, 3))]
+    seqs[0][0, 1] = np.nan
+    seqs[1][1] = np.nan
+    for rule, expected in (("marginalise", False), ("expected", True)):
+        want = [brute_force_missing(model, s, expected) for s in seqs]
+        assert_allclose(model.log_likelihoods(seqs, missing=rule), want, rtol=1e-10)
+        assert_allclose(model._forward_backward(seqs, missing=rule)[2], want, rtol=1e-10)
+        assert_allclose(model._log_likelihood_checked(seqs[0], rule), want[0], rtol=1e-10)
+    want = [brute_force_missing(model, s) for s in seqs]
+    assert_allclose(model._forward_backward(seqs)[2], want, rtol=1e-10)
+    assert_allclose(model._log_likelihood_checked(seqs[0]), want[0], rtol=1e-10)
+
+
+def test_scoring_checks_the_dimension_against_the_model():
+    """The model's dimension, not the first sequence's, is the one expected."""
+    model = random_model(np.random.default_rng(32), d=2)
+    for seqs in ([np.zeros((2, 3))], [np.zeros((2, 3)), np.zeros((2, 4))]):
+        for score in (model.log_likelihoods, model.bic):
+            with pytest.raises(ValueError) as excinfo:
+                score(seqs)
+            assert str(excinfo.value) == "sequence 0: expected 2 features per observation, got 3"
+
+
+def test_a_diagonal_model_uses_only_the_diagonals_of_its_covariances():
+    """from_params accepts full (n, D, D) matrices with covariance_type="diag": scoring (with
+    and without missing entries) and sampling then use their diagonals only."""
+    rng = np.random.default_rng(33)
+    full = random_model(rng, n=2, d=3)
+    assert np.abs(full.covars_[:, 0, 1]).min() > 0.01  # off-diagonal entries to ignore
+    p = dict(startprob=full.startprob_, transmat=full.transmat_, endprob=full.endprob_)
+    as_diag = GaussianHMM.from_params(
+        **p, means=full.means_, covars=full.covars_, covariance_type="diag"
+    )
+    var = np.einsum("nii->ni", full.covars_)
+    variances = GaussianHMM.from_params(**p, means=full.means_, covars=var)
+    seq = rng.normal(size=(3, 3))
+    holed = seq.copy()
+    holed[1, 0] = np.nan
+    for s in (seq, holed):
+        for expected in (False, True):
+            missing = "expected" if expected else "marginalise"
+            assert_allclose(
+                as_diag.log_likelihood(s, missing=missing),
+                brute_force_missing(variances, s, expected),
+                rtol=1e-10,
+            )
+    z = np.random.default_rng(1).standard_normal((2, 3))
+    draw = as_diag.sample(rng=1, path=[1, 0])
+    assert_allclose(draw, full.means_[[1, 0]] + np.sqrt(var[[1, 0]]) * z, rtol=1e-12)
+
+
+def test_scoring_derives_the_emission_terms_once_per_set_of_read_only_parameters(monkeypatch):
+    """The terms a score needs are kept while the parameters are the same read-only arrays;
+    new arrays are derived again, and writable ones (changeable in place) every time."""
+    rng = np.random.default_rng(34)
+    model = random_model(rng, n=2, d=2)
+    seq = rng.normal(size=(3, 2))
+    calls = []
+    derive = model._emission_terms
+    monkeypatch.setattr(model, "_emission_terms", lambda: calls.append(1) or derive())
+
+    def by_enumeration():
+        return logsumexp([lp for lp, _ in brute_force_loglik(model, seq)])
+
+    assert model.log_likelihood(seq) == model.log_likelihood(seq)
+    assert len(calls) == 1
+    for k in model._PARAMS:  # every parameter replaced, read-only as fit leaves them
+        v = getattr(model, k).copy()
+        if k == "means_":
+            v += 1.0
+        v.setflags(write=False)
+        setattr(model, k, v)
+    assert_allclose(model.log_likelihood(seq), by_enumeration(), rtol=1e-12)
+    assert len(calls) == 2
+    model.means_ = model.means_.copy()  # writable
+    model.log_likelihood(seq)
+    model.means_[0] += 1.0
+    assert_allclose(model.log_likelihood(seq), by_enumeration(), rtol=1e-12)
+
+
+# ------------------------------------------------------------------------ initialisation
+def test_distinct_rows_are_counted_as_numbers():
+    from keyframe_lfd.hmm import _n_distinct_rows
+
+    assert _n_distinct_rows(np.array([[0.0, 1.0], [-0.0, 1.0]]), 5) == 1  # -0.0 == 0.0
+    assert _n_distinct_rows(np.array([[0.0], [1e-17]]), 5) == 2
+    assert _n_distinct_rows(np.array([[1.0], [2.0], [1.0]]), 5) == 2
+    assert _n_distinct_rows(np.arange(6.0)[:, None], 4) == 4  # enough: the count stops
+
+
+def test_kmeans_is_scipys_kmeans2_with_ten_lloyd_iterations():
+    from scipy.cluster.vq import kmeans2
+
+    from keyframe_lfd.hmm import _kmeans
+
+    X = np.random.default_rng(2).uniform(size=(200, 1))  # Lloyd still moving at iteration 10
+    ten, _ = kmeans2(X, 6, iter=10, minit="++", seed=np.random.default_rng(0))
+    eleven, _ = kmeans2(X, 6, iter=11, minit="++", seed=np.random.default_rng(0))
+    assert not np.array_equal(ten, eleven)
+    assert_array_equal(_kmeans(X, 6, np.random.default_rng(0)), ten)
+
+
+def test_initialisation_fills_a_missing_entry_with_its_features_mean():
+    """k-means starts from complete rows: a missing entry takes the mean of its feature over
+    the rows that saw it, and a feature no row saw takes 0."""
+    X = np.array([[1.0, np.nan, np.nan], [3.0, 4.0, np.nan], [np.nan, 8.0, np.nan]])
+    model = GaussianHMM(1, "diag", reg_covar=1e-3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "mean of empty slice"
+        model._init_params(X, [X], np.random.default_rng(0))
+    filled = np.array([[1.0, 6.0, 0.0], [3.0, 4.0, 0.0], [2.0, 8.0, 0.0]])
+    assert_allclose(model.means_, [[2.0, 6.0, 0.0]], rtol=1e-12)
+    # one state: half its own spread, half the global one (the same here), plus reg_covar
+    v = filled.var(axis=0)
+    assert_allclose(np.diag(model.covars_[0]), v + 1.5e-3, rtol=1e-12)
+
+
+def test_left_right_initial_means_are_the_runs_means_jittered_by_a_tenth_of_the_spread():
+    """Each sequence cut into n equal runs in time: state k starts at the mean of the k-th
+    runs (the mean of all rows if no sequence has a k-th run) plus 0.1 * N(0, 1) times the
+    feature's standard deviation, the normals drawn from the restart's generator."""
+    rng = np.random.default_rng(35)
+    seqs = [rng.normal(size=(4, 2)) for _ in range(2)]
+    X = np.concatenate(seqs)
+    model = GaussianHMM(2, "diag", topology="left-right")
+    model._init_params(X, seqs, np.random.default_rng(3))
+    runs = np.stack([X[[0, 1, 4, 5]].mean(axis=0), X[[2, 3, 6, 7]].mean(axis=0)])
+    jitter = 0.1 * np.random.default_rng(3).normal(size=(2, 2)) * np.sqrt(X.var(axis=0) + 1e-6)
+    assert_allclose(model.means_, runs + jitter, rtol=1e-12)
+    # sequences of one keyframe: no second run, the second state starts at the mean of all rows
+    short = [np.array([[0.0, 0.0]]), np.array([[2.0, 4.0]])]
+    X = np.concatenate(short)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        model._init_params(X, short, np.random.default_rng(4))
+    jitter = 0.1 * np.random.default_rng(4).normal(size=(2, 2)) * np.sqrt(X.var(axis=0) + 1e-6)
+    assert_allclose(model.means_, [[1.0, 2.0], [1.0, 2.0]] + jitter, rtol=1e-12)
+
+
+# -------------------------------------------------------- Baum-Welch with missing entries
+def brute_force_em_step_missing(model, seqs):
+    """One Baum-Welch update of a diagonal model from incomplete rows by enumerating every
+    state path: each feature's mean and variance weighted over the rows that saw it; a state
+    without posterior mass, or a feature a state never saw, keeps its estimate."""
+    n, d = model.n_states, model.n_features
+    var0 = np.einsum("nii->ni", model.covars_)
+    first, last, trans = np.zeros(n), np.zeros(n), np.zeros((n, n))
+    gammas = []
+    for seq in seqs:
+        seen = ~np.isnan(seq)
+        sd = np.sqrt(var0)
+        logb = np.array(
+            [
+                [norm.logpdf(x[o], model.means_[i, o], sd[i, o]).sum() for i in range(n)]
+                for x, o in zip(seq, seen, strict=True)
+            ]
+        )
+        terms = []
+        with np.errstate(divide="ignore"):
+            for path in itertools.product(range(n), repeat=len(seq)):
+                lp = np.log(model.startprob_[path[0]]) + np.log(model.endprob_[path[-1]])
+                lp += sum(np.log(model.transmat_[a, b]) for a, b in itertools.pairwise(path))
+                terms.append((lp + sum(logb[t, s] for t, s in enumerate(path)), path))
+        lps = np.array([lp for lp, _ in terms])
+        post = np.exp(lps - logsumexp(lps))
+        gamma = np.zeros((len(seq), n))
+        for w, (_, path) in zip(post, terms, strict=True):
+            first[path[0]] += w
+            last[path[-1]] += w
+            for t, s in enumerate(path):
+                gamma[t, s] += w
+            for a, b in itertools.pairwise(path):
+                trans[a, b] += w
+        gammas.append(gamma)
+    G, X = np.concatenate(gammas), np.concatenate(seqs)
+    seen = ~np.isnan(X)
+    means, var = model.means_.copy(), var0.copy()
+    for i in range(n):
+        if G[:, i].sum() < 1e-10:
+            continue
+        for f in range(d):
+            w, x = G[seen[:, f], i], X[seen[:, f], f]
+            if w.sum() > 1e-10:
+                means[i, f] = w @ x / w.sum()
+                var[i, f] = w @ (x - means[i, f]) ** 2 / w.sum() + model.reg_covar
+    transmat = model.transmat_.copy()
+    rows = trans.sum(axis=1)
+    transmat[rows > 1e-12] = trans[rows > 1e-12] / rows[rows > 1e-12, None]
+    return {
+        "startprob_": first / len(seqs),
+        "endprob_": last / len(seqs),
+        "transmat_": transmat,
+        "means_": means,
+        "covars_": np.stack([np.diag(v) for v in var]),
+    }
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_one_baum_welch_step_from_incomplete_rows_is_the_brute_force_em_step(seed):
+    """State 0 is unreachable (no start, no transition into it): it keeps its parameters,
+    and the states after it are still updated; feature 2 is seen in no row: every state keeps
+    its estimate of it. With five rows, the states' and features' masses are below 1."""
+    rng = np.random.default_rng(40 + seed)
+    start = np.r_[0.0, rng.dirichlet(np.ones(2))]
+    trans = rng.dirichlet(np.ones(3), size=3)
+    trans[:, 0] = 0.0
+    trans /= trans.sum(axis=1, keepdims=True)
+    model = GaussianHMM.from_params(
+        start,
+        trans,
+        rng.dirichlet(np.ones(3)),
+        rng.normal(0, 2, size=(3, 3)),
+        rng.uniform(0.3, 2.0, size=(3, 3)),
+        reg_covar=1e-3,
+    )
+    seqs = [rng.normal(0, 2, size=(3, 3)), rng.normal(0, 2, size=(2, 3))]
+    seqs[0][1, 0] = seqs[1][0, 1] = np.nan
+    for s in seqs:
+        s[:, 2] = np.nan
+    expected = brute_force_em_step_missing(model, seqs)
+    model._m_step(np.concatenate(seqs), *model._forward_backward(seqs))
+    for name, value in expected.items():
+        assert_allclose(getattr(model, name), value, rtol=1e-9, atol=1e-12, err_msg=name)
+
+
+@pytest.mark.parametrize("covariance_type", ["full", "diag"])
+def test_ergodic_initialisation_is_kmeans_then_counts_of_the_hard_assignment(covariance_type):
+    """Centres by scipy's k-means (k-means++, 10 Lloyd iterations), each row assigned to its
+    nearest centre; a cluster of two or more rows starts at half its own biased covariance
+    (its diagonal for "diag") plus half the global variances over n, a lone row at the global
+    variances, both plus reg_covar; start, end and transitions count the assignment's first,
+    last and consecutive states of each sequence, plus one."""
+    from scipy.cluster.vq import kmeans2
+
+    rng = np.random.default_rng(36)
+    a, b, c = [0.0, 0.0], [10.0, 0.0], [0.0, 10.0]
+    seqs = [
+        np.array(p) + 0.5 * rng.standard_normal((len(p), 2)) for p in ([a, a, c, b], [a, b], [a, a])
+    ]
+    X, n, reg = np.concatenate(seqs), 3, 1e-3
+    model = GaussianHMM(n, covariance_type, reg_covar=reg)
+    model._init_params(X, seqs, np.random.default_rng(5))
+    centres, _ = kmeans2(X, n, iter=10, minit="++", seed=np.random.default_rng(5))
+    labels = np.array([np.argmin([np.sum((x - m) ** 2) for m in centres]) for x in X])
+    assert sorted(np.bincount(labels, minlength=n)) == [1, 2, 5]
+    global_var = X.var(axis=0) + reg
+    covars = []
+    for k in range(n):
+        pts = X[labels == k]
+        if len(pts) > 1:
+            diff = pts - pts.mean(axis=0)
+            cov = diff.T @ diff / len(pts)
+            if covariance_type == "diag":
+                cov = np.diag(np.diag(cov))
+            cov = 0.5 * cov + 0.5 * np.diag(global_var) / n
+        else:
+            cov = np.diag(global_var)
+        covars.append(cov + reg * np.eye(2))
+    start, end, trans = np.ones(n), np.ones(n), np.ones((n, n))
+    offset = 0
+    for s in seqs:
+        lab = labels[offset : offset + len(s)]
+        offset += len(s)
+        start[lab[0]] += 1
+        end[lab[-1]] += 1
+        for i, j in itertools.pairwise(lab):
+            trans[i, j] += 1
+    assert_allclose(model.means_, centres, rtol=1e-12)
+    assert_allclose(model.covars_, covars, rtol=1e-12, atol=1e-15)
+    assert_allclose(model.startprob_, start / start.sum(), rtol=1e-12)
+    assert_allclose(model.endprob_, end / end.sum(), rtol=1e-12)
+    assert_allclose(model.transmat_, trans / trans.sum(axis=1, keepdims=True), rtol=1e-12)
+
+
+def test_select_by_bic_keeps_the_first_of_equally_good_candidates():
+    """Two 2-state fits from different seeds reach the same optimum with the states in
+    another order: the BICs are equal and the candidate fitted first is kept."""
+    _, seqs = left_to_right_data(np.random.default_rng(1), n_seq=4, length=4)
+    rng = np.random.default_rng(0)
+    first = GaussianHMM(2, random_state=rng).fit(seqs, n_restarts=1)
+    second = GaussianHMM(2, random_state=rng).fit(seqs, n_restarts=1)
+    assert first.bic(seqs) == second.bic(seqs)
+    assert not np.array_equal(first.means_, second.means_)
+    best = select_by_bic(seqs, n_states=[2, 2], n_restarts=1)
+    assert_array_equal(best.means_, first.means_)
+
+
+# ------------------------------------------------------------------ Baum-Welch: restarts
+def test_fit_keeps_the_first_most_likely_of_ten_restarts_seeded_from_random_state():
+    """fit draws one seed per restart (by default 10), integers in [0, 2**63 - 1) from
+    random_state, runs Baum-Welch from each, and keeps the most likely restart: the first one
+    on a tie (here six restarts reach the same likelihood, the first and the last with their
+    states in another order)."""
+    _, seqs = left_to_right_data(np.random.default_rng(2), n_seq=4, length=4)
+    gen = np.random.default_rng(0)
+    model = GaussianHMM(2, random_state=gen).fit(seqs)
+    seeds = np.random.default_rng(0).integers(0, 2**63 - 1, size=10)
+    results = GaussianHMM(2)._fit_restarts(seqs, [np.random.default_rng(s) for s in seeds])
+    lls = [r["log_likelihood_"] for r in results]
+    tied = [i for i, ll in enumerate(lls) if ll == max(lls)]
+    assert not np.array_equal(results[tied[0]]["means_"], results[tied[-1]]["means_"])
+    for k in (*model._PARAMS, "history_", "n_iter_", "converged_"):
+        assert_array_equal(getattr(model, k), results[tied[0]][k], err_msg=k)
+    # ten seeds, and nothing else, were drawn from the generator
+    ref = np.random.default_rng(0)
+    ref.integers(0, 2**63 - 1, size=10)
+    assert gen.integers(2**62) == ref.integers(2**62)
+
+
+def test_a_restart_is_seeded_by_the_drawn_integer_itself():
+    """A left-right restart jitters its initial means with normals of its own generator:
+    one iteration from one restart shows which seed it had."""
+    seqs = _down_and_back_up(np.random.default_rng(5))
+    model = GaussianHMM(3, "diag", n_iter=1, random_state=11, topology="left-right")
+    model.fit(seqs, n_restarts=1)
+    (seed,) = np.random.default_rng(11).integers(0, 2**63 - 1, size=1)
+    alone = GaussianHMM(3, "diag", n_iter=1, topology="left-right")
+    (result,) = alone._fit_restarts(seqs, [np.random.default_rng(seed)])
+    assert_array_equal(model.means_, result["means_"])
+    (other,) = alone._fit_restarts(seqs, [np.random.default_rng(seed + 1)])
+    assert not np.array_equal(model.means_, other["means_"])
+
+
+def test_a_tolerance_above_any_improvement_stops_after_one_m_step():
+    _, seqs = left_to_right_data(np.random.default_rng(1), n_seq=4, length=4)
+    model = GaussianHMM(2, tol=1e9, random_state=0).fit(seqs, n_restarts=1)
+    assert model.n_iter_ == 1 and len(model.history_) == 2
+    assert model.converged_ is True
+
+
+def test_with_zero_tolerance_an_unchanged_likelihood_is_not_convergence():
+    """One state: the first M-step reaches the maximum and the likelihood stays the same bit
+    for bit; an improvement of 0 is not below a tolerance of 0, so all iterations run."""
+    _, seqs = left_to_right_data(np.random.default_rng(1), n_seq=4, length=4)
+    model = GaussianHMM(1, tol=0.0, n_iter=4).fit(seqs, n_restarts=1)
+    assert model.history_[1] == model.history_[2] == model.history_[3]
+    assert model.n_iter_ == 4 and model.converged_ is False
+
+
+def test_a_tolerance_per_observation_replaces_tol():
+    _, seqs = left_to_right_data(np.random.default_rng(1), n_seq=4, length=4)
+    n_obs = sum(len(s) for s in seqs)
+    relative = GaussianHMM(2, tol=0.0, tol_per_observation=1e-3, random_state=0).fit(seqs, 1)
+    absolute = GaussianHMM(2, tol=1e-3 * n_obs, random_state=0).fit(seqs, 1)
+    assert relative.history_ == absolute.history_
+    assert relative.converged_ and relative.n_iter_ < relative.n_iter
+
+
+def test_fitting_with_zero_probabilities_and_padded_sequences_warns_nothing():
+    """log 0 (a left-right model's zero transitions) is the intended -inf, and the padded
+    steps of shorter sequences are masked out: no RuntimeWarning reaches the caller."""
+    rng = np.random.default_rng(3)
+    lengths = [4, 3, 4, 2, 4, 3, 4, 4, 4, 4, 3, 4]
+    seqs = [s[:k] for s, k in zip(_down_and_back_up(rng), lengths, strict=True)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for cov in ("diag", "full"):
+            model = GaussianHMM(3, cov, topology="left-right", random_state=0).fit(seqs, 2)
+            assert model.transmat_[2, 0] == 0.0
+
+
+def test_fit_errors_say_what_was_expected_and_what_came():
+    seqs = [np.array([[0.0, np.nan], [1.0, 2.0]])]
+    with pytest.raises(ValueError) as excinfo:
+        GaussianHMM(1, "full").fit(seqs)
+    assert str(excinfo.value) == (
+        "missing (NaN) entries: Baum-Welch estimates them with covariance_type='diag' only; "
+        "got covariance_type='full'"
+    )
+    with pytest.raises(ValueError) as excinfo:
+        GaussianHMM(1, "diag").fit(seqs, n_restarts=0)
+    assert str(excinfo.value) == "n_restarts: expected >= 1, got 0"
+    with pytest.raises(ValueError) as excinfo:
+        GaussianHMM(3).fit([np.zeros((1, 2)), np.zeros((1, 2))])
+    assert str(excinfo.value) == "3 states need at least 3 observations, got 2 in 2 sequences"
+
+
+# ---------------------------------------------------------------- parameters: validation
+def _two_state_params(**change):
+    ok = dict(
+        startprob=[0.5, 0.5],
+        transmat=[[0.5, 0.5], [0.5, 0.5]],
+        endprob=[0.5, 0.5],
+        means=np.zeros((2, 2)),
+        covars=np.stack([np.eye(2)] * 2),
+    )
+    return {**ok, **change}
+
+
+def test_probabilities_within_the_tolerance_are_renormalised_row_by_row():
+    """Sums within 1e-6 + 1e-5 (np.allclose with atol=1e-6) of 1 are accepted, and each row
+    is divided by its own sum."""
+    start = np.array([0.5, 0.5 + 1.05e-5])
+    trans = np.array([[0.3, 0.7 + 1.05e-5], [0.6, 0.4]])
+    model = GaussianHMM.from_params(**_two_state_params(startprob=start, transmat=trans))
+    assert_allclose(model.startprob_, start / start.sum(), rtol=1e-14)
+    assert_allclose(model.transmat_, trans / trans.sum(axis=1)[:, None], rtol=1e-14)
+    assert_allclose(model.transmat_.sum(axis=1), 1.0, rtol=1e-15)
+    with pytest.raises(ValueError) as excinfo:
+        GaussianHMM.from_params(**_two_state_params(startprob=[0.5, 0.5 + 2e-5]))
+    assert str(excinfo.value) == (
+        f"startprob: expected rows summing to 1, got sums {np.array([0.5, 0.5 + 2e-5]).sum()}"
+    )
+
+
+@pytest.mark.parametrize(
+    "name, value",
+    [
+        ("startprob", [2, -1]),  # sums to 1, negative: integers shown as the floats checked
+        ("endprob", [np.nan, 1.0]),
+        ("transmat", [[0.5, 0.5], [np.inf, 0.0]]),
+    ],
+)
+def test_probabilities_that_are_negative_or_not_finite_raise(name, value):
+    with pytest.raises(ValueError) as excinfo:
+        GaussianHMM.from_params(**_two_state_params(**{name: value}))
+    shown = np.asarray(value, dtype=float)
+    assert str(excinfo.value) == (
+        f"{name}: expected finite non-negative probabilities, got {shown}"
+    )
+
+
+def test_a_slightly_asymmetric_covariance_raises():
+    """Symmetric means within rtol 1e-8 (and atol 1e-12): an asymmetry of 1e-6 relative is not."""
+    c = np.array([[1.0, 0.1], [0.1 * (1 + 1e-6), 1.0]])
+    with pytest.raises(ValueError) as excinfo:
+        GaussianHMM.from_params(**_two_state_params(covars=np.stack([np.eye(2), c])))
+    assert str(excinfo.value) == "covars[1] is not symmetric"
+    # and within atol 1e-12 for small entries: 5e-9 apart is not symmetric
+    small = np.array([[1.0, 1e-3], [1e-3 + 5e-9, 1.0]])
+    with pytest.raises(ValueError) as excinfo:
+        GaussianHMM.from_params(**_two_state_params(covars=np.stack([small, np.eye(2)])))
+    assert str(excinfo.value) == "covars[0] is not symmetric"
+    c[1, 0] = 0.1 * (1 + 1e-9)
+    GaussianHMM.from_params(**_two_state_params(covars=np.stack([np.eye(2), c])))
+
+
+@pytest.mark.parametrize("diag", [False, True])
+def test_one_baum_welch_step_with_an_unreachable_state_is_the_brute_force_em_step(diag):
+    """State 0 has no start probability and no transition into it: no posterior mass. It
+    keeps its parameters and the states after it are still updated."""
+    rng = np.random.default_rng(50)
+    start = np.r_[0.0, rng.dirichlet(np.ones(2))]
+    trans = rng.dirichlet(np.ones(3), size=3)
+    trans[:, 0] = 0.0
+    trans /= trans.sum(axis=1, keepdims=True)
+    covars = rng.uniform(0.3, 2.0, size=(3, 2))
+    if not diag:
+        a = rng.normal(size=(3, 2, 2))
+        covars = a @ a.transpose(0, 2, 1) + 0.5 * np.eye(2)
+    means = rng.normal(0, 2, size=(3, 2))
+    model = GaussianHMM.from_params(start, trans, rng.dirichlet(np.ones(3)), means, covars)
+    seqs = [rng.normal(0, 2, size=(3, 2)), rng.normal(0, 2, size=(2, 2))]
+    with np.errstate(divide="ignore"):  # log 0: the paths through state 0 have probability 0
+        expected = brute_force_em_step(model, seqs)
+    model._m_step(np.concatenate(seqs), *model._forward_backward(seqs))
+    for name, value in expected.items():
+        assert_allclose(getattr(model, name), value, rtol=1e-9, atol=1e-12, err_msg=name)
+    assert_array_equal(model.means_[0], means[0])
+
+
+# ------------------------------------------------------------------- messages and settings
+def _message(call, *args, error=ValueError, **kwargs):
+    with pytest.raises(error) as excinfo:
+        call(*args, **kwargs)
+    return str(excinfo.value)
+
+
+def test_bad_sequences_raise_naming_the_sequence_and_what_was_expected():
+    ragged = [[0.0, 1.0], [2.0]]
+    try:
+        np.asarray(ragged, dtype=float)
+    except ValueError as exc:
+        why = str(exc)
+    nan = np.array([[0.0, 1.0], [2.0, np.nan]])
+    cases = [
+        (np.zeros((3, 2)), "expected a list of sequences, each of shape (T_i, D); got one array "
+         "of shape (3, 2) (wrap a single sequence in a list)"),
+        (3.5, "expected a list of sequences, each of shape (T_i, D); got float"),
+        ([], "expected at least one sequence, got none"),
+        ([np.zeros((1, 2)), ragged], f"sequence 1: expected an array of numbers of shape (T, D), "
+         f"got {why}"),
+        ([np.zeros(3)], "sequence 0: expected shape (T, D), got shape (3,)"),
+        ([np.zeros((1, 2)), np.zeros((0, 2))], "sequence 1 is empty: expected at least 1 "
+         "observation"),
+        ([np.zeros((3, 2)), np.zeros((3, 3))], "sequence 1: expected 2 features per "
+         "observation, got 3"),
+        ([np.zeros((3, 2)), nan], "sequence 1 has a non-finite value nan at observation 1, "
+         "feature 1"),
+    ]  # fmt: skip
+    for seqs, message in cases:
+        assert _message(check_sequences, seqs) == message
+    assert _message(check_sequences, [np.zeros((2, 3))], 2) == (
+        "sequence 0: expected 2 features per observation, got 3"
+    )
+    inf = np.array([[0.0, np.nan], [-np.inf, 0.0]])
+    assert _message(check_sequences, [inf], allow_missing=True) == (
+        "sequence 0 has a non-finite value -inf at observation 1, feature 0"
+    )
+    (out,) = check_sequences([nan], allow_missing=True)
+    assert_array_equal(out, nan)
+    (ints,) = check_sequences([[[1, 2], [3, 4]]])
+    assert ints.dtype == np.float64 and ints.tolist() == [[1.0, 2.0], [3.0, 4.0]]
+
+
+def test_bad_settings_raise_saying_what_was_expected():
+    cases = [
+        (dict(n_states=0), "n_states: expected a positive integer, got 0"),
+        (dict(n_states=2.5), "n_states: expected a positive integer, got 2.5"),
+        (
+            dict(covariance_type="spherical"),
+            "covariance_type: expected one of ('full', 'diag'), got 'spherical'",
+        ),
+        (dict(reg_covar=-1e-3), "reg_covar: expected a finite value >= 0, got -0.001"),
+        (dict(reg_covar=float("inf")), "reg_covar: expected a finite value >= 0, got inf"),
+        (dict(reg_covar=float("nan")), "reg_covar: expected a finite value >= 0, got nan"),
+        (dict(n_iter=0), "n_iter: expected >= 1, got 0"),
+        (dict(tol_per_observation=0.0), "tol_per_observation: expected > 0 or None, got 0.0"),
+        (dict(tol_per_observation=-1), "tol_per_observation: expected > 0 or None, got -1"),
+        (
+            dict(topology="bakis"),
+            "topology: expected one of ('ergodic', 'left-right'), got 'bakis'",
+        ),
+    ]
+    for kwargs, message in cases:
+        assert _message(GaussianHMM, **kwargs) == message, kwargs
+
+
+def test_settings_are_kept_as_numbers_of_their_kind():
+    model = GaussianHMM(np.int64(2), "diag", reg_covar=0, n_iter=1, tol=1, random_state=7)
+    assert type(model.n_states) is int and model.n_states == 2
+    assert type(model.reg_covar) is float and model.reg_covar == 0.0
+    assert type(model.n_iter) is int and model.n_iter == 1
+    assert type(model.tol) is float and model.tol == 1.0
+    assert model.random_state == 7 and model.tol_per_observation is None
+    assert model.topology == "ergodic" and model.covariance_type == "diag"
+    default = GaussianHMM()
+    assert (default.n_states, default.covariance_type, default.reg_covar) == (3, "full", 1e-6)
+    assert (default.n_iter, default.tol, default.random_state) == (100, 1e-4, None)
+    assert GaussianHMM(1, tol_per_observation=1e-3).tol_per_observation == 1e-3
+
+
+def test_bad_parameters_raise_saying_what_was_expected():
+    p = _two_state_params
+    cases = [
+        (p(means=np.zeros(2)), "means: expected shape (n, D), got (2,)"),
+        (p(means=[[0.0, np.nan], [0.0, 0.0]]), "means: expected finite values"),
+        (
+            p(covars=[[1.0, 1.0], [1.0, 0.0]]),
+            "covars: diagonal variances must be > 0 (positive definite)",
+        ),
+        (
+            p(covars=np.zeros((2, 3, 3))),
+            "covars: expected shape (2, 2, 2) or (2, 2), got (2, 3, 3)",
+        ),
+        (
+            p(covars=np.stack([np.eye(2), np.diag([1.0, -0.5])])),
+            "covars[1] is not positive definite (smallest eigenvalue -0.5)",
+        ),
+        (p(startprob=[1.0]), "startprob: expected shape (2,), got (1,)"),
+        (p(endprob=[[0.5, 0.5]]), "endprob: expected shape (2,), got (1, 2)"),
+        (p(transmat=[0.5, 0.5]), "transmat: expected shape (2, 2), got (2,)"),
+    ]
+    for kwargs, message in cases:
+        assert _message(GaussianHMM.from_params, **kwargs) == message, message
+
+
+def test_a_built_model_holds_read_only_copies_and_an_empty_training_record():
+    params = _two_state_params(means=np.array([[1.0, 2.0], [3.0, 4.0]]))
+    model = GaussianHMM.from_params(**params, reg_covar=0.5)
+    assert model.covariance_type == "full" and model.reg_covar == 0.5
+    assert model.n_states == 2 and model.n_features == 2
+    params["means"][0, 0] = 9.0  # the caller's array is not the model's
+    assert model.means_[0, 0] == 1.0
+    for k in model._PARAMS:
+        assert not getattr(model, k).flags.writeable, k
+    assert np.isnan(model.log_likelihood_) and model.n_iter_ == 0
+    assert model.converged_ is True and model.history_ == []
+    diag = GaussianHMM.from_params(**_two_state_params(covars=[[1.0, 2.0], [3.0, 4.0]]))
+    assert diag.covariance_type == "diag"
+    assert_array_equal(diag.covars_, [np.diag([1.0, 2.0]), np.diag([3.0, 4.0])])
+    full_as_diag = GaussianHMM.from_params(**_two_state_params(), covariance_type="diag")
+    assert full_as_diag.covariance_type == "diag"
+    # integer parameters are taken as the floats they stand for
+    for covars in ([[1, 2], [3, 4]], [np.eye(2, dtype=int)] * 2):
+        ints = GaussianHMM.from_params([1, 0], [[0, 1], [0, 1]], [0, 1], [[0, 1], [2, 3]], covars)
+        for k in ints._PARAMS:
+            assert getattr(ints, k).dtype == np.float64, k
+
+
+def test_an_unfitted_model_says_so():
+    model = GaussianHMM(2)
+    message = "this GaussianHMM is not fitted yet: call fit() or from_params()"
+    for call in (
+        lambda: model.n_features,
+        lambda: model.log_likelihood(np.zeros((1, 1))),
+        lambda: model.log_likelihoods([np.zeros((1, 1))]),
+        model.most_likely_path,
+        model.sample,
+        model.mean_path,
+        model.coverage,
+        model.to_dict,
+    ):
+        assert _message(call, error=RuntimeError) == message
+
+
+def test_scoring_a_model_with_zero_probabilities_warns_nothing():
+    """log 0 is the intended -inf when scoring too, for one sequence or several of different
+    lengths, and a single sequence takes the missing rule like several."""
+    rng = np.random.default_rng(60)
+    model = GaussianHMM.from_params(
+        [1.0, 0.0, 0.0],
+        [[0.0, 1.0, 0.0], [0.0, 0.5, 0.5], [0.0, 0.0, 1.0]],
+        [0.0, 0.0, 1.0],
+        rng.normal(size=(3, 2)),
+        rng.uniform(0.5, 2.0, size=(3, 2)),
+    )
+    seqs = [rng.normal(size=(3, 2)), rng.normal(size=(5, 2))]
+    seqs[1][2, 0] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        one = model.log_likelihood(seqs[0])
+        several = model.log_likelihoods(seqs)
+        model._forward_backward(seqs)
+        model._forward_backward(seqs[:1])
+    with np.errstate(divide="ignore"):
+        assert_allclose(one, logsumexp([lp for lp, _ in brute_force_loglik(model, seqs[0])]))
+        assert_allclose(several, [brute_force_missing(model, s) for s in seqs], rtol=1e-10)
+        for rule, expected in (("marginalise", False), ("expected", True)):
+            want = brute_force_missing(model, seqs[1], expected)
+            assert_allclose(model.log_likelihoods(seqs[1:], missing=rule), [want], rtol=1e-10)
+            assert_allclose(model._forward_backward(seqs[1:], rule)[2], [want], rtol=1e-10)
+    assert np.isneginf(model.log_likelihood(seqs[0][:1]))  # one step: 0 is not an end

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -138,5 +139,103 @@ def test_best_walk_of_lengths_that_exist_nowhere_is_empty():
 def test_no_prior_state_reaching_a_terminal_one_is_an_error(min_length):
     start, end = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
     A = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # 2 is unreachable
-    with pytest.raises(RuntimeError, match="no path from a prior state to a terminal state"):
+    with pytest.raises(RuntimeError) as excinfo:
         most_likely_path(start, A, end, min_length=min_length)
+    assert str(excinfo.value) == "no path from a prior state to a terminal state"
+
+
+def test_an_end_probability_at_epsilon_is_not_a_terminal_state():
+    """The terminal states are those with end > PROB_EPS, as the prior states: at exactly
+    epsilon a state is neither (the cost is inf), just above it is one."""
+    start = np.array([0.5, 0.5, 0.0])
+    end = np.array([PROB_EPS, 2 * PROB_EPS, 1.0 - 3 * PROB_EPS])
+    c_start, c_end, _ = path_costs(start, np.full((3, 3), 1 / 3), end)
+    assert c_end[0] == np.inf
+    assert c_end[1] == pytest.approx(-math.log(2 * PROB_EPS))
+    assert c_start[2] == np.inf
+    # the one state whose end is epsilon is no terminal state: there is no path at all
+    A = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.5, 0.5, 0.0]])
+    with pytest.raises(RuntimeError):
+        most_likely_path(np.array([1.0, 0.0, 0.0]), A, np.array([PROB_EPS, 0.0, 0.0]))
+
+
+def test_zero_probabilities_cost_inf_without_a_warning():
+    """log 0 is the intended -inf: no divide-by-zero RuntimeWarning reaches the caller."""
+    start, end = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+    A = np.array([[0.0, 1.0], [0.0, 1.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        c_start, c_end, c_a = path_costs(start, A, end)
+        assert most_likely_path(start, A, end) == [0, 1]
+    assert c_start[1] == c_end[0] == c_a[1, 0] == np.inf
+
+
+def test_an_equally_probable_detour_is_not_taken():
+    """start = [0.5, 0.5] and A[0, 1] = 1: the path [1] and the detour [0, 1] are equally
+    probable; the search, like brute force scanning the shorter paths first, keeps [1]."""
+    start, end = np.array([0.5, 0.5]), np.array([0.0, 1.0])
+    A = np.array([[0.0, 1.0], [0.0, 1.0]])
+    assert probability([1], start, A, end) == probability([0, 1], start, A, end)
+    assert best_of(simple_paths(2), start, A, end) == [1]
+    assert most_likely_path(start, A, end) == [1]
+    assert most_likely_path(start, A, end, min_length=1) == [1]
+
+
+def test_best_walk_of_equally_probable_lengths_keeps_the_shortest():
+    """0 <-> 1 with probability 1: the walks [0], [0, 1], [0, 1, 0] all have probability 0.5;
+    the first in order of length (as brute force scans) is kept."""
+    start, end = np.array([1.0, 0.0]), np.array([0.5, 0.5])
+    A = np.array([[0.0, 1.0], [1.0, 0.0]])
+    costs = path_costs(start, A, end)
+    assert best_walk(1, 3, *costs) == best_of(walks(2, 1, 3), start, A, end) == [0]
+    assert best_walk(2, 4, *costs) == [0, 1]
+
+
+def test_no_walk_has_zero_states():
+    start, end = np.array([1.0, 0.0]), np.array([0.5, 0.5])
+    costs = path_costs(start, np.array([[0.0, 1.0], [1.0, 0.0]]), end)
+    assert best_walk(0, 0, *costs) == []
+    assert best_walk(0, 1, *costs) == [0]
+
+
+def test_a_walk_may_need_all_n_extra_lengths():
+    """A cycle 0 -> 1 -> 2 -> 0 from prior 0 to terminal 2: walks have 3, 6, 9 ... states, so
+    a walk of at least 4 is the last length of the range 4 .. 4 + n - 1 = 6."""
+    start, end = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    assert best_of(walks(3, 4, 5), start, A, end) == []
+    assert most_likely_path(start, A, end, min_length=4) == [0, 1, 2, 0, 1, 2]
+
+
+def test_with_no_long_path_the_next_shorter_length_is_tried_first():
+    """A chain 0 -> 1 -> 2 with 2 not terminal: no path of 3, so the best of at least 2
+    states, [0, 1] (0.3), though the one-state [0] (0.7) is more probable."""
+    start, end = np.array([1.0, 0.0, 0.0]), np.array([0.7, 0.3, 0.0])
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    assert best_of(simple_paths(3, lo=3), start, A, end) == []
+    assert most_likely_path(start, A, end, min_length=3) == best_of(
+        simple_paths(3, lo=2), start, A, end
+    )
+    assert most_likely_path(start, A, end, min_length=3) == [0, 1]
+
+
+def test_with_only_the_one_state_path_it_is_taken_at_any_minimum_length():
+    """Prior and terminal state 0 only, and nothing leads back to it: [0] is the only path."""
+    start, end = np.array([1.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    for min_length in (1, 2, 3, 5):
+        assert most_likely_path(start, A, end, min_length=min_length) == [0], min_length
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="bug: with min_length > n and no long walk, _constrained_path tries simple paths "
+    "of at least n - 1 states first (range(min(min_length, n) - 1, ...)), not n: a likelier "
+    "(n - 1)-state path wins over the longest one. Left-right models (Meta-World's) reach this "
+    "branch, so the fix moves published paths: it goes in with the 20-seed rerun",
+)
+def test_with_no_long_walk_the_longest_path_is_taken_even_when_a_shorter_one_is_likelier():
+    start, end = np.array([1.0, 0.0, 0.0]), np.array([0.1, 0.6, 0.3])
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    assert most_likely_path(start, A, end, min_length=3) == [0, 1, 2]
+    assert most_likely_path(start, A, end, min_length=5) == [0, 1, 2]  # the longest, as at 3

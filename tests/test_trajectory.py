@@ -277,3 +277,193 @@ class TestQuinticTrajectory:
             traj.poses([np.nan])
         with pytest.raises(ValueError, match=r"shape \(T,\)"):
             traj.poses(np.zeros((2, 2)))
+
+
+# ---------------------------------------------------------------------------------------------
+# contract details: default limits, exact messages, signs, dtypes, exact holds
+# (each test builds its own trajectory, so that it is credited with the code it runs)
+# ---------------------------------------------------------------------------------------------
+
+#: a unit quaternion whose float normalisation is not exactly idempotent (|q| != 1.0 after it):
+#: re-normalising it, as slerp does, moves it by an ulp
+Q_ROUGH = np.array([0.13, -0.13, 0.64, 0.1])
+
+
+def rough_keyframes() -> np.ndarray:
+    """Three keyframes whose end quaternions are Q_ROUGH and whose last segment has
+    ``a + (b - a) != b`` in floating point (so only an explicit hold returns ``b`` exactly)."""
+    return np.array(
+        [
+            [0.40, 0.00, 0.40, *Q_ROUGH],
+            [0.55, 0.10, 0.15, 1.0, 0.0, 0.0, 0.0],
+            [0.60, -0.05, 0.15, *Q_ROUGH],
+        ]
+    )
+
+
+class TestContract:
+    def test_default_limits_are_quarter_metre_per_second_one_radian_per_second_and_0_2_s(
+        self,
+    ) -> None:
+        """Each default binds on one segment: 0.1 m at 0.25 m/s, 0.8 rad at 1 rad/s, and a
+        1 mm step that the 0.2 s minimum outlasts (hand arithmetic with the 15/8 peak)."""
+        turned = quat(Rotation.from_euler("x", 0.8))
+        X = np.array(
+            [
+                [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+                [0.1, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+                [0.1, 0.0, 0.0, *turned],
+                [0.1, 0.0, 0.001, *turned],
+            ]
+        )
+        expected = np.cumsum([0.0, 15 / 8 * 0.1 / 0.25, 15 / 8 * 0.8 / 1.0, 0.2])
+        assert_allclose(allocate_times(X), expected, rtol=1e-12)
+        assert_allclose(QuinticTrajectory.fit(X).times, expected, rtol=1e-12)
+
+    @pytest.mark.parametrize(
+        "kw, message",
+        [
+            ({"max_linear_speed": 0.0}, "max_linear_speed: expected a finite number > 0, got 0.0"),
+            (
+                {"max_angular_speed": -1.0},
+                "max_angular_speed: expected a finite number > 0, got -1.0",
+            ),
+            ({"min_segment_time": 0}, "min_segment_time: expected a finite number > 0, got 0"),
+            (
+                {"max_linear_speed": np.inf},
+                "max_linear_speed: expected a finite number > 0, got inf",
+            ),
+        ],
+    )
+    def test_a_bad_limit_is_named_in_the_message(self, kw: dict[str, float], message: str) -> None:
+        with pytest.raises(ValueError) as excinfo:
+            allocate_times(skill_keyframes(), **kw)
+        assert str(excinfo.value) == message
+        with pytest.raises(ValueError) as excinfo:
+            QuinticTrajectory.fit(skill_keyframes(), **kw)
+        assert str(excinfo.value) == message
+
+    def test_a_bad_rate_is_named_in_the_message(self) -> None:
+        tr = QuinticTrajectory.fit(skill_keyframes()[:2], times=[0.0, 1.0])
+        for call in (tr.sample, tr.sample_times, tr.keyframe_sample_indices):
+            with pytest.raises(ValueError) as excinfo:
+                call(-5.0)
+            assert str(excinfo.value) == "rate_hz: expected a finite number > 0, got -5.0"
+
+    @pytest.mark.parametrize(
+        "X, pattern",
+        [
+            (np.zeros(7), r"^keyframes: expected poses of shape \(m, 7\), got shape \(7,\)$"),
+            (np.zeros((0, 7)), r"^keyframes: expected at least 1 pose\(s\), got 0"),
+            (np.array([[0, 0, 0, 1, 0, 0, 0], [0, np.inf, 0, 1, 0, 0, 0]]), r"^keyframes: "),
+        ],
+    )
+    def test_bad_keyframes_are_called_keyframes_in_the_message(
+        self, X: np.ndarray, pattern: str
+    ) -> None:
+        with pytest.raises(ValueError, match=pattern):
+            QuinticTrajectory.fit(X)
+        with pytest.raises(ValueError, match=pattern):
+            QuinticTrajectory.fit(X, times=np.arange(len(X), dtype=float))
+        with pytest.raises(ValueError, match=pattern):
+            allocate_times(X)
+
+    @pytest.mark.parametrize(
+        "n, times, message",
+        [
+            # integer times are converted: the message shows floats
+            (3, [0, 2, 1], "got times[1] = 2.0 >= times[2] = 1.0"),
+            # the first offending pair is named, not the first short or shrinking interval
+            (3, [0.0, 0.5, 0.5], "got times[1] = 0.5 >= times[2] = 0.5"),
+            (4, [0.0, 0.5, 0.4, 0.3], "got times[1] = 0.5 >= times[2] = 0.4"),
+            # two keyframes are checked too
+            (2, [1.0, 1.0], "got times[0] = 1.0 >= times[1] = 1.0"),
+        ],
+    )
+    def test_non_increasing_times_name_the_first_offending_pair(
+        self, n: int, times: list[float], message: str
+    ) -> None:
+        with pytest.raises(ValueError) as excinfo:
+            QuinticTrajectory.fit(skill_keyframes()[:n], times=times)
+        assert str(excinfo.value) == "times: expected strictly increasing times, " + message
+
+    def test_non_numeric_times_raise_a_value_error_naming_the_shape(self) -> None:
+        with pytest.raises(ValueError, match=r"^times: expected a numeric array of shape \(3,\), "):
+            QuinticTrajectory.fit(skill_keyframes()[:3], times=["a", "b", "c"])
+
+    def test_a_single_time_is_valid_for_a_single_keyframe(self) -> None:
+        tr = QuinticTrajectory.fit(skill_keyframes()[:1], times=[2.5])
+        assert_array_equal(tr.times, [2.5])
+        assert tr.duration == 0.0
+
+    @pytest.mark.parametrize(
+        "signs, expected",
+        [
+            ([1, -1], [1, 1]),  # the second follows the first, which keeps its sign
+            ([-1, 1], [-1, -1]),
+            ([1, -1, -1], [1, 1, 1]),  # each follows its (already flipped) predecessor
+            ([1, -1, 1, -1], [1, 1, 1, 1]),
+        ],
+    )
+    def test_quaternion_signs_follow_the_first_keyframe(
+        self, signs: list[int], expected: list[int]
+    ) -> None:
+        q = np.array([0.5, 0.5, 0.5, 0.5])  # exactly unit: stored values are exact
+        X = np.array([[0.1 * k, 0.0, 0.0, *(s * q)] for k, s in enumerate(signs)])
+        tr = QuinticTrajectory.fit(X)
+        assert_array_equal(tr.keyframes[:, 3:], np.outer(expected, q))
+        assert_array_equal(tr.keyframes[:, :3], X[:, :3])
+        # the commanded pose at each keyframe time is the stored keyframe, sign included
+        assert_array_equal(tr.poses(tr.times), tr.keyframes)
+
+    def test_a_quaternion_orthogonal_to_its_predecessor_keeps_its_sign(self) -> None:
+        """A dot of exactly 0 (a half-turn apart) is already non-negative: no flip."""
+        qa = np.array([0.5, 0.5, 0.5, 0.5])
+        qb = np.array([0.5, -0.5, 0.5, -0.5])
+        assert qa @ qb == 0.0
+        X = np.array([[0.0, 0.0, 0.0, *qa], [0.1, 0.0, 0.0, *qb]])
+        tr = QuinticTrajectory.fit(X)
+        assert_array_equal(tr.keyframes, X)
+        assert_array_equal(tr.poses(tr.times[-1]), X[-1:])
+
+    def test_the_arrays_are_read_only_floats_even_from_integer_input(self) -> None:
+        X = np.array([[0, 0, 0, 1, 0, 0, 0], [1, 0, 0, 0, 1, 0, 0]])
+        for tr in (
+            QuinticTrajectory(keyframes=X, times=np.array([0, 2])),
+            QuinticTrajectory.fit(X, times=[0, 2]),
+            QuinticTrajectory.fit(X),
+        ):
+            for a in (tr.keyframes, tr.times):
+                assert isinstance(a, np.ndarray) and a.dtype == np.float64
+                assert not a.flags.writeable
+                with pytest.raises(ValueError, match="read-only"):
+                    a[0] = 3.0
+        assert_array_equal(QuinticTrajectory(keyframes=X, times=np.array([0, 2])).times, [0, 2])
+
+    def test_min_jerk_scaling_computes_in_double_precision(self) -> None:
+        """Single-precision input is promoted: the result is s(tau) to double accuracy."""
+        tau32 = np.array([0.1, 0.3, 0.7], dtype=np.float32)
+        t = tau32.astype(float)
+        s = min_jerk_scaling(tau32)
+        assert s.dtype == np.float64
+        assert_allclose(s, 10 * t**3 - 15 * t**4 + 6 * t**5, rtol=1e-14, atol=0)
+
+    def test_poses_accept_any_real_number_type(self) -> None:
+        from decimal import Decimal
+        from fractions import Fraction
+
+        tr = QuinticTrajectory.fit(skill_keyframes()[:3], times=[0.0, 1.0, 2.0])
+        expected = tr.poses([0.5, 1.25])
+        assert_array_equal(tr.poses([Fraction(1, 2), Fraction(5, 4)]), expected)
+        assert_array_equal(tr.poses([Decimal("0.5"), Decimal("1.25")]), expected)
+        assert_array_equal(tr.poses(Fraction(1, 2)), expected[:1])
+
+    def test_poses_outside_the_time_span_are_exactly_the_end_keyframes(self) -> None:
+        X = rough_keyframes()
+        tr = QuinticTrajectory.fit(X, times=[1.0, 2.0, 4.0])
+        K = tr.keyframes
+        assert_array_equal(tr.poses([-5.0, 0.0, 0.999, 1.0]), K[[0, 0, 0, 0]])
+        assert_array_equal(tr.poses([4.0, 4.5, 6.0, 1e3]), K[[2, 2, 2, 2]])
+        # the hold is exact, not a rounding-off of the end of the segment
+        assert not np.array_equal(K[1, :3] + (K[2, :3] - K[1, :3]), K[2, :3])
+        assert not np.array_equal(K[2, 3:] / np.linalg.norm(K[2, 3:]), K[2, 3:])

@@ -141,7 +141,10 @@ def _workdir(name: str, target: Target, fresh: bool) -> Path:
 def _mutmut(work: Path, *args: str, capture: bool = False) -> subprocess.CompletedProcess:
     """mutmut in ``work``. A run's own output (a progress line per mutant) goes to its log,
     and its last tally is printed every 15 s."""
-    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    # mutmut forks each mutant from a process that has rendered already; Mesa's llvmpipe
+    # threads do not survive a fork, so a test that renders in the child would hang until the
+    # timeout and count as a kill. Without render threads it renders in the child.
+    env = {"LP_NUM_THREADS": "0", **os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     cmd = [sys.executable, "-m", "mutmut", *args]
     if capture:
         return subprocess.run(cmd, cwd=work, env=env, text=True, capture_output=True, check=False)

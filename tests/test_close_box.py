@@ -4,11 +4,13 @@ stops (or balanced near vertical), and does not sink into the box when pressed."
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import mujoco
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from keyframe_lfd.geometry import to_robot_frame
 from keyframe_lfd.perception import N_FEATURES
@@ -211,3 +213,354 @@ def test_the_teacher_records_where_the_compliant_hand_was():
     off = (demo.action_keyframes - bad)[:, :3]  # the recording's deviation, the same for both
     assert off[-2, 2] > 1e-3, off  # the press: held up by the lid
     assert np.abs(np.delete(off, -2, axis=0)).max() < 2e-3, off
+
+
+# ------------------------------------------------------------------------------ the teacher
+
+
+def _down(keyframes: np.ndarray) -> None:
+    """Every keyframe's gripper points straight down (its z axis is the world's -z)."""
+    for q in keyframes[:, 3:]:
+        R = Rotation.from_quat(q, scalar_first=True).as_matrix()
+        np.testing.assert_allclose(R[:, 2], [0.0, 0.0, -1.0], atol=1e-12)
+
+
+#: The good script's end-effector positions (box frame; the module docstring and POSITIONS).
+GOOD = [[-0.165, 0.0, 0.165], [-0.020, 0.0, 0.194], [0.010, 0.0, 0.0965], [-0.120, 0.0, 0.260]]
+
+
+@pytest.mark.parametrize(
+    "kind, moved",
+    [
+        ("good", {}),
+        ("bad", {1: [-0.027, 0.0, 0.027]}),  # CLB-sim: 2.7 cm up and towards the robot
+        ("bad-robot", {1: [-0.03, 0.0, 0.03], 2: [0.0, 0.0, 0.03]}),  # CLB-robot
+    ],
+)
+def test_the_scripts_keyframes_are_the_paper_ones_with_the_gripper_down(kind, moved):
+    expected = np.array(GOOD)
+    for i, d in moved.items():
+        expected[i] += d
+    for kf in (cb.script(kind), cb.script(kind, 0.3)):  # the style is unused
+        assert kf.shape == (4, 7) and kf.dtype == float
+        np.testing.assert_allclose(kf[:, :3], expected, atol=1e-15)
+        _down(kf)
+
+
+def test_the_default_script_is_the_good_one():
+    np.testing.assert_array_equal(cb.script(), cb.script("good", 0.0))
+    np.testing.assert_allclose(cb.script()[:, :3], GOOD, atol=1e-15)
+
+
+def test_an_unknown_kind_is_refused_naming_the_kinds():
+    with pytest.raises(ValueError) as err:
+        cb.script("ugly")
+    assert str(err.value) == "expected kind in ('good', 'bad', 'bad-robot'), got 'ugly'"
+
+
+@pytest.mark.parametrize("kind", ["good", "bad", "bad-robot"])
+def test_the_extra_keyframe_is_a_first_stop_before_the_approach(kind):
+    for idx, kf in (cb.extra_keyframe(kind), cb.extra_keyframe(kind, 0.4)):
+        assert idx == 0
+        np.testing.assert_allclose(kf[:3], [-0.215, 0.0, 0.235], atol=1e-15)
+        _down(kf[None])
+
+
+# ------------------------------------------------------------------------------ the box
+
+
+def test_the_box_is_an_open_weighted_container_with_a_lid_hinged_on_its_near_top_edge():
+    """The box as ``_box_xml`` writes it (the skill's value is computed once, at import),
+    compiled by MuJoCo, the box's centre on the origin: the closed box's outer size is the
+    paper's, its bottom on the table, the walls 5 mm, the lid 6 mm on the walls and hinged
+    on the near top edge so that a positive angle lifts it; 1.5 kg with 60% in the bottom."""
+    from keyframe_lfd.sim import scene as sc
+
+    m = sc.build_model(dataclasses.replace(cb.CLOSE_BOX, objects_xml=cb._box_xml()))
+    d = mujoco.MjData(m)
+    box, lid = m.body("box").id, m.body("lid").id
+    a = m.jnt_qposadr[m.joint("box_free").id]
+    q_lid = m.jnt_qposadr[m.joint("lid_hinge").id]
+    d.qpos[a : a + 7] = [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
+    d.qpos[q_lid] = 0.0
+    mujoco.mj_kinematics(m, d)
+    geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] in (box, lid)]
+    assert len(geoms) == 6
+    lo = np.min([d.geom_xpos[g] - m.geom_size[g] for g in geoms], axis=0)
+    hi = np.max([d.geom_xpos[g] + m.geom_size[g] for g in geoms], axis=0)
+    np.testing.assert_allclose(lo, [-0.054, -0.0825, -0.0515], atol=1e-6)
+    np.testing.assert_allclose(hi, [0.054, 0.0825, 0.0515], atol=1e-6)
+    # five walls of the box body, each 5 mm thick, the side walls between front and back
+    size = {m.geom(g).name: m.geom_size[g] for g in geoms}
+    pos = {m.geom(g).name: d.geom_xpos[g] for g in geoms}
+    thin = {"box_bottom": 2, "box_front": 0, "box_back": 0, "box_left": 1, "box_right": 1}
+    for name, axis in thin.items():
+        assert 2 * size[name][axis] == pytest.approx(0.005, abs=1e-9), name
+    for name in ("box_front", "box_back", "box_left", "box_right"):  # up to the lid
+        assert pos[name][2] - size[name][2] == pytest.approx(-0.0515, abs=1e-6), name
+        assert pos[name][2] + size[name][2] == pytest.approx(0.0455, abs=1e-6), name
+    for name in ("box_left", "box_right"):
+        assert abs(pos[name][0]) + size[name][0] == pytest.approx(0.054 - 0.005, abs=1e-6)
+    # each wall's outer face on the box's outside (front: towards the robot, -x)
+    for name, axis, face in [
+        ("box_front", 0, -0.054),
+        ("box_back", 0, 0.054),
+        ("box_left", 1, 0.0825),
+        ("box_right", 1, -0.0825),
+    ]:
+        outer = pos[name][axis] + math.copysign(size[name][axis], face)
+        assert outer == pytest.approx(face, abs=1e-6), name
+    np.testing.assert_allclose(np.sign([pos["box_front"][0], pos["box_left"][1]]), [-1, 1])
+    np.testing.assert_allclose(np.sign([pos["box_back"][0], pos["box_right"][1]]), [1, -1])
+    # the lid closed lies on the walls; the hinge on the near top edge
+    assert 2 * size["lid"][2] == pytest.approx(0.006, abs=1e-9)
+    assert pos["lid"][2] - size["lid"][2] == pytest.approx(0.0455, abs=1e-6)
+    np.testing.assert_allclose(d.xpos[lid], [-0.054, 0.0, 0.0455], atol=1e-6)
+    j = m.joint("lid_hinge").id
+    assert m.jnt_bodyid[j] == lid and m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE
+    d.qpos[q_lid] = math.radians(90.0)  # standing up: the lid's centre above the hinge
+    mujoco.mj_kinematics(m, d)
+    np.testing.assert_allclose(
+        d.geom_xpos[m.geom("lid").id], [-0.054 - 0.003, 0.0, 0.0455 + 0.054], atol=1e-6
+    )
+    # the masses: 1.5 kg in the box, 60% of it in the bottom (its centre of mass low), the
+    # lid 9 g
+    assert m.body_mass[box] == pytest.approx(1.5, abs=1e-9)
+    assert m.body_mass[lid] == pytest.approx(cb.LID_MASS, abs=1e-12)
+    com_z = m.body_ipos[box][2]
+    expected = 0.6 * (-0.0515 + 0.0025) + 0.4 * (-0.0515 + 0.097 / 2)
+    assert com_z == pytest.approx(expected, abs=1e-5)
+    # friction: the box on the table 1, the lid 0.6
+    for g in geoms:
+        mu = 0.6 if m.geom_bodyid[g] == lid else 1.0
+        np.testing.assert_allclose(m.geom_friction[g], [mu, 0.01, 0.001], err_msg=m.geom(g).name)
+        np.testing.assert_allclose(m.geom_rgba[g], [*cb.BOX_RGB, 1.0], atol=1e-6)
+
+
+def test_the_box_mjcf_has_no_stray_text():
+    """MuJoCo ignores text between elements; the box's MJCF has none."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(f"<worldbody>{cb._box_xml()}</worldbody>")
+    for el in root.iter():
+        assert not (el.text or "").strip() and not (el.tail or "").strip(), el.tag
+
+
+def test_the_hinge_carries_the_modules_lid_constants_into_mujoco():
+    """The hinge as ``_box_xml`` writes it: its stops, damping, friction, armature and stop
+    softness are the module's constants (whose physics the tests above check on the built
+    environment), and the box stands on a free joint."""
+    from keyframe_lfd.sim import scene as sc
+
+    m = sc.build_model(dataclasses.replace(cb.CLOSE_BOX, objects_xml=cb._box_xml()))
+    j = m.joint("lid_hinge").id
+    dof = m.jnt_dofadr[j]
+    np.testing.assert_allclose(m.jnt_axis[j], [0.0, -1.0, 0.0])
+    assert m.jnt_limited[j]
+    np.testing.assert_allclose(m.jnt_range[j], [0.0, math.radians(110.0)], atol=1e-5)  # 6 digits
+    assert m.dof_damping[dof] == pytest.approx(cb.LID_DAMPING, rel=1e-5)
+    assert m.dof_frictionloss[dof] == pytest.approx(cb.LID_FRICTIONLOSS, rel=1e-5)
+    assert m.dof_armature[dof] == pytest.approx(cb.LID_ARMATURE, abs=1e-12)
+    np.testing.assert_allclose(m.jnt_solref[j], cb.LID_STOP_SOLREF, rtol=1e-5)
+    np.testing.assert_allclose(m.jnt_solimp[j, :3], cb.LID_STOP_SOLIMP, rtol=1e-5)
+    assert m.jnt_type[m.joint("box_free").id] == mujoco.mjtJoint.mjJNT_FREE
+    assert m.jnt_bodyid[m.joint("box_free").id] == m.body("box").id
+
+
+# ------------------------------------------------------------------------------ the oracle
+
+START = np.array([0.55, -0.01, 0.0515, 1.0, 0.0, 0.0, 0.0])
+
+
+def _tipped(deg: float, axis=(1.0, 0.0, 0.0), yaw: float = 0.0) -> np.ndarray:
+    """The start pose turned by ``yaw`` about z, then tipped by ``deg`` about a horizontal
+    axis (scipy's rotations)."""
+    rot = Rotation.from_rotvec(math.radians(deg) * np.array(axis)) * Rotation.from_euler("z", yaw)
+    return np.concatenate([START[:3], rot.as_quat(scalar_first=True)])
+
+
+def test_the_tilt_is_the_angle_between_the_box_up_axis_and_the_worlds():
+    for deg, axis, yaw in [(0.0, (1, 0, 0), 1.0), (15.0, (1, 0, 0), 0.0), (35.0, (0, 1, 0), 2.0)]:
+        axis = np.array(axis, dtype=float)
+        q = _tipped(deg, axis, yaw)[3:]
+        assert cb._tilt(q) == pytest.approx(math.radians(deg), abs=1e-9)
+        assert cb._tilt(3.0 * q) == pytest.approx(math.radians(deg), abs=1e-9)  # normalised
+        assert cb._tilt(-q) == pytest.approx(math.radians(deg), abs=1e-9)
+    assert cb._tilt([0.0, 1.0, 0.0, 0.0]) == pytest.approx(math.pi, abs=1e-12)
+    assert type(cb._tilt([1, 0, 0, 0])) is float
+
+
+def test_an_upside_down_box_whose_rounding_passes_minus_one_has_a_tilt_of_180_deg():
+    """``1 - 2 (x^2 + y^2)`` of this normalised quaternion (turned 180 deg about a horizontal
+    axis) rounds to -1.0000000000000004: clipped, not a math domain error."""
+    q = [0.0, 0.9946128276123087, 0.1036596505350456, 0.0]
+    assert cb._tilt(q) == pytest.approx(math.pi, abs=1e-12)
+
+
+def test_the_box_oracle_passes_a_closed_lid_on_a_box_left_in_place():
+    r = cb.close_box_oracle(math.radians(4.0), START, START)
+    assert r.success is True
+    assert r.reason == "lid closed (4.0 deg), box moved 0.0 cm"
+    assert r.measurements == {
+        "lid_angle_deg": pytest.approx(4.0),
+        "box_shift_m": 0.0,
+        "box_tilt_deg": 0.0,
+    }
+    assert [type(v) for v in r.measurements.values()] == [float, float, float]
+
+
+def test_the_lid_passes_up_to_10_deg_from_closed():
+    for deg in (-1.0, 0.0, 9.9, 10.0):  # 10 deg itself (the tolerance) passes
+        assert cb.close_box_oracle(math.radians(deg), START, START).success, deg
+    r = cb.close_box_oracle(math.radians(10.05), START, START)
+    assert r.success is False
+    assert r.reason == "lid open 10.1 deg (> 10 deg from closed)"
+    r = cb.close_box_oracle(math.radians(90.0), START, START)
+    assert r.reason == "lid open 90.0 deg (> 10 deg from closed)"
+    assert r.measurements["lid_angle_deg"] == pytest.approx(90.0, abs=1e-12)
+
+
+def test_the_box_may_move_up_to_5_cm_horizontally():
+    start = START.copy()
+    start[:2] = 0.0
+    for dxy in ([0.05, 0.0], [0.0, -0.0499], [0.03, 0.04]):  # hypot(0.03, 0.04) = 0.05
+        moved = start.copy()
+        moved[:2] += dxy
+        r = cb.close_box_oracle(0.0, moved, start)
+        assert r.success, dxy
+        assert r.measurements["box_shift_m"] == pytest.approx(math.hypot(*dxy), abs=1e-15)
+    raised = start.copy()
+    raised[2] += 0.2  # vertically is not pushed
+    assert cb.close_box_oracle(0.0, raised, start).measurements["box_shift_m"] == 0.0
+    for dxy, text in (([0.0501, 0.0], "5.0"), ([0.0, -0.06], "6.0"), ([0.031, 0.04], "5.1")):
+        moved = start.copy()
+        moved[:2] += dxy
+        r = cb.close_box_oracle(0.0, moved, start)
+        assert r.success is False
+        assert r.reason == f"box pushed {text} cm (> 5 cm)", dxy
+    moved = START + [0.02, 0.01, 0.0, 0.0, 0.0, 0.0, 0.0]
+    r = cb.close_box_oracle(0.0, moved, START)
+    assert r.reason == "lid closed (0.0 deg), box moved 2.2 cm"
+
+
+def test_the_box_may_tilt_up_to_20_deg_about_any_horizontal_axis_at_any_yaw():
+    for deg, axis, yaw in [(19.9, (1, 0, 0), 0.0), (19.9, (0, 1, 0), 0.7), (19.9, (1, 1, 0), -2)]:
+        axis = np.array(axis, dtype=float) / np.linalg.norm(axis)
+        r = cb.close_box_oracle(0.0, _tipped(deg, axis, yaw), START)
+        assert r.success, (deg, axis)
+        assert r.measurements["box_tilt_deg"] == pytest.approx(deg, abs=1e-9)
+    for deg, text in ((20.1, "20"), (35.4, "35"), (120.0, "120")):
+        r = cb.close_box_oracle(0.0, _tipped(deg, (0.0, 1.0, 0.0), 0.3), START)
+        assert r.success is False
+        assert r.reason == f"box knocked over (tilt {text} deg > 20 deg)"
+
+
+def test_a_tipped_box_is_reported_before_a_push_and_a_push_before_an_open_lid():
+    tipped_and_pushed = _tipped(30.0) + [0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    r = cb.close_box_oracle(math.radians(60.0), tipped_and_pushed, START)
+    assert r.reason == "box knocked over (tilt 30 deg > 20 deg)"
+    assert r.measurements == {
+        "lid_angle_deg": pytest.approx(60.0, abs=1e-12),
+        "box_shift_m": pytest.approx(0.1, abs=1e-12),
+        "box_tilt_deg": pytest.approx(30.0, abs=1e-9),
+    }
+    pushed = START + [0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    r = cb.close_box_oracle(math.radians(60.0), pushed, START)
+    assert r.reason == "box pushed 10.0 cm (> 5 cm)"
+    assert r.measurements == {
+        "lid_angle_deg": pytest.approx(60.0, abs=1e-12),
+        "box_shift_m": pytest.approx(0.1, abs=1e-12),
+        "box_tilt_deg": 0.0,
+    }
+
+
+@pytest.mark.parametrize("where", ["lid", "position", "start"])
+def test_a_non_finite_state_fails(where):
+    lid, pose, start = 0.0, START.copy(), START.copy()
+    if where == "lid":
+        lid = math.nan
+    elif where == "position":
+        pose[0] = math.inf
+    else:
+        start[1] = math.nan
+    r = cb.close_box_oracle(lid, pose, start)
+    assert r.success is False and r.reason == "non-finite state"
+    assert set(r.measurements) == {"lid_angle_deg", "box_shift_m", "box_tilt_deg"}
+
+
+def test_a_box_pose_with_a_nan_orientation_is_judged_not_raised():
+    """A non-finite state is a verdict, not an error: a NaN quaternion (a blown-up simulation)
+    reaches ``_tilt``'s clip and ``acos`` without a math domain error."""
+    pose = START.copy()
+    pose[3:] = math.nan
+    r = cb.close_box_oracle(0.0, pose, START)
+    assert isinstance(r.success, bool) and isinstance(r.reason, str)
+    assert set(r.measurements) == {"lid_angle_deg", "box_shift_m", "box_tilt_deg"}
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="_tilt clips a NaN R[2, 2] to 1.0 (min(1.0, nan) is 1.0): tilt 0, and the oracle "
+    "passes a box whose orientation is NaN",
+)
+def test_a_box_pose_with_a_nan_orientation_fails_as_a_non_finite_state():
+    pose = START.copy()
+    pose[3:] = math.nan
+    r = cb.close_box_oracle(0.0, pose, START)
+    assert r.success is False and r.reason == "non-finite state"
+
+
+@pytest.mark.parametrize("shapes", [((6,), (7,)), ((7,), (8,)), ((2, 7), (7,))])
+def test_box_poses_of_the_wrong_shape_are_refused(shapes):
+    a, b = (np.zeros(s) for s in shapes)
+    with pytest.raises(ValueError) as err:
+        cb.close_box_oracle(0.0, a, b)
+    assert str(err.value) == (f"expected box poses of shape (7,), got {shapes[0]} and {shapes[1]}")
+
+
+def test_the_box_oracle_reads_poses_given_as_lists():
+    r = cb.close_box_oracle(0.0, [0.58, 0, 0.05, 1, 0, 0, 0], [0.5, 0, 0.05, 1, 0, 0, 0])
+    assert r.reason == "box pushed 8.0 cm (> 5 cm)"
+
+
+# ------------------------------------------------------------------------------ the scene
+
+
+def test_reset_puts_the_closed_box_on_the_table_with_its_lid_on_the_open_stop(clb):
+    m, d = clb.model, clb.data
+    yaw = 0.2
+    quat = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+    d.qpos[clb._arm_qadr] += 0.2
+    pose = clb.scene.reset(np.array([0.56, -0.02]), quat)
+    np.testing.assert_array_equal(pose, [0.56, -0.02, 0.0515, *quat])
+    mujoco.mj_forward(m, d)
+    box = m.body("box").id
+    np.testing.assert_allclose(d.xpos[box], [0.56, -0.02, 0.103 / 2], atol=1e-12)
+    np.testing.assert_allclose(d.xquat[box], quat, atol=1e-12)
+    qadr, _ = _lid(clb)
+    assert d.qpos[qadr] == pytest.approx(math.radians(110.0), abs=1e-12)
+    np.testing.assert_array_equal(d.qpos[clb._arm_qadr], clb.q_home)
+    assert not d.qvel.any()
+    # the box's bottom on the table: its lowest geom's lowest point at z = 0
+    bottom = m.geom("box_bottom").id
+    assert d.geom_xpos[bottom][2] - m.geom_size[bottom][2] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_judge_reads_the_lid_angle_and_the_box_pose_from_the_simulation(clb):
+    m, d = clb.model, clb.data
+    start = clb.scene.reset(np.array([0.55, 0.0]), np.array([1.0, 0.0, 0.0, 0.0]))
+    qadr, _ = _lid(clb)
+    r = clb.scene.judge(start)
+    assert r.reason == "lid open 110.0 deg (> 10 deg from closed)"
+    d.qpos[qadr] = math.radians(3.0)
+    r = clb.scene.judge(start)
+    assert r.success and r.reason == "lid closed (3.0 deg), box moved 0.0 cm"
+    a = m.jnt_qposadr[m.joint("box_free").id]
+    d.qpos[a + 1] += 0.07
+    r = clb.scene.judge(start)
+    assert r.reason == "box pushed 7.0 cm (> 5 cm)"
+    # against the pose it is given: the box where judged to have started
+    moved = start + [0.0, 0.07, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert clb.scene.judge(moved).success
+    d.qpos[a + 3 : a + 7] = Rotation.from_euler("x", 25, degrees=True).as_quat(scalar_first=True)
+    assert clb.scene.judge(moved).reason == "box knocked over (tilt 25 deg > 20 deg)"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import cma
@@ -16,13 +17,16 @@ from keyframe_lfd.baselines import (
     PIBB,
     REWARDS,
     BaselineConfig,
+    BaselineState,
     Optimizer,
     PoWER,
+    SearchStart,
     exploration_covariance,
     goal_reward,
     keyframes_to_params,
     make_optimizer,
     params_to_keyframes,
+    resume_state,
     rollout_rewards,
     run_baseline,
     search_start,
@@ -30,8 +34,9 @@ from keyframe_lfd.baselines import (
 from keyframe_lfd.geometry import quat_multiply, rotation_distance
 from keyframe_lfd.hmm import GaussianHMM
 from keyframe_lfd.improve import read_log
-from keyframe_lfd.layout import KeyframeLayout
+from keyframe_lfd.layout import POSE, KeyframeLayout
 from keyframe_lfd.models import ActionModel
+from keyframe_lfd.runfolder import RunWriter
 from synthetic_search import ROLLOUTS, UPDATES, SuccessRegion, run_search
 from test_improve import (
     GRIPPER,
@@ -835,3 +840,425 @@ def test_accepted_samples_count_the_accepted_rollouts_only(push_goal, push_actio
     assert episodes[0]["sample_acceptance_rate"] is None
     # the test can tell: some evaluations were accepted too
     assert sum(bool(a["g"]) for r in episodes for a in r["evaluation"]) > 0
+
+
+# ---------------------------------------------------------------------------------------------
+# the reward and the configuration: exact messages, defaults, bounds
+# ---------------------------------------------------------------------------------------------
+
+
+def _message(call, *args, **kwargs) -> str:
+    with pytest.raises(ValueError) as exc:
+        call(*args, **kwargs)
+    return str(exc.value)
+
+
+def test_goal_reward_names_what_it_expected():
+    assert _message(goal_reward, [[1.0, 2.0], [3.0, 4.0]], 0.0) == (
+        "log_likelihoods: expected shape (n,), got (2, 2)"
+    )
+    assert _message(goal_reward, "abc", 0.0) == "log_likelihoods: expected a numeric array, got str"
+    # the first NaN is named
+    assert _message(goal_reward, [0.0, 1.0, np.nan, np.nan], 0.0) == (
+        "log_likelihoods: expected no NaN, got NaN at index 2"
+    )
+    assert _message(goal_reward, [0.0], np.inf) == "threshold: expected a finite tau_s, got inf"
+    assert _message(goal_reward, [0.0], np.nan, "clipped") == (
+        "threshold: expected a finite tau_s, got nan"
+    )
+    for floor in (-10.0, -5.0, np.nan):
+        assert _message(goal_reward, [0.0], -10.0, "clipped", floor=floor) == (
+            f"floor: expected a value below threshold -10.0, got {floor!r}"
+        )
+    assert _message(goal_reward, [-50.0, -np.inf], -10.0, "clipped") == (
+        "clipped log-likelihood rewards (pass a finite floor): expected finite values, got 1 "
+        "non-finite (-inf), first at index 1"
+    )
+    assert _message(goal_reward, [0.0], 0.0, "likelihood") == (
+        "kind: expected 'binary' or 'clipped', got 'likelihood'"
+    )
+
+
+def test_goal_reward_of_one_log_likelihood_and_a_floor_just_below_the_threshold():
+    assert_array_equal(goal_reward(3.0, 0.0), [1.0])  # a scalar is a batch of one
+    assert_array_equal(goal_reward([-1.0, 1.0], 0.0, "binary"), [0.0, 1.0])
+    out = goal_reward([-50.0, -10.5, 3.0], -10.0, "clipped", floor=-10.25)
+    assert_array_equal(out, [-10.25, -10.25, -10.0])
+    assert out.dtype == np.float64
+
+
+def test_rollout_rewards_are_binary_by_default_and_name_bad_input():
+    assert_array_equal(rollout_rewards([-1.0, 1.0, -np.inf], 0.0), [0.0, 1.0, 0.0])
+    assert _message(rollout_rewards, "abc", 0.0) == (
+        "log_likelihoods: expected a numeric array, got str"
+    )
+    assert _message(rollout_rewards, [0.0], 0.0, "likelihood") == (
+        "kind: expected 'binary' or 'clipped', got 'likelihood'"
+    )
+    # the floor is one nat below the worst finite reward, or below the threshold if that is lower
+    assert_array_equal(
+        rollout_rewards([-np.inf, -5.0, 2.0], -10.0, "clipped"), [-11.0, -10.0, -10.0]
+    )
+    assert_array_equal(rollout_rewards(-np.inf, -3.5, "clipped"), [-4.5])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        (
+            {"method": 3},
+            "method: expected one of ('cma-es', 'pi-bb', 'power'), got unknown method 3",
+        ),
+        (
+            {"method": "reinforce"},
+            "method: expected one of ('cma-es', 'pi-bb', 'power'), got unknown method 'reinforce'",
+        ),
+        (
+            {"reward": "likelihood"},
+            "reward: expected one of ('binary', 'clipped'), got 'likelihood'",
+        ),
+        (
+            {"n_updates": 0},
+            "n_updates: expected an integer >= 1 (a budget of at least one update), got 0",
+        ),
+        ({"n_rollouts": 0}, "n_rollouts: expected an integer >= 1 (executions per update), got 0"),
+        ({"n_eval": -1}, "n_eval: expected an integer >= 0, got -1"),
+        ({"n_eval": 1.0}, "n_eval: expected an integer >= 0, got 1.0"),
+        ({"options": ["sigma0"]}, "options: expected a dict with str keys, got ['sigma0']"),
+        ({"options": {1: 2}}, "options: expected a dict with str keys, got {1: 2}"),
+    ],
+)
+def test_a_bad_baseline_config_is_refused_with_its_exact_message(kwargs, message):
+    assert _message(BaselineConfig, **kwargs) == message
+
+
+def test_the_smallest_budget_and_no_evaluation_are_accepted():
+    cfg = BaselineConfig("Pi-BB", n_updates=1, n_rollouts=1, n_eval=0, options={"a": 1})
+    assert cfg.n_executions == 1
+    assert cfg.to_dict() == {
+        "method": "pi-bb",
+        "reward": "binary",
+        "n_updates": 1,
+        "n_rollouts": 1,
+        "n_eval": 0,
+        "options": {"a": 1},
+    }
+    assert BaselineConfig("CMA-ES").to_dict()["method"] == "cma-es"
+
+
+def test_only_power_with_the_clipped_reward_gets_the_exp_transform():
+    assert BaselineConfig("cma-es", "clipped").optimizer_options() == {}
+    assert BaselineConfig("pi-bb", "clipped", options={"h": 5.0}).optimizer_options() == {"h": 5.0}
+    assert BaselineConfig("PoWER", "clipped").optimizer_options() == {"reward_transform": "exp"}
+    # an explicit transform is the caller's
+    own = BaselineConfig("power", "clipped", options={"reward_transform": "none"})
+    assert own.optimizer_options() == {"reward_transform": "none"}
+    opts = own.optimizer_options()
+    opts["n_best"] = 3  # a copy: the config is unchanged
+    assert own.options == {"reward_transform": "none"}
+
+
+# ---------------------------------------------------------------------------------------------
+# the saved state and the summary of a run
+# ---------------------------------------------------------------------------------------------
+GRIPPER_START = SearchStart(
+    reference_quats=np.zeros((2, 0)),
+    mean=np.arange(10.0) / 10,
+    covariance=np.diag(np.linspace(1e-4, 1e-3, 10)),
+    path=(0, 2),
+    layout=GRIPPER,
+)
+
+
+def _state(start=GRIPPER_START, config=None, **kwargs):
+    return BaselineState(
+        config=config or BaselineConfig("pi-bb", "clipped", 3, 4, 2, {"h": 5.0}),
+        rng=np.random.default_rng(5),
+        optimizer_seed=12345,
+        start=start,
+        **kwargs,
+    )
+
+
+def test_a_baseline_state_round_trips_through_json():
+    """Every field, through JSON text; the optimiser's generator is the one of its seed."""
+    state = _state(
+        update=2,
+        episodes=[{"episode": 0, "rewards": None}, {"episode": 1, "rewards": [1.0, 0.0]}],
+        means=[[0.5] * 10, [0.25] * 10],
+        n_log_lines=7,
+        metadata={"seed": 3},
+        done=True,
+    )
+    back = BaselineState.from_json(json.loads(json.dumps(state.to_json())))
+    assert back.config == state.config
+    assert back.rng.bit_generator.state == state.rng.bit_generator.state
+    assert back.optimizer_seed == 12345
+    assert_array_equal(back.opt_rng.random(3), np.random.default_rng(12345).random(3))
+    assert back.start.layout == GRIPPER and back.start.path == (0, 2)
+    for name in ("reference_quats", "mean", "covariance"):
+        got, want = getattr(back.start, name), getattr(state.start, name)
+        assert got.dtype == np.float64 and got.shape == want.shape, name
+        assert_array_equal(got, want)
+    assert (back.update, back.episodes, back.means) == (2, state.episodes, state.means)
+    assert (back.n_log_lines, back.metadata, back.done) == (7, {"seed": 3}, True)
+    assert BaselineState.from_json(_state().to_json()).done is False
+
+
+def test_a_state_written_with_integers_loads_as_floats():
+    """A hand-edited state.json may hold whole numbers; the start's arrays are floats."""
+    d = _state().to_json()
+    d["start"]["mean"] = list(range(10))
+    d["start"]["covariance"] = np.eye(10, dtype=int).tolist()
+    d["start"]["reference_quats"] = [[1, 0, 0, 0]] * 2
+    d["start"]["layout"] = None  # a state written before layouts: the pose
+    start = BaselineState.from_json(d).start
+    assert start.layout == POSE
+    for name in ("reference_quats", "mean", "covariance"):
+        assert getattr(start, name).dtype == np.float64, name
+    assert_array_equal(start.mean, np.arange(10.0))
+
+
+@pytest.mark.parametrize(
+    ("layout", "block", "rotation"),
+    [(GRIPPER, 5, None), (POSE_GRIPPER, 7, slice(3, 6)), (KeyframeLayout(), 6, slice(3, 6))],
+)
+def test_the_summary_describes_the_search_start(layout, block, rotation, tmp_path):
+    """What resume_state writes to summary.json: the method, the reward and the start's
+    dimension, keyframes and exploration spreads (mm, degrees), against numpy on the
+    covariance's diagonal; sigma0 for CMA-ES only."""
+    m = 3
+    stds = np.linspace(0.001, 0.03, block * m)
+    start = SearchStart(
+        reference_quats=np.tile([1.0, 0.0, 0.0, 0.0], (m, 1))
+        if layout.orientation
+        else np.zeros((m, 0)),
+        mean=np.zeros(block * m),
+        covariance=np.diag(stds**2),
+        path=(0, 1, 2),
+        layout=layout,
+    )
+    for cfg, sigma0 in (
+        (BaselineConfig("CMA-ES", "clipped", options={"sigma0": 0.5}), 0.5),
+        (BaselineConfig("cma-es"), 1.0),
+        (BaselineConfig("power"), None),
+    ):
+        store = RunWriter(tmp_path / cfg.method / str(sigma0))
+        state = _state(start, cfg)
+        store.start(state, "baseline", {})
+        store.save_state(state)
+        back = resume_state(tmp_path / cfg.method / str(sigma0), None)
+        assert back.config.to_dict() == cfg.to_dict()
+        summary = json.loads((tmp_path / cfg.method / str(sigma0) / "summary.json").read_text())
+        assert summary["method"] == cfg.method.lower() and summary["reward"] == cfg.reward
+        search = summary["search"]
+        assert search["dim"] == block * m and search["n_keyframes"] == m
+        per = stds.reshape(m, block)
+        pos = 1000 * per[:, :3]
+        assert search["position_std_mm"] == pytest.approx(
+            {"min": pos.min(), "median": np.median(pos), "max": pos.max()}
+        )
+        if rotation is None:
+            assert "rotation_std_deg" not in search
+        else:
+            rot = np.degrees(per[:, rotation])
+            assert search["rotation_std_deg"] == pytest.approx(
+                {"min": rot.min(), "median": np.median(rot), "max": rot.max()}
+            )
+        if sigma0 is None:
+            assert "sigma0" not in search
+        else:
+            assert search["sigma0"] == sigma0
+
+
+def test_resume_state_takes_a_folder_or_its_writer(tmp_path):
+    state = _state()
+    store = RunWriter(tmp_path)
+    store.start(state, "baseline", {})
+    store.save_state(state)
+    assert resume_state(tmp_path, state.config).config == state.config
+    assert resume_state(str(tmp_path), None).optimizer_seed == 12345
+    assert resume_state(RunWriter(tmp_path), None).start.layout == GRIPPER
+    with pytest.raises(ValueError, match="started with"):
+        resume_state(tmp_path, BaselineConfig())
+
+
+def test_a_new_run_needs_the_initial_action_model_and_its_default_seed_is_0(push_goal, push_action):
+    assert _message(run_baseline, push_goal, None, PushEnv()) == (
+        "action_model: expected the initial ActionModel, got None"
+    )
+    cfg = BaselineConfig("pi-bb", n_updates=1, n_rollouts=2, n_eval=1)
+    default = run_baseline(push_goal, push_action, PushEnv(), cfg)
+    seeded = run_baseline(push_goal, push_action, PushEnv(), cfg, rng=0)
+    assert default.iterations == seeded.iterations and default.episodes == seeded.episodes
+
+
+def test_the_optimisers_seed_is_the_first_draw_of_the_runs_generator(
+    push_goal, push_action, tmp_path
+):
+    """One draw below 2**63 - 1 seeds the optimiser's own generator (numpy's, independently)."""
+    cfg = BaselineConfig("pi-bb", n_updates=1, n_rollouts=2, n_eval=0)
+    run_baseline(push_goal, push_action, PushEnv(), cfg, rng=2, out_dir=tmp_path)
+    saved = json.loads((tmp_path / "state.json").read_text())
+    assert saved["optimizer_seed"] == int(np.random.default_rng(2).integers(2**63 - 1))
+    assert saved["optimizer_seed"] == 2412946043537042528
+
+
+def its_of(log):
+    """The rollouts of a run's log."""
+    return [r for r in log if r["type"] == "iteration"]
+
+
+class NoOracleEnv(PushEnv):
+    """PushEnv that does not know the truth (as a real robot without a checker)."""
+
+    def execute(self, keyframes_robot):
+        return dataclasses.replace(super().execute(keyframes_robot), success=None)
+
+
+@pytest.mark.parametrize("method", ["PI-BB", "CMA-ES"])
+def test_a_runs_progress_and_records_follow_each_rollout_and_update(
+    method, push_goal, push_action, tmp_path
+):
+    """The calls to ``progress`` are the log's records, in order; an update's record holds its
+    rewards and their mean, the fixed fields of an episode record, and CMA-ES's step size."""
+    cfg = BaselineConfig(method, "clipped", n_updates=2, n_rollouts=2, n_eval=1)
+    calls = []
+    result = run_baseline(
+        push_goal,
+        push_action,
+        PushEnv(),
+        cfg,
+        rng=1,
+        out_dir=tmp_path,
+        progress=lambda kind, rec: calls.append((kind, rec)),
+    )
+    log = read_log(tmp_path / "log.jsonl")
+    assert [k for k, _ in calls] == [r["type"] for r in log]
+    # every execution ran in the environment (none is an error), the start's evaluation too
+    evaluated = [a for r in log if r["type"] == "episode" for a in r["evaluation"]]
+    assert len(evaluated) == 3 and log[0]["evaluation"]
+    assert all(a["reason"] in ("reached", "short") for a in evaluated + its_of(log))
+    assert [k for k, _ in calls] == ["episode"] + (["iteration"] * 2 + ["episode"]) * 2
+    for (_kind, rec), line in zip(calls, log, strict=True):
+        assert {k: v for k, v in line.items() if k not in ("type", "evaluation")} == {
+            k: v for k, v in rec.items() if k != "type"
+        }
+    its = [rec for kind, rec in calls if kind == "iteration"]
+    assert [(r["episode"], r["iteration"]) for r in its] == [(1, 1), (1, 2), (2, 1), (2, 2)]
+    assert all(r["type"] == "iteration" and r["method"] == method.lower() for r in its)
+    episodes = [rec for kind, rec in calls if kind == "episode"]
+    assert episodes == result.episodes
+    assert [e["episode"] for e in episodes] == [0, 1, 2]
+    assert episodes[0]["rewards"] is None and episodes[0]["mean_reward"] is None
+    for e in episodes:
+        assert (e["coverage"], e["forgotten"], e["mean_lambda"]) == (None, False, None)
+        assert e["n_states"] == len(result.start.path) == 2
+        step = e["step_size"]
+        assert (step is None) == (method == "PI-BB"), step
+    for e in episodes[1:]:
+        assert len(e["rewards"]) == 2 and e["mean_reward"] == pytest.approx(np.mean(e["rewards"]))
+        batch = [r for r in its if r["episode"] == e["episode"]]
+        assert_allclose(
+            e["rewards"],
+            rollout_rewards([r["log_likelihood"] for r in batch], push_goal.threshold, "clipped"),
+        )
+    assert_allclose(result.means[0], result.start.mean)
+    assert result.means.dtype == np.float64 and result.means.shape == (3, result.start.mean.size)
+    assert (tmp_path / "models" / "goal.json").exists()
+    assert (tmp_path / "models" / "action_initial.json").exists()
+
+
+def test_without_evaluations_or_an_oracle_the_rates_are_unknown(push_goal, push_action):
+    result = run_baseline(
+        push_goal, push_action, PushEnv(), BaselineConfig("pi-bb", n_updates=1, n_eval=0)
+    )
+    for e in result.episodes:
+        assert (e["oracle_success_rate"], e["goal_acceptance_rate"]) == (None, None)
+    result = run_baseline(
+        push_goal, push_action, NoOracleEnv(), BaselineConfig("pi-bb", n_updates=1, n_eval=3)
+    )
+    for e in result.episodes:
+        assert e["oracle_success_rate"] is None
+        assert e["goal_acceptance_rate"] in (0.0, 1 / 3, 2 / 3, 1.0)
+
+
+def test_a_crashed_rollout_gets_the_lowest_clipped_reward(push_goal, push_action):
+    """An execution the goal model cannot score ranks last: one nat below the batch's worst."""
+    cfg = BaselineConfig("pi-bb", "clipped", n_updates=2, n_rollouts=5, n_eval=0)
+    result = run_baseline(push_goal, push_action, CrashingEnv(), cfg, rng=0)
+    seen = 0
+    for e in result.episodes[1:]:
+        batch = [it for it in result.iterations if it["episode"] == e["episode"]]
+        crashed = [it["reason"].startswith("error") for it in batch]
+        scored = [r for r, c in zip(e["rewards"], crashed, strict=True) if not c]
+        for r, c in zip(e["rewards"], crashed, strict=True):
+            if c:
+                seen += 1
+                assert r == min(min(scored), push_goal.threshold) - 1.0
+    assert seen > 0
+
+
+@pytest.mark.parametrize(("episode", "iteration"), [(1, 1), (2, 2)])
+def test_a_run_interrupted_in_its_first_updates_resumes_exactly(
+    episode, iteration, push_goal, push_action, tmp_path
+):
+    """Cut after the start's evaluation, within update 1 (the start is not evaluated again) or
+    update 2."""
+    cfg = BaselineConfig("cma-es", n_updates=2, n_rollouts=2, n_eval=1)
+    ref = tmp_path / "reference"
+    run_baseline(push_goal, push_action, PushEnv(), cfg, rng=3, out_dir=ref)
+
+    def stop(kind, rec):
+        if kind == "iteration" and (rec["episode"], rec["iteration"]) == (episode, iteration):
+            raise Interrupt
+
+    cut = tmp_path / "cut"
+    with pytest.raises(Interrupt):
+        run_baseline(push_goal, push_action, PushEnv(), cfg, 3, cut, progress=stop)
+    result = run_baseline(push_goal, None, PushEnv(), cfg, out_dir=cut, resume=True)
+    assert read_log(cut / "log.jsonl") == read_log(ref / "log.jsonl")
+    assert [e["episode"] for e in result.episodes] == [0, 1, 2]
+
+
+class UnscoredGoal:
+    """A goal model that gives no log-likelihood (None) for a push that fell short."""
+
+    threshold = 0.0
+
+    def monitor(self, Q, hidden=None, return_log_likelihood=False):
+        ok = float(Q[-1].mean()) > 0
+        return (ok, 1.0 if ok else None) if return_log_likelihood else ok
+
+
+@pytest.mark.parametrize("reward", REWARDS)
+def test_a_rollout_without_a_log_likelihood_is_rewarded_as_impossible(reward, push_action):
+    """None is -inf: the worst reward of its batch (0, or one nat below the worst finite)."""
+    cfg = BaselineConfig("pi-bb", reward, n_updates=3, n_rollouts=4, n_eval=0)
+    result = run_baseline(UnscoredGoal(), push_action, PushEnv(), cfg, rng=0)
+    unscored = 0
+    for e in result.episodes[1:]:
+        batch = [it for it in result.iterations if it["episode"] == e["episode"]]
+        for it, r in zip(batch, e["rewards"], strict=True):
+            if it["log_likelihood"] is None:
+                unscored += 1
+                assert r == (0.0 if reward == "binary" else -1.0)
+            else:
+                assert r == (1.0 if reward == "binary" else 0.0)
+    assert unscored > 0
+
+
+def test_a_resumed_runs_means_are_floats_even_if_saved_as_whole_numbers(
+    push_goal, push_action, tmp_path
+):
+    """A state.json whose means were written as integers (by hand, by another tool) still gives
+    BaselineResult.means as a float array."""
+    cfg = BaselineConfig("pi-bb", n_updates=1, n_rollouts=2, n_eval=0)
+    run_baseline(push_goal, push_action, PushEnv(), cfg, rng=0, out_dir=tmp_path)
+    path = tmp_path / "state.json"
+    saved = json.loads(path.read_text())
+    saved["means"] = [[round(v) for v in m] for m in saved["means"]]
+    path.write_text(json.dumps(saved))
+    result = run_baseline(push_goal, None, PushEnv(), out_dir=tmp_path, resume=True)
+    assert result.means.dtype == np.float64
+    assert_array_equal(result.means, np.array(saved["means"], dtype=float))

@@ -7,6 +7,7 @@ import dataclasses
 import functools
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
 import h5py
@@ -211,10 +212,24 @@ def test_simulated_demonstrations_round_trip(tmp_path):
 
 
 # ------------------------------------------------------------ corrupted files, found at load
-FIELDS = ("action_keyframes", "ee_poses", "goal_keyframes", "object_pose", "rgb", "depth", "K")
+FIELDS = (
+    "action_keyframes",
+    "ee_poses",
+    "goal_keyframes",
+    "object_pose",
+    "rgb",
+    "depth",
+    "K",
+)
 FIELDS += ("T_cam",)
-REQUIRED_ATTRS = {"/": ("format_version", "skill"), "demo": ("skill", "kind", "success")}
-OPTIONAL_ATTRS = {"/": ("kind", "library", "n_demos"), "demo": ("reason", "action_kind")}
+REQUIRED_ATTRS = {
+    "/": ("format_version", "skill"),
+    "demo": ("skill", "kind", "success"),
+}
+OPTIONAL_ATTRS = {
+    "/": ("kind", "library", "n_demos"),
+    "demo": ("reason", "action_kind"),
+}
 OPTIONAL_ATTRS["demo"] += ("goal_kind",)
 #: (field, a shape that is wrong by itself whatever the rest of the demonstration)
 WRONG_SHAPES = {
@@ -458,3 +473,564 @@ def test_text_attributes_are_fixed_length_in_the_checksummed_object_header(tmp_p
                 info = h5py.check_string_dtype(obj.attrs.get_id(name).dtype)
                 assert info is None or info.length is not None, (obj.name, name)
         assert f.attrs["skill"].decode() == "close-box"
+
+
+# ------------------------------------------------------------- exact messages of save's checks
+def _demo(**changes) -> ds.Demonstration:
+    """make_demo's demonstration (4 keyframes, 4 frames of 12 x 16, 71-D goals), changed."""
+    return dataclasses.replace(make_demo(np.random.default_rng(11)), **changes)
+
+
+def _with(field: str, index, value) -> ds.Demonstration:
+    """make_demo's demonstration with one entry of one array set to ``value``."""
+    demo = _demo()
+    arr = np.array(getattr(demo, field), dtype=float)
+    arr[index] = value
+    return dataclasses.replace(demo, **{field: arr})
+
+
+POSE_ROW = [0.1, 0.2, 0.3, 1.0, 0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize(
+    ("demo", "message"),
+    [
+        # dtypes: numbers only
+        (
+            _demo(action_keyframes=np.full((4, 7), "a")),
+            "demo 0 action_keyframes: expected real numbers (float64), got dtype <U1",
+        ),
+        (
+            _demo(ee_poses=np.ones((4, 7), dtype=bool)),
+            "demo 0 ee_poses: expected real numbers (float64), got dtype bool",
+        ),
+        (
+            _demo(K=np.eye(3, dtype=complex)),
+            "demo 0 K: expected real numbers (float64), got dtype complex128",
+        ),
+        (
+            _demo(goal_keyframes=np.full((1, 1), "x")),  # one entry is checked like many
+            "demo 0 goal_keyframes: expected real numbers (float64), got dtype <U1",
+        ),
+        # shapes: n is any number of rows; the other sizes are the layout's and the file's
+        (
+            _demo(action_keyframes=np.ones((4, 6))),
+            "demo 0 action_keyframes: expected shape (n, 7), got (4, 6)",
+        ),
+        (
+            _demo(action_keyframes=np.ones(28)),
+            "demo 0 action_keyframes: expected shape (n, 7), got (28,)",
+        ),
+        (
+            _demo(ee_poses=np.ones((5, 7))),
+            "demo 0 ee_poses: expected shape (4, 7), got (5, 7)",
+        ),
+        (
+            _demo(goal_keyframes=np.ones((4, 71, 1))),
+            "demo 0 goal_keyframes: expected shape (n, n), got (4, 71, 1)",
+        ),
+        (
+            _demo(object_pose=np.ones(6)),
+            "demo 0 object_pose: expected shape (7), got (6,)",
+        ),
+        (_demo(K=np.eye(4)[:3]), "demo 0 K: expected shape (3, 3), got (3, 4)"),
+        (_demo(K=np.eye(4)[:, :3]), "demo 0 K: expected shape (3, 3), got (4, 3)"),
+        (_demo(T_cam=np.eye(5)[:4]), "demo 0 T_cam: expected shape (4, 4), got (4, 5)"),
+        (
+            _demo(T_cam=np.eye(5)[:, :4]),
+            "demo 0 T_cam: expected shape (4, 4), got (5, 4)",
+        ),
+        (
+            _demo(action_keyframes=np.ones((0, 7)), ee_poses=np.ones((0, 7))),
+            "demo 0 action_keyframes: expected at least one keyframe, got none",
+        ),
+        # values: the first bad entry, by index
+        (
+            _with("action_keyframes", (1, 2), np.inf),
+            "demo 0 action_keyframes: expected finite values, got inf at index (1, 2)",
+        ),
+        (
+            _with("ee_poses", (3, 0), np.nan),
+            "demo 0 ee_poses: expected finite values, got NaN at index (3, 0)",
+        ),
+        (
+            _with("object_pose", 5, -np.inf),
+            "demo 0 object_pose: expected finite values, got -inf at index (5,)",
+        ),
+        (
+            _with("K", (2, 1), np.nan),
+            "demo 0 K: expected finite values, got NaN at index (2, 1)",
+        ),
+        (
+            _with("T_cam", (0, 3), np.inf),
+            "demo 0 T_cam: expected finite values, got inf at index (0, 3)",
+        ),
+        (
+            _with("goal_keyframes", (2, 5), -np.inf),
+            "demo 0 goal_keyframes: expected finite values or NaN, got -inf at index (2, 5)",
+        ),
+        (
+            _with("ee_poses", (2, slice(3, None)), 0.0),
+            "demo 0 ee_poses: expected non-zero quaternions, got a zero one at pose 2",
+        ),
+        (
+            _with("action_keyframes", (1, slice(3, None)), 1e200),
+            "demo 0 action_keyframes: expected quaternions of finite norm, got one that overflows "
+            "at pose 1",
+        ),
+        (
+            _with("object_pose", slice(3, None), 0.0),
+            "demo 0 object_pose: expected non-zero quaternions, got a zero one at pose 0",
+        ),
+        # images
+        (
+            _demo(rgb=np.zeros((4, 12, 16, 4), dtype=np.uint8)),
+            "demo 0: expected rgb (k, H, W, 3) and depth (k, H, W), got (4, 12, 16, 4) and "
+            "(4, 12, 16)",
+        ),
+        (
+            _demo(
+                rgb=np.zeros((4, 12, 3), dtype=np.uint8),
+                depth=np.zeros((4, 12, 3), np.float32),
+            ),
+            "demo 0: expected rgb (k, H, W, 3) and depth (k, H, W), got (4, 12, 3) and (4, 12, 3)",
+        ),
+        (
+            _demo(depth=np.zeros((4, 12, 15), dtype=np.float32)),
+            "demo 0: expected rgb (k, H, W, 3) and depth (k, H, W), got (4, 12, 16, 3) and "
+            "(4, 12, 15)",
+        ),
+        (
+            _demo(rgb=np.zeros((4, 12, 16, 3))),
+            "demo 0: expected rgb of dtype uint8 and floating-point depth, got float64 and float32",
+        ),
+        (
+            _demo(depth=np.zeros((4, 12, 16), dtype=np.uint16)),
+            "demo 0: expected rgb of dtype uint8 and floating-point depth, got uint8 and uint16",
+        ),
+    ],
+)
+def test_save_refuses_a_bad_demonstration_with_its_field_and_what_was_expected(
+    demo, message, tmp_path
+):
+    with pytest.raises(ValueError) as exc:
+        ds.save(tmp_path / "x.h5", [demo])
+    assert str(exc.value) == message
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_the_first_bad_entry_is_named_when_there_are_several(tmp_path):
+    demo = _with("action_keyframes", (2, 4), np.nan)
+    demo.action_keyframes[3, 1] = np.inf
+    with pytest.raises(ValueError) as exc:
+        ds.save(tmp_path / "x.h5", [demo])
+    assert (
+        str(exc.value) == "demo 0 action_keyframes: expected finite values, got NaN at index (2, 4)"
+    )
+    demo = _with("ee_poses", (1, slice(3, None)), 1e200)
+    demo.ee_poses[3, 3:] = 1e200
+    demo.ee_poses[2, 3:] = 0.0
+    with pytest.raises(ValueError) as exc:
+        ds.save(tmp_path / "x.h5", [demo])
+    assert str(exc.value) == (
+        "demo 0 ee_poses: expected quaternions of finite norm, got one that overflows at pose 1"
+    )
+
+
+def test_a_quaternion_of_norm_1e_minus_12_is_the_smallest_that_is_kept(tmp_path):
+    """Norms below 1e-12 are zero; 1e-12 itself is not (the bound is strict)."""
+    demo = _with("ee_poses", (0, slice(3, None)), [1e-12, 0.0, 0.0, 0.0])
+    ds.save(tmp_path / "x.h5", [demo])
+    assert_array_equal(ds.load(tmp_path / "x.h5").demos[0].ee_poses, demo.ee_poses)
+    demo.ee_poses[2, 3:] = [5e-13, 0.0, 0.0, 0.0]
+    with pytest.raises(ValueError) as exc:
+        ds.save(tmp_path / "y.h5", [demo])
+    assert (
+        str(exc.value) == "demo 0 ee_poses: expected non-zero quaternions, got a zero one at pose 2"
+    )
+
+
+def test_an_overflowing_quaternion_is_refused_without_a_numpy_warning(tmp_path):
+    demo = _with("object_pose", slice(3, None), 1e200)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's "overflow encountered" would be an error
+        with pytest.raises(
+            ValueError, match=r"^demo 0 object_pose: expected quaternions of finite"
+        ):
+            ds.save(tmp_path / "x.h5", [demo])
+
+
+def test_a_pose_layout_with_a_gripper_checks_the_quaternion_columns_only(tmp_path):
+    """The quaternion of a pose with a gripper is columns 3:7: a zero one is refused even if the
+    gripper after it is not 0, and (1, 0, 0, 0) is fine."""
+    layout = KeyframeLayout(extra=("gripper",))
+    demo = _demo()
+    X = np.hstack([np.tile(POSE_ROW, (4, 1)), np.ones((4, 1))])
+    good = dataclasses.replace(demo, action_keyframes=X, ee_poses=X + 1.0)
+    back = ds.load(ds.save(tmp_path / "g.h5", [good], layout=layout))
+    assert back.layout == layout
+    assert_array_equal(back.demos[0].action_keyframes, X)
+    X0 = X.copy()
+    X0[1, 3:7] = 0.0
+    with pytest.raises(ValueError) as exc:
+        ds.save(
+            tmp_path / "x.h5",
+            [dataclasses.replace(good, action_keyframes=X0)],
+            layout=layout,
+        )
+    assert str(exc.value) == (
+        "demo 0 action_keyframes: expected non-zero quaternions, got a zero one at pose 1"
+    )
+
+
+def test_without_orientation_only_the_object_pose_has_a_quaternion(tmp_path):
+    """A layout without orientation has no quaternion columns: keyframes whose columns 3: are 0
+    are fine; the frames' poses still need non-zero quaternions."""
+    rng = np.random.default_rng(5)
+    demo = layout_demo(rng)
+    X = demo.action_keyframes.copy()
+    X[:, 3:] = 0.0
+    zeros = dataclasses.replace(demo, action_keyframes=X, ee_poses=X)
+    back = ds.load(ds.save(tmp_path / "z.h5", [zeros], layout=TWO_FRAMES))
+    assert_array_equal(back.demos[0].action_keyframes, X)
+    pose = demo.object_pose.copy()
+    pose[1, 3:] = 0.0
+    with pytest.raises(ValueError) as exc:
+        ds.save(
+            tmp_path / "x.h5",
+            [dataclasses.replace(demo, object_pose=pose)],
+            layout=TWO_FRAMES,
+        )
+    assert (
+        str(exc.value)
+        == "demo 0 object_pose: expected non-zero quaternions, got a zero one at pose 1"
+    )
+
+
+def test_a_demonstration_of_one_keyframe_and_empty_arrays_of_any_dtype_are_fine(
+    tmp_path,
+):
+    """One keyframe is enough; an empty array holds no wrong numbers, whatever its dtype."""
+    demo = _demo(
+        action_keyframes=np.array([POSE_ROW]),
+        ee_poses=np.array([POSE_ROW]),
+        goal_keyframes=np.zeros((0, 71), dtype=object),
+    )
+    back = ds.load(ds.save(tmp_path / "one.h5", [demo])).demos[0]
+    assert back.action_keyframes.shape == (1, 7) and back.goal_keyframes.shape == (
+        0,
+        71,
+    )
+    assert back.goal_keyframes.dtype == np.float64
+
+
+def test_the_goal_dimension_of_the_first_demonstration_is_the_files(tmp_path):
+    demos = [_demo(), _demo(goal_keyframes=np.zeros((3, 70)))]
+    with pytest.raises(ValueError) as exc:
+        ds.save(tmp_path / "x.h5", demos)
+    assert str(exc.value) == "demo 1 goal_keyframes: expected shape (n, 71), got (3, 70)"
+
+
+def test_save_names_a_missing_skill_and_a_missing_folder(tmp_path):
+    for demos, kwargs in (
+        ([], {}),
+        ([_demo(skill="")], {}),
+        ([_demo()], {"skill": ""}),
+    ):
+        with pytest.raises(ValueError) as exc:
+            ds.save(tmp_path / "x.h5", demos, **kwargs)
+        assert (
+            str(exc.value) == "expected a skill name (from the demonstrations or given), got none"
+        )
+    path = tmp_path / "no" / "x.h5"
+    with pytest.raises(ValueError) as exc:
+        ds.save(path, [_demo()])
+    assert (
+        str(exc.value) == f"expected an existing folder for {path}, got none at {tmp_path / 'no'}"
+    )
+
+
+def test_save_in_the_current_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert ds.save("here.h5", [_demo()]) == Path("here.h5")
+    assert ds.load(tmp_path / "here.h5").skill == "close-box"
+
+
+def test_the_file_takes_skill_and_kind_from_the_first_demonstration_unless_given(
+    tmp_path,
+):
+    demos = [_demo(skill="push", kind="good"), _demo(skill="pour", kind="bad")]
+    back = ds.load(ds.save(tmp_path / "a.h5", demos))
+    assert (back.skill, back.kind) == ("push", "good")
+    assert [d.skill for d in back.demos] == ["push", "pour"]
+    back = ds.load(ds.save(tmp_path / "b.h5", demos, skill="close-box", kind="mixed"))
+    assert (back.skill, back.kind) == ("close-box", "mixed")
+    empty = ds.load(ds.save(tmp_path / "c.h5", [], skill="push"))
+    assert (empty.skill, empty.kind, empty.demos) == ("push", "", [])
+    path = ds.save_demos(tmp_path / "d.h5", demos, kind="k")
+    assert path == tmp_path / "d.h5" and ds.load(path).kind == "k"
+    loaded = ds.load_demos(path)
+    assert [d.skill for d in loaded] == ["push", "pour"]
+    assert_array_equal(loaded[1].action_keyframes, demos[1].action_keyframes)
+
+
+def test_every_attribute_of_a_demonstration_round_trips(tmp_path):
+    """Text (also non-ASCII), flags of both values, kinds that are not the defaults."""
+    demos = [
+        _demo(skill="fermer-la-boîte", kind="bad", action_kind="bad", goal_kind="bad"),
+        _demo(success=False, reason="lid still open: 12°", goal_kind="ugly"),
+    ]
+    back = ds.load(ds.save(tmp_path / "a.h5", demos, skill="fermer-la-boîte")).demos
+    for a, b in zip(demos, back, strict=True):
+        got = (b.skill, b.kind, b.action_kind, b.goal_kind, b.success, b.reason)
+        assert got == (a.skill, a.kind, a.action_kind, a.goal_kind, a.success, a.reason)
+        assert type(b.success) is bool
+
+
+def test_the_files_attributes_and_arrays_are_the_documented_ones(tmp_path):
+    """The layout of the module docstring, read with h5py directly: root attributes, fixed-length
+    UTF-8 text of exactly its bytes, float64 arrays (also from integers), float32 depth (also
+    from float64), uint8 frames; every other array one chunk, frames one gzip chunk each."""
+    demo = _demo(
+        action_keyframes=np.tile([0, 0, 0, 1, 0, 0, 0], (4, 1)),
+        ee_poses=np.tile([1, 2, 3, 1, 0, 0, 0], (4, 1)),
+        goal_keyframes=np.ones((300, 71)),
+        K=np.eye(3, dtype=int),
+        depth=np.full((4, 12, 16), 0.5),
+    )
+    layout = KeyframeLayout(extra=("gripper",))
+    X = np.hstack([demo.action_keyframes, np.ones((4, 1))])
+    demo = dataclasses.replace(demo, action_keyframes=X, ee_poses=X)
+    path = ds.save(tmp_path / "a.h5", [demo, demo], skill="close-box", kind="", layout=layout)
+    with h5py.File(path, "r") as f:
+        assert f.attrs["format_version"] == 2
+        assert f.attrs["n_demos"] == 2
+        texts = {"library": "keyframe_lfd", "skill": "close-box", "kind": ""}
+        texts["layout"] = '{"orientation": true, "frames": ["object"], "extra": ["gripper"]}'
+        for name, text in texts.items():
+            info = h5py.check_string_dtype(f.attrs.get_id(name).dtype)
+            assert info.encoding == "utf-8" and info.length == max(1, len(text)), name
+            assert f.attrs[name].decode() == text
+        g = f["demos/000001"]
+        for name in ("skill", "kind", "action_kind", "goal_kind", "reason"):
+            info = h5py.check_string_dtype(g.attrs.get_id(name).dtype)
+            assert info.encoding == "utf-8"
+            assert info.length == max(1, len(getattr(demo, name).encode())), name
+        for name in (
+            "action_keyframes",
+            "ee_poses",
+            "goal_keyframes",
+            "object_pose",
+            "K",
+            "T_cam",
+        ):
+            assert g[name].dtype == np.float64, name
+            assert g[name].chunks == g[name].shape and g[name].compression is None, name
+            assert not g[name].shuffle and g[name].fletcher32, name
+        assert g["depth"].dtype == np.float32 and g["rgb"].dtype == np.uint8
+        for name, shape in (("rgb", (1, 12, 16, 3)), ("depth", (1, 12, 16))):
+            assert g[name].chunks == shape, name
+            assert (g[name].compression, g[name].compression_opts) == ("gzip", 4), name
+            assert g[name].shuffle and g[name].fletcher32, name
+    back = ds.load(path).demos[1]
+    assert back.K.dtype == np.float64 and back.depth.dtype == np.float32
+    assert_array_equal(back.depth, np.float32(0.5))
+
+
+# ------------------------------------------------------------- exact messages of load's checks
+def _load_error(path: Path) -> str:
+    with pytest.raises(ValueError) as exc:
+        ds.load(path)
+    return str(exc.value)
+
+
+def test_load_names_a_missing_file_and_one_that_is_not_hdf5(tmp_path):
+    with pytest.raises(FileNotFoundError) as exc:
+        ds.load(tmp_path / "missing.h5")
+    assert str(exc.value) == f"expected a dataset file at {tmp_path / 'missing.h5'}, got none"
+    text = tmp_path / "notes.h5"
+    text.write_text("not an HDF5 file\n")
+    assert _load_error(text).startswith(f"{text}: expected a keyframe_lfd HDF5 dataset, got ")
+
+
+@pytest.mark.parametrize(
+    ("version", "shown"),
+    [
+        (99, "99"),
+        (np.bytes_(b"2"), "'2'"),  # text is no version, even the right one
+        (np.bytes_(b"\xff"), "'\ufffd'"),  # undecodable bytes shown replaced
+        (np.array([2]), "array([2])"),  # an array is no version either
+        (True, "True"),
+    ],
+)
+def test_load_refuses_another_format_version_and_shows_it(version, shown, tmp_path):
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        f.attrs["format_version"] = version
+    assert _load_error(path) == (
+        f"{path}: expected keyframe_lfd dataset format_version 1 or 2, got {shown}"
+    )
+
+
+def test_load_names_missing_groups_datasets_and_attributes(tmp_path):
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        del f["demos/000000/K"]
+    assert _load_error(path) == f"{path}: expected the dataset /demos/000000/K, got none"
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        del f["demos/000001/rgb"]
+        f.create_group("demos/000001/rgb")
+    assert _load_error(path) == f"{path}: expected the dataset /demos/000001/rgb, got a Group"
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        del f["demos/000001"]
+        f["demos/000001"] = np.zeros(3)
+    assert _load_error(path) == f"{path}: expected the group /demos/000001, got a Dataset"
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        del f["demos"]
+    assert _load_error(path) == f"{path}: expected the group /demos, got none"
+    for where, name in (
+        ("/", "skill"),
+        ("/", "format_version"),
+        ("/demos/000001", "kind"),
+    ):
+        path, _ = valid_file(tmp_path)
+        with h5py.File(path, "r+") as f:
+            del f[where].attrs[name]
+        assert _load_error(path) == f"{path}: expected the attribute {name!r} of {where}, got none"
+
+
+def test_load_names_a_damaged_array(tmp_path):
+    """Bytes of one chunk changed on disk: fletcher32 fails, and the dataset is named."""
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r") as f:
+        offset = f["demos/000000/action_keyframes"].id.get_chunk_info(0).byte_offset
+    data = bytearray(path.read_bytes())
+    data[offset : offset + 8] = bytes(255 - b for b in data[offset : offset + 8])
+    path.write_bytes(bytes(data))
+    assert _load_error(path).startswith(f"{path}: cannot read /demos/000000/action_keyframes: ")
+
+
+@pytest.mark.parametrize(
+    ("value", "loaded"),
+    [(True, True), (False, False), (1, True), (0, False), (np.uint8(1), True)],
+)
+def test_success_is_read_from_a_boolean_or_integer_scalar(value, loaded, tmp_path):
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        f["demos/000001"].attrs["success"] = value
+    assert ds.load(path).demos[1].success is loaded
+
+
+@pytest.mark.parametrize(
+    ("value", "shown"),
+    [
+        (np.array([1, 1]), "array([1, 1])"),
+        (1.0, "np.float64(1.0)"),
+        (np.bytes_(b"yes"), None),
+    ],
+)
+def test_a_success_that_is_no_flag_is_refused(value, shown, tmp_path):
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        f["demos/000000"].attrs["success"] = value
+    message = _load_error(path)
+    prefix = f"{path}: expected the attribute 'success' of /demos/000000 true or false, got "
+    assert message.startswith(prefix), message
+    if shown is not None:
+        assert message == prefix + shown
+
+
+def test_the_optional_attributes_have_their_defaults(tmp_path):
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        for name in ("kind", "library", "n_demos"):
+            del f.attrs[name]
+        for name in ("reason", "action_kind", "goal_kind"):
+            del f["demos/000000"].attrs[name]
+    back = ds.load(path)
+    assert back.kind == "" and len(back.demos) == 2
+    d = back.demos[0]
+    assert (d.reason, d.action_kind, d.goal_kind) == ("", "good", "good")
+
+
+def test_variable_length_text_attributes_load_too(tmp_path):
+    """h5py writes a str as a variable-length string (read back as str, not bytes): files
+    written that way by other tools load with the same text."""
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        f.attrs["skill"] = "push"
+        f.attrs["kind"] = "mixed"
+        f["demos/000000"].attrs["reason"] = "pushed 3 cm"
+    back = ds.load(path)
+    assert (back.skill, back.kind, back.demos[0].reason) == (
+        "push",
+        "mixed",
+        "pushed 3 cm",
+    )
+
+
+def test_a_bad_n_demos_or_layout_attribute_is_shown(tmp_path):
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        f.attrs["n_demos"] = np.bytes_(b"two")
+    assert _load_error(path) == (
+        f"{path}: expected the n_demos='two' demonstrations of the file's attribute in /demos, "
+        "got 2"
+    )
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        f.attrs["layout"] = np.bytes_(b"not json")
+    assert _load_error(path).startswith(
+        f"{path}: expected the attribute 'layout' a keyframe layout, got Expecting value"
+    )
+
+
+def test_a_demonstration_of_python_lists_round_trips(tmp_path):
+    """Arrays given as nested lists (what a recorder may hold) are checked and saved as
+    arrays."""
+    demo = _demo()
+    lists = dataclasses.replace(
+        demo,
+        action_keyframes=demo.action_keyframes.tolist(),
+        ee_poses=demo.ee_poses.tolist(),
+        goal_keyframes=demo.goal_keyframes.tolist(),
+        object_pose=[0.55, 0.0, 0.05, 1, 0, 0, 0],
+        K=[[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+        T_cam=np.eye(4).tolist(),
+    )
+    back = ds.load(ds.save(tmp_path / "lists.h5", [lists])).demos[0]
+    for name in ("action_keyframes", "ee_poses", "goal_keyframes", "object_pose", "K", "T_cam"):
+        got = getattr(back, name)
+        assert got.dtype == np.float64, name
+        assert_array_equal(got, np.array(getattr(lists, name), dtype=float))
+    with pytest.raises(ValueError) as exc:
+        ds.save(tmp_path / "x.h5", [dataclasses.replace(lists, K=[["a"] * 3] * 3)])
+    assert str(exc.value) == "demo 0 K: expected real numbers (float64), got dtype <U1"
+
+
+def _time_attribute(obj, name: str) -> None:
+    """Replace an attribute by one of HDF5's (deprecated) time type, which numpy cannot hold:
+    reading it raises in h5py."""
+    if name in obj.attrs:
+        del obj.attrs[name]
+    space = h5py.h5s.create(h5py.h5s.SCALAR)
+    h5py.h5a.create(obj.id, name.encode(), h5py.h5t.UNIX_D32LE.copy(), space)
+
+
+def test_an_attribute_h5py_cannot_read_is_named(tmp_path):
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        _time_attribute(f, "skill")
+    assert _load_error(path) == (
+        f"{path}: cannot read the attribute 'skill' of /: No NumPy equivalent for TypeTimeID exists"
+    )
+    # an optional one is read without the reader's checks: reported as a damaged file
+    path, _ = valid_file(tmp_path)
+    with h5py.File(path, "r+") as f:
+        _time_attribute(f, "kind")
+    assert _load_error(path) == (
+        f"{path}: cannot read the file (damaged?): No NumPy equivalent for TypeTimeID exists"
+    )

@@ -11,7 +11,9 @@ import os
 import platform
 import signal
 import time
+import warnings
 import zlib
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -19,13 +21,17 @@ import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
 from keyframe_lfd import models, runfolder
-from keyframe_lfd.environment import Execution, attempt
+from keyframe_lfd.environment import Attempt, Execution, attempt
 from keyframe_lfd.geometry import to_object_frame
 from keyframe_lfd.improve import (
+    EpisodeRecord,
     FailureModel,
     ImproveConfig,
+    RunState,
     forget_user_data,
     read_log,
+    resume_state,
+    sample_avoiding_failures,
     self_improve,
     step_size,
 )
@@ -153,8 +159,26 @@ def bad_demos():
 SMALL = ImproveConfig(n_episodes=6, n_iterations=5, window=10, k=5, n_eval=10, n_restarts=2)
 
 
+def bounded_progress(config, then=None):
+    """A progress callback that lets a run report at most what ``config`` makes it report
+    (episode 0, then per episode its iterations and the episode): one more call is a
+    :class:`Crash`, so a run that does not end fails its test instead of hanging. ``then``
+    is called with every report."""
+    limit, calls = 1 + config.n_episodes * (config.n_iterations + 1), []
+
+    def progress(kind, rec):
+        calls.append(kind)
+        if len(calls) > limit:
+            raise Crash(f"more than {limit} progress reports: the run does not end")
+        if then is not None:
+            then(kind, rec)
+
+    return progress
+
+
 def run(goal_model, bad_demos, config=SMALL, seed=0, **kw):
     action = ActionModel.learn(bad_demos, random_state=0, n_restarts=2)
+    kw["progress"] = bounded_progress(config, kw.get("progress"))
     return self_improve(goal_model, action, bad_demos, PushEnv(), config, rng=seed, **kw)
 
 
@@ -251,7 +275,8 @@ def test_relearning_keeps_the_models_topology(goal_model, bad_demos, topology):
     left-right, its transitions upper triangular, through every episode."""
     action = ActionModel.learn(bad_demos, random_state=0, n_restarts=2, topology=topology)
     cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 2})
-    result = self_improve(goal_model, action, bad_demos, PushEnv(), cfg, rng=0)
+    progress = bounded_progress(cfg)
+    result = self_improve(goal_model, action, bad_demos, PushEnv(), cfg, rng=0, progress=progress)
     hmm = result.action_model.hmm
     assert hmm.topology == topology
     if topology == "left-right":
@@ -327,7 +352,10 @@ class CrashingEnv(PushEnv):
 def test_a_crashing_execution_is_a_failure_not_a_crash(goal_model, bad_demos):
     cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 1})
     action = ActionModel.learn(bad_demos, random_state=0, n_restarts=2)
-    result = self_improve(goal_model, action, bad_demos, CrashingEnv(), cfg, rng=0)
+    progress = bounded_progress(cfg)
+    result = self_improve(
+        goal_model, action, bad_demos, CrashingEnv(), cfg, rng=0, progress=progress
+    )
     crashed = [it for it in result.iterations if it["reason"].startswith("error")]
     assert len(crashed) >= 1
     assert all(it["g"] == 0 and it["oracle"] is False for it in crashed)
@@ -515,9 +543,14 @@ def cached_learning(monkeypatch):
 def _start_or_resume(goal_model, bad_demos, out, config=CRASH_CONFIG, seed=4):
     """What ``make run`` does: resume the run in ``out`` if it saved a state, else start it."""
     action = ActionModel.learn(bad_demos, random_state=0, n_restarts=1)
+    progress = bounded_progress(config)
     if (out / "state.json").exists():
-        return self_improve(goal_model, action, None, PushEnv(), out_dir=out, resume=True)
-    return self_improve(goal_model, action, bad_demos, PushEnv(), config, rng=seed, out_dir=out)
+        return self_improve(
+            goal_model, action, None, PushEnv(), out_dir=out, resume=True, progress=progress
+        )
+    return self_improve(
+        goal_model, action, bad_demos, PushEnv(), config, rng=seed, out_dir=out, progress=progress
+    )
 
 
 def _files(folder):
@@ -643,7 +676,10 @@ def test_resume_with_another_config_is_refused_and_changes_nothing(
     )
     assert _files(out) == before
     # the saved config itself is accepted
-    self_improve(goal_model, None, None, PushEnv(), CRASH_CONFIG, out_dir=out, resume=True)
+    progress = bounded_progress(CRASH_CONFIG)
+    self_improve(
+        goal_model, None, None, PushEnv(), CRASH_CONFIG, out_dir=out, resume=True, progress=progress
+    )
     assert json.loads((out / "summary.json").read_text())["done"]
 
 
@@ -713,6 +749,19 @@ def in_failed_region(samples):
     return np.asarray(samples)[..., 1, 0] < 0.0
 
 
+class DrawCounter:
+    """An action model's ``sample``, counted: a draw beyond ``limit`` fails the test (the
+    documented bound, ``1 + max_redraws`` draws, instead of an endless redrawing loop)."""
+
+    def __init__(self, action, limit):
+        self.action, self.limit, self.n = action, limit, 0
+
+    def sample(self, lam, rng):
+        self.n += 1
+        assert self.n <= self.limit, f"more than {self.limit} draws"
+        return self.action.sample(lam, rng)
+
+
 def test_failure_model_rejects_samples_in_a_known_failed_region():
     from keyframe_lfd.improve import FailureModel, sample_avoiding_failures
 
@@ -732,7 +781,9 @@ def test_failure_model_rejects_samples_in_a_known_failed_region():
     # sampling: a third of the plain samples fall in the failed region, almost none of the kept
     plain = np.stack([action.sample(1.0, np.random.default_rng(s)) for s in range(400)])
     draws = [
-        sample_avoiding_failures(action, 1.0, np.random.default_rng(s), failures, 10)
+        sample_avoiding_failures(
+            DrawCounter(action, 11), 1.0, np.random.default_rng(s), failures, 10
+        )
         for s in range(400)
     ]
     kept, rejected = [x for x, _ in draws], [n for _, n in draws]
@@ -778,8 +829,9 @@ def test_when_every_draw_is_rejected_the_least_failure_like_is_kept():
     xs = [two_keyframe_model().sample(1.0, rng) for _ in range(40)]
     verdicts = [int(not in_failed_region(x)) for x in xs]
     failures = FailureModel.fit(xs, verdicts, action.mean_keyframes()[:, 3:])
-    x, n = sample_avoiding_failures(action, 1.0, np.random.default_rng(4), failures, 3)
-    assert n == 4  # the first draw and 3 redraws, all rejected
+    counted = DrawCounter(action, 4)
+    x, n = sample_avoiding_failures(counted, 1.0, np.random.default_rng(4), failures, 3)
+    assert n == 4 and counted.n == 4  # the first draw and 3 redraws, all rejected
     same = np.random.default_rng(4)
     draws = [action.sample(1.0, same) for _ in range(4)]
     scores = [failures.log_ratio(d) for d in draws]
@@ -946,3 +998,910 @@ def test_failure_model_of_another_layout_has_no_quaternions(gripper_bad_demos):
     assert not fm.rejects(probe)
     with pytest.raises(ValueError, match=r"reference: expected shape \(m, 0\)"):
         FailureModel.fit(xs, verdicts, np.zeros((2, 4)), layout=GRIPPER)
+
+
+# ---------------------------------------------------------------- Eq. 1: defaults and contract
+def test_step_size_defaults_are_the_papers_h_and_alpha():
+    """h = 1.75 and alpha = 0.5 (Sec. V-A), by hand with math."""
+    want = 1 + 0.5 * (1 - math.exp(-(math.log(0.7 / 0.3) ** 2) / 1.75))
+    assert step_size(0.3) == pytest.approx(want, rel=1e-12)
+    assert step_size(0.0) == 1.5 and step_size(1.0) == 1.5
+
+
+def test_step_size_is_a_float_for_a_ratio_and_an_array_of_its_shape_for_an_array():
+    assert type(step_size(0.3)) is float and type(step_size(np.float64(0.0))) is float
+    r = np.array([[0.0, 0.25], [0.5, 1.0]])
+    f = step_size(r, 1.2, 0.7)
+    assert isinstance(f, np.ndarray) and f.shape == (2, 2)
+    g = 1 + 0.7 * (1 - math.exp(-(math.log(3.0) ** 2) / 1.2))
+    assert_allclose(f, [[1.7, g], [1.0, 1.7]], rtol=1e-12)
+    assert step_size(Fraction(1, 4), 1.2, 0.7) == pytest.approx(g, rel=1e-12)  # any real r
+    assert_allclose(step_size([0, 1], 1.2, 0.7), [1.7, 1.7])  # integers
+
+
+def test_step_size_accepts_the_edges_of_its_domain():
+    """r = 0 and 1 (the limit 1 + alpha, without a divide-by-zero warning), alpha = 0 (always
+    1) and any h > 0, narrow or wide."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert_allclose(step_size([0.0, 1.0], 1.75, 0.5), [1.5, 1.5])
+        assert_allclose(step_size([0.0, 0.25, 1.0], 0.5, 0.0), [1.0, 1.0, 1.0])
+    for h in (1e-3, 0.5, 1.0, 40.0):
+        want = 1 + 0.5 * (1 - math.exp(-(math.log(3.0) ** 2) / h))
+        assert step_size(0.25, h, 0.5) == pytest.approx(want, rel=1e-12)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"r": 1.5}, "r: expected success ratios in [0, 1], got 1.5"),
+        ({"r": -0.1}, "r: expected success ratios in [0, 1], got -0.1"),
+        ({"r": math.nan}, "r: expected success ratios in [0, 1], got nan"),
+        ({"r": [0.5, math.inf]}, "r: expected success ratios in [0, 1], got [0.5, inf]"),
+        ({"r": 0.5, "h": 0.0}, "h: expected a finite value > 0, got 0.0"),
+        ({"r": 0.5, "h": -1.0}, "h: expected a finite value > 0, got -1.0"),
+        ({"r": 0.5, "h": math.inf}, "h: expected a finite value > 0, got inf"),
+        ({"r": 0.5, "h": math.nan}, "h: expected a finite value > 0, got nan"),
+        ({"r": 0.5, "alpha": -0.5}, "alpha: expected a finite value >= 0, got -0.5"),
+        ({"r": 0.5, "alpha": math.inf}, "alpha: expected a finite value >= 0, got inf"),
+        ({"r": 0.5, "alpha": math.nan}, "alpha: expected a finite value >= 0, got nan"),
+    ],
+)
+def test_step_size_names_what_it_expected_and_got(kwargs, message):
+    with pytest.raises(ValueError) as excinfo:
+        step_size(**kwargs)
+    assert str(excinfo.value) == message
+
+
+def test_forget_user_data_skips_exactly_the_initial_entries():
+    assert forget_user_data([1, 1, 1, 0, 1], k=1, n_initial=4)
+    assert not forget_user_data([1, 1, 1, 1, 0], k=1, n_initial=4)
+    assert forget_user_data([1, 1, 0, 1, 1], k=2, n_initial=3)
+    assert not forget_user_data([1, 1, 1, 0, 1], k=2, n_initial=3)
+    assert forget_user_data([0, 1], k=0, n_initial=2)  # nothing to wait for
+
+
+# ------------------------------------------------------------------------------ configuration
+def test_config_defaults_are_the_papers_robot_experiments():
+    assert ImproveConfig().to_dict() == {
+        "n_episodes": 10,
+        "n_iterations": 5,
+        "adaptive": True,
+        "alpha": 0.5,
+        "h": 1.75,
+        "window": 10,
+        "k": 10,
+        "n_eval": 10,
+        "stop_acceptance_rate": None,
+        "n_restarts": 10,
+        "use_failures": False,
+        "max_redraws": 10,
+        "evaluation": "sample",
+        "tol_per_observation": TOL_PER_OBSERVATION,
+    }
+
+
+@pytest.mark.parametrize("name", ["n_episodes", "n_iterations", "window", "k", "n_restarts"])
+def test_config_counts_are_positive_integers(name):
+    assert getattr(ImproveConfig(**{name: 1}), name) == 1
+    for bad in (0, -2, 1.5):
+        with pytest.raises(ValueError) as excinfo:
+            ImproveConfig(**{name: bad})
+        assert str(excinfo.value) == f"{name}: expected a positive integer, got {bad!r}"
+
+
+@pytest.mark.parametrize(
+    "field, good, bad, message",
+    [
+        ("n_eval", [0, 3], [-1, 2.5], "n_eval: expected an integer >= 0, got {!r}"),
+        ("max_redraws", [0, 4], [-1, 0.5], "max_redraws: expected an integer >= 0, got {!r}"),
+        (
+            "evaluation",
+            ["sample", "mean"],
+            ["best", "Mean", ""],
+            "evaluation: expected 'sample' or 'mean', got {!r}",
+        ),
+        (
+            "tol_per_observation",
+            [None, 1e-9, 2.0],
+            [0.0, -1e-3],
+            "tol_per_observation: expected > 0 or None, got {!r}",
+        ),
+        ("h", [1e-3, 3.0], [0.0, -1.0], "h: expected a finite value > 0, got {!r}"),
+        ("alpha", [0.0, 2.0], [-0.1, math.inf], "alpha: expected a finite value >= 0, got {!r}"),
+        (
+            "stop_acceptance_rate",
+            [None, 0.0, 0.5, 1.0],
+            [-0.1, 1.5],
+            "stop_acceptance_rate: expected in [0, 1], got {}",
+        ),
+    ],
+)
+def test_config_settings_name_what_they_expected_and_got(field, good, bad, message):
+    for value in good:
+        assert getattr(ImproveConfig(**{field: value}), field) == value
+    for value in bad:
+        with pytest.raises(ValueError) as excinfo:
+            ImproveConfig(**{field: value})
+        assert str(excinfo.value) == message.format(value)
+
+
+def test_an_episode_record_is_its_fields():
+    rec = EpisodeRecord(2, 0.5, None, 1e-9, 3, True, 4, 0.25, 1.2)
+    assert rec.to_dict() == {
+        "episode": 2,
+        "oracle_success_rate": 0.5,
+        "goal_acceptance_rate": None,
+        "coverage": 1e-9,
+        "accepted_samples": 3,
+        "forgotten": True,
+        "n_states": 4,
+        "sample_acceptance_rate": 0.25,
+        "mean_lambda": 1.2,
+    }
+
+
+# -------------------------------------------------------------------------------- run state
+def _int_demos():
+    """Two user demonstrations written as integers (a JSON file may hold them so)."""
+    return [
+        [[0, 0, 0, 1, 0, 0, 0], [1, 0, 0, 1, 0, 0, 0]],
+        [[0, 1, 0, 1, 0, 0, 0], [1, 1, 0, 1, 0, 0, 0]],
+    ]
+
+
+def test_a_run_starts_from_the_users_demonstrations_and_an_alternating_g():
+    """Alg. 1, lines 1-2: sigma = D_A (as floats), G = 0, 1, 0, 1, 0 for w = 5; the run draws
+    from a copy of the caller's generator, which is not advanced."""
+    action = two_keyframe_model()
+    cfg = ImproveConfig(window=5)
+    meta = {"skill": "push"}
+    gen = np.random.default_rng(9)
+    before = gen.bit_generator.state
+    state = RunState.start(action, _int_demos(), cfg, gen, meta)
+    assert state.G == [0, 1, 0, 1, 0]
+    assert len(state.examples) == 2 and state.n_user == 2
+    for x, d in zip(state.examples, _int_demos(), strict=True):
+        assert x.dtype == np.float64
+        assert_array_equal(x, d)
+    assert (state.forgotten, state.episode, state.iteration) == (False, 0, 0)
+    assert state.action is action and state.config is cfg
+    assert state.metadata == meta and state.metadata is not meta
+    assert (state.episodes, state.n_log_lines, state.lambdas, state.samples) == ([], 0, [], [])
+    assert (state.done, state.stopped_early) == (False, False)
+    assert gen.bit_generator.state == before and state.rng is not gen
+    assert state.rng.random() == np.random.default_rng(9).random()
+    seeded = RunState.start(action, _int_demos(), cfg, 9, None)
+    assert seeded.metadata == {}
+    assert seeded.rng.random() == np.random.default_rng(9).random()
+    assert RunState.start(action, _int_demos(), ImproveConfig(window=2), 0, None).G == [0, 1]
+
+
+@pytest.mark.parametrize("demos", [None, []])
+def test_a_run_needs_a_user_demonstration(demos):
+    with pytest.raises(ValueError) as excinfo:
+        RunState.start(two_keyframe_model(), demos, ImproveConfig(), 0, None)
+    assert str(excinfo.value) == "user_demos: expected at least one demonstration, got none"
+
+
+def _attempt(g, oracle):
+    return Attempt(np.zeros((2, 7)), np.zeros(7), g, 0.0 if g else -1.0, oracle, "done")
+
+
+def test_an_episode_record_counts_the_episodes_own_samples_by_hand():
+    """window 4, 3 iterations an episode: episode 2's samples are G[7:10] and lambdas[3:6]."""
+    action = two_keyframe_model()
+    cfg = ImproveConfig(window=4, n_iterations=3)
+    state = RunState.start(action, _int_demos(), cfg, 0, None)
+    assert state.episode_record([_attempt(1, True), _attempt(0, False)]) == {
+        "episode": 0,
+        "oracle_success_rate": 0.5,
+        "goal_acceptance_rate": 0.5,
+        "coverage": action.coverage(),
+        "accepted_samples": 0,
+        "forgotten": False,
+        "n_states": 2,
+        "sample_acceptance_rate": None,
+        "mean_lambda": None,
+    }
+    state.G += [1, 0, 0]
+    state.lambdas += [1.1, 1.2, 1.3]
+    state.examples.append(np.ones((2, 7)))
+    state.episode = 1
+    rec = state.episode_record([_attempt(1, True), _attempt(1, False), _attempt(0, False)])
+    assert rec["oracle_success_rate"] == pytest.approx(1 / 3)
+    assert rec["goal_acceptance_rate"] == pytest.approx(2 / 3)
+    assert rec["sample_acceptance_rate"] == pytest.approx(1 / 3)
+    assert rec["mean_lambda"] == pytest.approx(1.2)
+    assert rec["accepted_samples"] == 1
+    state.G += [1, 1, 0]
+    state.lambdas += [1.4, 1.5, 1.9]
+    state.examples = state.examples[2:] + [np.ones((2, 7))] * 2
+    state.forgotten, state.episode = True, 2
+    rec = state.episode_record([_attempt(1, None), _attempt(1, True)])  # an oracle unknown
+    assert (rec["episode"], rec["forgotten"], rec["accepted_samples"]) == (2, True, 3)
+    assert rec["sample_acceptance_rate"] == pytest.approx(2 / 3)
+    assert rec["mean_lambda"] == pytest.approx(1.6)
+    assert (rec["oracle_success_rate"], rec["goal_acceptance_rate"]) == (None, 1.0)
+    rec = state.episode_record([])  # n_eval = 0: no evaluation
+    assert (rec["oracle_success_rate"], rec["goal_acceptance_rate"]) == (None, None)
+    assert [e["episode"] for e in state.episodes] == [0, 1, 2, 2]
+
+
+def test_the_run_state_survives_json_exactly():
+    action = two_keyframe_model()
+    state = RunState.start(action, _int_demos(), ImproveConfig(window=4, k=3), 5, {"seed": 5})
+    state.G += [1, 0]
+    state.lambdas += [1.25, 1.5]
+    state.samples += [np.full((2, 7), 0.5), np.full((2, 7), 0.25)]
+    state.rng.random(3)
+    state.episode, state.iteration, state.n_log_lines = 1, 2, 3
+    d = json.loads(json.dumps(state.to_json()))
+    assert d["config"] == state.config.to_dict() and d["rng"] == state.rng.bit_generator.state
+    assert d["examples"] == _int_demos() and d["samples"][1] == np.full((2, 7), 0.25).tolist()
+    back = RunState.from_json(d)
+    assert back.config == state.config
+    assert back.rng.random() == state.rng.random()  # the generator continues where it was
+    for name in ("G", "n_user", "forgotten", "episode", "iteration", "episodes", "n_log_lines"):
+        assert getattr(back, name) == getattr(state, name), name
+    assert (back.lambdas, back.metadata, back.done) == ([1.25, 1.5], {"seed": 5}, False)
+    for got, want in [(back.examples, state.examples), (back.samples, state.samples)]:
+        assert len(got) == len(want)
+        for x, y in zip(got, want, strict=True):
+            assert x.dtype == np.float64
+            assert_array_equal(x, y)
+    assert_array_equal(back.action.mean_keyframes(), action.mean_keyframes())
+    assert back.action.coverage() == action.coverage()
+    # a state saved before ``samples`` existed has none; integers are read as floats
+    del d["samples"]
+    assert RunState.from_json(d).samples == []
+    ints = RunState.from_json({**d, "examples": _int_demos(), "samples": _int_demos()})
+    assert all(x.dtype == np.float64 for x in ints.examples + ints.samples)
+
+
+# ------------------------------------------------------------------ the failure model by hand
+XYZG = KeyframeLayout(orientation=False, extra=("gripper",))  # x, y, z, gripper: no alignment
+
+
+def _shrunken_by_hand(X, failed, shrinkage):
+    """Tibshirani et al.'s shrunken centroids, coordinate by coordinate with math."""
+    n, n_f = len(X), sum(failed)
+    out = {"fail": np.zeros(X.shape[1:]), "success": np.zeros(X.shape[1:])}
+    var = np.zeros(X.shape[1:])
+    for idx in np.ndindex(*X.shape[1:]):
+        xs = [float(x[idx]) for x in X]
+        f = [v for v, bad in zip(xs, failed, strict=True) if bad]
+        s = [v for v, bad in zip(xs, failed, strict=True) if not bad]
+        overall, mf, ms = sum(xs) / n, sum(f) / len(f), sum(s) / len(s)
+        within = sum((v - mf) ** 2 for v in f) + sum((v - ms) ** 2 for v in s)
+        var[idx] = max(within / max(n - 2, 1), 1e-6)
+        for key, m, n_k in (("fail", mf, n_f), ("success", ms, n - n_f)):
+            se = math.sqrt(var[idx] * (1 / n_k - 1 / n))
+            t = (m - overall) / se
+            out[key][idx] = overall + se * math.copysign(max(abs(t) - shrinkage, 0.0), t)
+    return out["fail"], out["success"], var
+
+
+def _xyzg_samples():
+    rng = np.random.default_rng(11)
+    X = rng.normal(size=(7, 2, 4))
+    X[:3, 1, 0] -= 2.0  # the failures fall short in x
+    return X, [0, None, 0, 1, 1, 1, 1]  # None (not monitored) counts as a failure
+
+
+@pytest.mark.parametrize("shrinkage", [0.0, 0.5, 1.0, 3.0])
+def test_failure_model_is_the_shrunken_centroids_by_hand(shrinkage):
+    X, verdicts = _xyzg_samples()
+    ref = np.zeros((2, 0))
+    fm = FailureModel.fit(list(X), verdicts, ref, shrinkage=shrinkage, layout=XYZG)
+    failed = [not v for v in verdicts]
+    fail_mean, success_mean, var = _shrunken_by_hand(X, failed, shrinkage)
+    assert (fm.n_failed, fm.n_executed, fm.layout) == (3, 7, XYZG)
+    assert_allclose(fm.var, var, rtol=1e-12)
+    assert_allclose(fm.fail_mean, fail_mean, rtol=1e-12, atol=1e-15)
+    assert_allclose(fm.success_mean, success_mean, rtol=1e-12, atol=1e-15)
+    if shrinkage == 0.0:  # no shrinkage: the plain class means
+        assert_allclose(fm.fail_mean, X[:3].mean(axis=0), rtol=1e-12)
+        assert_allclose(fm.success_mean, X[3:].mean(axis=0), rtol=1e-12)
+
+
+def test_a_large_shrinkage_leaves_no_coordinate_to_steer_by():
+    X, verdicts = _xyzg_samples()
+    fm = FailureModel.fit(list(X), verdicts, np.zeros((2, 0)), shrinkage=1e6, layout=XYZG)
+    assert_allclose(fm.fail_mean, X.mean(axis=0), rtol=1e-12)
+    assert_allclose(fm.success_mean, X.mean(axis=0), rtol=1e-12)
+    assert_array_equal(fm.log_ratio(X), np.zeros(7))
+    assert not fm.rejects(X[0])  # a log ratio of 0 is not a rejection
+    assert_array_equal(fm.rejects(X), np.zeros(7, dtype=bool))
+
+
+def test_failure_model_variance_is_pooled_over_n_minus_2_and_floored():
+    # three samples of one keyframe: failures at x = 0 and 2, a success at x = 5
+    X = np.zeros((3, 1, 4))
+    X[:, 0, 0] = [0.0, 2.0, 5.0]
+    fm = FailureModel.fit(list(X), [0, 0, 1], np.zeros((1, 0)), layout=XYZG, shrinkage=0.0)
+    # within-class: (0 - 1)^2 + (2 - 1)^2 = 2, over n - 2 = 1; constant coordinates: the floor
+    assert_allclose(fm.var, [[2.0, 1e-6, 1e-6, 1e-6]], rtol=1e-12)
+    assert_allclose(fm.fail_mean, [[1.0, 0, 0, 0]], atol=1e-15)
+    assert_allclose(fm.success_mean, [[5.0, 0, 0, 0]], atol=1e-15)
+    # two samples (min_failures 1): within-class 0 over max(n - 2, 1) = 1
+    two = FailureModel.fit(list(X[1:]), [0, 1], np.zeros((1, 0)), min_failures=1, layout=XYZG)
+    assert_allclose(two.var, np.full((1, 4), 1e-6))
+
+
+def test_failure_model_needs_min_failures_and_min_successes():
+    X, _ = _xyzg_samples()
+    ref = np.zeros((2, 0))
+
+    def fit(verdicts, **kw):
+        return FailureModel.fit(list(X[: len(verdicts)]), verdicts, ref, layout=XYZG, **kw)
+
+    assert fit([0, 0, 1]).n_failed == 2  # the defaults: 2 failures, 1 success
+    assert fit([0, 1, 1]) is None
+    assert fit([0, 0, 0]) is None
+    assert fit([0, 0, 1], min_failures=3) is None
+    assert fit([0, 0, 0, 1], min_failures=3).n_failed == 3
+    assert fit([0, 0, 1], min_successes=2) is None
+    assert fit([0, 0, 1, 1], min_successes=2).n_executed == 4
+    # samples of another length or another width are left out; none left: None
+    assert FailureModel.fit([np.zeros((2, 7))] * 3, [0, 0, 1], ref, layout=XYZG) is None
+    assert FailureModel.fit([], [], ref, layout=XYZG) is None
+
+
+def test_failure_model_puts_every_quaternion_on_the_references_hemisphere():
+    """q and -q are one rotation: flipping samples' quaternions changes nothing, in the 7-D
+    pose and in a layout with a quaternion and extra columns (a gripper); the caller's samples
+    are left as they were."""
+    rng = np.random.default_rng(4)
+    for layout in (KeyframeLayout(), KeyframeLayout(extra=("gripper",))):
+        D = layout.dim
+        X = rng.normal(0.0, 0.05, size=(8, 2, D))
+        X[:, :, 3:7] = [0.9, 0.1, -0.3, 0.3]
+        X[:4, :, 3:7] = [0.8, 0.3, -0.3, 0.3]  # the failures also turned a little
+        X[:, :, 3:7] /= np.linalg.norm(X[:, :, 3:7], axis=-1, keepdims=True)
+        X[:4, 1, 0] += 0.2
+        verdicts = [0, 0, 0, 0, 1, 1, 1, 1]
+        ref = np.tile([0.9, 0.1, -0.3, 0.3], (2, 1))
+        plain = FailureModel.fit(list(X), verdicts, ref, layout=layout, shrinkage=0.0)
+        flipped = X.copy()
+        flipped[::2, :, 3:7] *= -1
+        copy = flipped.copy()
+        fm = FailureModel.fit(list(flipped), verdicts, ref, layout=layout, shrinkage=0.0)
+        assert_array_equal(flipped, copy)
+        assert_allclose(fm.fail_mean, plain.fail_mean, atol=1e-12)
+        assert_allclose(fm.success_mean, plain.success_mean, atol=1e-12)
+        assert_allclose(fm.var, plain.var, rtol=1e-9)
+        probe = flipped[0].copy()
+        assert fm.log_ratio(probe) == pytest.approx(plain.log_ratio(X[0]))
+        # the columns after the quaternion are not flipped
+        if D == 8:
+            assert_allclose(fm.fail_mean[:, 7], X[:4, :, 7].mean(axis=0), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "args, kw, message",
+    [
+        ((np.zeros((2, 3)),), {}, "reference: expected shape (m, 4), got (2, 3)"),
+        ((np.zeros(4),), {}, "reference: expected shape (m, 4), got (4,)"),
+        ((np.zeros((2, 4)),), {"layout": XYZG}, "reference: expected shape (m, 0), got (2, 4)"),
+        (
+            (np.zeros((2, 4)),),
+            {"shrinkage": -1.0},
+            "shrinkage: expected a finite value >= 0, got -1.0",
+        ),
+        (
+            (np.zeros((2, 4)),),
+            {"shrinkage": math.inf},
+            "shrinkage: expected a finite value >= 0, got inf",
+        ),
+        (
+            (np.zeros((2, 4)),),
+            {"shrinkage": math.nan},
+            "shrinkage: expected a finite value >= 0, got nan",
+        ),
+    ],
+)
+def test_failure_model_fit_names_what_it_expected_and_got(args, kw, message):
+    samples = [np.zeros((2, 7))] * 3
+    with pytest.raises(ValueError) as excinfo:
+        FailureModel.fit(samples, [0, 0, 1], *args, **kw)
+    assert str(excinfo.value) == message
+
+
+def test_failure_model_wants_one_verdict_per_sample():
+    with pytest.raises(ValueError) as excinfo:
+        FailureModel.fit([np.zeros((2, 7))] * 3, [0, 1], np.zeros((2, 4)))
+    assert str(excinfo.value) == (
+        "samples and verdicts: expected one verdict per sample, got 3 samples and 2 verdicts"
+    )
+
+
+def _toy_failure_model(fail_x=-1.0, success_x=1.0, var=0.5):
+    """A hand-made model of one keyframe (x, y, z, gripper): failures at x = fail_x."""
+    fail, success = np.zeros((1, 4)), np.zeros((1, 4))
+    fail[0, 0], success[0, 0] = fail_x, success_x
+    fail[0, 3], success[0, 3] = 0.2, -0.1
+    return FailureModel(
+        reference=np.zeros((1, 0)),
+        fail_mean=fail,
+        success_mean=success,
+        var=np.array([[var, 1.0, 1.0, 2.0]]),
+        n_failed=3,
+        n_executed=6,
+        layout=XYZG,
+    )
+
+
+def test_log_ratio_is_the_difference_of_the_two_gaussians_log_densities():
+    from scipy.stats import norm
+
+    fm = _toy_failure_model()
+    X = np.random.default_rng(2).normal(size=(5, 1, 4))
+    sd = np.sqrt(fm.var)
+    want = [
+        norm.logpdf(x, fm.fail_mean, sd).sum() - norm.logpdf(x, fm.success_mean, sd).sum()
+        for x in X
+    ]
+    got = fm.log_ratio(X)
+    assert isinstance(got, np.ndarray) and got.shape == (5,)
+    assert_allclose(got, want, rtol=1e-10)
+    one = fm.log_ratio(X[0])
+    assert type(one) is float and one == pytest.approx(want[0], rel=1e-10)
+    assert_array_equal(fm.rejects(X), np.array(want) > 0)
+    assert fm.rejects(X[0]) is bool(want[0] > 0)
+    assert fm.rejects(np.array([[-1.0, 0, 0, 0]])) is True
+    # a log ratio of 0.5 (by hand: -4 x + 0.15 (gripper - 0.05)) is a rejection, alone or not
+    slight = np.array([[-0.125, 0.0, 0.0, 0.05]])
+    assert fm.log_ratio(slight) == pytest.approx(0.5, rel=1e-12)
+    assert fm.rejects(slight) is True
+    assert_array_equal(fm.rejects(np.stack([slight, -slight])), [True, False])
+    assert fm.rejects(np.array([[1.0, 0, 0, 0]])) is False
+    assert fm.log_ratio([[0.0, 5.0, 5.0, 0.05]]) == pytest.approx(0.0, abs=1e-12)  # midway
+    with pytest.raises(ValueError) as excinfo:
+        fm.log_ratio(np.zeros((2, 4)))
+    assert str(excinfo.value) == "x: expected shape (..., 1, 4), got (2, 4)"
+
+
+def test_sample_avoiding_failures_draws_again_while_rejected():
+    """Replayed by hand with the same generator: the draws up to the first one with a log
+    ratio <= 0; all rejected: 1 + max_redraws draws (10 by default), the least failure-like
+    kept; a log ratio of exactly 0 is kept."""
+    action = two_keyframe_model(push_x=0.0, spread=0.05)
+    fail = np.array([[-0.1, 0.0, 0.1, 0.0, 1.0, 0.0, 0.0], [-0.02, 0.0, 0.05, 0.0, 1.0, 0, 0]])
+    success = fail.copy()
+    success[1, 0] = 0.02
+    var = np.full((2, 7), 1e-3)
+    fm = FailureModel(np.tile([0.0, 1.0, 0.0, 0.0], (2, 1)), fail, success, var, 5, 10)
+    for seed in range(30):
+        counted = DrawCounter(action, 4)
+        x, n = sample_avoiding_failures(counted, 1.0, np.random.default_rng(seed), fm, 3)
+        assert counted.n == min(n + 1, 4)
+        replay = np.random.default_rng(seed)
+        draws = [action.sample(1.0, replay) for _ in range(4)]
+        lrs = [fm.log_ratio(d) for d in draws]
+        want = next((i for i, lr in enumerate(lrs) if lr <= 0), None)
+        if want is None:
+            assert n == 4
+            assert_array_equal(x, draws[int(np.argmin(lrs))])
+        else:
+            assert n == want
+            assert_array_equal(x, draws[want])
+    shifted = fail.copy()
+    shifted[1, 0] += 1.0  # failures 1 m beyond x = -0.02: every x > 0.48 is rejected
+    always = FailureModel(fm.reference, shifted, fail, var, 5, 10)
+    far = two_keyframe_model(push_x=5.0)
+    counted = DrawCounter(far, 11)
+    x, n = sample_avoiding_failures(counted, 1.0, np.random.default_rng(0), always)
+    assert n == 11 and counted.n == 11
+    replay = np.random.default_rng(0)
+    draws = [far.sample(1.0, replay) for _ in range(11)]
+    assert_array_equal(x, draws[int(np.argmin([always.log_ratio(d) for d in draws]))])
+    x, n = sample_avoiding_failures(DrawCounter(far, 1), 1.0, np.random.default_rng(0), always, 0)
+    assert n == 1
+    assert_array_equal(x, far.sample(1.0, np.random.default_rng(0)))
+    tie = FailureModel(fm.reference, fail, fail, var, 5, 10)  # log ratio 0 everywhere
+    x, n = sample_avoiding_failures(far, 1.0, np.random.default_rng(0), tie)
+    assert n == 0
+    assert_array_equal(x, far.sample(1.0, np.random.default_rng(0)))
+
+
+def test_read_log_takes_the_log_or_its_run_folder(tmp_path):
+    records = [{"type": "episode", "episode": 0}, {"type": "iteration", "episode": 1}]
+    (tmp_path / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in records))
+    assert read_log(tmp_path / "log.jsonl") == records
+    assert read_log(str(tmp_path)) == records
+    assert read_log(tmp_path) == records
+
+
+# ------------------------------------------------------ Algorithm 1, step by step, on a tiny run
+TINY = ImproveConfig(
+    n_episodes=3,
+    n_iterations=3,
+    window=4,
+    k=2,
+    n_eval=3,
+    n_restarts=1,
+    alpha=0.7,
+    h=1.2,
+    tol_per_observation=1e-3,
+)
+
+
+class BoundedPushEnv(PushEnv):
+    """PushEnv that a run may reset at most ``limit`` times: one more is a :class:`Crash` (a
+    BaseException, which no attempt catches), so a run that does not end fails its test."""
+
+    def __init__(self, limit):
+        super().__init__()
+        self.limit, self.resets = limit, 0
+
+    def reset(self, rng):
+        self.resets += 1
+        if self.resets > self.limit:
+            raise Crash(f"more than {self.limit} resets: the run does not end")
+        return super().reset(rng)
+
+
+def _resets(cfg):
+    """The object placements of a whole run: n_eval for the initial model, then per episode
+    n_iterations samples and n_eval evaluations."""
+    return cfg.n_eval + cfg.n_episodes * (cfg.n_iterations + cfg.n_eval)
+
+
+class SeedSpyEnv(BoundedPushEnv):
+    """BoundedPushEnv that notes the run generator's state after every reset."""
+
+    def __init__(self, limit):
+        super().__init__(limit)
+        self.states = []
+
+    def reset(self, rng):
+        pose = super().reset(rng)
+        self.states.append(rng.bit_generator.state)
+        return pose
+
+
+def _spy_learning(monkeypatch):
+    """ActionModel.learn, recording each call's examples, keywords and model."""
+    real, calls = ActionModel.learn.__func__, []
+
+    def learn(cls, examples, **kw):
+        model = real(cls, examples, **kw)
+        calls.append(([np.array(x) for x in examples], kw, model))
+        return model
+
+    monkeypatch.setattr(ActionModel, "learn", classmethod(learn))
+    return calls
+
+
+def _eq1(r, h, alpha):
+    if r in (0.0, 1.0):
+        return 1 + alpha
+    return 1 + alpha * (1 - math.exp(-(math.log((1 - r) / r) ** 2) / h))
+
+
+def test_algorithm_1_step_by_step_on_a_tiny_run(goal_model, bad_demos, tmp_path, monkeypatch):
+    """Every line of Algorithm 1 recomputed from the run's own records: r over the last w
+    entries of G (line 5), lambda by Eq. 1 with this run's h and alpha (6), G and sigma (10-13),
+    forgetting after the episode that sees k successes (15-16), relearning sigma with the run's
+    settings and a seed drawn from the run's generator (18), the episode records."""
+    cfg = TINY
+    action = ActionModel.learn(bad_demos, random_state=0, n_restarts=1, topology="left-right")
+    calls = _spy_learning(monkeypatch)
+    env, seen = SeedSpyEnv(_resets(cfg)), []
+    result = self_improve(
+        goal_model,
+        action,
+        bad_demos,
+        env,
+        cfg,
+        rng=1,
+        out_dir=tmp_path,
+        progress=lambda kind, rec: seen.append((kind, rec)),
+    )
+    kinds = [(k, r["episode"]) for k, r in seen]
+    want = [("episode", 0)]
+    for e in range(1, cfg.n_episodes + 1):
+        want += [("iteration", e)] * cfg.n_iterations + [("episode", e)]
+    assert kinds == want
+    its = [r for k, r in seen if k == "iteration"]
+    eps = [r for k, r in seen if k == "episode"]
+    assert result.iterations == its
+    models = [action] + [m for _, _, m in calls]
+    assert len(calls) == cfg.n_episodes
+    G = [0, 1, 0, 1]
+    sigma = [np.asarray(d) for d in bad_demos]
+    n_user, forgotten, accepted = len(bad_demos), False, 0
+    for e in range(1, cfg.n_episodes + 1):
+        episode_its = its[(e - 1) * cfg.n_iterations : e * cfg.n_iterations]
+        assert [it["iteration"] for it in episode_its] == [1, 2, 3]
+        for it in episode_its:
+            assert it["type"] == "iteration" and "rejected" not in it
+            r = sum(G[-4:]) / 4
+            assert it["r"] == pytest.approx(r, abs=1e-15)
+            assert it["lambda"] == pytest.approx(_eq1(r, 1.2, 0.7), rel=1e-12)
+            assert it["coverage"] == models[e - 1].coverage()
+            G.append(it["g"])
+            if it["g"] == 1:
+                sigma.append(np.array(it["sample"]))
+                accepted += 1
+        if not forgotten and accepted >= cfg.k:
+            sigma, forgotten = sigma[n_user:], True
+        examples, kw, model = calls[e - 1]
+        assert len(examples) == len(sigma)
+        for x, y in zip(examples, sigma, strict=True):
+            assert_array_equal(x, y)
+        # the seed: the run generator's next draw after the episode's last reset
+        last_reset = cfg.n_eval + (e - 1) * (cfg.n_iterations + cfg.n_eval) + cfg.n_iterations
+        gen = np.random.default_rng()
+        gen.bit_generator.state = env.states[last_reset - 1]
+        assert kw == {
+            "random_state": int(gen.integers(2**31 - 1)),
+            "n_restarts": 1,
+            "tol_per_observation": 1e-3,
+            "layout": action.layout,
+            "topology": "left-right",
+        }
+        rec = eps[e]
+        assert (rec["episode"], rec["forgotten"]) == (e, forgotten)
+        assert rec["accepted_samples"] == (len(sigma) if forgotten else len(sigma) - n_user)
+        gs = [it["g"] for it in episode_its]
+        assert rec["sample_acceptance_rate"] == pytest.approx(sum(gs) / 3)
+        lams = [it["lambda"] for it in episode_its]
+        assert rec["mean_lambda"] == pytest.approx(sum(lams) / 3)
+        assert (rec["coverage"], rec["n_states"]) == (model.coverage(), model.n_states)
+    assert 1 <= sum(G[4:]) and any(e["forgotten"] for e in eps) and not eps[1]["forgotten"]
+    assert result.G == G
+    assert len(result.examples) == len(sigma)
+    for x, y in zip(result.examples, sigma, strict=True):
+        assert_array_equal(x, y)
+    assert result.action_model is calls[-1][2]
+    assert [e.to_dict() for e in result.episodes] == eps
+    assert (eps[0]["episode"], eps[0]["sample_acceptance_rate"], eps[0]["mean_lambda"]) == (
+        0,
+        None,
+        None,
+    )
+    assert eps[0]["coverage"] == action.coverage() and not result.stopped_early
+    # each episode's evaluation: n_eval fresh samples at lambda = 1 (not the mean path)
+    log = read_log(tmp_path)
+    for rec in (r for r in log if r["type"] == "episode"):
+        ev = rec["evaluation"]
+        assert len(ev) == cfg.n_eval
+        assert rec["goal_acceptance_rate"] == pytest.approx(np.mean([a["g"] for a in ev]))
+        assert rec["oracle_success_rate"] == pytest.approx(np.mean([a["oracle"] for a in ev]))
+        mean = models[rec["episode"]].mean_keyframes()
+        assert all(not np.allclose(a["sample"], mean) for a in ev)
+    state = json.loads((tmp_path / "state.json").read_text())
+    assert (state["done"], state["episode"], state["iteration"]) == (True, 4, 0)
+    assert state["samples"] == [] and state["G"] == G
+    # the draws replayed from the generator: each iteration's sample at its lambda, each
+    # evaluation's at lambda 1, from the model in force (states after the previous reset)
+    evals = {r["episode"]: r["evaluation"] for r in log if r["type"] == "episode"}
+
+    def replay(state_index, model, lam, then_seed=False):
+        gen = np.random.default_rng(1) if state_index < 0 else np.random.default_rng()
+        if state_index >= 0:
+            gen.bit_generator.state = env.states[state_index]
+        if then_seed:  # the relearning seed is drawn first
+            gen.integers(2**31 - 1)
+        return model.sample(lam, gen)
+
+    n_it, n_ev = cfg.n_iterations, cfg.n_eval
+    for j, ev in enumerate(evals[0]):
+        assert_allclose(ev["sample"], replay(j - 1, action, 1.0), rtol=1e-12)
+    for e in range(1, cfg.n_episodes + 1):
+        base = n_ev + (e - 1) * (n_it + n_ev)
+        for j in range(n_it):
+            it = its[(e - 1) * n_it + j]
+            want = replay(base + j - 1, models[e - 1], it["lambda"])
+            assert_allclose(it["sample"], want, rtol=1e-12)
+        for j, ev in enumerate(evals[e]):
+            want = replay(base + n_it + j - 1, models[e], 1.0, then_seed=j == 0)
+            assert_allclose(ev["sample"], want, rtol=1e-12)
+
+
+def test_a_run_stops_after_the_first_episode_whose_evaluation_reaches_the_rate(
+    goal_model, bad_demos, tmp_path
+):
+    """stop_acceptance_rate 0: every evaluation reaches it (>=), but the initial model's
+    (episode 0) does not stop the run; the final model is saved."""
+    cfg = dataclasses.replace(TINY, stop_acceptance_rate=0.0)
+    action = ActionModel.learn(bad_demos, random_state=0, n_restarts=1)
+    rejecting = goal_model.with_threshold(math.inf)  # accepts nothing: a rate of exactly 0
+    env = BoundedPushEnv(_resets(cfg))
+    result = self_improve(rejecting, action, bad_demos, env, cfg, rng=0, out_dir=tmp_path)
+    assert result.stopped_early and result.episodes[-1].goal_acceptance_rate == 0.0
+    assert [e.episode for e in result.episodes] == [0, 1]
+    assert len(result.iterations) == cfg.n_iterations
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert (summary["done"], summary["stopped_early"]) == (True, True)
+    final = ActionModel.load(tmp_path / "models" / "action_final.json")
+    assert_array_equal(final.mean_keyframes(), result.action_model.mean_keyframes())
+    # without an evaluation (n_eval 0) there is no acceptance rate to stop at
+    cfg = dataclasses.replace(cfg, n_eval=0, n_episodes=2)
+    result = self_improve(goal_model, action, bad_demos, BoundedPushEnv(_resets(cfg)), cfg, rng=0)
+    assert not result.stopped_early
+    assert [e.episode for e in result.episodes] == [0, 1, 2]
+    for e in result.episodes:
+        assert (e.goal_acceptance_rate, e.oracle_success_rate) == (None, None)
+
+
+def test_a_run_that_is_not_done_has_no_final_model(goal_model, bad_demos, tmp_path):
+    class Stop(Exception):
+        pass
+
+    def stop_in_episode_2(kind, rec):
+        if kind == "iteration" and rec["episode"] == 2:
+            raise Stop
+
+    action = ActionModel.learn(bad_demos, random_state=0, n_restarts=1)
+    with pytest.raises(Stop):
+        self_improve(
+            goal_model,
+            action,
+            bad_demos,
+            BoundedPushEnv(_resets(TINY)),
+            TINY,
+            0,
+            tmp_path,
+            progress=stop_in_episode_2,
+        )
+    names = sorted(p.name for p in (tmp_path / "models").iterdir())
+    assert names == [
+        "action_episode_000.json",
+        "action_episode_001.json",
+        "action_initial.json",
+        "goal.json",
+    ]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["done"] is False
+    state = resume_state(tmp_path, TINY)  # the folder's state, its config checked
+    assert (state.episode, state.iteration, state.done) == (2, 1, False)
+    (tmp_path / "summary.json").unlink()
+    state = resume_state(runfolder.RunWriter(tmp_path), None)  # rewrites the summary
+    assert json.loads((tmp_path / "summary.json").read_text()) == summary
+    with pytest.raises(ValueError) as excinfo:
+        resume_state(tmp_path, dataclasses.replace(TINY, k=3))
+    assert str(excinfo.value) == f"resume: the run in {tmp_path} was started with k=2 (not 3)"
+
+
+def test_the_mean_evaluation_executes_the_mean_path_n_eval_times(goal_model, bad_demos, tmp_path):
+    cfg = dataclasses.replace(TINY, n_episodes=1, n_eval=4, evaluation="mean")
+    action = ActionModel.learn(bad_demos, random_state=0, n_restarts=1)
+    env = BoundedPushEnv(_resets(cfg))
+    self_improve(goal_model, action, bad_demos, env, cfg, rng=0, out_dir=tmp_path)
+    episodes = [r for r in read_log(tmp_path) if r["type"] == "episode"]
+    assert [len(r["evaluation"]) for r in episodes] == [4, 4]
+    for ev in episodes[0]["evaluation"]:
+        assert_allclose(ev["sample"], action.mean_keyframes())
+
+
+def test_a_failure_aware_run_steers_by_every_executed_sample(
+    goal_model, bad_demos, tmp_path, monkeypatch
+):
+    """Lines 7-9 with use_failures: the failure model is fit to every sample executed so far
+    (G[w:] their verdicts, the current model's mean quaternions the reference, its layout), the
+    sample drawn with the run's max_redraws, and every sample kept in the state."""
+    from keyframe_lfd import improve
+
+    cfg = dataclasses.replace(TINY, use_failures=True, max_redraws=2, n_episodes=2)
+    fits, draws = [], []
+    real_fit, real_draw = FailureModel.fit.__func__, improve.sample_avoiding_failures
+
+    def fit(cls, samples, verdicts, reference, **kw):
+        fits.append(([np.array(s) for s in samples], list(verdicts), np.array(reference), kw))
+        return real_fit(cls, samples, verdicts, reference, **kw)
+
+    def draw(action, lam, rng, failures, max_redraws=10):
+        out = real_draw(action, lam, rng, failures, max_redraws)
+        draws.append((action, lam, max_redraws, out[1]))
+        return out
+
+    monkeypatch.setattr(FailureModel, "fit", classmethod(fit))
+    monkeypatch.setattr(improve, "sample_avoiding_failures", draw)
+    action = ActionModel.learn(bad_demos, random_state=0, n_restarts=1)
+    env = BoundedPushEnv(_resets(cfg))
+    result = self_improve(goal_model, action, bad_demos, env, cfg, rng=2, out_dir=tmp_path)
+    its = result.iterations
+    assert len(fits) == len(draws) == len(its) == 6
+    for j, it in enumerate(its):
+        samples, verdicts, reference, kw = fits[j]
+        assert len(samples) == j
+        for s, prev in zip(samples, its[:j], strict=True):
+            assert_array_equal(s, prev["sample"])
+        assert verdicts == [prev["g"] for prev in its[:j]]
+        model, lam, max_redraws, rejected = draws[j]
+        assert (model is action) is (it["episode"] == 1)  # the current model draws
+        assert_allclose(reference, model.mean_keyframes()[:, 3:], atol=1e-15)
+        assert kw == {"layout": action.layout}
+        assert (lam, max_redraws) == (it["lambda"], 2)
+        assert it["rejected"] == rejected and 0 <= rejected <= 3
+    state = json.loads((tmp_path / "state.json").read_text())
+    assert state["samples"] == [it["sample"] for it in its]
+    assert state["G"][cfg.window :] == [it["g"] for it in its]
+
+
+def test_a_run_without_a_config_is_the_papers(goal_model, bad_demos, monkeypatch):
+    """config None: ImproveConfig()'s 10 episodes of 5 samples, 10 evaluations, 10 restarts
+    (relearning stubbed out: it would dominate)."""
+    action = ActionModel.learn(bad_demos, random_state=0, n_restarts=1)
+    restarts = []
+
+    def learn(cls, examples, **kw):
+        restarts.append(kw["n_restarts"])
+        return action
+
+    monkeypatch.setattr(ActionModel, "learn", classmethod(learn))
+    env = BoundedPushEnv(_resets(ImproveConfig()))
+    result = self_improve(goal_model, action, bad_demos, env, None, rng=0)
+    assert len(result.iterations) == 50 and restarts == [10] * 10
+    assert [e.episode for e in result.episodes] == list(range(11))
+    assert result.G[:10] == [0, 1] * 5
+
+
+def test_failure_model_shrinks_by_one_standard_error_by_default_and_keeps_a_float_reference():
+    X, verdicts = _xyzg_samples()
+    fm = FailureModel.fit(list(X), verdicts, np.zeros((2, 0), dtype=int), layout=XYZG)
+    fail_mean, success_mean, _ = _shrunken_by_hand(X, [not v for v in verdicts], 1.0)
+    assert_allclose(fm.fail_mean, fail_mean, rtol=1e-12, atol=1e-15)
+    assert_allclose(fm.success_mean, success_mean, rtol=1e-12, atol=1e-15)
+    assert fm.reference.dtype == np.float64
+    pose = [np.zeros((1, 7)) + [0, 0, 0, 1, 0, 0, 0]] * 3
+    fm = FailureModel.fit(pose, [0, 0, 1], np.array([[1, 0, 0, 0]]))
+    assert fm.reference.dtype == np.float64
+    assert_array_equal(fm.reference, [[1.0, 0.0, 0.0, 0.0]])
+
+
+def test_among_equally_failure_like_draws_the_first_is_kept():
+    """Every draw rejected with one log ratio (the only steering coordinate, z of the second
+    keyframe, has no spread): the earliest of the least failure-like draws, as argmin."""
+    from keyframe_lfd.hmm import GaussianHMM
+
+    means = np.array([[-0.1, 0.0, 0.1, 0.0, 1.0, 0.0, 0.0], [0.3, 0.0, 0.05, 0.0, 1.0, 0.0, 0.0]])
+    var = np.full((2, 7), 1e-4)
+    var[:, 3:] = 1e-6
+    var[1, 2] = 1e-300  # z = 0.05 exactly in every draw
+    hmm = GaussianHMM.from_params(
+        startprob=np.array([1.0, 0.0]),
+        transmat=np.array([[0.0, 1.0], [0.0, 1.0]]),
+        endprob=np.array([0.0, 1.0]),
+        means=means,
+        covars=var,
+    )
+    action = ActionModel(hmm=hmm, min_path_length=2)
+    fail, success = means.copy(), means.copy()
+    fail[1, 2], success[1, 2] = 0.06, 0.0  # z = 0.05 is nearer the failures
+    fm = FailureModel(np.tile([0.0, 1.0, 0.0, 0.0], (2, 1)), fail, success, np.ones((2, 7)), 3, 6)
+    x, n = sample_avoiding_failures(DrawCounter(action, 4), 1.0, np.random.default_rng(8), fm, 3)
+    replay = np.random.default_rng(8)
+    draws = [action.sample(1.0, replay) for _ in range(4)]
+    lrs = [fm.log_ratio(d) for d in draws]
+    assert n == 4 and lrs[0] > 0 and len(set(lrs)) == 1
+    assert not np.array_equal(draws[0], draws[-1])
+    assert_array_equal(x, draws[0])
+
+
+def test_failure_model_takes_samples_of_any_real_numbers():
+    """Samples as exact fractions (an object array) are fit as the floats they equal."""
+    X, verdicts = _xyzg_samples()
+    exact = [np.array([[Fraction(v) for v in row] for row in x], dtype=object) for x in X]
+    got = FailureModel.fit(exact, verdicts, np.zeros((2, 0)), layout=XYZG)
+    want = FailureModel.fit(list(X), verdicts, np.zeros((2, 0)), layout=XYZG)
+    for name in ("fail_mean", "success_mean", "var"):
+        assert getattr(got, name).dtype == np.float64, name
+        assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-12)
+
+
+def test_a_run_is_seeded_with_0_by_default(goal_model, bad_demos):
+    cfg = dataclasses.replace(TINY, n_episodes=1)
+    action = ActionModel.learn(bad_demos, random_state=0, n_restarts=1)
+
+    def samples(**kw):
+        env = BoundedPushEnv(_resets(cfg))
+        result = self_improve(goal_model, action, bad_demos, env, cfg, **kw)
+        return [it["sample"] for it in result.iterations]
+
+    default = samples()
+    assert default == samples(rng=0)
+    assert default != samples(rng=1)

@@ -20,6 +20,18 @@ from numpy.testing import assert_array_equal
 from keyframe_lfd import dataset as ds
 from keyframe_lfd.layout import POSE, KeyframeLayout
 
+#: every array of a demonstration in the file
+FIELDS = (
+    "action_keyframes",
+    "ee_poses",
+    "goal_keyframes",
+    "object_pose",
+    "rgb",
+    "depth",
+    "K",
+    "T_cam",
+)
+
 
 def make_demo(rng: np.random.Generator, m: int = 4, frames: int = 4, kind: str = "good"):
     X = rng.normal(size=(m, 7))
@@ -50,16 +62,7 @@ def test_round_trip(tmp_path):
     assert loaded.skill == "close-box" and loaded.kind == "bad"
     assert len(loaded.demos) == 2
     for a, b in zip(demos, loaded.demos, strict=True):
-        for name in (
-            "action_keyframes",
-            "ee_poses",
-            "goal_keyframes",
-            "object_pose",
-            "rgb",
-            "depth",
-            "K",
-            "T_cam",
-        ):
+        for name in FIELDS:
             got, want = getattr(b, name), getattr(a, name)
             assert got.dtype == np.asarray(want).dtype or name not in ("rgb", "depth")
             assert np.array_equal(got, want), name
@@ -212,16 +215,6 @@ def test_simulated_demonstrations_round_trip(tmp_path):
 
 
 # ------------------------------------------------------------ corrupted files, found at load
-FIELDS = (
-    "action_keyframes",
-    "ee_poses",
-    "goal_keyframes",
-    "object_pose",
-    "rgb",
-    "depth",
-    "K",
-)
-FIELDS += ("T_cam",)
 REQUIRED_ATTRS = {
     "/": ("format_version", "skill"),
     "demo": ("skill", "kind", "success"),

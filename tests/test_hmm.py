@@ -594,6 +594,22 @@ def test_end_probabilities_of_sequences_that_end_at_different_lengths_and_states
     assert_allclose(model.transmat_[order[2], order[2]], 1.0, atol=1e-6)
 
 
+def accumulate_posteriors(terms, T, n, first, last, trans):
+    """The posterior of each state path (``terms``: (log p(path, seq), path) of every path)
+    added into the first-state, last-state and transition counts; returns gamma (T, n)."""
+    lps = np.array([lp for lp, _ in terms])
+    post = np.exp(lps - logsumexp(lps))
+    gamma = np.zeros((T, n))
+    for w, (_, path) in zip(post, terms, strict=True):
+        first[path[0]] += w
+        last[path[-1]] += w
+        for t, s in enumerate(path):
+            gamma[t, s] += w
+        for a, b in itertools.pairwise(path):
+            trans[a, b] += w
+    return gamma
+
+
 def brute_force_em_step(model, seqs):
     """One Baum-Welch update by enumerating every state path of every sequence."""
     n, d = model.n_states, model.n_features
@@ -602,17 +618,7 @@ def brute_force_em_step(model, seqs):
     gammas = []
     for seq in seqs:
         terms = brute_force_loglik(model, seq)
-        lps = np.array([lp for lp, _ in terms])
-        post = np.exp(lps - logsumexp(lps))
-        gamma = np.zeros((len(seq), n))
-        for w, (_, path) in zip(post, terms, strict=True):
-            first[path[0]] += w
-            last[path[-1]] += w
-            for t, s in enumerate(path):
-                gamma[t, s] += w
-            for a, b in itertools.pairwise(path):
-                trans[a, b] += w
-        gammas.append(gamma)
+        gammas.append(accumulate_posteriors(terms, len(seq), n, first, last, trans))
     G, X = np.concatenate(gammas), np.concatenate(seqs)
     weights = G.sum(axis=0)
     # the documented rule: a state with (numerically) no posterior mass keeps its parameters
@@ -1203,17 +1209,7 @@ def brute_force_em_step_missing(model, seqs):
                 lp = np.log(model.startprob_[path[0]]) + np.log(model.endprob_[path[-1]])
                 lp += sum(np.log(model.transmat_[a, b]) for a, b in itertools.pairwise(path))
                 terms.append((lp + sum(logb[t, s] for t, s in enumerate(path)), path))
-        lps = np.array([lp for lp, _ in terms])
-        post = np.exp(lps - logsumexp(lps))
-        gamma = np.zeros((len(seq), n))
-        for w, (_, path) in zip(post, terms, strict=True):
-            first[path[0]] += w
-            last[path[-1]] += w
-            for t, s in enumerate(path):
-                gamma[t, s] += w
-            for a, b in itertools.pairwise(path):
-                trans[a, b] += w
-        gammas.append(gamma)
+        gammas.append(accumulate_posteriors(terms, len(seq), n, first, last, trans))
     G, X = np.concatenate(gammas), np.concatenate(seqs)
     seen = ~np.isnan(X)
     means, var = model.means_.copy(), var0.copy()

@@ -296,6 +296,13 @@ def run_constants(name: str, target: Target) -> list[dict]:
     return results
 
 
+def _survivors(name: str, target: Target) -> list[str]:
+    """The mutants that survived the last run and are not listed as equivalent."""
+    lived = sorted(k for k, c in _results(name, target).items() if c in SURVIVED)
+    diffs, eqs = _diffs(name, lived), _equivalents(name)
+    return [k for k in lived if _is_equivalent(eqs, _function_of(k), diffs[k]) is None]
+
+
 def score(name: str, target: Target) -> dict:
     """The module's tally: mutants, killed, equivalent (with reasons) and the survivors."""
     codes = _results(name, target)
@@ -443,7 +450,7 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"== {name}: mutmut over {target.source} <- {', '.join(target.tests)}", flush=True
             )
-            before = [k for k, c in _results(name, target).items() if c in SURVIVED]
+            before = _survivors(name, target)
             _mutmut(work, "run", "--max-children", str(args.max_children), *_globs(target))
             if before:  # mutmut keeps a result; the survivors meet today's tests again
                 print(f"   {len(before)} earlier survivors again", flush=True)

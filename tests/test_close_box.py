@@ -67,6 +67,30 @@ def test_hinge_is_a_light_nearly_frictionless_crease(clb):
     assert m.jnt_range[m.joint("lid_hinge").id, 1] == pytest.approx(cb.LID_START_OPEN, abs=1e-5)
 
 
+def test_hinge_damping_is_the_air_drag_of_a_swinging_flat_lid(clb):
+    """The damping stands for the air's drag on the lid (no other damping in a crease): a flat
+    plate of the lid's size turning about one edge at omega feels a drag torque
+    int_0^L 0.5 rho C_d w (omega r)^2 r dr = rho C_d w omega^2 L^4 / 8, which, divided by omega,
+    is a linear damping. At the few rad/s of a pushed lid (2-5 rad/s; air 1.2 kg/m^3, a flat
+    plate's C_d 1.2) it is 0.8e-5 to 2e-5 N m s/rad: the model's damping lies in that band."""
+    m = clb.model
+    _, dof = _lid(clb)
+    rho, c_d, width, length = 1.2, 1.2, cb.BOX_SIZE[1], cb.BOX_SIZE[0]
+    band = [rho * c_d * width * omega * length**4 / 8 for omega in (2.0, 5.0)]
+    assert band[0] <= m.dof_damping[dof] <= band[1], (m.dof_damping[dof], band)
+
+
+def test_lid_stop_softness_is_within_mujocos_valid_range(clb):
+    """MuJoCo clamps a constraint's impedance to [0.0001, 0.9999] without a word, so a value
+    outside it silently becomes another: the stops' solimp must be valid as written, with
+    d0 <= dwidth (stiffer as the lid sinks) and a positive width."""
+    m = clb.model
+    j = m.joint("lid_hinge").id
+    d0, dwidth, width = m.jnt_solimp[j, :3]
+    assert 0.0001 <= d0 <= dwidth <= 0.9999, (d0, dwidth)
+    assert 0 < width < 0.01  # metres (radians here) of sinking over which it stiffens
+
+
 def test_lid_released_past_vertical_falls_shut_within_a_second(clb):
     trace = release(clb, 90.0 - 15.0, 1.0)
     assert trace[-1] <= 2.0

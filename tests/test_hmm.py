@@ -610,6 +610,21 @@ def accumulate_posteriors(terms, T, n, first, last, trans):
     return gamma
 
 
+def em_parameters(model, first, last, trans, n_seqs, means, covars):
+    """The parameters of an EM step from its expected counts: start and end the mean first
+    and last posteriors, each transition row normalised (a row never left keeps the model's)."""
+    transmat = model.transmat_.copy()
+    rows = trans.sum(axis=1)
+    transmat[rows > 1e-12] = trans[rows > 1e-12] / rows[rows > 1e-12, None]
+    return {
+        "startprob_": first / n_seqs,
+        "endprob_": last / n_seqs,
+        "transmat_": transmat,
+        "means_": means,
+        "covars_": covars,
+    }
+
+
 def brute_force_em_step(model, seqs):
     """One Baum-Welch update by enumerating every state path of every sequence."""
     n, d = model.n_states, model.n_features
@@ -630,16 +645,7 @@ def brute_force_em_step(model, seqs):
         if model.covariance_type == "diag":
             covars[i] = np.diag(np.diag(covars[i]))
         covars[i] += model.reg_covar * np.eye(d)
-    transmat = model.transmat_.copy()
-    rows = trans.sum(axis=1)
-    transmat[rows > 1e-12] = trans[rows > 1e-12] / rows[rows > 1e-12, None]
-    return {
-        "startprob_": first / len(seqs),
-        "endprob_": last / len(seqs),
-        "transmat_": transmat,
-        "means_": means,
-        "covars_": covars,
-    }
+    return em_parameters(model, first, last, trans, len(seqs), means, covars)
 
 
 @settings(max_examples=25, deadline=None)
@@ -1221,16 +1227,9 @@ def brute_force_em_step_missing(model, seqs):
             if w.sum() > 1e-10:
                 means[i, f] = w @ x / w.sum()
                 var[i, f] = w @ (x - means[i, f]) ** 2 / w.sum() + model.reg_covar
-    transmat = model.transmat_.copy()
-    rows = trans.sum(axis=1)
-    transmat[rows > 1e-12] = trans[rows > 1e-12] / rows[rows > 1e-12, None]
-    return {
-        "startprob_": first / len(seqs),
-        "endprob_": last / len(seqs),
-        "transmat_": transmat,
-        "means_": means,
-        "covars_": np.stack([np.diag(v) for v in var]),
-    }
+    return em_parameters(
+        model, first, last, trans, len(seqs), means, np.stack([np.diag(v) for v in var])
+    )
 
 
 @pytest.mark.parametrize("seed", range(4))

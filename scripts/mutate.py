@@ -96,9 +96,10 @@ TARGETS: dict[str, Target] = {
     ),
 }
 
-# mutmut's exit codes (mutmut.stats.status_by_exit_code): what each means for the score
-KILLED = {1, 3, 36, -24, 24, 152, 255, -11, -9}  # a failing test, a timeout or a crash
-SURVIVED = {0, 5, 33}  # every test passed, or no test covers the line
+# mutmut's exit codes (mutmut.stats.status_by_exit_code) of a mutant that lived: every test
+# passed, or no test covers the line; None is not run yet, any other code (a failing test, a
+# timeout, a crash) a kill
+SURVIVED = {0, 5, 33}
 
 
 def _pyproject(target: Target) -> str:
@@ -138,7 +139,7 @@ def _workdir(name: str, target: Target, fresh: bool) -> Path:
     return work
 
 
-def _mutmut(work: Path, *args: str, capture: bool = False) -> subprocess.CompletedProcess:
+def _mutmut(work: Path, *args: str) -> subprocess.CompletedProcess:
     """mutmut in ``work``. A run's own output (a progress line per mutant) goes to its log,
     and its last tally is printed every 15 s."""
     # mutmut forks each mutant from a process that has rendered already; Mesa's llvmpipe
@@ -146,8 +147,6 @@ def _mutmut(work: Path, *args: str, capture: bool = False) -> subprocess.Complet
     # timeout and count as a kill. Without render threads it renders in the child.
     env = {"LP_NUM_THREADS": "0", **os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     cmd = [sys.executable, "-m", "mutmut", *args]
-    if capture:
-        return subprocess.run(cmd, cwd=work, env=env, text=True, capture_output=True, check=False)
     log_path = work / "mutmut.log"
     with open(log_path, "w") as log:
         proc = subprocess.Popen(cmd, cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT)
@@ -246,7 +245,7 @@ def _physical_constants(target: Target) -> list[tuple[str, int, int]]:
     import importlib
 
     path = ROOT / "src" / "keyframe_lfd" / target.source
-    module = importlib.import_module("keyframe_lfd." + target.source[:-3].replace("/", "."))
+    module = importlib.import_module(_module(target))
     out = []
     for node in ast.parse(path.read_text()).body:
         if not (isinstance(node, ast.Assign) and len(node.targets) == 1):
@@ -266,14 +265,14 @@ def run_constants(name: str, target: Target) -> list[dict]:
     """Each physical constant scaled by each of :data:`CONSTANT_FACTORS`, one at a time, in a
     copy of the package; killed when the mirrored tests fail."""
     copy = WORK / name / "constants"
+    if copy.exists():
+        shutil.rmtree(copy)
+    shutil.copytree(ROOT / "src", copy / "src")
     results = []
     source = ROOT / "src" / "keyframe_lfd" / target.source
     lines = source.read_text().splitlines(keepends=True)
     for const, first, last in _physical_constants(target):
         for factor in CONSTANT_FACTORS:
-            if copy.exists():
-                shutil.rmtree(copy)
-            shutil.copytree(ROOT / "src", copy / "src")
             expr = "".join(lines[first - 1 : last]).split("=", 1)[1].strip()
             # an integer (a count) stays an integer: rounded, at least 1
             each = f"max(1, round({factor!r} * v)) if isinstance(v, int) else {factor!r} * v"
@@ -291,16 +290,14 @@ def run_constants(name: str, target: Target) -> list[dict]:
             killed = proc.returncode != 0
             results.append({"constant": const, "factor": factor, "killed": killed})
             print(f"   {const} x {factor:g}: {'killed' if killed else 'survived'}", flush=True)
-    if copy.exists():
-        shutil.rmtree(copy)
+    shutil.rmtree(copy)
     return results
 
 
 def _survivors(name: str, target: Target) -> list[str]:
-    """The mutants that survived the last run and are not listed as equivalent."""
-    lived = sorted(k for k, c in _results(name, target).items() if c in SURVIVED)
-    diffs, eqs = _diffs(name, lived), _equivalents(name)
-    return [k for k in lived if _is_equivalent(eqs, _function_of(k), diffs[k]) is None]
+    """mutmut's names of the mutants that survived the last run and are not listed as
+    equivalent (:func:`score`'s survivors)."""
+    return [f"{_module(target)}.{x['mutant']}" for x in score(name, target)["survived"]]
 
 
 def score(name: str, target: Target) -> dict:
@@ -348,15 +345,21 @@ def _read_json(path: Path, default):
     return json.loads(path.read_text()) if path.exists() else default
 
 
+def _write_text(path: Path, text: str) -> None:
+    """``text`` to ``path`` atomically (:func:`keyframe_lfd.io.atomic_path`)."""
+    from keyframe_lfd.io import atomic_path
+
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
 def _cell(text: str) -> str:
     return "`" + text.replace("`", "'").replace("|", "\\|")[:110] + "`" if text else "(removed)"
 
 
 def write_report(scores: dict[str, dict]) -> None:
     DOCS.mkdir(parents=True, exist_ok=True)
-    tmp = SCORES.with_suffix(".tmp")
-    tmp.write_text(json.dumps(scores, indent=1, ensure_ascii=False) + "\n")
-    tmp.replace(SCORES)
+    _write_text(SCORES, json.dumps(scores, indent=1, ensure_ascii=False) + "\n")
     lines = [
         "# Mutation scores",
         "",
@@ -412,9 +415,7 @@ def write_report(scores: dict[str, dict]) -> None:
                 f"| {x['function']} | {_cell(x['from'])} | {_cell(x['to'])} | {x['why']} |"
                 for x in s["equivalent"]
             ]
-    tmp = REPORT.with_suffix(".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(REPORT)
+    _write_text(REPORT, "\n".join(lines) + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -458,12 +459,12 @@ def main(argv: list[str] | None = None) -> int:
             if target.constants and args.constants:
                 print("   physical constants", flush=True)
                 out = json.dumps(run_constants(name, target), indent=1)
-                (work / "constants.json").write_text(out + "\n")
+                _write_text(work / "constants.json", out + "\n")
             print(f"   {time.perf_counter() - t0:.0f} s", flush=True)
         if (WORK / name).exists():
             fresh[name] = score(name, target)
     # another invocation may have written other modules meanwhile: merge, do not overwrite
-    scores = json.loads(SCORES.read_text()) if SCORES.exists() else {}
+    scores = _read_json(SCORES, {})
     scores.update(fresh)
     write_report(scores)
     bad = []
@@ -483,9 +484,14 @@ def main(argv: list[str] | None = None) -> int:
     return 1 if bad else 0
 
 
+def _module(target: Target) -> str:
+    """The dotted name of the module, ``keyframe_lfd.sim.skills.pour``."""
+    return "keyframe_lfd." + re.sub(r"\.py$", "", target.source).replace("/", ".")
+
+
 def _globs(target: Target) -> list[str]:
     """mutmut's names of the mutants of ``target.functions`` (all of the module when empty)."""
-    module = "keyframe_lfd." + re.sub(r"\.py$", "", target.source).replace("/", ".")
+    module = _module(target)
     out = []
     for pattern in target.functions:
         cls, _, fn = pattern.rpartition(".")

@@ -346,13 +346,7 @@ def test_wrong_dimension_for_a_fitted_model_raises():
 
 
 def test_from_params_validates():
-    ok = dict(
-        startprob=[0.5, 0.5],
-        transmat=[[0.5, 0.5], [0.5, 0.5]],
-        endprob=[0.5, 0.5],
-        means=np.zeros((2, 2)),
-        covars=np.stack([np.eye(2)] * 2),
-    )
+    ok = _two_state_params()
     GaussianHMM.from_params(**ok)
     with pytest.raises(ValueError, match="not positive definite"):
         GaussianHMM.from_params(**{**ok, "covars": np.stack([np.eye(2), -np.eye(2)])})

@@ -725,8 +725,9 @@ def test_resume_of_a_log_that_lost_records_is_refused(
 
 
 # ------------------------------------------------------------------ learning from failures
-def two_keyframe_model(push_x=0.0, spread=0.01):
-    """An action model with two keyframes whose second one's x is N(push_x, spread^2)."""
+def two_keyframe_model(push_x=0.0, spread=0.01, z_var=None):
+    """An action model with two keyframes whose second one's x is N(push_x, spread^2) (and its
+    z of variance ``z_var``, if given)."""
     from keyframe_lfd.hmm import GaussianHMM
 
     means = np.array(
@@ -734,6 +735,8 @@ def two_keyframe_model(push_x=0.0, spread=0.01):
     )
     var = np.full((2, 7), spread**2)
     var[:, 3:] = 1e-6
+    if z_var is not None:
+        var[1, 2] = z_var
     hmm = GaussianHMM.from_params(
         startprob=np.array([1.0, 0.0]),
         transmat=np.array([[0.0, 1.0], [0.0, 1.0]]),
@@ -1856,20 +1859,8 @@ def test_failure_model_shrinks_by_one_standard_error_by_default_and_keeps_a_floa
 def test_among_equally_failure_like_draws_the_first_is_kept():
     """Every draw rejected with one log ratio (the only steering coordinate, z of the second
     keyframe, has no spread): the earliest of the least failure-like draws, as argmin."""
-    from keyframe_lfd.hmm import GaussianHMM
-
-    means = np.array([[-0.1, 0.0, 0.1, 0.0, 1.0, 0.0, 0.0], [0.3, 0.0, 0.05, 0.0, 1.0, 0.0, 0.0]])
-    var = np.full((2, 7), 1e-4)
-    var[:, 3:] = 1e-6
-    var[1, 2] = 1e-300  # z = 0.05 exactly in every draw
-    hmm = GaussianHMM.from_params(
-        startprob=np.array([1.0, 0.0]),
-        transmat=np.array([[0.0, 1.0], [0.0, 1.0]]),
-        endprob=np.array([0.0, 1.0]),
-        means=means,
-        covars=var,
-    )
-    action = ActionModel(hmm=hmm, min_path_length=2)
+    action = two_keyframe_model(push_x=0.3, z_var=1e-300)  # z = 0.05 exactly in every draw
+    means = action.mean_keyframes()
     fail, success = means.copy(), means.copy()
     fail[1, 2], success[1, 2] = 0.06, 0.0  # z = 0.05 is nearer the failures
     fm = FailureModel(np.tile([0.0, 1.0, 0.0, 0.0], (2, 1)), fail, success, np.ones((2, 7)), 3, 6)

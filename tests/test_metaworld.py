@@ -413,6 +413,11 @@ def test_a_placement_whose_expert_fails_is_replaced(env):
 @pytest.fixture()
 def fake_metaworld(monkeypatch):
     """Meta-World's tasks as the fake: ``metaworld:fake-pick-place`` resolves to it."""
+    use_fake_metaworld(monkeypatch)
+
+
+def use_fake_metaworld(monkeypatch) -> None:
+    """Meta-World's tasks as the fake (:func:`fake_metaworld`), for other test files."""
     monkeypatch.setattr(mw, "task_names", lambda: ["fake-pick-place"])
     monkeypatch.setattr(
         mw,

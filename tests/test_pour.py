@@ -17,17 +17,13 @@ from numpy.testing import assert_allclose, assert_array_equal
 from scipy.spatial.distance import pdist
 from scipy.spatial.transform import Rotation
 
-from keyframe_lfd.perception import N_FEATURES
 from keyframe_lfd.sim import make_env
 from keyframe_lfd.sim import scene as sc
 from keyframe_lfd.sim.skills import pour as cp
+from test_close_box import zeros_observe
 
 #: Ry(-90 deg): the cup's frame in the hand's, written out: the cup's axis (z) is the hand's -x.
 CUP_ROT_IN_EE = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
-
-
-def zeros_observe(rgb, depth, K, T_cam, target_rgb):
-    return np.zeros(N_FEATURES)
 
 
 @pytest.fixture(scope="module")

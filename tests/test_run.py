@@ -30,7 +30,7 @@ from keyframe_lfd.run import (
 )
 from test_cli import fake_setup, files
 from test_improve import Crash, PushEnv, WriteFaults
-from test_metaworld import FakeExpert, FakeMetaWorld
+from test_metaworld import use_fake_metaworld
 
 
 # ------------------------------------------------------------------------------------ conditions
@@ -576,16 +576,7 @@ def test_from_config_reads_each_field_back():
 @pytest.fixture()
 def fake_metaworld(monkeypatch):
     """Meta-World's tasks as test_metaworld's fake: ``metaworld:fake-pick-place``."""
-    from keyframe_lfd.adapters import metaworld as mw
-
-    monkeypatch.setattr(mw, "task_names", lambda: ["fake-pick-place"])
-    monkeypatch.setattr(
-        mw,
-        "make_env",
-        lambda task, config=None, camera=None: mw.MetaWorldEnv(
-            task, FakeMetaWorld(), FakeExpert(), config
-        ),
-    )
+    use_fake_metaworld(monkeypatch)
 
 
 def test_a_metaworld_skill_needs_meta_world_installed():

@@ -334,7 +334,7 @@ def test_demonstration_records_frames_and_good_goal(clb):
     ("skill", "kind", "low", "high"),
     [  # a good model succeeds at least this often, a bad one at most: no bound that cannot fail
         # (close the box's bad models on the physical box, teacher seeds 50-59: 29% and 17%
-        # pooled, 3-73% and 0-53% per seed; benchmarks/models_dev.py, docs/decisions.md)
+        # pooled, 3-73% and 0-53% per seed; lab/models_dev.py, docs/decisions/bad-models.md)
         ("close-box", "good", 0.9, None),
         ("close-box", "bad", None, 0.6),
         ("close-box", "bad-robot", None, 0.3),
@@ -344,7 +344,7 @@ def test_demonstration_records_frames_and_good_goal(clb):
 )
 def test_learned_model_success_rates(skill, kind, low, high):
     """Models learned from 10 demonstrations (a development teacher seed), 10 executions each
-    (more in benchmarks/models_dev.py)."""
+    (more in lab/models_dev.py)."""
     from keyframe_lfd.models import learn_models
     from keyframe_lfd.sim.evaluate import evaluate
 

@@ -21,44 +21,8 @@ One **episode** is one demonstration (or one execution of a run) and one **frame
 keyframe, at a nominal ``fps`` (default 1: keyframe ``j`` of an episode has ``timestamp = j /
 fps``; keyframes are not evenly spaced in time, and nothing here pretends they are).
 
-The features of a frame ``j`` (poses ``[x, y, z, qw, qx, qy, qz]``, float64 so that a round
-trip is exact):
-
-=====================================  ==========  ==============================================
-``observation.state``                  (7,)        end-effector pose, robot frame (``ee_poses[j]``)
-``action``                             (7,)        the next keyframe's end-effector pose, robot
-                                                   frame (the last keyframe repeats itself)
-``observation.environment_state``      (7,)        the object's pose at the start, robot frame
-``observation.action_keyframe``        (7,)        the end-effector pose in the object frame, the
-                                                   paper's action keyframe (``action_keyframes[j]``)
-``observation.goal_keyframe``          (D,)        the goal keyframe (perception, D = 71)
-``observation.camera_intrinsics``      (9,)        ``K``, row-major
-``observation.camera_pose``            (16,)       ``T_cam`` (camera to robot frame), row-major
-``observation.images.overhead``        (H, W, 3)   the overhead RGB frame: video (AV1 by default)
-``observation.images.overhead_depth``  (H, W, 1)   depth in metres: an ``image`` feature holding a
-                                                   float32 TIFF per frame (lossless; LeRobot's
-                                                   ``is_depth_map`` with ``depth_unit`` "m")
-``goal.log_likelihood``                (1,)        ``log p(Q; theta_G)`` of the episode's execution
-                                                   (NaN: not monitored, -inf: not scoreable)
-``goal.accepted``                      (1,)  int64 the goal model's verdict: 1, 0, or -1 (none)
-``oracle.success``                     (1,)  int64 the oracle's truth: 1, 0, or -1 (unknown)
-=====================================  ==========  ==============================================
-
-The last three are properties of the whole execution, repeated on each of its frames. The task
-of every episode is the skill's name (``"close-box"``). A run's log holds neither images nor goal
-keyframes, so an export of a run has only the pose features and the last three; its episodes are
-the run's sampled executions (``keyframe_lfd/source`` = ``iteration``) and, unless left out, its
-evaluation executions (``evaluation``). The episodes file also holds, per episode,
-``keyframe_lfd/kind``, ``action_kind``, ``goal_kind``, ``reason``, ``source``, ``run_episode``,
-``run_iteration``, ``lambda`` and ``r`` (NaN or -1 where they do not apply).
-
-What comes back: :func:`import_lerobot` rebuilds each :class:`Demonstration` with the same action
-keyframes, end-effector poses, goal keyframes, object pose, ``K``, ``T_cam``, depth, success and
-reason, bit for bit; the RGB frames come back through the video codec, so within its error (a
-few grey levels), unless ``video_codec="libx264rgb"`` (lossless). A LeRobot dataset from elsewhere
-imports if it has the two keyframe features: ``observation.state`` and
-``observation.environment_state``, each 7 values named as above; the action keyframes are then
-computed in the object frame.
+The features of a frame and the episodes' metadata: :func:`export_lerobot` (Notes); what comes
+back: :func:`import_lerobot` (Notes).
 """
 
 from __future__ import annotations
@@ -777,6 +741,43 @@ def export_lerobot(
     ValueError
         Neither or both sources, no demonstrations, demonstrations of different shapes, a folder
         that is not a run, or an existing ``out_dir`` without ``overwrite``.
+
+    Notes
+    -----
+    The features of a frame ``j`` (poses ``[x, y, z, qw, qx, qy, qz]``, float64 so that a round
+    trip is exact):
+
+    =====================================  ==========  =============================================
+    ``observation.state``                  (7,)        end-effector pose, robot frame
+                                                       (``ee_poses[j]``)
+    ``action``                             (7,)        the next keyframe's end-effector pose, robot
+                                                       frame (the last keyframe repeats itself)
+    ``observation.environment_state``      (7,)        the object's pose at the start, robot frame
+    ``observation.action_keyframe``        (7,)        the end-effector pose in the object frame,
+                                                       the paper's action keyframe
+                                                       (``action_keyframes[j]``)
+    ``observation.goal_keyframe``          (D,)        the goal keyframe (perception, D = 71)
+    ``observation.camera_intrinsics``      (9,)        ``K``, row-major
+    ``observation.camera_pose``            (16,)       ``T_cam`` (camera to robot frame), row-major
+    ``observation.images.overhead``        (H, W, 3)   the overhead RGB frame: video (AV1 by
+                                                       default)
+    ``observation.images.overhead_depth``  (H, W, 1)   depth in metres: an ``image`` feature holding
+                                                       a float32 TIFF per frame (lossless; LeRobot's
+                                                       ``is_depth_map`` with ``depth_unit`` "m")
+    ``goal.log_likelihood``                (1,)        ``log p(Q; theta_G)`` of the episode's
+                                                       execution (NaN: not monitored, -inf: not
+                                                       scoreable)
+    ``goal.accepted``                      (1,) int64  the goal model's verdict: 1, 0, or -1 (none)
+    ``oracle.success``                     (1,) int64  the oracle's truth: 1, 0, or -1 (unknown)
+    =====================================  ==========  =============================================
+
+    The last three are properties of the whole execution, repeated on each of its frames. The task
+    of every episode is the skill's name (``"close-box"``). A run's log holds neither images nor
+    goal keyframes, so an export of a run has only the pose features and the last three; its
+    episodes are the run's sampled executions (``keyframe_lfd/source`` = ``iteration``) and, unless
+    left out, its evaluation executions (``evaluation``). The episodes file also holds, per episode,
+    ``keyframe_lfd/kind``, ``action_kind``, ``goal_kind``, ``reason``, ``source``, ``run_episode``,
+    ``run_iteration``, ``lambda`` and ``r`` (NaN or -1 where they do not apply).
     """
     config = config or LeRobotExportConfig()
     out = Path(out_dir)
@@ -884,6 +885,16 @@ def import_lerobot(in_dir: str | os.PathLike) -> list[Demonstration]:
     ------
     ValueError
         Not a LeRobot dataset, another format version, or no keyframe features.
+
+    Notes
+    -----
+    What comes back: :func:`import_lerobot` rebuilds each :class:`Demonstration` with the same
+    action keyframes, end-effector poses, goal keyframes, object pose, ``K``, ``T_cam``, depth,
+    success and reason, bit for bit; the RGB frames come back through the video codec, so within its
+    error (a few grey levels), unless ``video_codec="libx264rgb"`` (lossless). A LeRobot dataset
+    from elsewhere imports if it has the two keyframe features: ``observation.state`` and
+    ``observation.environment_state``, each 7 values named as above; the action keyframes are then
+    computed in the object frame.
     """
     root = Path(in_dir)
     info_path = root / "meta" / "info.json"

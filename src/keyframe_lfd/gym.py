@@ -24,54 +24,9 @@ The robot's conditions are the fields of :class:`keyframe_lfd.run.Conditions`, g
 keywords (``robot``, ``self_filter``, ``perceived_frame``; ``teacher_scale`` matters only to
 :func:`teacher_goal_model`) or as one ``conditions=`` record.
 
-Spaces
-------
-action : ``Box(-b, b, (max_keyframes * 7,), float64)``
-    ``max_keyframes`` keyframes ``[x, y, z, qw, qx, qy, qz]`` in the object's frame (metres,
-    MuJoCo's quaternion order), flattened row by row; ``b`` is 0.5 m for the positions (where
-    the keyframes of both skills lie: within 0.3 m of the object) and 1 for the quaternions.
-    Only the first ``n_keyframes`` are executed; the rows beyond are ignored (a fixed count, set
-    at construction and changed for one episode with ``reset(options={"n_keyframes": k})``: a
-    flat box is what CMA-ES and the usual RL libraries handle, a ``Dict`` with a ``Discrete``
-    count is not). An action of shape ``(max_keyframes, 7)`` is accepted too; any other shape
-    raises a ``ValueError`` naming the expected one, and so does a NaN or infinite value
-    anywhere in the action (it is in no box: refused, nothing executed, the trial still in
-    progress), as Gymnasium users expect of an action outside the space. Quaternions are
-    normalised; a zero quaternion (an action of the space that no robot can execute) is a
-    failed execution (reward 0, ``info["reason"]`` ``"invalid keyframes: ..."``), not an error.
-    Finite values outside the bounds are executed as given (the inverse kinematics decides what
-    is reachable; an optimiser need not clip). float64, so that keyframes (an action
-    model's sample) run bit for bit as in :func:`keyframe_lfd.environment.attempt`: the contact
-    simulation turns a float32 rounding into another outcome now and then.
-observation : ``Box((7,), float64)``, the object's pose, robot frame
-    The perceived pose with ``perceived_frame=True`` (the frame the robot knows), else the
-    simulator's. With ``obs_mode="rgbd"`` a ``Dict`` of ``pose`` (7,), ``rgb`` (H, W, 3) uint8
-    and ``depth`` (H, W) float32 (metres; 0: nothing seen): the overhead camera's frame, at the
-    start of the trial after ``reset`` and at the end of the execution after ``step``. The pose
-    after ``step`` is the one the keyframes were expressed in.
-reward : 1.0 or 0.0
-    The goal model's verdict (:meth:`keyframe_lfd.models.GoalModel.monitor`) when the
-    environment has one (``goal_model=``), else the simulator's oracle.
-info (after ``step``)
-    ``success`` / ``is_success`` (bool, the oracle's ground truth), ``reason`` (str),
-    ``goal_accepted`` (bool or None) and ``log_likelihood`` (float or None, ``-inf`` when
-    unscorable) of the goal model, ``observations`` (k, 71) float64 (the goal keyframes Q),
-    ``hidden`` (k, 71) bool, ``observation_valid`` (k,) bool, ``keyframes`` (k, 7) (object
-    frame, as executed: quaternions normalised), ``keyframes_robot`` (k, 7), ``n_keyframes``,
-    ``object_pose`` (7,) (the robot's object frame), ``true_object_pose`` (7,) and ``oracle``
-    (the oracle's measurements).
-
-    Every array has ``k = max_keyframes`` rows, of which the first ``n_keyframes`` are the
-    execution's (the rest are 0 and not valid), and every value is finite: 0 where the
-    execution has no value (NaN in :class:`~keyframe_lfd.environment.Execution`). So infos
-    stack in a vector environment, and two equal executions give equal infos (Gymnasium's
-    determinism check compares them with ``allclose``, for which NaN differs from NaN).
-    :func:`goal_observations` gives back the goal model's input ``(Q, hidden)``, NaNs and all;
-    :attr:`KeyframeEnv.last_execution` is the whole execution (the trajectory that ran,
-    timings). Nothing in ``info`` depends on wall time.
-
-``render()`` with ``render_mode="rgb_array"`` returns the side view and the overhead view side by
-side (:func:`keyframe_lfd.sim.video.compose_frame`), shape (360, 480 + 480, 3) uint8 by default.
+The spaces, the reward and the info: :class:`KeyframeEnv` (Notes). ``render()`` with
+``render_mode="rgb_array"`` returns the side view and the overhead view side by side
+(:func:`keyframe_lfd.sim.video.compose_frame`), shape (360, 480 + 480, 3) uint8 by default.
 
 The environments pass :func:`gymnasium.utils.env_checker.check_env` (``tests/test_gym.py``).
 """
@@ -203,7 +158,7 @@ def goal_observations(info: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
 class KeyframeEnv(gymnasium.Env):
     """One skill of the simulation as an episodic Gymnasium environment.
 
-    See the module docstring for the spaces, the reward and the info.
+    The spaces, the reward and the info are under Notes.
 
     Parameters
     ----------
@@ -238,6 +193,53 @@ class KeyframeEnv(gymnasium.Env):
     last_execution : Execution or None
         What the last step's execution returned, whole (NaN observations, the trajectory that
         ran, timings): what ``info`` leaves out.
+
+    Notes
+    -----
+    action : ``Box(-b, b, (max_keyframes * 7,), float64)``
+        ``max_keyframes`` keyframes ``[x, y, z, qw, qx, qy, qz]`` in the object's frame (metres,
+        MuJoCo's quaternion order), flattened row by row; ``b`` is 0.5 m for the positions (where
+        the keyframes of both skills lie: within 0.3 m of the object) and 1 for the quaternions.
+        Only the first ``n_keyframes`` are executed; the rows beyond are ignored (a fixed count,
+        set at construction and changed for one episode with ``reset(options={"n_keyframes": k})``:
+        a flat box is what CMA-ES and the usual RL libraries handle, a ``Dict`` with a ``Discrete``
+        count is not). An action of shape ``(max_keyframes, 7)`` is accepted too; any other shape
+        raises a ``ValueError`` naming the expected one, and so does a NaN or infinite value
+        anywhere in the action (it is in no box: refused, nothing executed, the trial still in
+        progress), as Gymnasium users expect of an action outside the space. Quaternions are
+        normalised; a zero quaternion (an action of the space that no robot can execute) is a
+        failed execution (reward 0, ``info["reason"]`` ``"invalid keyframes: ..."``), not an error.
+        Finite values outside the bounds are executed as given (the inverse kinematics decides what
+        is reachable; an optimiser need not clip). float64, so that keyframes (an action model's
+        sample) run bit for bit as in :func:`keyframe_lfd.environment.attempt`: the contact
+        simulation turns a float32 rounding into another outcome now and then
+        (docs/decisions/reproducibility.md, "Own quaternion arithmetic on the execution path").
+    observation : ``Box((7,), float64)``, the object's pose, robot frame
+        The perceived pose with ``perceived_frame=True`` (the frame the robot knows), else the
+        simulator's. With ``obs_mode="rgbd"`` a ``Dict`` of ``pose`` (7,), ``rgb`` (H, W, 3) uint8
+        and ``depth`` (H, W) float32 (metres; 0: nothing seen): the overhead camera's frame, at the
+        start of the trial after ``reset`` and at the end of the execution after ``step``. The pose
+        after ``step`` is the one the keyframes were expressed in.
+    reward : 1.0 or 0.0
+        The goal model's verdict (:meth:`keyframe_lfd.models.GoalModel.monitor`) when the
+        environment has one (``goal_model=``), else the simulator's oracle.
+    info (after ``step``)
+        ``success`` / ``is_success`` (bool, the oracle's ground truth), ``reason`` (str),
+        ``goal_accepted`` (bool or None) and ``log_likelihood`` (float or None, ``-inf`` when
+        unscorable) of the goal model, ``observations`` (k, 71) float64 (the goal keyframes Q),
+        ``hidden`` (k, 71) bool, ``observation_valid`` (k,) bool, ``keyframes`` (k, 7) (object
+        frame, as executed: quaternions normalised), ``keyframes_robot`` (k, 7), ``n_keyframes``,
+        ``object_pose`` (7,) (the robot's object frame), ``true_object_pose`` (7,) and ``oracle``
+        (the oracle's measurements).
+
+        Every array has ``k = max_keyframes`` rows, of which the first ``n_keyframes`` are the
+        execution's (the rest are 0 and not valid), and every value is finite: 0 where the
+        execution has no value (NaN in :class:`~keyframe_lfd.environment.Execution`). So infos
+        stack in a vector environment, and two equal executions give equal infos (Gymnasium's
+        determinism check compares them with ``allclose``, for which NaN differs from NaN).
+        :func:`goal_observations` gives back the goal model's input ``(Q, hidden)``, NaNs and all;
+        :attr:`KeyframeEnv.last_execution` is the whole execution (the trajectory that ran,
+        timings). Nothing in ``info`` depends on wall time.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}

@@ -14,24 +14,8 @@ The likelihood of a sequence ``q_1..q_T`` is::
 so a sequence that stops in a state that is never last in the training data is unlikely; this is
 what lets the goal model tell an unfinished skill from a finished one.
 
-Conventions and choices
------------------------
-- Forward-backward runs in log space over all sequences at once: sequences of different lengths are
-  padded at the end, and a padded step uses the identity transition and a unit emission, so the
-  forward variable of a finished sequence is carried unchanged to the last column and its backward
-  variable starts from ``log end`` at its own last observation.
-- The end probabilities are re-estimated as the mean posterior of the last state over the
-  sequences, the start probabilities as the mean posterior of the first state.
-- Every M-step adds ``reg_covar`` to the diagonal of each covariance (diagonal loading), so a 71-D
-  model fit on a few dozen observations stays positive definite. A state with (numerically) no
-  posterior mass keeps its previous emission and transition row instead of collapsing.
-- Initialisation is scipy's k-means (``kmeans2``, k-means++ seeding, 10 Lloyd iterations); the
-  hard assignment gives the initial means, covariances, and (with add-one smoothing) start, end
-  and transition probabilities. Each restart uses its own seed drawn from ``random_state``.
-- The most likely state path (the paper's executed path) is searched over ``(start, transmat,
-  end)`` by :mod:`keyframe_lfd.paths`; this module knows only the HMM.
-- ``covars_`` always holds full ``(n, D, D)`` matrices; for ``covariance_type="diag"`` they are
-  diagonal.
+Conventions and choices (the forward-backward padding, the M-step's diagonal loading, the
+k-means initialisation, ``covars_``): :class:`GaussianHMM` (Notes).
 
 Missing entries
 ---------------
@@ -48,6 +32,8 @@ its E-step uses the marginal emissions, and each state's mean and variance of a 
 weighted over the observations in which that feature was seen (a state that never saw a feature
 keeps its previous estimate); k-means initialisation fills missing entries with the feature's
 mean. Infinite values are never accepted.
+
+Decisions: docs/decisions/hmm.md (Baum-Welch's convergence test, its BLAS threads).
 """
 
 from __future__ import annotations
@@ -169,7 +155,7 @@ def _one_blas_thread() -> Iterator[None]:
 
     Baum-Welch's BLAS products are small, and waking a second BLAS thread for each costs more
     than the product; for the experiments' data sizes the numbers are the same on one thread as
-    on two (docs/decisions.md, "Baum-Welch's BLAS on one thread").
+    on two (docs/decisions/hmm.md, "Baum-Welch's BLAS on one thread").
     """
     try:
         from threadpoolctl import threadpool_limits
@@ -328,14 +314,14 @@ class GaussianHMM:
     tol_per_observation : float, optional
         If given, convergence when the total log-likelihood improves by less than this times
         the number of observations (instead of ``tol``, which asks more of a larger data set).
-        A training setting: not saved with the model (docs/decisions.md, "Baum-Welch
+        A training setting: not saved with the model (docs/decisions/hmm.md, "Baum-Welch
         convergence per observation").
     topology : {"ergodic", "left-right"}
         ``"ergodic"`` (the paper's; any transition): initialised by k-means. ``"left-right"``
         (Bakis): a state leads only to itself or a later one, ``transmat_`` upper triangular;
         initialised by cutting each sequence into ``n`` equal runs in time, so that a place
         the skill visits twice (down to a handle and back up) is two states, not a loop
-        (docs/decisions.md, "Meta-World: left-right models").
+        (docs/decisions/metaworld.md, "Meta-World: left-right models").
 
     Attributes
     ----------
@@ -354,6 +340,25 @@ class GaussianHMM:
     converged_ : bool
     history_ : list of float
         Total log-likelihood after each E-step of the kept restart (non-decreasing).
+
+    Notes
+    -----
+    - Forward-backward runs in log space over all sequences at once: sequences of different lengths
+      are padded at the end, and a padded step uses the identity transition and a unit emission, so
+      the forward variable of a finished sequence is carried unchanged to the last column and its
+      backward variable starts from ``log end`` at its own last observation.
+    - The end probabilities are re-estimated as the mean posterior of the last state over the
+      sequences, the start probabilities as the mean posterior of the first state.
+    - Every M-step adds ``reg_covar`` to the diagonal of each covariance (diagonal loading), so a
+      71-D model fit on a few dozen observations stays positive definite. A state with (numerically)
+      no posterior mass keeps its previous emission and transition row instead of collapsing.
+    - Initialisation is scipy's k-means (``kmeans2``, k-means++ seeding, 10 Lloyd iterations); the
+      hard assignment gives the initial means, covariances, and (with add-one smoothing) start, end
+      and transition probabilities. Each restart uses its own seed drawn from ``random_state``.
+    - The most likely state path (the paper's executed path) is searched over ``(start, transmat,
+      end)`` by :mod:`keyframe_lfd.paths`; this module knows only the HMM.
+    - ``covars_`` always holds full ``(n, D, D)`` matrices; for ``covariance_type="diag"`` they are
+      diagonal.
     """
 
     def __init__(

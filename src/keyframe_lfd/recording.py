@@ -1,18 +1,16 @@
 """Rerun recordings (``.rrd``) of executions and of self-improvement runs.
 
 ``keyframe-lfd improve --rerun FILE.rrd`` and ``keyframe-lfd render --rerun FILE.rrd`` write one;
-open it with the Rerun viewer (``rerun FILE.rrd``). Needs the optional ``rerun`` extra
-(``pip install 'keyframe_lfd[rerun]'``, the ``rerun-sdk`` package).
-
-A :class:`Recorder` writes the file; a :class:`RecordingEnv` wraps an
+open it with the Rerun viewer (``rerun FILE.rrd``). Needs the ``rerun`` extra (``rerun-sdk``). A
+:class:`Recorder` writes the file; a :class:`RecordingEnv` wraps an
 :class:`~keyframe_lfd.environment.Environment` and hands every execution to it, and
 :meth:`Recorder.progress` is a :func:`~keyframe_lfd.improve.self_improve` progress callback that
-adds each iteration's verdict and lambda. Recording changes nothing of a run: the wrapper asks
-the simulation to keep the overhead frames it renders anyway (``record_frames``) and runs the
-perception once more on them, outside the simulation, drawing no random numbers.
+adds each iteration's verdict and lambda. Recording changes nothing of a run: the wrapper asks the
+simulation to keep the overhead frames it renders anyway (``record_frames``) and runs the perception
+once more on them, outside the simulation, drawing no random numbers.
 
-What is logged (robot frame, metres)
-------------------------------------
+What is logged (robot frame, metres):
+
 =================================  ===========================================================
 entity                             content
 =================================  ===========================================================

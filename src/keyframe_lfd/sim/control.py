@@ -3,147 +3,38 @@ Cartesian impedance controller and soft fingertip pads).
 
 The paper credits its real robot's faster self-improvement to "a compliant robot with soft
 fingers"; its simulation (and the default "stiff" robot here) is position-controlled. Both arms
-are the kitchen_franka Panda with the joint damping and armature of MuJoCo Menagerie's Panda
-(below), gravity-compensated; they differ in the controller and the finger pads.
+are the kitchen_franka Panda with MuJoCo Menagerie's joint damping (1 N m s/rad) and armature
+(0.1 kg m^2), gravity-compensated (``body_gravcomp``); they differ in the controller and the
+finger pads. Both follow the environment's joint reference: every control period (20 ms) the IK
+solution ``q_i`` of the spline's sample and ``qdot_i = (q_i - q_(i-1)) / period``, continued over
+the period by a quadratic prediction and evaluated at every physics step (MuJoCo's split step,
+250 Hz at the default 4 ms step).
 
-The stiff robot: joint position servos with an inverse-dynamics feed-forward
-----------------------------------------------------------------------------
-The kitchen_franka position actuators keep their stiffness ``kp`` (870 N m/rad on joints 1-4,
-120 on 5-7) and force limits (87 / 12 N m); the viscous damping the assets put on the joints
-(100 / 10 N m s/rad) moves into the servos as their velocity gain ``kv`` (MuJoCo's position
-actuator ``kv``, integrated implicitly), so that it acts on the velocity *error*. Every physics
-step (:class:`JointServo`) the command is the sampled joint reference continued between samples
-(as for the compliant arm, below) plus the feed-forward ``(kv qdot_ref + M qddot_ref + B qdot_ref
-+ c) / kp``: the servo torque is ``kp e + kv (qdot_ref - qdot) + M qddot_ref + B qdot_ref + c``,
-clipped to the force limits, as a real position-controlled robot's joint controller tracks its
-interpolated commands with a model-based feed-forward. With the damping on the joints instead,
-moving joint 2 at 0.9 rad/s took 90 N m of its 87 N m limit and the hand trailed the spline by
-12 mm RMS (57 mm at most) in free space, sweeping its fingers under the path; now 0.4 mm RMS
-(2.6 mm at most; 1.4 mm RMS without the feed-forward), about what a real Panda's position
-control achieves (1-2 mm). ``benchmarks/arm_tracking_dev.py``; ``docs/decisions.md``. At the
-hand the servos are about 1600 N/m stiff (close-box press pose), ten times the compliant arm.
+The stiff robot (:class:`StiffRobot`): the kitchen_franka position actuators keep their
+stiffness ``kp`` (870 / 120 N m/rad) and force limits (87 / 12 N m); the assets' joint damping
+(100 / 10 N m s/rad) becomes the servos' velocity gain ``kv``, so that it acts on the velocity
+error, and :class:`JointServo` commands ``q_ref + (kv qdot_ref + M qddot_ref + B qdot_ref + c) /
+kp``: a PD servo plus the reference's inverse dynamics, as a real position-controlled robot
+tracks its interpolated commands.
 
-Arm: Cartesian impedance control with gravity compensation
-----------------------------------------------------------
-The seven arm actuators become torque motors (gain 1, no bias, control range = the force limits
-87 / 12 N m) and, at every physics step, get
+The compliant robot (:class:`CompliantRobot`): the seven actuators become torque motors and
+:class:`ImpedanceController` gives them, clipped to the force limits,
 
     tau = J^T (K e - D (J qdot - v_des)) + N (k_n (q_n - q) - d_n qdot) + c(q, qdot)
           + M(q) qddot_des + B qdot_des
 
-clipped to the force limits, where
+``J`` the end-effector site's world-frame Jacobian (linear rows first), ``e = [p_des - p,
+log(R_des R^T)]`` the pose error (a world-frame rotation vector), libfranka's example gains ``K =
+diag(150, 150, 150, 10, 10, 10)`` (N/m, N m/rad) and ``D = 2 sqrt(K)``, ``N = I - J^T (J^T)^+``
+the null-space projector of the posture term (``q_n`` the joint reference, ``k_n = 10`` N m/rad,
+``d_n = 2 sqrt(k_n)``), ``c = qfrc_bias - qfrc_gravcomp`` the Coriolis and centrifugal torque,
+and the last two terms the reference's feed-forward (:attr:`ImpedanceGains.feedforward`). The 24
+finger-pad capsules get a soft contact (:class:`CompliantSpec`: a 5 mm pad that firms up as it
+is squeezed); the pour pellets are raised to contact priority 2 to keep their own parameters.
 
-* ``J`` (6 x 7) is the end-effector site's world-frame Jacobian (linear rows first), ``qdot`` the
-  arm joint velocities;
-* ``e = [p_des - p, log(R_des R^T)]`` is the pose error: position (m) and orientation as a
-  world-frame rotation vector (axis * angle, rad), as in franka_ros'
-  ``cartesian_impedance_example_controller`` [3] and libfranka's earlier example (libfranka's
-  current example [1] uses the error quaternion's vector part, ``sin(theta / 2) axis``, which
-  halves the small-angle rotational stiffness; here 10 N m/rad means 10 N m/rad);
-* ``K = diag(150, 150, 150, 10, 10, 10)`` (N/m, N m/rad) and ``D = 2 sqrt(K)`` (24.5 N s/m,
-  6.32 N m s/rad): libfranka's ``examples/cartesian_impedance_control.cpp`` [1]
-  (``translational_stiffness{150.0}``, ``rotational_stiffness{10.0}``, damping
-  ``2.0 * sqrt(stiffness)``);
-* ``N = I - J^T (J^T)^+`` projects the posture term into the null space of the task (the kinematic
-  pseudo-inverse of franka_ros' example [3]); the posture ``q_n`` is the joint reference (the IK
-  solution, which carries the IK's pull towards the rest posture), ``k_n = 10`` N m/rad (within
-  franka_ros' 0-100 range [4]; its default 0 leaves the elbow free) and ``d_n = 2 sqrt(k_n)``;
-* ``c = qfrc_bias - qfrc_gravcomp`` is the Coriolis and centrifugal torque: MuJoCo's
-  ``qfrc_bias`` is gravity plus Coriolis, and ``body_gravcomp = 1`` on every robot body (and the
-  held cup) already cancels their gravity exactly, as the passive force ``qfrc_gravcomp``; the
-  controller adds only what libfranka's ``model.coriolis()`` gives (the robot compensates
-  gravity itself). Payload not compensated: the pour pellets (75 g, not robot bodies) sag the
-  hand by ``m g / K`` = 4.9 mm while in the cup, as a real payload would;
-* ``M(q) qddot_des + B qdot_des`` (``B`` the joint damping below) is the reference's inertial and
-  viscous feed-forward (``ImpedanceGains.feedforward``, on by default). libfranka's example has
-  none, being a regulator; without it the hand, whose task-space mass here is 5-15 kg, lags the
-  spline by 3.5 cm RMS (6.5 cm at most) during close-box motions and is still 1.4 cm (up to
-  2.8 cm) off at the keyframes after the 0.2 s settle; with it 0.4 mm RMS in free space (the rest
-  is the deflection against the lid, which is the point). See ``benchmarks/bench_control.py``.
-  It does not change what an external force meets (``K``, ``D``): the response to a push, which
-  is what compliance is, is the libfranka controller's.
-
-The reference
--------------
-The environment's control interface is unchanged: every control period (20 ms) it passes the
-joint reference ``q_i`` (the IK solution of the spline's sample) and ``qdot_i = (q_i -
-q_(i-1)) / period``. The controller continues it over the period by a quadratic prediction
-(:meth:`ImpedanceController.set_reference`: the acceleration extrapolated from the last
-differences) and evaluates, at every physics step, its site pose (forward kinematics: the spline
-pose to within the IK residual, < 2 mm / 0.6 deg by the IK's acceptance test, ~0.2 mm in
-practice), its site velocity ``v_des = J(q_ref) qdot_ref``, the posture and the feed-forward.
-
-Joint damping and armature
---------------------------
-The kitchen_franka assets give the arm joints a viscous damping of 100 (joints 1-4) and 10 (5-7)
-N m s/rad: seen at the hand (``(J B^-1 J^T)^-1`` at the close-box home pose) that is 120-810 N s/m,
-5-33 times the impedance controller's own ``2 sqrt(150) = 24.5`` N s/m, and moving joint 2 at
-0.9 rad/s takes 90 N m of the 87 N m limit: with it the hand would be sluggish and stiff against
-fast pushes whatever ``K`` is, and the stiff robot's servos saturate. Both arms use
-MuJoCo Menagerie's Panda values (``franka_emika_panda/panda.xml``: ``<joint
-armature="0.1" damping="1"/>``) [2] for the seven arm joints (2-23 N s/m at the hand), and the
-feed-forward cancels the 1 N m s/rad along the reference. The armature (the motors' reflected
-inertia) also makes the controller's damping integrable: with the kitchen_franka link inertias
-alone (joint 7: 0.003 kg m^2) the largest eigenvalue of ``M^-1 J^T D J`` (the wrist's rotational
-damping 2 sqrt(10) over its inertia) is ~2200 1/s, so an explicit damping torque is unstable at any
-physics step above ~0.9 ms; with armature 0.1 it is ~100 1/s (``dt lambda`` ~ 0.4 at 4 ms).
-Menagerie's FR3 model, identified in torque control (``franka_fr3/fr3.xml``, 2025-04-25: damping
-0.21, armature 0.195 / 0.074 N m s^2/rad), is of the same order. Joint dry friction is not
-modelled.
-
-Soft fingertip pads
--------------------
-The finger pads (the 12 capsules per finger that form each finger's contact surface in
-kitchen_franka's ``chain.xml``; the proximal box stays rigid) get a soft contact (MuJoCo
-documentation [5]):
-
-* ``solref = (0.04, 1)``: a 40 ms time constant, critically damped. "The timeconst parameter
-  controls constraint softness [...] Larger values correspond to softer constraints"; the default
-  is 0.02, and it "should be at least two times larger than the simulation time step"; a
-  dampratio of 1 is "critical damping". The kitchen_franka pads use 0.01 (twice as stiff as the
-  default); 0.04 is twice as soft (the stiffness scales as ``1 / timeconst^2``).
-* ``solimp = (0.5, 0.95, 0.005, 0.5, 2)``: "Position-dependent impedance can be used to model soft
-  contact layers around objects": the impedance rises from 0.5 at first touch to 0.95 (the
-  default ``d_width``) over 5 mm of penetration, a 5 mm pad that firms up as it is squeezed
-  (kitchen_franka: 0.8 to 0.9 over 1 mm; MuJoCo's default: 0.9 to 0.95 over 1 mm).
-* ``priority = 1``: "If one of the two geoms has higher priority, its solref and solimp
-  parameters are used" (otherwise they would be averaged with the box's, lid's and table's), as
-  are its friction (1, as before) and condim (6). The pour pellets (priority 1, frictionless)
-  are raised to priority 2 so that they keep their own parameters against the pads, as they had
-  against the rigid fingers.
-
-Stability and rate
-------------------
-The torque is recomputed at every physics step (``mj_step1``, torque, ``mj_step2``: MuJoCo's
-split step, so the controller sees the current positions and velocities), i.e. at 250 Hz with the
-default 4 ms step (libfranka's loop runs at 1 kHz). Measured (``benchmarks/bench_control.py``,
-hold after a 0.5 rad/s kick): stable at 4, 2 and 1 ms, with the torque recomputed every step or
-even held for a whole 20 ms control period (``0.02 * 96 = 1.9 < 2``); without the armature the
-wrist rings in a torque-limited limit cycle (joint speeds of 2-5 rad/s) at 4, 2 and 1 ms and is
-stable only at 0.5 ms. The default 4 ms step is kept: 2 ms changes the keyframe errors by
-< 0.1 mm and costs 1.5-1.9x the physics time.
-
-What it changes
----------------
-Per execution the compliant robot costs about 1.9x the wall time of the stiff one (close-box
-0.17 vs 0.09 s on this machine). On the physical box (a light lid that falls shut once pushed
-past vertical, :mod:`keyframe_lfd.sim.skills.close_box`) the two arms close it alike: good models
-99% on either, the robot-style bad model 13% (compliant) and 17% (stiff) under the robot
-conditions; they pour alike (good models 97%, bad samples 11%). The lid no longer needs
-pressing against friction, so the compliant hand's yielding costs nothing, and the stiff hand no
-longer sweeps under its path. Measurements: ``docs/decisions.md`` ("Which arm fig8 runs").
-
-References
-----------
-[1] libfranka, ``examples/cartesian_impedance_control.cpp`` (github.com/frankaemika/libfranka).
-[2] MuJoCo Menagerie, ``franka_emika_panda/panda.xml`` and ``franka_fr3/fr3.xml``,
-    ``franka_fr3/CHANGELOG.md`` (github.com/google-deepmind/mujoco_menagerie).
-[3] franka_ros, ``franka_example_controllers/src/cartesian_impedance_example_controller.cpp``
-    (github.com/frankaemika/franka_ros).
-[4] franka_ros, ``franka_example_controllers/cfg/compliance_param.cfg``.
-[5] MuJoCo documentation, Modeling chapter: "Solver parameters" (solref, solimp) and "Contact
-    parameters" (how two geoms' parameters combine),
-    https://mujoco.readthedocs.io/en/stable/modeling.html#solver-parameters
+Evidence and sources: docs/decisions/arms.md, "The stiff arm: ...", "The compliant arm: ...",
+"Joint damping and armature", "Soft fingertip pads", "The control rate"; what the arms change in
+the skills: docs/decisions/robot-conditions.md, "Which arm fig8 runs: compliant".
 """
 
 from __future__ import annotations
@@ -179,7 +70,7 @@ FINGER_BODIES = ("panda0_leftfinger", "panda0_rightfinger")
 
 @dataclass(frozen=True)
 class ImpedanceGains:
-    """Cartesian impedance gains (see the module docstring for the sources).
+    """Cartesian impedance gains (sources: docs/decisions/arms.md, "The compliant arm: ...").
 
     Attributes
     ----------
@@ -239,7 +130,7 @@ class ImpedanceGains:
 
 @dataclass(frozen=True)
 class CompliantSpec:
-    """How the model is changed for the compliant robot (sources in the module docstring).
+    """How the model is changed for the compliant robot (sources: docs/decisions/arms.md).
 
     Attributes
     ----------
@@ -284,7 +175,7 @@ class CompliantSpec:
 @dataclass(frozen=True)
 class StiffSpec:
     """How the model is changed for the stiff (position-controlled) robot: see the module
-    docstring, "The stiff robot".
+    docstring and docs/decisions/arms.md, "The stiff arm: ...".
 
     Attributes
     ----------
@@ -837,7 +728,7 @@ class JointServo(_SampledReference):
         computed at once before the physics runs (:meth:`_joint_references`), and where the
         reference is held (zero acceleration) ``M qddot_ref`` is the zero it is without asking
         MuJoCo for the product (``M 0`` has only positive zeros: ``M``'s diagonal is positive;
-        docs/decisions.md, "The stiff arm's servo loop").
+        docs/decisions/speed.md, the servo loops' behaviour-preserving speed-ups).
         """
         m = self.model
         dt = m.opt.timestep

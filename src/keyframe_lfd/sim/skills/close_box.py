@@ -10,52 +10,27 @@ of the wall nearest the robot (box x = -0.054). The hinge angle is the lid's ope
 closed, the lid lying on the walls. The box's pose is its body frame: the geometric centre of the
 closed box (0.0515 m above the table), yaw about z.
 
-The lid and its hinge are a cardboard box's (the values' evidence: ``docs/decisions.md``):
-
-* mass ``LID_MASS`` 9 g: corrugated board weighs about 0.5 kg/m^2, times the lid's 0.0178 m^2;
-  its inertia about the hinge is ``m L^2 / 3`` = 3.5e-5 kg m^2 and its largest gravity torque
-  ``m g L / 2`` = 4.8e-3 N m (``L`` = 0.108 m);
-* dry friction ``LID_FRICTIONLOSS`` 1e-4 N m, a fiftieth of that torque: a crease has almost no
-  dry friction (and the paper's Gazebo none unless told), so the lid balances only within
-  ``asin(0.02)`` = 1.2 deg of vertical and falls shut or open beyond (shut from 75 deg in
-  0.3 s). Ten times that (5e-4) let the lid stand within 6 deg of vertical, where a push often
-  left it, to be shut by the next keyframe;
-* damping ``LID_DAMPING`` 1e-5 N m s/rad: a time constant ``I / b`` of 3.5 s, far longer than a
-  fall, of the order of the air's drag on a flat lid swinging at a few rad/s;
-* no armature (``LID_ARMATURE``): a crease has no motor inertia to add, and the implicit-fast
-  integrator at the 4 ms step needs none (no physics fault in 1000 random pushes);
-* two stops, the joint's limits: 0 (the walls; MuJoCo does not collide a body with its parent,
-  so the stop is the lid's support) and ``LID_MAX_OPEN``, 110 deg, the open stop the lid starts
-  on (``LID_START_OPEN``: leaning towards the robot, its outer face turned to the robot and its
-  tip about 0.15 m above the box centre). MuJoCo's constraints are soft in proportion to the
-  inverse inertia, so a 9 g lid with the default stop parameters sinks 9 deg into the box under
-  the stiff arm's press; ``LID_STOP_SOLREF`` (a time constant of two physics steps, MuJoCo's
-  smallest recommended) and ``LID_STOP_SOLIMP`` (impedance 0.999) make the stops as rigid for the
-  lid as walls are (< 0.2 deg under the same press).
-
-Pushed past vertical the lid therefore falls shut by itself; left before vertical it falls back
-onto its open stop. A careless push can still slide or tip the box, which the oracle checks.
+The lid and its hinge are a cardboard box's: 9 g (``LID_MASS``), a dry friction of a fiftieth of
+the lid's largest gravity torque (``LID_FRICTIONLOSS``: it balances only within 1.2 deg of
+vertical), a little damping (``LID_DAMPING``), no armature (``LID_ARMATURE``), and two stops, the
+joint's limits: 0 (the walls; MuJoCo does not collide a body with its parent, so the stop is the
+lid's support) and ``LID_MAX_OPEN``, 110 deg, the open stop it starts on (``LID_START_OPEN``:
+leaning towards the robot, its tip about 0.15 m above the box centre), as rigid for the light lid
+as walls are (``LID_STOP_SOLREF``, ``LID_STOP_SOLIMP``). Pushed past vertical the lid falls shut by
+itself; left before vertical it falls back onto its open stop. A careless push can still slide or
+tip the box, which the oracle checks. Evidence: docs/decisions/box.md, from "The lid" on.
 
 The teacher
 -----------
 Four keyframes with the gripper pointing down and closed (:data:`POSITIONS`); a quarter of the
 demonstrations stop once more on the way (:data:`EXTRA`). The press keyframe puts the fingertips
-5 mm into the closed lid: a person pressing a lid shut pushes the hand onto it (the teacher
-records where the hand got to, :mod:`keyframe_lfd.sim.teacher`). Kinds:
-
-``good``
-    The script as designed.
-``bad``
-    The paper's CLB-sim modification (Sec. V-A): a constant bias of 0.027 m added to the second
-    keyframe vertically (up) and horizontally away from the box (towards the robot, box -x),
-    "forcing it away from the box".
-``bad-robot``
-    The paper's CLB-robot modification (Sec. V-B), "similar to the simulation case": the second
-    keyframe pushed 0.03 m up and 0.03 m horizontally away from the box (towards the robot,
-    box -x, as in Sec. V-A), the third keyframe 0.03 m up, away from the box. (The other reading
-    of "away from the robot", box +x, moves the push further over the lid, which is hinged on
-    the robot's side, and closes the box 86% of the time: not the paper's 0%; see
-    ``docs/decisions.md``.)
+5 mm into the closed lid, where a person pressing it shut puts the hand (the teacher records where
+the hand got to, :mod:`keyframe_lfd.sim.teacher`; docs/decisions/box.md, "The press keyframe").
+Kinds (docs/decisions/bad-models.md): ``good``, the script as designed; ``bad``, the paper's
+CLB-sim modification (Sec. V-A): a constant 0.027 m added to the second keyframe up and
+horizontally away from the box (towards the robot, box -x); ``bad-robot``, its CLB-robot
+modification (Sec. V-B), "similar to the simulation case": the second keyframe 0.03 m up and 0.03 m
+towards the robot, the third 0.03 m up.
 
 The oracle
 ----------

@@ -9,22 +9,14 @@ attached by construction and can never slip. Its axis (bottom to opening) is the
 the robot's left) and the cup stands upright; turning the end-effector about the world y axis
 tips the cup forwards (+x), towards the bowl. Cup geoms collide with the pellets, the arm, the
 table and the bowl, but not with the fingers, so the grasp never fights the attachment. The cup
-holds ``N_PELLETS`` (30) free spheres (radius 8 mm, 2.5 g), pale blue: the bowl's hue, less
-saturated. The perception segments the bowl by hue, so pellets that land in the bowl join its
-segment and change its shape (height profile, normals, point count); with yellow pellets they
-only punched holes into the segment's floor, and the goal model learned from good pours then
-accepted 35-55% of failed pours (20 executions, 3 demo seeds) against 0% with pale blue. The
-pellets are frictionless (``condim=1``): with 30 pellets the frictional contact model made
-pouring three times slower to simulate; they still rest in an upright cup and stay in the bowl,
-and pour only when the cup is tilted well past horizontal. The bowl (inner radius 0.075 m,
-height 0.065 m; a 24-sided wall on a solid 2 cm base, so that its inner floor is seen as bowl,
-not table; one solid blue) is a static body on the table; its pose (the centre of its base, yaw
+holds ``N_PELLETS`` (30) free spheres (radius 8 mm, 2.5 g), frictionless and pale blue: the
+bowl's hue, less saturated, so that pellets that land in the bowl join its segment (the
+perception segments by hue) and change its shape. The bowl (inner radius 0.075 m, height
+0.065 m; a 24-sided wall on a solid 2 cm base, so that its inner floor is seen as bowl, not
+table; one solid blue) is a static body on the table; its pose (the centre of its base, yaw
 about z) is set at each reset. The pellets are dropped into the cup once, when the environment
-is built, and that settled state is restored at every reset.
-
-The overhead camera is zoomed onto the bowl (fovy 28 deg, aimed at the bowl's centre), so the
-bowl covers ~2.5x the pixels: at 45 deg the 16 cm bowl spanned ~50 px and the colour and shape
-statistics that tell pellets in the bowl from an empty bowl were too noisy for the goal model.
+is built, and that settled state is restored at every reset. The overhead camera is zoomed onto
+the bowl (fovy 28 deg, aimed at the bowl's centre). Evidence: docs/decisions/pour.md.
 
 The teacher
 -----------
@@ -37,8 +29,8 @@ are tipped by one draw of N(0, 6 deg) (the skill's ``style``). Kinds:
     The script as designed.
 ``bad``
     A teacher who holds the cup 1.5 cm too far from the bowl and 1 cm too high, and tilts it 45
-    deg less (80 instead of 125 deg, where only a few pellets leave the cup; about 89 deg are
-    needed for 70%): the paper's "1-2 cm away from the bowl and not tilted enough".
+    deg less (80 instead of 125 deg): the paper's "1-2 cm away from the bowl and not tilted
+    enough" (docs/decisions/pour.md, "The bad pour").
 
 The oracle
 ----------
@@ -71,7 +63,7 @@ __all__ = [
 
 BOWL_RGB = (0.10, 0.25, 0.85)
 CUP_RGB = (0.80, 0.80, 0.78)
-#: Pale blue: the bowl's hue at lower saturation (see the module docstring).
+#: Pale blue: the bowl's hue at lower saturation (docs/decisions/pour.md, "The pellets").
 PELLET_RGB = (0.55, 0.65, 1.0)
 
 CUP_RADIUS = 0.035

@@ -42,8 +42,8 @@ mutate: $(MUTATE_STAMP)
 	$(BIN)/python scripts/mutate.py --constants $(MODULES)
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks scripts
-	$(BIN)/ruff format --check src tests benchmarks scripts
+	$(BIN)/ruff check src tests benchmarks lab scripts
+	$(BIN)/ruff format --check src tests benchmarks lab scripts
 
 # Rerun the published experiments (hours: see the script) and refresh docs/results/.
 results: $(STAMP)
@@ -52,7 +52,8 @@ results: $(STAMP)
 # Each benchmark prints its figures, ratios measured side by side in one process against a
 # physical limit or a peer, beside their targets (FIGURE lines) and appends them to
 # benchmarks/results.jsonl; collect_results.py writes them into benchmarks/results.json with the
-# machine they ran on. (bench_control.py measures the arms, not speed: run it by hand.)
+# machine they ran on. (bench_control.py measures the arms, not speed: run it by hand. The
+# investigations behind docs/decisions/, the *_dev.py scripts among them, are in lab/.)
 BENCHES := "bench_sim.py" "bench_sim.py --robot" "bench_perception.py" "bench_hmm.py" \
 	"bench_scaling.py" "bench_experiment.py"
 

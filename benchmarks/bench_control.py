@@ -31,7 +31,7 @@ Sections (the default run does the quick ones: model, gravcomp, stability, pads,
     demonstrations recorded on the robot (``generate_demos``), an action model, ``--n`` samples
     at lambda 1 and 1.5, oracle success per robot.
 
-Seeds: development seeds only (default 50-59; 0-4 are reserved for reported experiments).
+Seeds: development seeds only, 50 and up (default 50-54): the lab's rule, ``lab/_seeds.py``.
 
 Usage::
 
@@ -45,8 +45,10 @@ import argparse
 import json
 import math
 import os
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -61,6 +63,10 @@ from keyframe_lfd.sim import teacher as T  # noqa: E402
 from keyframe_lfd.sim.env import ARM_JOINTS, EE_SITE, SimEnv, make_env  # noqa: E402
 from keyframe_lfd.sim.ik import pose_error  # noqa: E402
 from keyframe_lfd.sim.skills.close_box import QUAT_DOWN  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "lab"))  # the lab's seed rule
+
+from _seeds import development_seeds  # noqa: E402
 
 ARM_ACTUATORS = tuple(f"panda0_joint{i}" for i in range(1, 8))
 RESULTS: dict = {}
@@ -582,27 +588,18 @@ def section_bad_robot(seeds: list[int], n: int) -> None:
 
 
 # ---------------------------------------------------------------------------------------------
-def _seeds(text: str) -> list[int]:
-    if "-" in text:
-        a, b = text.split("-")
-        out = list(range(int(a), int(b) + 1))
-    else:
-        out = [int(s) for s in text.split(",")]
-    if any(0 <= s <= 4 for s in out):
-        raise SystemExit("seeds 0-4 are reserved for reported experiments; use development seeds")
-    return out
-
-
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--sections", default="model,gravcomp,stability,pads,tracking")
-    p.add_argument("--seeds", default="50-54", help="teacher/env seeds (default 50-54)")
+    p.add_argument(
+        "--seeds", type=development_seeds, default="50-54", help="teacher/env seeds (default 50-54)"
+    )
     p.add_argument("--success", action="store_true", help="also the success section")
     p.add_argument("--bad-robot", action="store_true", help="also the bad-robot section")
     p.add_argument("--n", type=int, default=20, help="samples per model and lambda")
     p.add_argument("--json", help="write the measurements to this JSON file")
     args = p.parse_args()
-    seeds = _seeds(args.seeds)
+    seeds = args.seeds
     sections = [s for s in args.sections.split(",") if s]
     t0 = time.perf_counter()
     for s in sections:

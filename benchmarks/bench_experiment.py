@@ -25,7 +25,7 @@ fresh process (as a user's command runs: a repeat in this process would find the
 the runs' modules already imported) into a fresh folder, and each figure is the median over the
 repeats: one pair moved by 0.56x-0.68x between two runs of ``make bench`` on this 2-core machine,
 with the load the benchmark before it left. The runs of the first pair are compared value for
-value (``compare_results.py``): the pool must not change what a run computes.
+value (``scripts/compare_results.py``): the pool must not change what a run computes.
 
 Usage::
 
@@ -157,6 +157,8 @@ def run(args: str, workers: int, out: Path, times: Path) -> tuple[float, dict]:
 
 def main() -> None:
     from _bench import report
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
     from compare_results import compare
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

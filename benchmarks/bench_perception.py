@@ -146,6 +146,83 @@ def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
 
 
+def side_by_side_frame(args_: tuple, peer: Peer, rounds: int, prof=None) -> dict:
+    """Our pipeline on one frame (``run_pipeline(*args_)``) and the PCL ``peer``, alternately,
+    ``rounds`` times each (``prof``, a ``cProfile.Profile``, profiles ours): the medians of our
+    and PCL's seconds (``ours``, ``pcl``), of their ratio (``ratio``), of the ratio of our table
+    plane, normals and VFH to PCL's whole (``stages``) and of each stage's ratio (``each``)."""
+    ours_t, peer_t, stage_r, whole_r, part_r = [], [], [], [], []
+    for i in range(rounds):
+        t: dict[str, float] = {}
+
+        def ours(t=t, args_=args_) -> None:
+            if prof is not None:
+                prof.enable()
+            run_pipeline(*args_, timings=t)
+            if prof is not None:
+                prof.disable()
+
+        calls = (ours, peer) if i % 2 == 0 else (peer, ours)
+        spent = {}
+        for c in calls:
+            t0 = time.perf_counter()
+            c()
+            spent[c] = time.perf_counter() - t0
+        pcl = float(peer.times.sum())
+        ours_t.append(spent[ours])
+        peer_t.append(pcl)
+        whole_r.append(spent[ours] / pcl)
+        part_r.append(sum(t[s] for s in STAGES) * 1e-3 / pcl)
+        stage_r.append([t[s] * 1e-3 / peer.times[k] for k, s in enumerate(STAGES)])
+    return {
+        "ratio": statistics.median(whole_r),
+        "stages": statistics.median(part_r),
+        "each": np.median(np.array(stage_r), axis=0),
+        "ours": statistics.median(ours_t),
+        "pcl": statistics.median(peer_t),
+    }
+
+
+def agreement(peer: Peer, p) -> tuple[float, float, float]:
+    """How PCL's last results agree with our percept ``p``: the table planes' angle (deg) and
+    offset (mm), and the median angle between the object's normals (deg)."""
+    n = peer.plane[:3] / np.linalg.norm(peer.plane[:3])
+    d = peer.plane[3] / np.linalg.norm(peer.plane[:3])
+    if n @ peer.viewpoint + d < 0:
+        n, d = -n, -d
+    plane_deg = float(_angle_deg(n, p.plane_normal))
+    plane_mm = 1e3 * abs(d - p.plane_offset)
+    theirs = peer.normals[peer.where]
+    ok = np.isfinite(theirs).all(axis=1) & np.isfinite(p.normals).all(axis=1)
+    normal_deg = float(np.median(_angle_deg(theirs[ok], p.normals[ok])))
+    return plane_deg, plane_mm, normal_deg
+
+
+def report_figures(rows: list[dict], rounds: int, all_hypotheses: bool) -> None:
+    """The two figures over the frames' ``rows`` (:func:`side_by_side_frame`'s medians)."""
+    med = lambda k: statistics.median(r[k] for r in rows)  # noqa: E731
+    against = "PCL's RANSAC plane + integral-image normals + VFH on the same frames"
+    if all_hypotheses:
+        against += " (all 128 RANSAC hypotheses)"
+    tag = "_all_hypotheses" if all_hypotheses else ""
+    report(
+        f"perception_vs_pcl{tag}",
+        med("ratio"),
+        TARGET,
+        against,
+        f"our whole perceive; median of {len(rows)} frames x {rounds} rounds",
+        ours_s=med("ours"),
+        pcl_s=med("pcl"),
+    )
+    report(
+        f"perception_stages_vs_pcl{tag}",
+        med("stages"),
+        TARGET,
+        against,
+        "our table plane + normals + VFH only",
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=20, help="side-by-side rounds per frame")
@@ -182,46 +259,8 @@ def main() -> None:
             continue
         peer = Peer(fn, frame, p, cfg, 1.0 if args.all_hypotheses else 0.99)
         peer()  # warm-up
-        ours_t, peer_t, stage_r, whole_r, part_r = [], [], [], [], []
-        for i in range(args.rounds):
-            t: dict[str, float] = {}
-
-            def ours(t=t, args_=args_) -> None:
-                if prof is not None:
-                    prof.enable()
-                run_pipeline(*args_, timings=t)
-                if prof is not None:
-                    prof.disable()
-
-            calls = (ours, peer) if i % 2 == 0 else (peer, ours)
-            spent = {}
-            for c in calls:
-                t0 = time.perf_counter()
-                c()
-                spent[c] = time.perf_counter() - t0
-            pcl = float(peer.times.sum())
-            ours_t.append(spent[ours])
-            peer_t.append(pcl)
-            whole_r.append(spent[ours] / pcl)
-            part_r.append(sum(t[s] for s in STAGES) * 1e-3 / pcl)
-            stage_r.append([t[s] * 1e-3 / peer.times[k] for k, s in enumerate(STAGES)])
-        n = peer.plane[:3] / np.linalg.norm(peer.plane[:3])
-        d = peer.plane[3] / np.linalg.norm(peer.plane[:3])
-        if n @ peer.viewpoint + d < 0:
-            n, d = -n, -d
-        plane_deg = float(_angle_deg(n, p.plane_normal))
-        plane_mm = 1e3 * abs(d - p.plane_offset)
-        theirs = peer.normals[peer.where]
-        ok = np.isfinite(theirs).all(axis=1) & np.isfinite(p.normals).all(axis=1)
-        normal_deg = float(np.median(_angle_deg(theirs[ok], p.normals[ok])))
-        row = {
-            "label": label,
-            "ratio": statistics.median(whole_r),
-            "stages": statistics.median(part_r),
-            "each": np.median(np.array(stage_r), axis=0),
-            "ours": statistics.median(ours_t),
-            "pcl": statistics.median(peer_t),
-        }
+        row = {"label": label, **side_by_side_frame(args_, peer, args.rounds, prof)}
+        plane_deg, plane_mm, normal_deg = agreement(peer, p)
         rows.append(row)
         print(
             f"{label:28s} {p.n_points:5d} {1e3 * row['ours']:8.2f} {1e3 * row['pcl']:7.2f} "
@@ -240,27 +279,7 @@ def main() -> None:
 
         print("cProfile of our pipeline over every round of every frame")
         pstats.Stats(prof).sort_stats("tottime").print_stats(args.profile)
-    med = lambda k: statistics.median(r[k] for r in rows)  # noqa: E731
-    against = "PCL's RANSAC plane + integral-image normals + VFH on the same frames"
-    if args.all_hypotheses:
-        against += " (all 128 RANSAC hypotheses)"
-    tag = "_all_hypotheses" if args.all_hypotheses else ""
-    report(
-        f"perception_vs_pcl{tag}",
-        med("ratio"),
-        TARGET,
-        against,
-        f"our whole perceive; median of {len(rows)} frames x {args.rounds} rounds",
-        ours_s=med("ours"),
-        pcl_s=med("pcl"),
-    )
-    report(
-        f"perception_stages_vs_pcl{tag}",
-        med("stages"),
-        TARGET,
-        against,
-        "our table plane + normals + VFH only",
-    )
+    report_figures(rows, args.rounds, args.all_hypotheses)
 
 
 if __name__ == "__main__":

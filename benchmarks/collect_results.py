@@ -11,8 +11,8 @@ figures were collected: the ratios hold while the machine's speed moves, the abs
 not), and each figure keeps, as ``previous``, the value the file held before with when and on
 what CPU it was measured.
 
-The whole experiments' wall times that ``time_experiment.py`` records by hand
-(``benchmarks/experiments.jsonl``) are absolute seconds of one machine: kept there, not here.
+The whole experiments' wall times that ``lab/time_experiment.py`` records by hand
+(``lab/experiments.jsonl``) are absolute seconds of one machine: kept there, not here.
 """
 
 from __future__ import annotations

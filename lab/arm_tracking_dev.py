@@ -7,7 +7,11 @@ sample the controller was given for that period (``now``) and with the next one 
 the spline is at the end of the period). Printed per arm: RMS and largest position error (mm),
 along x and z (mm, RMS), and the largest rotation error (deg).
 
-    python benchmarks/arm_tracking_dev.py [--robots stiff,compliant] [--seeds 50-54]
+Backs docs/decisions/arms.md, "The stiff arm: servo damping on the velocity error, an
+interpolated reference, an inverse-dynamics feed-forward" (the tracking table) and "The
+compliant arm: libfranka's Cartesian impedance controller, with a feed-forward".
+
+    python lab/arm_tracking_dev.py [--robots stiff,compliant] [--seeds 50-54]
 """
 
 from __future__ import annotations
@@ -21,14 +25,13 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+from _seeds import development_seeds  # noqa: E402
 
 from keyframe_lfd.geometry import to_robot_frame  # noqa: E402
 from keyframe_lfd.perception import N_FEATURES  # noqa: E402
 from keyframe_lfd.sim import make_env  # noqa: E402
 from keyframe_lfd.sim import teacher as T  # noqa: E402
 from keyframe_lfd.sim.ik import pose_error  # noqa: E402
-
-REPORTED_SEEDS = range(5)
 
 
 def _zeros(*_args) -> np.ndarray:
@@ -101,23 +104,14 @@ def measure(skill: str, robot: str, seeds: list[int], far: tuple) -> dict:
     }
 
 
-def _seeds(text: str) -> list[int]:
-    if "-" in text:
-        a, b = text.split("-")
-        return list(range(int(a), int(b) + 1))
-    return [int(s) for s in text.split(",")]
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--robots", default="stiff,compliant")
     ap.add_argument("--skills", default="close-box,pour")
-    ap.add_argument("--seeds", default="50-54")
+    ap.add_argument("--seeds", type=development_seeds, default="50-54", help="50-54 or 50,51")
     ap.add_argument("--json", default=None, help="append each result as a JSON line here")
     args = ap.parse_args()
-    seeds = _seeds(args.seeds)
-    if any(s in REPORTED_SEEDS for s in seeds):
-        ap.error("seeds 0-4 are the reported experiments' seeds: use development seeds")
+    seeds = args.seeds
     for skill in args.skills.split(","):
         for robot in args.robots.split(","):
             r = measure(skill, robot, seeds, (1.2, 0.8, 0.0515))

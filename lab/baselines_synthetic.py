@@ -26,9 +26,13 @@ mean succeeds in 75 % of the seeds after 8, 3, 2 updates (binary-6d); never, nev
 found after a batch of failures; PoWER keeps its best rollouts. PoWER's rollouts succeed less
 often (0.4-0.6) because its exploration stays at the start's.
 
+Backs docs/decisions/baselines.md, "CMA-ES: sigma0 = 1 and pycma's defaults" (CMA-ES losing a
+success region it had found, most in 24-D). The success regions and the ask/tell loop are the
+tests' own (``tests/synthetic_search.py``).
+
 Usage::
 
-    .venv/bin/python benchmarks/baselines_synthetic.py [--seeds 64] [--method cma-es] \
+    .venv/bin/python lab/baselines_synthetic.py [--seeds 64] [--method cma-es] \
         [--option cma-es:options='{"CMA_active": False}']
 """
 
@@ -36,17 +40,16 @@ from __future__ import annotations
 
 import argparse
 import ast
+import sys
+from pathlib import Path
 
 import numpy as np
 
-from keyframe_lfd.baselines import (
-    METHODS,
-    BudgetConfig,
-    SuccessRegion,
-    goal_reward,
-    make_optimizer,
-    run_search,
-)
+from keyframe_lfd.baselines import METHODS, goal_reward, make_optimizer
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from synthetic_search import SuccessRegion, run_search  # noqa: E402
 
 PROBLEMS = {
     "binary-6d": ("binary", dict(d=6, offset=3.0, tight_radius=2.8)),
@@ -82,7 +85,7 @@ def one_run(method: str, name: str, seed: int, options: dict):
     def reward(X):
         return goal_reward(reg.log_likelihood(X), reg.threshold, kind)
 
-    hist = run_search(opt, reward, BudgetConfig(N_UPDATES), np.random.default_rng(seed))
+    hist = run_search(opt, reward, N_UPDATES, np.random.default_rng(seed))
     mean_ok = reg.success(hist.means)  # (N_UPDATES + 1,), index 0 = start
     rollouts = reg.success(hist.candidates.reshape(-1, d)).reshape(N_UPDATES, -1)
     return mean_ok, rollouts

@@ -16,7 +16,11 @@
 The hinge parameters can be overridden (``--frictionloss``, ``--damping``, ``--armature``,
 ``--mass``, ``--stop-solref``, ``--stop-solimp``) to compare candidates.
 
-    python benchmarks/box_physics_dev.py [--n 200] [--seed 50] [--armature 0]
+Backs docs/decisions/box.md, "The lid: 9 g of cardboard on a nearly frictionless hinge", "The
+hinge's friction: a lid that does not stand at vertical" and "The lid's stops: the open stop it
+starts on, rigid for a light lid".
+
+    python lab/box_physics_dev.py [--n 200] [--seed 50] [--armature 0]
 """
 
 from __future__ import annotations
@@ -30,13 +34,12 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
+from _seeds import development_seed  # noqa: E402
 
 from keyframe_lfd.geometry import to_robot_frame  # noqa: E402
 from keyframe_lfd.perception import N_FEATURES  # noqa: E402
 from keyframe_lfd.sim import make_env  # noqa: E402
 from keyframe_lfd.sim.skills.close_box import POSITIONS, QUAT_DOWN  # noqa: E402
-
-REPORTED_SEEDS = range(5)
 
 
 def _zeros(*_args) -> np.ndarray:
@@ -155,7 +158,7 @@ def main() -> None:
     ap.add_argument("--sections", default="release,pushes,press")
     ap.add_argument("--robot", default="stiff")
     ap.add_argument("--n", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=50)
+    ap.add_argument("--seed", type=development_seed, default=50)
     ap.add_argument("--frictionloss", type=float, default=None)
     ap.add_argument("--damping", type=float, default=None)
     ap.add_argument("--armature", type=float, default=None)
@@ -164,8 +167,6 @@ def main() -> None:
     ap.add_argument("--stop-solimp", type=float, nargs=3, default=None)
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    if args.seed in REPORTED_SEEDS:
-        ap.error("seeds 0-4 are the reported experiments' seeds: use development seeds")
     env, qadr, dof = build(args)
     from keyframe_lfd.sim.env import _Timer
 

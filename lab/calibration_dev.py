@@ -8,9 +8,11 @@ HMM (only the threshold differs). Prints both thresholds, their difference, the 
 their verdicts on every recorded sequence of the skill (good and bad demonstrations), and both
 learning times.
 
+Backs docs/decisions/goal-model.md, "Goal threshold: 10 calibration folds".
+
 Usage::
 
-    .venv/bin/python benchmarks/calibration_dev.py --sizes 10 20 40 --folds 10
+    .venv/bin/python lab/calibration_dev.py --sizes 10 20 40 --folds 10
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
+from _seeds import development_seed  # noqa: E402
 
 from keyframe_lfd.dataset import load_demos, save_demos  # noqa: E402
 from keyframe_lfd.models import GoalModel  # noqa: E402
@@ -51,12 +54,10 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[10, 20, 40])
     ap.add_argument("--folds", type=int, default=10)
     ap.add_argument("--n-demos", type=int, default=40)
-    ap.add_argument("--seed", type=int, default=50)
+    ap.add_argument("--seed", type=development_seed, default=50)
     ap.add_argument("--cache", type=Path, default=None, help="folder for recorded demos")
     ap.add_argument("--json", help="also write the rows here")
     args = ap.parse_args()
-    if args.seed < 50:
-        ap.error("development seeds are 50 and up")
     rows = []
     print(f"{args.folds}-fold against leave-one-out; demonstrations of teacher seed {args.seed}")
     print(

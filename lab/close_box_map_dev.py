@@ -8,7 +8,11 @@ keyframe's snapshot (during the retract), ``.`` not shut (a failure), ``!`` a fa
 the lid (box pushed or tipped, a fault). ``--kf3-up`` raises keyframe 3 (the robot-style bad
 model's second change).
 
-    python benchmarks/close_box_map_dev.py --robot stiff [--poses 2] [--kf3-up 0.03]
+Backs docs/decisions/bad-models.md, "`bad-robot`: Sec. V-B read as "away from the box"" (the
+third keyframe's change) and docs/decisions/robot-conditions.md, "Which arm fig8 runs:
+compliant" (the two arms' maps).
+
+    python lab/close_box_map_dev.py --robot stiff [--poses 2] [--kf3-up 0.03]
 """
 
 from __future__ import annotations
@@ -21,11 +25,15 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
+from _seeds import check_development  # noqa: E402
 
 from keyframe_lfd.geometry import to_robot_frame  # noqa: E402
 from keyframe_lfd.perception import N_FEATURES  # noqa: E402
 from keyframe_lfd.sim import make_env  # noqa: E402
 from keyframe_lfd.sim.skills import close_box as cb  # noqa: E402
+
+#: The object poses' seeds: pose ``s`` of ``--poses`` is drawn from seed ``POSE_SEED0 + s``.
+POSE_SEED0 = 60
 
 
 def main() -> None:
@@ -37,6 +45,7 @@ def main() -> None:
     ap.add_argument("--z", default="0.164,0.254,0.01", help="start, stop, step (m)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
+    check_development(range(POSE_SEED0, POSE_SEED0 + args.poses), ap)
     env = make_env("close-box", robot=args.robot, observe=lambda *a: np.zeros(N_FEATURES))
     qadr = env.model.jnt_qposadr[env.model.joint("lid_hinge").id]
     lid: list = []
@@ -61,7 +70,7 @@ def main() -> None:
                 P[1] = [x, 0.0, z]
                 P[2, 2] += args.kf3_up
                 kf = np.array([cb._pose(p) for p in P])
-                obj = env.reset(np.random.default_rng(60 + s))
+                obj = env.reset(np.random.default_rng(POSE_SEED0 + s))
                 lid.clear()
                 ex = env.execute(to_robot_frame(kf, obj))
                 tol = math.degrees(cb.LID_TOLERANCE)

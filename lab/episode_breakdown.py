@@ -13,9 +13,12 @@ variants of 20 episodes), on 2 workers (absolute seconds of this machine, printe
 figure with a target; it assumes two free cores and a per-episode cost like close the box's
 measured here). Run by hand: not part of ``make bench``.
 
+Backs docs/decisions/speed.md, "Speed: the figures short of their targets, and where their time
+goes" (where a run's time goes beyond the per-execution figures; no entry quotes its numbers).
+
 Usage::
 
-    .venv/bin/python benchmarks/episode_breakdown.py [--skills close-box pour] [--episodes 2]
+    .venv/bin/python lab/episode_breakdown.py [--skills close-box pour] [--episodes 2]
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ import time
 from collections import defaultdict
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+from _seeds import development_seed  # noqa: E402
 
 import keyframe_lfd.improve as improve  # noqa: E402
 from keyframe_lfd.experiments import EXPERIMENTS  # noqa: E402
@@ -138,7 +143,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--skills", nargs="+", default=["close-box", "pour"])
     ap.add_argument("--episodes", type=int, default=2)
-    ap.add_argument("--seed", type=int, default=50)
+    ap.add_argument("--seed", type=development_seed, default=50)
     args = ap.parse_args()
     results = {}
     for skill in args.skills:

@@ -3,9 +3,9 @@
 A behaviour-preserving change must give the same numbers: run this script with the code before
 the change and with the code after it, then compare the two files::
 
-    PYTHONPATH=/path/to/old/src python benchmarks/fingerprint.py --out /tmp/before.pkl
-    PYTHONPATH=src python benchmarks/fingerprint.py --out /tmp/after.pkl
-    python benchmarks/fingerprint.py --compare /tmp/before.pkl /tmp/after.pkl
+    PYTHONPATH=/path/to/old/src python lab/fingerprint.py --out /tmp/before.pkl
+    PYTHONPATH=src python lab/fingerprint.py --out /tmp/after.pkl
+    python lab/fingerprint.py --compare /tmp/before.pkl /tmp/after.pkl
 
 What it records (development seeds only):
 
@@ -25,6 +25,10 @@ What it records (development seeds only):
 
 ``--compare`` prints, per section, how many values differ (NaN equals NaN, -0.0 equals 0.0 as
 numbers; bit-level differences of floats are reported as differences) and exits 1 if any does.
+
+Backs docs/decisions/speed.md, "Speed: the figures short of their targets, and where their time
+goes" (the speed-ups that are in are behaviour-preserving, bit for bit);
+``scripts/compare_results.py`` does the same for whole experiment folders.
 """
 
 from __future__ import annotations
@@ -38,8 +42,10 @@ from pathlib import Path
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
+from _seeds import development_seed  # noqa: E402
 
-HERE = Path(__file__).resolve().parent
+#: The benchmarks' folder: ``bench_scaling``'s synthetic data are the models section's.
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
 
 def _execution(ex, env) -> dict:
@@ -110,7 +116,7 @@ def executions(runs: int, seed: int) -> tuple[dict, dict]:
 
 
 def models() -> dict:
-    sys.path.insert(0, str(HERE))
+    sys.path.insert(0, str(BENCHMARKS))
     from bench_scaling import action_demos, goal_demos
 
     from keyframe_lfd.models import ActionModel, GoalModel
@@ -196,7 +202,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path)
     ap.add_argument("--compare", nargs=2, type=Path, metavar=("BEFORE", "AFTER"))
     ap.add_argument("--runs", type=int, default=2, help="teacher draws per skill and conditions")
-    ap.add_argument("--seed", type=int, default=53)
+    ap.add_argument("--seed", type=development_seed, default=53)
     ap.add_argument("--sections", default="executions,models")
     args = ap.parse_args()
     if args.compare:

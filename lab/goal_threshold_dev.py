@@ -10,11 +10,11 @@ execution is judged by the goal model under each rule and by the oracle; the scr
 accuracy, precision and recall per skill and rule, and the accuracy per seed.
 
 Measured (2026-12-12, ``--n 30``): close the box 0.95 (contrast) vs 0.87 (fence), pour 0.95 vs
-0.94.
+0.94. Backs docs/decisions/goal-model.md, "Goal threshold: the contrast rule".
 
 Usage::
 
-    .venv/bin/python benchmarks/goal_threshold_dev.py [--seeds 50,51,52] [--n 30]
+    .venv/bin/python lab/goal_threshold_dev.py [--seeds 50,51,52] [--n 30]
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from collections import defaultdict
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
+from _seeds import development_seeds  # noqa: E402
 
 from keyframe_lfd.environment import attempt  # noqa: E402
 from keyframe_lfd.models import CALIBRATION_RULES, ActionModel, GoalModel  # noqa: E402
@@ -59,10 +60,12 @@ def collect(
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seeds", default="50,51,52", help="teacher seeds (comma-separated)")
+    parser.add_argument(
+        "--seeds", type=development_seeds, default="50,51,52", help="teacher seeds: 50,51 or 50-52"
+    )
     parser.add_argument("--n", type=int, default=30, help="executions per kind and seed")
     args = parser.parse_args()
-    seeds = [int(s) for s in args.seeds.split(",")]
+    seeds = args.seeds
     for skill in ("close-box", "pour"):
         counts: dict[str, np.ndarray] = defaultdict(lambda: np.zeros(4, dtype=int))
         per_seed: dict[str, list[str]] = defaultdict(list)

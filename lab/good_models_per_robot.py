@@ -5,7 +5,11 @@ perceived object frame, the teacher's variation, or ``--teacher-scale``): record
 demonstrations (teacher seeds 0, 1, 2, or ``--seeds``), learn the models, execute 20 samples at
 lambda 1 and report the oracle's success rate and the goal model's acceptance.
 
-    python benchmarks/good_models_per_robot.py [--teacher-scale 1] [--robots stiff,compliant]
+Backs docs/decisions/robot-conditions.md, "The robot conditions" (the teacher's variation x2,
+on development seeds 50-52). It tunes nothing, so it also runs on the reported seeds: the
+README's note on seed 4's good close-the-box model is ``--robots compliant --seeds 0-4``.
+
+    python lab/good_models_per_robot.py [--teacher-scale 1] [--robots stiff,compliant]
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ import dataclasses
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+from _seeds import seed_list  # noqa: E402
 
 from keyframe_lfd.models import learn_models  # noqa: E402
 from keyframe_lfd.run import ROBOT  # noqa: E402
@@ -26,11 +32,13 @@ def main() -> None:
     p.add_argument("--teacher-scale", type=float, default=ROBOT.teacher_scale)
     p.add_argument("--robots", default="stiff,compliant")
     p.add_argument("--skills", default="close-box,pour")
-    p.add_argument("--seeds", default="0,1,2", help="teacher seeds (50,51,52: development)")
+    p.add_argument(
+        "--seeds", type=seed_list, default="0,1,2", help="teacher seeds (50-52: development)"
+    )
     args = p.parse_args()
     print(f"teacher variation x{args.teacher_scale:g}")
     print(f"{'skill':10s} {'arm':10s} {'oracle':>7s} {'goal':>6s}  oracle per seed")
-    seeds = [int(s) for s in args.seeds.split(",")]
+    seeds = args.seeds
     for skill in args.skills.split(","):
         for robot in args.robots.split(","):
             cond = dataclasses.replace(ROBOT, robot=robot, teacher_scale=args.teacher_scale)

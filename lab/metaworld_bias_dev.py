@@ -1,5 +1,6 @@
 """The bad demonstrations' rule on Meta-World, measured on development seeds only
-(docs/decisions.md, "Meta-World: the bad demonstrations").
+(backs docs/decisions/metaworld.md, "Meta-World: the bad demonstrations": the rule and its
+bias).
 
 Per task, development seed and rule: the bad model learned from the rule's demonstrations, then
 Algorithm 1 with ``experiment metaworld``'s settings (fig8's, 5 evaluations per episode). A rule
@@ -7,9 +8,9 @@ is ``<which>:<bias m>:<jitter>[:<direction>]`` (``MetaWorldConfig.bias_rule``, `
 ``bias_jitter``, ``bias_direction``), e.g. ``nearest:0.05:1`` or ``all:0.03:1:away``. Runs in
 the Meta-World venv::
 
-    .venv-metaworld/bin/python benchmarks/metaworld_bias_dev.py --seeds 50 \\
+    .venv-metaworld/bin/python lab/metaworld_bias_dev.py --seeds 50 \\
         --rules nearest:0.05:1,all:0.05:1 --out bias.json --part 0/2
-    .venv-metaworld/bin/python benchmarks/metaworld_bias_dev.py --summarise bias0.json,bias1.json
+    .venv-metaworld/bin/python lab/metaworld_bias_dev.py --summarise bias0.json,bias1.json
 
 Prints one line per run (the oracle's success per episode) and writes the rows as JSON.
 """
@@ -22,6 +23,8 @@ import json
 import sys
 import time
 import warnings
+
+from _seeds import development_seeds
 
 
 def run(task: str, seed: int, rule: str) -> dict:
@@ -74,7 +77,9 @@ def run(task: str, seed: int, rule: str) -> dict:
 def main(argv: list[str] | None = None) -> int:
     warnings.filterwarnings("ignore", module="metaworld")
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seeds", default="50", help="development seeds (comma-separated)")
+    p.add_argument(
+        "--seeds", type=development_seeds, default="50", help="development seeds: 50,51 or 50-52"
+    )
     p.add_argument("--tasks", default=None, help="comma-separated Meta-World task names")
     p.add_argument("--rules", default=None, help="comma-separated which:bias:jitter[:direction]")
     p.add_argument(
@@ -91,9 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if not a.tasks or not a.rules:
         p.error("--tasks and --rules are required to run (or --summarise FILE,...)")
-    seeds = [int(s) for s in a.seeds.split(",")]
-    if any(s < 50 for s in seeds):
-        p.error("--seeds: development seeds only (>= 50); seeds 0-4 are the reported ones")
+    seeds = a.seeds
     jobs = [(t, s, r) for r in a.rules.split(",") for t in a.tasks.split(",") for s in seeds]
     i, n = (int(x) for x in a.part.split("/"))
     rows = []

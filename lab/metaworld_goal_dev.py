@@ -1,5 +1,6 @@
 """How the goal model recognises Meta-World's outcomes, per way of learning it, on development
-seeds only (docs/decisions.md, "Meta-World: the goal model's threshold and floor").
+seeds only (backs docs/decisions/metaworld.md, "Meta-World: the goal model as for our own
+skills": the threshold rule and the variance floor).
 
 Per task and development seed: the 10 demonstrations ``experiment metaworld`` learns from (the
 good ones; the goal demonstrations of the bad kind are the same), then ``--samples`` executions
@@ -9,7 +10,7 @@ that Algorithm 1 would see), each with Meta-World's ``info["success"]``. Then fo
 verdicts are scored against the oracle: recognition accuracy, false accepts, false rejects.
 Runs in the Meta-World venv::
 
-    .venv-metaworld/bin/python benchmarks/metaworld_goal_dev.py --seeds 50 --tasks T1,T2 \\
+    .venv-metaworld/bin/python lab/metaworld_goal_dev.py --seeds 50 --tasks T1,T2 \\
         --out goal.json
 
 The executions are cached (``--cache``, npz per task and seed), so variants can be added
@@ -27,6 +28,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from _seeds import development_seeds
 
 #: (rule, reg_covar, min_std): the default (the perception's) first.
 VARIANTS = [
@@ -106,7 +108,9 @@ def main(argv: list[str] | None = None) -> int:
 
     logging.disable(logging.WARNING)
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seeds", default="50", help="development seeds (comma-separated)")
+    p.add_argument(
+        "--seeds", type=development_seeds, default="50", help="development seeds: 50,51 or 50-52"
+    )
     p.add_argument("--tasks", required=True, help="comma-separated Meta-World task names")
     p.add_argument("--samples", type=int, default=10, help="executions per model")
     p.add_argument("--scale", type=float, default=1.5, help="lambda of the executions")
@@ -115,9 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--part", default="0/1", help="i/n: every n-th task from the i-th")
     p.add_argument("--out", default=None, help="JSON file of the rows")
     a = p.parse_args(argv)
-    seeds = [int(s) for s in a.seeds.split(",")]
-    if any(s < 50 for s in seeds):
-        p.error("--seeds: development seeds only (>= 50); seeds 0-4 are the reported ones")
+    seeds = a.seeds
     i, n = (int(x) for x in a.part.split("/"))
     cache = Path(a.cache)
     cache.mkdir(parents=True, exist_ok=True)

@@ -10,13 +10,16 @@ the lowest keyframe with the gripper closed and the frame nearer the object (``w
 relative to the object at that demonstration's placement, and the mean path's grasp keyframe
 put in the same placements' frames. Runs in the Meta-World venv::
 
-    .venv-metaworld/bin/python benchmarks/metaworld_grasp_dev.py --seeds 50,51,52
+    .venv-metaworld/bin/python lab/metaworld_grasp_dev.py --seeds 50,51,52
 
 ``--shift-grasp -8,-4,0,4,8`` measures instead how far the grasp may be off: each
 demonstration's own keyframes, executed again at its own placement with its grasp keyframe
 (``grasp_index``) moved along the object frame's ``--axis`` by each shift (mm; with
 ``--approach`` every keyframe before it too, as a model whose approach is off), and the successes
 per shift (the demonstrations succeed unshifted, by construction).
+
+Backs docs/decisions/metaworld.md, "Meta-World: box-close's good model (open)" (the mean path's
+grasp, and the window the demonstrations grasp at the edge of).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import argparse
 import warnings
 
 import numpy as np
+from _seeds import development_seeds
 
 
 def grasp_offset(commands: np.ndarray, start: np.ndarray) -> np.ndarray | None:
@@ -105,7 +109,9 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--task", default="box-close-v3")
-    p.add_argument("--seeds", default="50,51,52", help="development seeds (comma-separated)")
+    p.add_argument(
+        "--seeds", type=development_seeds, default="50,51,52", help="development seeds: 50-52"
+    )
     p.add_argument("--samples", type=int, default=10)
     p.add_argument("--shift-grasp", default="", help="shifts of the grasp keyframe, mm")
     p.add_argument(
@@ -113,9 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--axis", type=int, default=1, choices=(0, 1, 2), help="0 x, 1 y, 2 z")
     a = p.parse_args(argv)
-    seeds = [int(s) for s in a.seeds.split(",")]
-    if any(s < 50 for s in seeds):
-        p.error("--seeds: development seeds only (>= 50); seeds 0-4 are the reported ones")
+    seeds = a.seeds
     skill = "metaworld:" + a.task
     env = make_skill_env(skill)
     rows: dict[str, list[np.ndarray]] = {"success": [], "failure": []}

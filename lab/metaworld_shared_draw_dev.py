@@ -14,9 +14,10 @@ Per task and development seed, the bad model of ``experiment metaworld`` (the ru
 
 It prints the oracle's successes (Meta-World's ``info["success"]``) and the goal model's
 acceptances of each. Not a method: a diagnosis of where the successes are. Runs in the
-Meta-World venv::
+Meta-World venv (backs docs/decisions/metaworld.md, "Meta-World: Algorithm 1 with fig8's
+settings")::
 
-    .venv-metaworld/bin/python benchmarks/metaworld_shared_draw_dev.py --seeds 50,51 \\
+    .venv-metaworld/bin/python lab/metaworld_shared_draw_dev.py --seeds 50,51 \\
         --tasks dial-turn-v3,basketball-v3
 """
 
@@ -27,6 +28,7 @@ import sys
 import warnings
 
 import numpy as np
+from _seeds import development_seeds
 
 
 def shared_sample(action, scale: float, rng: np.random.Generator) -> np.ndarray:
@@ -41,7 +43,9 @@ def shared_sample(action, scale: float, rng: np.random.Generator) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     warnings.filterwarnings("ignore", module="metaworld")
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seeds", default="50", help="development seeds (comma-separated)")
+    p.add_argument(
+        "--seeds", type=development_seeds, default="50", help="development seeds: 50,51 or 50-52"
+    )
     p.add_argument("--tasks", default="box-close-v3,basketball-v3,dial-turn-v3,door-unlock-v3")
     p.add_argument("--samples", type=int, default=20, help="executions per way and lambda")
     p.add_argument("--lambdas", default="1,1.5", help="step sizes (comma-separated)")
@@ -49,9 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     from keyframe_lfd.environment import execute_keyframes
     from keyframe_lfd.run import make_skill_env, prepare_skill
 
-    seeds = [int(s) for s in a.seeds.split(",")]
-    if min(seeds) < 50:
-        p.error("development seeds only (>= 50); seeds 0-4 are the reported ones")
+    seeds = a.seeds
     lambdas = [float(x) for x in a.lambdas.split(",")]
     totals: dict[tuple[str, str, float], list[int]] = {}
     for task in a.tasks.split(","):

@@ -1,13 +1,13 @@
 """Which Meta-World tasks the keyframe models can learn from the scripted expert: a screen of
-every task with a scripted policy, on development seeds only (docs/decisions.md, "Meta-World:
-the tasks reported").
+every task with a scripted policy, on development seeds only (backs docs/decisions/metaworld.md,
+"Meta-World: the tasks reported").
 
 Per task and development seed, as ``experiment metaworld`` prepares a run (the run layer's
 ``prepare_skill``, 10 demonstrations): the good model's and the bad model's success over
 ``--samples`` samples at lambda = 1 (Meta-World's ``info["success"]``), and the goal model's
 recognition (its verdict against the oracle) over all of them. Runs in the Meta-World venv::
 
-    .venv-metaworld/bin/python benchmarks/metaworld_tasks_dev.py --seeds 50,51 --out screen.json
+    .venv-metaworld/bin/python lab/metaworld_tasks_dev.py --seeds 50,51 --out screen.json
 
 Prints one line per task and writes the table as JSON (``--out``); ``--tasks`` a subset,
 ``--part i/n`` every n-th task from the i-th, to split the screen between processes.
@@ -18,6 +18,11 @@ defaults to what ``experiment metaworld`` does): ``--set FIELD=VALUE`` changes a
 ``--action-states 1-12``, ``13`` or ``median`` (as many as the median demonstration has keyframes)
 the action model's BIC range, and
 ``--action-covariance full`` its covariance (``ActionModel.learn`` wrapped in this process).
+
+The other entries of docs/decisions/metaworld.md quote its screens too: the left-right models,
+success at any step, the approach in the object's frame, the bad demonstrations, the keyframes
+(where the gripper changes, aligned across demonstrations) and "Meta-World: box-close's good
+model (open)".
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ import time
 import warnings
 
 import numpy as np
+from _seeds import development_seeds
 
 
 def _states(text: str) -> list[int]:
@@ -112,7 +118,9 @@ def main(argv: list[str] | None = None) -> int:
     from keyframe_lfd.adapters.metaworld import task_names
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seeds", default="50,51", help="development seeds (comma-separated)")
+    p.add_argument(
+        "--seeds", type=development_seeds, default="50,51", help="development seeds: 50,51 or 50-52"
+    )
     p.add_argument("--samples", type=int, default=10, help="samples per model and seed")
     p.add_argument("--tasks", default=None, help="comma-separated (default: every task)")
     p.add_argument("--part", default="0/1", help="i/n: every n-th task from the i-th")
@@ -144,9 +152,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--action-states {a.action_states!r}: expected N or LO-HI")
     if states is not None or a.action_covariance:
         wrap_action_learning(states, a.action_covariance)
-    seeds = [int(s) for s in a.seeds.split(",")]
-    if any(s < 50 for s in seeds):
-        p.error("--seeds: development seeds only (>= 50); seeds 0-4 are the reported ones")
+    seeds = a.seeds
     tasks = a.tasks.split(",") if a.tasks else task_names()
     i, n = (int(x) for x in a.part.split("/"))
     tasks = tasks[i::n]

@@ -1,5 +1,5 @@
 """The goal threshold each Meta-World task would need, measured on development seeds only
-(docs/decisions.md, "Meta-World: the goal threshold each task would need").
+(backs docs/decisions/metaworld.md, "Meta-World: the goal threshold each task would need").
 
 Reads a development folder of ``experiment metaworld`` (every run keeps its goal model in
 ``models/goal.json`` and logs each monitored execution's log-likelihood and oracle), for
@@ -7,7 +7,7 @@ example::
 
     .venv-metaworld/bin/keyframe-lfd experiment metaworld --seed0 50 --seeds 3 --only alg1 \\
         --out dev_alg1
-    .venv-metaworld/bin/python benchmarks/metaworld_threshold_dev.py dev_alg1
+    .venv-metaworld/bin/python lab/metaworld_threshold_dev.py dev_alg1
 
 Per task and seed (one goal model): the recognition of its threshold, of the best threshold
 chosen with the oracle, and that threshold as a contrast (``(median(loo) - tau) / (median(loo)
@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from _seeds import check_development
 
 
 def _monitored(log: Path) -> list[dict]:
@@ -132,8 +133,10 @@ def main(argv: list[str] | None = None) -> int:
     for run in runs:
         spec = json.loads((run / "config.json").read_text())
         seed, task = int(spec["seed"]), spec["skill"].removeprefix("metaworld:")
-        if seed < 50:
-            p.error(f"{run}: development seeds only (>= 50); seeds 0-4 are the reported ones")
+        try:
+            check_development([seed])
+        except ValueError as exc:
+            p.error(f"{run}: {exc}")
         goal = GoalModel.load(run / "models" / "goal.json")
         items = _monitored(run / "log.jsonl")
         ll = np.array(

@@ -17,9 +17,15 @@ robot-style modification (Sec. V-B): ``bad-robot:from-robot`` (keyframe 2 3 cm a
 robot, +x, and up; keyframe 3 up) and ``bad-robot:from-box`` (keyframe 2 3 cm towards the robot,
 away from the box as in Sec. V-A, and up; keyframe 3 up).
 
-The seeds must not be 0-4, the seeds of every reported experiment.
+The seeds must be development seeds (50 and up): 0-4 are every reported experiment's.
 
-    python benchmarks/models_dev.py --skill close-box --kind bad --robot stiff --conditions sim \\
+Backs docs/decisions/bad-models.md, "`bad`: Sec. V-A's bias, as before" and "`bad-robot`: Sec.
+V-B read as "away from the box""; docs/decisions/algorithm1.md, "The goal model and late closes
+(issue 24): measured, left as it is"; docs/decisions/box.md, "The hinge's friction: a lid that
+does not stand at vertical" and "Self-improvement on the new box: a sanity check, not an
+experiment"; docs/decisions/robot-conditions.md, "Which arm fig8 runs: compliant".
+
+    python lab/models_dev.py --skill close-box --kind bad --robot stiff --conditions sim \\
         --seeds 50-53 --n 30 --lambdas 1 --json /tmp/models.jsonl
 """
 
@@ -35,6 +41,7 @@ import time
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
+from _seeds import development_seeds  # noqa: E402
 
 from keyframe_lfd.environment import attempt  # noqa: E402
 from keyframe_lfd.run import prepare_skill, seed_streams  # noqa: E402
@@ -42,7 +49,6 @@ from keyframe_lfd.sim import make_env  # noqa: E402
 from keyframe_lfd.sim.skills import SKILLS  # noqa: E402
 from keyframe_lfd.sim.skills import close_box as cb  # noqa: E402
 
-REPORTED_SEEDS = range(5)
 #: The two readings of Sec. V-B's modification: (keyframe 2, keyframe 3) offsets, box frame (m).
 READINGS = {
     "from-robot": ([0.03, 0.0, 0.03], [0.0, 0.0, 0.03]),
@@ -91,14 +97,6 @@ def use_lid_friction(frictionloss: float | None) -> None:
         return
     cb.LID_FRICTIONLOSS = frictionloss
     SKILLS["close-box"] = dataclasses.replace(SKILLS["close-box"], objects_xml=cb._box_xml())
-
-
-def _seeds(text: str) -> list[int]:
-    out: list[int] = []
-    for part in text.split(","):
-        a, _, b = part.partition("-")
-        out.extend(range(int(a), int(b) + 1) if b else [int(a)])
-    return out
 
 
 def _watch_lid(env) -> tuple[list, list]:
@@ -185,7 +183,7 @@ def main() -> None:
     ap.add_argument("--kind", default="good")
     ap.add_argument("--robot", default="stiff", choices=("stiff", "compliant"))
     ap.add_argument("--conditions", default="sim", choices=("sim", "robot"))
-    ap.add_argument("--seeds", default="50-52")
+    ap.add_argument("--seeds", type=development_seeds, default="50-52", help="50-52 or 50,51")
     ap.add_argument("--n", type=int, default=30, help="executions per seed")
     ap.add_argument("--lambdas", default="1")
     ap.add_argument("--kf2", default=None, help="the teacher's push keyframe, box frame 'x,z'")
@@ -193,9 +191,7 @@ def main() -> None:
     ap.add_argument("--lid-friction", type=float, default=None, help="hinge dry friction, N m")
     ap.add_argument("--json", default=None, help="append the result as a JSON line here")
     args = ap.parse_args()
-    seeds = _seeds(args.seeds)
-    if any(s in REPORTED_SEEDS for s in seeds):
-        ap.error("seeds 0-4 are the reported experiments' seeds: use development seeds")
+    seeds = args.seeds
     kind = args.kind
     if ":" in kind:
         kind = use_reading(kind.split(":", 1)[1])

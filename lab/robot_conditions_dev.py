@@ -10,9 +10,10 @@ perceived frame, teacher variance), per teacher seed:
 3. report how often the samples succeed (oracle), how often the goal model accepts, and its
    recognition (accuracy, precision, recall against the oracle), plus the perception's pose error.
 
-The seeds default to 50, 51, 52 and must not be 0-4, the seeds of every reported experiment.
+The seeds default to 50, 51, 52 and must be development seeds (50 and up): 0-4 are every
+reported experiment's. Backs docs/decisions/goal-model.md, "Goal threshold: contrast = 0.3".
 
-    python benchmarks/robot_conditions_dev.py --skill close-box --kind bad-robot \\
+    python lab/robot_conditions_dev.py --skill close-box --kind bad-robot \\
         --robot compliant --self-filter --perceived-frame
 """
 
@@ -26,6 +27,7 @@ import time
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
+from _seeds import development_seeds  # noqa: E402
 
 from keyframe_lfd.environment import attempt  # noqa: E402
 from keyframe_lfd.models import learn_models  # noqa: E402
@@ -33,7 +35,6 @@ from keyframe_lfd.sim import make_env  # noqa: E402
 from keyframe_lfd.sim.teacher import TeacherConfig, generate_demos  # noqa: E402
 
 LAMBDAS = (1.0, 1.25, 1.5)
-REPORTED_SEEDS = range(5)
 
 
 def measure(args: argparse.Namespace, seed: int) -> dict:
@@ -89,13 +90,11 @@ def main() -> None:
     ap.add_argument("--perceived-frame", action="store_true")
     ap.add_argument("--min-visible", type=float, default=0.8)
     ap.add_argument("--variance", type=float, default=1.0, help="teacher variation scale")
-    ap.add_argument("--seeds", default="50,51,52")
+    ap.add_argument("--seeds", type=development_seeds, default="50,51,52", help="50-52 or 50,51")
     ap.add_argument("--n", type=int, default=30, help="executions per seed")
     ap.add_argument("--json", default=None, help="append the result as a JSON line here")
     args = ap.parse_args()
-    seeds = [int(s) for s in args.seeds.split(",")]
-    if any(s in REPORTED_SEEDS for s in seeds):
-        ap.error("seeds 0-4 are the reported experiments' seeds: use development seeds")
+    seeds = args.seeds
     results = [measure(args, s) for s in seeds]
     tot = {k: sum(r[k] for r in results) for k in ("tp", "fp", "fn", "tn")}
     n = sum(tot.values())

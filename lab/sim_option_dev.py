@@ -14,9 +14,13 @@ and the CPU and wall time per execution.
 
 Development seeds only (50 and up): no reported experiment uses them.
 
+Backs the measurements in :class:`keyframe_lfd.sim.env.SimConfig`'s docstring
+(``settle_tolerance``, ``solver``, ``solver_tolerance``: options left off by default) and
+docs/decisions/speed.md, "Speed: the figures short of their targets, and where their time goes".
+
 Usage::
 
-    .venv/bin/python benchmarks/sim_option_dev.py --set settle_tolerance=0.01 --seeds 50 51 52
+    .venv/bin/python lab/sim_option_dev.py --set settle_tolerance=0.01 --seeds 50 51 52
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import time
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
+from _seeds import development_seed  # noqa: E402
 
 from keyframe_lfd.models import ActionModel, GoalModel  # noqa: E402
 from keyframe_lfd.sim import make_env  # noqa: E402
@@ -94,14 +99,12 @@ def main() -> None:
     ap.add_argument(
         "--set", action="append", default=[], metavar="FIELD=VALUE", help="a SimConfig override"
     )
-    ap.add_argument("--seeds", type=int, nargs="+", default=[50, 51, 52])
+    ap.add_argument("--seeds", type=development_seed, nargs="+", default=[50, 51, 52])
     ap.add_argument("--n", type=int, default=20, help="executions per seed and kind")
     ap.add_argument("--skills", nargs="+", default=["close-box", "pour"])
     ap.add_argument("--kinds", nargs="+", default=["good", "bad"])
     ap.add_argument("--json", help="also write the summaries here")
     args = ap.parse_args()
-    if min(args.seeds) < 50:
-        ap.error("development seeds are 50 and up (0-49 belong to the reported experiments)")
     variant = {}
     for item in args.set:
         key, _, value = item.partition("=")

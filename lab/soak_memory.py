@@ -14,22 +14,30 @@ Every ``--every`` executions it prints the resident memory (psutil), the open fi
 (an EGL context holds some) and the threads; at the end the growth after ``--warmup``
 executions, in MB per 100 executions (least-squares slope of the samples), as the figure
 ``soak_rss_growth_mb_per_100`` (target 6 MB: "500 executions grow by at most a few tens of MB").
+Backs docs/decisions/reproducibility.md, "Memory stays flat over hundreds of executions". Its
+seed draws the teacher and the samples of a memory measurement that tunes nothing (default 0,
+as measured there).
 
 Usage::
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/soak_memory.py [--executions 500] [--every 50]
+    MUJOCO_GL=egl .venv/bin/python lab/soak_memory.py [--executions 500] [--every 50]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np  # noqa: E402
 import psutil  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
 from _bench import report  # noqa: E402
 
 from keyframe_lfd.environment import attempt  # noqa: E402

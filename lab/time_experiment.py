@@ -2,14 +2,15 @@
 
 An experiment takes minutes to hours, too long for ``make bench``; this script is run by hand
 when a change may move an experiment's time. It runs the command (in a subprocess, as a user
-would), prints its wall time and appends a record to ``benchmarks/experiments.jsonl`` (kept in
+would), prints its wall time and appends a record to ``lab/experiments.jsonl`` (kept in
 the repository) with the machine it ran on (:func:`keyframe_lfd.provenance.environment`) and the
 load average. These are absolute seconds of one machine: reported, never a target (the targets
-are ratios: ``bench_experiment.py``).
+are ratios: ``benchmarks/bench_experiment.py``). Backs docs/decisions/speed.md, "Speed: the
+figures short of their targets, and where their time goes" (the experiments' wall times).
 
 Usage::
 
-    .venv/bin/python benchmarks/time_experiment.py --name fig7_bad_variants_s \\
+    .venv/bin/python lab/time_experiment.py --name fig7_bad_variants_s \\
         -- fig7 --seeds 5 --workers 2 --only '^bad' --out runs/bench/fig7_bad
 
 Everything after ``--`` is passed to ``keyframe-lfd experiment``. Done runs in ``--out`` are

@@ -18,7 +18,9 @@ and prints the L1 distance (of 2) of each 15-bin histogram f1, f2, f3 between
 
 Usage::
 
-    MUJOCO_GL=egl .venv/bin/python benchmarks/vfh_vs_pcl.py [--variants]
+    MUJOCO_GL=egl .venv/bin/python lab/vfh_vs_pcl.py [--variants]
+
+Backs docs/decisions/perception.md, "VFH: the paper's binning, not PCL 1.10.1's" (the L1 table).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent / "pcl_vfh"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks" / "pcl_vfh"))
 
 import harness  # noqa: E402
 import scenes  # noqa: E402

@@ -16,7 +16,7 @@ Usage::
 
     keyframe-lfd experiment fig7 --seeds 1 --out runs/before/fig7   # with the old code
     keyframe-lfd experiment fig7 --seeds 1 --out runs/after/fig7    # with the new code
-    python benchmarks/compare_results.py runs/before/fig7 runs/after/fig7
+    python scripts/compare_results.py runs/before/fig7 runs/after/fig7
 """
 
 from __future__ import annotations

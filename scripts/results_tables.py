@@ -75,6 +75,93 @@ HEADER = [
 ]
 
 
+def recognition_table(rec: dict[str, Any]) -> str:
+    """The goal model's recognition per skill: accuracy, precision and recall."""
+    return table(
+        ["skill", "executions", "accuracy", "precision", "recall"],
+        [
+            [
+                skill,
+                str(t["n"]),
+                rate(t["tp"] + t["tn"], t["n"]),
+                rate(t["tp"], t["tp"] + t["fp"]) if t["tp"] + t["fp"] else "-",
+                rate(t["tp"], t["tp"] + t["fn"]) if t["tp"] + t["fn"] else "-",
+            ]
+            for skill, t in rec.items()
+        ],
+    )
+
+
+def baselines_tables(s: dict[str, Any]) -> list[str]:
+    """The ``baselines`` experiment's methods per setting and, if any, their comparisons."""
+    rows = []
+    for r in s["baselines"]:
+        held = r.get("executions_held_80_stats", {})
+        first = r["executions_first_80_stats"]
+        rows.append(
+            [
+                r["setting"],
+                r["method"],
+                f"{_num_ci(held.get('median'), r.get('executions_held_80_ci'))}, "
+                f"{r.get('seeds_holding_80')}/{r['seeds']}",
+                f"{num(first['median'])}, {r['seeds_reaching_80']}/{r['seeds']}",
+                f"{pct(r['median_initial_oracle'])} -> {pct(r['median_final_oracle'])}",
+            ]
+        )
+    parts = [
+        "",
+        table(
+            [
+                "setting",
+                "method",
+                "executions until >= 80% holds (median, CI), seeds",
+                "to first >= 80% (median), seeds",
+                "initial -> final (median)",
+            ],
+            rows,
+        ),
+    ]
+    comp = s.get("comparisons", [])
+    if comp:
+        parts += [
+            "",
+            table(
+                ["setting", "methods", "wins / losses / ties", "p (Wilcoxon)", "CIs separate"],
+                [
+                    [
+                        c["setting"],
+                        f"{c['a']} vs {c['b']}",
+                        f"{c.get('wins', 0)}/{c.get('losses', 0)}/{c.get('ties', 0)}",
+                        num(c.get("p")),
+                        {True: "yes", False: "no", None: "-"}[c.get("intervals_separate")],
+                    ]
+                    for c in comp
+                ],
+            ),
+        ]
+    return parts
+
+
+def conditions_table(key: str, rows_in: list[dict[str, Any]]) -> str:
+    """The ``ablation`` (per condition) or ``teacher_variance`` (per scale) rows."""
+    label = "condition" if key == "ablation" else "scale"
+    return table(
+        ["skill", label, "seeds", "initial", "final (median)", "held from", "first at"],
+        [
+            [
+                r["skill"],
+                str(r.get("condition", r.get("scale"))),
+                str(r["seeds"]),
+                pct(r["median_initial_oracle"]),
+                pct(r["median_final_oracle"]),
+                num(r.get("median_episode_held_80_oracle")),
+                num(r["median_episode_first_80_oracle"]),
+            ]
+            for r in rows_in
+        ],
+    )
+
+
 def experiment(results: Path, name: str, own_only: bool = True) -> str:
     path = results / name / "summary.json"
     if not path.is_file():
@@ -89,92 +176,15 @@ def experiment(results: Path, name: str, own_only: bool = True) -> str:
     parts.append(table(HEADER, rows))
     rec = s.get("recognition") or {}
     if rec:
-        parts += [
-            "",
-            table(
-                ["skill", "executions", "accuracy", "precision", "recall"],
-                [
-                    [
-                        skill,
-                        str(t["n"]),
-                        rate(t["tp"] + t["tn"], t["n"]),
-                        rate(t["tp"], t["tp"] + t["fp"]) if t["tp"] + t["fp"] else "-",
-                        rate(t["tp"], t["tp"] + t["fn"]) if t["tp"] + t["fn"] else "-",
-                    ]
-                    for skill, t in rec.items()
-                ],
-            ),
-        ]
+        parts += ["", recognition_table(rec)]
     if s.get("baselines"):
-        rows = []
-        for r in s["baselines"]:
-            held = r.get("executions_held_80_stats", {})
-            first = r["executions_first_80_stats"]
-            rows.append(
-                [
-                    r["setting"],
-                    r["method"],
-                    f"{_num_ci(held.get('median'), r.get('executions_held_80_ci'))}, "
-                    f"{r.get('seeds_holding_80')}/{r['seeds']}",
-                    f"{num(first['median'])}, {r['seeds_reaching_80']}/{r['seeds']}",
-                    f"{pct(r['median_initial_oracle'])} -> {pct(r['median_final_oracle'])}",
-                ]
-            )
-        parts += [
-            "",
-            table(
-                [
-                    "setting",
-                    "method",
-                    "executions until >= 80% holds (median, CI), seeds",
-                    "to first >= 80% (median), seeds",
-                    "initial -> final (median)",
-                ],
-                rows,
-            ),
-        ]
-        comp = s.get("comparisons", [])
-        if comp:
-            parts += [
-                "",
-                table(
-                    ["setting", "methods", "wins / losses / ties", "p (Wilcoxon)", "CIs separate"],
-                    [
-                        [
-                            c["setting"],
-                            f"{c['a']} vs {c['b']}",
-                            f"{c.get('wins', 0)}/{c.get('losses', 0)}/{c.get('ties', 0)}",
-                            num(c.get("p")),
-                            {True: "yes", False: "no", None: "-"}[c.get("intervals_separate")],
-                        ]
-                        for c in comp
-                    ],
-                ),
-            ]
+        parts += baselines_tables(s)
     if s.get("tasks"):
         parts += ["", metaworld_table(s)]
     for key in ("ablation", "teacher_variance"):
         rows_in = s.get(key) or []
         if rows_in:
-            label = "condition" if key == "ablation" else "scale"
-            parts += [
-                "",
-                table(
-                    ["skill", label, "seeds", "initial", "final (median)", "held from", "first at"],
-                    [
-                        [
-                            r["skill"],
-                            str(r.get("condition", r.get("scale"))),
-                            str(r["seeds"]),
-                            pct(r["median_initial_oracle"]),
-                            pct(r["median_final_oracle"]),
-                            num(r.get("median_episode_held_80_oracle")),
-                            num(r["median_episode_first_80_oracle"]),
-                        ]
-                        for r in rows_in
-                    ],
-                ),
-            ]
+            parts += ["", conditions_table(key, rows_in)]
     return "\n".join(parts)
 
 

@@ -1,5 +1,5 @@
 """Synthetic search problems with a known optimum, for the black-box baselines' tests and
-``benchmarks/baselines_synthetic.py``: a success region and the plain ask/tell loop over it.
+``lab/baselines_synthetic.py``: a success region and the plain ask/tell loop over it.
 
 Not a model of any task: an execution "succeeds" iff ``q(x) = sum_i ((x_i - optimum_i) /
 radii_i)^2 < 1``; its "log-likelihood" is ``-q(x) / 2`` and the threshold ``-1/2``, so

@@ -642,11 +642,11 @@ KILL_AT_WRITE = 11
 
 
 def _compare_results():
-    """benchmarks/compare_results.py's ``compare`` (the script the acceptance runs)."""
+    """scripts/compare_results.py's ``compare`` (the script the acceptance runs)."""
     import importlib.util
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "compare_results.py"
+    path = Path(__file__).resolve().parents[1] / "scripts" / "compare_results.py"
     spec = importlib.util.spec_from_file_location("compare_results", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -105,7 +105,7 @@ class SimConfig:
         rad/s for free bodies): a settle ends at the first control tick after which every
         joint speed of the scene (arm, fingers, objects) is below it; ``settle_time`` and
         ``final_settle_time`` are then the longest settles. Measured with
-        ``benchmarks/sim_option_dev.py`` on development seeds 50-52 (90 executions per skill,
+        ``lab/sim_option_dev.py`` on development seeds 50-52 (90 executions per skill,
         tolerance 0.01): close the box 1.03x less CPU, pour 1.11x; 1 of 90 oracle verdicts
         differ in each skill (the simulation is chaotic), 0 and 3 of 90 goal verdicts.
     solver : str or None

@@ -44,14 +44,7 @@ from typing import Any
 import numpy as np
 from _seeds import check_development
 
-
-def _monitored(log: Path) -> list[dict]:
-    out = []
-    for line in log.read_text().splitlines():
-        rec = json.loads(line)
-        items = [rec] if rec["type"] == "iteration" else rec.get("evaluation", [])
-        out += [it for it in items if it.get("oracle") is not None and it.get("g") is not None]
-    return out
+from keyframe_lfd.runfolder import RunFolder
 
 
 def _best(ll: np.ndarray, oracle: np.ndarray) -> tuple[float, float, float]:
@@ -138,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as exc:
             p.error(f"{run}: {exc}")
         goal = GoalModel.load(run / "models" / "goal.json")
-        items = _monitored(run / "log.jsonl")
+        items = RunFolder(run).monitored()
         ll = np.array(
             [-np.inf if it["log_likelihood"] is None else it["log_likelihood"] for it in items],
             dtype=float,

@@ -23,9 +23,7 @@ sys.path.insert(0, str(ROOT / "src"))
 from keyframe_lfd.metrics import wilson_interval  # noqa: E402
 
 # the reports' own formatting, so that the README's tables read as the reports do
-from keyframe_lfd.report import _num as num  # noqa: E402
-from keyframe_lfd.report import _num_ci, _pct_ci  # noqa: E402
-from keyframe_lfd.report import _pct as pct  # noqa: E402
+from keyframe_lfd.report import num, num_ci, pct, pct_ci  # noqa: E402
 
 
 def wall_time(s: dict) -> str:
@@ -52,8 +50,8 @@ def variant_row(name: str, v: dict[str, Any]) -> list[str]:
     pooled = v.get("final_oracle_pooled")
     return [
         name,
-        _pct_ci(v["median_initial_oracle"], v.get("median_initial_oracle_ci")),
-        _num_ci(v.get("median_episode_held_80_oracle"), v.get("median_episode_held_80_oracle_ci"))
+        pct_ci(v["median_initial_oracle"], v.get("median_initial_oracle_ci")),
+        num_ci(v.get("median_episode_held_80_oracle"), v.get("median_episode_held_80_oracle_ci"))
         + f", {v.get('seeds_holding_80')}/{n}",
         f"{num(v['median_episode_first_80_oracle'])}, {v['seeds_reaching_80_within_10']}/{n}",
         f"{pct(v['median_final_oracle'])}"
@@ -102,7 +100,7 @@ def baselines_tables(s: dict[str, Any]) -> list[str]:
             [
                 r["setting"],
                 r["method"],
-                f"{_num_ci(held.get('median'), r.get('executions_held_80_ci'))}, "
+                f"{num_ci(held.get('median'), r.get('executions_held_80_ci'))}, "
                 f"{r.get('seeds_holding_80')}/{r['seeds']}",
                 f"{num(first['median'])}, {r['seeds_reaching_80']}/{r['seeds']}",
                 f"{pct(r['median_initial_oracle'])} -> {pct(r['median_final_oracle'])}",

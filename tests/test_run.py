@@ -15,6 +15,7 @@ import pytest
 from numpy.testing import assert_array_equal
 
 from keyframe_lfd import run
+from keyframe_lfd.backends import backend_of
 from keyframe_lfd.baselines import BaselineConfig
 from keyframe_lfd.improve import ImproveConfig
 from keyframe_lfd.run import (
@@ -535,7 +536,7 @@ def test_from_config_fills_what_an_older_folder_does_not_say():
         "",
         "",
     )
-    assert spec.conditions == SIMULATION and spec.metaworld == {}
+    assert spec.conditions == SIMULATION and spec.settings == {}
 
 
 def test_from_config_reads_each_field_back():
@@ -617,8 +618,8 @@ def test_a_skills_layout_and_topology():
 
     assert run.skill_layout("close-box") == POSE and run.skill_layout("pour") == POSE
     assert run.skill_layout("metaworld:box-close-v3") == mw.LAYOUT != POSE
-    assert run._skill_topology("pour") == "ergodic"
-    assert run._skill_topology("metaworld:box-close-v3") == "left-right"
+    assert backend_of("pour").topology("pour") == "ergodic"
+    assert backend_of("metaworld:box-close-v3").topology("metaworld:box-close-v3") == "left-right"
 
 
 def test_the_simulations_environment_is_made_under_the_conditions(monkeypatch):
@@ -636,9 +637,10 @@ def test_the_simulations_environment_is_made_under_the_conditions(monkeypatch):
         run.make_skill_env("pour", camera="corner3")
     assert str(exc.value) == "camera: Meta-World's cameras; pour films its side and overhead views"
     with pytest.raises(ValueError) as exc:
-        run.make_skill_env("pour", metaworld={"bias": 0.05})
+        run.make_skill_env("pour", settings={"bias": 0.05})
     assert str(exc.value) == (
-        "metaworld: settings of a Meta-World task, and 'pour' is not one; got {'bias': 0.05}"
+        "settings: the simulation's skills take none ('pour': its robot conditions are "
+        "keyframe_lfd.run.Conditions); got {'bias': 0.05}"
     )
     assert len(made) == 2
 
@@ -648,7 +650,7 @@ def test_a_meta_world_environment_gets_its_task_settings_and_camera(fake_metawor
 
     made = []
     monkeypatch.setattr(mw, "make_env", lambda *args, **kw: made.append((args, kw)) or "env")
-    got = run.make_skill_env("metaworld:fake-pick-place", metaworld={"bias": 0.05}, camera="c")
+    got = run.make_skill_env("metaworld:fake-pick-place", settings={"bias": 0.05}, camera="c")
     assert got == "env"
     run.make_skill_env("metaworld:fake-pick-place")
     assert made == [
@@ -658,15 +660,15 @@ def test_a_meta_world_environment_gets_its_task_settings_and_camera(fake_metawor
     with pytest.raises(ValueError) as exc:
         run.make_skill_env("metaworld:fake-pick-place", Conditions(teacher_scale=2.0))
     assert str(exc.value) == (
-        "metaworld:fake-pick-place: Meta-World's Sawyer has no robot conditions, "
-        f"got {Conditions(teacher_scale=2.0)}"
+        "the robot-condition options are the simulation's; metaworld:fake-pick-place's Sawyer "
+        f"has none, got {Conditions(teacher_scale=2.0).describe()}"
     )
 
 
 def test_a_meta_world_specs_metadata_records_all_its_settings(fake_metaworld):
     from keyframe_lfd.adapters import metaworld as mw
 
-    spec = RunSpec("metaworld:fake-pick-place", metaworld={"bias": 0.05, "success": "end"})
+    spec = RunSpec("metaworld:fake-pick-place", settings={"bias": 0.05, "success": "end"})
     recorded = spec.metadata()["metaworld"]
     assert recorded == {
         "config": dataclasses.asdict(mw.MetaWorldConfig(bias=0.05, success="end")),
@@ -674,7 +676,7 @@ def test_a_meta_world_specs_metadata_records_all_its_settings(fake_metaworld):
     }
     assert "metaworld" not in RunSpec("pour").metadata()
     back = RunSpec.from_config({**spec.metadata(), "improve": {}})
-    assert back.metaworld == {"bias": 0.05, "success": "end"}
+    assert back.settings == {"bias": 0.05, "success": "end"}
 
 
 # --------------------------------------------------------------------- the teacher, the set-up
@@ -968,20 +970,20 @@ def test_a_folder_of_another_format_version_is_refused_and_left_as_it_is(tmp_pat
 def test_a_meta_world_run_of_other_settings_is_neither_reused_nor_continued(
     fake_metaworld, tmp_path
 ):
-    spec = RunSpec("metaworld:fake-pick-place", "bad", 3, metaworld={"bias": 0.05})
-    other = dataclasses.replace(spec, metaworld={"bias_rule": "nearest"})
+    spec = RunSpec("metaworld:fake-pick-place", "bad", 3, settings={"bias": 0.05})
+    other = dataclasses.replace(spec, settings={"bias_rule": "nearest"})
     summary = finished(tmp_path / "run", spec)
     assert run_one(spec, tmp_path / "run") == {**summary, "reused": True}
     with pytest.raises(ValueError) as exc:
         run_one(other, tmp_path / "run")
     assert str(exc.value) == (
-        f"{tmp_path / 'run' / 'config.json'}: a run with the Meta-World settings "
+        f"{tmp_path / 'run' / 'config.json'}: a run with the metaworld:fake-pick-place settings "
         "{'bias': 0.05}, not {'bias_rule': 'nearest'}; choose another --out, or delete the run "
         "folder to run it again"
     )
     write_json(tmp_path / "run" / "state.json", {})  # an unfinished one
     (tmp_path / "run" / "summary.json").unlink()
-    with pytest.raises(ValueError, match="a run with the Meta-World settings"):
+    with pytest.raises(ValueError, match="a run with the metaworld:fake-pick-place settings"):
         run_one(other, tmp_path / "run")
     # a folder without its config (no settings recorded) is not refused for them
     (tmp_path / "run" / "state.json").unlink()
@@ -1277,14 +1279,15 @@ def test_final_keyframes_report_a_searchs_non_finite_mean_or_reference(tmp_path)
 
 def test_a_spec_checks_its_meta_world_settings(fake_metaworld):
     with pytest.raises(ValueError) as exc:
-        RunSpec("pour", metaworld={"bias": 0.05})
+        RunSpec("pour", settings={"bias": 0.05})
     assert str(exc.value) == (
-        "metaworld: settings of a Meta-World task, and 'pour' is not one; got {'bias': 0.05}"
+        "settings: the simulation's skills take none ('pour': its robot conditions are "
+        "keyframe_lfd.run.Conditions); got {'bias': 0.05}"
     )
     with pytest.raises(ValueError, match=r"^metaworld: unknown \['biass'\]; expected some of"):
-        RunSpec("metaworld:fake-pick-place", metaworld={"biass": 0.05})
+        RunSpec("metaworld:fake-pick-place", settings={"biass": 0.05})
     with pytest.raises(ValueError, match=r"^success: expected 'any' or 'end', got 'never'"):
-        RunSpec("metaworld:fake-pick-place", metaworld={"success": "never"})
+        RunSpec("metaworld:fake-pick-place", settings={"success": "never"})
 
 
 def test_a_run_reports_the_wall_time_of_its_call(method_calls, tmp_path, monkeypatch):
@@ -1303,7 +1306,7 @@ def test_a_started_meta_world_run_continues_in_its_settings(
     from keyframe_lfd import improve
 
     spec = RunSpec(
-        "metaworld:fake-pick-place", "good", 3, small_spec("alg1").config, metaworld={"bias": 0.05}
+        "metaworld:fake-pick-place", "good", 3, small_spec("alg1").config, settings={"bias": 0.05}
     )
     started_run(tmp_path / "run", spec)
     monkeypatch.setattr(improve, "resume_state", lambda path, config: None)
@@ -1317,7 +1320,7 @@ def test_a_started_meta_world_run_continues_in_its_settings(
 def test_a_new_meta_world_run_executes_in_its_settings(
     fake_metaworld, method_calls, tmp_path, monkeypatch
 ):
-    spec = RunSpec("metaworld:fake-pick-place", "bad", 3, metaworld={"bias_rule": "nearest"})
+    spec = RunSpec("metaworld:fake-pick-place", "bad", 3, settings={"bias_rule": "nearest"})
     made = []
     monkeypatch.setattr(run, "make_skill_env", lambda *a: made.append(a) or ClosingPushEnv())
     run_one(spec, tmp_path / "run")

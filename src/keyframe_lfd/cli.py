@@ -102,10 +102,9 @@ def _conditions(args: argparse.Namespace) -> Any:
 
 
 def _check_kind(skill: str, kind: str) -> None:
-    from keyframe_lfd.adapters.metaworld import KINDS, SKILL_PREFIX
-    from keyframe_lfd.sim.skills import get_skill
+    from keyframe_lfd.backends import backend_of
 
-    kinds = KINDS if skill.startswith(SKILL_PREFIX) else tuple(get_skill(skill).kinds)
+    kinds = backend_of(skill).kinds(skill)
     if kind not in kinds:
         raise ValueError(f"--kind for {skill} must be one of {kinds}, got {kind!r}")
 
@@ -176,80 +175,53 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------------- render
 def cmd_render(args: argparse.Namespace) -> int:
-    from keyframe_lfd.adapters.metaworld import SKILL_PREFIX
+    from keyframe_lfd.backends import backend_of
     from keyframe_lfd.models import ActionModel
     from keyframe_lfd.run import make_skill_env, seed_streams
 
-    if args.skill.startswith(SKILL_PREFIX):
-        return _render_metaworld(args)
-    goal = None
-    # make_skill_env refuses a --camera: our skills film their side and overhead views
-    if args.model is not None:
-        action = _load_model(ActionModel, args.model)
-        env = make_skill_env(args.skill, _conditions(args), camera=args.camera)
-    else:  # a demonstration file is read (and checked) before the simulation starts
-        setup = _models(args) if args.demos else None
-        env = make_skill_env(args.skill, _conditions(args), camera=args.camera)
-        setup = setup or _models(args, env)
-        action, goal = setup.action_model, setup.goal_model
-    recorder = _open_recorder(args.rerun, f"render {args.skill} seed {args.seed}")
-    if recorder is False:
+    backend = backend_of(args.skill)
+    if args.rerun is not None and not backend.rerun:
+        print(
+            f"error: --rerun: recordings of our own skills' RGB-D camera; {args.skill} has "
+            "--camera",
+            file=sys.stderr,
+        )
         return 2
-    rng = seed_streams(args.seed).view
-    keyframes = action.mean_keyframes() if args.mean else action.sample(1.0, rng)
-    run_env = env if recorder is None else _recording_env(env, recorder)
+    goal = None
+    camera = args.camera or backend.camera  # our skills film their side and overhead views
+    setup = _models(args) if args.demos else None  # the file is read before the simulation
+    env = make_skill_env(args.skill, _conditions(args), camera=camera)
+    recorder = None
     try:
-        pose = run_env.reset(rng)
-        keyframes_robot = action.to_robot_frame(keyframes, pose)
-        ex = _write_video(run_env, keyframes_robot, args.out, fps=args.fps)
+        if args.model is not None:
+            action = _load_model(ActionModel, args.model)
+            layout = backend.layout(args.skill)
+            if action.layout != layout:
+                raise ValueError(
+                    f"--model: keyframes of {action.layout.dim} dimensions, expected a "
+                    f"{args.skill} model's {layout.dim} ({', '.join(layout.names)})"
+                )
+        else:
+            setup = setup or _models(args, env)
+            action, goal = setup.action_model, setup.goal_model
+        recorder = _open_recorder(args.rerun, f"render {args.skill} seed {args.seed}")
+        if recorder is False:
+            return 2
+        rng = seed_streams(args.seed).view
+        keyframes = action.mean_keyframes() if args.mean else action.sample(1.0, rng)
+        run_env = env if recorder is None else _recording_env(env, recorder)
+        robot = action.to_robot_frame(keyframes, run_env.reset(rng), action.layout)
+        ex = backend.film(run_env, robot, args.out, args.fps)
         if recorder is not None and goal is not None:
             g, ll = goal.monitor(ex.observations, ex.hidden, return_log_likelihood=True)
             recorder.log_verdict(g, ll, None if args.mean else 1.0)
     finally:
-        if recorder is not None:
+        if recorder:
             recorder.close()
+        env.close()
     print(f"wrote {args.out}: {'success' if ex.success else 'failure'} ({ex.reason})")
     if recorder is not None:
         print(f"wrote {recorder.path}")
-    return 0
-
-
-def _render_metaworld(args: argparse.Namespace) -> int:
-    """``render`` of a Meta-World task: one execution filmed by Meta-World's ``--camera``, a
-    frame every ``stride`` steps so that the video plays at about ``--fps`` in simulated time,
-    at half resolution (as ``improve``'s before/after GIFs)."""
-    from keyframe_lfd.adapters.metaworld import LAYOUT
-    from keyframe_lfd.models import ActionModel
-    from keyframe_lfd.run import make_skill_env, seed_streams
-
-    if args.rerun is not None:
-        print(
-            "error: --rerun: recordings of our own skills' RGB-D camera; a Meta-World task "
-            "has --camera",
-            file=sys.stderr,
-        )
-        return 2
-    setup = _models(args) if args.demos else None  # the file is read before the simulation
-    env = make_skill_env(args.skill, _conditions(args), camera=args.camera or METAWORLD_CAMERA)
-    try:
-        if args.model is not None:
-            action = _load_model(ActionModel, args.model)
-        else:
-            action = (setup or _models(args, env)).action_model
-        if action.layout != LAYOUT:
-            raise ValueError(
-                f"--model: keyframes of {action.layout.dim} dimensions, expected a Meta-World "
-                f"model's {LAYOUT.dim} ({', '.join(LAYOUT.names)})"
-            )
-        rng = seed_streams(args.seed).view
-        keyframes = action.mean_keyframes() if args.mean else action.sample(1.0, rng)
-        robot = ActionModel.to_robot_frame(keyframes, env.reset(rng), action.layout)
-        stride = max(1, round(1.0 / (args.fps * env.env.dt)))
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        ex = _film_metaworld(env, robot, args.out, stride)
-    finally:
-        env.close()
-    print(f"wrote {args.out}: {'success' if ex.success else 'failure'} ({ex.reason})")
     return 0
 
 
@@ -273,29 +245,15 @@ def _recording_env(env: Any, recorder: Any) -> Any:
     return RecordingEnv(env, recorder)
 
 
-def _write_video(env: Any, keyframes_robot: Any, path: Path, fps: float = 10.0) -> Any:
-    """Execute keyframes and save the side + overhead (segment drawn) video; the Execution."""
-    from keyframe_lfd.sim.video import render_execution, save_video
-
-    frames, ex = render_execution(env, keyframes_robot, fps=fps)
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    save_video(frames, path, fps=fps)
-    return ex
-
-
 # ------------------------------------------------------------------------------------ improve
 def _episode_line(rec: dict[str, Any]) -> str:
-    def pct(x: float | None) -> str:
-        return "    -" if x is None else f"{100 * x:4.0f}%"
+    from keyframe_lfd.report import num, pct
 
-    def num(x: float | None, fmt: str, width: int) -> str:
-        return "-".rjust(width) if x is None else format(x, fmt).rjust(width)
-
+    rates = (rec["goal_acceptance_rate"], rec["oracle_success_rate"])
     return (
-        f"{rec['episode']:>7d} {pct(rec['goal_acceptance_rate'])} "
-        f"{pct(rec['oracle_success_rate'])} "
-        f"{pct(rec.get('sample_acceptance_rate'))} {num(rec.get('mean_lambda'), '.2f', 5)} "
-        f"{num(rec.get('coverage'), '.3e', 10)} {rec['accepted_samples']:>7d} "
+        f"{rec['episode']:>7d} {pct(rates[0]):>5} {pct(rates[1]):>5} "
+        f"{pct(rec.get('sample_acceptance_rate')):>5} {num(rec.get('mean_lambda'), '.2f'):>5} "
+        f"{num(rec.get('coverage'), '.3e'):>10} {rec['accepted_samples']:>7d} "
         f"{rec['n_states']:>6d} {'yes' if rec['forgotten'] else 'no':>9s}"
     )
 
@@ -406,15 +364,14 @@ def _improve_spec(args: argparse.Namespace) -> tuple[Any, Path]:
     saved in ``--out`` with ``--resume`` (a setting given must be the saved one)."""
     import dataclasses
 
-    from keyframe_lfd.adapters.metaworld import SKILL_PREFIX, MetaWorldConfig
-    from keyframe_lfd.run import SIMULATION, RunFolder, RunSpec, run_one
+    from keyframe_lfd.backends import backend_of
+    from keyframe_lfd.run import RunFolder, RunSpec, run_one
     from keyframe_lfd.runfolder import CONFIG
 
     method = _method(args)
     skill, kind = args.skill or "close-box", args.kind or "bad"
-    metaworld = None if args.metaworld is None else MetaWorldConfig.parse(args.metaworld)
-    if metaworld is not None and not skill.startswith(SKILL_PREFIX):
-        raise ValueError(f"--metaworld: settings of a Meta-World task, and {skill} is not one")
+    backend = backend_of(skill)
+    settings = None if args.settings is None else backend.parse_settings(args.settings)
     tag = "" if method == "alg1" else f"-{method}"
     name = skill.replace(":", "-")  # a folder name without ':' (macOS, Windows)
     out = args.out or Path("runs") / f"{name}-{kind}-seed{args.seed}{tag}"
@@ -426,12 +383,12 @@ def _improve_spec(args: argparse.Namespace) -> tuple[Any, Path]:
         for name, value in (("skill", args.skill), ("kind", args.kind), ("method", args.method)):
             if value is not None and value != getattr(spec, name):
                 raise ValueError(f"--{name} {value}: the run in {out} is {getattr(spec, name)!r}")
-        if metaworld is not None and MetaWorldConfig.from_settings(
-            metaworld
-        ) != MetaWorldConfig.from_settings(spec.metaworld):
+        if settings is not None and backend.settings(skill, settings) != backend.settings(
+            skill, spec.settings
+        ):
             raise ValueError(
-                f"--metaworld {args.metaworld}: the run in {out} has "
-                f"{dict(spec.metaworld) or 'the default settings'}"
+                f"--settings {args.settings}: the run in {out} has "
+                f"{dict(spec.settings) or 'the default settings'}"
             )
         given = _given_config(args)
         given.pop("use_failures", None)
@@ -442,11 +399,7 @@ def _improve_spec(args: argparse.Namespace) -> tuple[Any, Path]:
     if args.demos is None:
         _check_kind(skill, kind)
     conditions = _conditions(args)
-    if skill.startswith(SKILL_PREFIX) and conditions != SIMULATION:
-        raise ValueError(
-            f"the robot-condition options are the simulation's; {skill}'s Sawyer has none, got "
-            f"{conditions.describe()}"
-        )
+    backend.check_conditions(skill, conditions)
     spec = RunSpec(
         skill,
         kind,
@@ -456,7 +409,7 @@ def _improve_spec(args: argparse.Namespace) -> tuple[Any, Path]:
         n_demos=args.n_demos,
         demos=None if args.demos is None else str(args.demos),
         threshold=args.threshold,
-        metaworld=metaworld or {},
+        settings=settings or {},
     )
     if folder.has_state():  # refused before anything is learned
         run_one(spec, out, resume=False)
@@ -468,7 +421,6 @@ def _improve_spec(args: argparse.Namespace) -> tuple[Any, Path]:
 def cmd_improve(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from keyframe_lfd.adapters.metaworld import SKILL_PREFIX
     from keyframe_lfd.plots import plot_run
     from keyframe_lfd.report import write_report
     from keyframe_lfd.run import run_one
@@ -515,8 +467,7 @@ def cmd_improve(args: argparse.Namespace) -> int:
     bar.close()
     written = plot_run(out)
     if not args.no_video:
-        video = _metaworld_video if spec.skill.startswith(SKILL_PREFIX) else _before_after_video
-        written += video(spec, out)
+        written += _before_after_video(spec, out)
     written.append(write_report(out))
     _print_outcome(spec, summary)
     print(
@@ -530,13 +481,14 @@ def cmd_improve(args: argparse.Namespace) -> int:
 
 def _print_outcome(spec: Any, summary: dict[str, Any]) -> None:
     from keyframe_lfd.metrics import curve, episode_held, episodes_to_reach
+    from keyframe_lfd.report import pct
 
     oracle, goal = curve(summary, "oracle_success_rate"), curve(summary, "goal_acceptance_rate")
     judged = oracle if None not in oracle else goal  # the oracle where the environment has one
     reached, held = episodes_to_reach(judged), episode_held(judged)
     print(
-        f"\n{spec.skill}: oracle success {_pct(oracle[0])} -> {_pct(oracle[-1])} (goal model "
-        f"{_pct(goal[0])} -> {_pct(goal[-1])}); first >= 80% at episode "
+        f"\n{spec.skill}: oracle success {pct(oracle[0])} -> {pct(oracle[-1])} (goal model "
+        f"{pct(goal[0])} -> {pct(goal[-1])}); first >= 80% at episode "
         f"{reached if reached is not None else 'never'}, held from episode "
         f"{held if held is not None else 'never'}"
     )
@@ -561,59 +513,21 @@ def _load_model(cls: Any, path: Path) -> Any:
     return load_model(cls, path)
 
 
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.0f}%"
-
-
 def _before_after_video(spec: Any, out: Path) -> list[Path]:
-    """Execute the initial and the final model (or search mean) at one object pose, drawn from
-    the seed's view stream; save before.gif and after.gif."""
-    from keyframe_lfd.geometry import to_robot_frame
+    """Execute the initial and the final model (or search mean) at one object pose (or
+    placement), drawn from the seed's view stream; film before.gif and after.gif as the skill's
+    backend films (:meth:`keyframe_lfd.backends.Backend.film`)."""
     from keyframe_lfd.run import final_keyframes, seed_streams
-    from keyframe_lfd.sim import make_env
 
-    env = make_env(spec.skill, **spec.conditions.env())
+    backend = spec.backend
+    env = spec.make_env(camera=backend.camera)
+    layout = backend.layout(spec.skill)
     written = []
     try:
         for name, which in (("before", "initial"), ("after", "final")):
             pose = env.reset(seed_streams(spec.seed).view)  # the same object pose for both
             path = out / f"{name}.gif"
-            _write_video(env, to_robot_frame(final_keyframes(out, which), pose), path)
-            written.append(path)
-    finally:
-        env.close()
-    return written
-
-
-#: The camera of a Meta-World run's before/after video (one of Meta-World's own).
-METAWORLD_CAMERA = "corner"
-
-
-def _film_metaworld(env: Any, keyframes_robot: Any, path: Path, stride: int) -> Any:
-    """Execute keyframes in a Meta-World environment made with a camera and write its frames,
-    one every ``stride`` steps at half resolution, playing in simulated time; the Execution."""
-    from keyframe_lfd.sim.video import save_video
-
-    images, ex = env.render_execution(keyframes_robot, stride=stride)
-    save_video([im[::2, ::2] for im in images], path, fps=1.0 / (stride * env.env.dt))
-    return ex
-
-
-def _metaworld_video(spec: Any, out: Path) -> list[Path]:
-    """A Meta-World run's before.gif and after.gif: the initial and the final model's mean
-    keyframes executed at one placement (drawn from the seed's view stream) and filmed by
-    Meta-World's ``corner`` camera, a frame every 4 steps at half resolution."""
-    from keyframe_lfd.adapters.metaworld import LAYOUT
-    from keyframe_lfd.run import SIMULATION, final_keyframes, make_skill_env, seed_streams
-
-    env = make_skill_env(spec.skill, SIMULATION, spec.metaworld, camera=METAWORLD_CAMERA)
-    written = []
-    try:
-        for name, which in (("before", "initial"), ("after", "final")):
-            frames = env.reset(seed_streams(spec.seed).view)  # the same placement for both
-            robot = LAYOUT.to_robot_frame(final_keyframes(out, which), frames)
-            path = out / f"{name}.gif"
-            _film_metaworld(env, robot, path, stride=4)
+            backend.film(env, layout.to_robot_frame(final_keyframes(out, which), pose), path, None)
             written.append(path)
     finally:
         env.close()
@@ -773,7 +687,7 @@ _SEED_HELP = (
 
 
 def _skill_name(text: str) -> str:
-    """``--skill`` of improve: a skill of the simulation or ``metaworld:<task>``."""
+    """``--skill``: a skill of a registered backend (:mod:`keyframe_lfd.backends`)."""
     from keyframe_lfd.run import check_skill
 
     try:
@@ -783,33 +697,23 @@ def _skill_name(text: str) -> str:
     return text
 
 
-def _skills() -> tuple[tuple[str, ...], str]:
-    from keyframe_lfd.sim.skills import SKILLS
+def _skills() -> tuple[str, str]:
+    """The skills and the kinds of their teacher's demonstrations, in words, of every backend."""
+    from keyframe_lfd.backends import backends, get_backend
 
-    kinds = "; ".join(f"{name}: {', '.join(s.kinds)}" for name, s in SKILLS.items())
-    return tuple(SKILLS), kinds
+    found = [get_backend(name) for name in backends()]
+    return ", or ".join(b.skills_help for b in found), "; ".join(b.kinds_help for b in found)
 
 
 def _add_skill(p: argparse.ArgumentParser) -> None:
-    """``--skill``: one of ours, or a Meta-World task by name."""
-    p.add_argument(
-        "--skill",
-        type=_skill_name,
-        required=True,
-        metavar="SKILL",
-        help=f"{', '.join(_skills()[0])}, or a Meta-World task, metaworld:<task> (its expert's "
-        "demonstrations: kinds good, bad)",
-    )
+    """``--skill``: a skill of a registered backend."""
+    p.add_argument("--skill", type=_skill_name, required=True, metavar="SKILL", help=_skills()[0])
 
 
-def _add_source(p: argparse.ArgumentParser, model: bool = False, metaworld: bool = False) -> None:
+def _add_source(p: argparse.ArgumentParser, model: bool = False) -> None:
     """Where the models come from: the user's file, the teacher's demonstrations of a seed, or
-    (``model``) a saved action model; ``metaworld``: ``--skill`` also takes a Meta-World task."""
-    skills, kinds = _skills()
-    if metaworld:
-        _add_skill(p)
-    else:
-        p.add_argument("--skill", choices=skills, required=True)
+    (``model``) a saved action model."""
+    _add_skill(p)
     src = p.add_mutually_exclusive_group()
     src.add_argument("--demos", type=_existing_file, help="learn the models from these (HDF5)")
     if model:
@@ -818,7 +722,7 @@ def _add_source(p: argparse.ArgumentParser, model: bool = False, metaworld: bool
         "--kind",
         default="bad",
         help="without --demos: the scripted teacher's demonstrations of this kind, per skill: "
-        + kinds
+        + _skills()[1]
         + " (default: bad, as improve)",
     )
     p.add_argument("--seed", type=_non_negative_int, default=0, help=_SEED_HELP + " (default 0)")
@@ -853,7 +757,7 @@ def _evaluate_parser(sub: Any) -> None:
         "--kind demonstrations of --seed) and execute -n samples at new object poses (the "
         "seed's view stream): the oracle's success, the goal model's acceptance, agreement.",
     )
-    _add_source(e, metaworld=True)
+    _add_source(e)
     e.add_argument("-n", type=_positive_int, default=20, help="executions (default: 20)")
     e.add_argument("--json", action="store_true", help="print one JSON object")
     e.set_defaults(func=cmd_evaluate)
@@ -868,12 +772,12 @@ def _render_parser(sub: Any) -> None:
         "view, at half resolution). Without --model, the model is the initial model of "
         "`improve --seed` (from --demos or the teacher's --kind).",
     )
-    _add_source(r, model=True, metaworld=True)
+    _add_source(r, model=True)
     r.add_argument(
         "--camera",
         default=None,
-        help=f"a Meta-World task's camera, one of Meta-World's (default: {METAWORLD_CAMERA}); "
-        "our own skills film their side and overhead views",
+        help="a camera of the skill's backend (a Meta-World task: one of Meta-World's, default "
+        "corner); our own skills film their side and overhead views",
     )
     r.add_argument(
         "--mean",
@@ -908,9 +812,9 @@ def _improve_parser(sub: Any) -> None:
         type=_skill_name,
         default=None,
         metavar="SKILL",
-        help=f"the skill: {', '.join(skills)} (default: close-box), or a Meta-World task by its "
-        "name, metaworld:<task> (e.g. metaworld:box-close-v3; in Meta-World's own venv, "
-        "which make check-metaworld installs in .venv-metaworld)",
+        help=f"the skill: {skills} (default: close-box; a Meta-World task in Meta-World's own "
+        "venv, which make check-metaworld installs in .venv-metaworld, e.g. "
+        "metaworld:box-close-v3)",
     )
     i.add_argument("--demos", type=_existing_file, help="your own demonstrations (HDF5)")
     i.add_argument(
@@ -965,11 +869,14 @@ def _improve_parser(sub: Any) -> None:
         "a setting given here must match)",
     )
     i.add_argument(
+        "--settings",
         "--metaworld",
+        dest="settings",
         default=None,
         metavar="FIELD=VALUE,...",
-        help="a Meta-World task's settings: fields of keyframe_lfd.adapters.metaworld."
-        "MetaWorldConfig, e.g. frame_rule=contact,keyframes=aligned",
+        help="the skill's backend's settings changed, e.g. for a Meta-World task fields of "
+        "keyframe_lfd.backends.metaworld.MetaWorldConfig: frame_rule=contact,keyframes=aligned "
+        "(our simulation's skills have none: their robot conditions are the options above)",
     )
     i.add_argument(
         "--no-video",

@@ -67,8 +67,7 @@ from keyframe_lfd.metrics import (
 )
 from keyframe_lfd.paper import PAPER
 from keyframe_lfd.provenance import environment
-from keyframe_lfd.report import _pct as pct
-from keyframe_lfd.report import write_report
+from keyframe_lfd.report import pct, write_report
 from keyframe_lfd.run import (
     ROBOT,
     SIMULATION,
@@ -78,7 +77,7 @@ from keyframe_lfd.run import (
     method_config,
     run_one,
 )
-from keyframe_lfd.runfolder import CONFIG, CRASH_AT_WRITE, SUMMARY
+from keyframe_lfd.runfolder import CONFIG, CRASH_AT_WRITE, SUMMARY, monitored_executions
 
 if TYPE_CHECKING:  # pragma: no cover
     from keyframe_lfd.sim.skills import OutcomeBins
@@ -519,8 +518,8 @@ class Variant:
     method : str
         One of :data:`keyframe_lfd.run.METHODS`; ``config`` holds its settings
         (:func:`keyframe_lfd.run.method_config`).
-    metaworld : mapping
-        A Meta-World task's settings (:attr:`keyframe_lfd.run.RunSpec.metaworld`).
+    settings : mapping
+        The skill's backend's settings (:attr:`keyframe_lfd.run.RunSpec.settings`).
     """
 
     name: str
@@ -534,7 +533,7 @@ class Variant:
     group: str = ""
     max_seeds: int | None = None
     method: str = "alg1"
-    metaworld: Mapping[str, Any] = field(default_factory=dict)
+    settings: Mapping[str, Any] = field(default_factory=dict)
 
 
 #: Algorithm 1's settings of the paper's robot experiments (fig8): alpha 0.5, w 10, h 1.75.
@@ -753,20 +752,11 @@ def _specs(name: str, variants: Sequence[Variant], seeds: Sequence[int]) -> list
             v.conditions,
             experiment=name,
             variant=v.name,
-            metaworld=v.metaworld,
+            settings=v.settings,
         )
         for v in variants
         for seed in list(seeds)[: v.max_seeds]
     ]
-
-
-def _monitored(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Every monitored execution of a run's log: its sampled iterations and evaluations."""
-    out = []
-    for rec in records:
-        items = [rec] if rec["type"] == "iteration" else rec.get("evaluation", [])
-        out += [it for it in items if it.get("oracle") is not None and it.get("g") is not None]
-    return out
 
 
 def _ok_runs(results: list[dict[str, Any]], names: set[str] | None) -> list[dict[str, Any]]:
@@ -796,7 +786,7 @@ def _recognition_table(
     for r in _ok_runs(results, variants):
         skill = r["spec"]["skill"]
         t = table.setdefault(skill, {"tp": 0, "tn": 0, "fp": 0, "fn": 0})
-        items = _monitored(logs[r["spec"]["name"]])
+        items = monitored_executions(logs[r["spec"]["name"]])
         for it in items:
             key = ("t" if bool(it["g"]) == it["oracle"] else "f") + ("p" if it["g"] else "n")
             t[key] += 1
@@ -829,7 +819,7 @@ def _verdicts_by_outcome(
     executions, those the goal model accepted and those the oracle judged a success."""
     rows = [{"bin": label, "n": 0, "accepted": 0, "oracle": 0} for label, _, _ in outcome.bins]
     for r in _ok_runs(results, variants):
-        for it in _monitored(logs[r["spec"]["name"]]):
+        for it in monitored_executions(logs[r["spec"]["name"]]):
             value = it.get("measured", {}).get(outcome.measure)
             k = None if value is None else outcome.row(float(value))
             if k is None:
@@ -848,7 +838,7 @@ def _pose_errors(
     errs: dict[str, dict[str, list[float]]] = {}
     for r in _ok_runs(results, variants):
         e = errs.setdefault(r["spec"]["skill"], {"mm": [], "deg": []})
-        for it in _monitored(logs[r["spec"]["name"]]):
+        for it in monitored_executions(logs[r["spec"]["name"]]):
             m = it.get("measured", {})
             if m.get("pose_error_mm") is not None:
                 e["mm"].append(m["pose_error_mm"])
@@ -1490,8 +1480,8 @@ def _metaworld(
     for task in tasks:
         skill = SKILL_PREFIX + task
         good = {**alg1, "n_episodes": 1}
-        out.append(Variant(f"{task}, good", skill, "good", good, metaworld=mw))
-        out.append(Variant(f"{task}, alg1", skill, "bad", alg1, figure="alg1", metaworld=mw))
+        out.append(Variant(f"{task}, good", skill, "good", good, settings=mw))
+        out.append(Variant(f"{task}, alg1", skill, "bad", alg1, figure="alg1", settings=mw))
         out += [
             Variant(
                 f"{task}, {m}",
@@ -1500,7 +1490,7 @@ def _metaworld(
                 {"reward": "binary", **budget},
                 figure=m,
                 method=m,
-                metaworld=mw,
+                settings=mw,
             )
             for m in METAWORLD_SEARCHES
         ]
@@ -1578,7 +1568,11 @@ def _sampled_iterations(
     per_seed: dict[str, dict[str, int]] = {}
     ks = []
     for r in _ok_runs(results, {variant}):
-        its = [it for it in _monitored(logs[r["spec"]["name"]]) if it.get("type") == "iteration"]
+        its = [
+            it
+            for it in monitored_executions(logs[r["spec"]["name"]])
+            if it.get("type") == "iteration"
+        ]
         ok = [bool(it["oracle"]) for it in its]
         g = [bool(it["g"]) for it in its]
         per_seed[str(r["seed"])] = {

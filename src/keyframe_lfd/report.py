@@ -33,9 +33,19 @@ from typing import Any
 from keyframe_lfd.io import atomic_path, read_json
 from keyframe_lfd.metrics import episode_held, episodes_to_reach, median, wilson_interval
 from keyframe_lfd.paper import PAPER
-from keyframe_lfd.runfolder import CONFIG, LOG, SUMMARY, RunFolder
+from keyframe_lfd.runfolder import CONFIG, LOG, SUMMARY, RunFolder, monitored_executions
 
-__all__ = ["Document", "detect", "to_html", "to_markdown", "write_report"]
+__all__ = [
+    "Document",
+    "detect",
+    "num",
+    "num_ci",
+    "pct",
+    "pct_ci",
+    "to_html",
+    "to_markdown",
+    "write_report",
+]
 
 _MIME = {
     ".png": "image/png",
@@ -307,13 +317,15 @@ _FILTER_SCRIPT = """
 
 
 # ------------------------------------------------------------------------------------ numbers
-def _pct(x: float | None) -> str:
+def pct(x: float | None) -> str:
+    """A rate as a whole percentage, ``0.8`` -> ``"80%"``; None or NaN -> ``"-"``."""
     if x is None or (isinstance(x, float) and math.isnan(x)):
         return "-"
     return f"{100 * x:.0f}%"
 
 
-def _num(x: float | None, fmt: str = "g") -> str:
+def num(x: float | None, fmt: str = "g") -> str:
+    """A number in ``fmt``; None -> ``"-"``, +inf -> ``"never"`` (beyond the budget)."""
     if x is None:
         return "-"
     if isinstance(x, float) and math.isinf(x):
@@ -321,20 +333,20 @@ def _num(x: float | None, fmt: str = "g") -> str:
     return format(x, fmt)
 
 
-def _pct_ci(x: float | None, ci: Sequence[float] | None) -> str:
+def pct_ci(x: float | None, ci: Sequence[float] | None) -> str:
     """A rate with its 95% interval, e.g. ``80% (49-94%)``."""
-    out = _pct(x)
-    if ci is not None and _pct(ci[0]) != _pct(ci[1]):
-        out += f" ({_pct(ci[0])[:-1]}-{_pct(ci[1])})"
+    out = pct(x)
+    if ci is not None and pct(ci[0]) != pct(ci[1]):
+        out += f" ({pct(ci[0])[:-1]}-{pct(ci[1])})"
     return out
 
 
-def _num_ci(x: float | None, ci: Sequence[float | None] | None) -> str:
+def num_ci(x: float | None, ci: Sequence[float | None] | None) -> str:
     """A median with its bootstrap interval over the seeds, e.g. ``6 (4-never)``: an interval's
     missing end is "never" (beyond the budget, stored as null)."""
-    out = _num(x)
+    out = num(x)
     if ci is not None:
-        lo, hi = ("never" if v is None else _num(v) for v in ci)
+        lo, hi = ("never" if v is None else num(v) for v in ci)
         if lo != hi:
             out += f" ({lo}-{hi})"
     return out
@@ -342,7 +354,7 @@ def _num_ci(x: float | None, ci: Sequence[float | None] | None) -> str:
 
 def _rate(k: int, n: int) -> str:
     """``k`` of ``n`` as a rate with its Wilson interval (``metrics.wilson_interval``)."""
-    return _pct_ci(k / n, wilson_interval(k, n)) + f", {k}/{n}" if n else "-"
+    return pct_ci(k / n, wilson_interval(k, n)) + f", {k}/{n}" if n else "-"
 
 
 def _confusion(pairs: Iterable[tuple[int | None, bool | None]]) -> dict[str, Any]:
@@ -387,7 +399,7 @@ def _confusion_table(tables: Mapping[str, Mapping[str, Any]]) -> Table:
             str(t["n"]),
             *(str(t[k]) for k in ("tp", "fp", "fn", "tn")),
             *rates(t),
-            _pct(paper.get(skill)),
+            pct(paper.get(skill)),
         ]
         for skill, t in tables.items()
     ]
@@ -408,28 +420,22 @@ def _paper_for_run(skill: str, kind: str, adaptive: bool) -> list[tuple[str, str
     if skill == "close-box":
         f7, f8 = PAPER["fig7"], PAPER["fig8"]
         if kind == "bad-robot":
-            out.append(("initial success (robot, bad model, Fig. 8)", _pct(f8["initial"])))
+            out.append(("initial success (robot, bad model, Fig. 8)", pct(f8["initial"])))
             out.append(("outcome (Fig. 8)", f8["claim"]))
         else:
             initial = f7["initial_good"] if kind == "good" else f7["initial_bad"]
-            out.append((f"initial success ({kind} model, Fig. 7)", _pct(initial)))
+            out.append((f"initial success ({kind} model, Fig. 7)", pct(initial)))
             out.append(("outcome (Fig. 7)", f7["claim"]))
     elif skill == "pour":
         f8 = PAPER["fig8"]
         label = "adaptive" if adaptive else "non-adaptive"
-        out.append(("initial success (bad model, Fig. 8)", _pct(f8["initial"])))
+        out.append(("initial success (bad model, Fig. 8)", pct(f8["initial"])))
         eps = f8["pour_episodes_to_success"][label]
         out.append((f"episodes to a successful model ({label}, Fig. 8)", str(eps)))
     rec = PAPER["recognition"].get(skill)
     if rec is not None:
-        out.append(("goal-model recognition accuracy", _pct(rec)))
+        out.append(("goal-model recognition accuracy", pct(rec)))
     return out
-
-
-def _monitored(log: Sequence[Mapping[str, Any]]) -> Iterable[Mapping[str, Any]]:
-    """Every monitored execution of a run's log: its sampled executions and evaluations."""
-    for r in log:
-        yield from ([r] if r.get("type") == "iteration" else r.get("evaluation", []))
 
 
 def _metaworld_settings(recorded: Mapping[str, Any] | None) -> list[list[str]]:
@@ -471,14 +477,14 @@ def run_document(folder: Path) -> Document:
     ]
     oracle = [e.get("oracle_success_rate") for e in episodes]
     n_eval = {r["episode"]: len(r.get("evaluation", [])) for r in log if r.get("type") == "episode"}
-    rec = _confusion((it.get("g"), it.get("oracle")) for it in _monitored(log))
+    rec = _confusion((it.get("g"), it.get("oracle")) for it in monitored_executions(log))
     first, held = episodes_to_reach(oracle), episode_held(oracle)
 
     def evaluated(e: Mapping[str, Any], key: str = "oracle_success_rate") -> str:
         """An episode's rate with the Wilson interval of its evaluation's executions."""
         x, n = e.get(key), n_eval.get(e["episode"], 0)
         if x is None or not n or abs(x * n - round(x * n)) > 1e-9:  # not k of the n logged
-            return _pct(x)
+            return pct(x)
         return _rate(round(x * n), n)
 
     final = evaluated(episodes[-1]) if episodes else "-"
@@ -518,9 +524,9 @@ def run_document(folder: Path) -> Document:
             str(e["episode"]),
             evaluated(e),
             evaluated(e, "goal_acceptance_rate"),
-            _pct(e.get("sample_acceptance_rate")),
-            _num(e.get("mean_lambda"), ".2f"),
-            _num(e.get("coverage"), ".3e"),
+            pct(e.get("sample_acceptance_rate")),
+            num(e.get("mean_lambda"), ".2f"),
+            num(e.get("coverage"), ".3e"),
             str(e.get("accepted_samples", "-")),
             str(e.get("n_states", "-")),
             "yes" if e.get("forgotten") else "no",
@@ -581,11 +587,11 @@ def _iterations_table(iterations: Sequence[Mapping[str, Any]]) -> Table:
         cells = [
             str(it["episode"]),
             str(it["iteration"]),
-            _num(it.get("r"), ".2f"),
-            _num(it.get("lambda"), ".3f"),
+            num(it.get("r"), ".2f"),
+            num(it.get("lambda"), ".3f"),
             Cell(verdict.text, f"g {verdict.cls}".strip()),
             _yes_no(oracle, "success", "failure"),
-            "-inf" if ll is None and g is not None else _num(ll, ".1f"),
+            "-inf" if ll is None and g is not None else num(ll, ".1f"),
             Cell(str(it.get("reason", "")), "text"),
             _sample_cell(it.get("sample", [])),
         ]
@@ -690,9 +696,9 @@ def experiment_document(folder: Path) -> Document:
         sections.append(("Runs", [_runs_table(variants)]))
     if "values" in summary:  # fig5: Eq. 1
         r = summary.get("r", [])
-        rows = [[k] + [_num(x, ".3f") for x in vals] for k, vals in summary["values"].items()]
+        rows = [[k] + [num(x, ".3f") for x in vals] for k, vals in summary["values"].items()]
         sections.append(
-            ("Eq. 1: lambda against r", [Table(["r ="] + [_num(x, ".1f") for x in r], rows)])
+            ("Eq. 1: lambda against r", [Table(["r ="] + [num(x, ".1f") for x in r], rows)])
         )
     return Document(f"Experiment {name}", sections)
 
@@ -752,18 +758,18 @@ def _variants_table(summary: Mapping[str, Any]) -> Table:
             [
                 vname,
                 f"{n} (errors {len(v['errors'])})",
-                _num_ci(
+                num_ci(
                     v.get("median_episode_held_80_oracle"),
                     v.get("median_episode_held_80_oracle_ci"),
                 ),
                 f"{v.get('seeds_holding_80', '-')}/{n}",
-                _num_ci(
+                num_ci(
                     v.get("median_episode_first_80_oracle"),
                     v.get("median_episode_first_80_oracle_ci"),
                 ),
                 f"{v.get('seeds_reaching_80_within_10', 0)}/{n}",
-                _pct_ci(v.get("median_initial_oracle"), v.get("median_initial_oracle_ci")),
-                _pct_ci(v.get("median_final_oracle"), v.get("median_final_oracle_ci")),
+                pct_ci(v.get("median_initial_oracle"), v.get("median_initial_oracle_ci")),
+                pct_ci(v.get("median_final_oracle"), v.get("median_final_oracle_ci")),
                 "-" if not pooled else _rate(pooled["k"], pooled["n"]),
                 papers.get(vname, ""),
             ]
@@ -776,11 +782,11 @@ def _sampling(variants: Mapping[str, Any]) -> list[Block]:
         [
             vname,
             ", ".join(str(k) for k in sorted({r.get("k") for r in v["runs"]} - {None})) or "-",
-            _num(v.get("median_samples")),
-            _num(v.get("median_sample_oracle_successes")),
-            _num(v.get("median_sample_goal_accepted")),
+            num(v.get("median_samples")),
+            num(v.get("median_sample_oracle_successes")),
+            num(v.get("median_sample_goal_accepted")),
             f"{v.get('seeds_forgetting_user_data', 0)}/{len(v['runs'])}",
-            _num(v.get("median_episode_forgotten")),
+            num(v.get("median_episode_forgotten")),
         ]
         for vname, v in variants.items()
     ]
@@ -818,12 +824,12 @@ def _baselines(summary: Mapping[str, Any]) -> list[Block]:
                 r["setting"],
                 r["method"],
                 f"{r['seeds']}" + (f" (errors {r['errors']})" if r["errors"] else ""),
-                _num_ci(held.get("median"), r.get("executions_held_80_ci")),
+                num_ci(held.get("median"), r.get("executions_held_80_ci")),
                 f"{r.get('seeds_holding_80', '-')}/{r['seeds']}",
                 ex(st["median"]),
                 f"{ex(st['q25'])}-{ex(st['q75'])}; {ex(st['min'])}-{ex(st['max'])}",
                 f"{r['seeds_reaching_80']}/{r['seeds']} (budget {r['budget_executions']})",
-                f"{_pct(r['median_initial_oracle'])} -> {_pct(r['median_final_oracle'])}",
+                f"{pct(r['median_initial_oracle'])} -> {pct(r['median_final_oracle'])}",
             ]
         )
     header = [
@@ -853,7 +859,7 @@ def _baselines(summary: Mapping[str, Any]) -> list[Block]:
                 c["setting"],
                 f"{c['a']} vs {c['b']}",
                 f"{c.get('wins', 0)} / {c.get('losses', 0)} / {c.get('ties', 0)}",
-                _num(c.get("p"), ".2g"),
+                num(c.get("p"), ".2g"),
                 {True: "yes", False: "no", None: "-"}[c.get("intervals_separate")],
             ]
             for c in comparisons
@@ -920,7 +926,7 @@ def _tasks(summary: Mapping[str, Any]) -> list[Block]:
     )
 
     def episode(x: float | None) -> str:
-        return "never" if x is None else _num(x)
+        return "never" if x is None else num(x)
 
     rows = []
     for task, row in tasks.items():
@@ -934,20 +940,20 @@ def _tasks(summary: Mapping[str, Any]) -> list[Block]:
 
         cells: list[str | Cell] = [
             task,
-            mark(_pct(row.get("good_success")), "good >= 90%"),
-            mark(_pct(alg1.get("initial")), "bad initial <= 40%"),
-            _pct(alg1.get("final")),
+            mark(pct(row.get("good_success")), "good >= 90%"),
+            mark(pct(alg1.get("initial")), "bad initial <= 40%"),
+            pct(alg1.get("final")),
             mark(episode(alg1.get("episode_first_80")), "alg1 >= 80% within 10"),
             episode(alg1.get("episode_held")),
             f"{alg1.get('seeds_80_within_10', 0)}/{alg1.get('seeds', 0)}",
             mark(
-                f"{_pct(rec.get('accuracy'))} of {rec.get('n', 0)}" if rec else "-",
+                f"{pct(rec.get('accuracy'))} of {rec.get('n', 0)}" if rec else "-",
                 "recognition >= 90%",
             ),
         ]
         for m in searches:
             s = row.get(m) or {}
-            cells.append(f"{_pct(s.get('final'))}; {episode(s.get('episode_first_80'))}")
+            cells.append(f"{pct(s.get('final'))}; {episode(s.get('episode_first_80'))}")
         rows.append(cells)
     met = summary.get("criteria_met", {})
     text = (
@@ -985,7 +991,7 @@ def _by_outcome(skill: str, table: Mapping[str, Any]) -> tuple[Text, Table]:
         [
             r["bin"],
             str(r["n"]),
-            f"{r['accepted']} ({_pct(r['accepted'] / r['n'])})",
+            f"{r['accepted']} ({pct(r['accepted'] / r['n'])})",
             str(r["oracle"]),
         ]
         for r in table["rows"]
@@ -999,8 +1005,8 @@ def _pose_error(pose: Mapping[str, Any]) -> list[Block]:
         [
             skill,
             str(e["n"]),
-            ", ".join(_num(e[f"mm_{k}"], ".3g") for k in ("mean", "std", "max")),
-            ", ".join(_num(e[f"deg_{k}"], ".3g") for k in ("mean", "std", "max"))
+            ", ".join(num(e[f"mm_{k}"], ".3g") for k in ("mean", "std", "max")),
+            ", ".join(num(e[f"deg_{k}"], ".3g") for k in ("mean", "std", "max"))
             if e["deg_mean"] is not None
             else "- (symmetric object: no yaw)",
         ]
@@ -1020,13 +1026,12 @@ def _ablation(rows_in: Sequence[Mapping[str, Any]]) -> list[Block]:
             r["skill"],
             r["condition"],
             str(r["seeds"]),
-            _pct(r["median_initial_oracle"]),
-            _pct(r["median_final_oracle"]),
-            _num(r.get("median_episode_held_80_oracle")),
-            _num(r["median_episode_first_80_oracle"]),
+            pct(r["median_initial_oracle"]),
+            pct(r["median_final_oracle"]),
+            num(r.get("median_episode_held_80_oracle")),
+            num(r["median_episode_first_80_oracle"]),
             f"{r['seeds_reaching_80_within_10']}/{r['seeds']}",
-            f"{_num(r['median_sample_oracle_successes'])} / "
-            f"{_num(r['median_sample_goal_accepted'])}",
+            f"{num(r['median_sample_oracle_successes'])} / {num(r['median_sample_goal_accepted'])}",
         ]
         for r in rows_in
     ]
@@ -1054,11 +1059,11 @@ def _variance(rows_in: Sequence[Mapping[str, Any]]) -> Table:
             r["skill"],
             f"x{r['scale']:g}",
             str(r["seeds"]),
-            _pct(r["median_initial_oracle"]),
-            _pct(r["sample_success_rate"]),
-            _pct(r["median_final_oracle"]),
-            _num(r.get("median_episode_held_80_oracle")),
-            _num(r["median_episode_first_80_oracle"]),
+            pct(r["median_initial_oracle"]),
+            pct(r["sample_success_rate"]),
+            pct(r["median_final_oracle"]),
+            num(r.get("median_episode_held_80_oracle")),
+            num(r["median_episode_first_80_oracle"]),
             f"{r['seeds_reaching_80_within_10']}/{r['seeds']}",
         ]
         for r in rows_in
@@ -1084,7 +1089,7 @@ def _episode_medians(variants: Mapping[str, Any]) -> list[Block]:
     rows = [
         [str(e)]
         + [
-            _pct(
+            pct(
                 median(
                     [
                         r["oracle_success_rate"][e]
@@ -1113,12 +1118,12 @@ def _runs_table(variants: Mapping[str, Any]) -> Table:
                 [
                     vname,
                     str(r["seed"]),
-                    " ".join(_pct(x) for x in r["oracle_success_rate"]),
-                    _num(r.get("episode_held_80_oracle")),
-                    _num(r.get("episode_first_80_oracle")),
-                    _num(r.get("forgotten_at")),
+                    " ".join(pct(x) for x in r["oracle_success_rate"]),
+                    num(r.get("episode_held_80_oracle")),
+                    num(r.get("episode_first_80_oracle")),
+                    num(r.get("forgotten_at")),
                     f"{samples.get('oracle_successes', '-')}/{samples.get('n', '-')}",
-                    _num(r.get("wall_time_s"), ".0f"),
+                    num(r.get("wall_time_s"), ".0f"),
                 ]
             )
         rows += [[vname, str(err["seed"]), err["error"], *[""] * 5] for err in v.get("errors", [])]

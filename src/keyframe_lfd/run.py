@@ -12,9 +12,9 @@ Gymnasium environments' goal models.
 - :func:`seed_streams`: what a seed means (:class:`SeedStreams`).
 - :func:`prepare_skill`: the demonstrations and the two models learned from them.
 - :func:`run_one`: a spec run into its :class:`RunFolder` (started, resumed, or reused when done).
-- :func:`make_skill_env`: the environment of a skill: the simulation's, or, for a skill
-  ``"metaworld:<task>"``, the Meta-World task's (:mod:`keyframe_lfd.adapters.metaworld`, whose
-  scripted expert is then the teacher).
+- :func:`make_skill_env`: the environment of a skill, made by the skill's backend
+  (:mod:`keyframe_lfd.backends`: our simulation's, or a Meta-World task's for
+  ``"metaworld:<task>"``), which also says who the teacher is.
 
 The methods (:data:`METHODS`): the paper's Algorithm 1 (``alg1``), Algorithm 1 that learns from
 its failures (``failure-aware``), and the black-box searches of :mod:`keyframe_lfd.baselines`
@@ -37,11 +37,12 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from keyframe_lfd import baselines, improve
+from keyframe_lfd.backends import Backend, backend_of
 from keyframe_lfd.baselines import METHODS as SEARCHES
 from keyframe_lfd.baselines import BaselineConfig, params_to_keyframes, run_baseline
 from keyframe_lfd.environment import Environment
 from keyframe_lfd.improve import ImproveConfig, self_improve
-from keyframe_lfd.layout import POSE, KeyframeLayout
+from keyframe_lfd.layout import KeyframeLayout
 from keyframe_lfd.models import TOL_PER_OBSERVATION, ActionModel, GoalModel, learn_models
 from keyframe_lfd.runfolder import CONFIG, RunFolder
 from keyframe_lfd.settings import parse_fields
@@ -281,10 +282,10 @@ class RunSpec:
         An explicit goal threshold ``tau_s``; calibrated from the demonstrations if None.
     experiment, variant : str
         The experiment and the line of it the run belongs to ("" for a run of its own).
-    metaworld : mapping
-        A Meta-World task's :class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` fields
-        changed from their defaults (e.g. ``{"frame_rule": "contact"}``); empty for our own
-        skills.
+    settings : mapping
+        The skill's backend's settings changed from their defaults (a Meta-World task's
+        :class:`~keyframe_lfd.backends.metaworld.MetaWorldConfig` fields, e.g.
+        ``{"frame_rule": "contact"}``); empty for our own skills, which have none.
     """
 
     skill: str
@@ -297,11 +298,11 @@ class RunSpec:
     threshold: float | None = None
     experiment: str = ""
     variant: str = ""
-    metaworld: Mapping[str, Any] = field(default_factory=dict)
+    settings: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         check_skill(self.skill)
-        _metaworld_config(self.skill, self.metaworld)  # validates the settings
+        self.backend.settings(self.skill, self.settings)  # validates the settings
         if not isinstance(self.config, ImproveConfig | BaselineConfig):
             raise ValueError(
                 f"config: expected an ImproveConfig or a BaselineConfig, got {self.config!r}"
@@ -309,6 +310,21 @@ class RunSpec:
         seed_streams(self.seed)  # validates the seed
         if isinstance(self.n_demos, bool) or int(self.n_demos) != self.n_demos or self.n_demos < 1:
             raise ValueError(f"n_demos: expected a positive integer, got {self.n_demos!r}")
+
+    @property
+    def backend(self) -> Backend:
+        """The backend the skill runs in (:func:`keyframe_lfd.backends.backend_of`)."""
+        return backend_of(self.skill)
+
+    def backend_settings(self) -> Any:
+        """The backend's settings with :attr:`settings` changed (None: it has none)."""
+        return self.backend.settings(self.skill, self.settings)
+
+    def make_env(self, camera: str | None = None) -> Any:
+        """The run's environment (:func:`make_skill_env`)."""
+        if camera is None:
+            return make_skill_env(self.skill, self.conditions, self.settings)
+        return make_skill_env(self.skill, self.conditions, self.settings, camera)
 
     @property
     def method(self) -> str:
@@ -349,7 +365,7 @@ class RunSpec:
             "variant": self.variant,
             "conditions": dataclasses.asdict(self.conditions),
             "world": _world(),
-            **_skill_environment(self.skill, self.metaworld),
+            **self.backend.record(self.skill, self.backend_settings()),
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -390,131 +406,38 @@ class RunSpec:
                 threshold=config.get("threshold"),
                 experiment=str(config.get("experiment", "")),
                 variant=str(config.get("variant", "")),
-                metaworld=_saved_metaworld(config),
+                settings=backend_of(config["skill"]).recorded_changes(config),
             )
         except (TypeError, ValueError) as exc:
             raise ValueError(f"{where}: {exc}") from None
 
 
 # ---------------------------------------------------------------------------------------- skills
-def _metaworld_task(skill: str) -> str | None:
-    """The Meta-World task of a skill ``"metaworld:<task>"``, None for the simulation's."""
-    from keyframe_lfd.adapters.metaworld import SKILL_PREFIX
-
-    return skill[len(SKILL_PREFIX) :] if skill.startswith(SKILL_PREFIX) else None
-
-
 def check_skill(skill: str) -> None:
-    """A skill that is neither registered nor a Meta-World task with a scripted policy raises
-    ``ValueError`` naming the known ones."""
-    task = _metaworld_task(skill)
-    if task is None:
-        from keyframe_lfd.sim.skills import get_skill
-
-        get_skill(skill)
-        return
-    from keyframe_lfd.adapters.metaworld import task_names
-
-    try:
-        known = task_names()
-    except ImportError as exc:
-        raise ValueError(
-            f"{skill}: Meta-World is not installed (pip install 'keyframe_lfd[metaworld]'): {exc}"
-        ) from None
-    if task not in known:
-        raise ValueError(
-            f"expected a Meta-World task with a scripted policy, got {task!r}; "
-            f"the tasks: {', '.join(sorted(known))}"
-        )
+    """A skill its backend does not know raises ``ValueError`` naming the known ones (an
+    unknown backend: the registered ones)."""
+    backend_of(skill).check_skill(skill)
 
 
 def make_skill_env(
     skill: str,
     conditions: Conditions = SIMULATION,
-    metaworld: Mapping[str, Any] | None = None,
+    settings: Mapping[str, Any] | None = None,
     camera: str | None = None,
 ) -> Any:
-    """The environment a skill runs in: :func:`keyframe_lfd.sim.make_env` under
-    ``conditions``, or the Meta-World task of ``"metaworld:<task>"`` with ``metaworld``'s
-    :class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` fields changed (its robot has no
-    conditions to change: anything but :data:`SIMULATION` raises ``ValueError``), filming from
-    Meta-World's ``camera`` if one is given (our own skills film their fixed side and overhead
-    views: a camera for them raises ``ValueError``)."""
-    task = _metaworld_task(skill)
-    config = _metaworld_config(skill, metaworld)
-    if task is None:
-        if camera is not None:
-            raise ValueError(
-                f"camera: Meta-World's cameras; {skill} films its side and overhead views"
-            )
-        from keyframe_lfd.sim import make_env
-
-        return make_env(skill, **conditions.env())
-    if conditions != SIMULATION:
-        raise ValueError(f"{skill}: Meta-World's Sawyer has no robot conditions, got {conditions}")
-    from keyframe_lfd.adapters.metaworld import make_env as make_metaworld_env
-
-    return make_metaworld_env(task, config, camera=camera)
-
-
-def _metaworld_config(skill: str, settings: Mapping[str, Any] | None) -> Any:
-    """The :class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` of a Meta-World skill
-    with ``settings`` changed (None for our own skills, which take none: ``ValueError``)."""
-    if _metaworld_task(skill) is None:
-        if settings:
-            raise ValueError(
-                f"metaworld: settings of a Meta-World task, and {skill!r} is not one; got "
-                f"{dict(settings)}"
-            )
-        return None
-    from keyframe_lfd.adapters.metaworld import MetaWorldConfig
-
-    return MetaWorldConfig.from_settings(settings)
-
-
-def _saved_metaworld(config: Mapping[str, Any]) -> dict[str, Any]:
-    """The Meta-World settings a run folder's ``config.json`` records, as the fields that
-    differ from today's defaults (a folder from before a field existed ran with its default)."""
-    from keyframe_lfd.adapters.metaworld import MetaWorldConfig
-
-    return MetaWorldConfig.recorded_changes(config.get("metaworld"))
-
-
-def _skill_environment(skill: str, settings: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """What a run's folder records of an environment not set by ``conditions``: a Meta-World
-    task's :class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` (the bad rule, the
-    execution: all its fields, ``settings`` changed) and Meta-World's version; nothing for the
-    simulation's skills."""
-    config = _metaworld_config(skill, settings)
-    if config is None:
-        return {}
-    from keyframe_lfd.adapters.metaworld import metaworld_version
-
-    return {
-        "metaworld": {
-            "config": dataclasses.asdict(config),
-            "version": metaworld_version(),
-        }
-    }
-
-
-def _skill_topology(skill: str) -> str:
-    """The HMM transitions of a skill's models: ergodic (the paper's), left-right for a
-    Meta-World task (:data:`keyframe_lfd.adapters.metaworld.TOPOLOGY`)."""
-    if _metaworld_task(skill) is None:
-        return "ergodic"
-    from keyframe_lfd.adapters.metaworld import TOPOLOGY
-
-    return TOPOLOGY
+    """The environment a skill runs in, made by its backend (:mod:`keyframe_lfd.backends`)
+    under ``conditions``, with ``settings``, the backend's settings changed, filming from
+    ``camera`` if one is given. A backend whose robot cannot run under ``conditions``, whose
+    settings have no such field, or that films only its own views raises ``ValueError``."""
+    backend = backend_of(skill)
+    config = backend.settings(skill, settings)
+    backend.check_conditions(skill, conditions)
+    return backend.make_env(skill, conditions, config, camera)
 
 
 def skill_layout(skill: str) -> KeyframeLayout:
     """The layout of a skill's action keyframes."""
-    if _metaworld_task(skill) is None:
-        return POSE
-    from keyframe_lfd.adapters.metaworld import LAYOUT
-
-    return LAYOUT
+    return backend_of(skill).layout(skill)
 
 
 # ---------------------------------------------------------------------------------------- set-up
@@ -541,20 +464,13 @@ def teacher_demos(
 ) -> list[Any]:
     """The scripted teacher's demonstrations of seed ``seed`` (its :attr:`SeedStreams.teacher`),
     under ``conditions`` (the simulation and the teacher's variation); ``env``, a simulation of
-    these conditions, is reused if given. For a Meta-World skill the teacher is the task's
-    scripted expert (:func:`keyframe_lfd.adapters.metaworld.expert_demos`)."""
+    these conditions, is reused if given. The skill's backend says who the teacher is (for a
+    Meta-World task, its scripted expert)."""
     own = env is None
     env = make_skill_env(skill, conditions) if own else env
     try:
-        if _metaworld_task(skill) is not None:
-            from keyframe_lfd.adapters.metaworld import expert_demos
-
-            return expert_demos(env, kind, n, rng=seed_streams(seed).teacher)
-        from keyframe_lfd.sim.teacher import generate_demos
-
-        return generate_demos(
-            skill, kind, n, rng=seed_streams(seed).teacher, env=env, config=conditions.teacher()
-        )
+        rng = seed_streams(seed).teacher
+        return backend_of(skill).teacher_demos(skill, kind, n, rng, env, conditions)
     finally:
         if own:
             env.close()
@@ -617,7 +533,7 @@ def prepare_skill(
         threshold=threshold,
         tol_per_observation=tol_per_observation,
         layout=skill_layout(skill),
-        topology=_skill_topology(skill),
+        topology=backend_of(skill).topology(skill),
     )
     action_demos = [np.asarray(d.action_keyframes) for d in demos]
     goal_demos = [np.asarray(d.goal_keyframes) for d in demos]
@@ -672,7 +588,7 @@ def run_one(
     started = folder.has_state()
     if started or folder.is_done():
         _check_world(folder)
-        _check_metaworld(folder, spec)
+        _check_settings(folder, spec)
     if resume is None and folder.is_done():
         return {**folder.summary(), "reused": True}
     if resume is True and not started:
@@ -694,12 +610,12 @@ def run_one(
         # the saved state and log are checked (the log cut back) before the simulation starts
         resume = baselines.resume_state if isinstance(spec.config, BaselineConfig) else None
         (resume or improve.resume_state)(folder.path, spec.config)
-        env = make_skill_env(spec.skill, spec.conditions, spec.metaworld)
+        env = spec.make_env()
     else:
         env = None
         if spec.demos is not None:  # the file is read (and checked) before the simulation starts
             setup = _prepare(spec, None)
-        env = make_skill_env(spec.skill, spec.conditions, spec.metaworld)
+        env = spec.make_env()
         setup = setup or _prepare(spec, env)
         goal, action = setup.goal_model, setup.action_model
         if progress:
@@ -753,17 +669,18 @@ def _check_world(folder: RunFolder) -> None:
         )
 
 
-def _check_metaworld(folder: RunFolder, spec: RunSpec) -> None:
-    """A run made with other Meta-World settings (:attr:`RunSpec.metaworld`) is neither reused
+def _check_settings(folder: RunFolder, spec: RunSpec) -> None:
+    """A run made with other backend settings (:attr:`RunSpec.settings`) is neither reused
     nor continued: its results are not ``spec``'s."""
-    config = _metaworld_config(spec.skill, spec.metaworld)
-    if config is None or not folder.file(CONFIG).is_file():
+    if not folder.file(CONFIG).is_file():
         return
-    saved, wanted = _saved_metaworld(folder.config()), config.changed()
+    backend = spec.backend
+    saved = backend.recorded_changes(folder.config())
+    wanted = backend.recorded_changes(backend.record(spec.skill, spec.backend_settings()))
     if saved != wanted:
         raise ValueError(
-            f"{folder.file(CONFIG)}: a run with the Meta-World settings {saved}, not {wanted}; "
-            "choose another --out, or delete the run folder to run it again"
+            f"{folder.file(CONFIG)}: a run with the {spec.skill} settings {saved}, not "
+            f"{wanted}; choose another --out, or delete the run folder to run it again"
         )
 
 

@@ -54,6 +54,7 @@ __all__ = [
     "RunFolder",
     "RunWriter",
     "load_model",
+    "monitored_executions",
 ]
 
 CONFIG = "config.json"
@@ -188,6 +189,10 @@ class RunFolder:
         """The log's execution records (``"iteration"``)."""
         return [r for r in self.log() if r.get("type") == "iteration"]
 
+    def monitored(self) -> list[dict[str, Any]]:
+        """The log's judged executions (:func:`monitored_executions`)."""
+        return monitored_executions(self.log())
+
     def episodes(self) -> list[dict[str, Any]]:
         """The summary's episode records, episode 0 (the initial model) first."""
         return metrics.episodes(self.summary())
@@ -233,6 +238,18 @@ class RunFolder:
     def save_model(self, model: _Saveable, name: str) -> None:
         _crash_hook(self.path)
         model.save(self.model_path(name))
+
+
+def monitored_executions(records: list[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """Every execution of a run's log that the goal model judged and the oracle scored: its
+    sampled executions (``"iteration"`` records) and each episode's evaluations, in order.
+
+    An execution without a verdict ``g`` or an ``oracle`` (a real robot's, say) is left out."""
+    out = []
+    for rec in records:
+        items = [rec] if rec.get("type") == "iteration" else rec.get("evaluation", [])
+        out += [it for it in items if it.get("oracle") is not None and it.get("g") is not None]
+    return out
 
 
 def load_model(cls: Any, path: str | os.PathLike) -> Any:

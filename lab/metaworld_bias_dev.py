@@ -18,7 +18,6 @@ Prints one line per run (the oracle's success per episode) and writes the rows a
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -38,12 +37,13 @@ def run(task: str, seed: int, rule: str) -> dict:
     row: dict = {"task": task, "seed": seed, "rule": rule}
     t0 = time.perf_counter()
     try:
-        env.config = dataclasses.replace(
-            env.config,
+        env.config = env.config.replace(
             bias_rule=which,
             bias=float(bias),
             bias_jitter=float(jitter),
-            bias_direction=direction[0] if direction else env.config.bias_direction,
+            bias_direction=direction[0]
+            if direction
+            else env.config.to_settings()["bias_direction"],
         )
         setup = prepare_skill(skill, "bad", 10, seed, env=env)
         config = ImproveConfig(**{**_ROBOT_RUN, "n_eval": METAWORLD_EVALUATIONS})

@@ -20,7 +20,6 @@ without executing again.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
@@ -49,8 +48,8 @@ def executions(task: str, seed: int, samples: int, scale: float, rule: str) -> d
     skill = "metaworld:" + task
     env = make_skill_env(skill)
     try:
-        env.config = dataclasses.replace(
-            env.config, bias_rule=which, bias=float(bias), bias_jitter=float(jitter)
+        env.config = env.config.replace(
+            bias_rule=which, bias=float(bias), bias_jitter=float(jitter)
         )
         out: dict = {"Q": [], "oracle": [], "kind": []}
         for kind in ("good", "bad"):

@@ -68,7 +68,6 @@ def screen(
     biases: tuple[float, ...] = (),
     overrides: dict | None = None,
 ) -> dict:
-    import dataclasses
 
     from keyframe_lfd.environment import attempt
     from keyframe_lfd.run import make_skill_env, prepare_skill
@@ -79,11 +78,11 @@ def screen(
     t0 = time.perf_counter()
     try:
         if overrides:
-            env.config = dataclasses.replace(env.config, **overrides)
+            env.config = env.config.replace(**overrides)
         base = env.config
         for kind in ("good", "bad", *(f"bad@{b}" for b in biases)):
             if "@" in kind:
-                env.config = dataclasses.replace(base, bias=float(kind.split("@")[1]))
+                env.config = base.replace(bias=float(kind.split("@")[1]))
             setup = prepare_skill(skill, kind.split("@")[0], 10, seed, env=env)
             env.config = base
             rng = np.random.default_rng([seed, 1])

@@ -162,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
             correct["otsu"] = int(np.sum((ll > tau) == oracle))
         if variants:
             idx = [i for i, it in enumerate(items) if it["log_likelihood"] is not None]
-            config = MetaWorldConfig(**spec["metaworld"]["config"])
+            config = MetaWorldConfig.from_settings(spec["metaworld"]["config"])
             Q = _executions_again(task, [items[i] for i in idx], config)
             again = np.array([goal.log_likelihood(q) for q in Q])
             np.testing.assert_allclose(again, ll[idx], rtol=1e-9)

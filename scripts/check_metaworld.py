@@ -33,7 +33,7 @@ def check(cond: bool, what: str) -> None:
 
 def main() -> int:
     warnings.filterwarnings("ignore", module="metaworld")  # its policies warn on clipped gains
-    from keyframe_lfd.adapters import metaworld as mw
+    from keyframe_lfd.backends import metaworld as mw
     from keyframe_lfd.models import learn_models
     from keyframe_lfd.run import RunSpec, method_config, run_one
 

@@ -597,7 +597,7 @@ def test_a_metaworld_skill_needs_meta_world_installed():
 
 
 def test_check_skill_names_the_meta_world_tasks_it_knows(fake_metaworld, monkeypatch):
-    from keyframe_lfd.adapters import metaworld as mw
+    from keyframe_lfd.backends import metaworld as mw
 
     monkeypatch.setattr(mw, "task_names", lambda: ["z-task", "fake-pick-place"])
     run.check_skill("metaworld:z-task")
@@ -613,7 +613,7 @@ def test_check_skill_names_the_meta_world_tasks_it_knows(fake_metaworld, monkeyp
 
 
 def test_a_skills_layout_and_topology():
-    from keyframe_lfd.adapters import metaworld as mw
+    from keyframe_lfd.backends import metaworld as mw
     from keyframe_lfd.layout import POSE
 
     assert run.skill_layout("close-box") == POSE and run.skill_layout("pour") == POSE
@@ -646,7 +646,7 @@ def test_the_simulations_environment_is_made_under_the_conditions(monkeypatch):
 
 
 def test_a_meta_world_environment_gets_its_task_settings_and_camera(fake_metaworld, monkeypatch):
-    from keyframe_lfd.adapters import metaworld as mw
+    from keyframe_lfd.backends import metaworld as mw
 
     made = []
     monkeypatch.setattr(mw, "make_env", lambda *args, **kw: made.append((args, kw)) or "env")
@@ -654,7 +654,7 @@ def test_a_meta_world_environment_gets_its_task_settings_and_camera(fake_metawor
     assert got == "env"
     run.make_skill_env("metaworld:fake-pick-place")
     assert made == [
-        (("fake-pick-place", mw.MetaWorldConfig(bias=0.05)), {"camera": "c"}),
+        (("fake-pick-place", mw.MetaWorldConfig().replace(bias=0.05)), {"camera": "c"}),
         (("fake-pick-place", mw.MetaWorldConfig()), {"camera": None}),
     ]
     with pytest.raises(ValueError) as exc:
@@ -666,12 +666,12 @@ def test_a_meta_world_environment_gets_its_task_settings_and_camera(fake_metawor
 
 
 def test_a_meta_world_specs_metadata_records_all_its_settings(fake_metaworld):
-    from keyframe_lfd.adapters import metaworld as mw
+    from keyframe_lfd.backends import metaworld as mw
 
     spec = RunSpec("metaworld:fake-pick-place", settings={"bias": 0.05, "success": "end"})
     recorded = spec.metadata()["metaworld"]
     assert recorded == {
-        "config": dataclasses.asdict(mw.MetaWorldConfig(bias=0.05, success="end")),
+        "config": mw.MetaWorldConfig().replace(bias=0.05, success="end").to_settings(),
         "version": mw.metaworld_version(),
     }
     assert "metaworld" not in RunSpec("pour").metadata()
@@ -737,7 +737,7 @@ def test_teacher_demos_close_their_environment_when_the_teacher_fails(monkeypatc
 
 
 def test_a_meta_world_skills_teacher_is_its_expert(fake_metaworld, monkeypatch):
-    from keyframe_lfd.adapters import metaworld as mw
+    from keyframe_lfd.backends import metaworld as mw
 
     calls = []
 
@@ -848,7 +848,7 @@ def test_prepare_skill_learns_a_files_demonstrations_of_the_skill(tmp_path, monk
 
 def test_prepare_skill_refuses_a_file_of_no_or_other_demonstrations(tmp_path, learned):
     from keyframe_lfd import dataset
-    from keyframe_lfd.adapters import metaworld as mw
+    from keyframe_lfd.backends import metaworld as mw
 
     rng = np.random.default_rng(2)
     empty = dataset.save(tmp_path / "empty.h5", [], skill="close-box")
@@ -1235,7 +1235,7 @@ def test_final_keyframes_of_a_search_are_its_last_mean(tmp_path):
     want = np.array([[1, 2, 3, *ref[0]], [4, 5, 6, *ref[1]]])
     np.testing.assert_allclose(run.final_keyframes(tmp_path), want, atol=1e-12)
     # a layout without orientation: the parameters are the keyframes
-    from keyframe_lfd.adapters import metaworld as mw
+    from keyframe_lfd.backends import metaworld as mw
 
     write_json(
         tmp_path / "state.json",

@@ -8,7 +8,6 @@ and its films come from one of Meta-World's own cameras. Needs the ``metaworld``
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -25,7 +24,7 @@ FILM_STRIDE = 4
 
 
 def _mw() -> Any:
-    from keyframe_lfd.adapters import metaworld
+    from keyframe_lfd.backends import metaworld
 
     return metaworld
 
@@ -94,7 +93,7 @@ class MetaWorldBackend:
     def record(self, skill: str, settings: Any) -> dict[str, Any]:
         return {
             "metaworld": {
-                "config": dataclasses.asdict(settings),
+                "config": settings.to_settings(),
                 "version": _mw().metaworld_version(),
             }
         }

@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT / "src"))
 from keyframe_lfd.metrics import wilson_interval  # noqa: E402
 
 # the reports' own formatting, so that the README's tables read as the reports do
-from keyframe_lfd.report import num, num_ci, pct, pct_ci  # noqa: E402
+from keyframe_lfd.report.format import num, num_ci, pct, pct_ci  # noqa: E402
 
 
 def wall_time(s: dict) -> str:

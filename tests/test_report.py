@@ -262,6 +262,52 @@ def test_cli_report(tmp_path, capsys):
     assert err.startswith("error: ") and err.count("\n") == 1 and "not a run folder" in err
 
 
+# ------------------------------------------------------------------ the paper's rows, a backend's
+def test_the_paper_beside_a_run_is_looked_up_by_skill_and_kind():
+    from keyframe_lfd.report.run import paper_for_run
+
+    assert paper_for_run("close-box", "good", True)[0] == (
+        "initial success (good model, Fig. 7)",
+        "100%",
+    )
+    assert paper_for_run("close-box", "bad", True)[0][1] == "40%"
+    robot = paper_for_run("close-box", "bad-robot", False)
+    assert [what for what, _ in robot] == [
+        "initial success (robot, bad model, Fig. 8)",
+        "outcome (Fig. 8)",
+        "goal-model recognition accuracy",
+    ]
+    assert paper_for_run("pour", "bad", True)[1] == (
+        "episodes to a successful model (adaptive, Fig. 8)",
+        "3",
+    )
+    assert paper_for_run("pour", "good", False)[1][1] == "4"
+    assert paper_for_run("pour", "bad", True)[2] == ("goal-model recognition accuracy", "91%")
+    assert paper_for_run("metaworld:box-close-v3", "bad", True) == []
+
+
+def test_a_backends_record_is_in_the_settings_only_when_it_recorded_one():
+    from keyframe_lfd.report.run import _backend_settings
+
+    assert _backend_settings("close-box", {"skill": "close-box"}) == []
+    assert _backend_settings("metaworld:box-close-v3", {}) == []
+    record = {"metaworld": {"config": {}, "version": "3.1.1"}}
+    assert _backend_settings("metaworld:box-close-v3", record) == [
+        ["Meta-World", "3.1.1"],
+        ["Meta-World settings changed", "none"],
+    ]
+
+
+def test_the_formatters():
+    from keyframe_lfd.report import num, num_ci, pct, pct_ci, rate
+
+    assert (pct(0.8), pct(None), pct(float("nan"))) == ("80%", "-", "-")
+    assert (num(None), num(float("inf")), num(0.5, ".2f")) == ("-", "never", "0.50")
+    assert pct_ci(0.8, (0.49, 0.94)) == "80% (49-94%)" and pct_ci(0.8, (0.8, 0.8)) == "80%"
+    assert num_ci(6, (4, None)) == "6 (4-never)"
+    assert rate(17, 20) == "85% (64-95%), 17/20" and rate(0, 0) == "-"
+
+
 # ------------------------------------------------------------------ every image and video decodes
 def _decode(data: bytes, suffix: str) -> tuple[tuple[int, int], int]:
     """(width, height) and the number of frames of an image or video, every frame decoded:

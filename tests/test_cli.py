@@ -16,7 +16,8 @@ import pytest
 
 from keyframe_lfd import dataset as ds
 from keyframe_lfd import run
-from keyframe_lfd.cli import _episode_line, build_parser, main
+from keyframe_lfd.cli import build_parser, main
+from keyframe_lfd.cli.improve import _episode_line
 from keyframe_lfd.models import ActionModel, GoalModel
 from keyframe_lfd.run import Setup
 from test_dataset import make_demo
@@ -311,7 +312,7 @@ def test_resume_with_other_settings_is_refused(fake_world, crashed, capsys):
 
 
 def test_defaults_are_the_papers_robot_parameters():
-    from keyframe_lfd.cli import _given_config
+    from keyframe_lfd.cli.improve import _given_config
     from keyframe_lfd.improve import ImproveConfig
 
     args = build_parser().parse_args(["improve"])

@@ -10,7 +10,9 @@ script compares, for every run (variant x seed) present in both folders:
 
 It prints one line per run and a verdict, and exits 1 if anything differs (for continuous
 values it also prints the largest difference, to tell rounding from a different run). Keys the
-renovation renamed (:data:`RENAMED`) are compared under their new names.
+renovation renamed (:data:`RENAMED`) are compared under their new names, and runs by their
+folders' slug names (issue 44), so that a folder of display-named runs compares with one of
+slug-named runs.
 
 Usage::
 
@@ -24,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -46,13 +49,25 @@ def _renamed(x: Any) -> Any:
     return x
 
 
+def slug(name: str) -> str:
+    """A variant's run-folder name (issue 44; :func:`keyframe_lfd.slug.slug`, copied so that
+    this script runs beside any version of the library)."""
+    return re.sub(r"[^a-z0-9.]+", "-", name.lower().replace("=", "")).strip("-.")
+
+
 def _runs(folder: Path) -> dict[str, dict[str, Any]]:
+    """The runs of ``folder``'s summary by their slug name (``<slug>/seed_NNN``), whether its run
+    folders are named by slugs or, as before issue 44, by display names."""
     summary = _renamed(json.loads((folder / "summary.json").read_text()))
-    return {
-        f"{name}/seed_{run['seed']:03d}": run
-        for name, variant in summary["variants"].items()
-        for run in variant["runs"]
-    }
+    out = {}
+    for name, variant in summary["variants"].items():
+        on_disk = name if (folder / "runs" / name).is_dir() else slug(name)
+        for run in variant["runs"]:
+            out[f"{slug(name)}/seed_{run['seed']:03d}"] = {
+                **run,
+                "_log": folder / "runs" / on_disk / f"seed_{run['seed']:03d}" / "log.jsonl",
+            }
+    return out
 
 
 def _diff(a: Any, b: Any, path: str, out: list[tuple[str, float]]) -> None:
@@ -70,8 +85,7 @@ def _diff(a: Any, b: Any, path: str, out: list[tuple[str, float]]) -> None:
         out.append((path, math.inf))
 
 
-def _log(folder: Path, name: str) -> list[dict[str, Any]]:
-    path = folder / "runs" / name / "log.jsonl"
+def _log(path: Path) -> list[dict[str, Any]]:
     return [_renamed(json.loads(line)) for line in path.read_text().splitlines() if line.strip()]
 
 
@@ -88,7 +102,7 @@ def compare(before: Path, after: Path) -> bool:
         for key in CURVES:
             _diff(a[name].get(key), b[name].get(key), key, curve_diffs)
         log_diffs: list[tuple[str, float]] = []
-        la, lb = _log(before, name), _log(after, name)
+        la, lb = _log(a[name]["_log"]), _log(b[name]["_log"])
         if len(la) != len(lb):
             log_diffs.append((f"log length {len(la)} != {len(lb)}", math.inf))
         for i, (x, y) in enumerate(zip(la, lb, strict=False)):

@@ -9,13 +9,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from keyframe_lfd.experiments import (
-    EXPERIMENTS,
-    _aggregate,
-    _read_logs,
-    _recognition_table,
-    run_experiment,
-)
+from keyframe_lfd.experiments import EXPERIMENTS, run_experiment
+from keyframe_lfd.experiments.analysis import aggregate, read_logs, recognition_table
 from keyframe_lfd.improve import step_size
 from keyframe_lfd.metrics import episodes_to_reach
 from keyframe_lfd.run import SIMULATION
@@ -61,7 +56,7 @@ def test_aggregate_medians_by_hand():
         fake_result("a", 2, [0.4, 0.5, 0.5, 0.5]),  # never
         {"status": "error", "spec": {"variant": "a", "seed": 3}, "error": "boom"},
     ]
-    v = _aggregate(results)["a"]
+    v = aggregate(results)["a"]
     assert [r["episode_first_80_oracle"] for r in v["runs"]] == [2, 1, None]
     assert v["median_episode_first_80_oracle"] == 2.0
     assert v["seeds_reaching_80_within_10"] == 2
@@ -79,7 +74,7 @@ def test_a_lucky_evaluation_is_first_but_not_held(tmp_path):
     results = [fake_result("a", 0, [0.2, 0.8, 0.0, 0.8, 0.9])]
     for r in results:
         r["config"] = {"n_eval": 10}
-    v = _aggregate(results)["a"]
+    v = aggregate(results)["a"]
     (run,) = v["runs"]
     assert (run["episode_first_80_oracle"], run["episode_held_80_oracle"]) == (1, 3)
     assert (v["median_episode_first_80_oracle"], v["median_episode_held_80_oracle"]) == (1, 3)
@@ -114,7 +109,7 @@ def test_aggregate_counts_samples_from_the_logs(tmp_path):
         recs.append({"type": "episode", "evaluation": [{"oracle": True, "g": 1}]})
         (run / "log.jsonl").write_text("".join(json.dumps(x) + "\n" for x in recs))
         results.append(r)
-    v = _aggregate(results, _read_logs(tmp_path, results))["a"]
+    v = aggregate(results, read_logs(tmp_path, results))["a"]
     assert [r["samples"] for r in v["runs"]] == [
         {"n": 3, "oracle_successes": 2, "goal_accepted": 1},
         {"n": 2, "oracle_successes": 0, "goal_accepted": 2},
@@ -125,7 +120,7 @@ def test_aggregate_counts_samples_from_the_logs(tmp_path):
     assert v["median_sample_goal_accepted"] == 1.0
     assert v["seeds_forgetting_user_data"] == 2
     assert v["median_episode_forgotten"] == 2.0
-    assert "median_samples" not in _aggregate(results)["a"]  # without logs: no counts
+    assert "median_samples" not in aggregate(results)["a"]  # without logs: no counts
 
 
 def test_recognition_counts_by_hand(tmp_path):
@@ -145,7 +140,7 @@ def test_recognition_counts_by_hand(tmp_path):
     ]
     (run / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
     res = [{"status": "ok", "spec": {"skill": "close-box", "name": "close-box/seed_000"}}]
-    t = _recognition_table(res, _read_logs(tmp_path, res))["close-box"]
+    t = recognition_table(res, read_logs(tmp_path, res))["close-box"]
     assert (t["tp"], t["fn"], t["tn"], t["fp"], t["n"]) == (2, 1, 1, 1, 5)
     assert t["accuracy"] == pytest.approx(3 / 5)
     assert t["precision"] == pytest.approx(2 / 3)
@@ -175,7 +170,7 @@ def test_the_best_threshold_is_per_seeds_goal_model_across_its_runs(tmp_path):
         ]
         (tmp_path / name / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
         res.append({"status": "ok", "spec": {"skill": "s", "name": name, "seed": seed}})
-    t = _recognition_table(res, _read_logs(tmp_path, res))["s"]
+    t = recognition_table(res, read_logs(tmp_path, res))["s"]
     assert t["n"] == 7
     # seed 0: a threshold in (3, 4) is right on all 5; seed 1: 1 of 2 at best
     assert t["best_threshold_accuracy"] == pytest.approx(6 / 7)
@@ -186,7 +181,7 @@ def test_the_best_threshold_is_per_seeds_goal_model_across_its_runs(tmp_path):
         name = f"{variant}/seed_{seed:03d}"
         recs = [{"type": "iteration", "g": 0, "oracle": o, "log_likelihood": ll} for ll, o in its]
         (tmp_path / name / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
-    t = _recognition_table(res, _read_logs(tmp_path, res))["s"]
+    t = recognition_table(res, read_logs(tmp_path, res))["s"]
     # seed 0 sorted: None F, 3 F, 4 F, 4.5 T, 5 F: best is 4 (reject all but 4.5, or all)
     assert t["best_threshold_accuracy"] == pytest.approx((4 + 1) / 7)
 
@@ -267,7 +262,7 @@ def test_a_second_invocation_reuses_done_runs_and_says_so(tmp_path):
 
 
 def test_reused_runs_recall_the_wall_time_the_earlier_summary_recorded():
-    from keyframe_lfd.experiments import _recall_wall_times
+    from keyframe_lfd.experiments.runner import _recall_wall_times
 
     before = {"variants": {"v": {"runs": [{"seed": 0, "wall_time_s": 12.5}, {"seed": 1}]}}}
     results = [
@@ -284,12 +279,13 @@ def test_reused_runs_recall_the_wall_time_the_earlier_summary_recorded():
 def test_improve_seed_n_is_experiment_seed_n(tmp_path):
     """``keyframe-lfd improve --seed N`` runs exactly what seed N of an experiment runs."""
     from keyframe_lfd.cli import main
-    from keyframe_lfd.experiments import EXPERIMENTS, _specs, run_in_worker
+    from keyframe_lfd.experiments import EXPERIMENTS, run_in_worker
+    from keyframe_lfd.experiments.definition import specs
     from keyframe_lfd.improve import read_log
 
     tiny = {"n_episodes": 1, "n_iterations": 2, "n_eval": 2}
     (variant,) = [v for v in EXPERIMENTS["fig8"](tiny) if v.name == "close-box adaptive"]
-    (spec,) = _specs("fig8", [variant], [3])
+    (spec,) = specs("fig8", [variant], [3])
     assert run_in_worker(spec, tmp_path / "experiment")["status"] == "ok"
     cfg = spec.config
     argv = ["improve", "--skill", spec.skill, "--kind", spec.kind, "--seed", "3", "--no-video"]
@@ -304,7 +300,8 @@ def test_improve_seed_n_is_experiment_seed_n(tmp_path):
     assert len(experiment_log) == 2 + 2  # iterations and episode records of episodes 0 and 1
     assert read_log(tmp_path / "improve" / "log.jsonl") == experiment_log
     # `render --seed 3` (same skill, kind, conditions) shows that run's initial model
-    from keyframe_lfd.cli import _models, build_parser
+    from keyframe_lfd.cli import build_parser
+    from keyframe_lfd.cli.options import _models
     from keyframe_lfd.models import ActionModel
     from keyframe_lfd.run import ROBOT
 
@@ -324,7 +321,7 @@ def _write_log(tmp_path, name, records):
 
 
 def test_verdicts_by_outcome_and_pose_errors_by_hand(tmp_path):
-    from keyframe_lfd.experiments import _pose_errors, _verdicts_by_outcome
+    from keyframe_lfd.experiments.analysis import pose_errors, verdicts_by_outcome
     from keyframe_lfd.sim.skills import get_skill
 
     its = [
@@ -343,19 +340,19 @@ def test_verdicts_by_outcome_and_pose_errors_by_hand(tmp_path):
             "spec": {"skill": "pour", "variant": "pour adaptive", "name": "pour adaptive/seed_000"},
         }
     ]
-    rows = _verdicts_by_outcome(res, _read_logs(tmp_path, res), None, get_skill("pour").outcome)
+    rows = verdicts_by_outcome(res, read_logs(tmp_path, res), None, get_skill("pour").outcome)
     assert rows == [
         {"bin": "0-4", "n": 1, "accepted": 0, "oracle": 0},
         {"bin": "15-17", "n": 1, "accepted": 1, "oracle": 0},
         {"bin": "24-26", "n": 1, "accepted": 1, "oracle": 1},
     ]
-    e = _pose_errors(res, _read_logs(tmp_path, res))["pour"]
+    e = pose_errors(res, read_logs(tmp_path, res))["pour"]
     assert e["n"] == 3 and e["mm_mean"] == pytest.approx(12.0) and e["mm_max"] == 14.0
     assert e["deg_mean"] is None  # a symmetric object: no yaw
 
 
 def test_verdicts_by_lid_angle_bin_the_edges_half_open(tmp_path):
-    from keyframe_lfd.experiments import _verdicts_by_outcome
+    from keyframe_lfd.experiments.analysis import verdicts_by_outcome
     from keyframe_lfd.sim.skills import get_skill
 
     angles = [-0.2, 9.99, 10.0, 12.5, 14.9, 119.0]  # -0.2: pressed a little past the stop
@@ -370,9 +367,7 @@ def test_verdicts_by_lid_angle_bin_the_edges_half_open(tmp_path):
             "spec": {"skill": "close-box", "variant": "v", "name": "close-box adaptive/seed_000"},
         }
     ]
-    rows = _verdicts_by_outcome(
-        res, _read_logs(tmp_path, res), None, get_skill("close-box").outcome
-    )
+    rows = verdicts_by_outcome(res, read_logs(tmp_path, res), None, get_skill("close-box").outcome)
     assert [(r["bin"], r["n"], r["accepted"], r["oracle"]) for r in rows] == [
         ("0-5", 1, 1, 1),
         ("5-10", 1, 1, 1),
@@ -392,7 +387,8 @@ def test_outcome_bins_refuse_empty_or_reversed_bins():
 
 
 def test_ablation_rows_compare_the_same_seeds():
-    from keyframe_lfd.experiments import Variant, _ablation_table
+    from keyframe_lfd.experiments import Variant
+    from keyframe_lfd.experiments.fig8 import ablation_table
     from keyframe_lfd.run import ROBOT
 
     def runs(finals):
@@ -411,9 +407,9 @@ def test_ablation_rows_compare_the_same_seeds():
         "close-box adaptive, stiff arm": {"runs": runs([0.1, 0.2, 0.3]), "errors": []},
     }
     for v in variants.values():
-        from keyframe_lfd.experiments import _aggregate_runs
+        from keyframe_lfd.experiments.analysis import aggregate_runs
 
-        _aggregate_runs(v)
+        aggregate_runs(v)
     defs = [
         Variant(
             "close-box adaptive, stiff arm",
@@ -425,7 +421,7 @@ def test_ablation_rows_compare_the_same_seeds():
             max_seeds=3,
         )
     ]
-    rows = _ablation_table(variants, defs, {})
+    rows = ablation_table(variants, defs, {})
     assert [r["condition"] for r in rows] == ["all", "stiff arm"]
     # "all" is the full variant on the ablation's 3 seeds only: 1.0, 0.9, 0.8
     assert rows[0]["seeds"] == 3 and rows[0]["median_final_oracle"] == pytest.approx(0.9)
@@ -458,12 +454,13 @@ def test_fig8_variants_run_under_robot_conditions_and_change_each():
 
 
 def test_conditions_and_variant_selection():
-    from keyframe_lfd.experiments import EXPERIMENTS, _select
+    from keyframe_lfd.experiments import EXPERIMENTS
+    from keyframe_lfd.experiments.definition import select
     from keyframe_lfd.run import Conditions
 
     c = Conditions.parse("robot=stiff,teacher_scale=2,self_filter=false")
     assert c == {"robot": "stiff", "teacher_scale": 2.0, "self_filter": False}
-    picked = _select(EXPERIMENTS["fig8"]({}), "close-box adaptive", {"robot": "stiff"})
+    picked = select(EXPERIMENTS["fig8"]({}), "close-box adaptive", {"robot": "stiff"})
     names = {v.name for v in picked}
     assert "close-box adaptive" in names and "close-box adaptive, compliant arm" in names
     assert all(not v.name.startswith("pour") for v in picked)
@@ -472,18 +469,19 @@ def test_conditions_and_variant_selection():
     arm = next(v for v in picked if v.name.endswith("compliant arm"))
     assert arm.conditions.robot == "compliant" and arm.conditions.self_filter
     with pytest.raises(ValueError, match="unknown"):
-        _select(EXPERIMENTS["fig8"]({}), None, {"arm": "soft"})
-    assert [v.name for v in _select(EXPERIMENTS["fig8"]({}), "^pour adaptive$", None)] == [
+        select(EXPERIMENTS["fig8"]({}), None, {"arm": "soft"})
+    assert [v.name for v in select(EXPERIMENTS["fig8"]({}), "^pour adaptive$", None)] == [
         "pour adaptive"
     ]
     with pytest.raises(ValueError, match="no variant"):
-        _select(EXPERIMENTS["fig8"]({}), "juggle", None)
+        select(EXPERIMENTS["fig8"]({}), "juggle", None)
 
 
 # ------------------------------------------------------------------------ baselines experiment
 def test_baselines_variants_share_the_bad_models_and_budgets():
     from keyframe_lfd.baselines import BaselineConfig
-    from keyframe_lfd.experiments import EXPERIMENTS, _specs
+    from keyframe_lfd.experiments import EXPERIMENTS
+    from keyframe_lfd.experiments.definition import specs
     from keyframe_lfd.improve import ImproveConfig
     from keyframe_lfd.run import ROBOT, SIMULATION, method_config
 
@@ -520,15 +518,15 @@ def test_baselines_variants_share_the_bad_models_and_budgets():
     fig7 = {v.name: v for v in EXPERIMENTS["fig7"]({})}["bad a=0.5 w=10"]
     assert {**fig7.config, "adaptive": True, "evaluation": "mean"} == variants[0].config
     # one seed, one set of demonstrations: every spec of a setting has the same skill, kind, seed
-    specs = _specs("baselines", variants[:6], [3])
-    assert [isinstance(s.config, ImproveConfig) for s in specs] == [True] * 2 + [False] * 4
-    assert [s.method for s in specs] == ["alg1", "failure-aware", "cma-es", "pi-bb", "power"] + [
+    runs = specs("baselines", variants[:6], [3])
+    assert [isinstance(s.config, ImproveConfig) for s in runs] == [True] * 2 + [False] * 4
+    assert [s.method for s in runs] == ["alg1", "failure-aware", "cma-es", "pi-bb", "power"] + [
         "cma-es"
     ]
-    assert {(s.skill, s.kind, s.seed, s.conditions) for s in specs} == {
+    assert {(s.skill, s.kind, s.seed, s.conditions) for s in runs} == {
         ("close-box", "bad", 3, SIMULATION)
     }
-    assert specs[2].n_episodes == 20 and specs[0].n_episodes == 20
+    assert runs[2].n_episodes == 20 and runs[0].n_episodes == 20
     # overrides reach the baselines as updates, rollouts and evaluations
     small = EXPERIMENTS["baselines"]({"n_episodes": 2, "n_iterations": 3, "n_eval": 1}, clipped=())
     assert len(small) == 3 * 5
@@ -544,7 +542,8 @@ def test_baselines_variants_share_the_bad_models_and_budgets():
 
 
 def test_baselines_table_and_ratios_by_hand():
-    from keyframe_lfd.experiments import EXPERIMENTS, _baselines_summary
+    from keyframe_lfd.experiments import EXPERIMENTS
+    from keyframe_lfd.experiments.baselines import baselines_summary
 
     defs = [v for v in EXPERIMENTS["baselines"]({}) if v.name.startswith("fig8 pour")]
     curves = {  # oracle success by update (index 0: the start), 4 seeds
@@ -573,7 +572,7 @@ def test_baselines_table_and_ratios_by_hand():
         }
         for s in range(2)
     ]
-    out = _baselines_summary(variants, defs, results)
+    out = baselines_summary(variants, defs, results)
     rows = {r["method"]: r for r in out["baselines"]}
     assert set(rows) == {"alg1", "alg1 failure-aware", "cma-es"}  # variants that ran
     alg1 = rows["alg1"]
@@ -601,11 +600,11 @@ def test_baselines_table_and_ratios_by_hand():
 
 
 def test_ratio_of_medians_with_runs_beyond_the_budget():
-    from keyframe_lfd.experiments import _ratio
+    from keyframe_lfd.experiments.baselines import ratio
 
-    assert _ratio(10.0, 40.0, 50)["ratio"] == 0.25
-    assert _ratio(None, 20.0, 50) == {"ratio": None, "bound": ">", "text": "> 2.50"}
-    assert _ratio(None, None, 50)["ratio"] is None
+    assert ratio(10.0, 40.0, 50)["ratio"] == 0.25
+    assert ratio(None, 20.0, 50) == {"ratio": None, "bound": ">", "text": "> 2.50"}
+    assert ratio(None, None, 50)["ratio"] is None
 
 
 @pytest.mark.slow
@@ -633,7 +632,7 @@ def test_baselines_experiment_ray_local_gives_the_process_pool_summary(tmp_path)
 # ------------------------------------------------------------------ a worker that dies
 #: One run of fig8 (robot conditions), small: killed mid-run, it must end as the uninterrupted.
 KILL_TINY = dict(seeds=[0], only=r"^close-box adaptive$", n_episodes=2, n_iterations=2, n_eval=2)
-KILLED_RUN = "close-box adaptive/seed_000"
+KILLED_RUN = "close-box-adaptive/seed_000"
 #: The run folder's writes: config and log (1), the goal and initial models (2, 3); episode 0's
 #: log line, model, state, summary (4-7); iteration 1's log line and state (8, 9); iteration 2's
 #: log line (10) and state (11). Killed before write 11: iteration 2 is in the log, not in the
@@ -702,17 +701,18 @@ def test_a_killed_ray_worker_costs_its_run_a_restart_not_the_experiment(
 def test_a_run_that_keeps_killing_its_worker_is_an_error_and_the_others_finish(
     tmp_path, monkeypatch
 ):
-    from keyframe_lfd.experiments import _specs, run_specs
+    from keyframe_lfd.experiments import run_specs
+    from keyframe_lfd.experiments.definition import specs
     from keyframe_lfd.runfolder import CRASH_AT_WRITE
 
     tiny = {"n_episodes": 1, "n_iterations": 2, "n_eval": 1}
     names = ("close-box adaptive", "close-box non-adaptive")
     variants = [v for v in EXPERIMENTS["fig8"](tiny) if v.name in names]
-    specs = _specs("fig8", variants, [0])
+    runs = specs("fig8", variants, [0])
     monkeypatch.setenv(CRASH_AT_WRITE, f"{KILLED_RUN}@{KILL_AT_WRITE}")
-    results = run_specs(specs, tmp_path, workers=2, show_progress=False, max_restarts=0)
+    results = run_specs(runs, tmp_path, workers=2, show_progress=False, max_restarts=0)
     by_name = {r["spec"]["name"]: r for r in results}
-    killed, other = by_name[KILLED_RUN], by_name["close-box non-adaptive/seed_000"]
+    killed, other = by_name[KILLED_RUN], by_name["close-box-non-adaptive/seed_000"]
     assert killed["status"] == "error" and other["status"] == "ok" and other["done"]
     assert killed["error"] == "worker died (exit code -9, SIGKILL); given up after 0 restarts"
     # the folder as the kill left it: iteration 2's log line written, the state not yet
@@ -724,7 +724,7 @@ def test_a_run_that_keeps_killing_its_worker_is_an_error_and_the_others_finish(
 
 
 def test_an_experiment_refuses_a_run_folder_of_another_version_and_leaves_it(tmp_path):
-    run = tmp_path / "runs" / "close-box adaptive" / "seed_000"  # a later release's run
+    run = tmp_path / "runs" / "close-box-adaptive" / "seed_000"  # a later release's run
     run.mkdir(parents=True)
     (run / "config.json").write_text(json.dumps({"format_version": 2, "skill": "close-box"}))
     (run / "state.json").write_text(json.dumps({"format_version": 2, "episode": 3}))

@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose, assert_array_equal
 
-from keyframe_lfd.adapters import metaworld as shim
 from keyframe_lfd.backends import metaworld as mw
 from keyframe_lfd.backends.metaworld import env as env_module
 from keyframe_lfd.backends.metaworld.env import MetaWorldEnv
@@ -131,9 +130,8 @@ def fake_metaworld(monkeypatch):
 
 def use_fake_metaworld(monkeypatch) -> None:
     """Meta-World's tasks as the fake (:func:`fake_metaworld`), for other test files: in the
-    package, its ``env`` module and the old ``keyframe_lfd.adapters.metaworld``, wherever a
-    caller looks them up."""
-    for module in (mw, env_module, shim):
+    package and its ``env`` module, wherever a caller looks them up."""
+    for module in (mw, env_module):
         monkeypatch.setattr(module, "task_names", lambda: ["fake-pick-place"])
         monkeypatch.setattr(
             module,
@@ -177,7 +175,8 @@ def test_a_metaworld_skill_runs_through_the_run_layer(fake_metaworld, tmp_path):
 def test_a_runs_metaworld_settings_reach_its_demonstrations_and_its_folder(
     fake_metaworld, tmp_path
 ):
-    from keyframe_lfd.experiments import _metaworld, run_experiment
+    from keyframe_lfd.experiments import run_experiment
+    from keyframe_lfd.experiments.metaworld import variants as metaworld_variants
     from keyframe_lfd.models import ActionModel
     from keyframe_lfd.run import RunFolder, RunSpec, method_config, run_one, seed_streams
 
@@ -208,7 +207,7 @@ def test_a_runs_metaworld_settings_reach_its_demonstrations_and_its_folder(
     with pytest.raises(ValueError, match="unknown \\['biass'\\]"):
         RunSpec("metaworld:fake-pick-place", "bad", 3, cfg, settings={"biass": 0.05})
     # the experiment gives every run the settings, and only the metaworld experiment has them
-    for v in _metaworld({}, ["fake-pick-place"], {"frame_rule": "contact", "bias": 0.03}):
+    for v in metaworld_variants({}, ["fake-pick-place"], {"frame_rule": "contact", "bias": 0.03}):
         assert v.settings == {"frame_rule": "contact"}  # 0.03 is the default
     with pytest.raises(ValueError, match="only the metaworld experiment"):
         run_experiment("fig7", tmp_path / "y", metaworld={"bias": 0.05}, show_progress=False)
@@ -257,14 +256,14 @@ def test_the_metaworld_experiment_tables_each_task(fake_metaworld, tmp_path):
     import json
 
     for seed, counts in row["alg1_samples"]["per_seed"].items():
-        log = tmp_path / "runs" / "fake-pick-place, alg1" / f"seed_{int(seed):03d}" / "log.jsonl"
+        log = tmp_path / "runs" / "fake-pick-place-alg1" / f"seed_{int(seed):03d}" / "log.jsonl"
         its = [json.loads(x) for x in log.read_text().splitlines()]
         its = [x for x in its if x["type"] == "iteration"]
         assert counts["samples"] == len(its) == 2 * 2  # episodes x iterations
         assert counts["succeeded"] == sum(x["oracle"] for x in its)
         assert counts["accepted"] == sum(bool(x["g"]) for x in its)
         assert counts["accepted_failures"] == sum(bool(x["g"]) and not x["oracle"] for x in its)
-    run = tmp_path / "runs" / "fake-pick-place, alg1" / "seed_000" / "summary.json"
+    run = tmp_path / "runs" / "fake-pick-place-alg1" / "seed_000" / "summary.json"
     assert row["alg1_samples"]["k"] == json.loads(run.read_text())["config"]["k"] == 10
     # a reason for every unmet criterion, and only for those
     assert set(row["why"]) == {c for c, ok in row["criteria"].items() if ok is False}
@@ -282,21 +281,22 @@ def test_the_metaworld_experiment_tables_each_task(fake_metaworld, tmp_path):
 def test_the_metaworld_experiment_evaluates_each_episode_with_5_executions(fake_metaworld):
     """As the paper's robot experiments (Sec. V-B); the searches get the same evaluation, and an
     override reaches both."""
-    from keyframe_lfd.experiments import METAWORLD_EVALUATIONS, _metaworld
+    from keyframe_lfd.experiments import METAWORLD_EVALUATIONS
+    from keyframe_lfd.experiments.metaworld import variants as metaworld_variants
 
     assert METAWORLD_EVALUATIONS == 5
     for over, n in (({}, 5), ({"n_eval": 3}, 3)):
-        for v in _metaworld(over, tasks=["fake-pick-place"]):
+        for v in metaworld_variants(over, tasks=["fake-pick-place"]):
             assert v.config["n_eval"] == n, v.name
     # Algorithm 1's own settings reach its runs (the good and the bad model's), not the searches'
-    for v in _metaworld({"k": 5, "alpha": 1.0}, tasks=["fake-pick-place"]):
+    for v in metaworld_variants({"k": 5, "alpha": 1.0}, tasks=["fake-pick-place"]):
         assert (v.config.get("k"), v.config.get("alpha")) == (
             (5, 1.0) if v.method == "alg1" else (None, None)
         ), v.name
 
 
 def test_each_unmet_criterion_says_why_in_its_own_numbers():
-    from keyframe_lfd.experiments import _metaworld_why
+    from keyframe_lfd.experiments.metaworld import why as metaworld_why
 
     def row(**kw):
         base = {
@@ -325,9 +325,9 @@ def test_each_unmet_criterion_says_why_in_its_own_numbers():
             base[k] = v
         return base
 
-    assert _metaworld_why(row()) == {}
+    assert metaworld_why(row()) == {}
     crit = dict.fromkeys(row()["criteria"], False)
-    why = _metaworld_why(
+    why = metaworld_why(
         row(
             criteria=crit,
             good_success=0.4,
@@ -344,14 +344,14 @@ def test_each_unmet_criterion_says_why_in_its_own_numbers():
     assert why["alg1 >= 80% within 10"].endswith("the median first >= 80% is never")
     few = row(criteria=crit)
     few["alg1_samples"]["median"].update(succeeded=4, accepted=3, accepted_failures=1)
-    assert _metaworld_why(few)["alg1 >= 80% within 10"].startswith("too few successes")
+    assert metaworld_why(few)["alg1 >= 80% within 10"].startswith("too few successes")
     lax = row(criteria=crit)
     lax["alg1_samples"]["median"].update(accepted=30, accepted_failures=15)
-    assert _metaworld_why(lax)["alg1 >= 80% within 10"].startswith("the goal model accepts")
+    assert metaworld_why(lax)["alg1 >= 80% within 10"].startswith("the goal model accepts")
     # the best threshold, chosen with the oracle, tells a wrong threshold from a poor model
     for best, says in ((0.95, "the threshold rule is what fails"), (0.8, "does not separate")):
         rec = {**row()["recognition"], "best_threshold_accuracy": best}
-        sentence = _metaworld_why(row(criteria=crit, recognition=rec))["recognition >= 90%"]
+        sentence = metaworld_why(row(criteria=crit, recognition=rec))["recognition >= 90%"]
         assert f"would give {best:.0%}" in sentence and says in sentence
     assert "best threshold" not in why["recognition >= 90%"]  # not measured: not said
 

@@ -335,8 +335,11 @@ class RunSpec:
 
     @property
     def name(self) -> str:
-        """``<variant>/seed_NNN``: the run's folder within an experiment."""
-        return f"{self.variant}/seed_{self.seed:03d}"
+        """``<slug of the variant>/seed_NNN``: the run's folder within an experiment
+        (:func:`keyframe_lfd.slug.slug`: ``"bad a=0.5 w=10"`` -> ``bad-a0.5-w10/seed_000``)."""
+        from keyframe_lfd.slug import slug
+
+        return f"{slug(self.variant)}/seed_{self.seed:03d}"
 
     @property
     def n_episodes(self) -> int:

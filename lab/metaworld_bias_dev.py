@@ -27,7 +27,8 @@ from _seeds import development_seeds
 
 
 def run(task: str, seed: int, rule: str) -> dict:
-    from keyframe_lfd.experiments import _ROBOT_RUN, METAWORLD_EVALUATIONS
+    from keyframe_lfd.experiments import METAWORLD_EVALUATIONS
+    from keyframe_lfd.experiments import ROBOT_RUN as _ROBOT_RUN
     from keyframe_lfd.improve import ImproveConfig, self_improve
     from keyframe_lfd.run import make_skill_env, prepare_skill, seed_streams
 

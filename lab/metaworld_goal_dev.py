@@ -77,7 +77,7 @@ def _objects(items: list) -> np.ndarray:
 
 
 def score(data: dict, seed: int, variant: tuple[str, float, float]) -> dict:
-    from keyframe_lfd.adapters.metaworld import TOPOLOGY
+    from keyframe_lfd.backends.metaworld import TOPOLOGY
     from keyframe_lfd.models import GoalModel
 
     rule, reg, min_std = variant

@@ -14,7 +14,7 @@ Prints one line per task and writes the table as JSON (``--out``); ``--tasks`` a
 
 Options the run layer does not expose, to measure alternatives on development seeds (each
 defaults to what ``experiment metaworld`` does): ``--set FIELD=VALUE`` changes a
-:class:`~keyframe_lfd.adapters.metaworld.MetaWorldConfig` field (``--set path_tolerance=0.02``),
+:class:`~keyframe_lfd.backends.metaworld.MetaWorldConfig` field (``--set path_tolerance=0.02``),
 ``--action-states 1-12``, ``13`` or ``median`` (as many as the median demonstration has keyframes)
 the action model's BIC range, and
 ``--action-covariance full`` its covariance (``ActionModel.learn`` wrapped in this process).
@@ -114,7 +114,7 @@ def _recognition(row: dict) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     warnings.filterwarnings("ignore", module="metaworld")
-    from keyframe_lfd.adapters.metaworld import task_names
+    from keyframe_lfd.backends.metaworld import task_names
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument(
@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--action-covariance", choices=("diag", "full"), default=None)
     a = p.parse_args(argv)
-    from keyframe_lfd.adapters.metaworld import MetaWorldConfig
+    from keyframe_lfd.backends.metaworld import MetaWorldConfig
 
     try:
         overrides = MetaWorldConfig.parse(",".join(a.set)) if a.set else {}

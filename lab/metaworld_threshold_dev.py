@@ -16,7 +16,7 @@ MAD). ``--refit V;V;...`` also learns goal models with other settings (``GoalMod
 keywords as Python dicts, e.g. ``{"contrast": 0.1}``) and scores the same executions, executed
 again from their logged placements and samples (deterministic: the logged log-likelihood is
 checked). A dict's ``"features"`` key learns and scores on some of the goal keyframe's
-features only (:func:`keyframe_lfd.adapters.metaworld.goal_features`), per object any of ``g``
+features only (:func:`keyframe_lfd.backends.metaworld.goal_features`), per object any of ``g``
 (position minus the goal's), ``s`` (minus its start) and ``q`` (quaternion), e.g.
 ``{"features": "gs"}``.
 
@@ -84,7 +84,7 @@ def _columns(n_features: int, groups: str) -> list[int]:
 
 
 def _executions_again(task: str, items: list[dict], config: Any) -> list[np.ndarray]:
-    from keyframe_lfd.adapters.metaworld import LAYOUT, make_env
+    from keyframe_lfd.backends.metaworld import LAYOUT, make_env
     from keyframe_lfd.models import ActionModel
 
     env = make_env(task, config)
@@ -111,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--otsu", action="store_true", help="also score Otsu's split of each run")
     p.add_argument("--contrasts", default="", help="other contrasts to score, comma-separated")
     a = p.parse_args(argv)
-    from keyframe_lfd.adapters.metaworld import TOPOLOGY, MetaWorldConfig
+    from keyframe_lfd.backends.metaworld import TOPOLOGY, MetaWorldConfig
     from keyframe_lfd.models import GoalModel
 
     variants = [ast.literal_eval(v) for v in a.refit.split(";")] if a.refit else []
@@ -192,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _goal_demos(task: str, seed: int, config: Any) -> list[np.ndarray]:
-    from keyframe_lfd.adapters.metaworld import make_env
+    from keyframe_lfd.backends.metaworld import make_env
     from keyframe_lfd.run import prepare_skill
 
     env = make_env(task, config)

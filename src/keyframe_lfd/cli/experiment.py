@@ -31,7 +31,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if args.metaworld is not None:
         if args.name != "metaworld":
             raise ValueError("--metaworld is an option of the metaworld experiment")
-        from keyframe_lfd.adapters.metaworld import MetaWorldConfig
+        from keyframe_lfd.backends.metaworld import MetaWorldConfig
 
         extra["metaworld"] = MetaWorldConfig.parse(args.metaworld)
     summary = run_experiment(
@@ -109,7 +109,7 @@ def _experiment_parser(sub: Any) -> None:
         "--metaworld",
         default=None,
         metavar="FIELD=VALUE,...",
-        help="metaworld: change fields of keyframe_lfd.adapters.metaworld.MetaWorldConfig in "
+        help="metaworld: change fields of keyframe_lfd.backends.metaworld.MetaWorldConfig in "
         "every run, e.g. frame_rule=contact,keyframes=aligned (the options of docs/decisions.md, "
         "'Meta-World: the approach in the object's frame')",
     )

@@ -791,22 +791,39 @@ def export_lerobot(
     if run_dir is not None:
         episodes, about = _run_episodes(Path(run_dir), config)
     else:
-        if isinstance(demos, str | os.PathLike):
-            from keyframe_lfd.dataset import load
+        episodes, about = _demos_episodes(demos, config)
+    _write_atomically(out, episodes, config, about)
+    return out
 
-            about = {"source": "demonstrations", "file": str(demos)}
-            dataset = load(demos)
-            if not dataset.layout.is_pose:  # the export's features are 7-D poses
-                raise ValueError(
-                    f"{demos}: expected demonstrations of 7-D pose keyframes, got keyframes of "
-                    f"{', '.join(dataset.layout.names)}"
-                )
-            demos = dataset.demos
-        else:
-            about = {"source": "demonstrations"}
-        if not demos:
-            raise ValueError("demos: expected at least one demonstration, got none")
-        episodes = [_demo_episode(d, i, config) for i, d in enumerate(demos)]
+
+def _demos_episodes(
+    demos: Sequence[Demonstration] | str | os.PathLike, config: LeRobotExportConfig
+) -> tuple[list[Any], dict[str, Any]]:
+    """The episodes of demonstrations (or of an HDF5 file of them) and what the export says of
+    their source."""
+    if isinstance(demos, str | os.PathLike):
+        from keyframe_lfd.dataset import load
+
+        about = {"source": "demonstrations", "file": str(demos)}
+        dataset = load(demos)
+        if not dataset.layout.is_pose:  # the export's features are 7-D poses
+            raise ValueError(
+                f"{demos}: expected demonstrations of 7-D pose keyframes, got keyframes of "
+                f"{', '.join(dataset.layout.names)}"
+            )
+        demos = dataset.demos
+    else:
+        about = {"source": "demonstrations"}
+    if not demos:
+        raise ValueError("demos: expected at least one demonstration, got none")
+    return [_demo_episode(d, i, config) for i, d in enumerate(demos)], about
+
+
+def _write_atomically(
+    out: Path, episodes: list[Any], config: LeRobotExportConfig, about: dict[str, Any]
+) -> None:
+    """Write the dataset whole in a temporary folder beside ``out``, then rename it into place
+    (an existing ``out`` is replaced only once the new one is complete)."""
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
@@ -822,7 +839,6 @@ def export_lerobot(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return out
 
 
 # -------------------------------------------------------------------------------------- reading

@@ -602,34 +602,10 @@ def run_one(
         raise ValueError(f"{folder.path} holds an unfinished run; add --resume to continue it")
     setup: Setup | None = None
     if started:
-        saved = RunSpec.from_config(folder.config(), str(folder.file(CONFIG)))
-        if (saved.skill, saved.kind, saved.seed) != (spec.skill, spec.kind, spec.seed):
-            raise ValueError(
-                f"resume: the run in {folder.path} is {saved.skill} {saved.kind} seed "
-                f"{saved.seed}, not {spec.skill} {spec.kind} seed {spec.seed}"
-            )
-        goal = folder.load_model(GoalModel, "goal")
-        action = folder.load_model(ActionModel, "action_initial")
-        # the saved state and log are checked (the log cut back) before the simulation starts
-        resume = baselines.resume_state if isinstance(spec.config, BaselineConfig) else None
-        (resume or improve.resume_state)(folder.path, spec.config)
-        env = spec.make_env()
+        goal, action, env = _continued(spec, folder)
     else:
-        env = None
-        if spec.demos is not None:  # the file is read (and checked) before the simulation starts
-            setup = _prepare(spec, None)
-        env = spec.make_env()
-        setup = setup or _prepare(spec, env)
+        setup, env = _started(spec, progress)
         goal, action = setup.goal_model, setup.action_model
-        if progress:
-            progress(
-                "prepared",
-                {
-                    "action_states": action.n_states,
-                    "goal_states": goal.hmm.n_states,
-                    "threshold": goal.threshold,
-                },
-            )
     try:
         run_env = env if wrap_env is None else wrap_env(env)
         common = {
@@ -685,6 +661,42 @@ def _check_settings(folder: RunFolder, spec: RunSpec) -> None:
             f"{folder.file(CONFIG)}: a run with the {spec.skill} settings {saved}, not "
             f"{wanted}; choose another --out, or delete the run folder to run it again"
         )
+
+
+def _continued(spec: RunSpec, folder: RunFolder) -> tuple[GoalModel, ActionModel, Any]:
+    """The saved models of a run to continue, and its environment: the saved spec must be
+    ``spec``'s, and the saved state and log are checked (the log cut back) before the
+    simulation starts."""
+    saved = RunSpec.from_config(folder.config(), str(folder.file(CONFIG)))
+    if (saved.skill, saved.kind, saved.seed) != (spec.skill, spec.kind, spec.seed):
+        raise ValueError(
+            f"resume: the run in {folder.path} is {saved.skill} {saved.kind} seed "
+            f"{saved.seed}, not {spec.skill} {spec.kind} seed {spec.seed}"
+        )
+    goal = folder.load_model(GoalModel, "goal")
+    action = folder.load_model(ActionModel, "action_initial")
+    resume = baselines.resume_state if isinstance(spec.config, BaselineConfig) else None
+    (resume or improve.resume_state)(folder.path, spec.config)
+    return goal, action, spec.make_env()
+
+
+def _started(spec: RunSpec, progress: Progress | None) -> tuple[Setup, Any]:
+    """The demonstrations and models of a new run, and its environment (a file of
+    demonstrations is read, and checked, before the simulation starts)."""
+    setup = _prepare(spec, None) if spec.demos is not None else None
+    env = spec.make_env()
+    setup = setup or _prepare(spec, env)
+    if progress:
+        goal, action = setup.goal_model, setup.action_model
+        progress(
+            "prepared",
+            {
+                "action_states": action.n_states,
+                "goal_states": goal.hmm.n_states,
+                "threshold": goal.threshold,
+            },
+        )
+    return setup, env
 
 
 def _prepare(spec: RunSpec, env: Any | None) -> Setup:

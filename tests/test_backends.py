@@ -221,3 +221,19 @@ def test_a_third_backends_demonstrations_are_written_by_the_command_line(push_ba
     demos = load(path).demos
     assert len(demos) == 3 and {d.skill for d in demos} == {"push:point"}
     assert_array_equal(demos[0].action_keyframes.shape, (2, 7))
+
+
+def test_an_installed_package_registers_its_backend_through_its_entry_points(monkeypatch):
+    from importlib.metadata import EntryPoint
+
+    monkeypatch.setattr(backends, "_ENTRIES", dict(backends._ENTRIES))
+    found = [EntryPoint("push3", "test_backends:PushBackend", backends.ENTRY_POINTS)]
+    monkeypatch.setattr(
+        "importlib.metadata.entry_points",
+        lambda group: found if group == backends.ENTRY_POINTS else [],
+    )
+    assert "push3" in backends.backends()
+    assert isinstance(backend_of("push3:point"), PushBackend)
+    # a name registered here wins over a package's of the same name
+    found.append(EntryPoint("sim", "elsewhere:Backend", backends.ENTRY_POINTS))
+    assert backend_of("pour") is get_backend("sim") and backends.backends()[0] == "sim"

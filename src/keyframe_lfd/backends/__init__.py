@@ -17,7 +17,11 @@ else::
     register("myrobot", "my_package.backend:MyRobotBackend")   # or an instance
 
 Registration is lazy: an entry point ``"module:attribute"`` is imported on first use, so that
-naming a backend costs nothing until one of its skills runs.
+naming a backend costs nothing until one of its skills runs. An installed package registers its
+backend for the command line too, through its metadata (:data:`ENTRY_POINTS`)::
+
+    [project.entry-points."keyframe_lfd.backends"]
+    myrobot = "my_package.backend:MyRobotBackend"
 """
 
 from __future__ import annotations
@@ -42,6 +46,8 @@ __all__ = [
 
 #: The backend of a skill named without one.
 DEFAULT = "sim"
+#: The entry-point group through which installed packages register backends.
+ENTRY_POINTS = "keyframe_lfd.backends"
 
 
 @runtime_checkable
@@ -134,8 +140,18 @@ def unregister(name: str) -> None:
         _ENTRIES.pop(name, None)
 
 
+def _installed() -> None:
+    """Register the backends installed packages declare (:data:`ENTRY_POINTS`) and are not
+    registered yet."""
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=ENTRY_POINTS):
+        _ENTRIES.setdefault(ep.name, ep.value)
+
+
 def backends() -> tuple[str, ...]:
     """The names registered, the default first."""
+    _installed()
     return tuple(sorted(_ENTRIES, key=lambda n: (n != DEFAULT, n)))
 
 
@@ -148,6 +164,9 @@ def get_backend(name: str) -> Backend:
         No backend of that name (the registered ones named).
     """
     entry = _ENTRIES.get(name)
+    if entry is None:
+        _installed()
+        entry = _ENTRIES.get(name)
     if entry is None:
         raise ValueError(f"expected one of the backends {list(backends())}, got {name!r}")
     if isinstance(entry, str):

@@ -79,12 +79,15 @@ TARGETS: dict[str, Target] = {
         constants=True,
     ),
     "baselines": Target(
-        "baselines.py",
-        ("tests/test_baselines.py",),
+        "baselines/loop.py",
+        ("tests/test_baselines_loop.py",),
         functions=(
             "goal_reward",
             "rollout_rewards",
             "run_baseline",
+            "_new_run",
+            "_update",
+            "_rollouts",
             "BaselineState.*",
             "resume_state",
             "_evaluate",

@@ -1,6 +1,6 @@
 """How many updates the baseline optimisers need on synthetic success regions.
 
-The problems are those of ``tests/test_baselines.py``; the tests assert medians over 4 seeds,
+The problems are those of ``tests/synthetic_search.py``; the tests assert medians over 4 seeds,
 this script measures over more. Keyframe-like parameters (per keyframe 3 positions with a 1 cm
 exploration std and 3 rotation-vector coordinates with 0.05 rad), the start at a random point,
 the optimum ``offset`` exploration stds away (:meth:`keyframe_lfd.baselines.SuccessRegion.around`):

@@ -135,7 +135,7 @@ def demo(rng, push_x):
 
 def push_goal_model() -> GoalModel:
     """The push task's goal model: 10 two-keyframe demonstrations that end at 1 (also used by
-    tests/test_baselines.py)."""
+    tests/test_baselines_loop.py)."""
     rng = np.random.default_rng(0)
     good = []
     for _ in range(10):

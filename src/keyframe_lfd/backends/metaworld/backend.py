@@ -73,9 +73,7 @@ class MetaWorldBackend:
         return _mw().MetaWorldConfig.parse(text)
 
     def check_conditions(self, skill: str, conditions: Any) -> None:
-        from keyframe_lfd.run import SIMULATION
-
-        if conditions != SIMULATION:
+        if conditions != type(conditions)():  # anything but the simulation's defaults
             raise ValueError(
                 f"the robot-condition options are the simulation's; {skill}'s Sawyer has none, "
                 f"got {conditions.describe()}"

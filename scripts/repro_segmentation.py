@@ -22,7 +22,7 @@ Usage::
 
     MUJOCO_GL=egl .venv/bin/python scripts/repro_segmentation.py [SCENARIO ...]
 
-Exits 1 if any scenario's mask was wrong or raised. Results: ``docs/decisions.md``.
+Exits 1 if any scenario's mask was wrong or raised. Results: ``docs/decisions/perception.md``.
 """
 
 from __future__ import annotations

@@ -268,8 +268,9 @@ def _put_text(attrs: h5py.AttributeManager, name: str, text: str) -> None:
     """Write ``text`` as a fixed-length UTF-8 attribute.
 
     h5py writes a ``str`` as a variable-length string, whose bytes live in the file's global
-    heap, which HDF5 does not checksum (damage there can hang HDF5: docs/decisions.md, "HDF5: the
-    1.10 format and fixed-length strings"). A fixed-length string lives in the object header,
+    heap, which HDF5 does not checksum (damage there can hang HDF5:
+    docs/decisions/reproducibility.md, "HDF5: the 1.10 format and fixed-length strings"). A
+    fixed-length string lives in the object header,
     which the 1.10 format checksums. It reads back as bytes (see :func:`_text`).
     """
     raw = str(text).encode("utf-8")

@@ -25,8 +25,8 @@ operations on the path from a sampled keyframe to the simulated robot (:func:`qu
 
 Those few are not scipy's so that they compute with the arithmetic every published result was
 computed with: scipy agrees to within 1e-15, not bit for bit, and the contact simulation
-amplifies such differences (docs/decisions.md, "Own quaternion arithmetic on the execution
-path"). The tests check each of them against scipy.
+amplifies such differences (docs/decisions/reproducibility.md, "Own quaternion arithmetic on the
+execution path"). The tests check each of them against scipy.
 """
 
 from __future__ import annotations

@@ -252,8 +252,8 @@ def atomic_hdf5(path: str | os.PathLike) -> Iterator[h5py.File]:
     The file is written in the HDF5 1.10 format or newer (``libver=HDF5_LIBVER``), whose
     superblock and object headers carry checksums: damage to the file's structure is then an
     error on reading, where in the oldest format (h5py's default) HDF5 can read garbage
-    metadata and crash the process (docs/decisions.md, "HDF5: the 1.10 format and fixed-length
-    strings"). Readable by HDF5 >= 1.10 (2017).
+    metadata and crash the process (docs/decisions/reproducibility.md, "HDF5: the 1.10 format and
+    fixed-length strings"). Readable by HDF5 >= 1.10 (2017).
     """
     import h5py
 

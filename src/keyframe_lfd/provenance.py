@@ -3,7 +3,7 @@
 A run is reproducible from its seed and config *on the same software and CPU*; across them it
 may not be, value for value (BLAS kernels and physics releases round differently, and a
 self-improvement run is chaotic). So every ``config.json`` carries :func:`environment`, and a
-result can be traced to what made it (docs/decisions.md, "Every run records its software and
+result can be traced to what made it (docs/decisions/runs.md, "Every run records its software and
 machine").
 """
 

@@ -186,11 +186,11 @@ class Conditions:
 
 
 #: The paper's simulation (fig7): a stiff arm, the true object frame, a camera that does not
-#: know the robot (docs/decisions.md, "The robot conditions").
+#: know the robot (docs/decisions/robot-conditions.md, "The robot conditions").
 SIMULATION = Conditions()
 #: The paper's robot (fig8): compliant with soft fingers, perceiving the object frame and
 #: filtering itself out of the camera image; the teacher varies as in the simulation
-#: (docs/decisions.md, "The robot conditions").
+#: (docs/decisions/robot-conditions.md, "The robot conditions").
 ROBOT = Conditions(robot="compliant", self_filter=True, perceived_frame=True)
 
 

@@ -8,7 +8,7 @@ velocity and zero acceleration at every keyframe**: each segment is the rest-to-
 
 rather than a C2 spline that stops only at the first and last keyframe: keyframes are rest poses
 (the camera sees a still scene at each), the path never overshoots a keyframe, and a bad sampled
-keyframe changes only its two adjacent segments (docs/decisions.md, "Rest-to-rest quintic
+keyframe changes only its two adjacent segments (docs/decisions/trajectory.md, "Rest-to-rest quintic
 segments"). Positions move along the straight line, ``s`` monotone in [0, 1]. The peak of
 ``ds/dtau`` is 15/8 (at ``tau = 1/2``), so a segment of length ``d`` and rotation ``theta`` lasting
 ``T`` peaks at ``15/8 d/T`` and ``15/8 theta/T``; :func:`allocate_times` chooses ``T`` from these,

@@ -110,7 +110,7 @@ def _experiment_parser(sub: Any) -> None:
         default=None,
         metavar="FIELD=VALUE,...",
         help="metaworld: change fields of keyframe_lfd.backends.metaworld.MetaWorldConfig in "
-        "every run, e.g. frame_rule=contact,keyframes=aligned (the options of docs/decisions.md, "
-        "'Meta-World: the approach in the object's frame')",
+        "every run, e.g. frame_rule=contact,keyframes=aligned (the options of "
+        "docs/decisions/metaworld.md, 'Meta-World: the approach in the object's frame')",
     )
     x.set_defaults(func=cmd_experiment)

@@ -34,7 +34,7 @@ __all__ = [
 ]
 
 
-#: The Meta-World tasks ``experiment metaworld`` reports by default (docs/decisions.md,
+#: The Meta-World tasks ``experiment metaworld`` reports by default (docs/decisions/metaworld.md,
 #: "Meta-World: the tasks reported"): MT10's tasks whose good model is >= 90% and bad model
 #: <= 40% on development seed 50, box-close (the paper's skill), then tasks in MT50's order
 #: that meet the same two conditions, to nine. Any task with a scripted policy runs by name.

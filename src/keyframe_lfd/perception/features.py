@@ -24,9 +24,9 @@ Feature order (indices into the 71-D goal keyframe; all lengths in metres, robot
 ====== ===================================================================================
 
 The orientation is folded because the goal model fits Gaussians to these features, and the
-length-axis yaw jumps by pi or pi/2 between demonstrations of one scene (docs/decisions.md, "Box
-orientation folded modulo pi/2"); which side is longer is still told by features 18-20 with the
-points' extents (7-12).
+length-axis yaw jumps by pi or pi/2 between demonstrations of one scene
+(docs/decisions/perception.md, "Box orientation folded modulo pi/2"); which side is longer
+is still told by features 18-20 with the points' extents (7-12).
 
 Degenerate segments: denominators are floored so every feature is finite: width at 1 mm in the
 aspect ratio, volume at 1 mm^3 (1e-9 m^3) in the area-to-volume ratio; N >= 1 always holds for

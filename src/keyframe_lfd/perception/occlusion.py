@@ -19,8 +19,8 @@ Definitions
   the point count and the VFH. They are *hidden* (:data:`HIDDEN_WHEN_OCCLUDED`); only the
   colour statistics (mean RGB and hue, features 13-16) are kept, since the visible part of a
   solidly coloured object has the object's colour. Why so many: recall, accepting the successes
-  Algorithm 1 learns from, decides (docs/decisions.md, "Features hidden when the robot occludes
-  the object").
+  Algorithm 1 learns from, decides (docs/decisions/perception.md, "Features hidden when the robot
+  occludes the object").
 """
 
 from __future__ import annotations

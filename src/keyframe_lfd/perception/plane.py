@@ -2,8 +2,8 @@
 
 Performance note for the whole package: products of large arrays are written with
 ``numpy.einsum`` or element-wise arithmetic, not ``@``, which wakes BLAS's worker threads at a
-cost of milliseconds per call (docs/decisions.md, "Perception: no BLAS products, closed-form
-normals").
+cost of milliseconds per call (docs/decisions/perception.md, "Perception: no BLAS products,
+closed-form normals").
 """
 
 from __future__ import annotations

@@ -21,7 +21,7 @@ Steps 1 and 2 are those of PCL's ``VFHEstimation``; step 3 bins as the paper (an
 
 PCL 1.10.1 and later bin f2 and f3 in ``VFHEstimation`` with f1's formula,
 ``floor(45 (f + pi) / (2 pi))``; we keep the paper's [-1, 1], so the signatures differ in f2 and
-f3 only (docs/decisions.md, "VFH: the paper's binning, not PCL 1.10.1's";
+f3 only (docs/decisions/perception.md, "VFH: the paper's binning, not PCL 1.10.1's";
 ``tests/test_vfh_pcl.py`` checks the pair features against PCL 1.13).
 
 The distance component (f4) and the viewpoint component of PCL's 308-bin signature are not

@@ -20,7 +20,8 @@ Conventions
   context without objects is current otherwise), and frees its ``MjrContext`` in that context,
   even when garbage-collected unclosed. A pass whose read did not happen, or whose segmentation
   holds a value that is no object id, raises :class:`RenderError`: the frame is refused, never
-  returned wrong (``docs/decisions.md``, "The robot mask is right or the frame is refused").
+  returned wrong (``docs/decisions/perception.md``, "The robot mask is right or the frame is
+  refused").
 """
 
 from __future__ import annotations
@@ -223,7 +224,7 @@ def _import_triton_first() -> None:
     triton carries an LLVM of its own whose symbols, when it is imported after, bind to Mesa's,
     and its static constructors crash (a segmentation fault in ``import torchvision`` or
     LeRobot). Imported first, triton keeps its own. It costs about 0.2 s, once, where triton is
-    installed (docs/decisions.md, "torch beside an EGL context").
+    installed (docs/decisions/reproducibility.md, "torch beside an EGL context").
     """
     if "triton" in sys.modules or importlib.util.find_spec("triton") is None:
         return
@@ -319,7 +320,7 @@ class _Pass:
     def _refuse(self, data: mujoco.MjData, what: str) -> RenderError:
         return RenderError(
             f"camera {self.label!r}, frame at t={data.time:.4f} s: {what}; the frame is refused "
-            "(an OpenGL context freed out of order? see docs/decisions.md)"
+            "(an OpenGL context freed out of order? see docs/decisions/perception.md)"
         )
 
     def close(self) -> None:

@@ -313,42 +313,15 @@ def self_improve(
         while state.iteration < cfg.n_iterations:  # line 4
             r = float(np.mean(state.G[-cfg.window :]))  # line 5
             lam = step_size(r, cfg.h, cfg.alpha) if cfg.adaptive else 1.0  # line 6
-            if cfg.use_failures:  # lines 7-9, away from the failed samples (FailureModel)
-                a, n_rejected = _attempt_avoiding_failures(state, goal_model, env, lam)
-                state.samples.append(a.sample)
-            else:
-                a = attempt(state.action, goal_model, env, lam, state.rng)  # lines 7-9
+            a, rejected = _sample_execute_monitor(state, goal_model, env, lam)  # lines 7-9
             state.G.append(a.g)  # line 10
             if a.g == 1:  # lines 11-13
                 state.examples.append(a.sample)
-            state.lambdas.append(lam)
-            state.iteration += 1
-            record = {
-                "type": "iteration",
-                "episode": state.episode,
-                "iteration": state.iteration,
-                "r": r,
-                "lambda": lam,
-                "coverage": state.action.coverage(),
-                **a.record(),
-            }
-            if cfg.use_failures:
-                record["rejected"] = n_rejected
-            store.log(state, record)
-            store.save_state(state)
-            if progress:
-                progress("iteration", record)
+            _end_iteration(state, store, progress, r, lam, a, rejected)
         if not state.forgotten and forget_user_data(state.G, cfg.k, cfg.window):  # line 15
             state.examples = state.examples[state.n_user :]  # line 16
             state.forgotten = True
-        state.action = ActionModel.learn(  # line 18: the same kind of model, relearned
-            state.examples,
-            random_state=int(state.rng.integers(2**31 - 1)),
-            n_restarts=cfg.n_restarts,
-            tol_per_observation=cfg.tol_per_observation,
-            layout=state.action.layout,
-            topology=state.action.hmm.topology,
-        )
+        state.action = _learn(state)  # line 18
         _end_episode(state, store, goal_model, env, progress)
     return ImproveResult(
         action_model=state.action,
@@ -357,6 +330,63 @@ def self_improve(
         examples=[np.asarray(s) for s in state.examples],
         G=list(state.G),
         stopped_early=state.stopped_early,
+    )
+
+
+def _sample_execute_monitor(
+    state: RunState, goal_model: GoalModel, env: Environment, lam: float
+) -> tuple[Attempt, int | None]:
+    """Lines 7-9, ``T = sample(theta_A, lambda)``, ``Q = execute(T, rho_obj)``, ``g =
+    monitor(theta_G, Q)``: the attempt and None; with ``use_failures`` the sample is drawn away
+    from the failed ones (:class:`FailureModel`) and kept, and the number of rejected draws
+    comes with the attempt."""
+    if not state.config.use_failures:
+        return attempt(state.action, goal_model, env, lam, state.rng), None
+    a, rejected = _attempt_avoiding_failures(state, goal_model, env, lam)
+    state.samples.append(a.sample)
+    return a, rejected
+
+
+def _end_iteration(
+    state: RunState,
+    store: RunWriter,
+    progress: Progress | None,
+    r: float,
+    lam: float,
+    a: Attempt,
+    rejected: int | None,
+) -> None:
+    """Record the iteration's sample (its ``lambda``, the log record, the saved state) and move
+    on to the next; ``rejected``, if not None, goes into the record."""
+    state.lambdas.append(lam)
+    state.iteration += 1
+    record = {
+        "type": "iteration",
+        "episode": state.episode,
+        "iteration": state.iteration,
+        "r": r,
+        "lambda": lam,
+        "coverage": state.action.coverage(),
+        **a.record(),
+    }
+    if rejected is not None:
+        record["rejected"] = rejected
+    store.log(state, record)
+    store.save_state(state)
+    if progress:
+        progress("iteration", record)
+
+
+def _learn(state: RunState) -> ActionModel:
+    """Line 18, ``theta_A = learn(sigma)``: the same kind of model as ``state.action``, relearned
+    on the training set with a seed drawn from the run's generator."""
+    return ActionModel.learn(
+        state.examples,
+        random_state=int(state.rng.integers(2**31 - 1)),
+        n_restarts=state.config.n_restarts,
+        tol_per_observation=state.config.tol_per_observation,
+        layout=state.action.layout,
+        topology=state.action.hmm.topology,
     )
 
 

@@ -253,6 +253,80 @@ DEFAULT_FOLDS = 10
 MISSING_RULE = "expected"
 
 
+def _check_calibration(
+    n_demos: int, margin: float, contrast: float, rule: str, folds: int | None
+) -> None:
+    """Refuse the settings :meth:`GoalModel.calibrate_threshold` cannot calibrate with."""
+    if n_demos < 2:
+        raise ValueError(f"calibration needs at least 2 demonstrations, got {n_demos}")
+    if not margin >= 0:
+        raise ValueError(f"margin: expected >= 0, got {margin}")
+    if not 0 < contrast <= 1:
+        raise ValueError(f"contrast: expected in (0, 1], got {contrast}")
+    if rule not in CALIBRATION_RULES:
+        raise ValueError(f"rule: expected one of {CALIBRATION_RULES}, got {rule!r}")
+    if folds is not None and (int(folds) != folds or folds < 2):
+        raise ValueError(f"folds: expected an integer >= 2 or None, got {folds!r}")
+
+
+def _held_out_log_likelihoods(
+    model: GaussianHMM,
+    z: list[np.ndarray],
+    folds: int | None,
+    random_state: np.random.Generator | int | None,
+    n_restarts: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``loo_d = log p(Z^d)`` and ``null_d = log p(N^d)`` of each standardised demonstration
+    ``z[d]`` under an HMM built like ``model`` and fitted without d's fold (folds: see
+    :meth:`GoalModel.calibrate_threshold`)."""
+    k = len(z) if folds is None else min(int(folds), len(z))
+    held = [[i for i in range(len(z)) if i % k == f] for f in range(k)]
+    rests = [[s for j, s in enumerate(z) if j % k != f] for f in range(k)]
+    n = min(model.n_states, min(sum(len(s) for s in rest) for rest in rests))
+    loo = np.empty(len(z))
+    null = np.empty(len(z))
+    for idx, rest in zip(held, rests, strict=True):
+        hmm = GaussianHMM(
+            n,
+            covariance_type=model.covariance_type,
+            reg_covar=model.reg_covar,
+            random_state=random_state,
+            tol_per_observation=model.tol_per_observation,
+            topology=model.topology,
+        ).fit(rest, n_restarts=n_restarts)
+        for i in idx:
+            loo[i], null[i] = hmm.log_likelihoods(
+                [z[i], np.repeat(z[i][:1], len(z[i]), axis=0)], missing=MISSING_RULE
+            )
+    return loo, null
+
+
+def _threshold_by_rule(
+    loo: np.ndarray, null: np.ndarray, rule: str, margin: float, contrast: float
+) -> tuple[float, str]:
+    """``tau_s`` from the held-out scores by ``rule`` and the rule it used (``"contrast"``
+    falls back to ``"fence"``; no finite ``loo`` gives -inf): see
+    :meth:`GoalModel.calibrate_threshold`."""
+    finite = loo[np.isfinite(loo)]
+    if len(finite) == 0:
+        return -math.inf, rule
+    centre = float(np.median(finite))
+    if rule == "contrast":
+        null_centre = float(np.median(null))
+        if np.isfinite(null_centre) and null_centre < centre:
+            return centre - contrast * (centre - null_centre), "contrast"
+        _log.warning(
+            "goal calibration: the nothing-happened sequences (median %.1f) are not less "
+            "likely than the demonstrations (median %.1f); using the fence rule",
+            null_centre,
+            centre,
+        )
+    spread = 1.4826 * float(np.median(np.abs(finite - centre)))
+    if spread == 0.0:
+        spread = float(finite.std())
+    return centre - margin * spread, "fence"
+
+
 @dataclass(frozen=True, eq=False)
 class GoalModel:
     """An HMM over standardised 71-D goal keyframes, and the success threshold ``tau_s``.
@@ -459,65 +533,18 @@ class GoalModel:
         Calibration
         """
         demos = check_sequences(goal_demos, self.n_features, allow_missing=True)
-        if len(demos) < 2:
-            raise ValueError(f"calibration needs at least 2 demonstrations, got {len(demos)}")
-        if not margin >= 0:
-            raise ValueError(f"margin: expected >= 0, got {margin}")
-        if not 0 < contrast <= 1:
-            raise ValueError(f"contrast: expected in (0, 1], got {contrast}")
-        if rule not in CALIBRATION_RULES:
-            raise ValueError(f"rule: expected one of {CALIBRATION_RULES}, got {rule!r}")
-        if folds is not None and (int(folds) != folds or folds < 2):
-            raise ValueError(f"folds: expected an integer >= 2 or None, got {folds!r}")
+        _check_calibration(len(demos), margin, contrast, rule, folds)
         z = [self.standardise(d) for d in demos]
-        k = len(z) if folds is None else min(int(folds), len(z))
-        held = [[i for i in range(len(z)) if i % k == f] for f in range(k)]
-        rests = [[s for j, s in enumerate(z) if j % k != f] for f in range(k)]
-        n = min(self.hmm.n_states, min(sum(len(s) for s in rest) for rest in rests))
-        loo = np.empty(len(z))
-        null = np.empty(len(z))
-        for idx, rest in zip(held, rests, strict=True):
-            hmm = GaussianHMM(
-                n,
-                covariance_type=self.hmm.covariance_type,
-                reg_covar=self.hmm.reg_covar,
-                random_state=random_state,
-                tol_per_observation=self.hmm.tol_per_observation,
-                topology=self.hmm.topology,
-            ).fit(rest, n_restarts=n_restarts)
-            for i in idx:
-                loo[i], null[i] = hmm.log_likelihoods(
-                    [z[i], np.repeat(z[i][:1], len(z[i]), axis=0)], missing=MISSING_RULE
-                )
-
-        def result(tau: float, used: str) -> Calibration:
-            return Calibration(
-                loo_log_likelihoods=loo,
-                margin=float(margin),
-                threshold=float(tau),
-                rule=used,
-                null_log_likelihoods=null,
-                contrast=float(contrast),
-            )
-
-        finite = loo[np.isfinite(loo)]
-        if len(finite) == 0:
-            return result(-math.inf, rule)
-        centre = float(np.median(finite))
-        if rule == "contrast":
-            null_centre = float(np.median(null))
-            if np.isfinite(null_centre) and null_centre < centre:
-                return result(centre - contrast * (centre - null_centre), "contrast")
-            _log.warning(
-                "goal calibration: the nothing-happened sequences (median %.1f) are not less "
-                "likely than the demonstrations (median %.1f); using the fence rule",
-                null_centre,
-                centre,
-            )
-        spread = 1.4826 * float(np.median(np.abs(finite - centre)))
-        if spread == 0.0:
-            spread = float(finite.std())
-        return result(centre - margin * spread, "fence")
+        loo, null = _held_out_log_likelihoods(self.hmm, z, folds, random_state, n_restarts)
+        tau, used = _threshold_by_rule(loo, null, rule, margin, contrast)
+        return Calibration(
+            loo_log_likelihoods=loo,
+            margin=float(margin),
+            threshold=float(tau),
+            rule=used,
+            null_log_likelihoods=null,
+            contrast=float(contrast),
+        )
 
     @property
     def n_features(self) -> int:

@@ -36,7 +36,7 @@ from ._checks import check_depth, check_extrinsics, check_intrinsics, check_rgb,
 from .cloud import back_project_pixels, estimate_normals
 from .features import N_GENERIC, Box, fit_box, generic_features
 from .occlusion import HIDDEN_WHEN_OCCLUDED, box_region, check_mask, visible_fraction
-from .plane import fit_table_plane
+from .plane import Plane, fit_table_plane
 from .segment import colour_match, connected_components, rgb_to_hsv, select_segment
 from .vfh import N_BINS, vfh
 
@@ -332,11 +332,7 @@ def run_pipeline(
     viewpoint = T_f[:3, 3]
     laps.lap("checks")
 
-    valid = np.isfinite(depth_f) & (depth_f > 0.0)
-    if robot is not None:
-        valid &= ~robot
-        if not valid.any():
-            raise ValueError("perceive: every pixel with a depth shows the robot (exclude_mask)")
+    valid = _valid_pixels(depth_f, robot)
     rows, cols = _grid_pixels(valid)
     table_pts = back_project_pixels(depth_f, K_f, T_f, rows, cols)
     laps.lap("back_project")
@@ -349,18 +345,7 @@ def run_pipeline(
         seed=cfg.seed,
     )
     laps.lap("table_plane")
-    colour = colour_match(
-        rgb_f,
-        target,
-        hue_tol=cfg.hue_tol,
-        sat_min=cfg.sat_min,
-        val_min=cfg.val_min,
-        where=valid,
-    )
-    rows, cols = np.nonzero(colour)
-    cand = back_project_pixels(depth_f, K_f, T_f, rows, cols)
-    above = plane.distance(cand) > cfg.table_tol  # on or below the table: removed
-    rows, cols, cand = rows[above], cols[above], cand[above]
+    rows, cols, cand = _candidates(rgb_f, depth_f, K_f, T_f, target, valid, plane, cfg)
     laps.lap("colour_match")
     index = np.full(valid.shape, -1, dtype=np.int64)
     index[rows, cols] = np.arange(rows.size)
@@ -391,12 +376,7 @@ def run_pipeline(
     features = np.concatenate([generic, hist])
     if not np.all(np.isfinite(features)):  # pragma: no cover - guarded by construction
         raise ValueError("perceive: internal error, non-finite features")
-    visible, hidden = 1.0, np.zeros(N_FEATURES, dtype=bool)
-    if robot is not None:
-        region = box_region(reference or box, K_f, T_f, robot.shape)
-        visible = visible_fraction(robot, region)
-        if visible < cfg.min_visible_fraction:
-            hidden = HIDDEN_WHEN_OCCLUDED.copy()
+    visible, hidden = _occlusion(robot, reference, box, K_f, T_f, cfg)
     percept = Percept(
         points=_readonly(points),
         colors=_readonly(colors),
@@ -416,6 +396,68 @@ def run_pipeline(
     )
     laps.lap("result")
     return percept
+
+
+def _valid_pixels(depth: NDArray, robot: NDArray[np.bool_] | None) -> NDArray[np.bool_]:
+    """The pixels with a depth return that do not show the robot.
+
+    Raises
+    ------
+    ValueError
+        Every pixel with a depth shows the robot.
+    """
+    valid = np.isfinite(depth) & (depth > 0.0)
+    if robot is not None:
+        valid &= ~robot
+        if not valid.any():
+            raise ValueError("perceive: every pixel with a depth shows the robot (exclude_mask)")
+    return valid
+
+
+def _candidates(
+    rgb: NDArray,
+    depth: NDArray,
+    K: NDArray,
+    T_cam: NDArray,
+    target: NDArray,
+    valid: NDArray[np.bool_],
+    plane: Plane,
+    cfg: PerceptionConfig,
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+    """Stage 3's candidates: the rows, columns and robot-frame points of the valid pixels of
+    the target's colour more than ``table_tol`` above the table (row-major pixel order)."""
+    colour = colour_match(
+        rgb,
+        target,
+        hue_tol=cfg.hue_tol,
+        sat_min=cfg.sat_min,
+        val_min=cfg.val_min,
+        where=valid,
+    )
+    rows, cols = np.nonzero(colour)
+    cand = back_project_pixels(depth, K, T_cam, rows, cols)
+    above = plane.distance(cand) > cfg.table_tol  # on or below the table: removed
+    return rows[above], cols[above], cand[above]
+
+
+def _occlusion(
+    robot: NDArray[np.bool_] | None,
+    reference: Box | None,
+    box: Box,
+    K: NDArray,
+    T_cam: NDArray,
+    cfg: PerceptionConfig,
+) -> tuple[float, NDArray[np.bool_]]:
+    """``Percept.visible_fraction`` and ``Percept.hidden``: how much of the object's region
+    (``reference``, else ``box``) the robot leaves visible, and the features it hides when
+    less than ``min_visible_fraction`` is; without a robot mask all visible, nothing hidden."""
+    visible, hidden = 1.0, np.zeros(N_FEATURES, dtype=bool)
+    if robot is not None:
+        region = box_region(reference or box, K, T_cam, robot.shape)
+        visible = visible_fraction(robot, region)
+        if visible < cfg.min_visible_fraction:
+            hidden = HIDDEN_WHEN_OCCLUDED.copy()
+    return visible, hidden
 
 
 def goal_keyframe(

@@ -152,6 +152,9 @@ class PushBackend:
             )
         return out
 
+    def outcome_bins(self, skill):
+        return None
+
     def record(self, skill, settings):
         return {"push": dataclasses.asdict(settings)}
 

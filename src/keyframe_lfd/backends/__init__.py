@@ -99,6 +99,10 @@ class Backend(Protocol):
     ) -> list[Any]:
         """``n`` scripted demonstrations (:class:`keyframe_lfd.dataset.Demonstration`)."""
 
+    def outcome_bins(self, skill: str) -> Any:
+        """How its oracle's measurement is binned in the experiments' verdicts-by-outcome
+        table (a :class:`keyframe_lfd.sim.skills.OutcomeBins`), or None: no such table."""
+
     def record(self, skill: str, settings: Any) -> dict[str, Any]:
         """What a run folder's ``config.json`` keeps of the settings (merged into it)."""
 

@@ -85,6 +85,11 @@ class SimBackend:
 
         return generate_demos(skill, kind, n, rng=rng, env=env, config=conditions.teacher())
 
+    def outcome_bins(self, skill: str) -> Any:
+        from keyframe_lfd.sim.skills import get_skill
+
+        return get_skill(skill).outcome
+
     def record(self, skill: str, settings: Any) -> dict[str, Any]:
         return {}
 

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from keyframe_lfd.backends import backend_of
 from keyframe_lfd.metrics import (
     best_threshold_correct,
     bootstrap_median,
@@ -257,11 +258,9 @@ def analyse(
     # every monitored execution of the experiment's own variants: the goal model's verdict
     # against the oracle
     summary["recognition"] = recognition_table(results, logs, own or None)
-    from keyframe_lfd.sim.skills import get_skill
-
     by_outcome = {}
     for skill in dict.fromkeys(v.skill for v in variants):
-        outcome = get_skill(skill).outcome
+        outcome = backend_of(skill).outcome_bins(skill)
         names = {v.name for v in variants if v.skill == skill and (not v.group or not own)}
         if outcome is not None and names:
             by_outcome[skill] = {

@@ -88,6 +88,9 @@ class MetaWorldBackend:
     ) -> list[Any]:
         return _mw().expert_demos(env, kind, n, rng=rng)
 
+    def outcome_bins(self, skill: str) -> None:
+        return None  # info["success"] alone: no measurement to bin
+
     def record(self, skill: str, settings: Any) -> dict[str, Any]:
         return {
             "metaworld": {

@@ -18,6 +18,7 @@ from keyframe_lfd import run
 from keyframe_lfd.backends import backend_of
 from keyframe_lfd.baselines import BaselineConfig
 from keyframe_lfd.improve import ImproveConfig
+from keyframe_lfd.layout import POSE
 from keyframe_lfd.run import (
     METHODS,
     ROBOT,
@@ -1326,3 +1327,79 @@ def test_a_new_meta_world_run_executes_in_its_settings(
     run_one(spec, tmp_path / "run")
     assert made == [("metaworld:fake-pick-place", SIMULATION, {"bias_rule": "nearest"})]
     assert method_calls["order"][0][2]["env"] is method_calls["method"][0][0][3]
+
+
+# ------------------------------------------------------------------ what a backend is asked
+class _SpyBackend:
+    """test_backends' push task, recording every call the run layer makes of it."""
+
+    def __init__(self):
+        from test_backends import PushBackend
+
+        self.inner, self.calls = PushBackend(), []
+
+    def __getattr__(self, name):
+        attr = getattr(self.inner, name)
+        if not callable(attr):
+            return attr
+
+        def spy(*args):
+            self.calls.append((name, *args))
+            return attr(*(("push:point" if a == "spy:point" else a) for a in args))
+
+        return spy
+
+
+@pytest.fixture()
+def spy():
+    from keyframe_lfd.backends import register, unregister
+
+    backend = _SpyBackend()
+    register("spy", backend)
+    yield backend
+    unregister("spy")
+
+
+def test_the_run_layer_asks_the_skills_backend_with_the_skill_and_its_arguments(spy):
+    from test_backends import PushSettings
+
+    env = run.make_skill_env("spy:point", SIMULATION, {"push_x": 0.04}, camera="top")
+    assert env.push_x == 0.04
+    assert spy.calls == [
+        ("settings", "spy:point", {"push_x": 0.04}),
+        ("check_conditions", "spy:point", SIMULATION),
+        ("make_env", "spy:point", SIMULATION, PushSettings(0.04), "top"),
+    ]
+    spy.calls.clear()
+    assert run.skill_layout("spy:point") == POSE and spy.calls == [("layout", "spy:point")]
+    spec = RunSpec("spy:point", "good", settings={"push_x": 0.04})
+    spy.calls.clear()
+    assert spec.backend_settings() == PushSettings(0.04)
+    assert spec.metadata()["push"] == {"push_x": 0.04}
+    spec.make_env()
+    spec.make_env(camera="side")
+    made = [c for c in spy.calls if c[0] == "make_env"]
+    assert made == [
+        ("make_env", "spy:point", SIMULATION, PushSettings(0.04), None),
+        ("make_env", "spy:point", SIMULATION, PushSettings(0.04), "side"),
+    ]
+    assert ("record", "spy:point", PushSettings(0.04)) in spy.calls
+    assert all(c[1] == "spy:point" for c in spy.calls if c[0] != "recorded_changes")
+
+
+def test_a_run_is_refused_when_its_backends_record_of_the_settings_differs(spy, tmp_path):
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "config.json").write_text(json.dumps({"push": {"push_x": 0.06}}))
+    spec = RunSpec("spy:point", "good", settings={"push_x": 0.04})
+    spy.calls.clear()
+    with pytest.raises(ValueError, match=r"settings \{'push_x': 0.06\}, not \{'push_x': 0.04\}"):
+        run._check_settings(run.RunFolder(folder), spec)
+    assert ("record", "spy:point", spy.inner.settings("", {"push_x": 0.04})) in spy.calls
+
+
+def test_the_models_are_learned_with_the_skills_backends_topology(spy):
+    setup = run.prepare_skill("spy:point", "good", 3, seed=0)
+    assert [c for c in spy.calls if c[0] == "topology"] == [("topology", "spy:point")]
+    assert [c for c in spy.calls if c[0] == "layout"] == [("layout", "spy:point")]
+    assert setup.action_model.layout == POSE

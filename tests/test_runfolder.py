@@ -652,3 +652,47 @@ def test_resume_refuses_a_state_that_counts_more_lines_than_the_log_has(tmp_path
     assert str(exc.value) == (
         f"{tmp_path / 'log.jsonl'}: expected at least 4 complete lines, got 3 and a torn one"
     )
+
+
+# --------------------------------------------------------------------- monitored executions
+def _log_with_every_case() -> tuple[list[dict[str, Any]], list[str]]:
+    """A log whose records cover every case, and the ids of the judged executions in order,
+    written down by hand: sampled executions and evaluations with a verdict and an oracle are
+    kept; one without either, an episode without evaluations and other records are not."""
+    log = [
+        {"type": "iteration", "id": "i1", "g": 1, "oracle": True},
+        {"type": "iteration", "id": "i2", "g": None, "oracle": True},  # no verdict
+        {"type": "iteration", "id": "i3", "g": 0, "oracle": None},  # no oracle (a real robot)
+        {"type": "iteration", "id": "i4", "g": 0, "oracle": False},
+        {
+            "type": "episode",
+            "id": "e1",
+            "g": 1,  # an episode's own fields are not an execution
+            "oracle": True,
+            "evaluation": [
+                {"id": "v1", "g": 1, "oracle": False},
+                {"id": "v2", "g": None, "oracle": False},
+                {"id": "v3", "g": 0, "oracle": True},
+            ],
+        },
+        {"type": "episode", "id": "e2"},  # no evaluations
+        {"type": "note", "id": "n1", "g": 1, "oracle": True, "evaluation": [{"id": "v4"}]},
+        {"type": "iteration", "id": "i5", "g": 1, "oracle": False},
+    ]
+    return log, ["i1", "i4", "v1", "v3", "i5"]
+
+
+def test_the_monitored_executions_are_the_judged_samples_and_evaluations_in_order():
+    log, expected = _log_with_every_case()
+    got = runfolder.monitored_executions(log)
+    assert [it["id"] for it in got] == expected
+    assert all(it in log or any(it in r.get("evaluation", []) for r in log) for it in got)
+    assert runfolder.monitored_executions([]) == []
+
+
+def test_a_folder_reads_its_monitored_executions_from_its_log(tmp_path):
+    log, expected = _log_with_every_case()
+    folder = RunFolder(tmp_path / "run")
+    folder.path.mkdir()
+    folder.file(LOG).write_text("".join(json.dumps(r) + "\n" for r in log))
+    assert [it["id"] for it in folder.monitored()] == expected

@@ -55,7 +55,7 @@ results: $(STAMP)
 # machine they ran on. (bench_control.py measures the arms, not speed: run it by hand. The
 # investigations behind docs/decisions/, the *_dev.py scripts among them, are in lab/.)
 BENCHES := "bench_sim.py" "bench_sim.py --robot" "bench_perception.py" "bench_hmm.py" \
-	"bench_scaling.py" "bench_experiment.py"
+	"bench_scaling.py" "bench_experiment.py" "bench_headline.py"
 
 bench: $(STAMP)
 	rm -f benchmarks/results.jsonl

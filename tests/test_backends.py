@@ -162,6 +162,9 @@ class PushBackend:
         saved = config.get("push") or {}
         return {k: v for k, v in saved.items() if v != getattr(PushSettings(), k)}
 
+    def record_rows(self, config):
+        return [("push settings", json.dumps(config.get("push")))]
+
     def film(self, env, keyframes_robot, path, fps):
         from keyframe_lfd.sim.video import save_video
 

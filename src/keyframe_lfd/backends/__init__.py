@@ -109,6 +109,10 @@ class Backend(Protocol):
     def recorded_changes(self, config: Mapping[str, Any]) -> dict[str, Any]:
         """The settings changes a run folder's ``config.json`` recorded (:meth:`record`)."""
 
+    def record_rows(self, config: Mapping[str, Any]) -> list[tuple[str, str]]:
+        """What a run's report says of the record (:meth:`record`) in its ``config.json``:
+        (what, value) rows, none if it recorded nothing."""
+
     def film(self, env: Any, keyframes_robot: Any, path: Path, fps: float | None) -> Execution:
         """Execute keyframes (robot frame) in ``env`` and write the video ``path``; ``fps``
         None: the backend's own rate for a run's before/after films."""

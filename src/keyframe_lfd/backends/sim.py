@@ -96,6 +96,9 @@ class SimBackend:
     def recorded_changes(self, config: Mapping[str, Any]) -> dict[str, Any]:
         return {}
 
+    def record_rows(self, config: Mapping[str, Any]) -> list[tuple[str, str]]:
+        return []  # the conditions are the run's own rows
+
     def film(self, env: Any, keyframes_robot: Any, path: Path, fps: float | None) -> Execution:
         """The side view next to the overhead camera's (segment drawn), ``fps`` 10 by default."""
         from keyframe_lfd.sim.video import render_execution, save_video

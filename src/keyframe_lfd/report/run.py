@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from keyframe_lfd.backends import backend_of, split_skill
+from keyframe_lfd.backends import backend_of
 from keyframe_lfd.metrics import episode_held, episodes_to_reach
 from keyframe_lfd.paper import PAPER, RUNS
 from keyframe_lfd.report.document import (
@@ -35,11 +35,7 @@ from keyframe_lfd.report.format import num, pct, rate
 from keyframe_lfd.report.recognition import confusion, confusion_table
 from keyframe_lfd.runfolder import CONFIG, RunFolder, monitored_executions
 
-__all__ = ["BACKEND_TITLES", "paper_for_run", "run_document"]
-
-#: How the settings name a backend's record in a run's ``config.json`` (kept under the
-#: backend's name); a backend not here is named as it is registered.
-BACKEND_TITLES = {"metaworld": "Meta-World"}
+__all__ = ["paper_for_run", "run_document"]
 
 _EPISODE_COLUMNS = (
     "episode",
@@ -136,20 +132,11 @@ def _settings(
 
 
 def _backend_settings(skill: str, config: Mapping[str, Any]) -> list[list[str]]:
-    """The settings rows of what the skill's backend recorded in the run's ``config.json``, under
-    its name (:meth:`~keyframe_lfd.backends.Backend.record`: Meta-World's version and settings):
-    the version and the settings changed from the defaults; none for a backend that records
-    nothing (the simulation's)."""
-    name = split_skill(skill)[0] if isinstance(skill, str) and skill else ""
-    recorded = config.get(name)
-    if not isinstance(recorded, Mapping) or not isinstance(recorded.get("config"), Mapping):
+    """The settings rows of what the skill's backend recorded in the run's ``config.json``
+    (:meth:`~keyframe_lfd.backends.Backend.record_rows`); none without a skill."""
+    if not isinstance(skill, str) or not skill:
         return []
-    changed = backend_of(skill).recorded_changes(config)
-    title = BACKEND_TITLES.get(name, name)
-    return [
-        [title, str(recorded.get("version") or "-")],
-        [f"{title} settings changed", json.dumps(changed) if changed else "none"],
-    ]
+    return [list(row) for row in backend_of(skill).record_rows(config)]
 
 
 def paper_for_run(skill: str, kind: str, adaptive: bool) -> list[tuple[str, str]]:

@@ -8,6 +8,7 @@ and its films come from one of Meta-World's own cameras. Needs the ``metaworld``
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -101,6 +102,17 @@ class MetaWorldBackend:
 
     def recorded_changes(self, config: Mapping[str, Any]) -> dict[str, Any]:
         return _mw().MetaWorldConfig.recorded_changes(config.get("metaworld"))
+
+    def record_rows(self, config: Mapping[str, Any]) -> list[tuple[str, str]]:
+        """Meta-World's version and the settings changed from the defaults."""
+        recorded = config.get("metaworld")
+        if not isinstance(recorded, Mapping) or not isinstance(recorded.get("config"), Mapping):
+            return []
+        changed = self.recorded_changes(config)
+        return [
+            ("Meta-World", str(recorded.get("version") or "-")),
+            ("Meta-World settings changed", json.dumps(changed) if changed else "none"),
+        ]
 
     def film(self, env: Any, keyframes_robot: Any, path: Path, fps: float | None) -> Execution:
         """A frame every :data:`FILM_STRIDE` steps (``fps`` None), or every ``1 / (fps dt)``

@@ -522,11 +522,6 @@ def test_a_box_pose_with_a_nan_orientation_is_judged_not_raised():
     assert set(r.measurements) == {"lid_angle_deg", "box_shift_m", "box_tilt_deg"}
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="_tilt clips a NaN R[2, 2] to 1.0 (min(1.0, nan) is 1.0): tilt 0, and the oracle "
-    "passes a box whose orientation is NaN",
-)
 def test_a_box_pose_with_a_nan_orientation_fails_as_a_non_finite_state():
     pose = START.copy()
     pose[3:] = math.nan

@@ -163,10 +163,11 @@ def _box_xml() -> str:
 
 
 def _tilt(quat: np.ndarray) -> float:
-    """Angle between a body's z axis and the world's z axis, radians."""
+    """Angle between a body's z axis and the world's z axis, radians (NaN for a NaN
+    orientation: ``np.clip`` keeps a NaN, where ``min(1.0, nan)`` would give 1.0, tilt 0)."""
     w, x, y, z = np.asarray(quat, dtype=float) / np.linalg.norm(quat)
     zz = 1.0 - 2.0 * (x * x + y * y)  # R[2, 2]
-    return float(math.acos(max(-1.0, min(1.0, zz))))
+    return float(math.acos(np.clip(zz, -1.0, 1.0)))
 
 
 def close_box_oracle(

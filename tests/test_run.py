@@ -925,6 +925,19 @@ def test_a_finished_run_is_refused_when_resume_says_otherwise(tmp_path):
     assert str(exc.value) == f"{tmp_path / 'run'} holds a finished run; choose another --out"
 
 
+def test_a_finished_run_without_its_state_is_not_overwritten_by_a_new_one(tmp_path, monkeypatch):
+    # a published run folder keeps config, log and summary, not state.json
+    monkeypatch.setattr(run, "make_skill_env", lambda *a: pytest.fail("a simulation was made"))
+    spec = small_spec("alg1")
+    finished(tmp_path / "run", spec)
+    assert not (tmp_path / "run" / "state.json").exists()
+    before = files(tmp_path / "run")
+    with pytest.raises(ValueError) as exc:
+        run_one(spec, tmp_path / "run", resume=False)
+    assert str(exc.value) == f"{tmp_path / 'run'} holds a finished run; choose another --out"
+    assert files(tmp_path / "run") == before
+
+
 def test_an_unfinished_run_is_refused_when_resume_is_false(tmp_path):
     spec = small_spec("alg1")
     write_json(tmp_path / "run" / "state.json", {})
@@ -1276,6 +1289,24 @@ def test_final_keyframes_report_a_searchs_non_finite_mean_or_reference(tmp_path)
         with pytest.raises(ValueError) as exc:
             run.final_keyframes(tmp_path)
         assert str(exc.value) == message
+
+
+@pytest.mark.parametrize(
+    ("state", "what"),
+    [
+        ({"means": [[0.0] * 6]}, "field 'start' missing"),
+        ({"start": {"reference_quats": [[1.0, 0, 0, 0]]}}, "field 'means' missing"),
+        ({"start": {"reference_quats": [[1.0, 0, 0, 0]]}, "means": []}, "list index out of range"),
+    ],
+)
+def test_final_keyframes_name_the_state_file_that_holds_no_searchs_state(tmp_path, state, what):
+    write_json(tmp_path / "config.json", {"baseline": {}})
+    write_json(tmp_path / "state.json", state)
+    with pytest.raises(ValueError) as exc:
+        run.final_keyframes(tmp_path)
+    assert str(exc.value) == (
+        f"{tmp_path / 'state.json'}: expected a search's state (its start and means), got {what}"
+    )
 
 
 def test_a_spec_checks_its_meta_world_settings(fake_metaworld):

@@ -44,7 +44,7 @@ from keyframe_lfd.environment import Environment
 from keyframe_lfd.improve import ImproveConfig, self_improve
 from keyframe_lfd.layout import KeyframeLayout
 from keyframe_lfd.models import TOL_PER_OBSERVATION, ActionModel, GoalModel, learn_models
-from keyframe_lfd.runfolder import CONFIG, RunFolder
+from keyframe_lfd.runfolder import CONFIG, STATE, RunFolder
 from keyframe_lfd.settings import parse_fields
 
 __all__ = [
@@ -596,9 +596,9 @@ def run_one(
         return {**folder.summary(), "reused": True}
     if resume is True and not started:
         raise ValueError(f"--resume: no run to resume in {folder.path} (no state.json)")
+    if resume is False and folder.is_done():  # a published run keeps no state.json
+        raise ValueError(f"{folder.path} holds a finished run; choose another --out")
     if resume is False and started:
-        if folder.is_done():
-            raise ValueError(f"{folder.path} holds a finished run; choose another --out")
         raise ValueError(f"{folder.path} holds an unfinished run; add --resume to continue it")
     setup: Setup | None = None
     if started:
@@ -724,7 +724,14 @@ def final_keyframes(out: str | os.PathLike, which: str = "final") -> np.ndarray:
         raise ValueError(f"which: expected 'initial' or 'final', got {which!r}")
     if which == "final" and "baseline" in folder.config():
         s = folder.state()
-        quats = np.asarray(s["start"]["reference_quats"], dtype=float)
-        layout = KeyframeLayout.from_dict(s["start"].get("layout"))
-        return params_to_keyframes(np.asarray(s["means"][-1], dtype=float), quats, layout)
+        try:
+            quats = np.asarray(s["start"]["reference_quats"], dtype=float)
+            layout = KeyframeLayout.from_dict(s["start"].get("layout"))
+            mean = np.asarray(s["means"][-1], dtype=float)
+        except (KeyError, IndexError, TypeError, AttributeError, ValueError) as exc:
+            what = f"field {exc.args[0]!r} missing" if isinstance(exc, KeyError) else str(exc)
+            raise ValueError(
+                f"{folder.file(STATE)}: expected a search's state (its start and means), got {what}"
+            ) from None
+        return params_to_keyframes(mean, quats, layout)
     return folder.load_model(ActionModel, f"action_{which}").mean_keyframes()

@@ -817,6 +817,12 @@ def test_failure_model_needs_failures_and_a_success_of_the_current_length():
     assert FailureModel.fit(xs + longer, [0, 1] * 10, ref).n_executed == 10
     with pytest.raises(ValueError, match="one verdict per sample"):
         FailureModel.fit(xs, [0, 1], ref)
+    # a class needs at least one sample to have a mean: a minimum below 1 is refused
+    assert FailureModel.fit(xs, [0, 1] * 5, ref, min_failures=1, min_successes=1) is not None
+    for name, bad in (("min_failures", 0), ("min_successes", 0), ("min_failures", 1.5)):
+        with pytest.raises(ValueError) as exc:
+            FailureModel.fit(xs, [0] * 10, ref, **{name: bad})
+        assert str(exc.value) == f"{name}: expected an integer >= 1, got {bad!r}"
     x, n = sample_avoiding_failures(action, 1.0, np.random.default_rng(2), None)
     assert n == 0
     assert_array_equal(x, action.sample(1.0, np.random.default_rng(2)))

@@ -512,6 +512,7 @@ class FailureModel:
             ``layout.quaternions`` of the action model's mean keyframes.
         min_failures, min_successes : int
             Fewer failed (accepted) samples of length m than this: None, nothing to steer by.
+            At least 1 each: a class without samples has no mean.
         shrinkage : float
             The soft threshold on the class means' t-statistics, >= 0 (0: plain class means).
         layout : KeyframeLayout
@@ -527,6 +528,9 @@ class FailureModel:
             raise ValueError(f"reference: expected shape (m, {n_quat}), got {ref.shape}")
         if not (math.isfinite(shrinkage) and shrinkage >= 0):
             raise ValueError(f"shrinkage: expected a finite value >= 0, got {shrinkage!r}")
+        for name, least in (("min_failures", min_failures), ("min_successes", min_successes)):
+            if isinstance(least, bool) or int(least) != least or least < 1:
+                raise ValueError(f"{name}: expected an integer >= 1, got {least!r}")
         if len(samples) != len(verdicts):
             raise ValueError(
                 f"samples and verdicts: expected one verdict per sample, got {len(samples)} "

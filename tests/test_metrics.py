@@ -255,6 +255,13 @@ def test_paired_test_rejects_sequences_of_other_lengths_or_shapes():
     assert str(excinfo.value) == "expected two sequences of one length, got (1, 2) and (1, 2)"
 
 
+@pytest.mark.parametrize("a, b", [([1.0, np.nan], [2.0, 3.0]), ([1.0, 2.0], [np.inf, np.nan])])
+def test_paired_test_refuses_nan_rather_than_count_it(a, b):
+    with pytest.raises(ValueError) as excinfo:
+        paired_test(a, b)
+    assert str(excinfo.value) == "expected numbers (inf: never got there), got NaN"
+
+
 def test_best_threshold_rejects_nan_with_its_message():
     with pytest.raises(ValueError) as excinfo:
         best_threshold_correct([0.0, np.nan], [True, False])

@@ -149,6 +149,8 @@ def paired_test(a: Sequence[float], b: Sequence[float]) -> dict[str, Any]:
     x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if x.shape != y.shape or x.ndim != 1:
         raise ValueError(f"expected two sequences of one length, got {x.shape} and {y.shape}")
+    if np.isnan(x).any() or np.isnan(y).any():  # else NaN - y would count as a win
+        raise ValueError("expected numbers (inf: never got there), got NaN")
     with np.errstate(invalid="ignore"):  # inf - inf: both never got there, a tie (below)
         d = x - y
     finite = np.isfinite(d)

@@ -850,6 +850,7 @@ def test_load_names_a_missing_file_and_one_that_is_not_hdf5(tmp_path):
     ("version", "shown"),
     [
         (99, "99"),
+        (2.5, "2.5"),  # not truncated to 2
         (np.bytes_(b"2"), "'2'"),  # text is no version, even the right one
         (np.bytes_(b"\xff"), "'\ufffd'"),  # undecodable bytes shown replaced
         (np.array([2]), "array([2])"),  # an array is no version either

@@ -329,7 +329,9 @@ class _Reader:
         f = self.f
         version = self.attr(f, "format_version")
         number = _as_int(version) if np.ndim(version) == 0 else None
-        if number not in READABLE_VERSIONS or np.asarray(version).dtype.kind not in "iuf":
+        dtype_kind = np.asarray(version).dtype.kind
+        # a fractional version is another version, not its integer part (2.5 is not 2)
+        if number not in READABLE_VERSIONS or dtype_kind not in "iuf" or number != version:
             raise self.fail(
                 f"expected keyframe_lfd dataset format_version "
                 f"{' or '.join(map(str, READABLE_VERSIONS))}, got {_show(version)}"

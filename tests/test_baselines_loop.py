@@ -779,3 +779,12 @@ def test_the_package_exports_what_the_single_module_did():
         obj = getattr(package, name)
         assert obj.__module__.startswith("keyframe_lfd.baselines."), name
         assert getattr(sys.modules[obj.__module__], name) is obj, name
+
+
+def test_a_search_named_in_capitals_resumes_from_its_own_folder(push_goal, push_action, tmp_path):
+    cfg = BaselineConfig("CMA-ES", n_updates=1, n_rollouts=2, n_eval=1)
+    assert cfg == BaselineConfig("cma-es", n_updates=1, n_rollouts=2, n_eval=1)
+    assert cfg.method == "cma-es"
+    run_baseline(push_goal, push_action, PushEnv(), cfg, rng=1, out_dir=tmp_path)
+    state = resume_state(tmp_path, BaselineConfig("CMA-ES", n_updates=1, n_rollouts=2, n_eval=1))
+    assert state.config == cfg

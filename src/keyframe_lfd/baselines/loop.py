@@ -135,6 +135,9 @@ class BaselineConfig:
             raise ValueError(
                 f"method: expected one of {METHODS}, got unknown method {self.method!r}"
             )
+        # one name whatever its case, so that a run started as "CMA-ES" resumes as its config
+        # (which keeps the lower case) says
+        object.__setattr__(self, "method", self.method.lower())
         if self.reward not in REWARDS:
             raise ValueError(f"reward: expected one of {REWARDS}, got {self.reward!r}")
         _check_positive_int(self.n_updates, "n_updates", 1, " (a budget of at least one update)")

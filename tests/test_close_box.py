@@ -522,6 +522,17 @@ def test_a_box_pose_with_a_nan_orientation_is_judged_not_raised():
     assert set(r.measurements) == {"lid_angle_deg", "box_shift_m", "box_tilt_deg"}
 
 
+def test_an_upside_down_box_whose_r22_rounds_below_minus_one_is_knocked_over_not_nan():
+    # normalised, this quaternion's 1 - 2 (x^2 + y^2) is -1.0000000000000004 in float64
+    quat = np.array([0.0, 0.1257302210933933, -0.1321048632913019, 0.0])
+    w, x, y, z = quat / np.linalg.norm(quat)
+    assert 1.0 - 2.0 * (x * x + y * y) < -1.0
+    pose = np.concatenate([START[:3], quat])
+    r = cb.close_box_oracle(0.0, pose, START)
+    assert r.measurements["box_tilt_deg"] == 180.0
+    assert r.reason == "box knocked over (tilt 180 deg > 20 deg)"
+
+
 def test_a_box_pose_with_a_nan_orientation_fails_as_a_non_finite_state():
     pose = START.copy()
     pose[3:] = math.nan

@@ -46,6 +46,7 @@ from keyframe_lfd.layout import KeyframeLayout
 from keyframe_lfd.models import TOL_PER_OBSERVATION, ActionModel, GoalModel, learn_models
 from keyframe_lfd.runfolder import CONFIG, STATE, RunFolder
 from keyframe_lfd.settings import parse_fields
+from keyframe_lfd.slug import slug
 
 __all__ = [
     "METHODS",
@@ -303,6 +304,7 @@ class RunSpec:
     def __post_init__(self) -> None:
         check_skill(self.skill)
         self.backend.settings(self.skill, self.settings)  # validates the settings
+        self.backend.check_conditions(self.skill, self.conditions)
         if not isinstance(self.config, ImproveConfig | BaselineConfig):
             raise ValueError(
                 f"config: expected an ImproveConfig or a BaselineConfig, got {self.config!r}"
@@ -337,8 +339,6 @@ class RunSpec:
     def name(self) -> str:
         """``<slug of the variant>/seed_NNN``: the run's folder within an experiment
         (:func:`keyframe_lfd.slug.slug`: ``"bad a=0.5 w=10"`` -> ``bad-a0.5-w10/seed_000``)."""
-        from keyframe_lfd.slug import slug
-
         return f"{slug(self.variant)}/seed_{self.seed:03d}"
 
     @property

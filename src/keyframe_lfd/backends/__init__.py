@@ -42,6 +42,7 @@ __all__ = [
     "get_backend",
     "register",
     "split_skill",
+    "unregister",
 ]
 
 #: The backend of a skill named without one.

@@ -127,7 +127,6 @@ def _improve_spec(args: argparse.Namespace) -> tuple[Any, Path]:
     if args.demos is None:
         _check_kind(skill, kind)
     conditions = _conditions(args)
-    backend.check_conditions(skill, conditions)
     spec = RunSpec(
         skill,
         kind,

@@ -81,7 +81,6 @@ class MetaWorldBackend:
             )
 
     def make_env(self, skill: str, conditions: Any, settings: Any, camera: str | None) -> Any:
-        self.check_conditions(skill, conditions)
         return _mw().make_env(self.task(skill), settings, camera=camera)
 
     def teacher_demos(

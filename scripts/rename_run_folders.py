@@ -26,6 +26,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from keyframe_lfd.io import write_json  # noqa: E402
 from keyframe_lfd.runfolder import CONFIG, SUMMARY  # noqa: E402
 from keyframe_lfd.slug import slug  # noqa: E402
 
@@ -97,12 +98,12 @@ def rename(experiment: Path, dry_run: bool = False) -> list[str]:
         path = experiment / name
         if not path.is_file():
             continue
-        text = path.read_text()
-        new_text = json.dumps(rewrite(json.loads(text), old_to_new), indent=1)
-        if new_text != text:
+        stored = json.loads(path.read_text())
+        renamed = rewrite(stored, old_to_new)
+        if renamed != stored:
             done.append(f"{name}: run names rewritten")
             if not dry_run:
-                path.write_text(new_text)
+                write_json(path, renamed)  # atomically, as the library writes it
     return done
 
 

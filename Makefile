@@ -15,6 +15,8 @@ $(STAMP): pyproject.toml $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
 	$(BIN)/pip install $(if $(CONSTRAINTS),-c $(CONSTRAINTS)) -e '.[test]'
+	# the arms' compiled control loop, built once for the installed MuJoCo (needs a C compiler)
+	$(BIN)/python -m keyframe_lfd.sim._kernel
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -587,6 +587,19 @@ def section_bad_robot(seeds: list[int], n: int) -> None:
     RESULTS["bad_robot"]["same_demos"] = same
 
 
+def _use_python_controllers() -> None:
+    """Every environment this script makes steps its arm in Python (``compiled = False``)."""
+    global make_env
+    make = make_env
+
+    def python_make_env(*args, **kwargs):
+        env = make(*args, **kwargs)
+        env._robot.controller.compiled = False
+        return env
+
+    make_env = python_make_env
+
+
 # ---------------------------------------------------------------------------------------------
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
@@ -598,7 +611,16 @@ def main() -> None:
     p.add_argument("--bad-robot", action="store_true", help="also the bad-robot section")
     p.add_argument("--n", type=int, default=20, help="samples per model and lambda")
     p.add_argument("--json", help="write the measurements to this JSON file")
+    p.add_argument(
+        "--controller",
+        choices=("compiled", "python"),
+        default="compiled",
+        help="the arms' steps in the compiled kernel (the default) or in Python (the reference "
+        "implementation, the arms before issue 40): run both and compare",
+    )
     args = p.parse_args()
+    if args.controller == "python":
+        _use_python_controllers()
     seeds = args.seeds
     sections = [s for s in args.sections.split(",") if s]
     t0 = time.perf_counter()

@@ -391,3 +391,97 @@ def test_compliant_robot_does_a_good_demonstration(skill):
     ex = env.execute(to_robot_frame(good, obj))
     assert ex.success, ex.reason
     env.close()
+
+
+# ------------------------------------------------------------------------------ compiled kernel
+
+
+def _controls(skill: str, robot: str, compiled: bool, seed: int = 54) -> tuple[np.ndarray, object]:
+    """Every physics step's controls over one execution of the teacher's good keyframes, with
+    the compiled kernel or the Python controller (the same start: the same reset seed)."""
+    env = make_env(skill, robot=robot, observe=zeros_observe)
+    try:
+        ctl = env._robot.controller
+        ctl.compiled, ctl.ctrl_log = compiled, []
+        obj = env.reset(np.random.default_rng(seed))
+        ex = env.execute(to_robot_frame(get_skill(skill).script("good", 0.0), obj))
+        return np.array(ctl.ctrl_log), ex
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("skill", ["close-box", "pour"])
+def test_compiled_servo_is_the_python_servo_bit_for_bit(skill):
+    """The stiff arm's kernel computes JointServo.command's numbers: the same floats, step for
+    step, so the stiff arm's runs are the Python controller's runs."""
+    c, ex_c = _controls(skill, "stiff", True)
+    p, ex_p = _controls(skill, "stiff", False)
+    assert len(c) > 500
+    np.testing.assert_array_equal(c, p)
+    assert ex_c.success == ex_p.success
+
+
+@pytest.mark.parametrize("skill", ["close-box", "pour"])
+def test_compiled_impedance_law_is_the_python_law(skill):
+    """The compliant arm's kernel computes ImpedanceController's torques up to rounding (C
+    loops and a Cholesky solve instead of BLAS and LU): at every control period of a whole
+    execution, contacts included, the kernel's first step from the Python controller's state
+    and reference gives the Python step's torques within 1e-12 N m. (The later steps of a
+    period start from states the rounding has moved: MuJoCo's contact solver, stopped at its
+    tolerance, can amplify a 1e-15 change a thousandfold per step; whole executions drift
+    apart as any change of the last bits makes them.)"""
+    env = make_env(skill, robot="compliant", observe=zeros_observe)
+    ctl, m = env._robot.controller, env.model
+    scratch = mujoco.MjData(m)
+    python_step = ctl.step
+    worst: list[float] = []
+
+    def both(data, nstep=1):
+        saved = dict(vars(ctl))
+        mujoco.mj_copyData(scratch, m, data)
+        ctl.compiled, ctl.ctrl_log = True, []
+        python_step(scratch, nstep)
+        compiled = np.array(ctl.ctrl_log)
+        vars(ctl).update(saved)
+        ctl.compiled, ctl.ctrl_log = False, []
+        python_step(data, nstep)
+        worst.append(float(np.abs(compiled[0] - ctl.ctrl_log[0]).max()))
+        ctl.ctrl_log = None
+
+    ctl.step = both
+    try:
+        obj = env.reset(np.random.default_rng(54))
+        env.execute(to_robot_frame(get_skill(skill).script("good", 0.0), obj))
+    finally:
+        env.close()
+    assert len(worst) > 100
+    assert max(worst) < 1e-12
+
+
+def test_compiled_step_keeps_the_reference_state(clb):
+    """After a compiled step the controller's reference attributes and clock are the ones the
+    Python step leaves (the next step starts from them)."""
+    ctl = clb._compliant.controller
+    d = clb.data
+    q = d.qpos[clb._arm_qadr].copy()
+    start = np.empty(mujoco.mj_stateSize(clb.model, mujoco.mjtState.mjSTATE_INTEGRATION))
+    mujoco.mj_getState(clb.model, d, start, mujoco.mjtState.mjSTATE_INTEGRATION)
+    out = {}
+    for compiled in (True, False):
+        mujoco.mj_setState(clb.model, d, start, mujoco.mjtState.mjSTATE_INTEGRATION)
+        ctl.compiled = compiled
+        ctl.restart_reference()
+        ctl.set_reference(q, np.zeros(7), 0.02)
+        ctl.set_reference(q + 0.002, np.full(7, 0.1), 0.02)
+        ctl.step(d, 7)  # past the period: the held reference's zero rates
+        out[compiled] = [
+            ctl._clock,
+            ctl.pos_des.copy(),
+            ctl.quat_des.copy(),
+            ctl.q_posture.copy(),
+            ctl.qdot_des.copy(),
+            ctl.twist_des.copy(),
+            ctl.tau.copy(),
+        ]
+    for a, b in zip(out[True], out[False], strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)

@@ -32,9 +32,11 @@ and the last two terms the reference's feed-forward (:attr:`ImpedanceGains.feedf
 finger-pad capsules get a soft contact (:class:`CompliantSpec`: a 5 mm pad that firms up as it
 is squeezed); the pour pellets are raised to contact priority 2 to keep their own parameters.
 
-Evidence and sources: docs/decisions/arms.md, "The stiff arm: ...", "The compliant arm: ...",
-"Joint damping and armature", "Soft fingertip pads", "The control rate"; what the arms change in
-the skills: docs/decisions/robot-conditions.md, "Which arm fig8 runs: compliant".
+Both step in compiled C (``_control.c``, built by ``_kernel``; docs/decisions/speed.md, "The
+controllers in C"). Evidence and sources: docs/decisions/arms.md, "The stiff arm: ...", "The
+compliant arm: ...", "Joint damping and armature", "Soft fingertip pads", "The control rate";
+what the arms change in the skills: docs/decisions/robot-conditions.md, "Which arm fig8 runs:
+compliant".
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from . import _kernel
 from .ik import _as_slice, pose_error, solve
 
 __all__ = [
@@ -295,6 +298,24 @@ class _SampledReference:
     """
 
     n: int
+    model: mujoco.MjModel
+    #: Run the steps in the compiled kernel (``_control.c``); False: in Python.
+    compiled: bool
+    #: When a list, every physics step appends a copy of its controls (``ctrl``, (nu,)).
+    ctrl_log: list[np.ndarray] | None
+
+    def _reference_state(self) -> np.ndarray:
+        """The kernel's reference state: ``[joint_mode, clock, period, q0, v0, a]``."""
+        head = [float(self._joint_mode), self._clock, self._period]
+        return np.concatenate([head, self._q0, self._v0, self._a])
+
+    def _log_buffer(self, nstep: int) -> np.ndarray | None:
+        """Room for the kernel to write each step's controls, when they are logged."""
+        return None if self.ctrl_log is None else np.empty((nstep, self.model.nu))
+
+    def _keep_log(self, log: np.ndarray | None) -> None:
+        if log is not None and self.ctrl_log is not None:
+            self.ctrl_log.extend(row.copy() for row in log)
 
     def _init_reference(self, n: int) -> None:
         # the joint-trajectory segment: q(tau) = q0 + v0 tau + a tau^2 / 2, tau in (0, period]
@@ -398,6 +419,13 @@ class _SampledReference:
         return qr, qd, qa, moving
 
 
+def _check_rc(rc: int) -> None:
+    if rc != 0:
+        raise RuntimeError(
+            f"the control kernel failed (code {rc}: -1 more than 16 joints, -2 no memory)"
+        )
+
+
 def make_stiff(
     model: mujoco.MjModel,
     arm_joints: Sequence[str],
@@ -452,6 +480,9 @@ class ImpedanceController(_SampledReference):
     joints, actuators : sequence of str
         Arm joints and their motors, same order.
     gains : ImpedanceGains, optional
+    compiled : bool
+        Step in the compiled kernel (``_control.c``: the same law, the same reference; its
+        torques equal :meth:`compute`'s up to rounding, 1e-12 N m), else in Python.
     """
 
     def __init__(
@@ -461,8 +492,11 @@ class ImpedanceController(_SampledReference):
         joints: Sequence[str],
         actuators: Sequence[str],
         gains: ImpedanceGains | None = None,
+        compiled: bool = True,
     ) -> None:
         self.model = model
+        self.compiled = compiled
+        self.ctrl_log = None
         self.gains = gains or ImpedanceGains()
         self._k = self.gains.stiffness
         self._d = self.gains.damping
@@ -496,6 +530,10 @@ class ImpedanceController(_SampledReference):
         self.qdot_des = np.zeros(n)
         self.qacc_des = np.zeros(n)
         self.tau = np.zeros(n)
+        # the kernel's indices: [n, site, qpos addresses, dof addresses, actuators]
+        self._idx = np.concatenate(
+            [[n, self.site_id], self.qpos_adr, self.dof_adr, self.act]
+        ).astype(np.intc)
 
     # ------------------------------------------------------------------ reference
     def jacobian(self, data: mujoco.MjData) -> np.ndarray:
@@ -605,8 +643,61 @@ class ImpedanceController(_SampledReference):
         """Advance the physics ``nstep`` steps, re-evaluating reference and torques at each.
 
         Each step's torque is computed from the state at its start (``mj_step1``) and the
-        reference at its end.
+        reference at its end. The steps run in the compiled kernel (``_control.c``, the same
+        law) unless :attr:`compiled` is False (this class's Python, the reference
+        implementation).
         """
+        if not self.compiled:
+            self._step_python(data, nstep)
+            return
+        n = self.n
+        des = np.concatenate(
+            [
+                self.pos_des,
+                self.quat_des,
+                self.q_posture,
+                self.qdot_des,
+                self.qacc_des,
+                self.twist_des,
+            ]
+        )
+        tau = np.empty(n)
+        ref = self._reference_state()
+        head = [float(self.gains.feedforward)]
+        par = np.concatenate(
+            [
+                head,
+                self._k,
+                self._d,
+                [self._kn, self._dn],
+                self.limit,
+                self.model.dof_damping[self.dof_adr],
+            ]
+        )
+        log = self._log_buffer(nstep)
+        rc = _kernel.load().kl_impedance_step(
+            self.model._address,
+            data._address,
+            self._ref._address,
+            self._idx.ctypes.data,
+            par.ctypes.data,
+            ref.ctypes.data,
+            des.ctypes.data,
+            tau.ctypes.data,
+            nstep,
+            None if log is None else log.ctypes.data,
+        )
+        _check_rc(rc)
+        self._clock = float(ref[1])
+        self._keep_log(log)
+        self.pos_des, self.quat_des = des[:3], des[3:7]
+        self.q_posture, self.qdot_des = des[7 : 7 + n], des[7 + n : 7 + 2 * n]
+        self.qacc_des, self.twist_des = des[7 + 2 * n : 7 + 3 * n], des[7 + 3 * n :]
+        if nstep > 0:
+            self.tau = tau
+
+    def _step_python(self, data: mujoco.MjData, nstep: int = 1) -> None:
+        """:meth:`step` in Python, one :meth:`compute` per physics step."""
         m = self.model
         dt = m.opt.timestep
         refs = self._references(dt, nstep) if self._joint_mode else None
@@ -622,6 +713,8 @@ class ImpedanceController(_SampledReference):
                 ) = refs[k]
             mujoco.mj_step1(m, data)
             data.ctrl[self._act] = self.compute(data)
+            if self.ctrl_log is not None:
+                self.ctrl_log.append(data.ctrl.copy())
             mujoco.mj_step2(m, data)
 
     def _references(self, dt: float, nstep: int) -> list[tuple[np.ndarray, ...]]:
@@ -667,6 +760,9 @@ class JointServo(_SampledReference):
     joints, actuators : sequence of str
         Arm joints and their position actuators, same order.
     spec : StiffSpec, optional
+    compiled : bool
+        Step in the compiled kernel (``_control.c``: :meth:`command`'s numbers, bit for bit),
+        else in Python.
     """
 
     def __init__(
@@ -675,8 +771,11 @@ class JointServo(_SampledReference):
         joints: Sequence[str],
         actuators: Sequence[str],
         spec: StiffSpec | None = None,
+        compiled: bool = True,
     ) -> None:
         self.model = model
+        self.compiled = compiled
+        self.ctrl_log = None
         self.spec = spec or StiffSpec()
         jids = [model.joint(j).id for j in joints]
         self.qpos_adr = np.array([model.jnt_qposadr[j] for j in jids])
@@ -695,6 +794,7 @@ class JointServo(_SampledReference):
         self.q_des = np.zeros(self.n)
         self.qdot_des = np.zeros(self.n)
         self.qacc_des = np.zeros(self.n)
+        self._idx = np.concatenate([[self.n], self.dof_adr, self.act]).astype(np.intc)
 
     def set_position(self, q: np.ndarray) -> None:
         """Hold the joint posture ``q`` (n,) (no trajectory)."""
@@ -722,6 +822,37 @@ class JointServo(_SampledReference):
 
     def step(self, data: mujoco.MjData, nstep: int = 1) -> None:
         """Advance the physics ``nstep`` steps, re-evaluating reference and commands at each.
+
+        The steps run in the compiled kernel (``_control.c``, :meth:`command`'s law) unless
+        :attr:`compiled` is False (:meth:`_step_python`, the reference implementation).
+        """
+        if not self.compiled:
+            self._step_python(data, nstep)
+            return
+        n = self.n
+        hold = np.concatenate([self.q_des, self.qdot_des, self.qacc_des])
+        ref = self._reference_state()
+        par = np.concatenate(
+            [[float(self.spec.feedforward)], self.kp, self.kv, self.model.dof_damping[self.dof_adr]]
+        )
+        log = self._log_buffer(nstep)
+        rc = _kernel.load().kl_servo_step(
+            self.model._address,
+            data._address,
+            self._idx.ctypes.data,
+            par.ctypes.data,
+            ref.ctypes.data,
+            hold.ctypes.data,
+            nstep,
+            None if log is None else log.ctypes.data,
+        )
+        _check_rc(rc)
+        self._clock = float(ref[1])
+        self._keep_log(log)
+        self.q_des, self.qdot_des, self.qacc_des = hold[:n], hold[n : 2 * n], hold[2 * n :]
+
+    def _step_python(self, data: mujoco.MjData, nstep: int = 1) -> None:
+        """:meth:`step` in Python.
 
         The commands are :meth:`command`'s, number for number: the reference and its
         state-independent terms (``kv qdot_ref``, ``B qdot_ref``) for the ``nstep`` steps are
@@ -762,6 +893,8 @@ class JointServo(_SampledReference):
             ff /= kp
             ff += q_ref[k]  # q_ref + ff / kp
             data.ctrl[act] = ff
+            if self.ctrl_log is not None:
+                self.ctrl_log.append(data.ctrl.copy())
             mujoco.mj_step2(m, data)
         self.q_des = np.array(q_ref[-1])
         self.qdot_des = np.array(qd_ref[-1])

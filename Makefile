@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml $(CONSTRAINTS)
 	$(BIN)/pip install --upgrade pip
 	$(BIN)/pip install $(if $(CONSTRAINTS),-c $(CONSTRAINTS)) -e '.[test]'
 	# the arms' compiled control loop, built once for the installed MuJoCo (needs a C compiler)
-	$(BIN)/python -m keyframe_lfd.sim._kernel
+	$(BIN)/python -c 'from keyframe_lfd.sim import _kernel; _kernel.main()'
 	touch $(STAMP)
 
 install: $(STAMP)

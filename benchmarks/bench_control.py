@@ -351,6 +351,7 @@ def _instrument(env: SimEnv) -> list:
     log: list = []
     rate = env.config.control_rate
     scratch = mujoco.MjData(env.model)
+    env.batched_ticks = False  # one _control_tick per tick, watched below
     orig = env._control_tick
 
     def tick(q_target, qdot, timer):

@@ -44,6 +44,7 @@ def instrument(env) -> list:
     log: list = []
     rate = env.config.control_rate
     scratch = mujoco.MjData(env.model)
+    env.batched_ticks = False  # one _control_tick per tick, watched below
     orig = env._control_tick
 
     def fk(q):

@@ -304,6 +304,7 @@ def _tracking_errors(env, skill: str) -> np.ndarray:
     """Execute the teacher's nominal keyframes of a skill with the box out of reach; the site's
     distance (m) to the spline's next sample at the end of every control period in motion."""
     errs = []
+    env.batched_ticks = False  # one _control_tick per tick, watched below
     orig = env._control_tick
     ref = mujoco.MjData(env.model)
 
@@ -431,6 +432,7 @@ def test_compiled_impedance_law_is_the_python_law(skill):
     tolerance, can amplify a 1e-15 change a thousandfold per step; whole executions drift
     apart as any change of the last bits makes them.)"""
     env = make_env(skill, robot="compliant", observe=zeros_observe)
+    env.batched_ticks = False  # one ctl.step per tick, watched below
     ctl, m = env._robot.controller, env.model
     scratch = mujoco.MjData(m)
     python_step = ctl.step

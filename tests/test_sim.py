@@ -125,6 +125,55 @@ def test_settle_tolerance_ends_settles_at_rest_and_keeps_the_outcome(pour):
         make_env("pour", observe=zeros_observe, settle_tolerance=0.0)
 
 
+# ------------------------------------------------------------------------------ batched ticks
+
+
+def _both_paths(skill: str, robot: str, seed: int = 51, **config) -> list:
+    """One execution of the good script with the ticks batched in the kernel and one with a
+    Python call per tick, from the same reset: (execution, every step's controls, final qpos)."""
+    out = []
+    for batched in (True, False):
+        env = make_env(skill, robot=robot, observe=zeros_observe, **config)
+        try:
+            env.batched_ticks = batched
+            env._robot.controller.ctrl_log = []
+            ex = run(env, script(skill, "good"), seed)
+            out.append((ex, np.array(env._robot.controller.ctrl_log), env.data.qpos.copy()))
+        finally:
+            env.close()
+    return out
+
+
+@pytest.mark.parametrize(
+    ("skill", "robot", "config"),
+    [
+        ("close-box", "stiff", {}),
+        ("close-box", "compliant", {}),
+        ("pour", "compliant", {"settle_tolerance": 0.01}),
+    ],
+)
+def test_batched_ticks_are_the_per_tick_loop(skill, robot, config):
+    """The kernel's batches of ticks run the same ticks as _run's Python loop: the same
+    controls at every physics step, the same final state, the same execution."""
+    (batched, c_b, q_b), (loop, c_l, q_l) = _both_paths(skill, robot, **config)
+    assert len(c_b) > 500
+    assert_array_equal(c_b, c_l)
+    assert_array_equal(q_b, q_l)
+    assert_array_equal(batched.observations, loop.observations)
+    assert batched.reason == loop.reason
+    assert batched.info["timing"]["sim_time"] == loop.info["timing"]["sim_time"]
+
+
+def test_batched_ticks_stop_at_the_same_fault():
+    """A fault (here the arm's speed limit) ends both paths at the same tick, with the same
+    message, and nothing is observed after it."""
+    (batched, c_b, _), (loop, c_l, _) = _both_paths("close-box", "stiff", max_speed=0.3)
+    assert "physics fault: arm joint speed" in loop.reason
+    assert batched.reason == loop.reason
+    assert_array_equal(c_b, c_l)
+    assert_array_equal(batched.info["observation_valid"], loop.info["observation_valid"])
+
+
 # ------------------------------------------------------------------------------ determinism
 
 

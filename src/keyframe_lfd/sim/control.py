@@ -304,19 +304,6 @@ class _SampledReference:
     #: When a list, every physics step appends a copy of its controls (``ctrl``, (nu,)).
     ctrl_log: list[np.ndarray] | None
 
-    def _reference_state(self) -> np.ndarray:
-        """The kernel's reference state: ``[joint_mode, clock, period, q0, v0, a]``."""
-        head = [float(self._joint_mode), self._clock, self._period]
-        return np.concatenate([head, self._q0, self._v0, self._a])
-
-    def _log_buffer(self, nstep: int) -> np.ndarray | None:
-        """Room for the kernel to write each step's controls, when they are logged."""
-        return None if self.ctrl_log is None else np.empty((nstep, self.model.nu))
-
-    def _keep_log(self, log: np.ndarray | None) -> None:
-        if log is not None and self.ctrl_log is not None:
-            self.ctrl_log.extend(row.copy() for row in log)
-
     def _init_reference(self, n: int) -> None:
         # the joint-trajectory segment: q(tau) = q0 + v0 tau + a tau^2 / 2, tau in (0, period]
         self._joint_mode = False
@@ -417,13 +404,6 @@ class _SampledReference:
             qd[rows] = self._v0 + self._a * tau[rows]
             qa[rows] = self._a
         return qr, qd, qa, moving
-
-
-def _check_rc(rc: int) -> None:
-    if rc != 0:
-        raise RuntimeError(
-            f"the control kernel failed (code {rc}: -1 more than 16 joints, -2 no memory)"
-        )
 
 
 def make_stiff(
@@ -647,54 +627,10 @@ class ImpedanceController(_SampledReference):
         law) unless :attr:`compiled` is False (this class's Python, the reference
         implementation).
         """
-        if not self.compiled:
+        if self.compiled:
+            _kernel.step(self, data, nstep)
+        else:
             self._step_python(data, nstep)
-            return
-        n = self.n
-        des = np.concatenate(
-            [
-                self.pos_des,
-                self.quat_des,
-                self.q_posture,
-                self.qdot_des,
-                self.qacc_des,
-                self.twist_des,
-            ]
-        )
-        tau = np.empty(n)
-        ref = self._reference_state()
-        head = [float(self.gains.feedforward)]
-        par = np.concatenate(
-            [
-                head,
-                self._k,
-                self._d,
-                [self._kn, self._dn],
-                self.limit,
-                self.model.dof_damping[self.dof_adr],
-            ]
-        )
-        log = self._log_buffer(nstep)
-        rc = _kernel.load().kl_impedance_step(
-            self.model._address,
-            data._address,
-            self._ref._address,
-            self._idx.ctypes.data,
-            par.ctypes.data,
-            ref.ctypes.data,
-            des.ctypes.data,
-            tau.ctypes.data,
-            nstep,
-            None if log is None else log.ctypes.data,
-        )
-        _check_rc(rc)
-        self._clock = float(ref[1])
-        self._keep_log(log)
-        self.pos_des, self.quat_des = des[:3], des[3:7]
-        self.q_posture, self.qdot_des = des[7 : 7 + n], des[7 + n : 7 + 2 * n]
-        self.qacc_des, self.twist_des = des[7 + 2 * n : 7 + 3 * n], des[7 + 3 * n :]
-        if nstep > 0:
-            self.tau = tau
 
     def _step_python(self, data: mujoco.MjData, nstep: int = 1) -> None:
         """:meth:`step` in Python, one :meth:`compute` per physics step."""
@@ -826,30 +762,10 @@ class JointServo(_SampledReference):
         The steps run in the compiled kernel (``_control.c``, :meth:`command`'s law) unless
         :attr:`compiled` is False (:meth:`_step_python`, the reference implementation).
         """
-        if not self.compiled:
+        if self.compiled:
+            _kernel.step(self, data, nstep)
+        else:
             self._step_python(data, nstep)
-            return
-        n = self.n
-        hold = np.concatenate([self.q_des, self.qdot_des, self.qacc_des])
-        ref = self._reference_state()
-        par = np.concatenate(
-            [[float(self.spec.feedforward)], self.kp, self.kv, self.model.dof_damping[self.dof_adr]]
-        )
-        log = self._log_buffer(nstep)
-        rc = _kernel.load().kl_servo_step(
-            self.model._address,
-            data._address,
-            self._idx.ctypes.data,
-            par.ctypes.data,
-            ref.ctypes.data,
-            hold.ctypes.data,
-            nstep,
-            None if log is None else log.ctypes.data,
-        )
-        _check_rc(rc)
-        self._clock = float(ref[1])
-        self._keep_log(log)
-        self.q_des, self.qdot_des, self.qacc_des = hold[:n], hold[n : 2 * n], hold[2 * n :]
 
     def _step_python(self, data: mujoco.MjData, nstep: int = 1) -> None:
         """:meth:`step` in Python.

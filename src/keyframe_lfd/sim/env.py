@@ -60,6 +60,7 @@ from keyframe_lfd.perception import (
 from keyframe_lfd.perception.features import fold_yaw
 from keyframe_lfd.trajectory import QuinticTrajectory
 
+from . import _kernel
 from . import scene as sc
 from .camera import Camera, RGBDFrame
 from .control import ROBOTS, CompliantRobot, CompliantSpec, ImpedanceGains, StiffRobot
@@ -339,6 +340,9 @@ class SimEnv:
         else:
             self._robot = StiffRobot.install(m, ARM_JOINTS, acts)
         self._site = m.site(EE_SITE).id
+        #: Run the ticks between two observations in one call of the compiled kernel (the
+        #: same numbers); False: one :meth:`_control_tick` per tick, for code that watches them.
+        self.batched_ticks = True
         self._nsub = max(1, round(1.0 / (cfg.control_rate * cfg.timestep)))
         self.target_rgb = np.array(spec.target_rgb)
         q_rest = np.array(spec.posture.q_rest, dtype=float)
@@ -573,7 +577,10 @@ class SimEnv:
             plan = self._plan(keyframes_robot, timer)
         except _Refused as refused:
             return refused.execution(time.perf_counter() - wall0)
-        rec = self._run(plan, timer, record_frames, video_fps, video_size)
+        if video_fps is None and self.batched_ticks and self._robot.controller.compiled:
+            rec = self._run_batched(plan, timer, record_frames)
+        else:
+            rec = self._run(plan, timer, record_frames, video_fps, video_size)
         info: dict = {
             "keyframe_times": plan.trajectory.times[1:].copy(),
             "observation_valid": rec.valid,
@@ -644,24 +651,19 @@ class SimEnv:
         key_idx = traj.keyframe_sample_indices(cfg.control_rate)[1:]
         timer.trajectory = time.perf_counter() - t_traj
         t0 = time.perf_counter()
-        q = self.data.qpos[self._arm_qadr].copy()
-        q_traj = np.empty((len(poses), 7))
-        for i, pose in enumerate(poses):
-            res = self.ik.solve(pose[:3], pose[3:], q)
-            if not res.ok:
-                k = int(np.searchsorted(key_idx, i))  # the keyframe this sample heads for
-                timer.ik += time.perf_counter() - t0
-                raise _Refused(
-                    n_rows,
-                    f"unreachable: sample {i}/{len(poses)} towards keyframe {k} is "
-                    f"{res.position_error * 100:.1f} cm / {math.degrees(res.rotation_error):.0f}"
-                    " deg off within the joint limits",
-                    poses[:i],
-                    timing={"ik": time.perf_counter() - t0},
-                    unreachable_keyframe=k,
-                )
-            q = res.q
-            q_traj[i] = q
+        q_traj, i, res = self.ik.solve_path(poses, self.data.qpos[self._arm_qadr].copy())
+        if i < len(poses):
+            k = int(np.searchsorted(key_idx, i))  # the keyframe this sample heads for
+            timer.ik += time.perf_counter() - t0
+            raise _Refused(
+                n_rows,
+                f"unreachable: sample {i}/{len(poses)} towards keyframe {k} is "
+                f"{res.position_error * 100:.1f} cm / {math.degrees(res.rotation_error):.0f}"
+                " deg off within the joint limits",
+                poses[:i],
+                timing={"ik": time.perf_counter() - t0},
+                unreachable_keyframe=k,
+            )
         timer.ik += time.perf_counter() - t0
         return _Plan(X, traj, poses, key_idx, q_traj)
 
@@ -717,6 +719,44 @@ class SimEnv:
                 rec.fault = self._control_tick(q_traj[-1], still, timer)
                 if rec.fault or (tol is not None and self._at_rest(tol)):
                     break
+        return rec
+
+    def _run_batched(self, plan: _Plan, timer: _Timer, record_frames: bool) -> _Recording:
+        """:meth:`_run` with the ticks between two observations in one call of the compiled
+        kernel (:func:`keyframe_lfd.sim._kernel.ticks`): the same ticks, the same numbers
+        (``tests/test_sim.py`` compares the two), without Python at every tick. The physics
+        timer includes the fault checks."""
+        cfg = self.config
+        rate = cfg.control_rate
+        rec = _Recording.empty(len(plan.keyframes))
+        q = plan.q_traj
+        rates = np.zeros_like(q)
+        rates[1:] = (q[1:] - q[:-1]) * rate  # the rows' (q_i - q_(i-1)) * rate, row 0 still
+        settle, final = round(cfg.settle_time * rate), round(cfg.final_settle_time * rate)
+
+        def run(start: int, stop: int, hold: np.ndarray, ticks: int, counted: bool = True) -> bool:
+            t0 = time.perf_counter()
+            done, _, fault = _kernel.ticks(
+                self._robot.controller, self.data, q[start:stop], rates[start:stop], hold,
+                ticks, nsub=self._nsub, fingers=(self._finger_act, self._finger_ctrl),
+                arm_dof=self._arm_dadr, warnings=self._warnings, max_speed=cfg.max_speed,
+                tol=cfg.settle_tolerance,
+            )  # fmt: skip
+            timer.physics += time.perf_counter() - t0
+            rec.ticks += done if counted else min(done, stop - start)  # as _run counts them
+            if fault:
+                rec.fault = self._fault() or "a fault the kernel saw"
+            return fault
+
+        start, key_pos, m = 0, 0, len(plan.keyframes)
+        for i in range(len(q)):
+            while key_pos < m and plan.key_idx[key_pos] == i:
+                if run(start, i + 1, q[i], settle):
+                    return rec
+                start = i + 1
+                self._observe_keyframe(rec, timer, record_frames)
+                key_pos += 1
+        run(start, len(q), q[-1], final, counted=False)  # _run counts no final settle tick
         return rec
 
     def _observe_keyframe(self, rec: _Recording, timer: _Timer, record_frames: bool) -> None:

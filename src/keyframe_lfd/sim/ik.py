@@ -164,6 +164,8 @@ class IKSolver:
         self._jacr = np.zeros((3, model.nv))
         self._eye6 = np.eye(6)
         self._eye_q = np.eye(len(ids))
+        #: :meth:`solve_path` in the compiled kernel; False: :meth:`solve` in Python.
+        self.compiled = True
 
     def forward(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Site position (3,) and rotation matrix (3, 3) at joint angles ``q`` (7,)."""
@@ -230,3 +232,42 @@ class IKSolver:
         pe, re = _norm(err[:3]), _norm(err[3:])
         ok = pe < self.position_tolerance and re < self.rotation_tolerance
         return IKResult(q=q, position_error=pe, rotation_error=re, ok=ok)
+
+    def solve_path(self, poses: np.ndarray, q_init: np.ndarray) -> tuple[np.ndarray, int, IKResult]:
+        """:meth:`solve` for each pose of a path, warm-started from the previous solution,
+        up to the first pose out of reach, in the compiled kernel (:attr:`compiled`; the same
+        algorithm, its solutions equal to :meth:`solve`'s up to rounding) or in Python.
+
+        Parameters
+        ----------
+        poses : array, shape (T, 7)
+            ``[x, y, z, qw, qx, qy, qz]`` targets.
+        q_init : array, shape (n_joints,)
+
+        Returns
+        -------
+        q : array, shape (T, n_joints)
+            The solutions; rows past the first failed solve are zero.
+        n_ok : int
+            How many poses were solved within the tolerances before the first that was not
+            (T if all were).
+        last : IKResult
+            The last solve (the failed one when ``n_ok < T``).
+        """
+        from . import _kernel  # the kernel's loader imports nothing of this package
+
+        poses = np.asarray(poses, dtype=float)
+        if self.compiled:
+            q, k, pe, re = _kernel.ik_path(self, poses, q_init)
+            last = q[min(k, len(poses) - 1)].copy() if len(poses) else np.asarray(q_init)
+            ok = k == len(poses)
+            return q, k, IKResult(q=last, position_error=pe, rotation_error=re, ok=ok)
+        q = np.zeros((len(poses), len(self.dof_adr)))
+        res = IKResult(q=np.asarray(q_init, dtype=float), position_error=0.0,
+                       rotation_error=0.0, ok=True)  # fmt: skip
+        for i, pose in enumerate(poses):
+            res = self.solve(pose[:3], pose[3:], res.q)
+            q[i] = res.q
+            if not res.ok:
+                return q, i, res
+        return q, len(poses), res

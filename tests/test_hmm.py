@@ -17,6 +17,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.special import logsumexp
 from scipy.stats import multivariate_normal, norm
 
+from keyframe_lfd import _hmm_kernels as _kernels
+from keyframe_lfd import hmm as hmm_module
 from keyframe_lfd.hmm import GaussianHMM, check_sequences, select_by_bic
 
 
@@ -278,7 +280,8 @@ def test_lean_logsumexp_matches_scipy_with_minus_inf_rows():
 
 
 def _fit_alone(model, seqs, rng):
-    """One Baum-Welch restart on its own: initialisation, then E- and M-steps to convergence."""
+    """One Baum-Welch restart on its own, in log space: initialisation, then E- and M-steps
+    (:meth:`_forward_backward`, :meth:`_m_step`) to convergence."""
     X = np.concatenate(seqs)
     model._init_params(X, seqs, rng)
     history = []
@@ -293,21 +296,48 @@ def _fit_alone(model, seqs, rng):
     return {k: getattr(model, k) for k in model._PARAMS}, history
 
 
-@pytest.mark.parametrize("cov, n", [("full", 3), ("diag", 8)])
-def test_restarts_in_step_equal_restarts_one_by_one(cov, n):
-    """fit runs its restarts' recursions batched; each restart's numbers are its own alone."""
+def _restart_data():
     rng = np.random.default_rng(9)
     centres = rng.normal(0, 3, size=(9, 4))
-    seqs = [centres[:m] + 0.3 * rng.standard_normal((m, 4)) for m in rng.integers(5, 10, 8)]
+    return [centres[:m] + 0.3 * rng.standard_normal((m, 4)) for m in rng.integers(5, 10, 8)]
+
+
+@pytest.mark.parametrize("cov, n", [("full", 3), ("diag", 8), ("diag", 11)])
+def test_restarts_in_step_equal_restarts_one_by_one(cov, n):
+    """fit runs its restarts in step, with the restarts of other state counts (select_by_bic);
+    each restart's numbers are its own alone, bit for bit."""
+    seqs = _restart_data()
     model = GaussianHMM(n, covariance_type=cov, n_iter=15)
     batched = model._fit_restarts(seqs, [np.random.default_rng(s) for s in range(3)])
+    others = [GaussianHMM(m, covariance_type=cov, n_iter=15) for m in (1, 2, 5)]
+    jobs = [(o, np.random.default_rng(7)) for o in others] + [(model, np.random.default_rng(1))]
+    mixed = hmm_module._baum_welch(jobs, seqs)[-1]
     for s, result in enumerate(batched):
+        (alone,) = GaussianHMM(n, covariance_type=cov, n_iter=15)._fit_restarts(
+            seqs, [np.random.default_rng(s)]
+        )
+        for k in (*model._PARAMS, "history_", "n_iter_", "converged_"):
+            assert_array_equal(result[k], alone[k], err_msg=k)
+            if s == 1:
+                assert_array_equal(mixed[k], alone[k], err_msg=k)
+
+
+@pytest.mark.parametrize("cov, n", [("full", 3), ("diag", 8)])
+def test_restarts_follow_log_space_baum_welch(cov, n):
+    """The rescaled E-step and the M-step from it follow log-space Baum-Welch
+    (:meth:`_forward_backward`, :meth:`_m_step`) to rounding: the same iterations, the
+    same likelihoods and parameters to 1e-9."""
+    seqs = _restart_data()
+    model = GaussianHMM(n, covariance_type=cov, n_iter=15)
+    for s, result in enumerate(
+        model._fit_restarts(seqs, [np.random.default_rng(s) for s in range(3)])
+    ):
         params, history = _fit_alone(
             GaussianHMM(n, covariance_type=cov, n_iter=15), seqs, np.random.default_rng(s)
         )
-        assert result["history_"] == history
+        assert_allclose(result["history_"], history, rtol=1e-12)
         for k, v in params.items():
-            assert_array_equal(result[k], v)
+            assert_allclose(result[k], v, rtol=1e-9, atol=1e-12, err_msg=k)
 
 
 def test_fit_is_reproducible():
@@ -1662,3 +1692,95 @@ def test_scoring_a_model_with_zero_probabilities_warns_nothing():
             assert_allclose(model.log_likelihoods(seqs[1:], missing=rule), [want], rtol=1e-10)
             assert_allclose(model._forward_backward(seqs[1:], rule)[2], [want], rtol=1e-10)
     assert np.isneginf(model.log_likelihood(seqs[0][:1]))  # one step: 0 is not an end
+
+
+# ------------------------------------------------------------------ Baum-Welch: the kernels
+def _padded_problem(rng, R=3, S=4, T=6, n=3, scale=20.0):
+    lengths = np.array([T, T - 2, T, 1])[:S]
+    mask = np.arange(T)[None] < lengths[:, None]
+    logb = np.where(mask[..., None], rng.normal(size=(R, S, T, n)) * scale, 0.0)
+    start, end = rng.dirichlet(np.ones(n), R), rng.dirichlet(np.ones(n), R)
+    trans = rng.dirichlet(np.ones(n), (R, n))
+    return logb, start, trans, end, mask
+
+
+def _scaled(logb, start, trans, end, mask, P=8):
+    """The kernel's inputs padded to P states, as _e_step builds them."""
+    R, S, T, n = logb.shape
+    b, shift = np.zeros((T, R, S, P)), np.zeros((R, S))
+    for r in range(R):
+        br, m = _kernels.rescaled_emissions(logb[r][mask])
+        full = np.ones((S, T, n))
+        full[mask] = br
+        b[:, r, :, :n] = full.transpose(1, 0, 2)
+        shift[r] = np.add.reduceat(m, np.concatenate([[0], np.cumsum(mask.sum(1))[:-1]]))
+    pad = np.zeros((R, P))
+    pad_t = np.zeros((R, P, P))
+    pad_t[:, :n, :n] = trans
+    s, e = pad.copy(), pad.copy()
+    s[:, :n], e[:, :n] = start, end
+    return _kernels.scaled_posteriors(b, shift, s, pad_t, e, mask)
+
+
+def test_rescaled_posteriors_equal_the_log_space_ones():
+    """The rescaled forward-backward pass (padded states and steps) against the log-space
+    recursions: log-likelihoods, state and transition posteriors to 1e-12."""
+    logb, start, trans, end, mask = _padded_problem(np.random.default_rng(1))
+    gamma, xi_sum, ll, ok = _scaled(logb, start, trans, end, mask)
+    assert ok.all()
+    n = logb.shape[-1]
+    for r in range(len(logb)):
+        la, ll0 = hmm_module._forward_pass(
+            np.log(start[r]), np.log(trans[r]), np.log(end[r]), logb[r], mask
+        )
+        lb = hmm_module._backward_pass(np.log(trans[r]), np.log(end[r]), logb[r], mask)
+        g, first, last, xi = _kernels.log_posteriors(la, lb, ll0, logb[r], np.log(trans[r]), mask)
+        assert_allclose(ll[r], ll0, rtol=1e-13)
+        assert_allclose(gamma[:, r].transpose(1, 0, 2)[mask][:, :n], g, atol=1e-12)
+        assert_allclose(xi_sum[r, :n, :n], xi, atol=1e-12)
+        assert np.all(xi_sum[r, n:] == 0) and np.all(gamma[:, r, :, n:] == 0)
+
+
+def test_rescaled_posteriors_match_brute_force_enumeration():
+    """One sequence, every state path enumerated: its likelihood and state posteriors."""
+    rng = np.random.default_rng(4)
+    logb, start, trans, end, _ = _padded_problem(rng, R=1, S=1, T=4, n=2, scale=3.0)
+    gamma, _, ll, ok = _scaled(logb, start, trans, end, np.ones((1, 4), dtype=bool))
+    paths = list(itertools.product(range(2), repeat=4))
+    lps = np.array(
+        [
+            np.log(start[0, p[0]] * end[0, p[-1]])
+            + sum(np.log(trans[0, a, b]) for a, b in itertools.pairwise(p))
+            + sum(logb[0, 0, t, s] for t, s in enumerate(p))
+            for p in paths
+        ]
+    )
+    assert ok.all()
+    assert_allclose(ll[0, 0], logsumexp(lps), rtol=1e-13)
+    post = np.exp(lps - logsumexp(lps))
+    for t in range(4):
+        want = [post[[p[t] == s for p in paths]].sum() for s in range(2)]
+        assert_allclose(gamma[t, 0, 0, :2], want, atol=1e-13)
+
+
+def test_lost_rescaled_numbers_fall_back_to_log_space():
+    """A step no reachable state can emit (to double precision) is flagged, and Baum-Welch
+    runs that restart's E-step in log space: the same fit as log-space Baum-Welch."""
+    logb, start, trans, end, mask = _padded_problem(np.random.default_rng(2))
+    trans[0] = np.eye(3)  # restart 0 can never leave its start state
+    logb[0, 0, 2] = [-1e4, 0.0, 0.0]
+    start[0] = [1.0, 0.0, 0.0]
+    *_, ok = _scaled(logb, start, trans, end, mask)
+    assert not ok[0] and ok[1:].all()
+    # a left-right model whose last state is out of reach of the first observations' states
+    seqs = [np.array([[0.0], [0.0], [50.0]]), np.array([[0.0], [50.0], [50.0]])]
+    model = GaussianHMM(2, "diag", reg_covar=1e-6, n_iter=5, topology="left-right")
+    (result,) = model._fit_restarts(seqs, [np.random.default_rng(0)])
+    params, history = _fit_alone(
+        GaussianHMM(2, "diag", reg_covar=1e-6, n_iter=5, topology="left-right"),
+        seqs,
+        np.random.default_rng(0),
+    )
+    assert_allclose(result["history_"], history, rtol=1e-12)
+    for k, v in params.items():
+        assert_allclose(result[k], v, rtol=1e-9, atol=1e-12, err_msg=k)

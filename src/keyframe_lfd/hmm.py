@@ -48,6 +48,7 @@ from collections.abc import Iterable, Iterator, Sequence
 import numpy as np
 from scipy.cluster.vq import kmeans2
 
+from keyframe_lfd import _hmm_kernels as _kernels
 from keyframe_lfd.io import read_json, write_json
 from keyframe_lfd.paths import most_likely_path
 
@@ -292,6 +293,16 @@ def _cholesky_or_raise(covars: np.ndarray) -> np.ndarray:
                 f"covars[{i}] is not positive definite (smallest eigenvalue {eig:.3g})"
             ) from None
     return chol
+
+
+class _Data:
+    """The training data as Baum-Welch uses it, derived once per fit: the rows ``X`` (N, D),
+    the sequences' ``lengths`` (S,) and validity ``mask`` (S, Tmax), and whether every entry
+    was observed."""
+
+    def __init__(self, X: np.ndarray, lengths: np.ndarray, mask: np.ndarray) -> None:
+        self.X, self.lengths, self.mask = X, lengths, mask
+        self.complete = not np.isnan(X).any()
 
 
 class GaussianHMM:
@@ -690,6 +701,12 @@ class GaussianHMM:
             missing (NaN) entries with ``covariance_type="full"`` (only diagonal covariances are
             estimated from incomplete observations).
         """
+        seqs = self._check_fit(sequences, n_restarts)
+        _fit_models([(self, self._restart_seeds(n_restarts))], seqs)
+        return self
+
+    def _check_fit(self, sequences: Sequence[np.ndarray], n_restarts: int) -> list[np.ndarray]:
+        """The checked sequences :meth:`fit` trains on (raising as it documents)."""
         seqs = check_sequences(sequences, allow_missing=True)
         if self.covariance_type == "full" and any(np.isnan(s).any() for s in seqs):
             raise ValueError(
@@ -704,18 +721,11 @@ class GaussianHMM:
             )
         if n_restarts < 1:
             raise ValueError(f"n_restarts: expected >= 1, got {n_restarts}")
-        rng = _as_rng(self.random_state)
-        seeds = rng.integers(0, 2**63 - 1, size=n_restarts)
-        best: dict | None = None
-        with _one_blas_thread():
-            for params in self._fit_restarts(seqs, [np.random.default_rng(s) for s in seeds]):
-                if best is None or params["log_likelihood_"] > best["log_likelihood_"]:
-                    best = params
-        assert best is not None
-        for k, v in best.items():
-            setattr(self, k, v)
-        self._freeze()
-        return self
+        return seqs
+
+    def _restart_seeds(self, n_restarts: int) -> np.ndarray:
+        """One seed per restart, integers in [0, 2**63 - 1) drawn from ``random_state``."""
+        return _as_rng(self.random_state).integers(0, 2**63 - 1, size=n_restarts)
 
     def _init_params(self, X: np.ndarray, seqs: list[np.ndarray], rng: np.random.Generator) -> None:
         n, d = self.n_states, X.shape[1]
@@ -775,73 +785,11 @@ class GaussianHMM:
         """Baum-Welch from one initialisation per generator, all restarts in step.
 
         Each restart runs exactly as it would alone (its own initialisation, E- and M-steps and
-        convergence test, the same numbers); only the forward and backward recursions of the
-        restarts still running are computed together, one array operation per time step for all
-        of them instead of one per restart. Returns one result per restart, in order.
+        convergence test, the same numbers: see :mod:`keyframe_lfd._hmm_kernels`); only the
+        forward and backward recursions are computed together. Returns one result per restart,
+        in order.
         """
-        X = np.concatenate(seqs)
-        tol = self.tol if self.tol_per_observation is None else self.tol_per_observation * len(X)
-        state = []
-        for rng in rngs:
-            self._init_params(X, seqs, rng)
-            state.append({k: getattr(self, k) for k in self._PARAMS})
-        history: list[list[float]] = [[] for _ in rngs]
-        converged = [False] * len(rngs)
-        active = list(range(len(rngs)))
-        for _ in range(self.n_iter):
-            la, lb, ll, logb, lengths, mask = self._forward_backward_batch(seqs, state, active, X)
-            still = []
-            for j, r in enumerate(active):
-                h = history[r]
-                h.append(float(ll[j].sum()))
-                if len(h) > 1 and abs(h[-1] - h[-2]) < tol:
-                    converged[r] = True
-                    continue
-                for k in self._PARAMS:
-                    setattr(self, k, state[r][k])
-                self._m_step(X, la[j], lb[j], ll[j], logb[j], lengths, mask)
-                state[r] = {k: getattr(self, k) for k in self._PARAMS}
-                still.append(r)
-            active = still
-            if not active:
-                break
-        if active:
-            # the last M-step's parameters were not scored; score them for a consistent record
-            ll = self._forward_backward_batch(seqs, state, active, X)[2]
-            for j, r in enumerate(active):
-                history[r].append(float(ll[j].sum()))
-        return [
-            {
-                **state[r],
-                "log_likelihood_": history[r][-1],
-                "n_iter_": len(history[r]) - 1,
-                "converged_": converged[r],
-                "history_": history[r],
-            }
-            for r in range(len(rngs))
-        ]
-
-    def _forward_backward_batch(
-        self, seqs: list[np.ndarray], state: list[dict], active: list[int], X: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`_forward_backward` of several parameter sets (``state[r]``, r in ``active``)
-        at once: log_alpha, log_beta, logb (R, S, Tmax, n), log-likelihoods (R, S), lengths,
-        mask. Each restart's numbers are those :meth:`_forward_backward` gives it alone."""
-        logbs = []
-        for r in active:
-            for k in self._PARAMS:
-                setattr(self, k, state[r][k])
-            logb, lengths, mask = self._pad(seqs, X=X)
-            logbs.append(logb)
-        logb = np.stack(logbs)
-        with np.errstate(divide="ignore"):
-            log_start = np.log(np.stack([state[r]["startprob_"] for r in active]))[:, None]
-            log_end = np.log(np.stack([state[r]["endprob_"] for r in active]))[:, None]
-            log_a = np.log(np.stack([state[r]["transmat_"] for r in active]))[:, None]
-        padding = _padding(lengths, mask)
-        log_alpha, loglik = _forward_pass(log_start, log_a, log_end, logb, padding)
-        log_beta = _backward_pass(log_a, log_end, logb, padding)
-        return log_alpha, log_beta, loglik, logb, lengths, mask
+        return _baum_welch([(self, rng) for rng in rngs], seqs)
 
     def _m_step(
         self,
@@ -853,26 +801,27 @@ class GaussianHMM:
         lengths: np.ndarray,
         mask: np.ndarray,
     ) -> None:
-        n, d = self.n_states, X.shape[1]
-        S = len(lengths)
-        log_gamma = la + lb - ll[:, None, None]
-        gamma = np.exp(log_gamma) * mask[:, :, None]
-        # xi summed over sequences and valid transitions t -> t+1
+        """The M-step from :meth:`_forward_backward`'s log-space output."""
         with np.errstate(divide="ignore"):
             log_a = np.log(self.transmat_)
-        if la.shape[1] > 1:
-            log_xi = (
-                la[:, :-1, :, None]
-                + log_a[None, None]
-                + (logb[:, 1:] + lb[:, 1:])[:, :, None, :]
-                - ll[:, None, None, None]
-            )
-            xi = np.exp(log_xi) * mask[:, 1:, None, None]
-            xi_sum = xi.sum(axis=(0, 1))
-        else:
-            xi_sum = np.zeros((n, n))
-        start = gamma[:, 0].sum(axis=0) / S
-        end = gamma[np.arange(S), lengths - 1].sum(axis=0) / S
+        self._m_step_from(
+            _Data(X, lengths, mask), *_kernels.log_posteriors(la, lb, ll, logb, log_a, mask)
+        )
+
+    def _m_step_from(
+        self,
+        data: _Data,
+        g: np.ndarray,
+        first: np.ndarray,
+        last: np.ndarray,
+        xi_sum: np.ndarray,
+    ) -> None:
+        """Re-estimate every parameter from the posteriors: ``g`` (N, n) of the rows of
+        ``data.X``, ``first`` and ``last`` (S, n) of each sequence's first and last step,
+        ``xi_sum`` (n, n) the transitions' summed over sequences and steps."""
+        S, X = len(data.lengths), data.X
+        start = first.sum(axis=0) / S
+        end = last.sum(axis=0) / S
         self.startprob_ = start / start.sum()
         self.endprob_ = end / end.sum()
         rows = xi_sum.sum(axis=1)
@@ -880,30 +829,44 @@ class GaussianHMM:
         ok = rows > 1e-12
         trans[ok] = xi_sum[ok] / rows[ok, None]
         self.transmat_ = trans
-        g = gamma[mask]  # (N, n), rows ordered as X
         weights = g.sum(axis=0)
+        if not data.complete:  # diagonal only (fit refuses missing entries with full covariances)
+            self._m_step_missing(X, ~np.isnan(X), g, weights)
+        elif self.covariance_type == "diag":
+            self._m_step_diag(X, g, weights)
+        else:
+            self._m_step_full(X, g, weights)
+
+    def _m_step_diag(self, X: np.ndarray, g: np.ndarray, weights: np.ndarray) -> None:
+        """Diagonal means and variances, all states at once (two passes: the mean, then the
+        spread about it); a state with no posterior mass keeps its estimate."""
+        keep = (weights >= 1e-10)[:, None]
+        w = np.where(keep, weights[:, None], 1.0)
+        mu = (g.T @ X) / w
+        diff = X[:, None, :] - mu[None]
+        var = np.einsum("Nn,Nnd->nd", g, diff * diff) / w + self.reg_covar
+        d = X.shape[1]
+        var = np.where(keep, var, np.einsum("nii->ni", self.covars_))
+        self.means_ = np.where(keep, mu, self.means_)
+        covars = np.zeros((self.n_states, d, d))
+        covars[:, np.arange(d), np.arange(d)] = var
+        self.covars_ = covars
+
+    def _m_step_full(self, X: np.ndarray, g: np.ndarray, weights: np.ndarray) -> None:
+        """Full means and covariances, state by state (two passes: mean, then spread)."""
         means = self.means_.copy()
         covars = self.covars_.copy()
-        eye = np.eye(d)
-        seen = ~np.isnan(X)
-        if not seen.all():  # diagonal only (fit refuses missing entries with full covariances)
-            self._m_step_missing(X, seen, g, weights)
-            return
-        diag = np.arange(d)
-        for i in range(n):
+        eye = np.eye(X.shape[1])
+        for i in range(self.n_states):
             if weights[i] < 1e-10:
                 continue
             w = g[:, i] / weights[i]
             mu = w @ X
             diff = X - mu
             means[i] = mu
-            if self.covariance_type == "full":
-                cov = (diff * w[:, None]).T @ diff
-                cov = 0.5 * (cov + cov.T)
-                covars[i] = cov + self.reg_covar * eye
-            else:  # diag(v) + reg I written as its diagonal: the same numbers, no D x D temporaries
-                covars[i] = 0.0
-                covars[i, diag, diag] = w @ (diff**2) + self.reg_covar
+            cov = (diff * w[:, None]).T @ diff
+            cov = 0.5 * (cov + cov.T)
+            covars[i] = cov + self.reg_covar * eye
         self.means_ = means
         self.covars_ = covars
 
@@ -1068,6 +1031,140 @@ class GaussianHMM:
         )
 
 
+def _fit_models(entries: list[tuple[GaussianHMM, np.ndarray]], seqs: list[np.ndarray]) -> None:
+    """Fit each model from one restart per seed, all restarts of all models in step
+    (:func:`_baum_welch`), and keep each model's most likely restart (the first on a tie)."""
+    jobs = [(model, np.random.default_rng(s)) for model, seeds in entries for s in seeds]
+    with _one_blas_thread():
+        results = iter(_baum_welch(jobs, seqs))
+    for model, seeds in entries:
+        best: dict | None = None
+        for _ in seeds:
+            params = next(results)
+            if best is None or params["log_likelihood_"] > best["log_likelihood_"]:
+                best = params
+        assert best is not None
+        for k, v in best.items():
+            setattr(model, k, v)
+        model._freeze()
+
+
+def _baum_welch(
+    jobs: list[tuple[GaussianHMM, np.random.Generator]], seqs: list[np.ndarray]
+) -> list[dict]:
+    """Baum-Welch of each (model, generator): its initialisation, then E- and M-steps until
+    its own convergence test or iteration cap. The restarts run in step, their E-steps batched
+    (:func:`_e_step`); each restart's numbers are those it has alone. One result per job."""
+    X = np.concatenate(seqs)
+    lengths = np.array([len(s) for s in seqs])
+    data = _Data(X, lengths, np.arange(lengths.max())[None, :] < lengths[:, None])
+    state = []
+    for model, rng in jobs:
+        model._init_params(X, seqs, rng)
+        state.append({k: getattr(model, k) for k in GaussianHMM._PARAMS})
+    tols = [
+        m.tol if m.tol_per_observation is None else m.tol_per_observation * len(X) for m, _ in jobs
+    ]
+    history: list[list[float]] = [[] for _ in jobs]
+    converged = [False] * len(jobs)
+    m_steps = [0] * len(jobs)
+    active = list(range(len(jobs)))
+    while active:
+        still = []
+        for r, (ll, *posteriors) in zip(active, _e_step(jobs, state, active, data), strict=True):
+            model, h = jobs[r][0], history[r]
+            h.append(float(ll.sum()))
+            if m_steps[r] == model.n_iter:  # the last M-step's parameters, scored
+                continue
+            if len(h) > 1 and abs(h[-1] - h[-2]) < tols[r]:
+                converged[r] = True
+                continue
+            model.__dict__.update(state[r])
+            model._m_step_from(data, *posteriors)
+            state[r] = {k: getattr(model, k) for k in GaussianHMM._PARAMS}
+            m_steps[r] += 1
+            still.append(r)
+        active = still
+    return [
+        {
+            **state[r],
+            "log_likelihood_": history[r][-1],
+            "n_iter_": len(history[r]) - 1,
+            "converged_": converged[r],
+            "history_": history[r],
+        }
+        for r in range(len(jobs))
+    ]
+
+
+def _e_step(
+    jobs: list[tuple[GaussianHMM, np.random.Generator]],
+    state: list[dict],
+    active: list[int],
+    data: _Data,
+) -> list[tuple]:
+    """The E-step of the restarts ``active`` (their parameters ``state[r]``): for each, in
+    order, ``(loglik (S,), g (N, n), first (S, n), last (S, n), xi_sum (n, n))``.
+
+    Restarts of the same padded width share one rescaled forward-backward pass
+    (:func:`_hmm_kernels.scaled_posteriors`); one whose rescaled numbers are lost is redone
+    in log space, alone.
+    """
+    S, T = data.mask.shape
+    padded = None if data.lengths.min() == T else data.mask
+    groups: dict[int, list[int]] = {}
+    for r in active:
+        groups.setdefault(_kernels.padded_width(jobs[r][0].n_states), []).append(r)
+    out: dict[int, tuple] = {}
+    starts = np.concatenate([[0], np.cumsum(data.lengths)[:-1]])
+    for P, rs in groups.items():
+        R = len(rs)
+        b, shift = np.zeros((T, R, S, P)), np.empty((R, S))
+        start, end, trans = np.zeros((R, P)), np.zeros((R, P)), np.zeros((R, P, P))
+        flat = []
+        for j, r in enumerate(rs):
+            model, p = jobs[r][0], state[r]
+            n = model.n_states
+            model.__dict__.update(p)
+            flat.append(model._log_emission(data.X))
+            bj, m = _kernels.rescaled_emissions(flat[-1])
+            shift[j] = np.add.reduceat(m, starts)
+            if padded is None:
+                b[:, j, :, :n] = bj.reshape(S, T, n).transpose(1, 0, 2)
+            else:
+                full = np.ones((S, T, n))
+                full[padded] = bj
+                b[:, j, :, :n] = full.transpose(1, 0, 2)
+            start[j, :n], end[j, :n] = p["startprob_"], p["endprob_"]
+            trans[j, :n, :n] = p["transmat_"]
+        gamma, xi_sum, ll, ok = _kernels.scaled_posteriors(b, shift, start, trans, end, padded)
+        rows, first = gamma.transpose(1, 2, 0, 3)[:, data.mask], gamma[0]
+        last = gamma[data.lengths - 1, :, np.arange(S)].transpose(1, 0, 2)
+        for j, r in enumerate(rs):
+            n = jobs[r][0].n_states
+            if ok[j]:
+                post = (rows[j, :, :n], first[j, :, :n], last[j, :, :n], xi_sum[j, :n, :n])
+                out[r] = (ll[j], *post)
+            else:
+                out[r] = _log_space_e_step(jobs[r][0], state[r], flat[j], data)
+    return [out[r] for r in active]
+
+
+def _log_space_e_step(model: GaussianHMM, params: dict, logb_flat: np.ndarray, data: _Data):
+    """:func:`_e_step`'s output for one restart by the log-space recursions."""
+    model.__dict__.update(params)
+    S, T = data.mask.shape
+    if data.lengths.min() == T:
+        logb = logb_flat.reshape(S, T, -1)
+    else:
+        logb = np.zeros((S, T, model.n_states))
+        logb[data.mask] = logb_flat
+    la, ll = model._forward(logb, data.lengths, data.mask)
+    _, log_a, log_end = model._log_parameters()
+    lb = _backward_pass(log_a, log_end, logb, _padding(data.lengths, data.mask))
+    return (ll, *_kernels.log_posteriors(la, lb, ll, logb, log_a, data.mask))
+
+
 def select_by_bic(
     sequences: Sequence[np.ndarray],
     n_states: Iterable[int] = range(1, 9),
@@ -1099,14 +1196,24 @@ def select_by_bic(
     seqs = check_sequences(sequences, allow_missing=True)
     n_obs = sum(len(s) for s in seqs)
     rng = _as_rng(random_state)
-    best: GaussianHMM | None = None
-    scores: dict[int, float] = {}
+    # the candidates in turn, each seeded as its fit would be; then all their restarts in step
+    candidates: list[tuple[int, GaussianHMM | None]] = []
+    entries: list[tuple[GaussianHMM, np.ndarray]] = []
     for n in n_states:
         if n > n_obs:
-            logger.info("select_by_bic: skipping %d states: only %d observations", n, n_obs)
+            candidates.append((n, None))
             continue
         model = GaussianHMM(n_states=n, random_state=rng, **kwargs)  # type: ignore[arg-type]
-        model.fit(seqs, n_restarts=n_restarts)
+        model._check_fit(seqs, n_restarts)
+        entries.append((model, model._restart_seeds(n_restarts)))
+        candidates.append((n, model))
+    _fit_models(entries, seqs)
+    best: GaussianHMM | None = None
+    scores: dict[int, float] = {}
+    for n, model in candidates:
+        if model is None:
+            logger.info("select_by_bic: skipping %d states: only %d observations", n, n_obs)
+            continue
         scores[n] = model.bic(seqs)
         logger.debug("select_by_bic: %d states, BIC %.3f", n, scores[n])
         if best is None or scores[n] < scores[best.n_states]:

@@ -51,6 +51,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "0")  # as the command line sets it
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402

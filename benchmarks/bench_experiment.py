@@ -46,6 +46,7 @@ from collections import defaultdict
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "0")  # as the command line sets it
 
 #: The file each process appends its timed calls to (set by main(), inherited by the workers).
 TIMES = "KEYFRAME_LFD_BENCH_TIMES"

@@ -34,6 +34,7 @@ import statistics
 import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "0")  # as the command line sets it
 
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402

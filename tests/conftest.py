@@ -4,6 +4,7 @@ import, before any test module imports mujoco or matplotlib."""
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("LP_NUM_THREADS", "0")  # as the command line sets it (keyframe_lfd.cli)
 
 import matplotlib  # noqa: E402
 

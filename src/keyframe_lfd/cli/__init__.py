@@ -81,6 +81,10 @@ def main(argv: list[str] | None = None) -> int:
     # the entry point, the one place that sets process-wide state: offscreen rendering (read
     # when mujoco is first imported) and a file-only matplotlib backend
     os.environ.setdefault("MUJOCO_GL", "egl")
+    # Mesa's llvmpipe (EGL on a CPU) rasterises in the drawing thread: a 320x240 frame in
+    # 3.8 ms against 6.5 ms with its thread pool, the same pixels (docs/decisions/speed.md,
+    # "llvmpipe without threads"); spawned experiment workers inherit it
+    os.environ.setdefault("LP_NUM_THREADS", "0")
     # SVT-AV1, the LeRobot export's video encoder, prints its configuration unless told not to
     os.environ.setdefault("SVT_LOG", "1")
     import matplotlib

@@ -70,6 +70,15 @@ def check_depth(depth: ArrayLike, shape: tuple[int, int]) -> NDArray[np.float64]
     -------
     array, shape (H, W), float64 (invalid entries are left as they are)
     """
+    return check_depth_valid(depth, shape)[0].astype(np.float64)
+
+
+def check_depth_valid(
+    depth: ArrayLike, shape: tuple[int, int]
+) -> tuple[NDArray[np.floating], NDArray[np.bool_]]:
+    """:func:`check_depth` without its float64 copy of the whole image: the depth in its own
+    floating dtype when that converts to float64 exactly (float16, float32, float64), else as
+    float64, and its valid pixels (finite, > 0)."""
     a = _as_array(depth, "depth")
     if a.ndim != 2:
         raise ValueError(f"depth: expected shape (H, W), got {a.shape}")
@@ -85,14 +94,16 @@ def check_depth(depth: ArrayLike, shape: tuple[int, int]) -> NDArray[np.float64]
             else ""
         )
         raise ValueError(f"depth: expected floating-point metres, got dtype {a.dtype}{hint}")
-    a = a.astype(np.float64)
-    valid = np.isfinite(a) & (a > 0.0)
+    if a.dtype.itemsize > 8:
+        a = a.astype(np.float64)
+    valid = np.isfinite(a)
+    valid &= a > 0.0
     if not valid.any():
         raise ValueError(
             "depth: all-invalid depth image, expected some pixels with finite depth > 0, "
             f"got none of {a.size} (all 0, negative, NaN or inf)"
         )
-    return a
+    return a, valid
 
 
 def check_intrinsics(K: ArrayLike) -> NDArray[np.float64]:

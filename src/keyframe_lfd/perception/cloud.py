@@ -6,9 +6,13 @@ image had no return, so that neighbourhoods are pixel windows (fast, no k-d tree
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
+
+from ._arith import cross3, dot3, mean_rows, scratch
 
 __all__ = ["back_project", "back_project_pixels", "estimate_normals", "smallest_eigenvector"]
 
@@ -54,6 +58,64 @@ def back_project(
     for i in range(3):
         xyz[..., i] = (R[i, 0] * x_ray + R[i, 1] * y_ray + R[i, 2]) * z + t[i]
     return xyz, valid
+
+
+def camera_rays(
+    K: NDArray[np.float64], T_cam: NDArray[np.float64], shape: tuple[int, int]
+) -> NDArray[np.float64]:
+    """The robot-frame ray of every pixel, scaled to unit optical depth: shape (3, H, W).
+
+    The robot-frame point of pixel (v, u) is ``rays[:, v, u] * depth[v, u] + T_cam[:3, 3]``, the
+    numbers of :func:`back_project_pixels`. A camera keeps its intrinsics, pose and image size
+    from frame to frame, so the rays are computed once per camera (a small cache of recent
+    cameras) and returned read-only.
+    """
+    K = np.ascontiguousarray(K, dtype=np.float64)
+    T_cam = np.ascontiguousarray(T_cam, dtype=np.float64)
+    return _camera_rays(K.tobytes(), T_cam.tobytes(), int(shape[0]), int(shape[1]))
+
+
+@lru_cache(maxsize=8)
+def _camera_rays(K_bytes: bytes, T_bytes: bytes, H: int, W: int) -> NDArray[np.float64]:
+    K = np.frombuffer(K_bytes).reshape(3, 3)
+    R = np.frombuffer(T_bytes).reshape(4, 4)[:3, :3]
+    Kinv = np.linalg.inv(K)
+    u = np.arange(W, dtype=np.float64)[None, :]
+    v = np.arange(H, dtype=np.float64)[:, None]
+    # as back_project_pixels computes them, pixel by pixel
+    x_ray = Kinv[0, 0] * u + Kinv[0, 1] * v + Kinv[0, 2]
+    y_ray = np.broadcast_to(Kinv[1, 1] * v + Kinv[1, 2], (H, W))
+    rays = np.empty((3, H, W), dtype=np.float64)
+    for i in range(3):
+        rays[i] = R[i, 0] * x_ray + R[i, 1] * y_ray + R[i, 2]
+    rays.setflags(write=False)
+    return rays
+
+
+def back_project_rays(
+    rays: NDArray[np.float64],
+    t: NDArray[np.float64],
+    depth: NDArray[np.floating],
+    where: NDArray[np.bool_] | NDArray[np.intp],
+) -> NDArray[np.float64]:
+    """Robot-frame points of some pixels from :func:`camera_rays`: shape (M, 3).
+
+    ``where`` selects the pixels of the (H, W) images ``rays[i]`` and ``depth`` (a boolean mask,
+    row-major order, or flat pixel indices); ``t`` is the camera centre ``T_cam[:3, 3]``. The
+    numbers are those of :func:`back_project_pixels` for the same pixels.
+    """
+    if where.dtype == np.bool_:
+        z = depth[where].astype(np.float64)
+        out = np.empty((z.size, 3), dtype=np.float64)
+        for i in range(3):
+            np.multiply(rays[i][where], z, out=out[:, i])
+    else:
+        z = depth.ravel()[where].astype(np.float64)
+        out = np.empty((z.size, 3), dtype=np.float64)
+        for i in range(3):
+            np.multiply(rays[i].ravel()[where], z, out=out[:, i])
+    out += t
+    return out
 
 
 def back_project_pixels(
@@ -125,7 +187,18 @@ def estimate_normals(
     ok : array, shape (N,), bool
         True where the normal is defined.
     """
-    n_pts = int(mask.sum())
+    return _normals(points, mask, viewpoint, radius)
+
+
+def _normals(
+    points: NDArray[np.float64],
+    mask: NDArray[np.bool_],
+    viewpoint: NDArray[np.float64],
+    radius: int = 2,
+    centre: NDArray[np.float64] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """:func:`estimate_normals`, given the points' mean ``centre`` if the caller has it."""
+    n_pts = int(np.count_nonzero(mask))
     if points.shape != (n_pts, 3):
         raise ValueError(
             f"estimate_normals: expected points of shape ({n_pts}, 3) for the mask's pixels, "
@@ -138,27 +211,31 @@ def estimate_normals(
     r0, r1 = max(rows[0] - radius, 0), min(rows[-1] + radius + 1, mask.shape[0])
     c0, c1 = max(cols[0] - radius, 0), min(cols[-1] + radius + 1, mask.shape[1])
     m = mask[r0:r1, c0:c1]
-    pts = points  # row-major order of the crop is that of the whole mask
-    centre = pts.mean(axis=0)
-    q = pts - centre
+    at = np.flatnonzero(m)  # row-major order of the crop is that of the whole mask
+    pts = points
+    if centre is None:
+        centre = mean_rows(pts)
+    q0, q1, q2 = pts[:, 0] - centre[0], pts[:, 1] - centre[1], pts[:, 2] - centre[2]
     # channels first: 1, x, y, z, xx, xy, xz, yy, yz, zz (box filters along contiguous rows;
     # each filtered line, so each sum, is that of the channels-last layout)
-    chan = np.zeros((10,) + m.shape, dtype=np.float64)
-    chan[0][m] = 1.0
-    chan[1][m] = q[:, 0]
-    chan[2][m] = q[:, 1]
-    chan[3][m] = q[:, 2]
-    chan[4][m] = q[:, 0] * q[:, 0]
-    chan[5][m] = q[:, 0] * q[:, 1]
-    chan[6][m] = q[:, 0] * q[:, 2]
-    chan[7][m] = q[:, 1] * q[:, 1]
-    chan[8][m] = q[:, 1] * q[:, 2]
-    chan[9][m] = q[:, 2] * q[:, 2]
+    chan = scratch("normals_in", (10, m.size))
+    chan.fill(0.0)
+    chan[0, at] = 1.0
+    for k, c in enumerate((q0, q1, q2, q0 * q0, q0 * q1, q0 * q2, q1 * q1, q1 * q2, q2 * q2)):
+        chan[k + 1, at] = c
     k = 2 * radius + 1
-    sums = ndimage.uniform_filter(chan, size=(1, k, k), mode="constant", cval=0.0)[:, m]
+    box = scratch("normals_box", (10,) + m.shape)
+    ndimage.uniform_filter(
+        chan.reshape((10,) + m.shape), size=(1, k, k), output=box, mode="constant", cval=0.0
+    )
+    sums = np.take(
+        box.reshape(10, -1), at, axis=1, out=scratch("normals_sums", (10, n_pts)), mode="clip"
+    )
     count = sums[0] * (k * k)
     ok = count > 2.5  # at least 3 neighbours (the filter returns means; allow for rounding)
-    safe = np.where(ok, sums[0], 1.0)
+    bad = ~ok
+    any_bad = bool(bad.any())
+    safe = np.where(ok, sums[0], 1.0) if any_bad else sums[0]
     mx, my, mz = sums[1] / safe, sums[2] / safe, sums[3] / safe
     # the covariance's six entries, second moments less the mean's outer product; identity
     # where undefined
@@ -170,13 +247,18 @@ def estimate_normals(
         sums[6] / safe - mx * mz,
         sums[8] / safe - my * mz,
     ]
-    bad = ~ok
-    for i, c in enumerate(cov):
-        c[bad] = 1.0 if i < 3 else 0.0
-    normals = _smallest_eigenvector_sym(*cov)
-    ok &= np.all(np.isfinite(normals), axis=1)
-    flip = np.einsum("ij,ij->i", normals, np.asarray(viewpoint) - pts) < 0.0
-    normals[flip] *= -1.0
+    if any_bad:
+        for i, c in enumerate(cov):
+            c[bad] = 1.0 if i < 3 else 0.0
+    n0, n1, n2 = _smallest_eigenvector_sym(*cov)
+    ok &= np.isfinite(n0) & np.isfinite(n1) & np.isfinite(n2)
+    view = np.asarray(viewpoint, dtype=np.float64)
+    w = (view[0] - pts[:, 0], view[1] - pts[:, 1], view[2] - pts[:, 2])
+    flip = dot3(n0, n1, n2, *w) < 0.0
+    normals = np.empty((n_pts, 3), dtype=np.float64)
+    for i, c in enumerate((n0, n1, n2)):
+        np.negative(c, out=c, where=flip)
+        normals[:, i] = c
     normals[~ok] = np.nan
     return normals, ok
 
@@ -215,9 +297,10 @@ def _smallest_eigenvector_sym(
     a01: NDArray[np.float64],
     a02: NDArray[np.float64],
     a12: NDArray[np.float64],
-) -> NDArray[np.float64]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """:func:`smallest_eigenvector` of exactly symmetric matrices given by their six entries
-    (each shape (N,)): the same arithmetic on contiguous arrays, the same vectors."""
+    (each shape (N,)): the same arithmetic on contiguous arrays, the same vectors, returned as
+    their three components."""
     lam = _smallest_eigenvalue(a00, a11, a22, a01, a02, a12)
     # cov - lam I, entry by entry as the matrix expression computes it (off the diagonal
     # a - lam * 0, which keeps the sign of a zero as there)
@@ -225,19 +308,21 @@ def _smallest_eigenvector_sym(
     m00, m11, m22 = a00 - lam, a11 - lam, a22 - lam
     m01, m02, m12 = a01 - zero, a02 - zero, a12 - zero
     rows = ((m00, m01, m02), (m01, m11, m12), (m02, m12, m22))
-    n = a00.shape[0]
-    cands = np.empty((n, 3, 3), dtype=np.float64)
-    for c, (i, j) in enumerate(((0, 1), (0, 2), (1, 2))):  # the rows' cross products
-        (x0, x1, x2), (y0, y1, y2) = rows[i], rows[j]
-        cands[:, c, 0] = x1 * y2 - x2 * y1
-        cands[:, c, 1] = x2 * y0 - x0 * y2
-        cands[:, c, 2] = x0 * y1 - x1 * y0
-    norms = np.einsum("nki,nki->nk", cands, cands)
-    best = np.argmax(norms, axis=1)
-    v = cands[np.arange(n), best]
-    length = np.sqrt(norms[np.arange(n), best])
+    # the rows' cross products, and the largest as numpy.argmax picks it (the first largest;
+    # the first NaN if any)
+    cands = [cross3(rows[i], rows[j]) for i, j in ((0, 1), (0, 2), (1, 2))]
+    norms = [dot3(*c, *c) for c in cands]
+    best, top = np.zeros(a00.shape, dtype=np.intp), norms[0]
+    for k in (1, 2):
+        take = ~(norms[k] <= top) & ~np.isnan(top)
+        best[take] = k
+        top = np.where(take, norms[k], top)
+    length = np.sqrt(top)
+    inv = np.where(length > 0.0, length, np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return v / np.where(length > 0.0, length, np.nan)[:, None]
+        return tuple(  # type: ignore[return-value]
+            np.choose(best, (cands[0][i], cands[1][i], cands[2][i])) / inv for i in range(3)
+        )
 
 
 def smallest_eigenvector(cov: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import ConvexHull, QhullError
 
+from ._arith import mean_rows, rotate3
 from .plane import Plane, plane_frame
 from .segment import rgb_to_hue
 
@@ -123,10 +124,10 @@ def min_area_rectangle(
     angle : float
         Direction of the length side, radians in (-pi/2, pi/2].
     """
-    try:
-        hull = uv[ConvexHull(uv).vertices]
-    except (QhullError, ValueError):
-        hull = None
+    keep = _outline(uv)
+    hull = _hull(uv, keep)
+    if keep is not None and (hull is None or hull.shape[0] < 3):
+        hull = _hull(uv, None)  # as flat as all the points seem only from all of them
     if hull is None or hull.shape[0] < 3:
         # Collinear or coincident points: the rectangle along the principal direction.
         centred = uv - uv.mean(axis=0)
@@ -136,9 +137,67 @@ def min_area_rectangle(
         else:
             angles = np.array([0.0])
         hull = uv
-    else:
+        return _calipers(hull, angles)[0]
+    edges = np.roll(hull, -1, axis=0) - hull
+    rect, tied = _calipers(hull, np.arctan2(edges[:, 1], edges[:, 0]) % (np.pi / 2))
+    if tied and keep is not None:
+        # which edge wins then depends on where Qhull starts its vertices: theirs on all points
+        hull = _hull(uv, None)
         edges = np.roll(hull, -1, axis=0) - hull
-        angles = np.arctan2(edges[:, 1], edges[:, 0]) % (np.pi / 2)
+        rect, _ = _calipers(hull, np.arctan2(edges[:, 1], edges[:, 0]) % (np.pi / 2))
+    return rect
+
+
+def _outline(uv: NDArray[np.float64], sectors: int = 64) -> NDArray[np.bool_] | None:
+    """The points that may be vertices of the convex hull, a superset of them: all but those
+    more than 1 nm inside a star-shaped polygon of input points (the farthest point from the
+    mean in each of ``sectors`` angular sectors), which lie inside the hull, so no vertex can.
+    None when there are few points or the polygon is not star-shaped about the mean."""
+    if uv.shape[0] < 4 * sectors:
+        return None
+    u, v = uv[:, 0], uv[:, 1]
+    du, dv = u - u.mean(), v - v.mean()
+    theta = np.arctan2(dv, du)
+    r2 = du * du + dv * dv
+    sector = np.minimum((theta + np.pi) * (sectors / (2.0 * np.pi)), sectors - 1).astype(np.intp)
+    far = np.full(sectors, -1.0)
+    np.maximum.at(far, sector, r2)
+    at = np.flatnonzero(r2 == far[sector])
+    _, first = np.unique(sector[at], return_index=True)
+    vert = at[first]  # one per non-empty sector, by increasing angle
+    angle = theta[vert]
+    gaps = np.diff(angle, append=angle[0] + 2.0 * np.pi)
+    if vert.size < 3 or not np.all((gaps > 0.0) & (gaps < 0.99 * np.pi)):
+        return None
+    # each point against the polygon's edge across its wedge (from the mean): from the last
+    # vertex at or before its angle (-1: the last, the wedge across the -pi/pi cut) to the next
+    latest = np.cumsum(np.isin(np.arange(sectors), sector[vert])) - 1
+    j = latest[sector]
+    j = np.where(j >= 0, j - (theta < angle[np.maximum(j, 0)]), -1)
+    a, b = vert[j], vert[(j + 1) % vert.size]
+    eu, ev = u[b] - u[a], v[b] - v[a]
+    left = eu * (v - v[a]) - ev * (u - u[a])
+    inside = (left > 0.0) & (left * left > 1e-18 * (eu * eu + ev * ev))
+    if not inside.any():
+        return None
+    return ~inside
+
+
+def _hull(uv: NDArray[np.float64], keep: NDArray[np.bool_] | None) -> NDArray[np.float64] | None:
+    """The convex hull's vertices (counter-clockwise, from Qhull) of ``uv`` (``uv[keep]`` if
+    given: the same vertices), or None if Qhull finds the points flat."""
+    pts = uv if keep is None else uv[keep]
+    try:
+        return pts[ConvexHull(pts).vertices]
+    except (QhullError, ValueError):
+        return None
+
+
+def _calipers(
+    hull: NDArray[np.float64], angles: NDArray[np.float64]
+) -> tuple[tuple[NDArray[np.float64], NDArray[np.float64], float], bool]:
+    """The smallest of the rectangles of ``hull`` along ``angles`` (the first one), and whether
+    another angle gives the same area."""
     c, s = np.cos(angles), np.sin(angles)
     # (V, K) coordinates along each candidate axis (einsum, not BLAS: see plane.py)
     a = np.einsum("vi,ik->vk", hull, np.stack([c, s]))
@@ -147,14 +206,15 @@ def min_area_rectangle(
     lo_b, hi_b = b.min(axis=0), b.max(axis=0)
     area = (hi_a - lo_a) * (hi_b - lo_b)
     k = int(np.argmin(area))
+    tied = bool(np.any((area == area[k]) & (angles != angles[k])))
     ca, cb = 0.5 * (lo_a[k] + hi_a[k]), 0.5 * (lo_b[k] + hi_b[k])
     ax = np.array([c[k], s[k]])
     bx = np.array([-s[k], c[k]])
     center = ca * ax + cb * bx
     la, lb = hi_a[k] - lo_a[k], hi_b[k] - lo_b[k]
     if la >= lb:
-        return center, np.array([la, lb]), _wrap_half_pi(float(angles[k]))
-    return center, np.array([lb, la]), _wrap_half_pi(float(angles[k]) + np.pi / 2)
+        return (center, np.array([la, lb]), _wrap_half_pi(float(angles[k]))), tied
+    return (center, np.array([lb, la]), _wrap_half_pi(float(angles[k]) + np.pi / 2)), tied
 
 
 def fit_box(
@@ -192,9 +252,12 @@ def fit_box(
     """
     frame = plane_frame(plane.normal)
     origin = -plane.offset * plane.normal
-    local = np.einsum("ni,ij->nj", points - origin, frame)
-    center2, size2, angle = min_area_rectangle(local[:, :2])
-    height = float(max(np.quantile(local[:, 2], height_quantile), 0.0))
+    q = tuple(points[:, i] - origin[i] for i in range(3))
+    uv = np.empty((points.shape[0], 2), dtype=np.float64)
+    for j in range(2):
+        uv[:, j] = rotate3(*q, frame, j)
+    center2, size2, angle = min_area_rectangle(uv)
+    height = float(max(np.quantile(rotate3(*q, frame, 2), height_quantile), 0.0))
     length, width = size2 + pixel_size
     ca, sa = np.cos(angle), np.sin(angle)
     axes = frame @ np.array([[ca, -sa, 0.0], [sa, ca, 0.0], [0.0, 0.0, 1.0]])
@@ -237,8 +300,23 @@ def generic_features(
     -------
     array, shape (26,)
     """
+    return _generic(points, colors, box, target_hue, fold, rgb_to_hue(colors), None)
+
+
+def _generic(
+    points: NDArray[np.float64],
+    colors: NDArray[np.float64],
+    box: Box,
+    target_hue: float,
+    fold: bool,
+    hue: NDArray[np.float64],
+    means: NDArray[np.float64] | None,
+) -> NDArray[np.float64]:
+    """:func:`generic_features` given the colours' hues and, if the caller has them, the means
+    ``[points.mean(axis=0), colors.mean(axis=0)]`` (shape (6,))."""
     n = points.shape[0]
-    hue = rgb_to_hue(colors)
+    if means is None:
+        means = np.concatenate([mean_rows(points), mean_rows(colors)])
     ang = 2.0 * np.pi * hue
     cs, sn = np.cos(ang).mean(), np.sin(ang).mean()
     if np.hypot(cs, sn) < 1e-9:
@@ -249,14 +327,16 @@ def generic_features(
     length, width, height = (float(x) for x in box.size)
     volume = length * width * height
     area = length * width
+    lo = [points[:, i].min() for i in range(3)]
+    hi = [points[:, i].max() for i in range(3)]
     f = np.concatenate(
         [
             box.center,
             [fold_yaw(box.yaw) if fold else box.yaw],
-            points.mean(axis=0),
-            points.min(axis=0),
-            points.max(axis=0),
-            colors.mean(axis=0),
+            means[:3],
+            lo,
+            hi,
+            means[3:],
             [mean_hue, float(n)],
             box.size,
             [

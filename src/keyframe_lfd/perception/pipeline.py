@@ -2,8 +2,9 @@
 
 Stages (each a public function, timed separately by ``benchmarks/bench_perception.py``):
 
-1. :func:`~keyframe_lfd.perception.cloud.back_project_pixels` -- robot-frame points of a
-   regular pixel sub-grid (about 20000 pixels) for the table;
+1. :func:`~keyframe_lfd.perception.cloud.back_project_pixels`'s robot-frame points of a
+   regular pixel sub-grid (about 20000 pixels) for the table, from the camera's rays
+   (:func:`~keyframe_lfd.perception.cloud.camera_rays`, computed once per camera);
 2. :func:`~keyframe_lfd.perception.plane.fit_table_plane` -- RANSAC table plane;
 3. :func:`~keyframe_lfd.perception.segment.colour_match` (then the matching pixels are
    back-projected and those within ``table_tol`` of the table or below it removed),
@@ -32,13 +33,23 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from ._checks import check_depth, check_extrinsics, check_intrinsics, check_rgb, check_target_rgb
-from .cloud import back_project_pixels, estimate_normals
-from .features import N_GENERIC, Box, fit_box, generic_features
+from ._arith import mean_rows
+from ._checks import (
+    check_depth_valid,
+    check_extrinsics,
+    check_intrinsics,
+    check_rgb,
+    check_target_rgb,
+)
+from .cloud import _normals as normals_of
+from .cloud import back_project_rays, camera_rays
+from .features import N_GENERIC, Box, fit_box
+from .features import _generic as generic_of
 from .occlusion import HIDDEN_WHEN_OCCLUDED, box_region, check_mask, visible_fraction
 from .plane import Plane, fit_table_plane
-from .segment import colour_match, connected_components, rgb_to_hsv, select_segment
-from .vfh import N_BINS, vfh
+from .segment import colour_candidates, grid_components, rgb_to_hsv, select_component
+from .vfh import N_BINS
+from .vfh import _vfh as vfh_of
 
 __all__ = [
     "N_FEATURES",
@@ -324,7 +335,7 @@ def run_pipeline(
     """:func:`perceive` with an explicit config; fills ``timings`` (ms per stage) if given."""
     laps = _Laps(timings)
     rgb_f = check_rgb(rgb)
-    depth_f = check_depth(depth, rgb_f.shape[:2])
+    depth_f, valid = check_depth_valid(depth, rgb_f.shape[:2])
     robot = None if exclude_mask is None else check_mask(exclude_mask, rgb_f.shape[:2])
     K_f = check_intrinsics(K)
     T_f = check_extrinsics(T_cam)
@@ -332,9 +343,9 @@ def run_pipeline(
     viewpoint = T_f[:3, 3]
     laps.lap("checks")
 
-    valid = _valid_pixels(depth_f, robot)
-    rows, cols = _grid_pixels(valid)
-    table_pts = back_project_pixels(depth_f, K_f, T_f, rows, cols)
+    valid = _valid_pixels(depth_f, robot, valid)
+    rays = camera_rays(K_f, T_f, valid.shape)
+    table_pts = _table_points(depth_f, valid, rays, viewpoint)
     laps.lap("back_project")
     plane = fit_table_plane(
         table_pts,
@@ -345,33 +356,37 @@ def run_pipeline(
         seed=cfg.seed,
     )
     laps.lap("table_plane")
-    rows, cols, cand = _candidates(rgb_f, depth_f, K_f, T_f, target, valid, plane, cfg)
+    flat, hue, xyz = _candidates(rgb_f, depth_f, rays, viewpoint, target, valid, plane, cfg)
     laps.lap("colour_match")
-    index = np.full(valid.shape, -1, dtype=np.int64)
-    index[rows, cols] = np.arange(rows.size)
-    labels, n = connected_components(cand, index, cfg.max_neighbor_dist)
+    labels, n = grid_components(flat, valid.shape[1], xyz, cfg.max_neighbor_dist)
     laps.lap("components")
-    segment = select_segment(
-        labels, n, cand, plane, min_points=cfg.min_points, extent_range=cfg.extent_range
+    segment = select_component(
+        labels, n, xyz, plane, min_points=cfg.min_points, extent_range=cfg.extent_range
     )
-    chosen = labels == segment.label
-    rows, cols = rows[chosen], cols[chosen]
-    points = cand[chosen]  # row-major pixel order (np.nonzero order)
+    if n > 1:
+        chosen = labels == segment.label
+        flat, hue, xyz = flat[chosen], hue[chosen], tuple(c[chosen] for c in xyz)
+    points = np.empty((flat.size, 3), dtype=np.float64)  # row-major pixel order
+    for i, c in enumerate(xyz):
+        points[:, i] = c
     mask = np.zeros(valid.shape, dtype=bool)
-    mask[rows, cols] = True
-    colors = rgb_f[rows, cols].astype(np.float64)
+    mask.ravel()[flat] = True
+    colors = rgb_f.reshape(-1, 3)[flat].astype(np.float64)
     if rgb_f.dtype == np.uint8:
         colors /= 255.0
     laps.lap("select")
-    pixel_size = float(np.median(depth_f[rows, cols])) / float(np.sqrt(K_f[0, 0] * K_f[1, 1]))
+    z = depth_f.ravel()[flat].astype(np.float64)
+    pixel_size = float(np.median(z)) / float(np.sqrt(K_f[0, 0] * K_f[1, 1]))
     box = fit_box(points, plane, pixel_size=pixel_size, height_quantile=cfg.height_quantile)
     laps.lap("box_fit")
-    target_hue = float(rgb_to_hsv(target)[0])
-    generic = generic_features(points, colors, box, target_hue, fold=cfg.fold_yaw)
-    laps.lap("generic_26")
-    normals, _ = estimate_normals(points, mask, viewpoint, radius=cfg.normal_radius)
+    centroid = mean_rows(points)
+    normals, _ = normals_of(points, mask, viewpoint, cfg.normal_radius, centroid)
     laps.lap("normals")
-    hist = vfh(points, normals)
+    target_hue = float(rgb_to_hsv(target)[0])
+    means = np.concatenate([centroid, mean_rows(colors)])
+    generic = generic_of(points, colors, box, target_hue, cfg.fold_yaw, hue, means)
+    laps.lap("generic_26")
+    hist = vfh_of(points, normals, N_BINS, centroid)
     laps.lap("vfh_45")
     features = np.concatenate([generic, hist])
     if not np.all(np.isfinite(features)):  # pragma: no cover - guarded by construction
@@ -398,15 +413,18 @@ def run_pipeline(
     return percept
 
 
-def _valid_pixels(depth: NDArray, robot: NDArray[np.bool_] | None) -> NDArray[np.bool_]:
-    """The pixels with a depth return that do not show the robot.
+def _valid_pixels(
+    depth: NDArray, robot: NDArray[np.bool_] | None, valid: NDArray[np.bool_] | None = None
+) -> NDArray[np.bool_]:
+    """The pixels with a depth return (``valid`` if given) that do not show the robot.
 
     Raises
     ------
     ValueError
         Every pixel with a depth shows the robot.
     """
-    valid = np.isfinite(depth) & (depth > 0.0)
+    if valid is None:
+        valid = np.isfinite(depth) & (depth > 0.0)
     if robot is not None:
         valid &= ~robot
         if not valid.any():
@@ -414,19 +432,35 @@ def _valid_pixels(depth: NDArray, robot: NDArray[np.bool_] | None) -> NDArray[np
     return valid
 
 
+def _table_points(
+    depth: NDArray, valid: NDArray[np.bool_], rays: NDArray[np.float64], t: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Stage 1: the robot-frame points of the valid pixels of :func:`_grid_pixels`'s sub-grid,
+    in its order, shape (M, 3)."""
+    step = max(1, int(np.ceil(np.sqrt(valid.size / 20000))))
+    grid = valid[::step, ::step]
+    if np.count_nonzero(grid) < 3:
+        return back_project_rays(rays, t, depth, valid)
+    return back_project_rays(rays[:, ::step, ::step], t, depth[::step, ::step], grid)
+
+
+Columns = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+
+
 def _candidates(
     rgb: NDArray,
     depth: NDArray,
-    K: NDArray,
-    T_cam: NDArray,
+    rays: NDArray[np.float64],
+    t: NDArray[np.float64],
     target: NDArray,
     valid: NDArray[np.bool_],
     plane: Plane,
     cfg: PerceptionConfig,
-) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
-    """Stage 3's candidates: the rows, columns and robot-frame points of the valid pixels of
-    the target's colour more than ``table_tol`` above the table (row-major pixel order)."""
-    colour = colour_match(
+) -> tuple[NDArray[np.intp], NDArray[np.float64], Columns]:
+    """Stage 3's candidates: the flat (row-major) indices, hues and robot-frame points (by
+    coordinate columns) of the valid pixels of the target's colour more than ``table_tol``
+    above the table, in row-major pixel order."""
+    flat, hue = colour_candidates(
         rgb,
         target,
         hue_tol=cfg.hue_tol,
@@ -434,10 +468,15 @@ def _candidates(
         val_min=cfg.val_min,
         where=valid,
     )
-    rows, cols = np.nonzero(colour)
-    cand = back_project_pixels(depth, K, T_cam, rows, cols)
-    above = plane.distance(cand) > cfg.table_tol  # on or below the table: removed
-    return rows[above], cols[above], cand[above]
+    z = depth.ravel()[flat].astype(np.float64)
+    xyz = tuple(rays[i].ravel()[flat] * z + t[i] for i in range(3))
+    n = plane.normal
+    dist = xyz[0] * n[0]
+    dist += xyz[1] * n[1]
+    dist += xyz[2] * n[2]
+    dist += plane.offset
+    above = dist > cfg.table_tol  # on or below the table: removed
+    return flat[above], hue[above], tuple(c[above] for c in xyz)  # type: ignore[return-value]
 
 
 def _occlusion(

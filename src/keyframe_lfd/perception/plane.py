@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ._arith import mean_rows, row_sums, scratch
+
 __all__ = ["Plane", "fit_table_plane", "plane_frame"]
 
 
@@ -45,11 +47,43 @@ class Plane:
 
 
 def _refine(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
-    centre = points.mean(axis=0)
-    q = points - centre
-    _, vecs = np.linalg.eigh(np.einsum("ni,nj->ij", q, q))
+    """Total least squares: the normal of least scatter through the centroid of ``points``
+    (C-ordered, shape (M, 3)), and its offset."""
+    centre = mean_rows(points)
+    # the scatter matrix's six sums in one pass over the rows, each added in row order from a
+    # zero, as einsum("ni,nj->ij", q, q) adds them
+    prod = scratch("plane_scatter", (points.shape[0], 6))
+    q0, q1, q2 = points[:, 0] - centre[0], points[:, 1] - centre[1], points[:, 2] - centre[2]
+    for k, (a, b) in enumerate(((q0, q0), (q0, q1), (q0, q2), (q1, q1), (q1, q2), (q2, q2))):
+        np.multiply(a, b, out=prod[:, k])
+    s = row_sums(prod)
+    scatter = np.array([[s[0], s[1], s[2]], [s[1], s[3], s[4]], [s[2], s[4], s[5]]])
+    _, vecs = np.linalg.eigh(scatter)
     n = vecs[:, 0]
     return n, float(-n @ centre)
+
+
+def _count_inliers(
+    sub: NDArray[np.float64], nrm: NDArray[np.float64], off: NDArray[np.float64], threshold: float
+) -> NDArray[np.intp]:
+    """For each hypothesis ``nrm[k] . p + off[k] = 0``, the points of ``sub`` within
+    ``threshold`` of it: the counts of ``|einsum("ni,ki->nk", sub, nrm) + off| < threshold``,
+    by whole rows of hypotheses at a time."""
+    x, y, z = (np.ascontiguousarray(sub[:, i]) for i in range(3))
+    n_hyp, n_pts = nrm.shape[0], x.size
+    counts = np.empty(n_hyp, dtype=np.intp)
+    step = max(1, min(n_hyp, 32768 // max(n_pts, 1)))  # blocks that stay in cache
+    r_buf, t_buf = scratch("plane_r", (step, n_pts)), scratch("plane_t", (step, n_pts))
+    for k0 in range(0, n_hyp, step):
+        blk = slice(k0, min(k0 + step, n_hyp))
+        r, t = r_buf[: blk.stop - k0], t_buf[: blk.stop - k0]
+        np.multiply.outer(nrm[blk, 0], x, out=r)
+        r += np.multiply.outer(nrm[blk, 2], z, out=t)
+        r += np.multiply.outer(nrm[blk, 1], y, out=t)
+        r += off[blk, None]
+        np.abs(r, out=r)
+        counts[blk] = np.count_nonzero(r < threshold, axis=1)
+    return counts
 
 
 def fit_table_plane(
@@ -123,27 +157,57 @@ def fit_table_plane(
             f"{np.rad2deg(max_tilt):.0f} deg of horizontal, got no such RANSAC hypothesis"
         )
     off = -np.einsum("ij,ij->i", nrm, a)
-    resid = np.abs(np.einsum("ni,ki->nk", sub, nrm) + off[None, :])
-    counts = (resid < threshold).sum(axis=0)
-    best = int(np.argmax(counts))
-    n, d = nrm[best], float(off[best])
+    best = int(np.argmax(_count_inliers(sub, nrm, off, threshold)))
+    n, d, inl = _polish(points, nrm[best], float(off[best]), threshold, up_v, max_tilt)
+    if n @ np.asarray(viewpoint, dtype=np.float64) + d < 0.0:
+        n, d = -n, -d  # the same inliers: the distances change sign exactly
+    n.setflags(write=False)
+    return Plane(normal=n, offset=d, inlier_fraction=np.count_nonzero(inl) / inl.size)
 
-    def dist(p: NDArray[np.float64], n: NDArray[np.float64], d: float) -> NDArray[np.float64]:
-        return p[:, 0] * n[0] + p[:, 1] * n[1] + p[:, 2] * n[2] + d
 
+def _polish(
+    points: NDArray[np.float64],
+    n: NDArray[np.float64],
+    d: float,
+    threshold: float,
+    up_v: NDArray[np.float64],
+    max_tilt: float,
+) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
+    """The RANSAC plane ``n . p + d = 0`` refined twice on the points within ``threshold`` of
+    it (a refit within ``max_tilt`` of ``up_v`` replaces it), and the final plane's inliers."""
+    x, y, z = (np.ascontiguousarray(points[:, i]) for i in range(3))
+
+    def near(n: NDArray[np.float64], d: float) -> NDArray[np.bool_]:
+        r = x * n[0]
+        r += y * n[1]
+        r += z * n[2]
+        r += d
+        return np.abs(r, out=r) < threshold
+
+    fitted = None  # (inliers, their plane): a refit on the same inliers gives that plane again
     for _ in range(2):
-        inl = np.abs(dist(points, n, d)) < threshold
-        if inl.sum() < 3:
+        inl, tested = near(n, d), n
+        if np.count_nonzero(inl) < 3:
             break
-        n_new, d_new = _refine(points[inl])
+        if fitted is not None and np.array_equal(inl, fitted[0]):
+            n_new, d_new = fitted[1]
+        else:
+            n_new, d_new = _refine(_rows(points, inl))
+            fitted = inl, (n_new, d_new)
         if abs(n_new @ up_v) < np.cos(max_tilt):
             break
         n, d = n_new, d_new
-    if n @ np.asarray(viewpoint, dtype=np.float64) + d < 0.0:
-        n, d = -n, -d
-    inl = np.abs(dist(points, n, d)) < threshold
-    n.setflags(write=False)
-    return Plane(normal=n, offset=d, inlier_fraction=float(inl.mean()))
+    if n is not tested:  # else the last inliers are the final plane's
+        inl = near(n, d)
+    return n, d, inl
+
+
+def _rows(points: NDArray[np.float64], keep: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """``points[keep]`` for (M, 3) points, gathered column by column (faster than by rows)."""
+    out = np.empty((int(np.count_nonzero(keep)), 3), dtype=np.float64)
+    for i in range(3):
+        out[:, i] = points[:, i][keep]
+    return out
 
 
 def plane_frame(normal: NDArray[np.float64]) -> NDArray[np.float64]:

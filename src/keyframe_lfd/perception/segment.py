@@ -27,12 +27,14 @@ The target colour itself must have saturation of at least ``sat_min`` (else ``Va
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import sparse
 from scipy.sparse import csgraph
 
+from ._arith import dot3, rotate3
 from .plane import Plane, plane_frame
 
 __all__ = [
@@ -83,14 +85,24 @@ def _hue(
     mx: NDArray[np.float64],
     delta: NDArray[np.float64],
 ) -> NDArray[np.float64]:
+    return _hue_turns(r, g, b, mx, delta) % 1.0
+
+
+def _hue_turns(
+    r: NDArray[np.float64],
+    g: NDArray[np.float64],
+    b: NDArray[np.float64],
+    mx: NDArray[np.float64],
+    delta: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """The hue of finite colours in [0, 1) (the ``% 1.0`` of :func:`_hue` changes none)."""
     safe = np.where(delta > 0.0, delta, 1.0)
     h = np.where(
         mx == r,
         ((g - b) / safe) % 6.0,
         np.where(mx == g, (b - r) / safe + 2.0, (r - g) / safe + 4.0),
     )
-    h = np.where(delta > 0.0, h / 6.0, 0.0)
-    return h % 1.0
+    return np.where(delta > 0.0, h / 6.0, 0.0)
 
 
 def hue_distance(h1: NDArray[np.float64] | float, h2: float) -> NDArray[np.float64]:
@@ -130,6 +142,31 @@ def colour_match(
     ValueError
         If the target colour is too grey (saturation < ``sat_min``) to be matched by hue.
     """
+    flat, _ = colour_candidates(
+        rgb, target_rgb, hue_tol=hue_tol, sat_min=sat_min, val_min=val_min, where=where
+    )
+    out = np.zeros(rgb.shape[:2], dtype=bool)
+    out.ravel()[flat] = True
+    return out
+
+
+def colour_candidates(
+    rgb: NDArray[np.uint8] | NDArray[np.float64],
+    target_rgb: NDArray[np.float64],
+    *,
+    hue_tol: float = 0.06,
+    sat_min: float = 0.2,
+    val_min: float = 0.08,
+    where: NDArray[np.bool_] | None = None,
+) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """:func:`colour_match` as the flat (row-major) indices of its pixels, increasing, with their
+    hues (``rgb_to_hue`` of their colours in [0, 1]).
+
+    Raises
+    ------
+    ValueError
+        As :func:`colour_match`.
+    """
     th, ts, _ = rgb_to_hsv(np.asarray(target_rgb, dtype=np.float64))
     if ts < sat_min:
         raise ValueError(
@@ -138,15 +175,39 @@ def colour_match(
         )
     scale = 255.0 if rgb.dtype == np.uint8 else 1.0
     r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
-    mx = np.maximum(np.maximum(r, g), b).astype(np.float32)
-    mn = np.minimum(np.minimum(r, g), b).astype(np.float32)
-    # saturation (mx - mn) / mx >= sat_min and value mx >= val_min, without dividing
-    out = (mx >= np.float32(val_min * scale)) & ((mx - mn) >= np.float32(sat_min) * mx)
+    if rgb.dtype == np.uint8:
+        mx = np.maximum(np.maximum(r, g), b)
+        delta = mx - np.minimum(np.minimum(r, g), b)
+        out = delta >= np.take(_delta_floor(val_min, sat_min), mx)
+    else:
+        mx = np.maximum(np.maximum(r, g), b).astype(np.float32)
+        mn = np.minimum(np.minimum(r, g), b).astype(np.float32)
+        # saturation (mx - mn) / mx >= sat_min and value mx >= val_min, without dividing
+        out = (mx >= np.float32(val_min * scale)) & ((mx - mn) >= np.float32(sat_min) * mx)
     if where is not None:
         out &= where
-    h = rgb_to_hue(rgb[out].astype(np.float64) / scale)
-    out[out] = hue_distance(h, float(th)) <= hue_tol
-    return out
+    flat = np.flatnonzero(out)
+    picked = rgb.reshape(-1, 3)[flat]
+    c = [picked[:, i].astype(np.float64) / scale for i in range(3)]
+    mx = np.maximum(np.maximum(c[0], c[1]), c[2])
+    # the hues in [0, 1) before _hue's (here idle) "% 1.0"; hue_distance(h, th) <= hue_tol
+    # likewise without its "% 1.0"
+    h = _hue_turns(c[0], c[1], c[2], mx, mx - np.minimum(np.minimum(c[0], c[1]), c[2]))
+    d = np.abs(h - float(th))
+    keep = np.minimum(d, 1.0 - d) <= hue_tol
+    return flat[keep], h[keep]
+
+
+@lru_cache(maxsize=16)
+def _delta_floor(val_min: float, sat_min: float) -> NDArray[np.int16]:
+    """For a uint8 maximum channel ``mx``, the least ``mx - min`` of a matching pixel: the float32
+    rule ``mx >= val_min * 255 and mx - mn >= sat_min * mx`` on integers (256: none)."""
+    mx = np.arange(256, dtype=np.float32)
+    # an integer delta passes delta >= p exactly when delta >= ceil(p)
+    need = np.clip(np.nan_to_num(np.ceil(np.float32(sat_min) * mx), nan=256.0), 0.0, 256.0)
+    floor = np.where(mx >= np.float32(val_min * 255.0), need, 256.0).astype(np.int16)
+    floor.setflags(write=False)
+    return floor
 
 
 def connected_components(
@@ -177,18 +238,49 @@ def connected_components(
     if M == 0:
         return np.zeros(0, dtype=np.int64), 0
     d2 = max_dist * max_dist
-    src: list[NDArray[np.int64]] = []
-    dst: list[NDArray[np.int64]] = []
-    for a, b in ((index[:, :-1], index[:, 1:]), (index[:-1, :], index[1:, :])):
+    nbr = np.full((M, 2), -1, dtype=np.int64)
+    for k, (a, b) in enumerate(((index[:, :-1], index[:, 1:]), (index[:-1, :], index[1:, :]))):
         both = (a >= 0) & (b >= 0)
         i, j = a[both], b[both]
-        diff = points[i] - points[j]
-        close = np.einsum("ij,ij->i", diff, diff) < d2
-        src.append(i[close])
-        dst.append(j[close])
-    i = np.concatenate(src)
-    j = np.concatenate(dst)
-    graph = sparse.coo_matrix((np.ones(i.size, dtype=np.int8), (i, j)), shape=(M, M)).tocsr()
+        diff = [points[i, c] - points[j, c] for c in range(3)]
+        close = dot3(*diff, *diff) < d2
+        nbr[i[close], k] = j[close]
+    return _label(nbr)
+
+
+def grid_components(
+    flat: NDArray[np.intp],
+    width: int,
+    xyz: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]],
+    max_dist: float,
+) -> tuple[NDArray[np.int64], int]:
+    """:func:`connected_components` of pixels given by increasing flat (row-major) indices into
+    an image ``width`` pixels wide, their points by coordinate columns ``xyz``."""
+    M = flat.size
+    if M == 0:
+        return np.zeros(0, dtype=np.int64), 0
+    d2 = max_dist * max_dist
+    nbr = np.full((M, 2), -1, dtype=np.int64)
+    # right neighbours are the next candidates; the ones below are found by bisection
+    right = np.flatnonzero((flat[1:] - flat[:-1] == 1) & (flat[1:] % width != 0))
+    below_at = np.minimum(np.searchsorted(flat, flat + width), M - 1)
+    below = np.flatnonzero(flat[below_at] == flat + width)
+    for k, (i, j) in enumerate(((right, right + 1), (below, below_at[below]))):
+        diff = [c[i] - c[j] for c in xyz]
+        close = dot3(*diff, *diff) < d2
+        nbr[i[close], k] = j[close]
+    return _label(nbr)
+
+
+def _label(nbr: NDArray[np.int64]) -> tuple[NDArray[np.int64], int]:
+    """Components of the undirected graph whose node ``k`` links to ``nbr[k]`` (-1: none),
+    numbered by their first node, as ``csgraph.connected_components`` numbers them."""
+    M = nbr.shape[0]
+    linked = nbr >= 0
+    indptr = np.zeros(M + 1, dtype=np.int32)
+    np.cumsum(linked[:, 0].astype(np.int32) + linked[:, 1], out=indptr[1:])
+    indices = nbr[linked].astype(np.int32)
+    graph = sparse.csr_matrix((np.ones(indices.size), indices, indptr), shape=(M, M))
     n, comp = csgraph.connected_components(graph, directed=False)
     return comp.astype(np.int64), int(n)
 
@@ -248,6 +340,32 @@ def select_segment(
     ValueError
         If no component is plausible; the message lists what was found.
     """
+    return select_component(
+        labels,
+        n,
+        (points[:, 0], points[:, 1], points[:, 2]),
+        plane,
+        min_points=min_points,
+        extent_range=extent_range,
+    )
+
+
+def select_component(
+    labels: NDArray[np.int64],
+    n: int,
+    xyz: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]],
+    plane: Plane,
+    *,
+    min_points: int = 30,
+    extent_range: tuple[float, float] = (0.02, 0.6),
+) -> Segment:
+    """:func:`select_segment` of candidate points given by their coordinate columns ``xyz``.
+
+    Raises
+    ------
+    ValueError
+        As :func:`select_segment`.
+    """
     if n == 0:
         raise ValueError(
             "no object of the target colour: expected a segment of matching colour above the "
@@ -255,13 +373,16 @@ def select_segment(
         )
     counts = np.bincount(labels, minlength=n)
     frame = plane_frame(plane.normal)
-    uv = np.einsum("ni,ij->nj", points, frame[:, :2])
-    # per-component minima and maxima: points grouped by label (every label 0..n-1 has points)
-    order = np.argsort(labels, kind="stable")
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    grouped = uv[order]
-    umin, vmin = np.minimum.reduceat(grouped, starts, axis=0).T
-    umax, vmax = np.maximum.reduceat(grouped, starts, axis=0).T
+    u, v = rotate3(*xyz, frame, 0), rotate3(*xyz, frame, 1)
+    if n == 1:
+        umin, umax = u.min(keepdims=True), u.max(keepdims=True)
+        vmin, vmax = v.min(keepdims=True), v.max(keepdims=True)
+    else:  # per-component extremes: points grouped by label (every label 0..n-1 has points)
+        order = np.argsort(labels, kind="stable")
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        u, v = u[order], v[order]
+        umin, umax = np.minimum.reduceat(u, starts), np.maximum.reduceat(u, starts)
+        vmin, vmax = np.minimum.reduceat(v, starts), np.maximum.reduceat(v, starts)
     extent = np.hypot(umax - umin, vmax - vmin)
     lo, hi = extent_range
     plausible = (counts >= min_points) & (extent >= lo) & (extent <= hi)

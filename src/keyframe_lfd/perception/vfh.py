@@ -33,6 +33,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ._arith import cross3, dot3, mean_rows
+
 __all__ = ["N_BINS", "pair_features", "vfh"]
 
 N_BINS = 15
@@ -71,24 +73,42 @@ def pair_features(
     p1, n1, p2, n2 = np.broadcast_arrays(
         *(np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (p1, n1, p2, n2))
     )
-    d = p2 - p1
-    f4 = np.sqrt(np.einsum("ij,ij->i", d, d))
+    return _pair_features(*(tuple(a[:, i] for i in range(3)) for a in (p1, n1, p2, n2)))
+
+
+Columns = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+
+
+def _pair_features(
+    p1: Columns, n1: Columns, p2: Columns, n2: Columns
+) -> tuple[
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.bool_],
+]:
+    """:func:`pair_features` of points and normals given by their coordinate columns (arrays of
+    shape (N,), or scalars broadcast against them; at least one an array)."""
+    d = tuple(b - a for a, b in zip(p1, p2, strict=True))
+    f4 = np.sqrt(dot3(*d, *d))
     valid = f4 > 0.0
     inv = 1.0 / np.where(valid, f4, 1.0)
-    a1 = np.einsum("ij,ij->i", n1, d) * inv
-    a2 = np.einsum("ij,ij->i", n2, d) * inv
+    a1 = dot3(*n1, *d) * inv
+    a2 = dot3(*n2, *d) * inv
     swap = np.arccos(np.clip(np.abs(a1), 0.0, 1.0)) > np.arccos(np.clip(np.abs(a2), 0.0, 1.0))
-    u = np.where(swap[:, None], n2, n1)
-    other = np.where(swap[:, None], n1, n2)
-    d = np.where(swap[:, None], -d, d)
+    u = tuple(np.where(swap, b, a) for a, b in zip(n1, n2, strict=True))
+    other = tuple(np.where(swap, a, b) for a, b in zip(n1, n2, strict=True))
+    d = tuple(np.where(swap, -c, c) for c in d)
     f3 = np.where(swap, -a2, a1)
-    v = _cross(d, u)
-    v_norm = np.sqrt(np.einsum("ij,ij->i", v, v))
+    v = cross3(d, u)
+    v_norm = np.sqrt(dot3(*v, *v))
     valid &= v_norm > 0.0
-    v = v / np.where(valid, v_norm, 1.0)[:, None]
-    w = _cross(u, v)
-    f2 = np.einsum("ij,ij->i", v, other)
-    f1 = np.arctan2(np.einsum("ij,ij->i", w, other), np.einsum("ij,ij->i", u, other))
+    scale = np.where(valid, v_norm, 1.0)
+    v = tuple(c / scale for c in v)
+    w = cross3(u, v)
+    f2 = dot3(*v, *other)
+    f1 = np.arctan2(dot3(*w, *other), dot3(*u, *other))
     zero = ~valid
     for f in (f1, f2, f3, f4):
         f[zero] = 0.0
@@ -138,23 +158,43 @@ def vfh(
         raise ValueError(
             f"vfh: expected points and normals of one shape, got {points.shape} and {normals.shape}"
         )
+    return _vfh(points, normals, n_bins, None)
+
+
+def _vfh(
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    n_bins: int,
+    centroid: NDArray[np.float64] | None,
+) -> NDArray[np.float64]:
+    """:func:`vfh` of (N, 3) float64 arrays, given ``points.mean(axis=0)`` if the caller has it
+    and every point is finite."""
     uniform = np.full(3 * n_bins, 1.0 / n_bins)
-    finite = np.all(np.isfinite(points), axis=1)
-    ok = np.all(np.isfinite(normals), axis=1) & finite
+    p = tuple(points[:, i] for i in range(3))
+    nr = tuple(normals[:, i] for i in range(3))
+    finite = np.isfinite(p[0]) & np.isfinite(p[1]) & np.isfinite(p[2])
+    ok = np.isfinite(nr[0]) & np.isfinite(nr[1]) & np.isfinite(nr[2]) & finite
     if points.shape[0] == 0 or not ok.any():
         return uniform
     if ok.all():  # the usual case: no copies
-        centroid, ok_points, ok_normals = points.mean(axis=0), points, normals
+        if centroid is None:
+            centroid = mean_rows(points)
+        ok_normals = normals
     else:
-        centroid, ok_points, ok_normals = points[finite].mean(axis=0), points[ok], normals[ok]
-    mean_normal = ok_normals.mean(axis=0)
-    f1, f2, f3, _, valid = pair_features(centroid, mean_normal, ok_points, ok_normals)
-    n_valid = int(valid.sum())
+        centroid = mean_rows(points[finite])
+        p = tuple(c[ok] for c in p)
+        ok_normals = normals[ok]
+    mean_normal = mean_rows(ok_normals)
+    nr = tuple(ok_normals[:, i] for i in range(3))
+    f1, f2, f3, _, valid = _pair_features(tuple(centroid), tuple(mean_normal), p, nr)
+    n_valid = int(np.count_nonzero(valid))
     if n_valid == 0:
         return uniform
     out = np.empty(3 * n_bins)
+    all_valid = n_valid == valid.size
     for k, (f, lo, hi) in enumerate(((f1, -np.pi, np.pi), (f2, -1.0, 1.0), (f3, -1.0, 1.0))):
         out[k * n_bins : (k + 1) * n_bins] = (
-            np.bincount(_bin(f[valid], lo, hi, n_bins), minlength=n_bins) / n_valid
+            np.bincount(_bin(f if all_valid else f[valid], lo, hi, n_bins), minlength=n_bins)
+            / n_valid
         )
     return out

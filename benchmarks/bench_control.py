@@ -590,13 +590,14 @@ def section_bad_robot(seeds: list[int], n: int) -> None:
 
 
 def _use_python_controllers() -> None:
-    """Every environment this script makes steps its arm in Python (``compiled = False``)."""
+    """Every environment this script makes steps its arm and solves its IK in Python."""
     global make_env
     make = make_env
 
     def python_make_env(*args, **kwargs):
         env = make(*args, **kwargs)
         env._robot.controller.compiled = False
+        env.ik.compiled = False
         return env
 
     make_env = python_make_env
@@ -617,8 +618,8 @@ def main() -> None:
         "--controller",
         choices=("compiled", "python"),
         default="compiled",
-        help="the arms' steps in the compiled kernel (the default) or in Python (the reference "
-        "implementation, the arms before issue 40): run both and compare",
+        help="the arms' steps and IK in the compiled kernel (the default) or in Python (the "
+        "reference implementation, the arms before issue 40): run both and compare",
     )
     args = p.parse_args()
     if args.controller == "python":

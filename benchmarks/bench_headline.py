@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -65,17 +66,21 @@ def worktree(commit: str) -> Path:
     return path
 
 
-def timed_run(src: Path, args: list[str], out: Path) -> float:
-    """Wall seconds of one experiment run in a fresh interpreter with ``src`` first on the path."""
+def timed_run(src: Path, args: list[str], out: Path) -> tuple[float, float]:
+    """Wall and CPU seconds (user + system) of one experiment run in a fresh interpreter with
+    ``src`` first on the path. The CPU time is the less disturbed by other jobs on the machine."""
     env = {**os.environ, "PYTHONPATH": str(src), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     cmd = [sys.executable, "-m", "keyframe_lfd.cli", "experiment", *args]
     cmd += ["--seeds", "1", "--workers", "1", "--out", str(out)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     done = subprocess.run(cmd, env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({done.returncode}):\n{done.stderr[-2000:]}")
-    return seconds
+    return seconds, cpu
 
 
 def same_numbers(a: Path, b: Path) -> bool:
@@ -91,17 +96,21 @@ def same_numbers(a: Path, b: Path) -> bool:
 def measure(which: str, reference: Path, repeats: int, keep: Path) -> bool:
     """Time one run with both codes, alternately, and report the figure."""
     name, args = RUNS[which]
-    ours, theirs, ratios = [], [], []
+    ours, theirs, ratios, cpu_ratios = [], [], [], []
     for i in range(repeats):
         order = ("today", "reference") if i % 2 == 0 else ("reference", "today")
-        times = {}
+        times, cpu = {}, {}
         for side in order:
             src = ROOT / "src" if side == "today" else reference / "src"
-            times[side] = timed_run(src, args, keep / which / side / str(i))
+            times[side], cpu[side] = timed_run(src, args, keep / which / side / str(i))
         ours.append(times["today"])
         theirs.append(times["reference"])
         ratios.append(times["today"] / times["reference"])
-        print(f"{which} pair {i + 1}: today {ours[-1]:.1f} s, reference {theirs[-1]:.1f} s")
+        cpu_ratios.append(cpu["today"] / cpu["reference"])
+        print(
+            f"{which} pair {i + 1}: today {ours[-1]:.1f} s, reference {theirs[-1]:.1f} s "
+            f"(CPU {cpu['today']:.1f} s / {cpu['reference']:.1f} s)"
+        )
     same = same_numbers(keep / which / "reference" / "0", keep / which / "today" / "0")
     return report(
         name,
@@ -109,6 +118,7 @@ def measure(which: str, reference: Path, repeats: int, keep: Path) -> bool:
         TARGET,
         f"the same run with the code at {reference.name}",
         note=("the same numbers" if same else "DIFFERENT numbers: a rerun must publish them")
+        + f"; CPU time {statistics.median(cpu_ratios):.3f}x"
         + f"; {repeats} pair(s), load {os.getloadavg()[0]:.1f}",
         today_s=statistics.median(ours),
         reference_s=statistics.median(theirs),

@@ -1705,21 +1705,17 @@ def _padded_problem(rng, R=3, S=4, T=6, n=3, scale=20.0):
 
 
 def _scaled(logb, start, trans, end, mask, P=8):
-    """The kernel's inputs padded to P states, as _e_step builds them."""
+    """The kernel's inputs padded to P states, as Baum-Welch builds them."""
     R, S, T, n = logb.shape
-    b, shift = np.zeros((T, R, S, P)), np.zeros((R, S))
-    for r in range(R):
-        br, m = _kernels.rescaled_emissions(logb[r][mask])
-        full = np.ones((S, T, n))
-        full[mask] = br
-        b[:, r, :, :n] = full.transpose(1, 0, 2)
-        shift[r] = np.add.reduceat(m, np.concatenate([[0], np.cumsum(mask.sum(1))[:-1]]))
+    rows = np.full((R, P, mask.sum()), -np.inf)
+    rows[:, :n] = logb[:, mask].transpose(0, 2, 1)
+    b, shift = _kernels.rescaled_rows(rows, mask.sum(1), None if mask.all() else mask)
     pad = np.zeros((R, P))
     pad_t = np.zeros((R, P, P))
     pad_t[:, :n, :n] = trans
     s, e = pad.copy(), pad.copy()
     s[:, :n], e[:, :n] = start, end
-    return _kernels.scaled_posteriors(b, shift, s, pad_t, e, mask)
+    return _kernels.scaled_posteriors(b, shift, s, pad_t, e, None if mask.all() else mask)
 
 
 def test_rescaled_posteriors_equal_the_log_space_ones():
@@ -1736,9 +1732,9 @@ def test_rescaled_posteriors_equal_the_log_space_ones():
         lb = hmm_module._backward_pass(np.log(trans[r]), np.log(end[r]), logb[r], mask)
         g, first, last, xi = _kernels.log_posteriors(la, lb, ll0, logb[r], np.log(trans[r]), mask)
         assert_allclose(ll[r], ll0, rtol=1e-13)
-        assert_allclose(gamma[:, r].transpose(1, 0, 2)[mask][:, :n], g, atol=1e-12)
+        assert_allclose(gamma[r][mask][:, :n], g, atol=1e-12)
         assert_allclose(xi_sum[r, :n, :n], xi, atol=1e-12)
-        assert np.all(xi_sum[r, n:] == 0) and np.all(gamma[:, r, :, n:] == 0)
+        assert np.all(xi_sum[r, n:] == 0) and np.all(gamma[r, :, :, n:] == 0)
 
 
 def test_rescaled_posteriors_match_brute_force_enumeration():
@@ -1760,7 +1756,7 @@ def test_rescaled_posteriors_match_brute_force_enumeration():
     post = np.exp(lps - logsumexp(lps))
     for t in range(4):
         want = [post[[p[t] == s for p in paths]].sum() for s in range(2)]
-        assert_allclose(gamma[t, 0, 0, :2], want, atol=1e-13)
+        assert_allclose(gamma[0, 0, t, :2], want, atol=1e-13)
 
 
 def test_lost_rescaled_numbers_fall_back_to_log_space():
@@ -1784,3 +1780,83 @@ def test_lost_rescaled_numbers_fall_back_to_log_space():
     assert_allclose(result["history_"], history, rtol=1e-12)
     for k, v in params.items():
         assert_allclose(result[k], v, rtol=1e-9, atol=1e-12, err_msg=k)
+
+
+def _diag_restarts(rng, R=4, P=8, D=3, N=30):
+    X = rng.normal(size=(N, D)) * [1.0, 100.0, 1e-3]
+    n = rng.integers(1, P + 1, R)
+    means = np.where(np.arange(P)[None, :, None] < n[:, None, None], X[:P][None], 0.0)
+    means = means + rng.normal(size=(R, P, D)) * [0.1, 10.0, 1e-4]
+    var = rng.uniform(0.5, 2.0, size=(R, P, D)) * [1.0, 1e4, 1e-6]
+    return X, n, means, var
+
+
+def test_batched_diagonal_emissions_are_each_states_gaussian_density():
+    """The batched emissions against scipy's normal densities, feature by feature; -inf for a
+    padding state."""
+    X, n, means, var = _diag_restarts(np.random.default_rng(5))
+    logb = _kernels.diag_log_emissions(np.ascontiguousarray(X.T), means, var, n)
+    for r, k in enumerate(n):
+        for i in range(means.shape[1]):
+            if i < k:
+                want = norm(means[r, i], np.sqrt(var[r, i])).logpdf(X).sum(axis=1)
+                assert_allclose(logb[r, i], want, rtol=1e-12)
+            else:
+                assert np.all(logb[r, i] == -np.inf)
+
+
+def test_batched_diagonal_m_step_is_each_states_weighted_mean_and_spread():
+    """Means and variances against np.average state by state; a state without posterior mass
+    (every padding state) keeps its parameters."""
+    rng = np.random.default_rng(6)
+    X, n, means, var = _diag_restarts(rng)
+    g = rng.dirichlet(np.ones(8), (len(n), len(X)))
+    g[:, :, 1] = 0.0  # no mass on state 1
+    g = np.where(np.arange(8) < n[:, None, None], g, 0.0)
+    reg = np.full(len(n), 1e-3)
+    mu, v = _kernels.diag_m_step(X, np.ascontiguousarray(X.T), g, means, var, n, reg)
+    for r in range(len(n)):
+        for i in range(8):
+            if i >= n[r] or i == 1:
+                assert_array_equal(mu[r, i], means[r, i])
+                assert_array_equal(v[r, i], var[r, i])
+                continue
+            m = np.average(X, axis=0, weights=g[r, :, i])
+            assert_allclose(mu[r, i], m, rtol=1e-12, atol=1e-15)
+            spread = np.average((X - m) ** 2, axis=0, weights=g[r, :, i]) + 1e-3
+            assert_allclose(v[r, i], spread, rtol=1e-12)
+
+
+def test_batched_transition_m_step_normalises_counts_and_keeps_empty_rows():
+    rng = np.random.default_rng(7)
+    first, last = rng.dirichlet(np.ones(3), (2, 5)), rng.dirichlet(np.ones(3), (2, 5))
+    xi = rng.uniform(size=(2, 3, 3))
+    xi[1, 2] = 0.0
+    old = rng.dirichlet(np.ones(3), (2, 3))
+    start, end, trans = _kernels.transitions_m_step(first, last, xi, old)
+    assert_allclose(start, first.mean(axis=1) / first.mean(axis=1).sum(-1, keepdims=True))
+    assert_allclose(end, last.mean(axis=1) / last.mean(axis=1).sum(-1, keepdims=True))
+    assert_allclose(trans[0], xi[0] / xi[0].sum(1, keepdims=True))
+    assert_allclose(trans[1, :2], xi[1, :2] / xi[1, :2].sum(1, keepdims=True))
+    assert_array_equal(trans[1, 2], old[1, 2])
+
+
+def test_a_reused_workspace_gives_the_numbers_of_fresh_arrays():
+    """Buffers kept from one call to the next (smaller, then larger problems) change no
+    number."""
+    work = _kernels.Workspace()
+    for seed, T in ((1, 6), (2, 4), (3, 9)):
+        logb, start, trans, end, mask = _padded_problem(np.random.default_rng(seed), T=T)
+        R, S, _, n = logb.shape
+        rows = np.full((R, 8, mask.sum()), -np.inf)
+        rows[:, :n] = logb[:, mask].transpose(0, 2, 1)
+        pad = np.zeros((R, 8))
+        s, e, a = pad.copy(), pad.copy(), np.zeros((R, 8, 8))
+        s[:, :n], e[:, :n], a[:, :n, :n] = start, end, trans
+        fresh = _kernels.scaled_posteriors(
+            *_kernels.rescaled_rows(rows, mask.sum(1), mask), s, a, e, mask
+        )
+        b, shift = _kernels.rescaled_rows(rows, mask.sum(1), mask, work)
+        kept = _kernels.scaled_posteriors(b, shift, s, a, e, mask, work)
+        for x, y in zip(fresh, kept, strict=True):
+            assert_array_equal(x, y)

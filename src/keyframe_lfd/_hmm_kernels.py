@@ -1,27 +1,38 @@
-"""Baum-Welch's E-step kernels, batched over restarts (private to :mod:`keyframe_lfd.hmm`).
+"""Baum-Welch's kernels, batched over restarts (private to :mod:`keyframe_lfd.hmm`), and the
+log-space recursions.
 
 The forward and backward recursions run in probability space, each step rescaled (Rabiner's
-scaling): per time step one small matrix product for every restart and sequence at once, and
-one exponential per emission instead of one per pair of states as a log-space recursion needs.
+scaling), in one loop: per time step one small matrix product for every restart, sequence and
+direction at once, and one exponential per emission instead of one per pair of states as a
+log-space recursion needs. The diagonal emissions and M-step are batched too, in their exact
+form (squared differences, never ``x^2 - 2 x mu + mu^2``).
 A restart whose rescaled recursion loses its numbers (a step where no state can emit what was
 seen, to double precision) is flagged, and its caller runs the log-space recursion for it.
 
 The numbers of a restart do not depend on the restarts batched with it: every product is one
 matrix product per restart, of a shape set by the restart's own state count (padded with inert
 states to a multiple of :data:`PAD`), and everything else is elementwise or reduces within one
-restart. Decisions: docs/decisions/speed.md ("The action model's BIC search ...").
+restart (the emissions' and the spreads' squares are one (n, D, N) array per restart).
+Decisions: docs/decisions/speed.md ("The action model's BIC search ...").
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 __all__ = [
     "PAD",
+    "Workspace",
+    "diag_log_emissions",
+    "diag_m_step",
     "log_posteriors",
+    "logsumexp",
     "padded_width",
-    "rescaled_emissions",
+    "rescaled_rows",
     "scaled_posteriors",
+    "transitions_m_step",
 ]
 
 #: State counts are padded to a multiple of this, so that a restart's matrix products have the
@@ -29,9 +40,91 @@ __all__ = [
 #: another shape).
 PAD = 8
 _LOWEST = np.finfo(np.float64).min
+_LOG_2PI = math.log(2 * math.pi)
 #: A rescaling factor below this (a step whose emissions all but vanish) hands the restart to
 #: the log-space recursion: further down, the subnormal numbers lose precision.
 _TINY = 1e-280
+
+
+def logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
+    """log(sum(exp(a), axis)), stable, and -inf (not NaN) where every term is -inf.
+
+    A lean replacement for scipy.special.logsumexp, whose input checks dominate the run time of
+    forward-backward on keyframe-sized data. Call it inside ``np.errstate(divide="ignore")``
+    (``log 0`` is the intended ``-inf``); the ufunc reductions are called directly, without
+    the wrappers of ``np.max`` / ``np.sum`` (the same reductions: the same numbers).
+    """
+    m = np.maximum.reduce(a, axis=axis, keepdims=True)
+    # where every term is -inf, shift by the lowest finite number instead of 0: the result is
+    # -inf either way, and one operation replaces finding and zeroing the -inf entries (log
+    # probabilities are never +inf; a NaN stays a NaN either way)
+    np.maximum(m, _LOWEST, out=m)
+    out = np.log(np.add.reduce(np.exp(a - m), axis=axis, keepdims=True))
+    out += m
+    return out.squeeze(axis=axis)
+
+
+def _forward_pass(
+    log_start: np.ndarray,
+    log_a: np.ndarray,
+    log_end: np.ndarray,
+    logb: np.ndarray,
+    mask: np.ndarray | None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The forward recursion in log space, for one parameter set or a batch of them.
+
+    Parameters
+    ----------
+    log_start, log_end : array, broadcastable to (..., S, n)
+    log_a : array, broadcastable to (..., S, n, n)
+    logb : array, shape (..., S, Tmax, n)
+        Padded log emissions.
+    mask : array of bool, shape (S, Tmax), or None
+        Which steps are real; None when no sequence is padded. A padded step carries the
+        forward variable of a finished sequence unchanged.
+
+    Returns
+    -------
+    log_alpha : array, shape (..., S, Tmax, n)
+    loglik : array, shape (..., S)
+    """
+    with np.errstate(divide="ignore"):
+        log_alpha = np.empty(logb.shape)
+        log_alpha[..., 0, :] = log_start + logb[..., 0, :]
+        for t in range(1, logb.shape[-2]):
+            step = logsumexp(log_alpha[..., t - 1, :, None] + log_a, axis=-2)
+            if mask is None:
+                np.add(step, logb[..., t, :], out=log_alpha[..., t, :])
+            else:
+                step += logb[..., t, :]
+                log_alpha[..., t, :] = np.where(mask[:, t, None], step, log_alpha[..., t - 1, :])
+        loglik = logsumexp(log_alpha[..., -1, :] + log_end, axis=-1)
+    return log_alpha, loglik
+
+
+def _backward_pass(
+    log_a: np.ndarray, log_end: np.ndarray, logb: np.ndarray, mask: np.ndarray | None
+) -> np.ndarray:
+    """The backward recursion in log space (arguments as :func:`_forward_pass`): log_beta, shape
+    (..., S, Tmax, n); a padded step carries the finished sequence's variable unchanged."""
+    with np.errstate(divide="ignore"):
+        log_beta = np.empty(logb.shape)
+        log_beta[..., -1, :] = log_end
+        for t in range(logb.shape[-2] - 2, -1, -1):
+            emitted = (logb[..., t + 1, :] + log_beta[..., t + 1, :])[..., None, :]
+            step = logsumexp(log_a + emitted, axis=-1)
+            if mask is not None:
+                step = np.where(mask[:, t + 1, None], step, log_beta[..., t + 1, :])
+            log_beta[..., t, :] = step
+    return log_beta
+
+
+def _padding(lengths: np.ndarray | None, mask: np.ndarray | None) -> np.ndarray | None:
+    """The mask the recursions apply: ``mask`` where some sequence is padded, else None (a mask
+    of all True would change no number; skipping it saves a ``where`` per step)."""
+    if lengths is None or mask is None or lengths.min() == mask.shape[1]:
+        return None
+    return mask
 
 
 def padded_width(n_states: int) -> int:
@@ -39,11 +132,20 @@ def padded_width(n_states: int) -> int:
     return -(-n_states // PAD) * PAD
 
 
-def rescaled_emissions(logb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``exp(logb - m)`` and ``m``, ``m`` the largest log emission of each row (N, n) -> (N, n),
-    (N,): every row's best state emits 1, so the recursions stay in range."""
-    m = np.maximum(np.max(logb, axis=1), _LOWEST)
-    return np.exp(logb - m[:, None]), m
+class Workspace:
+    """Buffers kept from one E-step to the next (a restart's arrays of tens of MB, taken fresh
+    each time, cost a page fault per 4 kB): ``get(name, shape)`` is an uninitialised
+    C-contiguous view of the buffer ``name``, grown when too small."""
+
+    def __init__(self) -> None:
+        self._buffers: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, shape: tuple[int, ...]) -> np.ndarray:
+        size = math.prod(shape)
+        buf = self._buffers.get(name)
+        if buf is None or buf.size < size:
+            buf = self._buffers[name] = np.empty(size)
+        return buf[:size].reshape(shape)
 
 
 def scaled_posteriors(
@@ -53,13 +155,18 @@ def scaled_posteriors(
     trans: np.ndarray,
     end: np.ndarray,
     mask: np.ndarray | None,
+    work: Workspace | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """State and transition posteriors of R restarts by the rescaled forward-backward pass.
+
+    The forward and the backward recursion run in one loop over the steps, stacked: each step
+    is one multiplication by the emissions, one matrix product (one per restart and direction)
+    and one division for both.
 
     Parameters
     ----------
     b : array, shape (T, R, S, P)
-        Rescaled emissions (:func:`rescaled_emissions`), time-major: 0 for a
+        Rescaled emissions (:func:`rescaled_rows`), time-major: 0 for a
         padding state, 1 for every state at a padded step (after a sequence's end).
     shift : array, shape (R, S)
         The log of what the emissions were divided by, summed over each sequence's steps.
@@ -69,11 +176,13 @@ def scaled_posteriors(
         Transition matrices (padding rows and columns 0).
     mask : array of bool, shape (S, T), or None
         Which steps are real; None when no sequence is padded.
+    work : Workspace, optional
+        Where the large arrays are kept (``gamma`` among them: valid until its next use).
 
     Returns
     -------
-    gamma : array, shape (T, R, S, P)
-        P(state at t | sequence); meaningless at padded steps.
+    gamma : array, shape (R, S, T, P)
+        P(state at t | sequence), restart-major; meaningless at padded steps.
     xi_sum : array, shape (R, P, P)
         The transition posteriors summed over sequences and real transitions.
     loglik : array, shape (R, S)
@@ -83,76 +192,170 @@ def scaled_posteriors(
         used).
     """
     T, R, S, P = b.shape
-    # [A | 1] and [A^T | 1]: one product gives the propagated variable and the sum of the
-    # previous one (the forward's rescaling factor, the backward's normaliser)
-    fwd = np.ones((R, P, P + 1))
-    fwd[:, :, :P] = trans
-    bwd = np.ones((R, P, P + 1))
-    bwd[:, :, :P] = trans.transpose(0, 2, 1)
-    real = np.ones((T, 1, S), dtype=bool) if mask is None else mask.T[:, None, :]
-    pads = [None if m.all() else ~m[0, :, None] for m in real]
+    work = Workspace() if work is None else work
+    real = np.ones((S, T), dtype=bool) if mask is None else mask
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        alpha, U = _forward(b, start, fwd, pads)
-        beta, V, W = _backward(b, end, bwd, pads)
-        gamma = alpha * beta
-        norm = gamma.sum(axis=-1, keepdims=True)
-        gamma /= norm
-        # xi_t(i, j) = alpha_t(i) A_ij v_{t+1}(j) / K_t, K_t = sum_i alpha_t(i) W_t(i), summed
-        # over t and the sequences by one product per restart (restart-major copies)
-        coef = real[1:] / (norm[:-1, ..., 0] * W[:-1, ..., P])
-        left = np.empty((R, T - 1, S, P))
-        np.multiply(alpha[:-1], coef[..., None], out=left.transpose(1, 0, 2, 3))
-        right = np.empty((R, T - 1, S, P))
-        np.copyto(right.transpose(1, 0, 2, 3), V[1:])
+        Z, Y, W = _recursions(b, start, trans, end, None if mask is None else ~real, work)
+        alpha, beta = Y[:, 0].transpose(1, 2, 0, 3), Z[::-1, 1].transpose(1, 2, 0, 3)
+        gamma = np.multiply(alpha, beta, out=work.get("gamma", (R, S, T, P)))
+        norm = gamma.sum(axis=-1)
+        gamma /= norm[..., None]
+        # xi_t(i, j) = alpha_t(i) A_ij V_{t+1}(j) / K_t, K_t = norm_t times the normaliser of
+        # beta_t, summed over t and the sequences by one product per restart
+        c, w = W[:, 0, ..., P], W[::-1, 1, ..., P]  # (T-1, R, S): sums of alpha_t, V_{t+1}
+        coef = real[:, 1:] / (norm[..., :-1] * w.transpose(1, 2, 0))  # (R, S, T-1)
+        left = work.get("left", (R, T - 1, S, P))
+        np.multiply(Y[:-1, 0].transpose(1, 0, 2, 3), coef.transpose(0, 2, 1)[..., None], out=left)
+        right = work.get("right", (R, T - 1, S, P))
+        np.copyto(right, Y[: T - 1][::-1, 1].transpose(1, 0, 2, 3))  # V_{t+1}, t = 0..T-2
         xi_sum = left.reshape(R, -1, P).transpose(0, 2, 1) @ right.reshape(R, -1, P)
         xi_sum *= trans
-        c = U[1:, ..., P]  # c_t, t = 0..T-2: the sums of the forward variables
-        steps = np.log(c) if mask is None else np.where(real[:-1], np.log(c), 0.0)
-        loglik = steps.sum(axis=0) + shift + np.log(np.einsum("rsp,rp->rs", alpha[-1], end))
-        small = ((c < _TINY) & real[:-1]) | ((W[:-1, ..., P] < _TINY) & real[1:])
-        lost = small.any(axis=(0, 2)) | ((norm[..., 0] < _TINY) & real).any(axis=(0, 2))
+        steps = np.where(real[:, 1:].T[:, None], np.log(c), 0.0).sum(axis=0)
+        lengths = real.sum(axis=1)
+        last = Y[lengths - 1, 0, :, np.arange(S)]  # (S, R, P): alpha at each sequence's end
+        loglik = steps + shift + np.log((last * end).sum(axis=-1)).T
+        small = ((c < _TINY) | (w < _TINY)) & real[:, 1:].T[:, None]
+        lost = small.any(axis=(0, 2)) | ((norm < _TINY) & real).any(axis=(1, 2))
         ok = ~lost & np.isfinite(loglik).all(axis=1)
         ok &= np.isfinite(xi_sum).all(axis=(1, 2))
     return gamma, xi_sum, loglik, ok
 
 
-def _forward(
-    b: np.ndarray, start: np.ndarray, fwd: np.ndarray, pads: list
-) -> tuple[np.ndarray, np.ndarray]:
-    """alpha_t (T, R, S, P), each step's variable propagated from the previous one divided by
-    its sum; ``U[t, ..., P]`` is the sum of ``alpha_{t-1}``. A padded step carries the previous
-    variable, divided by its sum (a factor 1 at each later step)."""
-    T, R, S, P = b.shape
-    alpha = np.empty(b.shape)
-    U = np.empty((T, R, S, P + 1))
-    np.multiply(start[:, None, :], b[0], out=alpha[0])
-    for t in range(1, T):
-        np.matmul(alpha[t - 1], fwd, out=U[t])
-        np.multiply(U[t, ..., :P], b[t], out=alpha[t])
-        alpha[t] /= U[t, ..., P:]
-        if pads[t] is not None:
-            np.copyto(alpha[t], alpha[t - 1] / U[t, ..., P:], where=pads[t])
-    return alpha, U
-
-
-def _backward(
-    b: np.ndarray, end: np.ndarray, bwd: np.ndarray, pads: list
+def _recursions(
+    b: np.ndarray,
+    start: np.ndarray,
+    trans: np.ndarray,
+    end: np.ndarray,
+    pad: np.ndarray | None,
+    work: Workspace,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """beta_t (T, R, S, P) divided at each step by ``W[t, ..., P]``, the sum of ``V[t + 1] =
-    b_{t+1} beta_{t+1}``; a padded step carries ``end`` back to the sequence's last one."""
+    """Both rescaled recursions in one loop, the backward one in reversed time.
+
+    With ``[A | 1]`` and ``[A^T | 1]``, one step of either direction is ``Y = Z b``, ``W = Y
+    [M | 1]``, ``Z' = W[:P] / W[P]``: forward, ``Z`` the predicted variable
+    (``alpha_{t-1} A`` over the sum of ``alpha_{t-1}``, ``start`` at t = 0) and ``Y =
+    alpha_t``; backward, ``Z = beta_{t+1}``, ``Y = V_{t+1} = b_{t+1} beta_{t+1}`` and ``Z' =
+    beta_t``. Returns ``Z``, ``Y`` (T, 2, R, S, P) and ``W`` (T-1, 2, R, S, P+1), index k
+    holding step k of the forward and step T-1-k of the backward recursion. Past a
+    sequence's end (``pad``, (S, T)) the backward variable is ``end``; the forward one runs on
+    (through emissions of 1) and is not used there.
+    """
     T, R, S, P = b.shape
-    beta = np.empty(b.shape)
-    V = np.empty(b.shape)
-    W = np.empty((T, R, S, P + 1))
-    beta[-1] = end[:, None, :]
-    for t in range(T - 2, -1, -1):
-        np.multiply(b[t + 1], beta[t + 1], out=V[t + 1])
-        np.matmul(V[t + 1], bwd, out=W[t])
-        np.divide(W[t, ..., :P], W[t, ..., P:], out=beta[t])
-        if pads[t + 1] is not None:
-            np.copyto(beta[t], beta[t + 1], where=pads[t + 1])
-    W[-1] = 1.0  # no transition after the last step
-    return beta, V, W
+    M = np.ones((2, R, P, P + 1))
+    M[0, :, :, :P] = trans
+    M[1, :, :, :P] = trans.transpose(0, 2, 1)
+    b2 = work.get("b2", (T, 2, R, S, P))
+    b2[:, 0] = b
+    b2[:, 1] = b[::-1]
+    Z, Y = work.get("Z", (T, 2, R, S, P)), work.get("Y", (T, 2, R, S, P))
+    W = work.get("W", (T - 1, 2, R, S, P + 1))
+    Z[0, 0], Z[0, 1] = start[:, None, :], end[:, None, :]
+    ends = end[:, None, :]
+    for k in range(T - 1):
+        np.multiply(Z[k], b2[k], out=Y[k])
+        np.matmul(Y[k], M, out=W[k])
+        np.divide(W[k, ..., :P], W[k, ..., P:], out=Z[k + 1])
+        if pad is not None and pad[:, T - 1 - k].any():  # beta_t = end past the end
+            np.copyto(Z[k + 1, 1], ends, where=pad[:, T - 1 - k, None])
+    np.multiply(Z[T - 1], b2[T - 1], out=Y[T - 1])
+    return Z, Y, W
+
+
+def rescaled_rows(
+    logb: np.ndarray, lengths: np.ndarray, mask: np.ndarray | None, work: Workspace | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Log emissions (R, P, N) of the rows, sequence after sequence, as
+    :func:`scaled_posteriors` takes them: ``exp(logb - m)`` time-major (T, R, S, P), 1 at a
+    padded step, and ``shift`` (R, S), the sum of ``m`` (the largest log emission of each
+    row) over each sequence."""
+    R, P, N = logb.shape
+    work = Workspace() if work is None else work
+    m = np.maximum(np.max(logb, axis=1), _LOWEST)  # (R, N)
+    rows = work.get("rows", (R, P, N))
+    np.exp(np.subtract(logb, m[:, None, :], out=rows), out=rows)
+    S = len(lengths)
+    T = N // S if mask is None else mask.shape[1]
+    if mask is None:
+        full = rows.reshape(R, P, S, T)
+        shift = m.reshape(R, S, T).sum(axis=-1)
+    else:
+        full = work.get("full", (R, P, S, T))
+        full.fill(1.0)
+        full[:, :, mask] = rows
+        spread = np.zeros((R, S, T))
+        spread[:, mask] = m
+        shift = spread.sum(axis=-1)
+    b = work.get("b", (T, R, S, P))
+    np.copyto(b, full.transpose(3, 0, 2, 1))
+    return b, shift
+
+
+def diag_log_emissions(
+    X_T: np.ndarray, means: np.ndarray, var: np.ndarray, n_states: np.ndarray
+) -> np.ndarray:
+    """log N(x; mu_i, diag var_i) (R, P, N) of the rows ``X_T`` (D, N) for R restarts' states
+    (``means``, ``var`` (R, P, D)), -inf for a padding state (i >= ``n_states[r]``).
+
+    The exact form, ``sum_d (x_d - mu_d)^2 / var_d`` (no expansion into ``x^2``, ``x mu``
+    and ``mu^2`` terms: no cancellation), each restart's squares one (n, D, N) array that
+    stays in cache, summed over the features by one matrix product per state.
+    """
+    D, N = X_T.shape
+    R, P, _ = means.shape
+    inv = 1.0 / var
+    maha = np.zeros((R, P, 1, N))
+    for r in range(R):
+        n = n_states[r]
+        diff = X_T - means[r, :n, :, None]
+        np.multiply(diff, diff, out=diff)
+        np.matmul(inv[r, :n, None, :], diff, out=maha[r, :n])
+    logdet = np.log(var).sum(axis=-1)
+    logb = -0.5 * (D * _LOG_2PI + logdet[..., None] + maha[:, :, 0])
+    logb[np.arange(P)[None, :] >= n_states[:, None]] = -np.inf
+    return logb
+
+
+def diag_m_step(
+    X: np.ndarray,
+    X_T: np.ndarray,
+    g: np.ndarray,
+    means: np.ndarray,
+    var: np.ndarray,
+    n_states: np.ndarray,
+    reg_covar: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Diagonal means and variances of R restarts from the state posteriors ``g`` (R, N, P)
+    of the rows ``X`` (N, D) (``X_T``, its transpose, contiguous): the mean, then the spread
+    about it, ``sum_N g (x - mu)^2`` (exact, as :func:`diag_log_emissions`). A state with no
+    posterior mass (every padding state) keeps ``means`` and ``var`` (R, P, D)."""
+    weights = g.sum(axis=1)  # (R, P)
+    keep = (weights >= 1e-10)[..., None]
+    w = np.where(keep, weights[..., None], 1.0)
+    g_T = np.ascontiguousarray(g.transpose(0, 2, 1))  # (R, P, N)
+    mu = np.where(keep, (g_T @ X) / w, means)
+    spread = np.zeros((*mu.shape, 1))
+    for r in range(len(mu)):
+        n = n_states[r]
+        diff = X_T - mu[r, :n, :, None]
+        np.multiply(diff, diff, out=diff)
+        np.matmul(diff, g_T[r, :n, :, None], out=spread[r, :n])
+    new_var = spread[..., 0] / w + reg_covar[:, None, None]
+    return mu, np.where(keep, new_var, var)
+
+
+def transitions_m_step(
+    first: np.ndarray, last: np.ndarray, xi_sum: np.ndarray, trans: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Start, end probabilities and transition matrices of R restarts from the posteriors of
+    each sequence's first and last step (R, S, P) and the summed transitions ``xi_sum``
+    (R, P, P); a row with no transition mass keeps ``trans``'s."""
+    S = first.shape[1]
+    start = first.sum(axis=1) / S
+    end = last.sum(axis=1) / S
+    rows = xi_sum.sum(axis=-1, keepdims=True)
+    ok = rows > 1e-12
+    new = np.where(ok, xi_sum / np.where(ok, rows, 1.0), trans)
+    return start / start.sum(-1, keepdims=True), end / end.sum(-1, keepdims=True), new
 
 
 def log_posteriors(

@@ -49,6 +49,12 @@ import numpy as np
 from scipy.cluster.vq import kmeans2
 
 from keyframe_lfd import _hmm_kernels as _kernels
+from keyframe_lfd._hmm_kernels import (  # logsumexp: this module's, moved there
+    _backward_pass,
+    _forward_pass,
+    _padding,
+    logsumexp,  # noqa: F401
+)
 from keyframe_lfd.io import read_json, write_json
 from keyframe_lfd.paths import most_likely_path
 
@@ -67,87 +73,6 @@ _MISSING_RULES = ("marginalise", "expected")
 
 _LOWEST = np.finfo(np.float64).min
 _LOG_2PI = math.log(2 * math.pi)  # equal to np.log(2 * np.pi), bit for bit
-
-
-def logsumexp(a: np.ndarray, axis: int) -> np.ndarray:
-    """log(sum(exp(a), axis)), stable, and -inf (not NaN) where every term is -inf.
-
-    A lean replacement for scipy.special.logsumexp, whose input checks dominate the run time of
-    forward-backward on keyframe-sized data. Call it inside ``np.errstate(divide="ignore")``
-    (``log 0`` is the intended ``-inf``); the ufunc reductions are called directly, without
-    the wrappers of ``np.max`` / ``np.sum`` (the same reductions: the same numbers).
-    """
-    m = np.maximum.reduce(a, axis=axis, keepdims=True)
-    # where every term is -inf, shift by the lowest finite number instead of 0: the result is
-    # -inf either way, and one operation replaces finding and zeroing the -inf entries (log
-    # probabilities are never +inf; a NaN stays a NaN either way)
-    np.maximum(m, _LOWEST, out=m)
-    out = np.log(np.add.reduce(np.exp(a - m), axis=axis, keepdims=True))
-    out += m
-    return out.squeeze(axis=axis)
-
-
-def _forward_pass(
-    log_start: np.ndarray,
-    log_a: np.ndarray,
-    log_end: np.ndarray,
-    logb: np.ndarray,
-    mask: np.ndarray | None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The forward recursion in log space, for one parameter set or a batch of them.
-
-    Parameters
-    ----------
-    log_start, log_end : array, broadcastable to (..., S, n)
-    log_a : array, broadcastable to (..., S, n, n)
-    logb : array, shape (..., S, Tmax, n)
-        Padded log emissions.
-    mask : array of bool, shape (S, Tmax), or None
-        Which steps are real; None when no sequence is padded. A padded step carries the
-        forward variable of a finished sequence unchanged.
-
-    Returns
-    -------
-    log_alpha : array, shape (..., S, Tmax, n)
-    loglik : array, shape (..., S)
-    """
-    with np.errstate(divide="ignore"):
-        log_alpha = np.empty(logb.shape)
-        log_alpha[..., 0, :] = log_start + logb[..., 0, :]
-        for t in range(1, logb.shape[-2]):
-            step = logsumexp(log_alpha[..., t - 1, :, None] + log_a, axis=-2)
-            if mask is None:
-                np.add(step, logb[..., t, :], out=log_alpha[..., t, :])
-            else:
-                step += logb[..., t, :]
-                log_alpha[..., t, :] = np.where(mask[:, t, None], step, log_alpha[..., t - 1, :])
-        loglik = logsumexp(log_alpha[..., -1, :] + log_end, axis=-1)
-    return log_alpha, loglik
-
-
-def _backward_pass(
-    log_a: np.ndarray, log_end: np.ndarray, logb: np.ndarray, mask: np.ndarray | None
-) -> np.ndarray:
-    """The backward recursion in log space (arguments as :func:`_forward_pass`): log_beta, shape
-    (..., S, Tmax, n); a padded step carries the finished sequence's variable unchanged."""
-    with np.errstate(divide="ignore"):
-        log_beta = np.empty(logb.shape)
-        log_beta[..., -1, :] = log_end
-        for t in range(logb.shape[-2] - 2, -1, -1):
-            emitted = (logb[..., t + 1, :] + log_beta[..., t + 1, :])[..., None, :]
-            step = logsumexp(log_a + emitted, axis=-1)
-            if mask is not None:
-                step = np.where(mask[:, t + 1, None], step, log_beta[..., t + 1, :])
-            log_beta[..., t, :] = step
-    return log_beta
-
-
-def _padding(lengths: np.ndarray | None, mask: np.ndarray | None) -> np.ndarray | None:
-    """The mask the recursions apply: ``mask`` where some sequence is padded, else None (a mask
-    of all True would change no number; skipping it saves a ``where`` per step)."""
-    if lengths is None or mask is None or lengths.min() == mask.shape[1]:
-        return None
-    return mask
 
 
 @contextlib.contextmanager
@@ -785,9 +710,9 @@ class GaussianHMM:
         """Baum-Welch from one initialisation per generator, all restarts in step.
 
         Each restart runs exactly as it would alone (its own initialisation, E- and M-steps and
-        convergence test, the same numbers: see :mod:`keyframe_lfd._hmm_kernels`); only the
-        forward and backward recursions are computed together. Returns one result per restart,
-        in order.
+        convergence test, the same numbers: see :mod:`keyframe_lfd._hmm_kernels`); the E-steps
+        (and the diagonal M-steps) are computed together. Returns one result per restart, in
+        order.
         """
         return _baum_welch([(self, rng) for rng in rngs], seqs)
 
@@ -1053,105 +978,165 @@ def _baum_welch(
     jobs: list[tuple[GaussianHMM, np.random.Generator]], seqs: list[np.ndarray]
 ) -> list[dict]:
     """Baum-Welch of each (model, generator): its initialisation, then E- and M-steps until
-    its own convergence test or iteration cap. The restarts run in step, their E-steps batched
-    (:func:`_e_step`); each restart's numbers are those it has alone. One result per job."""
+    its own convergence test or iteration cap. The restarts of one padded width run in step
+    (:class:`_Restarts`); each restart's numbers are those it has alone. One result per job."""
     X = np.concatenate(seqs)
     lengths = np.array([len(s) for s in seqs])
     data = _Data(X, lengths, np.arange(lengths.max())[None, :] < lengths[:, None])
-    state = []
-    for model, rng in jobs:
-        model._init_params(X, seqs, rng)
-        state.append({k: getattr(model, k) for k in GaussianHMM._PARAMS})
-    tols = [
-        m.tol if m.tol_per_observation is None else m.tol_per_observation * len(X) for m, _ in jobs
-    ]
-    history: list[list[float]] = [[] for _ in jobs]
-    converged = [False] * len(jobs)
-    m_steps = [0] * len(jobs)
-    active = list(range(len(jobs)))
-    while active:
-        still = []
-        for r, (ll, *posteriors) in zip(active, _e_step(jobs, state, active, data), strict=True):
-            model, h = jobs[r][0], history[r]
-            h.append(float(ll.sum()))
-            if m_steps[r] == model.n_iter:  # the last M-step's parameters, scored
-                continue
-            if len(h) > 1 and abs(h[-1] - h[-2]) < tols[r]:
-                converged[r] = True
-                continue
-            model.__dict__.update(state[r])
-            model._m_step_from(data, *posteriors)
-            state[r] = {k: getattr(model, k) for k in GaussianHMM._PARAMS}
-            m_steps[r] += 1
-            still.append(r)
-        active = still
-    return [
-        {
-            **state[r],
-            "log_likelihood_": history[r][-1],
-            "n_iter_": len(history[r]) - 1,
-            "converged_": converged[r],
-            "history_": history[r],
-        }
-        for r in range(len(jobs))
-    ]
-
-
-def _e_step(
-    jobs: list[tuple[GaussianHMM, np.random.Generator]],
-    state: list[dict],
-    active: list[int],
-    data: _Data,
-) -> list[tuple]:
-    """The E-step of the restarts ``active`` (their parameters ``state[r]``): for each, in
-    order, ``(loglik (S,), g (N, n), first (S, n), last (S, n), xi_sum (n, n))``.
-
-    Restarts of the same padded width share one rescaled forward-backward pass
-    (:func:`_hmm_kernels.scaled_posteriors`); one whose rescaled numbers are lost is redone
-    in log space, alone.
-    """
-    S, T = data.mask.shape
-    padded = None if data.lengths.min() == T else data.mask
     groups: dict[int, list[int]] = {}
-    for r in active:
-        groups.setdefault(_kernels.padded_width(jobs[r][0].n_states), []).append(r)
-    out: dict[int, tuple] = {}
-    starts = np.concatenate([[0], np.cumsum(data.lengths)[:-1]])
+    for r, (model, _) in enumerate(jobs):
+        groups.setdefault(_kernels.padded_width(model.n_states), []).append(r)
+    results: list[dict] = [{} for _ in jobs]
     for P, rs in groups.items():
-        R = len(rs)
-        b, shift = np.zeros((T, R, S, P)), np.empty((R, S))
-        start, end, trans = np.zeros((R, P)), np.zeros((R, P)), np.zeros((R, P, P))
-        flat = []
-        for j, r in enumerate(rs):
-            model, p = jobs[r][0], state[r]
-            n = model.n_states
-            model.__dict__.update(p)
-            flat.append(model._log_emission(data.X))
-            bj, m = _kernels.rescaled_emissions(flat[-1])
-            shift[j] = np.add.reduceat(m, starts)
-            if padded is None:
-                b[:, j, :, :n] = bj.reshape(S, T, n).transpose(1, 0, 2)
-            else:
-                full = np.ones((S, T, n))
-                full[padded] = bj
-                b[:, j, :, :n] = full.transpose(1, 0, 2)
-            start[j, :n], end[j, :n] = p["startprob_"], p["endprob_"]
-            trans[j, :n, :n] = p["transmat_"]
-        gamma, xi_sum, ll, ok = _kernels.scaled_posteriors(b, shift, start, trans, end, padded)
-        rows, first = gamma.transpose(1, 2, 0, 3)[:, data.mask], gamma[0]
-        last = gamma[data.lengths - 1, :, np.arange(S)].transpose(1, 0, 2)
-        for j, r in enumerate(rs):
-            n = jobs[r][0].n_states
-            if ok[j]:
-                post = (rows[j, :, :n], first[j, :, :n], last[j, :, :n], xi_sum[j, :n, :n])
-                out[r] = (ll[j], *post)
-            else:
-                out[r] = _log_space_e_step(jobs[r][0], state[r], flat[j], data)
-    return [out[r] for r in active]
+        for r, result in zip(
+            rs, _Restarts([jobs[r] for r in rs], seqs, data, P).run(), strict=True
+        ):
+            results[r] = result
+    return results
+
+
+class _Restarts:
+    """Restarts of one padded width ``P`` in step: their parameters stacked, padded with inert
+    states (R, P, ...), every E-step batched (:mod:`keyframe_lfd._hmm_kernels`), the M-step
+    batched for diagonal models of complete data and model by model otherwise."""
+
+    def __init__(self, jobs: list, seqs: list[np.ndarray], data: _Data, P: int) -> None:
+        self.models, self.data, self.P = [m for m, _ in jobs], data, P
+        R, D = len(jobs), data.X.shape[1]
+        self.X_T = np.ascontiguousarray(data.X.T)
+        self.n = np.array([m.n_states for m in self.models])
+        self.fast = np.array([m.covariance_type == "diag" and data.complete for m in self.models])
+        self.reg = np.array([m.reg_covar for m in self.models])
+        self.start, self.end, self.trans = np.zeros((R, P)), np.zeros((R, P)), np.zeros((R, P, P))
+        self.means, self.var, self.covars = np.zeros((R, P, D)), np.ones((R, P, D)), [None] * R
+        for r, (model, rng) in enumerate(jobs):
+            model._init_params(data.X, seqs, rng)
+            self._store(r, model)
+        ends = np.cumsum(data.lengths)
+        self.firsts, self.lasts = ends - data.lengths, ends - 1
+        self.padded = None if data.lengths.min() == data.mask.shape[1] else data.mask
+        self.work = _kernels.Workspace()
+
+    def _store(self, r: int, model: GaussianHMM) -> None:
+        n = model.n_states
+        self.start[r, :n], self.end[r, :n] = model.startprob_, model.endprob_
+        self.trans[r, :n, :n], self.means[r, :n] = model.transmat_, model.means_
+        self.covars[r], self.var[r, :n] = model.covars_, np.einsum("nii->ni", model.covars_)
+
+    def _params(self, r: int) -> dict:
+        n, covars = self.n[r], self.covars[r]
+        if self.fast[r]:  # the diagonal variances, as matrices
+            d = self.means.shape[2]
+            covars = np.zeros((n, d, d))
+            covars[:, np.arange(d), np.arange(d)] = self.var[r, :n]
+        return {
+            "startprob_": self.start[r, :n].copy(),
+            "endprob_": self.end[r, :n].copy(),
+            "transmat_": self.trans[r, :n, :n].copy(),
+            "means_": self.means[r, :n].copy(),
+            "covars_": covars,
+        }
+
+    def run(self) -> list[dict]:
+        """Baum-Welch to each restart's convergence or iteration cap; one result each."""
+        models, N = self.models, len(self.data.X)
+        tols = [
+            m.tol if m.tol_per_observation is None else m.tol_per_observation * N for m in models
+        ]
+        history: list[list[float]] = [[] for _ in models]
+        converged, m_steps = [False] * len(models), [0] * len(models)
+        active = np.arange(len(models))
+        while active.size:
+            ll, g, xi = self._e_step(active)
+            go = []
+            for j, (r, total) in enumerate(zip(active, ll.sum(axis=1), strict=True)):
+                h = history[r]
+                h.append(float(total))
+                if m_steps[r] == models[r].n_iter:  # the last M-step's parameters, scored
+                    continue
+                if len(h) > 1 and abs(h[-1] - h[-2]) < tols[r]:
+                    converged[r] = True
+                    continue
+                m_steps[r] += 1
+                go.append(j)
+            active = active[go]
+            if active.size:
+                self._m_step(active, g[go], xi[go])
+        return [
+            {
+                **self._params(r),
+                "log_likelihood_": history[r][-1],
+                "n_iter_": len(history[r]) - 1,
+                "converged_": converged[r],
+                "history_": history[r],
+            }
+            for r in range(len(models))
+        ]
+
+    def _e_step(self, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Log-likelihoods (R, S), state posteriors of the rows (R, N, P) and summed transition
+        posteriors (R, P, P) of the restarts ``active``; one whose rescaled numbers are lost
+        is redone in log space (:func:`_log_space_e_step`)."""
+        data, fast = self.data, self.fast[active]
+        logb = self.work.get("logb", (len(active), self.P, len(data.X)))
+        logb.fill(-np.inf)
+        if fast.any():
+            rs = active[fast]
+            logb[fast] = _kernels.diag_log_emissions(
+                self.X_T, self.means[rs], self.var[rs], self.n[rs]
+            )
+        for j in np.flatnonzero(~fast):
+            r = active[j]
+            self.models[r].__dict__.update(self._params(r))
+            logb[j, : self.n[r]] = self.models[r]._log_emission(data.X).T
+        b, shift = _kernels.rescaled_rows(logb, data.lengths, self.padded, self.work)
+        gamma, xi, ll, ok = _kernels.scaled_posteriors(
+            b,
+            shift,
+            self.start[active],
+            self.trans[active],
+            self.end[active],
+            self.padded,
+            self.work,
+        )
+        g = gamma.reshape(len(active), -1, self.P) if self.padded is None else gamma[:, data.mask]
+        for j in np.flatnonzero(~ok):
+            r, n = active[j], self.n[active[j]]
+            ll[j], g_r, _, _, xi_r = _log_space_e_step(
+                self.models[r], self._params(r), logb[j, :n].T, data
+            )
+            g[j], xi[j] = 0.0, 0.0
+            g[j, :, :n], xi[j, :n, :n] = g_r, xi_r
+        return ll, g, xi
+
+    def _m_step(self, rows: np.ndarray, g: np.ndarray, xi: np.ndarray) -> None:
+        """Re-estimate the parameters of the restarts ``rows`` from their E-step."""
+        first, last, fast = g[:, self.firsts], g[:, self.lasts], self.fast[rows]
+        start, end, trans = _kernels.transitions_m_step(first, last, xi, self.trans[rows])
+        self.start[rows], self.end[rows], self.trans[rows] = start, end, trans
+        if fast.any():
+            rs = rows[fast]
+            self.means[rs], self.var[rs] = _kernels.diag_m_step(
+                self.data.X,
+                self.X_T,
+                g[fast],
+                self.means[rs],
+                self.var[rs],
+                self.n[rs],
+                self.reg[rs],
+            )
+        for j in np.flatnonzero(~fast):
+            r, n = rows[j], self.n[rows[j]]
+            model = self.models[r]
+            model.__dict__.update(self._params(r))
+            model._m_step_from(
+                self.data, g[j, :, :n], first[j, :, :n], last[j, :, :n], xi[j, :n, :n]
+            )
+            self._store(r, model)
 
 
 def _log_space_e_step(model: GaussianHMM, params: dict, logb_flat: np.ndarray, data: _Data):
-    """:func:`_e_step`'s output for one restart by the log-space recursions."""
+    """:meth:`_Restarts._e_step`'s output for one restart by the log-space recursions."""
     model.__dict__.update(params)
     S, T = data.mask.shape
     if data.lengths.min() == T:

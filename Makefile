@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: run test lint bench results clean check-lerobot check-metaworld mutate
+.PHONY: run test lint docs bench results clean check-lerobot check-metaworld mutate
 
 # the pinned versions of constraints.txt (scripts/update_constraints.sh refreshes them);
 # `make install CONSTRAINTS=` takes the newest releases instead
@@ -30,6 +30,13 @@ TEST_WORKERS ?= auto
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
+# The documentation site (mkdocs.yml, pages in docs/site/): built in strict mode into site/, so a
+# broken link, a missing reference or a docstring that does not parse fails it; open
+# site/index.html. NO_MKDOCS_2_WARNING silences Material's end-of-life notice
+# (docs/decisions/docs.md).
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir site
+
 # Mutation testing (not part of `make test`): mutmut plants one bug at a time in each module the
 # results rest on and runs the tests that mirror it; prints each module's score and writes
 # docs/mutation/README.md. `make mutate MODULES="layout metrics"` runs some; reruns are incremental.
@@ -44,8 +51,8 @@ mutate: $(MUTATE_STAMP)
 	$(BIN)/python scripts/mutate.py --constants $(MODULES)
 
 lint: $(STAMP)
-	$(BIN)/ruff check src tests benchmarks lab scripts
-	$(BIN)/ruff format --check src tests benchmarks lab scripts
+	$(BIN)/ruff check src tests benchmarks lab scripts docs/hooks.py
+	$(BIN)/ruff format --check src tests benchmarks lab scripts docs/hooks.py
 
 # Rerun the published experiments (hours: see the script) and refresh docs/results/.
 results: $(STAMP)
@@ -104,4 +111,4 @@ check-metaworld: $(METAWORLD_STAMP)
 	$(METAWORLD_VENV)/bin/python scripts/check_metaworld.py
 
 clean:
-	rm -rf $(VENV) $(LEROBOT_VENV) $(METAWORLD_VENV) build *.egg-info src/*.egg-info
+	rm -rf $(VENV) $(LEROBOT_VENV) $(METAWORLD_VENV) build site *.egg-info src/*.egg-info

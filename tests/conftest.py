@@ -7,6 +7,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LP_NUM_THREADS", "0")  # as the command line sets it (keyframe_lfd.cli)
 
 import matplotlib  # noqa: E402
+import pytest  # noqa: E402
 
 matplotlib.use("Agg")
 
@@ -18,3 +19,11 @@ settings.register_profile(
     "keyframe_lfd", deadline=None, suppress_health_check=[HealthCheck.too_slow], print_blob=True
 )
 settings.load_profile("keyframe_lfd")
+
+
+@pytest.fixture(scope="module")
+def browser_page(tmp_path_factory):
+    """Headless Chromium, one per test module (tests/browser.py)."""
+    from browser import chromium
+
+    yield from chromium(tmp_path_factory)

@@ -32,8 +32,9 @@ def required() -> list[Requirement]:
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     extras = project["optional-dependencies"]
     wanted = [Requirement(r) for r in project["dependencies"] + extras["test"]]
-    for extra in ("lerobot-export", "rerun"):  # the test extra pulls these in
-        wanted += [Requirement(r) for r in extras[extra]]
+    for r in list(wanted):  # the extras the test extra pulls in (lerobot-export, rerun, docs)
+        if canonicalize_name(r.name) == "keyframe-lfd":
+            wanted += [Requirement(x) for extra in sorted(r.extras) for x in extras[extra]]
     return wanted
 
 

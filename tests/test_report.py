@@ -8,30 +8,16 @@ PNG figures drawn with matplotlib, a GIF and a WebM video), so the tests need no
 from __future__ import annotations
 
 import json
-import os
 import re
-import shutil
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from browser import open_page
 from keyframe_lfd.cli import main
 from keyframe_lfd.report import detect, write_report
-
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--disable-quic",
-]
-INSTALL = "apt-get install -y chromium && pip install playwright (no `playwright install`)"
 
 
 # ------------------------------------------------------------------------------------- folders
@@ -385,47 +371,9 @@ def test_every_figure_of_an_experiment_report_decodes_whole(tmp_path):
 
 
 # ---------------------------------------------------------------------------------- the browser
-@pytest.fixture(scope="module")
-def browser_page(tmp_path_factory):
-    required = bool(os.environ.get("KEYFRAME_LFD_REQUIRE_BROWSER"))  # CI installs Chromium
-    if not Path(CHROMIUM).exists():
-        if required:
-            pytest.fail(f"KEYFRAME_LFD_REQUIRE_BROWSER is set but there is no {CHROMIUM}")
-        pytest.skip(f"no Chromium at {CHROMIUM}: {INSTALL}")
-    if required:
-        import playwright.sync_api as sync_api
-    else:
-        sync_api = pytest.importorskip("playwright.sync_api", reason=f"no playwright: {INSTALL}")
-    profile = tmp_path_factory.mktemp("chromium-profile")
-    with sync_api.sync_playwright() as p:
-        context = p.chromium.launch_persistent_context(
-            str(profile),
-            executable_path=CHROMIUM,
-            args=CHROMIUM_ARGS,
-            headless=True,
-            viewport={"width": 1250, "height": 900},
-        )
-        try:
-            yield context
-        finally:
-            context.close()
-
-
-def _open(context, path: Path):
-    """Load a file in a new page; the console errors, page errors and requests seen."""
-    page = context.new_page()
-    seen = {"errors": [], "requests": []}
-    page.on("console", lambda m: m.type == "error" and seen["errors"].append(m.text))
-    page.on("pageerror", lambda e: seen["errors"].append(str(e)))
-    page.on("request", lambda r: seen["requests"].append(r.url))
-    page.goto(path.as_uri())
-    page.wait_for_load_state("load")
-    return page, seen
-
-
 def test_run_report_in_chromium(browser_page, run_report, tmp_path):
     t0 = time.perf_counter()
-    page, seen = _open(browser_page, run_report)
+    page, seen = open_page(browser_page, run_report)
     assert seen["errors"] == []
     # nothing is fetched but the page itself (data: URIs are not requests)
     assert [u for u in seen["requests"] if not u.startswith("data:")] == [run_report.as_uri()]
@@ -478,7 +426,7 @@ def test_run_report_in_chromium(browser_page, run_report, tmp_path):
 
 def test_experiment_report_in_chromium(browser_page, tmp_path):
     report = write_report(make_experiment(tmp_path / "exp"))
-    page, seen = _open(browser_page, report)
+    page, seen = open_page(browser_page, report)
     assert seen["errors"] == []
     images = page.evaluate("Array.from(document.images).map(i => i.naturalWidth)")
     assert images and all(w > 0 for w in images)

@@ -27,9 +27,10 @@ lambda = 1 evaluate the model (episode 0: the initial one) and never feed the tr
 
 With ``use_failures`` (the paper's future work, Sec. VI; off by default) every executed sample is
 kept with its verdict, and a sample that :class:`FailureModel` rejects, ``p_fail(x) >
-p_success(x)``, is drawn again up to ``max_redraws`` times (docs/decisions.md, "Learning from
-failures"). The whole :class:`RunState` is saved atomically after every iteration and episode, so
-a killed run resumes from its last complete iteration and ends as an uninterrupted run would.
+p_success(x)``, is drawn again up to ``max_redraws`` times (docs/decisions/algorithm1.md,
+"Learning from failures"). The whole :class:`RunState` is saved atomically after every iteration
+and episode, so a killed run resumes from its last complete iteration and ends as an
+uninterrupted run would.
 """
 
 from __future__ import annotations
@@ -462,7 +463,8 @@ class FailureModel:
     Narasimhan & Chu, "Diagnosis of multiple cancer types by shrunken centroids of gene
     expression", PNAS 99, 2002): each coordinate's difference from the overall mean, in
     standard errors, is soft-thresholded at ``shrinkage``, so a coordinate in which failures and
-    successes do not differ clearly does not steer (docs/decisions.md, "Learning from failures").
+    successes do not differ clearly does not steer (docs/decisions/algorithm1.md, "Learning from
+    failures").
 
     Attributes
     ----------

@@ -36,7 +36,7 @@ _GOAL_FORMAT = "keyframe_lfd.GoalModel"
 _FORMAT_VERSION = 1
 #: Baum-Welch's convergence per observation for every model learned here (the initial action and
 #: goal models, each relearning): learning then grows about linearly with the data, with the
-#: same outcomes (docs/decisions.md, "Baum-Welch convergence per observation"). None: the
+#: same outcomes (docs/decisions/hmm.md, "Baum-Welch convergence per observation"). None: the
 #: absolute ``tol`` of :class:`keyframe_lfd.hmm.GaussianHMM`.
 TOL_PER_OBSERVATION = 1e-4
 _log = logging.getLogger(__name__)
@@ -111,7 +111,8 @@ class ActionModel:
         -----
         Diagonal by default (the paper does not say): a full covariance costs BIC so many
         parameters that, with ~10 demonstrations, it merges distinct keyframes
-        (docs/decisions.md, "Action model: diagonal covariances"); ``"full"`` is for large sets.
+        (docs/decisions/action-model.md, "Action model: diagonal covariances"); ``"full"`` is for
+        large sets.
         """
         demos = [layout.check(d, name=f"action_demos[{i}]") for i, d in enumerate(action_demos)]
         if not demos:
@@ -134,8 +135,8 @@ class ActionModel:
 
         Among paths with at least :attr:`min_path_length` states (the paper: unconstrained), so
         that a state that is both a prior and a terminal state cannot make a one-state path tie
-        with the whole skill (docs/decisions.md, "Executed path: at least as long as the shortest
-        demonstration").
+        with the whole skill (docs/decisions/action-model.md, "Executed path: at least as long as
+        the shortest demonstration").
         """
         return self.hmm.most_likely_path(min_length=self.min_path_length)
 
@@ -245,7 +246,7 @@ class Calibration:
 
 
 CALIBRATION_RULES = ("contrast", "fence")
-#: The contrast rule's fraction (docs/decisions.md, "Goal threshold: contrast = 0.3").
+#: The contrast rule's fraction (docs/decisions/goal-model.md, "Goal threshold: contrast = 0.3").
 DEFAULT_CONTRAST = 0.3
 #: Held-out folds of the goal threshold's calibration (leave-one-out up to this many demos).
 DEFAULT_FOLDS = 10
@@ -340,7 +341,7 @@ class GoalModel:
 
     Emission covariances are diagonal by default (about 10 observations per state are far too
     few for a 71x71 covariance); ``reg_covar`` (standardised units) floors each variance; its
-    default 0.03: docs/decisions.md, "Goal model: reg_covar = 0.03".
+    default 0.03: docs/decisions/goal-model.md, "Goal model: reg_covar = 0.03".
 
     Features hidden by the robot
     ----------------------------
@@ -350,8 +351,8 @@ class GoalModel:
     object the perception did not find, a failure (``-inf``). A hidden entry is scored at its
     expected log-density under each state (``missing="expected"`` of
     :meth:`keyframe_lfd.hmm.GaussianHMM.log_likelihood`), so that hiding neither raises nor
-    lowers a score on average against ``tau_s`` (docs/decisions.md, "Goal model: hidden features
-    scored at their expected log-density").
+    lowers a score on average against ``tau_s`` (docs/decisions/goal-model.md, "Goal model: hidden
+    features scored at their expected log-density").
 
     Attributes
     ----------
@@ -506,15 +507,15 @@ class GoalModel:
             demonstration the others do not explain well is common and scores hundreds of nats
             below the rest.
 
-        Why ``"contrast"`` is the default and ``contrast = 0.3``: docs/decisions.md, "Goal
-        threshold: the contrast rule" and "Goal threshold: contrast = 0.3". Held-out models see
-        one demonstration fewer than the final model, so the threshold errs towards accepting.
+        Why ``"contrast"`` is the default and ``contrast = 0.3``: docs/decisions/goal-model.md,
+        "Goal threshold: the contrast rule" and "Goal threshold: contrast = 0.3". Held-out models
+        see one demonstration fewer than the final model, so the threshold errs towards accepting.
 
         Folds: with ``folds = k`` demonstration ``d`` (0-based) is in fold ``d mod k`` and one
         model is refitted per fold, on the other folds' demonstrations in their order: k models,
         whatever the number of demonstrations (leave-one-out's cost grows with its square). With
-        at most k demonstrations this *is* leave-one-out, number for number (docs/decisions.md,
-        "Goal threshold: 10 calibration folds").
+        at most k demonstrations this *is* leave-one-out, number for number
+        (docs/decisions/goal-model.md, "Goal threshold: 10 calibration folds").
 
         Parameters
         ----------

@@ -68,7 +68,13 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Tutorials:
+      - Reproduce the paper: tutorials/reproduce-the-paper.md
       - Your own robot: tutorials/your-own-robot.md
+      - Your own skill: tutorials/your-own-skill.md
+      - Choosing a method: tutorials/choosing-a-method.md
+      - Gymnasium, LeRobot and Rerun: tutorials/gymnasium-lerobot-rerun.md
+      - Meta-World: tutorials/metaworld.md
+  - LeRobot datasets: lerobot.md
   - API reference:
       - api/index.md
       - hmm: api/hmm.md
@@ -81,4 +87,10 @@ nav:
       - run: api/run.md
       - experiments: api/experiments.md
       - backends: api/backends.md
+      - sim: api/sim.md
+      - baselines: api/baselines.md
+      - gym: api/gym.md
+      - export: api/export.md
+      - recording: api/recording.md
+      - backends.metaworld: api/metaworld.md
   # - Results, Decisions: appended by docs/hooks.py

@@ -1,5 +1,10 @@
 """The documentation site (mkdocs.yml, docs/site/, docs/hooks.py): it builds in strict mode with
-no warning, every tutorial's Python runs as written, and Chromium shows its pages."""
+no warning, every tutorial's Python runs as written, and Chromium shows its pages.
+
+A tutorial runs in this venv unless its front matter names another (``venv: .venv-metaworld``:
+Meta-World pins its own MuJoCo); such a page runs in that venv's Python, in a subprocess, and is
+skipped where that venv has not been made (``make check-metaworld`` makes it).
+"""
 
 from __future__ import annotations
 
@@ -17,11 +22,31 @@ ROOT = Path(__file__).resolve().parents[1]
 TUTORIALS = sorted((ROOT / "docs" / "site" / "tutorials").glob("*.md"))
 REPORTS = sorted((ROOT / "docs" / "results").glob("*/report.md"))
 _PYTHON_BLOCK = re.compile(r"^```python\n(.*?)^```$", re.MULTILINE | re.DOTALL)
+_VENV = re.compile(r"\A---\n(?:(?!---).*\n)*?venv: *(\S+)\n")  # in the page's front matter
 
 
 def python_blocks(page: Path) -> list[str]:
     """The fenced ```python blocks of a Markdown page, in order."""
     return _PYTHON_BLOCK.findall(page.read_text(encoding="utf-8"))
+
+
+def page_venv(page: Path) -> str | None:
+    """The venv the page's front matter says its Python runs in (None: this one)."""
+    m = _VENV.match(page.read_text(encoding="utf-8"))
+    return m[1] if m else None
+
+
+def simulates(page: Path) -> bool:
+    """The page runs the MuJoCo simulation (it sets MUJOCO_GL first): an end-to-end test."""
+    return any("MUJOCO_GL" in block for block in python_blocks(page))
+
+
+IN_THIS_VENV = [
+    pytest.param(p, id=p.stem, marks=[pytest.mark.slow] if simulates(p) else [])
+    for p in TUTORIALS
+    if page_venv(p) is None
+]
+ELSEWHERE = [p for p in TUTORIALS if page_venv(p) is not None]
 
 
 @pytest.fixture(scope="module")
@@ -66,14 +91,45 @@ def test_every_tutorial_has_python_to_run():
         assert python_blocks(page), f"{page.name}: no ```python block"
 
 
-@pytest.mark.parametrize("page", TUTORIALS, ids=lambda p: p.stem)
+@pytest.mark.parametrize("page", IN_THIS_VENV)
 def test_a_tutorials_python_runs_as_written(page, tmp_path, monkeypatch):
     """Its blocks run in order in one namespace, as a reader pasting them would run them, in a
     fresh working folder (a tutorial writes files where it runs)."""
+    from keyframe_lfd.sim import SKILLS
+
     monkeypatch.chdir(tmp_path)
+    registered = dict(SKILLS)
     namespace: dict = {"__name__": "__tutorial__"}
-    for i, block in enumerate(python_blocks(page), 1):
-        exec(compile(block, f"{page.name}, python block {i}", "exec"), namespace)
+    try:
+        for i, block in enumerate(python_blocks(page), 1):
+            exec(compile(block, f"{page.name}, python block {i}", "exec"), namespace)
+    finally:  # a skill a tutorial registers stays out of the other tests
+        SKILLS.clear()
+        SKILLS.update(registered)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("page", ELSEWHERE, ids=lambda p: p.stem)
+def test_a_tutorial_of_another_venv_runs_there(page, tmp_path):
+    """Its blocks, one script, run by the Python of the venv its front matter names."""
+    python = ROOT / page_venv(page) / "bin" / "python"
+    if not python.is_file():
+        pytest.skip(f"{page_venv(page)} not made (make check-metaworld)")
+    script = tmp_path / f"tutorial-{page.stem}.py"  # not importable: shadows no package
+    script.write_text("\n".join(python_blocks(page)), encoding="utf-8")
+    run = subprocess.run(
+        [str(python), str(script)],
+        cwd=tmp_path,
+        env=os.environ | {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")},
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+
+
+def test_the_venv_front_matter_is_read():
+    assert page_venv(ROOT / "docs" / "site" / "index.md") is None
+    assert [p.stem for p in ELSEWHERE] == ["metaworld"]
 
 
 @pytest.mark.slow

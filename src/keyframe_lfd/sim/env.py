@@ -396,12 +396,12 @@ class SimEnv:
         around ``config.object_center`` with a yaw uniform in ``+- yaw_range`` (default 15 deg);
         the skill's scene puts it there (and the robot at home).
 
+        With ``perceived_frame`` the pose returned is the one the perception sees in the first
+        frame (:meth:`perceive_object`); the true pose is :attr:`true_object_pose`.
+
         Parameters
         ----------
         rng : numpy.random.Generator
-
-        With ``perceived_frame`` the pose returned is the one the perception sees in the first
-        frame (:meth:`perceive_object`); the true pose is :attr:`true_object_pose`.
 
         Returns
         -------

@@ -9,8 +9,9 @@ the same numbers on whole columns (contiguous or not):
 - ``einsum("ni,ij->nj", p, F)`` sums ``(p0 F0j + p1 F1j) + p2 F2j`` into a zero: :func:`rotate3`;
 - ``a.mean(axis=0)`` of a C-ordered ``(N, k)`` array adds the rows one after another, and
   ``einsum("ni,nj->ij", q, q)`` adds its products likewise from a zero: ``numpy.bincount`` with
-  weights adds in that order too, in one tight loop: :func:`row_sums`, :func:`mean_rows`
-  (pairwise summation, as of a 1-D ``sum``, would change the last bits).
+  weights adds in that order too, in one tight loop, and ``einsum("ij->j", a)`` faster still:
+  :func:`row_sums`, :func:`mean_rows` (pairwise summation, as of a 1-D ``sum``, would change
+  the last bits).
 
 ``tests/test_perception_arith.py`` checks each against its numpy original.
 
@@ -56,8 +57,15 @@ def cross3(
 
 def row_sums(a: NDArray[np.float64]) -> NDArray[np.float64]:
     """The column sums of a C-ordered (N, k) float64 array, each added row after row from a zero
-    (``einsum("ni,nj->ij", q, q)``'s order), in one pass: shape (k,)."""
+    (``einsum("ni,nj->ij", q, q)``'s order), in one pass: shape (k,).
+
+    For k >= 2, ``einsum("ij->j", a)``: its single-operand loop runs over the rows, adding each
+    row's k entries into the k sums (``out[j] = a[i, j] + out[j]``), twice as fast as the
+    ``bincount``; a single column would be summed with several accumulators instead, so it
+    goes through ``bincount``."""
     n, k = a.shape
+    if k >= 2 and a.flags.c_contiguous:
+        return np.einsum("ij->j", a)
     return np.bincount(_column_labels(k, n), weights=a.reshape(-1), minlength=k)
 
 
@@ -81,15 +89,17 @@ def _column_labels(k: int, n: int) -> NDArray[np.intp]:
     return labels[: k * n]
 
 
-def scratch(name: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
-    """A float64 work array of ``shape``, of undefined content, lent to the calling thread.
+def scratch(name: str, shape: tuple[int, ...], dtype: type = np.float64) -> NDArray:
+    """A work array of ``shape`` and ``dtype`` (float64 unless told), of undefined content, lent
+    to the calling thread.
 
     The memory under one ``name`` is reused by the next call with that name in the thread (it
     grows as needed), so the array must not outlive the caller's use of it, nor be returned.
     """
-    size = int(np.prod(shape))
+    dt = np.dtype(dtype)
+    size = int(np.prod(shape)) * dt.itemsize
     buf = getattr(_work, name, None)
     if buf is None or buf.size < size:
-        buf = np.empty(size, dtype=np.float64)
+        buf = np.empty(max(size, 8), dtype=np.uint8)
         setattr(_work, name, buf)
-    return buf[:size].reshape(shape)
+    return buf[:size].view(dt).reshape(shape)

@@ -106,6 +106,21 @@ def check_depth_valid(
     return a, valid
 
 
+_PASSED: dict[tuple[str, bytes], None] = {}  # recent calibrations that passed, by value
+
+
+def _passed(kind: str, a: NDArray[np.float64]) -> bool:
+    """Whether these exact float64 values of ``kind`` passed their check before (a camera keeps
+    its calibration from frame to frame: its checks run once)."""
+    return (kind, a.tobytes()) in _PASSED
+
+
+def _remember(kind: str, a: NDArray[np.float64]) -> None:
+    if len(_PASSED) >= 64:  # many cameras: start again (clear is atomic across threads)
+        _PASSED.clear()
+    _PASSED[(kind, a.tobytes())] = None
+
+
 def check_intrinsics(K: ArrayLike) -> NDArray[np.float64]:
     """Check a pinhole intrinsic matrix ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]``.
 
@@ -117,6 +132,8 @@ def check_intrinsics(K: ArrayLike) -> NDArray[np.float64]:
     if a.shape != (3, 3):
         raise ValueError(f"K: expected shape (3, 3), got {a.shape}")
     a = a.astype(np.float64)
+    if _passed("K", a):
+        return a
     if not np.all(np.isfinite(a)):
         raise ValueError("K: expected finite entries, got NaN or inf")
     if not np.allclose(a[2], [0.0, 0.0, 1.0]) or abs(a[1, 0]) > 1e-12:
@@ -126,6 +143,7 @@ def check_intrinsics(K: ArrayLike) -> NDArray[np.float64]:
         )
     if a[0, 0] <= 0 or a[1, 1] <= 0:
         raise ValueError(f"K: expected fx > 0 and fy > 0, got fx={a[0, 0]:g}, fy={a[1, 1]:g}")
+    _remember("K", a)
     return a
 
 
@@ -140,6 +158,8 @@ def check_extrinsics(T_cam: ArrayLike) -> NDArray[np.float64]:
     if a.shape != (4, 4):
         raise ValueError(f"T_cam: expected shape (4, 4), got {a.shape}")
     a = a.astype(np.float64)
+    if _passed("T_cam", a):
+        return a
     if not np.all(np.isfinite(a)):
         raise ValueError("T_cam: expected finite entries, got NaN or inf")
     if not np.allclose(a[3], [0.0, 0.0, 0.0, 1.0]):
@@ -151,6 +171,7 @@ def check_extrinsics(T_cam: ArrayLike) -> NDArray[np.float64]:
             "T_cam: expected a rotation block (orthonormal, det +1), got "
             f"max |R^T R - I| = {err:.2g}, det = {np.linalg.det(R):.4g}"
         )
+    _remember("T_cam", a)
     return a
 
 

@@ -92,6 +92,23 @@ def _camera_rays(K_bytes: bytes, T_bytes: bytes, H: int, W: int) -> NDArray[np.f
     return rays
 
 
+def grid_rays(
+    K: NDArray[np.float64], T_cam: NDArray[np.float64], shape: tuple[int, int], step: int
+) -> NDArray[np.float64]:
+    """``camera_rays(K, T_cam, shape)[:, ::step, ::step]`` as a contiguous read-only array,
+    shape (3, ceil(H / step), ceil(W / step)): the same numbers, kept per camera and step."""
+    K = np.ascontiguousarray(K, dtype=np.float64)
+    T_cam = np.ascontiguousarray(T_cam, dtype=np.float64)
+    return _grid_rays(K.tobytes(), T_cam.tobytes(), int(shape[0]), int(shape[1]), int(step))
+
+
+@lru_cache(maxsize=8)
+def _grid_rays(K_bytes: bytes, T_bytes: bytes, H: int, W: int, step: int) -> NDArray[np.float64]:
+    rays = np.ascontiguousarray(_camera_rays(K_bytes, T_bytes, H, W)[:, ::step, ::step])
+    rays.setflags(write=False)
+    return rays
+
+
 def back_project_rays(
     rays: NDArray[np.float64],
     t: NDArray[np.float64],
@@ -196,9 +213,15 @@ def _normals(
     viewpoint: NDArray[np.float64],
     radius: int = 2,
     centre: NDArray[np.float64] | None = None,
+    flat: NDArray[np.intp] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """:func:`estimate_normals`, given the points' mean ``centre`` if the caller has it."""
-    n_pts = int(np.count_nonzero(mask))
+    """:func:`estimate_normals`, given the points' mean ``centre`` and the mask's pixels as
+    increasing flat indices ``flat`` if the caller has them.
+
+    The box filters run over the mask's bounding box: their zero padding outside it (``mode=
+    "constant"``) is what a margin of zeros around it would give, and their running sums add
+    and subtract the same numbers, so the sums at the mask's pixels are the same."""
+    n_pts = int(np.count_nonzero(mask)) if flat is None else flat.size
     if points.shape != (n_pts, 3):
         raise ValueError(
             f"estimate_normals: expected points of shape ({n_pts}, 3) for the mask's pixels, "
@@ -206,27 +229,32 @@ def _normals(
         )
     if n_pts == 0:
         return np.zeros((0, 3)), np.zeros(0, dtype=bool)
-    rows = np.flatnonzero(mask.any(axis=1))
-    cols = np.flatnonzero(mask.any(axis=0))
-    r0, r1 = max(rows[0] - radius, 0), min(rows[-1] + radius + 1, mask.shape[0])
-    c0, c1 = max(cols[0] - radius, 0), min(cols[-1] + radius + 1, mask.shape[1])
-    m = mask[r0:r1, c0:c1]
-    at = np.flatnonzero(m)  # row-major order of the crop is that of the whole mask
+    if flat is None:
+        rows = np.flatnonzero(mask.any(axis=1))
+        cols = np.flatnonzero(mask.any(axis=0))
+        m = mask[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1]
+        crop = m.shape
+        at = np.flatnonzero(m)  # row-major order of the crop is that of the whole mask
+    else:
+        row, col = np.divmod(flat, mask.shape[1])
+        c0 = int(col.min())
+        crop = (int(row[-1] - row[0]) + 1, int(col.max()) - c0 + 1)
+        at = (row - row[0]) * crop[1] + (col - c0)
     pts = points
     if centre is None:
         centre = mean_rows(pts)
     q0, q1, q2 = pts[:, 0] - centre[0], pts[:, 1] - centre[1], pts[:, 2] - centre[2]
     # channels first: 1, x, y, z, xx, xy, xz, yy, yz, zz (box filters along contiguous rows;
     # each filtered line, so each sum, is that of the channels-last layout)
-    chan = scratch("normals_in", (10, m.size))
+    chan = scratch("normals_in", (10, crop[0] * crop[1]))
     chan.fill(0.0)
     chan[0, at] = 1.0
     for k, c in enumerate((q0, q1, q2, q0 * q0, q0 * q1, q0 * q2, q1 * q1, q1 * q2, q2 * q2)):
         chan[k + 1, at] = c
     k = 2 * radius + 1
-    box = scratch("normals_box", (10,) + m.shape)
+    box = scratch("normals_box", (10, *crop))
     ndimage.uniform_filter(
-        chan.reshape((10,) + m.shape), size=(1, k, k), output=box, mode="constant", cval=0.0
+        chan.reshape((10, *crop)), size=(1, k, k), output=box, mode="constant", cval=0.0
     )
     sums = np.take(
         box.reshape(10, -1), at, axis=1, out=scratch("normals_sums", (10, n_pts)), mode="clip"
@@ -284,7 +312,7 @@ def _smallest_eigenvalue(
         - a01 * (a01 * b22 - a12 * a02)
         + a02 * (a01 * a12 - b11 * a02)
     )
-    r = np.clip(det / (2.0 * safe_p**3), -1.0, 1.0)
+    r = np.minimum(np.maximum(det / (2.0 * safe_p**3), -1.0), 1.0)  # np.clip's numbers
     phi = np.arccos(r) / 3.0
     lam = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
     return lam
@@ -312,17 +340,15 @@ def _smallest_eigenvector_sym(
     # the first NaN if any)
     cands = [cross3(rows[i], rows[j]) for i, j in ((0, 1), (0, 2), (1, 2))]
     norms = [dot3(*c, *c) for c in cands]
-    best, top = np.zeros(a00.shape, dtype=np.intp), norms[0]
+    top, vec = norms[0], cands[0]
     for k in (1, 2):
         take = ~(norms[k] <= top) & ~np.isnan(top)
-        best[take] = k
         top = np.where(take, norms[k], top)
+        vec = tuple(np.where(take, c, v) for c, v in zip(cands[k], vec, strict=True))
     length = np.sqrt(top)
     inv = np.where(length > 0.0, length, np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
-        return tuple(  # type: ignore[return-value]
-            np.choose(best, (cands[0][i], cands[1][i], cands[2][i])) / inv for i in range(3)
-        )
+        return tuple(v / inv for v in vec)  # type: ignore[return-value]
 
 
 def smallest_eigenvector(cov: NDArray[np.float64]) -> NDArray[np.float64]:

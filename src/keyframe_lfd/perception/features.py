@@ -300,7 +300,8 @@ def generic_features(
     -------
     array, shape (26,)
     """
-    return _generic(points, colors, box, target_hue, fold, rgb_to_hue(colors), None)
+    ang = 2.0 * np.pi * rgb_to_hue(colors)
+    return _generic(points, colors, box, target_hue, fold, (np.cos(ang), np.sin(ang)), None)
 
 
 def _generic(
@@ -309,16 +310,16 @@ def _generic(
     box: Box,
     target_hue: float,
     fold: bool,
-    hue: NDArray[np.float64],
+    trig: tuple[NDArray[np.float64], NDArray[np.float64]],
     means: NDArray[np.float64] | None,
 ) -> NDArray[np.float64]:
-    """:func:`generic_features` given the colours' hues and, if the caller has them, the means
+    """:func:`generic_features` given the cosines and sines of the colours' hue angles
+    (``2 pi hue``) and, if the caller has them, the means
     ``[points.mean(axis=0), colors.mean(axis=0)]`` (shape (6,))."""
     n = points.shape[0]
     if means is None:
         means = np.concatenate([mean_rows(points), mean_rows(colors)])
-    ang = 2.0 * np.pi * hue
-    cs, sn = np.cos(ang).mean(), np.sin(ang).mean()
+    cs, sn = trig[0].mean(), trig[1].mean()
     if np.hypot(cs, sn) < 1e-9:
         mean_hue = target_hue
     else:

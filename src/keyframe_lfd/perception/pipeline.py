@@ -42,12 +42,13 @@ from ._checks import (
     check_target_rgb,
 )
 from .cloud import _normals as normals_of
-from .cloud import back_project_rays, camera_rays
+from .cloud import back_project_rays, camera_rays, grid_rays
 from .features import N_GENERIC, Box, fit_box
 from .features import _generic as generic_of
 from .occlusion import HIDDEN_WHEN_OCCLUDED, box_region, check_mask, visible_fraction
-from .plane import Plane, fit_table_plane
-from .segment import colour_candidates, grid_components, rgb_to_hsv, select_component
+from .plane import Plane
+from .plane import _fit_plane as fit_plane
+from .segment import colour_table, grid_components, select_component, target_hue_saturation
 from .vfh import N_BINS
 from .vfh import _vfh as vfh_of
 
@@ -62,6 +63,8 @@ __all__ = [
 ]
 
 N_FEATURES = N_GENERIC + 3 * N_BINS  # 71
+
+Columns = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 
 
 @dataclass(frozen=True)
@@ -345,18 +348,22 @@ def run_pipeline(
 
     valid = _valid_pixels(depth_f, robot, valid)
     rays = camera_rays(K_f, T_f, valid.shape)
-    table_pts = _table_points(depth_f, valid, rays, viewpoint)
+    table_pts = _table_points(depth_f, valid, rays, K_f, T_f)
     laps.lap("back_project")
-    plane = fit_table_plane(
+    plane = fit_plane(
         table_pts,
         viewpoint,
         threshold=cfg.plane_threshold,
         n_iter=cfg.plane_iterations,
+        n_sample=1000,
+        up=None,
         max_tilt=np.deg2rad(cfg.max_tilt_deg),
         seed=cfg.seed,
-    )
+    )  # fit_table_plane of the columns
     laps.lap("table_plane")
-    flat, hue, xyz = _candidates(rgb_f, depth_f, rays, viewpoint, target, valid, plane, cfg)
+    flat, key, xyz, (table_rgb, table_hue) = _candidates(
+        rgb_f, depth_f, rays, viewpoint, target, valid, plane, cfg
+    )
     laps.lap("colour_match")
     labels, n = grid_components(flat, valid.shape[1], xyz, cfg.max_neighbor_dist)
     laps.lap("components")
@@ -365,26 +372,26 @@ def run_pipeline(
     )
     if n > 1:
         chosen = labels == segment.label
-        flat, hue, xyz = flat[chosen], hue[chosen], tuple(c[chosen] for c in xyz)
+        flat, key, xyz = flat[chosen], key[chosen], tuple(c[chosen] for c in xyz)
     points = np.empty((flat.size, 3), dtype=np.float64)  # row-major pixel order
     for i, c in enumerate(xyz):
         points[:, i] = c
     mask = np.zeros(valid.shape, dtype=bool)
     mask.ravel()[flat] = True
-    colors = rgb_f.reshape(-1, 3)[flat].astype(np.float64)
-    if rgb_f.dtype == np.uint8:
-        colors /= 255.0
+    colors = table_rgb[key]  # rgb_f's colours of the pixels, in [0, 1]
     laps.lap("select")
     z = depth_f.ravel()[flat].astype(np.float64)
     pixel_size = float(np.median(z)) / float(np.sqrt(K_f[0, 0] * K_f[1, 1]))
     box = fit_box(points, plane, pixel_size=pixel_size, height_quantile=cfg.height_quantile)
     laps.lap("box_fit")
     centroid = mean_rows(points)
-    normals, _ = normals_of(points, mask, viewpoint, cfg.normal_radius, centroid)
+    normals, _ = normals_of(points, mask, viewpoint, cfg.normal_radius, centroid, flat)
     laps.lap("normals")
-    target_hue = float(rgb_to_hsv(target)[0])
+    target_hue = target_hue_saturation(target)[0]
     means = np.concatenate([centroid, mean_rows(colors)])
-    generic = generic_of(points, colors, box, target_hue, cfg.fold_yaw, hue, means)
+    angle = 2.0 * np.pi * table_hue  # once per colour
+    trig = np.cos(angle)[key], np.sin(angle)[key]
+    generic = generic_of(points, colors, box, target_hue, cfg.fold_yaw, trig, means)
     laps.lap("generic_26")
     hist = vfh_of(points, normals, N_BINS, centroid)
     laps.lap("vfh_45")
@@ -433,18 +440,31 @@ def _valid_pixels(
 
 
 def _table_points(
-    depth: NDArray, valid: NDArray[np.bool_], rays: NDArray[np.float64], t: NDArray[np.float64]
-) -> NDArray[np.float64]:
+    depth: NDArray,
+    valid: NDArray[np.bool_],
+    rays: NDArray[np.float64],
+    K: NDArray[np.float64],
+    T_cam: NDArray[np.float64],
+) -> Columns:
     """Stage 1: the robot-frame points of the valid pixels of :func:`_grid_pixels`'s sub-grid,
-    in its order, shape (M, 3)."""
+    in its order, as contiguous coordinate columns (the sub-grid's rays are kept per camera)."""
+    t = T_cam[:3, 3]
     step = max(1, int(np.ceil(np.sqrt(valid.size / 20000))))
     grid = valid[::step, ::step]
-    if np.count_nonzero(grid) < 3:
-        return back_project_rays(rays, t, depth, valid)
-    return back_project_rays(rays[:, ::step, ::step], t, depth[::step, ::step], grid)
-
-
-Columns = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
+    n = int(np.count_nonzero(grid))
+    if n < 3:
+        pts = back_project_rays(rays, t, depth, valid)
+        return tuple(np.ascontiguousarray(pts[:, i]) for i in range(3))  # type: ignore[return-value]
+    sub_rays = grid_rays(K, T_cam, valid.shape, step)
+    if n == grid.size:  # every pixel of the sub-grid: no gathers
+        z = depth[::step, ::step].astype(np.float64).ravel()
+        cols = [np.multiply(sub_rays[i].ravel(), z) for i in range(3)]
+    else:
+        z = depth[::step, ::step][grid].astype(np.float64)
+        cols = [np.multiply(sub_rays[i][grid], z) for i in range(3)]
+    for i, c in enumerate(cols):
+        c += t[i]
+    return tuple(cols)  # type: ignore[return-value]
 
 
 def _candidates(
@@ -456,11 +476,12 @@ def _candidates(
     valid: NDArray[np.bool_],
     plane: Plane,
     cfg: PerceptionConfig,
-) -> tuple[NDArray[np.intp], NDArray[np.float64], Columns]:
-    """Stage 3's candidates: the flat (row-major) indices, hues and robot-frame points (by
-    coordinate columns) of the valid pixels of the target's colour more than ``table_tol``
-    above the table, in row-major pixel order."""
-    flat, hue = colour_candidates(
+) -> tuple[NDArray[np.intp], NDArray[np.intp], Columns, tuple[NDArray, NDArray]]:
+    """Stage 3's candidates: the flat (row-major) indices, colour keys and robot-frame points
+    (by coordinate columns) of the valid pixels of the target's colour more than ``table_tol``
+    above the table, in row-major pixel order, and the colour table the keys index
+    (:func:`~keyframe_lfd.perception.segment.colour_table`: colours, hues)."""
+    flat, key, table_rgb, table_hue = colour_table(
         rgb,
         target,
         hue_tol=cfg.hue_tol,
@@ -476,7 +497,8 @@ def _candidates(
     dist += xyz[2] * n[2]
     dist += plane.offset
     above = dist > cfg.table_tol  # on or below the table: removed
-    return flat[above], hue[above], tuple(c[above] for c in xyz)  # type: ignore[return-value]
+    columns = tuple(c[above] for c in xyz)
+    return flat[above], key[above], columns, (table_rgb, table_hue)  # type: ignore[return-value]
 
 
 def _occlusion(

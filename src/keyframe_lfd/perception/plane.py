@@ -9,6 +9,7 @@ closed-form normals").
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,6 +17,8 @@ from numpy.typing import NDArray
 from ._arith import mean_rows, row_sums, scratch
 
 __all__ = ["Plane", "fit_table_plane", "plane_frame"]
+
+Columns = tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,26 +67,62 @@ def _refine(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
 
 
 def _count_inliers(
-    sub: NDArray[np.float64], nrm: NDArray[np.float64], off: NDArray[np.float64], threshold: float
+    sub: Columns, nrm: NDArray[np.float64], off: NDArray[np.float64], threshold: float
 ) -> NDArray[np.intp]:
-    """For each hypothesis ``nrm[k] . p + off[k] = 0``, the points of ``sub`` within
-    ``threshold`` of it: the counts of ``|einsum("ni,ki->nk", sub, nrm) + off| < threshold``,
-    by whole rows of hypotheses at a time."""
-    x, y, z = (np.ascontiguousarray(sub[:, i]) for i in range(3))
+    """For each hypothesis ``nrm[k] . p + off[k] = 0``, the points ``sub`` (contiguous coordinate
+    columns) within ``threshold`` of it: the counts of
+    ``|einsum("ni,ki->nk", points, nrm) + off| < threshold``, by whole rows of hypotheses at a
+    time."""
+    x, y, z = sub
     n_hyp, n_pts = nrm.shape[0], x.size
     counts = np.empty(n_hyp, dtype=np.intp)
     step = max(1, min(n_hyp, 32768 // max(n_pts, 1)))  # blocks that stay in cache
     r_buf, t_buf = scratch("plane_r", (step, n_pts)), scratch("plane_t", (step, n_pts))
+    # the inlier flags as bytes in rows of whole 8-byte words (the padding False): a row's
+    # count is the sum of its words' bytes, added as words (no byte lane reaches 256 in rows
+    # of fewer than 256 words, no carry) and then byte by byte: the same integers, faster than
+    # count_nonzero along an axis
+    width = -(-n_pts // 8) * 8
+    near = scratch("plane_near", (step, width), np.bool_)
+    near[:, n_pts:] = False
+    lanes_ok = width // 8 < 256
     for k0 in range(0, n_hyp, step):
         blk = slice(k0, min(k0 + step, n_hyp))
-        r, t = r_buf[: blk.stop - k0], t_buf[: blk.stop - k0]
+        m = blk.stop - k0
+        r, t = r_buf[:m], t_buf[:m]
         np.multiply.outer(nrm[blk, 0], x, out=r)
         r += np.multiply.outer(nrm[blk, 2], z, out=t)
         r += np.multiply.outer(nrm[blk, 1], y, out=t)
         r += off[blk, None]
         np.abs(r, out=r)
-        counts[blk] = np.count_nonzero(r < threshold, axis=1)
+        if lanes_ok:
+            np.less(r, threshold, out=near[:m, :n_pts])
+            words = near[:m].view(np.uint64).sum(axis=1)
+            counts[blk] = words.view(np.uint8).reshape(m, 8).sum(axis=1)
+        else:
+            counts[blk] = np.count_nonzero(r < threshold, axis=1)
     return counts
+
+
+@lru_cache(maxsize=32)
+def _draws(
+    seed: int, M: int, n_sample: int, n_iter: int
+) -> tuple[NDArray[np.intp] | None, NDArray]:
+    """The random draws of :func:`fit_table_plane` for an integer ``seed``: the subset's point
+    indices (None when all ``M`` points are used) and the hypotheses' (n_iter, 3) indices into
+    it, read-only (the same draws, made once per seed and size)."""
+    return _draw(np.random.default_rng(seed), M, n_sample, n_iter)
+
+
+def _draw(
+    rng: np.random.Generator, M: int, n_sample: int, n_iter: int
+) -> tuple[NDArray[np.intp] | None, NDArray]:
+    pick = None if M <= n_sample else rng.integers(0, M, size=n_sample)
+    idx = rng.integers(0, M if pick is None else n_sample, size=(n_iter, 3))
+    for a in (pick, idx):
+        if a is not None:
+            a.setflags(write=False)
+    return pick, idx
 
 
 def fit_table_plane(
@@ -134,14 +173,44 @@ def fit_table_plane(
     ValueError
         Fewer than 3 points, or no hypothesis within ``max_tilt`` of ``up`` had 3 inliers.
     """
-    M = points.shape[0]
+    cols = tuple(np.ascontiguousarray(points[:, i]) for i in range(3))
+    return _fit_plane(
+        cols,  # type: ignore[arg-type]
+        viewpoint,
+        threshold=threshold,
+        n_iter=n_iter,
+        n_sample=n_sample,
+        up=up,
+        max_tilt=max_tilt,
+        seed=seed,
+    )
+
+
+def _fit_plane(
+    points: Columns,
+    viewpoint: NDArray[np.float64],
+    *,
+    threshold: float,
+    n_iter: int,
+    n_sample: int,
+    up: NDArray[np.float64] | None,
+    max_tilt: float,
+    seed: int,
+) -> Plane:
+    """:func:`fit_table_plane` of points given by their contiguous coordinate columns."""
+    M = points[0].size
     if M < 3:
         raise ValueError(f"table plane: expected at least 3 valid depth points, got {M}")
     up_v = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, dtype=np.float64)
     up_v = up_v / np.linalg.norm(up_v)
-    rng = np.random.default_rng(seed)
-    sub = points if M <= n_sample else points[rng.integers(0, M, size=n_sample)]
-    idx = rng.integers(0, sub.shape[0], size=(n_iter, 3))
+    if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        pick, idx = _draws(int(seed), M, n_sample, n_iter)
+    else:  # a seed sequence or generator: drawn afresh
+        pick, idx = _draw(np.random.default_rng(seed), M, n_sample, n_iter)
+    sub_cols = points if pick is None else tuple(c[pick] for c in points)
+    sub = np.empty((sub_cols[0].size, 3), dtype=np.float64)
+    for i, c in enumerate(sub_cols):
+        sub[:, i] = c
     a, b, c = sub[idx[:, 0]], sub[idx[:, 1]], sub[idx[:, 2]]
     nrm = np.cross(b - a, c - a)
     length = np.linalg.norm(nrm, axis=1)
@@ -157,7 +226,7 @@ def fit_table_plane(
             f"{np.rad2deg(max_tilt):.0f} deg of horizontal, got no such RANSAC hypothesis"
         )
     off = -np.einsum("ij,ij->i", nrm, a)
-    best = int(np.argmax(_count_inliers(sub, nrm, off, threshold)))
+    best = int(np.argmax(_count_inliers(sub_cols, nrm, off, threshold)))  # type: ignore[arg-type]
     n, d, inl = _polish(points, nrm[best], float(off[best]), threshold, up_v, max_tilt)
     if n @ np.asarray(viewpoint, dtype=np.float64) + d < 0.0:
         n, d = -n, -d  # the same inliers: the distances change sign exactly
@@ -166,7 +235,7 @@ def fit_table_plane(
 
 
 def _polish(
-    points: NDArray[np.float64],
+    points: Columns,
     n: NDArray[np.float64],
     d: float,
     threshold: float,
@@ -174,8 +243,9 @@ def _polish(
     max_tilt: float,
 ) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
     """The RANSAC plane ``n . p + d = 0`` refined twice on the points within ``threshold`` of
-    it (a refit within ``max_tilt`` of ``up_v`` replaces it), and the final plane's inliers."""
-    x, y, z = (np.ascontiguousarray(points[:, i]) for i in range(3))
+    it (a refit within ``max_tilt`` of ``up_v`` replaces it), and the final plane's inliers
+    (``points``: contiguous coordinate columns)."""
+    x, y, z = points
 
     def near(n: NDArray[np.float64], d: float) -> NDArray[np.bool_]:
         r = x * n[0]
@@ -202,11 +272,11 @@ def _polish(
     return n, d, inl
 
 
-def _rows(points: NDArray[np.float64], keep: NDArray[np.bool_]) -> NDArray[np.float64]:
-    """``points[keep]`` for (M, 3) points, gathered column by column (faster than by rows)."""
+def _rows(points: Columns, keep: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """The (n, 3) rows of the points ``keep`` of coordinate columns ``points``."""
     out = np.empty((int(np.count_nonzero(keep)), 3), dtype=np.float64)
-    for i in range(3):
-        out[:, i] = points[:, i][keep]
+    for i, c in enumerate(points):
+        out[:, i] = c[keep]
     return out
 
 

@@ -31,10 +31,10 @@ from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import sparse
+from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
-from ._arith import dot3, rotate3
+from ._arith import dot3, rotate3, scratch
 from .plane import Plane, plane_frame
 
 __all__ = [
@@ -105,6 +105,22 @@ def _hue_turns(
     return np.where(delta > 0.0, h / 6.0, 0.0)
 
 
+def target_hue_saturation(target_rgb: NDArray[np.float64]) -> tuple[float, float]:
+    """The HSV hue and saturation of one colour (shape (3,), in [0, 1]), by :func:`rgb_to_hsv`
+    (kept for recent colours: a target keeps its colour from frame to frame)."""
+    t = np.asarray(target_rgb, dtype=np.float64)
+    if t.shape != (3,):
+        h, s, _ = rgb_to_hsv(t)
+        return h, s  # type: ignore[return-value]
+    return _hue_saturation(t.tobytes())
+
+
+@lru_cache(maxsize=16)
+def _hue_saturation(rgb_bytes: bytes) -> tuple[float, float]:
+    h, s, _ = rgb_to_hsv(np.frombuffer(rgb_bytes, dtype=np.float64))
+    return float(h), float(s)
+
+
 def hue_distance(h1: NDArray[np.float64] | float, h2: float) -> NDArray[np.float64]:
     """Circular distance between hues in turns, in [0, 1/2]."""
     d = np.abs(np.asarray(h1) - h2) % 1.0
@@ -167,47 +183,93 @@ def colour_candidates(
     ValueError
         As :func:`colour_match`.
     """
-    th, ts, _ = rgb_to_hsv(np.asarray(target_rgb, dtype=np.float64))
+    flat, key, _, hue = colour_table(
+        rgb, target_rgb, hue_tol=hue_tol, sat_min=sat_min, val_min=val_min, where=where
+    )
+    return flat, hue[key]
+
+
+def colour_table(
+    rgb: NDArray[np.uint8] | NDArray[np.float64],
+    target_rgb: NDArray[np.float64],
+    *,
+    hue_tol: float = 0.06,
+    sat_min: float = 0.2,
+    val_min: float = 0.08,
+    where: NDArray[np.bool_] | None = None,
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`colour_candidates` with the colours: the flat indices of the matching pixels, and
+    for each its row ``key`` in a table of colours in [0, 1] (shape (U, 3)) and of their hues
+    (shape (U,)). A ``uint8`` image's table holds each distinct colour of the pixels once
+    (the same numbers per pixel, computed once per colour); a float image's, each pixel's.
+
+    Raises
+    ------
+    ValueError
+        As :func:`colour_match`.
+    """
+    th, ts = target_hue_saturation(target_rgb)
     if ts < sat_min:
         raise ValueError(
             f"target_rgb: expected a coloured target (HSV saturation >= sat_min = {sat_min:g}), "
             f"got {np.round(target_rgb, 3).tolist()} with saturation {float(ts):.3f}"
         )
-    scale = 255.0 if rgb.dtype == np.uint8 else 1.0
-    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    flat, planes = _saturated(rgb, sat_min, val_min, where)
     if rgb.dtype == np.uint8:
-        mx = np.maximum(np.maximum(r, g), b)
-        delta = mx - np.minimum(np.minimum(r, g), b)
-        out = delta >= np.take(_delta_floor(val_min, sat_min), mx)
+        picked = [planes[i][flat] for i in range(3)]
+        code = picked[0].astype(np.int32) << 16
+        code |= picked[1].astype(np.int32) << 8
+        code |= picked[2]
+        ordered = np.sort(code)
+        first = np.ones(ordered.size, dtype=bool)
+        np.not_equal(ordered[1:], ordered[:-1], out=first[1:])
+        codes = ordered[first]
+        key = np.searchsorted(codes, code)
+        c = [((codes >> s) & 255).astype(np.float64) / 255.0 for s in (16, 8, 0)]
     else:
-        mx = np.maximum(np.maximum(r, g), b).astype(np.float32)
-        mn = np.minimum(np.minimum(r, g), b).astype(np.float32)
-        # saturation (mx - mn) / mx >= sat_min and value mx >= val_min, without dividing
-        out = (mx >= np.float32(val_min * scale)) & ((mx - mn) >= np.float32(sat_min) * mx)
-    if where is not None:
-        out &= where
-    flat = np.flatnonzero(out)
-    picked = rgb.reshape(-1, 3)[flat]
-    c = [picked[:, i].astype(np.float64) / scale for i in range(3)]
+        key = np.arange(flat.size)
+        c = [planes[i][flat].astype(np.float64) for i in range(3)]
     mx = np.maximum(np.maximum(c[0], c[1]), c[2])
     # the hues in [0, 1) before _hue's (here idle) "% 1.0"; hue_distance(h, th) <= hue_tol
     # likewise without its "% 1.0"
     h = _hue_turns(c[0], c[1], c[2], mx, mx - np.minimum(np.minimum(c[0], c[1]), c[2]))
     d = np.abs(h - float(th))
-    keep = np.minimum(d, 1.0 - d) <= hue_tol
-    return flat[keep], h[keep]
+    keep = (np.minimum(d, 1.0 - d) <= hue_tol)[key]
+    table = np.empty((h.size, 3), dtype=np.float64)
+    for i in range(3):
+        table[:, i] = c[i]
+    return flat[keep], key[keep], table, h
 
 
-@lru_cache(maxsize=16)
-def _delta_floor(val_min: float, sat_min: float) -> NDArray[np.int16]:
-    """For a uint8 maximum channel ``mx``, the least ``mx - min`` of a matching pixel: the float32
-    rule ``mx >= val_min * 255 and mx - mn >= sat_min * mx`` on integers (256: none)."""
-    mx = np.arange(256, dtype=np.float32)
-    # an integer delta passes delta >= p exactly when delta >= ceil(p)
-    need = np.clip(np.nan_to_num(np.ceil(np.float32(sat_min) * mx), nan=256.0), 0.0, 256.0)
-    floor = np.where(mx >= np.float32(val_min * 255.0), need, 256.0).astype(np.int16)
-    floor.setflags(write=False)
-    return floor
+def _saturated(
+    rgb: NDArray[np.uint8] | NDArray[np.float64],
+    sat_min: float,
+    val_min: float,
+    where: NDArray[np.bool_] | None,
+) -> tuple[NDArray[np.intp], NDArray]:
+    """The flat indices of the pixels (of ``where``) that pass the saturation and value tests,
+    and the image's channels as planes of shape (3, H W) (a ``uint8`` image's lent scratch)."""
+    scale = 255.0 if rgb.dtype == np.uint8 else 1.0
+    # saturation (mx - mn) / mx >= sat_min and value mx >= val_min in float32, without
+    # dividing; on uint8, on the channels as contiguous planes (one transposing copy, then
+    # SIMD loops: faster than the interleaved channels)
+    if rgb.dtype == np.uint8:
+        planes = scratch("colour_planes", (3, rgb.shape[0] * rgb.shape[1]), np.uint8)
+        np.copyto(planes, rgb.reshape(-1, 3).T)
+        r, g, b = planes
+        mx = np.maximum(np.maximum(r, g), b)
+        delta = mx - np.minimum(np.minimum(r, g), b)  # exact in uint8, so in float32
+        mx = mx.astype(np.float32)
+    else:
+        planes = rgb.reshape(-1, 3).T
+        r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+        mx = np.maximum(np.maximum(r, g), b).astype(np.float32).reshape(-1)
+        delta = mx - np.minimum(np.minimum(r, g), b).astype(np.float32).reshape(-1)
+    out = mx >= np.float32(val_min * scale)
+    out &= delta >= np.float32(sat_min) * mx
+    if where is not None:
+        out &= where.reshape(-1)
+    return np.flatnonzero(out), planes
 
 
 def connected_components(
@@ -255,20 +317,41 @@ def grid_components(
     max_dist: float,
 ) -> tuple[NDArray[np.int64], int]:
     """:func:`connected_components` of pixels given by increasing flat (row-major) indices into
-    an image ``width`` pixels wide, their points by coordinate columns ``xyz``."""
+    an image ``width`` pixels wide, their points by coordinate columns ``xyz``.
+
+    When every pair of 4-neighbouring pixels is linked (the usual case) the components are
+    those of the pixels' 4-connectivity: ``scipy.ndimage.label`` of their bounding box, which
+    numbers them in row-major order of their first pixel, as the graph search does."""
     M = flat.size
     if M == 0:
         return np.zeros(0, dtype=np.int64), 0
     d2 = max_dist * max_dist
+    row, col = np.divmod(flat, width)
+    r0, c0, c1 = int(row[0]), int(col.min()), int(col.max())
+    h, w = int(row[-1]) - r0 + 1, c1 - c0 + 1
+    at = (row - r0) * w + (col - c0)  # in the bounding box, in the same order
+    index = np.full(h * w + w, -1, dtype=np.intp)  # a row of padding below
+    index[at] = np.arange(M)
+    # right neighbours are the next candidates (not across a row's end); the ones below are
+    # read from the index image
+    right = np.flatnonzero((flat[1:] - flat[:-1] == 1) & (col[1:] != 0))
+    below_of = index[at + w]
+    below = np.flatnonzero(below_of >= 0)
+    pairs = ((right, right + 1), (below, below_of[below]))
+    # each candidate against the next one (contiguous, no gathers), kept for the right pairs
+    diff = [c[:-1] - c[1:] for c in xyz]
+    close = [(dot3(*diff, *diff) < d2)[right]]
+    i, j = pairs[1]
+    diff = [c[i] - c[j] for c in xyz]
+    close.append(dot3(*diff, *diff) < d2)
+    if all(bool(k.all()) for k in close):
+        image, n = ndimage.label(index[: h * w].reshape(h, w) >= 0)
+        labels = image.ravel()[at].astype(np.int64)
+        labels -= 1
+        return labels, int(n)
     nbr = np.full((M, 2), -1, dtype=np.int64)
-    # right neighbours are the next candidates; the ones below are found by bisection
-    right = np.flatnonzero((flat[1:] - flat[:-1] == 1) & (flat[1:] % width != 0))
-    below_at = np.minimum(np.searchsorted(flat, flat + width), M - 1)
-    below = np.flatnonzero(flat[below_at] == flat + width)
-    for k, (i, j) in enumerate(((right, right + 1), (below, below_at[below]))):
-        diff = [c[i] - c[j] for c in xyz]
-        close = dot3(*diff, *diff) < d2
-        nbr[i[close], k] = j[close]
+    for k, ((i, j), ok) in enumerate(zip(pairs, close, strict=True)):
+        nbr[i[ok], k] = j[ok]
     return _label(nbr)
 
 

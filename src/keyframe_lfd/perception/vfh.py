@@ -96,7 +96,8 @@ def _pair_features(
     inv = 1.0 / np.where(valid, f4, 1.0)
     a1 = dot3(*n1, *d) * inv
     a2 = dot3(*n2, *d) * inv
-    swap = np.arccos(np.clip(np.abs(a1), 0.0, 1.0)) > np.arccos(np.clip(np.abs(a2), 0.0, 1.0))
+    # np.clip(|a|, 0, 1)'s numbers
+    swap = np.arccos(np.minimum(np.abs(a1), 1.0)) > np.arccos(np.minimum(np.abs(a2), 1.0))
     u = tuple(np.where(swap, b, a) for a, b in zip(n1, n2, strict=True))
     other = tuple(np.where(swap, a, b) for a, b in zip(n1, n2, strict=True))
     d = tuple(np.where(swap, -c, c) for c in d)
@@ -109,9 +110,10 @@ def _pair_features(
     w = cross3(u, v)
     f2 = dot3(*v, *other)
     f1 = np.arctan2(dot3(*w, *other), dot3(*u, *other))
-    zero = ~valid
-    for f in (f1, f2, f3, f4):
-        f[zero] = 0.0
+    if not valid.all():
+        zero = ~valid
+        for f in (f1, f2, f3, f4):
+            f[zero] = 0.0
     return f1, f2, f3, f4, valid
 
 
@@ -129,7 +131,8 @@ def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64
 
 def _bin(values: NDArray[np.float64], lo: float, hi: float, n_bins: int) -> NDArray[np.intp]:
     idx = np.floor(n_bins * (values - lo) / (hi - lo)).astype(np.intp)
-    return np.clip(idx, 0, n_bins - 1)
+    np.maximum(idx, 0, out=idx)  # np.clip's numbers, without its overhead
+    return np.minimum(idx, n_bins - 1, out=idx)
 
 
 def vfh(

@@ -67,6 +67,7 @@ plugins:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - The command line: command-line.md
   - Tutorials:
       - Reproduce the paper: tutorials/reproduce-the-paper.md
       - Your own robot: tutorials/your-own-robot.md
@@ -75,6 +76,8 @@ nav:
       - Gymnasium, LeRobot and Rerun: tutorials/gymnasium-lerobot-rerun.md
       - Meta-World: tutorials/metaworld.md
   - LeRobot datasets: lerobot.md
+  - The paper in the code: paper-map.md
+  - Development: development.md
   - API reference:
       - api/index.md
       - hmm: api/hmm.md

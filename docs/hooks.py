@@ -8,6 +8,9 @@ docs/decisions/docs.md, "The site: MkDocs, Material, mkdocstrings, one hook").
   ``docs/results/`` (its runs, 88 MB) stays out of the site.
 - :func:`on_config` appends the Results and Decisions sections to the navigation, in the order
   of ``docs/decisions/README.md``'s index.
+- The Results section's first page is ``docs/site/results/index.md``, the overview written for
+  the site (what each experiment shows); :func:`on_files` appends to it the list of the reports,
+  so a new experiment is listed with no page to edit.
 - :class:`SphinxRoles` (a griffe extension, named in mkdocs.yml) turns the docstrings' Sphinx
   roles (``:class:`~keyframe_lfd.hmm.GaussianHMM```) into cross-references: a link where the
   target has an API entry, code text where it has none.
@@ -74,23 +77,20 @@ def on_files(files: Files, config) -> Files:
                     )
                 )
         listing.append(f"- [{folder.name}]({folder.name}/index.md)")
+    overview = files.get_file_from_path("results/index.md")  # docs/site/results/index.md
+    files.remove(overview)
+    text = Path(overview.abs_src_path).read_text(encoding="utf-8").rstrip("\n")
     files.append(
         File.generated(
-            config, "results/index.md", content=RESULTS_INDEX + "\n".join(listing) + "\n"
+            config,
+            "results/index.md",
+            content=f"{text}\n\n{REPORTS_HEADING}\n\n" + "\n".join(listing) + "\n",
         )
     )
     return files
 
 
-RESULTS_INDEX = """# Results
-
-One page per published experiment: the `report.md` that `keyframe-lfd experiment NAME` wrote
-into `docs/results/NAME/`, as it is committed, with its figures. Each report sets our numbers
-beside the paper's; the runs behind them (every seed's log) are committed under
-`docs/results/NAME/runs/`, so every table can be recomputed (`keyframe-lfd report
-docs/results/NAME`).
-
-"""
+REPORTS_HEADING = "## The reports"
 
 
 # -------------------------------------------------------------------------------- docstrings

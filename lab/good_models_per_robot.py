@@ -7,7 +7,8 @@ lambda 1 and report the oracle's success rate and the goal model's acceptance.
 
 Backs docs/decisions/robot-conditions.md, "The robot conditions" (the teacher's variation x2,
 on development seeds 50-52). It tunes nothing, so it also runs on the reported seeds: the
-README's note on seed 4's good close-the-box model is ``--robots compliant --seeds 0-4``.
+Results page's note on seed 4's good close-the-box model (docs/site/results/index.md, "Where
+fig8 still falls short") is ``--robots compliant --seeds 0-4``.
 
     python lab/good_models_per_robot.py [--teacher-scale 1] [--robots stiff,compliant]
 """

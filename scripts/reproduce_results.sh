@@ -7,7 +7,7 @@
 #
 # Each experiment runs into runs/results/<name>/ (done runs there are reused, so an interrupted
 # reproduction continues where it stopped; delete the folder to start over) on two workers, with
-# the seeds the README reports: fig7, fig8, baselines and metaworld on seeds 0-4, teacher-variance
+# the seeds the Results page reports (docs/site/results/index.md): fig7, fig8, baselines and metaworld on seeds 0-4, teacher-variance
 # on the development seeds 50-52. metaworld runs in Meta-World's own venv (.venv-metaworld). The finished runs committed under docs/results/<name>/runs/ (their
 # config, summary and log: scripts/publish_runs.py) are put back first, so a reproduction longer
 # than a session continues in the next; after the experiment its figures, report and summary
@@ -45,4 +45,4 @@ for name in "${experiments[@]}"; do
     "docs/results/$name/"
   "$PY" scripts/publish_runs.py "$name"
 done
-echo "== done: review 'git diff docs/results' and update the README's results table"
+echo "== done: review 'git diff docs/results', then update docs/site/results/index.md and the README's headline table"

@@ -1,4 +1,7 @@
-"""Print the README's results tables from the published experiments' summaries (docs/results/).
+"""Print the results tables from the published experiments' summaries (docs/results/).
+
+The Results page of the site (docs/site/results/index.md, linked from the README's headline
+table) quotes these figures.
 
 Each figure is read from ``docs/results/<experiment>/summary.json``, which ``keyframe-lfd
 experiment`` recomputes from the committed runs' logs (``docs/results/<experiment>/runs/``) when
@@ -22,7 +25,7 @@ sys.path.insert(0, str(ROOT / "src"))
 
 from keyframe_lfd.metrics import wilson_interval  # noqa: E402
 
-# the reports' own formatting, so that the README's tables read as the reports do
+# the reports' own formatting, so that the Results page's tables read as the reports do
 from keyframe_lfd.report.format import num, num_ci, pct, pct_ci  # noqa: E402
 
 

@@ -1,5 +1,6 @@
 """The documentation site (mkdocs.yml, docs/site/, docs/hooks.py): it builds in strict mode with
-no warning, every tutorial's Python runs as written, and Chromium shows its pages.
+no warning, every tutorial's Python runs as written, and Chromium shows its pages. The README, the
+front page, is held to the same: its Python runs as written and every link it has resolves.
 
 A tutorial runs in this venv unless its front matter names another (``venv: .venv-metaworld``:
 Meta-World pins its own MuJoCo); such a page runs in that venv's Python, in a subprocess, and is
@@ -20,9 +21,11 @@ from browser import open_page
 
 ROOT = Path(__file__).resolve().parents[1]
 TUTORIALS = sorted((ROOT / "docs" / "site" / "tutorials").glob("*.md"))
+README = ROOT / "README.md"
 REPORTS = sorted((ROOT / "docs" / "results").glob("*/report.md"))
 _PYTHON_BLOCK = re.compile(r"^```python\n(.*?)^```$", re.MULTILINE | re.DOTALL)
 _VENV = re.compile(r"\A---\n(?:(?!---).*\n)*?venv: *(\S+)\n")  # in the page's front matter
+_LINK = re.compile(r"\]\(([^)\s]+)\)")  # [text](target) and ![alt](target)
 
 
 def python_blocks(page: Path) -> list[str]:
@@ -43,7 +46,7 @@ def simulates(page: Path) -> bool:
 
 IN_THIS_VENV = [
     pytest.param(p, id=p.stem, marks=[pytest.mark.slow] if simulates(p) else [])
-    for p in TUTORIALS
+    for p in [*TUTORIALS, README]
     if page_venv(p) is None
 ]
 ELSEWHERE = [p for p in TUTORIALS if page_venv(p) is not None]
@@ -125,6 +128,29 @@ def test_a_tutorial_of_another_venv_runs_there(page, tmp_path):
         text=True,
     )
     assert run.returncode == 0, run.stdout + run.stderr
+
+
+def headings_slugs(page: Path) -> set[str]:
+    """The anchors of a Markdown page's headings, as GitHub (and the site: mkdocs.yml) slug them."""
+    from pymdownx.slugs import slugify
+
+    slug = slugify(case="lower")
+    text = re.sub(r"^```.*?^```$", "", page.read_text(encoding="utf-8"), flags=re.M | re.S)
+    return {slug(m[1], "-") for m in re.finditer(r"^#+ +(.+?) *$", text, re.M)}
+
+
+def test_the_readme_is_a_front_page_whose_links_resolve():
+    """About 150 lines at most; each relative link is a file of the repository (as GitHub shows
+    it), and each anchor a heading of that file."""
+    text = README.read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= 150
+    links = [t for t in _LINK.findall(text) if "://" not in t]
+    assert any(t.startswith("docs/site/") for t in links)
+    for target in links:
+        path, _, anchor = target.partition("#")
+        assert (ROOT / path).exists(), target
+        if anchor:
+            assert anchor in headings_slugs(ROOT / path), target
 
 
 def test_the_venv_front_matter_is_read():

@@ -1,6 +1,7 @@
 """Tests of keyframe_lfd.sim.skills: the registry, and a third skill defined here, end to end.
 
-The third skill is the README's "Adding a skill" recipe carried out: push a green block into a
+The third skill is the recipe of docs/site/tutorials/your-own-skill.md ("Adding a skill: the
+recipe", linked from the README) carried out: push a green block into a
 marked area on the table. Nothing outside this file knows it; registering it makes ``make_env``,
 the teacher, learning and evaluation work on it.
 """

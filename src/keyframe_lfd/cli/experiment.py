@@ -102,8 +102,8 @@ def _experiment_parser(sub: Any) -> None:
         default=None,
         metavar="T1,T2,...",
         help="metaworld: Meta-World's names of the tasks, comma-separated, e.g. "
-        "box-close-v3,drawer-open-v3 (default: the tasks reported in README.md; needs the "
-        "metaworld extra)",
+        "box-close-v3,drawer-open-v3 (default: the nine tasks reported, METAWORLD_TASKS; needs "
+        "the metaworld extra)",
     )
     x.add_argument(
         "--metaworld",

@@ -117,6 +117,8 @@ def test_a_tutorial_of_another_venv_runs_there(page, tmp_path):
     """Its blocks, one script, run by the Python of the venv its front matter names."""
     python = ROOT / page_venv(page) / "bin" / "python"
     if not python.is_file():
+        if os.environ.get("KEYFRAME_LFD_REQUIRE_METAWORLD"):  # CI makes it (.ci/run)
+            pytest.fail(f"{page_venv(page)} not made, and KEYFRAME_LFD_REQUIRE_METAWORLD is set")
         pytest.skip(f"{page_venv(page)} not made (make check-metaworld)")
     script = tmp_path / f"tutorial-{page.stem}.py"  # not importable: shadows no package
     script.write_text("\n".join(python_blocks(page)), encoding="utf-8")

@@ -28,8 +28,8 @@ Goal keyframe layout, ``features`` of shape (71,)
 56-70   VFH f3 histogram (15 bins over [-1, 1], sums to 1)
 ======  =================================================================================
 
-Example
--------
+Examples
+--------
 >>> from keyframe_lfd.perception import perceive, goal_keyframe, draw_percept
 >>> p = perceive(rgb, depth, K, T_cam, target_rgb=(0.8, 0.15, 0.15))  # doctest: +SKIP
 >>> p.box_size, p.box_yaw, p.features.shape  # doctest: +SKIP

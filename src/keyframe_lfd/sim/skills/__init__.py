@@ -7,7 +7,7 @@
 
 Adding a skill: build a :class:`Skill` record (objects, colour, posture, teacher script, scene
 binding with its oracle) and :func:`register_skill` it; ``make_env(name)``, the teacher and the
-command line then know it. See the README, "Adding a skill".
+command line then know it. See the tutorial docs/site/tutorials/your-own-skill.md.
 """
 
 from __future__ import annotations

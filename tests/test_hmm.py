@@ -1178,6 +1178,60 @@ def test_kmeans_is_scipys_kmeans2_with_ten_lloyd_iterations():
     assert_array_equal(_kmeans(X, 6, np.random.default_rng(0)), ten)
 
 
+@pytest.mark.parametrize("n_iter", [1, 3, 10])
+def test_lean_kmeans_is_scipys_kmeans2_on_varied_data(n_iter):
+    """The lean k-means (its own k-means++ draws, scipy's kernels, no iterations once the
+    labels repeat) against kmeans2 itself: the same centres, bit for bit, on data with fewer
+    and more than 5 features (scipy's two distance kernels), repeated rows, ties and empty
+    clusters."""
+    from scipy.cluster.vq import kmeans2
+
+    checked = 0
+    for seed in range(60):
+        rng = np.random.default_rng(seed)
+        N, D, n = int(rng.integers(5, 120)), int(rng.integers(1, 10)), int(rng.integers(1, 9))
+        X = rng.normal(size=(N, D)) * rng.uniform(0.01, 100, D)
+        if seed % 3 == 0:
+            X = np.round(X)  # ties
+        if seed % 4 == 0:
+            X = np.concatenate([X, X[:5]])  # repeated rows
+        if len(np.unique(X, axis=0)) < n:
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # scipy's "One of the clusters is empty"
+            want, _ = kmeans2(X, n, iter=n_iter, minit="++", seed=np.random.default_rng(seed))
+        assert_array_equal(_kernels.kmeans(X, n, np.random.default_rng(seed), n_iter), want)
+        checked += 1
+    assert checked > 40
+
+
+def test_scatter_is_numpys_biased_covariance_bit_for_bit():
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        m, d = int(rng.integers(2, 80)), int(rng.integers(1, 72))
+        pts = rng.normal(size=(m, d)) * rng.uniform(1e-3, 1e3, d) + 100 * rng.normal(size=d)
+        want = np.cov(pts, rowvar=False, bias=True).reshape(d, d)
+        assert_array_equal(_kernels.scatter(pts.copy()), want)
+
+
+def test_rescaling_with_state_counts_writes_the_padding_states_zeros():
+    """Rescaled emissions with the state counts given (padding states written, not taken
+    through exp) are those without, bit for bit, padded steps included."""
+    for mask in (np.ones((4, 6), dtype=bool), np.arange(6)[None] < np.array([[6], [4], [6], [1]])):
+        rng = np.random.default_rng(3)
+        n = np.array([1, 1, 3, 8, 8, 2])
+        logb = rng.normal(size=(6, 8, mask.sum())) * 30
+        logb[np.arange(8)[None, :] >= n[:, None]] = -np.inf
+        padded = None if mask.all() else mask
+        b, shift = _kernels.rescaled_rows(logb, mask.sum(1), padded)
+        b2, shift2 = _kernels.rescaled_rows(logb, mask.sum(1), padded, n_states=n)
+        assert_array_equal(b2, b)
+        assert_array_equal(shift2, shift)
+        for r, k in enumerate(n):
+            assert np.all(b[:, r, k:].transpose(0, 2, 1)[mask.T] == 0.0)
+        assert np.all(b.transpose(1, 2, 0, 3)[:, :, ~mask.T] == 1.0)  # padded steps
+
+
 def test_initialisation_fills_a_missing_entry_with_its_features_mean():
     """k-means starts from complete rows: a missing entry takes the mean of its feature over
     the rows that saw it, and a feature no row saw takes 0."""
@@ -1704,11 +1758,17 @@ def _padded_problem(rng, R=3, S=4, T=6, n=3, scale=20.0):
     return logb, start, trans, end, mask
 
 
+def _time_major(logb, mask):
+    """The real steps' log emissions (R, n, N) of ``logb`` (R, S, T, n), time step after time
+    step, as the kernels take their rows."""
+    return logb.transpose(0, 2, 1, 3)[:, mask.T].transpose(0, 2, 1)
+
+
 def _scaled(logb, start, trans, end, mask, P=8):
     """The kernel's inputs padded to P states, as Baum-Welch builds them."""
     R, S, T, n = logb.shape
     rows = np.full((R, P, mask.sum()), -np.inf)
-    rows[:, :n] = logb[:, mask].transpose(0, 2, 1)
+    rows[:, :n] = _time_major(logb, mask)
     b, shift = _kernels.rescaled_rows(rows, mask.sum(1), None if mask.all() else mask)
     pad = np.zeros((R, P))
     pad_t = np.zeros((R, P, P))
@@ -1732,9 +1792,9 @@ def test_rescaled_posteriors_equal_the_log_space_ones():
         lb = hmm_module._backward_pass(np.log(trans[r]), np.log(end[r]), logb[r], mask)
         g, first, last, xi = _kernels.log_posteriors(la, lb, ll0, logb[r], np.log(trans[r]), mask)
         assert_allclose(ll[r], ll0, rtol=1e-13)
-        assert_allclose(gamma[r][mask][:, :n], g, atol=1e-12)
+        assert_allclose(gamma[r].transpose(2, 1, 0)[mask][:, :n], g, atol=1e-12)
         assert_allclose(xi_sum[r, :n, :n], xi, atol=1e-12)
-        assert np.all(xi_sum[r, n:] == 0) and np.all(gamma[r, :, :, n:] == 0)
+        assert np.all(xi_sum[r, n:] == 0) and np.all(gamma[r, n:] == 0)
 
 
 def test_rescaled_posteriors_match_brute_force_enumeration():
@@ -1756,7 +1816,7 @@ def test_rescaled_posteriors_match_brute_force_enumeration():
     post = np.exp(lps - logsumexp(lps))
     for t in range(4):
         want = [post[[p[t] == s for p in paths]].sum() for s in range(2)]
-        assert_allclose(gamma[0, 0, t, :2], want, atol=1e-13)
+        assert_allclose(gamma[0, :2, t, 0], want, atol=1e-13)
 
 
 def test_lost_rescaled_numbers_fall_back_to_log_space():
@@ -1814,7 +1874,10 @@ def test_batched_diagonal_m_step_is_each_states_weighted_mean_and_spread():
     g[:, :, 1] = 0.0  # no mass on state 1
     g = np.where(np.arange(8) < n[:, None, None], g, 0.0)
     reg = np.full(len(n), 1e-3)
-    mu, v = _kernels.diag_m_step(X, np.ascontiguousarray(X.T), g, means, var, n, reg)
+    X_T, g_T = np.ascontiguousarray(X.T), np.ascontiguousarray(g.transpose(0, 2, 1))
+    mu, v, logb = _kernels.diag_m_step(X, X_T, g_T, means, var, n, reg)
+    # the emissions of the new parameters, left for the next E-step: the same numbers
+    assert_array_equal(logb, _kernels.diag_log_emissions(X_T, mu, v, n))
     for r in range(len(n)):
         for i in range(8):
             if i >= n[r] or i == 1:
@@ -1849,7 +1912,7 @@ def test_a_reused_workspace_gives_the_numbers_of_fresh_arrays():
         logb, start, trans, end, mask = _padded_problem(np.random.default_rng(seed), T=T)
         R, S, _, n = logb.shape
         rows = np.full((R, 8, mask.sum()), -np.inf)
-        rows[:, :n] = logb[:, mask].transpose(0, 2, 1)
+        rows[:, :n] = _time_major(logb, mask)
         pad = np.zeros((R, 8))
         s, e, a = pad.copy(), pad.copy(), np.zeros((R, 8, 8))
         s[:, :n], e[:, :n], a[:, :n, :n] = start, end, trans

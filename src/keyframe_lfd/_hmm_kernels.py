@@ -21,17 +21,25 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.spatial.distance import cdist
+
+try:  # scipy's own k-means kernels (private; the pinned scipy has them): see kmeans()
+    from scipy.cluster import _vq
+except ImportError:  # pragma: no cover - a scipy without them: its public kmeans2
+    _vq = None
 
 __all__ = [
     "PAD",
     "Workspace",
     "diag_log_emissions",
     "diag_m_step",
+    "kmeans",
     "log_posteriors",
     "logsumexp",
     "padded_width",
     "rescaled_rows",
     "scaled_posteriors",
+    "scatter",
     "transitions_m_step",
 ]
 
@@ -160,13 +168,13 @@ def scaled_posteriors(
     """State and transition posteriors of R restarts by the rescaled forward-backward pass.
 
     The forward and the backward recursion run in one loop over the steps, stacked: each step
-    is one multiplication by the emissions, one matrix product (one per restart and direction)
-    and one division for both.
+    is a multiplication by the emissions (one per direction), one matrix product (one per
+    restart and direction) and one division for both.
 
     Parameters
     ----------
-    b : array, shape (T, R, S, P)
-        Rescaled emissions (:func:`rescaled_rows`), time-major: 0 for a
+    b : array, shape (T, R, P, S)
+        Rescaled emissions (:func:`rescaled_rows`), time-major, the sequences last: 0 for a
         padding state, 1 for every state at a padded step (after a sequence's end).
     shift : array, shape (R, S)
         The log of what the emissions were divided by, summed over each sequence's steps.
@@ -181,8 +189,9 @@ def scaled_posteriors(
 
     Returns
     -------
-    gamma : array, shape (R, S, T, P)
-        P(state at t | sequence), restart-major; meaningless at padded steps.
+    gamma : array, shape (R, P, T, S)
+        P(state at t | sequence), restart-major, the states before the steps (as the M-step
+        takes them: its rows time step after time step); meaningless at padded steps.
     xi_sum : array, shape (R, P, P)
         The transition posteriors summed over sequences and real transitions.
     loglik : array, shape (R, S)
@@ -191,34 +200,54 @@ def scaled_posteriors(
         False for a restart whose rescaled numbers were lost (its other outputs are not to be
         used).
     """
-    T, R, S, P = b.shape
+    T, R, P, S = b.shape
     work = Workspace() if work is None else work
     real = np.ones((S, T), dtype=bool) if mask is None else mask
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        Z, Y, W = _recursions(b, start, trans, end, None if mask is None else ~real, work)
-        alpha, beta = Y[:, 0].transpose(1, 2, 0, 3), Z[::-1, 1].transpose(1, 2, 0, 3)
-        gamma = np.multiply(alpha, beta, out=work.get("gamma", (R, S, T, P)))
-        norm = gamma.sum(axis=-1)
-        gamma /= norm[..., None]
+        Z, Y, sums = _recursions(b, start, trans, end, None if mask is None else ~real, work)
+        # alpha_t beta_t, time-major (contiguous: 3x faster than a product in restart-major
+        # order; into the forward half of Z, spent), then restart-major
+        prod = np.multiply(Y[:, 0], Z[::-1, 1], out=Z[:, 0])
+        gamma = work.get("gamma", (R, P, T, S))
+        np.copyto(gamma, prod.transpose(1, 2, 0, 3))
+        norm = _state_sums(gamma.reshape(R, P, -1), work.get("norm", (R, T * S)))
+        gamma /= norm.reshape(R, 1, T, S)
         # xi_t(i, j) = alpha_t(i) A_ij V_{t+1}(j) / K_t, K_t = norm_t times the normaliser of
         # beta_t, summed over t and the sequences by one product per restart
-        c, w = W[:, 0, ..., P], W[::-1, 1, ..., P]  # (T-1, R, S): sums of alpha_t, V_{t+1}
-        coef = real[:, 1:] / (norm[..., :-1] * w.transpose(1, 2, 0))  # (R, S, T-1)
-        left = work.get("left", (R, T - 1, S, P))
-        np.multiply(Y[:-1, 0].transpose(1, 0, 2, 3), coef.transpose(0, 2, 1)[..., None], out=left)
-        right = work.get("right", (R, T - 1, S, P))
-        np.copyto(right, Y[: T - 1][::-1, 1].transpose(1, 0, 2, 3))  # V_{t+1}, t = 0..T-2
-        xi_sum = left.reshape(R, -1, P).transpose(0, 2, 1) @ right.reshape(R, -1, P)
-        xi_sum *= trans
-        steps = np.where(real[:, 1:].T[:, None], np.log(c), 0.0).sum(axis=0)
+        c, w = sums[:, 0], sums[::-1, 1]  # (T-1, R, S): sums of alpha_t, V_{t+1}
+        norm = norm.reshape(R, T, S)
+        coef = np.divide(real[:, 1:].T[:, None], norm[:, :-1].transpose(1, 0, 2) * w)
         lengths = real.sum(axis=1)
-        last = Y[lengths - 1, 0, :, np.arange(S)]  # (S, R, P): alpha at each sequence's end
-        loglik = steps + shift + np.log((last * end).sum(axis=-1)).T
-        small = ((c < _TINY) | (w < _TINY)) & real[:, 1:].T[:, None]
-        lost = small.any(axis=(0, 2)) | ((norm < _TINY) & real).any(axis=(1, 2))
+        last = Y[lengths - 1, 0, :, :, np.arange(S)]  # (S, R, P): alpha at each sequence's end
+        # alpha_t coef_t, time-major (in place: alpha is spent), then restart-major
+        np.multiply(Y[:-1, 0], coef[:, :, None], out=Y[:-1, 0])
+        left = work.get("left", (R, P, T - 1, S))
+        np.copyto(left, Y[:-1, 0].transpose(1, 2, 0, 3))
+        right = work.get("right", (R, P, T - 1, S))
+        np.copyto(right, Y[: T - 1][::-1, 1].transpose(1, 2, 0, 3))  # V_{t+1}, t = 0..T-2
+        xi_sum = left.reshape(R, P, -1) @ right.reshape(R, P, -1).transpose(0, 2, 1)
+        xi_sum *= trans
+        logc = np.log(c)
+        small = (c < _TINY) | (w < _TINY)
+        low = norm < _TINY
+        if mask is not None:  # only the real steps count
+            np.copyto(logc, 0.0, where=~real[:, 1:].T[:, None])
+            small &= real[:, 1:].T[:, None]
+            low &= real.T
+        loglik = logc.sum(axis=0) + shift + np.log((last * end).sum(axis=-1)).T
+        lost = small.any(axis=(0, 2)) | low.any(axis=(1, 2))
         ok = ~lost & np.isfinite(loglik).all(axis=1)
         ok &= np.isfinite(xi_sum).all(axis=(1, 2))
     return gamma, xi_sum, loglik, ok
+
+
+def _state_sums(a: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``a`` (R, P, K) summed over its states into ``out`` (R, K), state after state (one order
+    of the sums whatever the shape: a restart's numbers alone and in a batch)."""
+    np.copyto(out, a[:, 0])
+    for i in range(1, a.shape[1]):
+        out += a[:, i]
+    return out
 
 
 def _recursions(
@@ -231,63 +260,87 @@ def _recursions(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Both rescaled recursions in one loop, the backward one in reversed time.
 
-    With ``[A | 1]`` and ``[A^T | 1]``, one step of either direction is ``Y = Z b``, ``W = Y
-    [M | 1]``, ``Z' = W[:P] / W[P]``: forward, ``Z`` the predicted variable
-    (``alpha_{t-1} A`` over the sum of ``alpha_{t-1}``, ``start`` at t = 0) and ``Y =
-    alpha_t``; backward, ``Z = beta_{t+1}``, ``Y = V_{t+1} = b_{t+1} beta_{t+1}`` and ``Z' =
-    beta_t``. Returns ``Z``, ``Y`` (T, 2, R, S, P) and ``W`` (T-1, 2, R, S, P+1), index k
-    holding step k of the forward and step T-1-k of the backward recursion. Past a
-    sequence's end (``pad``, (S, T)) the backward variable is ``end``; the forward one runs on
-    (through emissions of 1) and is not used there.
+    The states come before the sequences (a step's variables are one (P, S) block per
+    restart and direction). With ``M = [A^T; J]`` forward and ``[A; J]`` backward (``J`` a
+    P x P block of ones: every row below P holds the sum), one step of either direction is
+    ``Y = Z b``, ``W = M Y``, ``Z' = W[:P] / W[P:]`` (an elementwise division of two
+    contiguous blocks): forward, ``Z`` the predicted variable (``alpha_{t-1} A`` over the sum
+    of ``alpha_{t-1}``, ``start`` at t = 0) and ``Y = alpha_t``; backward, ``Z = beta_{t+1}``,
+    ``Y = V_{t+1} = b_{t+1} beta_{t+1}`` and ``Z' = beta_t``. Returns ``Z``, ``Y``
+    (T, 2, R, P, S) and the sums ``W[P]`` (T-1, 2, R, S), index k holding step k of the
+    forward and step T-1-k of the backward recursion. Past a sequence's end (``pad``,
+    (S, T)) the backward variable is ``end``; the forward one runs on (through emissions of
+    1) and is not used there.
     """
-    T, R, S, P = b.shape
-    M = np.ones((2, R, P, P + 1))
-    M[0, :, :, :P] = trans
-    M[1, :, :, :P] = trans.transpose(0, 2, 1)
-    b2 = work.get("b2", (T, 2, R, S, P))
-    b2[:, 0] = b
-    b2[:, 1] = b[::-1]
-    Z, Y = work.get("Z", (T, 2, R, S, P)), work.get("Y", (T, 2, R, S, P))
-    W = work.get("W", (T - 1, 2, R, S, P + 1))
-    Z[0, 0], Z[0, 1] = start[:, None, :], end[:, None, :]
-    ends = end[:, None, :]
-    for k in range(T - 1):
-        np.multiply(Z[k], b2[k], out=Y[k])
-        np.matmul(Y[k], M, out=W[k])
-        np.divide(W[k, ..., :P], W[k, ..., P:], out=Z[k + 1])
+    T, R, P, S = b.shape
+    M = np.ones((2, R, 2 * P, P))
+    M[0, :, :P] = trans.transpose(0, 2, 1)
+    M[1, :, :P] = trans
+    Z, Y = work.get("Z", (T, 2, R, P, S)), work.get("Y", (T, 2, R, P, S))
+    W, sums = work.get("W", (2, R, 2 * P, S)), work.get("sums", (T - 1, 2, R, S))
+    above, below, total = W[:, :, :P], W[:, :, P:], W[:, :, P]  # one step's, in cache
+    Z[0, 0], Z[0, 1] = start[..., None], end[..., None]
+    ends = end[..., None]
+    for k, (z, e, y, z_next, s) in enumerate(zip(Z[:-1], b, Y, Z[1:], sums, strict=False)):
+        np.multiply(z[0], e, out=y[0])  # (two products: b is not kept in reversed time)
+        np.multiply(z[1], b[T - 1 - k], out=y[1])
+        np.matmul(M, y, out=W)
+        np.divide(above, below, out=z_next)
+        np.copyto(s, total)
         if pad is not None and pad[:, T - 1 - k].any():  # beta_t = end past the end
-            np.copyto(Z[k + 1, 1], ends, where=pad[:, T - 1 - k, None])
-    np.multiply(Z[T - 1], b2[T - 1], out=Y[T - 1])
-    return Z, Y, W
+            np.copyto(z_next[1], ends, where=pad[:, T - 1 - k])
+    np.multiply(Z[T - 1, 0], b[T - 1], out=Y[T - 1, 0])
+    np.multiply(Z[T - 1, 1], b[0], out=Y[T - 1, 1])
+    return Z, Y, sums
 
 
 def rescaled_rows(
-    logb: np.ndarray, lengths: np.ndarray, mask: np.ndarray | None, work: Workspace | None = None
+    logb: np.ndarray,
+    lengths: np.ndarray,
+    mask: np.ndarray | None,
+    work: Workspace | None = None,
+    n_states: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Log emissions (R, P, N) of the rows, sequence after sequence, as
-    :func:`scaled_posteriors` takes them: ``exp(logb - m)`` time-major (T, R, S, P), 1 at a
-    padded step, and ``shift`` (R, S), the sum of ``m`` (the largest log emission of each
-    row) over each sequence."""
+    """Log emissions (R, P, N) of the rows, time step after time step (the sequences' rows
+    of step t in order, those of the sequences still running), as :func:`scaled_posteriors`
+    takes them: ``exp(logb - m)`` time-major (T, R, P, S), 1 at a padded step, and ``shift``
+    (R, S), the sum of ``m`` (the largest log emission of each row) over each sequence. With
+    ``n_states`` (R,), restart r's states from ``n_states[r]`` on are padding (log emissions
+    -inf): their 0 is written, not taken through the exponential (whose path for -inf is 2.5x
+    slower)."""
     R, P, N = logb.shape
     work = Workspace() if work is None else work
-    m = np.maximum(np.max(logb, axis=1), _LOWEST)  # (R, N)
-    rows = work.get("rows", (R, P, N))
-    np.exp(np.subtract(logb, m[:, None, :], out=rows), out=rows)
     S = len(lengths)
     T = N // S if mask is None else mask.shape[1]
+    m = np.maximum(np.max(logb, axis=1), _LOWEST)  # (R, N)
+    rows = np.subtract(logb, m[:, None, :], out=work.get("rows", (R, P, N)))
+    _exp(rows, n_states)  # contiguous: faster than into the time-major layout
     if mask is None:
-        full = rows.reshape(R, P, S, T)
-        shift = m.reshape(R, S, T).sum(axis=-1)
+        full = rows.reshape(R, P, T, S)
+        shift = m.reshape(R, T, S).sum(axis=1)
     else:
-        full = work.get("full", (R, P, S, T))
+        full = work.get("full", (R, P, T, S))
         full.fill(1.0)
-        full[:, :, mask] = rows
-        spread = np.zeros((R, S, T))
-        spread[:, mask] = m
-        shift = spread.sum(axis=-1)
-    b = work.get("b", (T, R, S, P))
-    np.copyto(b, full.transpose(3, 0, 2, 1))
+        full[:, :, mask.T] = rows
+        spread = np.zeros((R, T, S))
+        spread[:, mask.T] = m
+        shift = spread.sum(axis=1)
+    b = work.get("b", (T, R, P, S))
+    np.copyto(b, full.transpose(2, 0, 1, 3))
     return b, shift
+
+
+def _exp(rows: np.ndarray, n_states: np.ndarray | None) -> None:
+    """``exp`` in place of ``rows`` (R, P, ...), 0 for the padding states (``n_states``) of
+    each run of restarts with one state count."""
+    if n_states is None:
+        np.exp(rows, out=rows)
+        return
+    cuts = np.r_[0, np.flatnonzero(np.diff(n_states)) + 1, len(n_states)]
+    for lo, hi in zip(cuts[:-1], cuts[1:], strict=True):
+        n = n_states[lo]
+        np.exp(rows[lo:hi, :n], out=rows[lo:hi, :n])
+        rows[lo:hi, n:] = 0.0
 
 
 def diag_log_emissions(
@@ -300,7 +353,7 @@ def diag_log_emissions(
     and ``mu^2`` terms: no cancellation), each restart's squares one (n, D, N) array that
     stays in cache, summed over the features by one matrix product per state.
     """
-    D, N = X_T.shape
+    N = X_T.shape[1]
     R, P, _ = means.shape
     inv = 1.0 / var
     maha = np.zeros((R, P, 1, N))
@@ -309,8 +362,16 @@ def diag_log_emissions(
         diff = X_T - means[r, :n, :, None]
         np.multiply(diff, diff, out=diff)
         np.matmul(inv[r, :n, None, :], diff, out=maha[r, :n])
-    logdet = np.log(var).sum(axis=-1)
-    logb = -0.5 * (D * _LOG_2PI + logdet[..., None] + maha[:, :, 0])
+    return _log_densities(maha, var, n_states)
+
+
+def _log_densities(maha: np.ndarray, var: np.ndarray, n_states: np.ndarray) -> np.ndarray:
+    """The log densities (R, P, N), ``-0.5 (D log 2 pi + log det + maha)``, in place of the
+    Mahalanobis terms ``maha`` (R, P, 1, N)."""
+    P, D = var.shape[1:]
+    logb = maha[:, :, 0]
+    logb += (D * _LOG_2PI + np.log(var).sum(axis=-1))[..., None]
+    logb *= -0.5
     logb[np.arange(P)[None, :] >= n_states[:, None]] = -np.inf
     return logb
 
@@ -318,29 +379,39 @@ def diag_log_emissions(
 def diag_m_step(
     X: np.ndarray,
     X_T: np.ndarray,
-    g: np.ndarray,
+    g_T: np.ndarray,
     means: np.ndarray,
     var: np.ndarray,
     n_states: np.ndarray,
     reg_covar: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Diagonal means and variances of R restarts from the state posteriors ``g`` (R, N, P)
+    out: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Diagonal means and variances of R restarts from the state posteriors ``g_T`` (R, P, N)
     of the rows ``X`` (N, D) (``X_T``, its transpose, contiguous): the mean, then the spread
     about it, ``sum_N g (x - mu)^2`` (exact, as :func:`diag_log_emissions`). A state with no
-    posterior mass (every padding state) keeps ``means`` and ``var`` (R, P, D)."""
-    weights = g.sum(axis=1)  # (R, P)
+    posterior mass (every padding state) keeps ``means`` and ``var`` (R, P, D).
+
+    The third output is :func:`diag_log_emissions` of the new parameters, the same numbers,
+    from the squares the spread was summed from (while they are in cache); ``out`` (R, P, 1,
+    N), if given, is where it is computed (its view (R, P, N) is returned).
+    """
+    weights = g_T.sum(axis=-1)  # (R, P)
     keep = (weights >= 1e-10)[..., None]
     w = np.where(keep, weights[..., None], 1.0)
-    g_T = np.ascontiguousarray(g.transpose(0, 2, 1))  # (R, P, N)
     mu = np.where(keep, (g_T @ X) / w, means)
-    spread = np.zeros((*mu.shape, 1))
+    new_var = var.copy()
+    spread = np.zeros((mu.shape[1], mu.shape[2], 1))
+    maha = np.empty((*mu.shape[:2], 1, X_T.shape[1])) if out is None else out
     for r in range(len(mu)):
         n = n_states[r]
+        maha[r, n:] = 0.0
         diff = X_T - mu[r, :n, :, None]
         np.multiply(diff, diff, out=diff)
-        np.matmul(diff, g_T[r, :n, :, None], out=spread[r, :n])
-    new_var = spread[..., 0] / w + reg_covar[:, None, None]
-    return mu, np.where(keep, new_var, var)
+        np.matmul(diff, g_T[r, :n, :, None], out=spread[:n])
+        v = spread[:n, :, 0] / w[r, :n] + reg_covar[r]
+        new_var[r, :n] = np.where(keep[r, :n], v, var[r, :n])
+        np.matmul((1.0 / new_var[r, :n])[:, None, :], diff, out=maha[r, :n])
+    return mu, new_var, _log_densities(maha, new_var, n_states)
 
 
 def transitions_m_step(
@@ -399,3 +470,48 @@ def log_posteriors(
         xi_sum = np.zeros((n, n))
     last = gamma[np.arange(S), mask.sum(axis=1) - 1]
     return gamma[mask], gamma[:, 0], last, xi_sum
+
+
+def kmeans(X: np.ndarray, n: int, rng: np.random.Generator, n_iter: int = 10) -> np.ndarray:
+    """The centres of scipy's ``kmeans2(X, n, iter=n_iter, minit="++", seed=rng)``, the same
+    numbers: its k-means++ seeding (the same draws from ``rng``) and its own distance and mean
+    kernels (``scipy.cluster._vq``), without its per-call checks and array-namespace dispatch
+    (a third of its time on keyframe data), and without the iterations after the labels stop
+    changing (they repeat the same centres). ``X`` (N, D) is finite with at least ``n``
+    distinct rows; a cluster that loses all its points keeps its centre."""
+    X = np.ascontiguousarray(X, dtype=np.float64)
+    if _vq is None:  # pragma: no cover
+        from scipy.cluster.vq import kmeans2
+
+        return kmeans2(X, n, iter=n_iter, minit="++", seed=rng)[0]
+    code = np.empty((n, X.shape[1]))
+    for i in range(n):
+        if i == 0:
+            pick = rng.integers(len(X))
+        else:
+            d2 = cdist(code[:i], X, metric="sqeuclidean").min(axis=0)
+            with np.errstate(divide="ignore", invalid="ignore"):  # all 0 (underflow): as scipy
+                pick = int(np.searchsorted((d2 / d2.sum()).cumsum(), rng.uniform()))
+        code[i] = X[pick]
+    labels = None
+    for _ in range(n_iter):
+        again = _vq.vq(X, code)[0]
+        if labels is not None and np.array_equal(again, labels):
+            break  # the same labels give the same centres: every later iteration repeats
+        labels = again
+        new, members = _vq.update_cluster_means(X, labels, n)
+        new[~members] = code[~members]
+        code = new
+    return code
+
+
+def scatter(pts: np.ndarray) -> np.ndarray:
+    """``np.cov(pts, rowvar=False, bias=True)`` (d, d) of the rows ``pts`` (m, d), m > 1, a
+    fresh C-contiguous array (overwritten): its operations in its order (the same product of
+    the centred points with their transpose), without its argument handling (a few hundred
+    calls per BIC search)."""
+    X = pts.T
+    X -= X.mean(axis=1)[:, None]
+    c = np.dot(X, X.T)
+    c *= np.true_divide(1, X.shape[1])
+    return c

@@ -42,11 +42,9 @@ import contextlib
 import logging
 import math
 import os
-import warnings
 from collections.abc import Iterable, Iterator, Sequence
 
 import numpy as np
-from scipy.cluster.vq import kmeans2
 
 from keyframe_lfd import _hmm_kernels as _kernels
 from keyframe_lfd._hmm_kernels import (  # logsumexp: this module's, moved there
@@ -175,11 +173,8 @@ def _kmeans(X: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
         distinct = np.unique(X, axis=0)
         extra = distinct[rng.integers(len(distinct), size=n - len(distinct))]
         return np.concatenate([distinct, extra])
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # "One of the clusters is empty": its centre is kept
-        # X is finite (missing entries were filled, infinities refused): skip scipy's checks
-        centres, _ = kmeans2(X, n, iter=10, minit="++", seed=rng, check_finite=False)
-    return centres
+    # X is finite (missing entries were filled, infinities refused): scipy's numbers, lean
+    return _kernels.kmeans(X, n, rng)
 
 
 def _n_distinct_rows(X: np.ndarray, enough: int) -> int:
@@ -672,30 +667,28 @@ class GaussianHMM:
             c = _kmeans(X, n, rng)
             labels = np.argmin(((X[:, None, :] - c[None]) ** 2).sum(-1), axis=1)
         global_var = X.var(axis=0) + self.reg_covar
+        share, loading = 0.5 * np.diag(global_var) / n, self.reg_covar * np.eye(d)
         covars = np.empty((n, d, d))
         for k in range(n):
             pts = X[labels == k]
             if len(pts) > 1:
-                cov = np.cov(pts, rowvar=False, bias=True).reshape(d, d)
+                cov = _kernels.scatter(pts)  # np.cov(pts, rowvar=False, bias=True)
                 if self.covariance_type == "diag":
                     cov = np.diag(np.diag(cov))
                 # blend with a share of the global spread: a cluster of fewer than D points
                 # would otherwise start near-singular and dominate the first E-step
-                covars[k] = 0.5 * cov + 0.5 * np.diag(global_var) / n
+                covars[k] = 0.5 * cov + share
             else:
                 covars[k] = np.diag(global_var)
-            covars[k] += self.reg_covar * np.eye(d)
-        # start, end, transitions from the hard assignment, add-one smoothed
-        start = np.ones(n)
-        end = np.ones(n)
-        trans = np.ones((n, n))
-        offset = 0
-        for s in seqs:
-            lab = labels[offset : offset + len(s)]
-            offset += len(s)
-            start[lab[0]] += 1
-            end[lab[-1]] += 1
-            np.add.at(trans, (lab[:-1], lab[1:]), 1)
+            covars[k] += loading
+        # start, end, transitions from the hard assignment, add-one smoothed (counts: exact)
+        lasts = np.cumsum([len(s) for s in seqs]) - 1
+        start = 1.0 + np.bincount(labels[np.r_[0, lasts[:-1] + 1]], minlength=n)
+        end = 1.0 + np.bincount(labels[lasts], minlength=n)
+        within = np.ones(len(labels) - 1, dtype=bool)
+        within[lasts[:-1]] = False  # the step from one sequence's end to the next one's start
+        pairs = labels[:-1][within] * n + labels[1:][within]
+        trans = 1.0 + np.bincount(pairs, minlength=n * n).reshape(n, n)
         if self.topology == "left-right":  # zeros that Baum-Welch keeps
             trans = np.triu(trans)
         self.means_ = c
@@ -1003,7 +996,13 @@ class _Restarts:
     def __init__(self, jobs: list, seqs: list[np.ndarray], data: _Data, P: int) -> None:
         self.models, self.data, self.P = [m for m, _ in jobs], data, P
         R, D = len(jobs), data.X.shape[1]
-        self.X_T = np.ascontiguousarray(data.X.T)
+        # the kernels' rows run time step after time step: row k is data.X's row order[k]
+        index = np.zeros(data.mask.shape, dtype=np.intp)
+        index[data.mask] = np.arange(len(data.X))
+        self.order = index.T[data.mask.T]
+        self.at = np.argsort(self.order)  # where data.X's rows are
+        self.X = data.X[self.order]
+        self.X_T = np.ascontiguousarray(self.X.T)
         self.n = np.array([m.n_states for m in self.models])
         self.fast = np.array([m.covariance_type == "diag" and data.complete for m in self.models])
         self.reg = np.array([m.reg_covar for m in self.models])
@@ -1013,9 +1012,9 @@ class _Restarts:
             model._init_params(data.X, seqs, rng)
             self._store(r, model)
         ends = np.cumsum(data.lengths)
-        self.firsts, self.lasts = ends - data.lengths, ends - 1
+        self.ends = self.at[ends - data.lengths], self.at[ends - 1]  # first and last rows
         self.padded = None if data.lengths.min() == data.mask.shape[1] else data.mask
-        self.work = _kernels.Workspace()
+        self.work, self.emitted = _kernels.Workspace(), None  # emitted: see _e_step
 
     def _store(self, r: int, model: GaussianHMM) -> None:
         n = model.n_states
@@ -1074,64 +1073,55 @@ class _Restarts:
         ]
 
     def _e_step(self, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Log-likelihoods (R, S), state posteriors of the rows (R, N, P) and summed transition
+        """Log-likelihoods (R, S), state posteriors of the rows (R, P, N) and summed transition
         posteriors (R, P, P) of the restarts ``active``; one whose rescaled numbers are lost
         is redone in log space (:func:`_log_space_e_step`)."""
-        data, fast = self.data, self.fast[active]
-        logb = self.work.get("logb", (len(active), self.P, len(data.X)))
-        logb.fill(-np.inf)
-        if fast.any():
-            rs = active[fast]
-            logb[fast] = _kernels.diag_log_emissions(
-                self.X_T, self.means[rs], self.var[rs], self.n[rs]
-            )
-        for j in np.flatnonzero(~fast):
-            r = active[j]
-            self.models[r].__dict__.update(self._params(r))
-            logb[j, : self.n[r]] = self.models[r]._log_emission(data.X).T
-        b, shift = _kernels.rescaled_rows(logb, data.lengths, self.padded, self.work)
-        gamma, xi, ll, ok = _kernels.scaled_posteriors(
-            b,
-            shift,
-            self.start[active],
-            self.trans[active],
-            self.end[active],
-            self.padded,
-            self.work,
-        )
-        g = gamma.reshape(len(active), -1, self.P) if self.padded is None else gamma[:, data.mask]
+        data, fast, work = self.data, self.fast[active], self.work
+        rs, logb = active[fast], self.emitted  # the M-step's emissions of the diagonal ones
+        if logb is None and rs.size:  # the first E-step
+            logb = _kernels.diag_log_emissions(self.X_T, self.means[rs], self.var[rs], self.n[rs])
+        self.emitted = None
+        if not fast.all():  # the others' model by model, beside them
+            every = np.full((len(active), self.P, len(data.X)), -np.inf)
+            every[fast] = logb if rs.size else 0.0
+            for j in np.flatnonzero(~fast):
+                r = active[j]
+                self.models[r].__dict__.update(self._params(r))
+                every[j, : self.n[r]] = self.models[r]._log_emission(self.X).T
+            logb = every
+        b, shift = _kernels.rescaled_rows(logb, data.lengths, self.padded, work, self.n[active])
+        probs = self.start[active], self.trans[active], self.end[active]
+        gamma, xi, ll, ok = _kernels.scaled_posteriors(b, shift, *probs, self.padded, work)
+        g = gamma.reshape(*gamma.shape[:2], -1) if self.padded is None else gamma[:, :, data.mask.T]
         for j in np.flatnonzero(~ok):
             r, n = active[j], self.n[active[j]]
             ll[j], g_r, _, _, xi_r = _log_space_e_step(
-                self.models[r], self._params(r), logb[j, :n].T, data
+                self.models[r], self._params(r), logb[j, :n][:, self.at].T, data
             )
             g[j], xi[j] = 0.0, 0.0
-            g[j, :, :n], xi[j, :n, :n] = g_r, xi_r
+            g[j, :n], xi[j, :n, :n] = g_r[self.order].T, xi_r
         return ll, g, xi
 
     def _m_step(self, rows: np.ndarray, g: np.ndarray, xi: np.ndarray) -> None:
         """Re-estimate the parameters of the restarts ``rows`` from their E-step."""
-        first, last, fast = g[:, self.firsts], g[:, self.lasts], self.fast[rows]
+        # (R, S, P), contiguous: the start and end sums in their order of sequences
+        first, last = (np.ascontiguousarray(g[..., i].transpose(0, 2, 1)) for i in self.ends)
+        fast = self.fast[rows]
         start, end, trans = _kernels.transitions_m_step(first, last, xi, self.trans[rows])
         self.start[rows], self.end[rows], self.trans[rows] = start, end, trans
         if fast.any():
             rs = rows[fast]
-            self.means[rs], self.var[rs] = _kernels.diag_m_step(
-                self.data.X,
-                self.X_T,
-                g[fast],
-                self.means[rs],
-                self.var[rs],
-                self.n[rs],
-                self.reg[rs],
+            out = self.work.get("emitted", (len(rs), self.P, 1, len(self.X)))
+            state = self.means[rs], self.var[rs], self.n[rs], self.reg[rs]
+            self.means[rs], self.var[rs], self.emitted = _kernels.diag_m_step(
+                self.X, self.X_T, g[fast], *state, out
             )
         for j in np.flatnonzero(~fast):
             r, n = rows[j], self.n[rows[j]]
             model = self.models[r]
             model.__dict__.update(self._params(r))
-            model._m_step_from(
-                self.data, g[j, :, :n], first[j, :, :n], last[j, :, :n], xi[j, :n, :n]
-            )
+            g_r = g[j, :n].T[self.at]  # data.X's rows, in order
+            model._m_step_from(self.data, g_r, first[j, :, :n], last[j, :, :n], xi[j, :n, :n])
             self._store(r, model)
 
 

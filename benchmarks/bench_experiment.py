@@ -1,7 +1,7 @@
 """An experiment on 2 workers against 1, and its overhead against the work it cannot avoid.
 
-One small experiment (default: fig7's ``bad a=0.5 w=10`` variant, 2 seeds, 1 episode of 2
-iterations, 2 evaluations; ``--args`` to change it) is run twice in this process, into fresh
+One experiment (default: fig7's ``bad a=0.5 w=10`` variant, 2 seeds, at its published length:
+about 25 s of work per seed; ``--args`` to change it) is run twice in this process, into fresh
 folders: with ``--workers 1`` (the runs one after the other in this process) and with
 ``--workers 2`` (two spawned worker processes). Every execution (``SimEnv.execute``, the
 teacher's demonstrations included) and every fit (``ActionModel.learn``, ``GoalModel.learn``)
@@ -30,7 +30,7 @@ value (``scripts/compare_results.py``): the pool must not change what a run comp
 Usage::
 
     MUJOCO_GL=egl .venv/bin/python benchmarks/bench_experiment.py [--keep DIR] [--repeats 3]
-        [--args "fig7 --seeds 2 --episodes 1 --iterations 2 --n-eval 2 --only '^bad a=0.5 w=10$'"]
+        [--args "fig7 --seeds 2 --episodes 4 --only '^bad a=0.5 w=10$'"]
 """
 
 from __future__ import annotations
@@ -50,7 +50,10 @@ os.environ.setdefault("LP_NUM_THREADS", "0")  # as the command line sets it
 
 #: The file each process appends its timed calls to (set by main(), inherited by the workers).
 TIMES = "KEYFRAME_LFD_BENCH_TIMES"
-DEFAULT = "fig7 --seeds 2 --episodes 1 --iterations 2 --n-eval 2 --only '^bad a=0.5 w=10$'"
+#: A published experiment's runs, not a shortened one: with a few seconds of work per run the
+#: fixed costs (the figures, the workers' start) would be what is measured
+#: (docs/decisions/speed.md, "Two workers: one BLAS thread each").
+DEFAULT = "fig7 --seeds 2 --only '^bad a=0.5 w=10$'"
 
 
 _installed = False

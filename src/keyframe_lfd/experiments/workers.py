@@ -185,7 +185,15 @@ def _run_on_ray(
 
 def _worker_loop(conn: Any) -> None:
     """A pool worker: runs ``(spec, out_root, attempt)`` tasks from ``conn`` until it closes
-    or sends None, answering each with :func:`run_in_worker`'s result."""
+    or sends None, answering each with :func:`run_in_worker`'s result.
+
+    Its BLAS libraries run on one thread: the pool's processes are the parallelism, and
+    OpenBLAS's idle threads spin on the cores the other workers need (the same numbers:
+    ``benchmarks/bench_experiment.py`` compares the runs with those of one in-process worker).
+    """
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
     while True:
         try:
             task = conn.recv()

@@ -136,6 +136,22 @@ static void site_jacobian(const mjModel* m, const mjData* d, int site, int n, co
   }
 }
 
+/* J y (6) and J J^T + lam I (6 x 6, row-major) of a 6 x n Jacobian: the damped least-squares
+ * system that the impedance law's null-space projector and the IK step solve. */
+static void damped_normal(const double* jac, int n, const double* y, double lam, double* jy,
+                          double* jjt) {
+  for (int r = 0; r < 6; r++) {
+    double v = 0.0;
+    for (int i = 0; i < n; i++) v += jac[r * n + i] * y[i];
+    jy[r] = v;
+    for (int c = 0; c < 6; c++) {
+      double s = 0.0;
+      for (int i = 0; i < n; i++) s += jac[r * n + i] * jac[c * n + i];
+      jjt[r * 6 + c] = s + (r == c ? lam : 0.0);
+    }
+  }
+}
+
 /* The impedance law (ImpedanceController.compute) for the state in d and the target `des`:
  * des = [pos_des (3), quat_des (4), q_posture (n), qdot_des (n), qacc_des (n), twist_des (6)]. */
 static void impedance_torque(const mjModel* m, const mjData* d, const int* idx, const double* par,
@@ -173,16 +189,7 @@ static void impedance_torque(const mjModel* m, const mjData* d, const int* idx, 
     /* N y = y - J^T (J J^T + 1e-6 I)^-1 J y, y = k_n (q_n - q) - d_n qdot */
     double y[KL_MAXN], jy[6], z[6], jjt[36];
     for (int i = 0; i < n; i++) y[i] = kn * (q_post[i] - d->qpos[qadr[i]]) - dn * qd[i];
-    for (int r = 0; r < 6; r++) {
-      double v = 0.0;
-      for (int i = 0; i < n; i++) v += jac[r * n + i] * y[i];
-      jy[r] = v;
-      for (int c = 0; c < 6; c++) {
-        double s = 0.0;
-        for (int i = 0; i < n; i++) s += jac[r * n + i] * jac[c * n + i];
-        jjt[r * 6 + c] = s + (r == c ? 1e-6 : 0.0);
-      }
-    }
+    damped_normal(jac, n, y, 1e-6, jy, jjt);
     mju_cholFactor(jjt, 6, 0.0);
     mju_cholSolve(z, jjt, jy, 6);
     for (int i = 0; i < n; i++) {
@@ -395,16 +402,7 @@ static int ik_solve(const mjModel* m, mjData* d, const int* idx, const double* p
     mj_comPos(m, d);
     site_jacobian(m, d, site, n, dof, scratch, scratch + 3 * m->nv, jac);
     for (int i = 0; i < n; i++) y[i] = gain * (q_rest[i] - q[i]);
-    for (int r = 0; r < 6; r++) {
-      double v = 0.0;
-      for (int i = 0; i < n; i++) v += jac[r * n + i] * y[i];
-      jy[r] = v;
-      for (int c = 0; c < 6; c++) {
-        double s = 0.0;
-        for (int i = 0; i < n; i++) s += jac[r * n + i] * jac[c * n + i];
-        jjt[r * 6 + c] = s + (r == c ? lam2 : 0.0);
-      }
-    }
+    damped_normal(jac, n, y, lam2, jy, jjt);
     mju_cholFactor(jjt, 6, 0.0);
     mju_cholSolve(x, jjt, err, 6);
     mju_cholSolve(z, jjt, jy, 6);

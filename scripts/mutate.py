@@ -57,6 +57,9 @@ class Target:
 #: the modules whose numbers the published results rest on (issue: "Tests that catch")
 TARGETS: dict[str, Target] = {
     "hmm": Target("hmm.py", ("tests/test_hmm.py",)),
+    "hmm_kernels": Target(
+        "_hmm_kernels.py", ("tests/test_hmm.py",), why="Baum-Welch's batched kernels (issue 40)"
+    ),
     "paths": Target("paths.py", ("tests/test_paths.py",)),
     "trajectory": Target("trajectory.py", ("tests/test_trajectory.py",)),
     "models": Target("models.py", ("tests/test_models.py",)),

@@ -1890,6 +1890,37 @@ def test_batched_diagonal_m_step_is_each_states_weighted_mean_and_spread():
             assert_allclose(v[r, i], spread, rtol=1e-12)
 
 
+def test_batched_diagonal_m_step_re_estimates_a_state_whose_mass_is_at_the_threshold():
+    """A state with posterior mass 1e-10 is re-estimated, as GaussianHMM's model-by-model
+    M-step re-estimates it (``weights >= 1e-10``): its mean is the one row it holds."""
+    X = np.arange(10.0).reshape(5, 2)
+    g = np.zeros((1, 5, 2))
+    g[0, :, 0] = 1.0
+    g[0, 3, 1] = 1e-10  # state 1: all of its mass, exactly the threshold, on row 3
+    means, var = np.full((1, 2, 2), 7.0), np.ones((1, 2, 2))
+    X_T, g_T = np.ascontiguousarray(X.T), np.ascontiguousarray(g.transpose(0, 2, 1))
+    mu, v, _ = _kernels.diag_m_step(X, X_T, g_T, means, var, np.array([2]), np.array([1e-3]))
+    assert_allclose(mu[0, 1], X[3], rtol=1e-12)
+    assert_allclose(v[0, 1], [1e-3, 1e-3], rtol=1e-9)
+
+
+def test_log_space_posteriors_of_one_step_sequences_count_no_transition():
+    """The log-space fallback on sequences of one step: no transition to count (zeros of the
+    states' shape), each step's posterior normalised, the first step the last."""
+    from scipy.special import logsumexp
+
+    rng = np.random.default_rng(8)
+    la, lb = rng.normal(size=(4, 1, 3)), np.zeros((4, 1, 3))
+    ll = logsumexp(la[:, 0] + lb[:, 0], axis=1)
+    mask = np.ones((4, 1), dtype=bool)
+    g, first, last, xi = _kernels.log_posteriors(
+        la, lb, ll, rng.normal(size=(4, 1, 3)), np.log(np.full((3, 3), 1 / 3)), mask
+    )
+    assert_array_equal(xi, np.zeros((3, 3)))
+    assert_allclose(g.sum(axis=1), 1.0, rtol=1e-12)
+    assert_array_equal(first, last)
+
+
 def test_batched_transition_m_step_normalises_counts_and_keeps_empty_rows():
     rng = np.random.default_rng(7)
     first, last = rng.dirichlet(np.ones(3), (2, 5)), rng.dirichlet(np.ones(3), (2, 5))

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from . import _kernel
+
 __all__ = ["IKResult", "IKSolver", "pose_error", "solve"]
 
 try:  # the LAPACK routine np.linalg.solve calls, without its checks (a third of its cost)
@@ -254,8 +256,6 @@ class IKSolver:
         last : IKResult
             The last solve (the failed one when ``n_ok < T``).
         """
-        from . import _kernel  # the kernel's loader imports nothing of this package
-
         poses = np.asarray(poses, dtype=float)
         if self.compiled:
             q, k, pe, re = _kernel.ik_path(self, poses, q_init)

@@ -401,6 +401,7 @@ def test_the_smallest_budget_and_no_evaluation_are_accepted():
         "n_rollouts": 1,
         "n_eval": 0,
         "options": {"a": 1},
+        "evaluation": "mean",
     }
     assert BaselineConfig("CMA-ES").to_dict()["method"] == "cma-es"
 
@@ -788,3 +789,72 @@ def test_a_search_named_in_capitals_resumes_from_its_own_folder(push_goal, push_
     run_baseline(push_goal, push_action, PushEnv(), cfg, rng=1, out_dir=tmp_path)
     state = resume_state(tmp_path, BaselineConfig("CMA-ES", n_updates=1, n_rollouts=2, n_eval=1))
     assert state.config == cfg
+
+
+# ---------------------------------------------------------------------------------------------
+# both evaluations: the search distribution's samples, then its mean
+# ---------------------------------------------------------------------------------------------
+
+
+def test_search_samples_have_the_distributions_moments():
+    from keyframe_lfd.baselines.loop import search_samples
+
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(3, 3))
+    cov = A @ A.T + 0.1 * np.eye(3)
+    mean = np.array([1.0, -2.0, 0.5])
+    X = search_samples(mean, cov, 200_000, np.random.default_rng(1))
+    assert X.shape == (200_000, 3)
+    assert_allclose(X.mean(axis=0), mean, atol=0.02)
+    assert_allclose(np.cov(X.T), cov, rtol=0.02, atol=0.01)
+    # a covariance singular up to rounding (an eigenvalue of -1e-18): no spread along it
+    u = np.array([1.0, 1.0, 0.0]) / np.sqrt(2)
+    flat = np.eye(3) - np.outer(u, u) - 1e-18 * np.outer(u, u)
+    Y = search_samples(np.zeros(3), flat, 1000, np.random.default_rng(2))
+    assert np.all(np.isfinite(Y))
+    assert_allclose(Y @ u, 0.0, atol=1e-6)  # sqrt of an eigenvalue at rounding, ~1e-8
+
+
+def test_both_evaluations_of_a_search_leave_its_rollouts_as_they_were(
+    push_goal, push_action, tmp_path
+):
+    def go(evaluation, name, **kw):
+        cfg = BaselineConfig("cma-es", n_updates=2, n_rollouts=3, n_eval=3, evaluation=evaluation)
+        out = tmp_path / name
+        result = run_baseline(
+            push_goal, push_action, PushEnv(), cfg, rng=4, out_dir=out, eval_rng=6, **kw
+        )
+        return result, read_log(out / "log.jsonl")
+
+    result, log = go("both", "both")
+    episodes = [r for r in log if r["type"] == "episode"]
+    assert len(episodes) == 3
+    for rec, mean in zip(episodes, result.means, strict=True):
+        deployed = result.start.keyframes(mean)
+        assert len(rec["evaluation"]) == len(rec["sample_evaluation"]) == 3
+        for ev in rec["evaluation"]:  # the mean, at new object poses
+            assert_allclose(ev["sample"], deployed)
+        assert len({tuple(ev["object_pose"]) for ev in rec["evaluation"]}) == 3
+        assert all(not np.allclose(ev["sample"], deployed) for ev in rec["sample_evaluation"])
+        for key, evs in (("mean", rec["evaluation"]), ("sample", rec["sample_evaluation"])):
+            assert rec[f"{key}_oracle_success_rate"] == pytest.approx(
+                sum(bool(ev["oracle"]) for ev in evs) / 3
+            )
+            assert rec[f"{key}_goal_acceptance_rate"] == pytest.approx(
+                sum(int(ev["g"]) for ev in evs) / 3
+            )
+        assert rec["oracle_success_rate"] == rec["mean_oracle_success_rate"]  # a search's own
+    _, mean_only = go("mean", "mean")
+    rollouts = lambda lg: [r["sample"] for r in lg if r["type"] == "iteration"]  # noqa: E731
+    assert rollouts(mean_only) == rollouts(log)  # the evaluations drew from their own generator
+
+    def stop(kind, rec):
+        if kind == "iteration" and rec["episode"] == 2 and rec["iteration"] == 1:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        go("both", "cut", progress=stop)
+    run_baseline(push_goal, None, PushEnv(), out_dir=tmp_path / "cut", resume=True)
+    assert read_log(tmp_path / "cut" / "log.jsonl") == log
+    with pytest.raises(ValueError, match="evaluation: expected 'mean' or 'both', got 'sample'"):
+        BaselineConfig(evaluation="sample")

@@ -472,7 +472,7 @@ def test_improve_method_power_is_the_baselines_power_run(tmp_path):
     assert main(argv) == 0
     argv = ["improve", "--method", "power", "--skill", "close-box", "--kind", "bad-robot"]
     argv += ["--robot-conditions", "--seed", "2", "--no-video", "--out", str(tmp_path / "i")]
-    assert main([*argv, *budget]) == 0
+    assert main([*argv, *budget, "--evaluation", "both"]) == 0  # as the experiment's are
     (experiment_run,) = (tmp_path / "x" / "runs").glob("*/seed_002")
     assert read_log(tmp_path / "i") == read_log(experiment_run)
     assert len(read_log(tmp_path / "i")) == 2 + 2  # two rollouts, the start and one update

@@ -252,8 +252,9 @@ def test_a_second_invocation_reuses_done_runs_and_says_so(tmp_path):
     assert _strip_times(again) == _strip_times(first)
     # the close-box verdicts by lid angle are in the report, one row per execution bin
     table = again["verdicts_by_outcome"]["close-box"]
-    # every monitored execution: the initial evaluation, one sample, the episode's evaluation
-    assert sum(r["n"] for r in table["rows"]) == 3 == again["recognition"]["close-box"]["n"]
+    # every monitored execution: the initial evaluations (a sample, the mean path), one sample,
+    # the episode's evaluations
+    assert sum(r["n"] for r in table["rows"]) == 5 == again["recognition"]["close-box"]["n"]
     assert (
         sum(r["oracle"] for r in table["rows"])
         == again["recognition"]["close-box"]["tp"] + (again["recognition"]["close-box"]["fn"])
@@ -291,7 +292,7 @@ def test_improve_seed_n_is_experiment_seed_n(tmp_path):
     argv = ["improve", "--skill", spec.skill, "--kind", spec.kind, "--seed", "3", "--no-video"]
     argv += ["--episodes", str(cfg.n_episodes), "--iterations", str(cfg.n_iterations)]
     argv += ["--n-eval", str(cfg.n_eval), "--alpha", str(cfg.alpha), "--window", str(cfg.window)]
-    argv += ["--out", str(tmp_path / "improve")]
+    argv += ["--evaluation", cfg.evaluation, "--out", str(tmp_path / "improve")]
     c = spec.conditions
     argv += ["--robot", c.robot, "--teacher-scale", str(c.teacher_scale)]
     argv += ["--self-filter"] * c.self_filter + ["--perceived-frame"] * c.perceived_frame
@@ -506,17 +507,19 @@ def test_baselines_variants_share_the_bad_models_and_budgets():
         assert mine["alg1"].conditions == cond
         alg1 = mine["alg1"].config
         assert (alg1["alpha"], alg1["window"], alg1["n_episodes"]) == (0.5, 10, n_updates)
-        assert alg1["evaluation"] == "mean"  # like the searches: the current mean is evaluated
+        assert alg1["evaluation"] == "both"  # like the searches: the mean and samples
         assert mine["alg1 failure-aware"].config == alg1
         assert (mine["alg1"].method, mine["alg1 failure-aware"].method) == ("alg1", "failure-aware")
         for m in ("cma-es", "pi-bb", "power", "cma-es clipped"):
             cfg = method_config(mine[m].method, **mine[m].config)
             assert isinstance(cfg, BaselineConfig) and cfg.method == m.split()[0]
             assert (cfg.n_updates, cfg.n_rollouts, cfg.n_eval) == (n_updates, 5, 10)
+            assert cfg.evaluation == "both"
             assert cfg.reward == ("clipped" if m.endswith("clipped") else "binary")
-    # the fig7 variant is fig7's own "bad a=0.5 w=10" run, evaluated by its mean path
+    # the fig7 variant is fig7's own "bad a=0.5 w=10" run, evaluated both ways as fig7's are
     fig7 = {v.name: v for v in EXPERIMENTS["fig7"]({})}["bad a=0.5 w=10"]
-    assert {**fig7.config, "adaptive": True, "evaluation": "mean"} == variants[0].config
+    assert {**fig7.config, "adaptive": True} == variants[0].config
+    assert fig7.config["evaluation"] == "both"
     # one seed, one set of demonstrations: every spec of a setting has the same skill, kind, seed
     runs = specs("baselines", variants[:6], [3])
     assert [isinstance(s.config, ImproveConfig) for s in runs] == [True] * 2 + [False] * 4

@@ -912,8 +912,77 @@ def test_mean_evaluation_executes_the_mean_path(goal_model, bad_demos, tmp_path)
             assert_allclose(ev["sample"], model.mean_keyframes())
         poses = {tuple(ev["object_pose"]) for ev in rec["evaluation"]}
         assert len(poses) == cfg.n_eval  # ... at new object poses
-    with pytest.raises(ValueError, match="evaluation: expected 'sample' or 'mean'"):
+    with pytest.raises(
+        ValueError, match=r"evaluation: expected one of \('sample', 'mean', 'both'\)"
+    ):
         ImproveConfig(evaluation="best")
+
+
+def test_both_evaluations_run_samples_then_the_mean_path(goal_model, bad_demos, tmp_path):
+    cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 2, "evaluation": "both"})
+    result = run(goal_model, bad_demos, config=cfg, out_dir=tmp_path, eval_rng=7)
+    episodes = [r for r in read_log(tmp_path / "log.jsonl") if r["type"] == "episode"]
+    models = ["action_initial", "action_episode_001", "action_episode_002"]
+    for rec, name, kept in zip(episodes, models, result.episodes, strict=True):
+        model = ActionModel.load(tmp_path / "models" / f"{name}.json")
+        samples, means = rec["evaluation"], rec["mean_evaluation"]
+        assert len(samples) == len(means) == cfg.n_eval
+        for ev in means:  # the mean path, at new object poses
+            assert_allclose(ev["sample"], model.mean_keyframes())
+        assert len({tuple(ev["object_pose"]) for ev in means}) == cfg.n_eval
+        # the samples are draws, not the mean path
+        assert all(not np.allclose(ev["sample"], model.mean_keyframes()) for ev in samples)
+        # each rate is the share of its own executions, counted here from the log
+        for key, evs in (("sample", samples), ("mean", means)):
+            oracle = sum(bool(ev["oracle"]) for ev in evs) / len(evs)
+            goal = sum(int(ev["g"]) for ev in evs) / len(evs)
+            assert rec[f"{key}_oracle_success_rate"] == pytest.approx(oracle)
+            assert rec[f"{key}_goal_acceptance_rate"] == pytest.approx(goal)
+        # the configured rate is the paper's, the samples'
+        assert rec["oracle_success_rate"] == rec["sample_oracle_success_rate"]
+        assert kept.mean_oracle_success_rate == rec["mean_oracle_success_rate"]
+
+
+def test_an_evaluation_rng_keeps_the_run_the_same_whatever_its_evaluation(
+    goal_model, bad_demos, tmp_path
+):
+    def iterations(evaluation, n_eval, eval_rng, name):
+        cfg = ImproveConfig(
+            **{**SMALL.to_dict(), "n_episodes": 2, "evaluation": evaluation, "n_eval": n_eval}
+        )
+        run(goal_model, bad_demos, config=cfg, out_dir=tmp_path / name, eval_rng=eval_rng)
+        log = read_log(tmp_path / name / "log.jsonl")
+        return [(r["sample"], r["object_pose"], r["g"]) for r in log if r["type"] == "iteration"]
+
+    reference = iterations("sample", 10, 3, "a")
+    assert iterations("both", 4, 3, "b") == reference  # the evaluations draw from their own
+    # without it the evaluations' draws move the run's (so the comparison above can fail)
+    assert iterations("sample", 10, None, "c") != iterations("both", 4, None, "d")
+
+
+def test_a_run_with_an_evaluation_rng_resumes_to_the_uninterrupted_run(
+    goal_model, bad_demos, tmp_path
+):
+    cfg = ImproveConfig(**{**SMALL.to_dict(), "n_episodes": 3, "evaluation": "both"})
+    run(goal_model, bad_demos, config=cfg, seed=2, out_dir=tmp_path / "reference", eval_rng=9)
+
+    class Interrupt(Exception):
+        pass
+
+    def stop(kind, rec):
+        if kind == "iteration" and rec["episode"] == 2 and rec["iteration"] == 3:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        run(
+            goal_model, bad_demos, config=cfg, seed=2, out_dir=tmp_path / "cut", eval_rng=9,
+            progress=stop,
+        )  # fmt: skip
+    action = ActionModel.load(tmp_path / "cut" / "models" / "action_initial.json")
+    self_improve(goal_model, action, None, PushEnv(), out_dir=tmp_path / "cut", resume=True)
+    assert read_log(tmp_path / "cut" / "log.jsonl") == read_log(
+        tmp_path / "reference" / "log.jsonl"
+    )
 
 
 # ------------------------------------------------------ keyframes of another layout (two frames)
@@ -1108,7 +1177,7 @@ def test_config_counts_are_positive_integers(name):
             "evaluation",
             ["sample", "mean"],
             ["best", "Mean", ""],
-            "evaluation: expected 'sample' or 'mean', got {!r}",
+            "evaluation: expected one of ('sample', 'mean', 'both'), got {!r}",
         ),
         (
             "tol_per_observation",
@@ -1147,6 +1216,10 @@ def test_an_episode_record_is_its_fields():
         "n_states": 4,
         "sample_acceptance_rate": 0.25,
         "mean_lambda": 1.2,
+        "sample_oracle_success_rate": None,
+        "sample_goal_acceptance_rate": None,
+        "mean_oracle_success_rate": None,
+        "mean_goal_acceptance_rate": None,
     }
 
 
@@ -1212,6 +1285,10 @@ def test_an_episode_record_counts_the_episodes_own_samples_by_hand():
         "n_states": 2,
         "sample_acceptance_rate": None,
         "mean_lambda": None,
+        "sample_oracle_success_rate": 0.5,
+        "sample_goal_acceptance_rate": 0.5,
+        "mean_oracle_success_rate": None,
+        "mean_goal_acceptance_rate": None,
     }
     state.G += [1, 0, 0]
     state.lambdas += [1.1, 1.2, 1.3]

@@ -71,11 +71,11 @@ def test_conditions_parse_and_refuse_what_they_do_not_know():
 # ------------------------------------------------------------------------------------------ seeds
 def test_seed_streams_are_the_seed_sequences_children():
     for seed in (0, 1, 7):
-        children = np.random.SeedSequence(seed).spawn(3)
+        children = np.random.SeedSequence(seed).spawn(4)
         for stream, child in zip(seed_streams(seed), children, strict=True):
             assert stream.random() == np.random.default_rng(child).random()
     draws = {seed: [g.random() for g in seed_streams(seed)] for seed in (0, 1)}
-    assert len(set(draws[0])) == 3  # three different streams of one seed
+    assert len(set(draws[0])) == 4  # four different streams of one seed
     assert not set(draws[0]) & set(draws[1])  # another seed, other streams
     with pytest.raises(ValueError, match="seed: expected an integer >= 0"):
         seed_streams(-1)
@@ -1059,8 +1059,9 @@ def method_calls(monkeypatch):
         seen["prepared"].append(fake_setup())
         return seen["prepared"][-1]
 
-    def method(*args, rng, out_dir, **kwargs):
-        seen["method"].append((args, {"draws": rng.random(3), "out_dir": out_dir, **kwargs}))
+    def method(*args, rng, out_dir, eval_rng, **kwargs):
+        draws = {"draws": rng.random(3), "eval_draws": eval_rng.random(3), "out_dir": out_dir}
+        seen["method"].append((args, {**draws, **kwargs}))
         if seen.get("stop"):
             raise Stop
         run.RunFolder(out_dir).write_summary({"done": True, "episodes": []})
@@ -1072,8 +1073,10 @@ def method_calls(monkeypatch):
     return seen
 
 
-def algorithm_draws(seed: int) -> np.ndarray:
-    return np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[1]).random(3)
+def algorithm_draws(seed: int, child: int = 1) -> np.ndarray:
+    """The first draws of a seed's stream (1: the algorithm's, 3: the evaluations'), computed by
+    numpy alone."""
+    return np.random.default_rng(np.random.SeedSequence(seed).spawn(4)[child]).random(3)
 
 
 @pytest.mark.parametrize("method", ["alg1", "cma-es"])
@@ -1123,6 +1126,7 @@ def test_a_new_run_gives_the_method_the_prepared_models_and_the_specs_metadata(
         spec.config,
     )
     assert_array_equal(kwargs.pop("draws"), algorithm_draws(6))
+    assert_array_equal(kwargs.pop("eval_draws"), algorithm_draws(6, child=3))
     progress = kwargs.pop("progress")
     assert kwargs == {"out_dir": tmp_path / "run", "resume": False, "metadata": spec.metadata()}
     progress("x", {})  # the callback given is the one the method calls

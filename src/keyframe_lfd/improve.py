@@ -22,7 +22,9 @@ contract is known here, never the simulator. Algorithm 1, as the paper lists it:
 sigma is :attr:`RunState.examples`. Where the paper is silent (:class:`ImproveConfig`): G starts
 alternating 0, 1 (the first r is 0.5 for an even ``window``, 0.4 for w = 5); ``forgetUserData``
 is true, for good, once ``k`` samples were accepted; after every episode ``n_eval`` executions at
-lambda = 1 evaluate the model (episode 0: the initial one) and never feed the training set;
+lambda = 1 (and/or of the mean path, ``evaluation``) evaluate the model (episode 0: the initial
+one) and never feed the training set; they draw from a generator of their own when given one
+(``eval_rng``), so that how a run is evaluated does not change what it does;
 ``stop_acceptance_rate`` may end the run early.
 
 With ``use_failures`` (the paper's future work, Sec. VI; off by default) every executed sample is
@@ -52,7 +54,11 @@ from keyframe_lfd.layout import POSE, KeyframeLayout
 from keyframe_lfd.models import TOL_PER_OBSERVATION, ActionModel, GoalModel
 from keyframe_lfd.runfolder import RunFolder, RunWriter
 
+#: How an episode's model can be evaluated (:attr:`ImproveConfig.evaluation`).
+EVALUATIONS = ("sample", "mean", "both")
+
 __all__ = [
+    "EVALUATIONS",
     "EpisodeRecord",
     "FailureModel",
     "ImproveConfig",
@@ -150,10 +156,12 @@ class ImproveConfig:
         paper's Algorithm 1.
     max_redraws : int
         With ``use_failures``: how many times a rejected sample is drawn again, >= 0.
-    evaluation : {"sample", "mean"}
-        How each episode's model is evaluated: ``n_eval`` samples at ``lambda = 1`` (the
-        paper's *sample* procedure; every figure), or ``n_eval`` executions of its mean path
-        (*optimalPath*) at new object poses, as the baselines evaluate their current mean.
+    evaluation : {"sample", "mean", "both"}
+        How each episode's model is evaluated, at new object poses: ``n_eval`` samples at
+        ``lambda = 1`` (the paper's procedure: "the average success over 5 executions" of a
+        model), ``n_eval`` executions of its mean path (*optimalPath*, what a user deploys, as
+        the baselines evaluate their current mean), or both, samples first
+        (:class:`EpisodeRecord`).
     tol_per_observation : float or None
         Baum-Welch convergence per observation for every model the run learns (the initial
         action and goal models, each relearning; :class:`keyframe_lfd.hmm.GaussianHMM`);
@@ -182,8 +190,8 @@ class ImproveConfig:
                 raise ValueError(f"{name}: expected a positive integer, got {v!r}")
         if int(self.n_eval) != self.n_eval or self.n_eval < 0:
             raise ValueError(f"n_eval: expected an integer >= 0, got {self.n_eval!r}")
-        if self.evaluation not in ("sample", "mean"):
-            raise ValueError(f"evaluation: expected 'sample' or 'mean', got {self.evaluation!r}")
+        if self.evaluation not in EVALUATIONS:
+            raise ValueError(f"evaluation: expected one of {EVALUATIONS}, got {self.evaluation!r}")
         if int(self.max_redraws) != self.max_redraws or self.max_redraws < 0:
             raise ValueError(f"max_redraws: expected an integer >= 0, got {self.max_redraws!r}")
         if self.tol_per_observation is not None and not self.tol_per_observation > 0:
@@ -204,6 +212,9 @@ class ImproveConfig:
 class EpisodeRecord:
     """What one episode produced (episode 0 is the evaluation of the initial model).
 
+    ``oracle_success_rate`` and ``goal_acceptance_rate`` are those of the configured evaluation
+    (the samples' with ``"sample"`` and ``"both"``, the mean path's with ``"mean"``); the
+    ``sample_*`` and ``mean_*`` fields are each evaluation's by name, None when it did not run.
     ``accepted_samples`` counts the accepted samples in the training set; ``mean_lambda``
     is the mean lambda of the episode's samples.
     """
@@ -217,9 +228,23 @@ class EpisodeRecord:
     n_states: int
     sample_acceptance_rate: float | None
     mean_lambda: float | None
+    sample_oracle_success_rate: float | None = None
+    sample_goal_acceptance_rate: float | None = None
+    mean_oracle_success_rate: float | None = None
+    mean_goal_acceptance_rate: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def rates(evaluation: Sequence[Attempt]) -> tuple[float | None, float | None]:
+    """``(oracle success rate, goal acceptance rate)`` of some executions: None for none (and
+    the oracle's None when an execution has no oracle)."""
+    if not evaluation:
+        return None, None
+    oracle = [a.oracle for a in evaluation]
+    oracle_rate = None if None in oracle else float(np.mean(oracle))
+    return oracle_rate, float(np.mean([a.g for a in evaluation]))
 
 
 @dataclass(frozen=True)
@@ -261,6 +286,7 @@ def self_improve(
     resume: bool = False,
     progress: Progress | None = None,
     metadata: dict[str, Any] | None = None,
+    eval_rng: np.random.Generator | int | None = None,
 ) -> ImproveResult:
     """Algorithm 1: improve ``action_model`` by sampling, executing and monitoring.
 
@@ -279,7 +305,7 @@ def self_improve(
         Defaults to ``ImproveConfig()``; when resuming, the saved config is used and a given
         ``config`` must equal it.
     rng : Generator or int
-        The single source of randomness of the run (sampling, object poses, relearning seeds);
+        The source of randomness of the run (sampling, object poses, relearning seeds);
         ignored when resuming (the saved generator state continues).
     out_dir : path, optional
         Run folder (:class:`keyframe_lfd.runfolder.RunFolder`); required for ``resume``.
@@ -291,6 +317,9 @@ def self_improve(
     metadata : dict, optional
         JSON-serialisable facts about the run (skill, seed, where the demonstrations came from),
         written into ``config.json`` and ``summary.json``.
+    eval_rng : Generator or int, optional
+        The evaluations' own randomness (their samples and object poses), so that the run does
+        the same whatever its evaluation; None: they draw from ``rng``. Ignored when resuming.
 
     Returns
     -------
@@ -305,7 +334,9 @@ def self_improve(
     if resume:
         state = resume_state(store, config)
     else:
-        state = RunState.start(action_model, user_demos, config or ImproveConfig(), rng, metadata)
+        state = RunState.start(
+            action_model, user_demos, config or ImproveConfig(), rng, metadata, eval_rng
+        )
         store.start(state, "improve", {"action_initial": action_model, "goal": goal_model})
     cfg = state.config
     if state.episode == 0:  # the initial model's evaluation is "episode 0"
@@ -425,17 +456,20 @@ def _end_episode(
     """Evaluate the episode's model (``n_eval`` executions of samples at lambda = 1, or of its
     mean path), record the episode, check the stopping condition and move on to the next."""
     cfg = state.config
-    if cfg.evaluation == "mean":
+    rng = state.rng if state.eval_rng is None else state.eval_rng
+    samples: list[Attempt] = []
+    means: list[Attempt] = []
+    if cfg.evaluation in ("sample", "both"):
+        samples = [attempt(state.action, goal_model, env, 1.0, rng) for _ in range(cfg.n_eval)]
+    if cfg.evaluation in ("mean", "both"):
         mean = state.action.mean_keyframes()
-        evaluation = [
-            execute_keyframes(mean, goal_model, env, state.rng) for _ in range(cfg.n_eval)
-        ]
-    else:
-        evaluation = [
-            attempt(state.action, goal_model, env, 1.0, state.rng) for _ in range(cfg.n_eval)
-        ]
-    rec = state.episode_record(evaluation)
-    store.log(state, {"type": "episode", **rec, "evaluation": [a.record() for a in evaluation]})
+        means = [execute_keyframes(mean, goal_model, env, rng) for _ in range(cfg.n_eval)]
+    rec = state.episode_record(samples, means)
+    primary = means if cfg.evaluation == "mean" else samples
+    line = {"type": "episode", **rec, "evaluation": [a.record() for a in primary]}
+    if cfg.evaluation == "both":
+        line["mean_evaluation"] = [a.record() for a in means]
+    store.log(state, line)
     store.save_model(state.action, f"action_episode_{state.episode:03d}")
     rate, goal = cfg.stop_acceptance_rate, rec["goal_acceptance_rate"]
     state.stopped_early = state.episode >= 1 and None not in (rate, goal) and goal >= rate
@@ -675,7 +709,7 @@ class RunState:
     ----------
     config : ImproveConfig
     rng : numpy.random.Generator
-        The run's one source of randomness.
+        The run's source of randomness (and its evaluations' without ``eval_rng``).
     G : list of int
         Monitoring results, the ``window`` initial entries first (Alg. 1, line 2).
     examples : list of array, each shape (m, D)
@@ -701,6 +735,8 @@ class RunState:
         failed ones included); empty otherwise.
     metadata : dict
     done, stopped_early : bool
+    eval_rng : numpy.random.Generator or None
+        The evaluations' own generator (object poses, samples), None: they draw from ``rng``.
     """
 
     config: ImproveConfig
@@ -719,6 +755,7 @@ class RunState:
     metadata: dict[str, Any] = field(default_factory=dict)
     done: bool = False
     stopped_early: bool = False
+    eval_rng: np.random.Generator | None = None
 
     @classmethod
     def start(
@@ -728,18 +765,16 @@ class RunState:
         config: ImproveConfig,
         rng: np.random.Generator | int | None,
         metadata: dict[str, Any] | None,
+        eval_rng: np.random.Generator | int | None = None,
     ) -> RunState:
         """The state before the initial evaluation (Alg. 1, lines 1-2)."""
         demos = [np.asarray(d, dtype=float) for d in (user_demos or [])]
         if not demos:
             raise ValueError("user_demos: expected at least one demonstration, got none")
-        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-        # a private copy: the caller's generator is not advanced by the run
-        own = np.random.default_rng()
-        own.bit_generator.state = gen.bit_generator.state
         return cls(
             config=config,
-            rng=own,
+            rng=private_copy(rng),
+            eval_rng=None if eval_rng is None else private_copy(eval_rng),
             G=[i % 2 for i in range(config.window)],  # line 2
             examples=list(demos),  # line 1
             n_user=len(demos),
@@ -750,13 +785,17 @@ class RunState:
             metadata=dict(metadata or {}),
         )
 
-    def episode_record(self, evaluation: Sequence[Attempt]) -> dict[str, Any]:
-        """The :class:`EpisodeRecord` (as a dict) of the episode in progress; appended."""
-        oracle_rate, goal_rate = None, None
-        if evaluation:
-            goal_rate = float(np.mean([a.g for a in evaluation]))
-            oracle = [a.oracle for a in evaluation]
-            oracle_rate = None if None in oracle else float(np.mean(oracle))
+    def episode_record(
+        self, samples: Sequence[Attempt], means: Sequence[Attempt] = ()
+    ) -> dict[str, Any]:
+        """The :class:`EpisodeRecord` (as a dict) of the episode in progress, from its
+        evaluations (the samples' and the mean path's executions); appended."""
+        sample_oracle, sample_goal = rates(samples)
+        mean_oracle, mean_goal = rates(means)
+        primary = self.config.evaluation != "mean"
+        oracle_rate, goal_rate = (
+            (sample_oracle, sample_goal) if primary else (mean_oracle, mean_goal)
+        )
         n_pad, e = self.config.window, self.episode
         its = self.G[n_pad + (e - 1) * self.config.n_iterations :] if e else []
         rec = EpisodeRecord(
@@ -769,6 +808,10 @@ class RunState:
             n_states=self.action.n_states,
             sample_acceptance_rate=float(np.mean(its)) if its else None,
             mean_lambda=float(np.mean(self.lambdas[-len(its) :])) if its else None,
+            sample_oracle_success_rate=sample_oracle,
+            sample_goal_acceptance_rate=sample_goal,
+            mean_oracle_success_rate=mean_oracle,
+            mean_goal_acceptance_rate=mean_goal,
         ).to_dict()
         self.episodes.append(rec)
         return rec
@@ -777,6 +820,7 @@ class RunState:
         d = {f.name: getattr(self, f.name) for f in fields(self)}
         d["config"] = self.config.to_dict()
         d["rng"] = self.rng.bit_generator.state
+        d["eval_rng"] = None if self.eval_rng is None else self.eval_rng.bit_generator.state
         d["examples"] = [np.asarray(x).tolist() for x in self.examples]
         d["samples"] = [np.asarray(x).tolist() for x in self.samples]
         d["action"] = self.action.to_dict()
@@ -788,11 +832,24 @@ class RunState:
         rng = np.random.default_rng()
         rng.bit_generator.state = d["rng"]
         d["rng"] = rng
+        if d.get("eval_rng") is not None:
+            own = np.random.default_rng()
+            own.bit_generator.state = d["eval_rng"]
+            d["eval_rng"] = own
         d["config"] = ImproveConfig(**d["config"])
         d["examples"] = [np.asarray(x, dtype=float) for x in d["examples"]]
         d["samples"] = [np.asarray(x, dtype=float) for x in d.get("samples", [])]
         d["action"] = ActionModel.from_dict(d["action"])
         return cls(**d)
+
+
+def private_copy(rng: np.random.Generator | int | None) -> np.random.Generator:
+    """A generator of its own in ``rng``'s state (or seeded by it): a run never advances its
+    caller's generator."""
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    own = np.random.default_rng()
+    own.bit_generator.state = gen.bit_generator.state
+    return own
 
 
 def read_log(path: str | os.PathLike) -> list[dict[str, Any]]:

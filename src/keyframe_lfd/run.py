@@ -197,7 +197,7 @@ ROBOT = Conditions(robot="compliant", self_filter=True, perceived_frame=True)
 
 # ----------------------------------------------------------------------------------------- seeds
 class SeedStreams(NamedTuple):
-    """What one seed means: three independent generators, ``SeedSequence(seed)``'s children.
+    """What one seed means: four independent generators, ``SeedSequence(seed)``'s children.
 
     Attributes
     ----------
@@ -210,6 +210,10 @@ class SeedStreams(NamedTuple):
     view : numpy.random.Generator
         Child 2: what is shown of the run and not part of it (``render``, the before/after
         videos' object pose).
+    evaluation : numpy.random.Generator
+        Child 3: the episodes' evaluations (their object poses and samples), apart from the
+        run's draws: a run does the same whatever its evaluation, and every method of a seed is
+        evaluated at the same object poses.
 
     The models are learned with ``random_state=seed`` itself (:func:`prepare_skill`).
     """
@@ -217,6 +221,7 @@ class SeedStreams(NamedTuple):
     teacher: np.random.Generator
     algorithm: np.random.Generator
     view: np.random.Generator
+    evaluation: np.random.Generator
 
 
 def seed_streams(seed: int) -> SeedStreams:
@@ -224,7 +229,7 @@ def seed_streams(seed: int) -> SeedStreams:
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
     return SeedStreams(
-        *(np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(3))
+        *(np.random.default_rng(s) for s in np.random.SeedSequence(int(seed)).spawn(4))
     )
 
 
@@ -610,6 +615,7 @@ def run_one(
         run_env = env if wrap_env is None else wrap_env(env)
         common = {
             "rng": seed_streams(spec.seed).algorithm,
+            "eval_rng": seed_streams(spec.seed).evaluation,
             "out_dir": folder.path,
             "resume": started,
             "progress": progress,

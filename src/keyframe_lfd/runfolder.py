@@ -242,14 +242,24 @@ class RunFolder:
 
 def monitored_executions(records: list[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
     """Every execution of a run's log that the goal model judged and the oracle scored: its
-    sampled executions (``"iteration"`` records) and each episode's evaluations, in order.
+    sampled executions (``"iteration"`` records) and each episode's evaluations (the
+    configured one, ``"evaluation"``, then the other of ``"both"``: ``"sample_evaluation"`` or
+    ``"mean_evaluation"``), in order.
 
     An execution without a verdict ``g`` or an ``oracle`` (a real robot's, say) is left out."""
     out = []
     for rec in records:
-        items = [rec] if rec.get("type") == "iteration" else rec.get("evaluation", [])
+        if rec.get("type") == "iteration":
+            items = [rec]
+        else:
+            items = [it for key in EVALUATION_RECORDS for it in rec.get(key, [])]
         out += [it for it in items if it.get("oracle") is not None and it.get("g") is not None]
     return out
+
+
+#: The lists of executions an episode record of a log may hold: its configured evaluation's,
+#: and with ``evaluation="both"`` the other one's.
+EVALUATION_RECORDS = ("evaluation", "sample_evaluation", "mean_evaluation")
 
 
 def load_model(cls: Any, path: str | os.PathLike) -> Any:

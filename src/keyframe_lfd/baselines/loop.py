@@ -26,6 +26,7 @@ from keyframe_lfd.baselines.optimisers import CMAES, METHODS, Optimizer, make_op
 from keyframe_lfd.baselines.parametrisation import SearchStart, _param_dim, search_start
 from keyframe_lfd.baselines.validation import _check_finite, _check_positive_int, _float_array
 from keyframe_lfd.environment import Attempt, Environment, execute_keyframes
+from keyframe_lfd.improve import private_copy, rates
 from keyframe_lfd.layout import KeyframeLayout
 from keyframe_lfd.runfolder import RunWriter
 
@@ -119,6 +120,9 @@ class BaselineConfig:
     n_eval : int
         Executions of the current mean after each update (and of the start), >= 0: measured, not
         told to the optimiser, not counted as its budget.
+    evaluation : {"mean", "both"}
+        ``"both"``: also ``n_eval`` samples of the search distribution, ``N(mean, covariance)``
+        of the optimiser (Algorithm 1's samples at lambda = 1 are its model's), first.
     options : dict
         For :func:`make_optimizer`; PoWER gets ``reward_transform="exp"`` with ``"clipped"``.
     """
@@ -129,6 +133,7 @@ class BaselineConfig:
     n_rollouts: int = 5
     n_eval: int = 10
     options: dict[str, Any] = field(default_factory=dict)
+    evaluation: str = "mean"
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, str) or self.method.lower() not in METHODS:
@@ -143,6 +148,8 @@ class BaselineConfig:
         _check_positive_int(self.n_updates, "n_updates", 1, " (a budget of at least one update)")
         _check_positive_int(self.n_rollouts, "n_rollouts", 1, " (executions per update)")
         _check_positive_int(self.n_eval, "n_eval", 0)
+        if self.evaluation not in ("mean", "both"):
+            raise ValueError(f"evaluation: expected 'mean' or 'both', got {self.evaluation!r}")
         if not isinstance(self.options, Mapping) or not all(
             isinstance(k, str) for k in self.options
         ):
@@ -168,6 +175,7 @@ class BaselineConfig:
             "n_rollouts": self.n_rollouts,
             "n_eval": self.n_eval,
             "options": dict(self.options),
+            "evaluation": self.evaluation,
         }
 
 
@@ -207,6 +215,7 @@ def run_baseline(
     resume: bool = False,
     progress: Callable[[str, dict[str, Any]], None] | None = None,
     metadata: Mapping[str, Any] | None = None,
+    eval_rng: np.random.Generator | int | None = None,
 ) -> BaselineResult:
     """A black-box search over the keyframes, rewarded by the goal model, as Algorithm 1 runs.
 
@@ -235,6 +244,9 @@ def run_baseline(
         ``("iteration", record)`` after each rollout, ``("episode", record)`` after each update.
     metadata : dict, optional
         JSON-able facts for ``config.json`` and ``summary.json``.
+    eval_rng : Generator or int, optional
+        The evaluations' own randomness (object poses, samples); None: they draw from ``rng``.
+        Ignored when resuming.
 
     Returns
     -------
@@ -247,7 +259,7 @@ def run_baseline(
         state = resume_state(store, config)
         opt = _rebuild(state, store.iterations())
     else:
-        state, opt = _new_run(goal_model, action_model, config, rng, store, metadata)
+        state, opt = _new_run(goal_model, action_model, config, rng, store, metadata, eval_rng)
     cfg = state.config
     if state.update == 0 and not state.episodes:
         rec = _evaluate(state, store, opt, goal_model, env, [], None)
@@ -272,6 +284,7 @@ def _new_run(
     rng: np.random.Generator | int | None,
     store: RunWriter,
     metadata: Mapping[str, Any] | None,
+    eval_rng: np.random.Generator | int | None = None,
 ) -> tuple[BaselineState, Optimizer]:
     """A new search's state and optimiser, its run folder started: the start is the action
     model's, the generator a copy of ``rng``'s (the caller's is not advanced) whose first draw
@@ -279,9 +292,7 @@ def _new_run(
     if action_model is None:
         raise ValueError("action_model: expected the initial ActionModel, got None")
     cfg = config or BaselineConfig()
-    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-    own = np.random.default_rng()  # a private copy: the caller's generator is not advanced
-    own.bit_generator.state = gen.bit_generator.state
+    own = private_copy(rng)  # the caller's generator is not advanced
     start = search_start(action_model)
     state = BaselineState(
         config=cfg,
@@ -289,6 +300,7 @@ def _new_run(
         optimizer_seed=int(own.integers(2**63 - 1)),
         start=start,
         metadata=dict(metadata or {}),
+        eval_rng=None if eval_rng is None else private_copy(eval_rng),
     )
     opt = _make(state)
     store.start(state, "baseline", {"action_initial": action_model, "goal": goal_model})
@@ -354,18 +366,19 @@ def _evaluate(
     batch: list[Attempt],
     rewards: np.ndarray | None,
 ) -> dict[str, Any]:
-    """Evaluate the current mean (``n_eval`` executions), record the update, save the state."""
+    """Evaluate the current mean (``n_eval`` executions; with ``"both"``, ``n_eval`` samples of
+    the search distribution first), record the update, save the state."""
     cfg = state.config
+    rng = state.rng if state.eval_rng is None else state.eval_rng
     mean = opt.mean
+    samples = []
+    if cfg.evaluation == "both":
+        draws = search_samples(mean, opt.covariance, cfg.n_eval, rng)
+        samples = [execute_keyframes(state.start.keyframes(x), goal_model, env, rng) for x in draws]
     keyframes = state.start.keyframes(mean)
-    evaluation = [
-        execute_keyframes(keyframes, goal_model, env, state.rng) for _ in range(cfg.n_eval)
-    ]
-    goal_rate = oracle_rate = None
-    if evaluation:
-        goal_rate = float(np.mean([a.g for a in evaluation]))
-        oracle = [a.oracle for a in evaluation]
-        oracle_rate = None if None in oracle else float(np.mean(oracle))
+    evaluation = [execute_keyframes(keyframes, goal_model, env, rng) for _ in range(cfg.n_eval)]
+    oracle_rate, goal_rate = rates(evaluation)
+    sample_oracle, sample_goal = rates(samples) if cfg.evaluation == "both" else (None, None)
     rec: dict[str, Any] = {
         "episode": state.update,
         "oracle_success_rate": oracle_rate,
@@ -380,8 +393,15 @@ def _evaluate(
         "rewards": None if rewards is None else [float(r) for r in rewards],
         "mean_reward": None if rewards is None else float(np.mean(rewards)),
         "step_size": float(opt.sigma) if isinstance(opt, CMAES) else None,
+        "sample_oracle_success_rate": sample_oracle,
+        "sample_goal_acceptance_rate": sample_goal,
+        "mean_oracle_success_rate": oracle_rate,
+        "mean_goal_acceptance_rate": goal_rate,
     }
-    store.log(state, {"type": "episode", **rec, "evaluation": [a.record() for a in evaluation]})
+    line = {"type": "episode", **rec, "evaluation": [a.record() for a in evaluation]}
+    if cfg.evaluation == "both":
+        line["sample_evaluation"] = [a.record() for a in samples]
+    store.log(state, line)
     state.episodes.append(rec)
     state.means.append(mean.tolist())
     state.done = state.update >= cfg.n_updates
@@ -409,6 +429,7 @@ class BaselineState:
     n_log_lines: int = 0
     metadata: dict[str, Any] = field(default_factory=dict)
     done: bool = False
+    eval_rng: np.random.Generator | None = None
     opt_rng: np.random.Generator = field(init=False)
 
     def __post_init__(self) -> None:
@@ -432,6 +453,7 @@ class BaselineState:
             "n_log_lines": self.n_log_lines,
             "metadata": self.metadata,
             "done": self.done,
+            "eval_rng": None if self.eval_rng is None else self.eval_rng.bit_generator.state,
         }
 
     @classmethod
@@ -457,7 +479,27 @@ class BaselineState:
             n_log_lines=int(d["n_log_lines"]),
             metadata=dict(d["metadata"]),
             done=bool(d["done"]),
+            eval_rng=_generator(d.get("eval_rng")),
         )
+
+
+def _generator(state: dict[str, Any] | None) -> np.random.Generator | None:
+    """A generator in a saved state; None for None."""
+    if state is None:
+        return None
+    gen = np.random.default_rng()
+    gen.bit_generator.state = state
+    return gen
+
+
+def search_samples(
+    mean: np.ndarray, covariance: np.ndarray, n: int, rng: np.random.Generator
+) -> np.ndarray:
+    """``n`` draws of ``N(mean, covariance)``, shape (n, d): the search distribution's samples
+    (a covariance that is only semi-definite through rounding is clipped at 0)."""
+    w, V = np.linalg.eigh(np.asarray(covariance, dtype=float))
+    z = rng.standard_normal((n, len(mean)))
+    return np.asarray(mean, dtype=float) + (z * np.sqrt(np.clip(w, 0.0, None))) @ V.T
 
 
 def resume_state(

@@ -33,6 +33,7 @@ _non_negative_float = _bounded(float, "a finite number >= 0", lambda v: 0 <= v <
 _positive_float = _bounded(float, "a finite number > 0", lambda v: 0 < v < math.inf)
 _finite_float = _bounded(float, "a finite number", math.isfinite)
 _fraction = _bounded(float, "a number in [0, 1]", lambda v: 0 <= v <= 1)
+_evaluation = _bounded(str, "sample, mean or both", lambda v: v in ("sample", "mean", "both"))
 
 
 def _existing_file(text: str) -> Path:
@@ -135,6 +136,15 @@ _SETTINGS = (
     ),
     ("--n-eval", "n_eval", _non_negative_int, "evaluation executions after each episode", True),
     (
+        "--evaluation",
+        "evaluation",
+        _evaluation,
+        "how each episode's model is evaluated: sample (samples at lambda 1, the paper's), mean "
+        "(its mean path, what a user deploys) or both, --n-eval executions each (a search: "
+        "mean or both, its distribution's samples)",
+        False,
+    ),
+    (
         "--tol-per-observation",
         "tol_per_observation",
         _positive_float,
@@ -162,7 +172,7 @@ _SETTINGS = (
     ),
 )
 #: The settings a search takes (its budget): options of both methods.
-_BUDGET = ("n_episodes", "n_iterations", "n_eval")
+_BUDGET = ("n_episodes", "n_iterations", "n_eval", "evaluation")
 
 
 def _add_settings(p: argparse.ArgumentParser, shared_only: bool = False) -> None:

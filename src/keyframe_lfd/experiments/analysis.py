@@ -79,6 +79,16 @@ def aggregate(results: list[dict[str, Any]], logs: Logs | None = None) -> dict[s
             continue
         oracle = curve(r, "oracle_success_rate")
         goal = curve(r, "goal_acceptance_rate")
+        by_evaluation = {}
+        for ev in EVALUATIONS:
+            rates = curve(r, f"{ev}_oracle_success_rate")
+            if any(x is not None for x in rates):
+                by_evaluation[ev] = {
+                    "oracle_success_rate": rates,
+                    "goal_acceptance_rate": curve(r, f"{ev}_goal_acceptance_rate"),
+                    "episode_first_80_oracle": episodes_to_reach(rates),
+                    "episode_held_80_oracle": episode_held(rates),
+                }
         v["runs"].append(
             {
                 "seed": r["spec"]["seed"],
@@ -94,6 +104,7 @@ def aggregate(results: list[dict[str, Any]], logs: Logs | None = None) -> dict[s
                 "wall_time_s": r.get("wall_time_s"),
                 "k": r.get("config", {}).get("k"),
                 "n_eval": r.get("config", {}).get("n_eval"),
+                "evaluations": by_evaluation,
             }
         )
         if logs is not None:
@@ -113,9 +124,38 @@ def _pooled(rates: Sequence[tuple[float | None, int | None]]) -> dict[str, Any] 
     return {"k": int(k), "n": int(n), "rate": k / n, "ci": wilson_interval(k, n)}
 
 
+#: The evaluations a run may record by name (:class:`keyframe_lfd.improve.EpisodeRecord`):
+#: samples at lambda = 1 (the paper's) and the mean path (the deployed model's).
+EVALUATIONS = ("sample", "mean")
+
+
 def aggregate_runs(v: dict[str, Any]) -> dict[str, Any]:
-    """A variant's medians over its runs (in place); the variant."""
+    """A variant's medians over its runs (in place); the variant.
+
+    The medians of the runs' configured evaluation (``oracle_success_rate``), and under
+    ``evaluations[name]`` the same medians of each evaluation every run recorded by name
+    (:data:`EVALUATIONS`)."""
     runs = v["runs"]
+    v.update(_medians(runs))
+    v["evaluations"] = {
+        ev: _medians([{**r, **r["evaluations"][ev]} for r in runs])
+        for ev in EVALUATIONS
+        if runs and all(ev in r.get("evaluations", {}) for r in runs)
+    }
+    forgot = [r["forgotten_at"] for r in runs if r["forgotten_at"] is not None]
+    v["seeds_forgetting_user_data"] = len(forgot)
+    v["median_episode_forgotten"] = float(np.median(forgot)) if forgot else None
+    if runs and all("samples" in r for r in runs):
+        for key in ("oracle_successes", "goal_accepted"):
+            v[f"median_sample_{key}"] = median([r["samples"][key] for r in runs])
+        v["median_samples"] = median([r["samples"]["n"] for r in runs])
+    return v
+
+
+def _medians(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The medians over seeds of runs' success curves (``oracle_success_rate``, with
+    ``episode_first_80_oracle``, ``episode_held_80_oracle``, ``n_eval``)."""
+    v: dict[str, Any] = {}
     firsts = [r["episode_first_80_oracle"] for r in runs]
     helds = [r.get("episode_held_80_oracle") for r in runs]
     for key, values in (("first", firsts), ("held", helds)):
@@ -135,13 +175,6 @@ def aggregate_runs(v: dict[str, Any]) -> dict[str, Any]:
     v["min_oracle_after_start"] = min(
         (x for r in runs for x in r["oracle_success_rate"][1:] if x is not None), default=None
     )
-    forgot = [r["forgotten_at"] for r in runs if r["forgotten_at"] is not None]
-    v["seeds_forgetting_user_data"] = len(forgot)
-    v["median_episode_forgotten"] = float(np.median(forgot)) if forgot else None
-    if runs and all("samples" in r for r in runs):
-        for key in ("oracle_successes", "goal_accepted"):
-            v[f"median_sample_{key}"] = median([r["samples"][key] for r in runs])
-        v["median_samples"] = median([r["samples"]["n"] for r in runs])
     return v
 
 

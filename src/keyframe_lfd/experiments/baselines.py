@@ -58,7 +58,7 @@ BASELINE_SETTINGS = (
         "close-box",
         "bad",
         SIMULATION,
-        {"n_episodes": 20, "n_iterations": 5, "alpha": 0.5, "window": 10, "h": 1.75, "k": 10},
+        {**ROBOT_RUN, "n_episodes": 20},
     ),
     BaselineSetting("fig8 close-box", "close-box", "bad-robot", ROBOT, ROBOT_RUN),
     BaselineSetting("fig8 pour", "pour", "bad", ROBOT, ROBOT_RUN),
@@ -69,12 +69,12 @@ BASELINE_SETTINGS = (
 CLIPPED_DEFAULT = ("cma-es",)
 
 
-#: The Algorithm 1 variants of the baselines experiment: name -> ImproveConfig fields. Each
-#: episode's model is evaluated by its mean path (optimalPath), as the black-box searches
-#: evaluate their current mean: like for like (the figures evaluate samples instead).
+#: The Algorithm 1 variants of the baselines experiment: name -> ImproveConfig fields. Every
+#: method is evaluated both ways (``evaluation="both"``); the comparisons use the mean path
+#: (optimalPath), the model's and the search's alike, like for like.
 ALG1_VARIANTS = {
-    "alg1": ("alg1", {"adaptive": True, "evaluation": "mean"}),
-    "alg1 failure-aware": ("failure-aware", {"adaptive": True, "evaluation": "mean"}),
+    "alg1": ("alg1", {"adaptive": True, "evaluation": "both"}),
+    "alg1 failure-aware": ("failure-aware", {"adaptive": True, "evaluation": "both"}),
 }
 
 
@@ -106,6 +106,7 @@ def variants(over: Mapping[str, Any], clipped: Sequence[str] = CLIPPED_DEFAULT) 
             "n_updates": alg1["n_episodes"],
             "n_rollouts": alg1["n_iterations"],
             "n_eval": alg1.get("n_eval", ImproveConfig().n_eval),
+            "evaluation": "both" if alg1.get("evaluation") == "both" else "mean",
         }
         methods = [(m, "binary") for m in SEARCHES] + [
             (m, "clipped") for m in SEARCHES if m in clipped
@@ -122,6 +123,14 @@ def variants(over: Mapping[str, Any], clipped: Sequence[str] = CLIPPED_DEFAULT) 
                 )
             )
     return out
+
+
+def deployed(run: Mapping[str, Any]) -> dict[str, Any]:
+    """A run's record (of :func:`~keyframe_lfd.experiments.analysis.aggregate`) with the mean
+    path's evaluation as its success curve: Algorithm 1's of ``"both"``, a search's own (a run
+    evaluated by its mean path alone already has it as its curve)."""
+    mean = run.get("evaluations", {}).get("mean")
+    return {**run, **mean} if mean else dict(run)
 
 
 def _executions_stats(firsts: Sequence[int | None]) -> dict[str, Any]:
@@ -161,8 +170,8 @@ def baselines_summary(
 
     Executions are counted as the budget is: Algorithm 1's sampled executions, the baselines'
     rollouts (``n_r`` per episode or update), never the evaluations. "Executions to 80%" of a run
-    is ``n_r`` times the first episode (update) whose oracle evaluation is >= 80%; None (in the
-    medians too) means beyond the budget.
+    is ``n_r`` times the first episode (update) whose oracle evaluation of the mean path
+    (:func:`deployed`) is >= 80%; None (in the medians too) means beyond the budget.
     """
     rows, curves = [], {}
     for d in defs:
@@ -171,7 +180,8 @@ def baselines_summary(
         label, method = d.name.split(", ", 1)
         n_r = d.config["n_rollouts" if d.method in SEARCHES else "n_iterations"]
         n_up = d.config["n_updates" if d.method in SEARCHES else "n_episodes"]
-        runs = variants[d.name]["runs"]
+        runs = [deployed(r) for r in variants[d.name]["runs"]]
+        medians = variants[d.name].get("evaluations", {}).get("mean", variants[d.name])
         firsts = {r["seed"]: episodes_to_reach(r["oracle_success_rate"]) for r in runs}
         execs = [None if f is None else n_r * f for f in firsts.values()]
         helds = {r["seed"]: episode_held(r["oracle_success_rate"]) for r in runs}
@@ -195,8 +205,8 @@ def baselines_summary(
                 "fraction_reaching_80": sum(x is not None for x in execs) / len(runs)
                 if runs
                 else None,
-                "median_initial_oracle": variants[d.name]["median_initial_oracle"],
-                "median_final_oracle": variants[d.name]["median_final_oracle"],
+                "median_initial_oracle": medians["median_initial_oracle"],
+                "median_final_oracle": medians["median_final_oracle"],
             }
         )
         curves.setdefault(label, {})[method] = {

@@ -82,7 +82,17 @@ class Variant:
 
 
 #: Algorithm 1's settings of the paper's robot experiments (fig8): alpha 0.5, w 10, h 1.75.
-ROBOT_RUN = {"n_episodes": 10, "n_iterations": 5, "alpha": 0.5, "window": 10, "h": 1.75, "k": 10}
+#: Every episode is evaluated both ways (``evaluation="both"``): the paper's samples at lambda =
+#: 1, and the mean path a user deploys.
+ROBOT_RUN = {
+    "n_episodes": 10,
+    "n_iterations": 5,
+    "alpha": 0.5,
+    "window": 10,
+    "h": 1.75,
+    "k": 10,
+    "evaluation": "both",
+}
 
 
 def ablations(skill: str, kind: str, config: Mapping[str, Any], base: Conditions) -> list[Variant]:

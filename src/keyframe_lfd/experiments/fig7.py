@@ -18,7 +18,7 @@ FIG7_VARIED = frozenset({"alpha", "window", "adaptive"})
 
 
 def variants(over: Mapping[str, Any]) -> list[Variant]:
-    base = {"n_episodes": 20, "n_iterations": 5, "h": 1.75, "k": 10, **over}
+    base = {"n_episodes": 20, "n_iterations": 5, "h": 1.75, "k": 10, "evaluation": "both", **over}
     settings = [
         ("a=0.5 w=5", {"alpha": 0.5, "window": 5}),
         ("a=0.5 w=10", {"alpha": 0.5, "window": 10}),

@@ -98,6 +98,7 @@ def variants(
         "n_updates": alg1["n_episodes"],
         "n_rollouts": alg1["n_iterations"],
         "n_eval": alg1["n_eval"],
+        "evaluation": "both" if alg1.get("evaluation") == "both" else "mean",
     }
     out = []
     for task in tasks:

@@ -741,3 +741,30 @@ def test_an_experiment_refuses_a_run_folder_of_another_version_and_leaves_it(tmp
     assert "got format_version 2" in error["error"]
     assert {p.name: p.read_bytes() for p in run.iterdir()} == before  # nothing lost
     assert "| failed runs | 1 |" in (tmp_path / "report.md").read_text()
+
+
+def test_an_experiment_reports_both_evaluations_each_from_its_own_executions(tmp_path):
+    """fig8's runs are evaluated by samples and by the mean path: the summary's medians of each
+    are those of its own executions in the logs, counted here; the report and the figures give
+    each, saying which is which."""
+    from keyframe_lfd.improve import read_log
+
+    tiny = dict(n_episodes=1, n_iterations=1, n_eval=3, only=r"^close-box adaptive$")
+    summary = run_experiment("fig8", tmp_path, seeds=[0, 1], workers=1, show_progress=False, **tiny)
+    v = summary["variants"]["close-box adaptive"]
+    per_seed = {"sample": [], "mean": []}
+    for run in sorted((tmp_path / "runs").glob("*/seed_*")):
+        initial = next(r for r in read_log(run) if r["type"] == "episode")
+        for ev, key in (("sample", "evaluation"), ("mean", "mean_evaluation")):
+            per_seed[ev].append(np.mean([bool(x["oracle"]) for x in initial[key]]))
+        assert len(initial["evaluation"]) == len(initial["mean_evaluation"]) == 3
+    for ev in ("sample", "mean"):
+        assert v["evaluations"][ev]["median_initial_oracle"] == pytest.approx(
+            float(np.median(per_seed[ev]))
+        )
+    assert v["median_initial_oracle"] == v["evaluations"]["sample"]["median_initial_oracle"]
+    report = (tmp_path / "report.md").read_text()
+    assert "Evaluated by samples of each episode's model at lambda = 1" in report
+    assert "Evaluated by each episode's mean path (optimalPath" in report
+    assert "fig8_close-box_success.png" in summary["figures"]
+    assert "fig8_close-box_success_mean.png" in summary["figures"]

@@ -308,16 +308,23 @@ def analyse(
 
 
 def success_figures(
-    summary: dict[str, Any], variants: Sequence[Variant]
+    summary: dict[str, Any], variants: Sequence[Variant], evaluation: str | None = None
 ) -> list[tuple[str, dict[str, list], dict[str, dict[int, float]]]]:
-    """(figure name, curves per variant, the paper's points) of each success figure."""
+    """(figure name, curves per variant, the paper's points) of each success figure: of the
+    runs' configured evaluation, or of ``evaluation`` by name (a figure whose runs all have
+    it; the paper's points with the samples' only)."""
     figs: dict[str, tuple[dict[str, list], dict[str, dict[int, float]]]] = {}
     for v in variants:
         if v.figure is None or v.name not in summary["variants"]:
             continue
+        runs = summary["variants"][v.name]["runs"]
+        if evaluation is not None:
+            if not runs or not all(evaluation in r.get("evaluations", {}) for r in runs):
+                continue
+            runs = [r["evaluations"][evaluation] for r in runs]
         curves, paper = figs.setdefault(v.figure, ({}, {}))
-        curves[v.name] = [r["oracle_success_rate"] for r in summary["variants"][v.name]["runs"]]
-        paper[v.name] = dict(v.paper_points)
+        curves[v.name] = [r["oracle_success_rate"] for r in runs]
+        paper[v.name] = dict(v.paper_points) if evaluation in (None, "sample") else {}
     return [(k, c, p) for k, (c, p) in figs.items()]
 
 
@@ -335,9 +342,17 @@ class Figures:
 def draw_success(
     name: str, summary: dict[str, Any], variants: Sequence[Variant], figures: Figures
 ) -> None:
-    """Experiment ``name``'s success figures: success across seeds per figure of its variants."""
+    """Experiment ``name``'s success figures: success across seeds per figure of its variants,
+    of the configured evaluation, then of the mean path where the runs also have it."""
     from keyframe_lfd import plots
 
     for fig_name, curves, paper in success_figures(summary, variants):
         fig = plots.plot_success_across_seeds(curves, title=f"{name}: {fig_name}", paper=paper)
         figures.save(fig, f"{name}_{fig_name}_success.png")
+    primary = {k: c for k, c, _ in success_figures(summary, variants)}
+    for fig_name, curves, _ in success_figures(summary, variants, "mean"):
+        if curves == primary.get(fig_name):  # evaluated by the mean path alone: drawn already
+            continue
+        title = f"{name}: {fig_name}, mean path (deployed model)"
+        fig = plots.plot_success_across_seeds(curves, title=title)
+        figures.save(fig, f"{name}_{fig_name}_success_mean.png")

@@ -54,7 +54,7 @@ def experiment_document(folder: Path) -> Document:
     variants = summary.get("variants", {})
     sections: list[tuple[str, Sequence[Block]]] = [("Settings", _about(summary))]
     if variants:
-        sections.append(("Variants and the paper", [_variants_table(summary)]))
+        sections.append(("Variants and the paper", _variants_tables(summary)))
         if all("median_samples" in v for v in variants.values()):
             sections.append(("Sampling and forgetting", _sampling(variants)))
     if summary.get("baselines"):
@@ -139,15 +139,48 @@ def _about(summary: Mapping[str, Any]) -> list[Block]:
     return blocks
 
 
-def _variants_table(summary: Mapping[str, Any]) -> Table:
-    papers = summary.get("papers", {})
+#: What each evaluation of :data:`keyframe_lfd.experiments.analysis.EVALUATIONS` is, in the
+#: report's words.
+EVALUATION_TEXT = {
+    "sample": "samples of each episode's model at lambda = 1, at new object poses (the paper's "
+    '"average success over 5 executions" of a model)',
+    "mean": "each episode's mean path (optimalPath: the model a user deploys; a search's "
+    "current mean), at new object poses",
+}
+
+
+def _variants_tables(summary: Mapping[str, Any]) -> list[Block]:
+    """The variants' table; where every run was evaluated both ways, one table per
+    evaluation, each saying which it is (the paper's column beside the samples')."""
+    variants = summary["variants"]
+    both = [
+        ev
+        for ev in ("sample", "mean")
+        if variants and all(ev in v.get("evaluations", {}) for v in variants.values())
+    ]
+    if len(both) < 2:
+        return [_variants_table(summary)]
+    blocks: list[Block] = []
+    for ev in both:
+        blocks.append(Text(f"Evaluated by {EVALUATION_TEXT[ev]}:"))
+        blocks.append(_variants_table(summary, ev, paper=ev == "sample"))
+    return blocks
+
+
+def _variants_table(
+    summary: Mapping[str, Any], evaluation: str | None = None, paper: bool = True
+) -> Table:
+    """One row per variant: its medians over seeds, of the runs' configured evaluation or (by
+    name) of ``evaluation``."""
+    papers = summary.get("papers", {}) if paper else {}
     rows = []
-    for vname, v in summary["variants"].items():
-        n, pooled = len(v["runs"]), v.get("final_oracle_pooled")
+    for vname, variant in summary["variants"].items():
+        v = variant if evaluation is None else variant["evaluations"][evaluation]
+        n, pooled = len(variant["runs"]), v.get("final_oracle_pooled")
         rows.append(
             [
                 vname,
-                f"{n} (errors {len(v['errors'])})",
+                f"{n} (errors {len(variant['errors'])})",
                 num_ci(
                     v.get("median_episode_held_80_oracle"),
                     v.get("median_episode_held_80_oracle_ci"),
@@ -194,6 +227,13 @@ def _baselines(summary: Mapping[str, Any]) -> list[Block]:
         return "never" if x is None else f"{x:g}"
 
     n_r = ", ".join(str(n) for n in sorted({r["n_per_update"] for r in summary["baselines"]}))
+    both = all("sample" in v.get("evaluations", {}) for v in summary.get("variants", {}).values())
+    aside = (
+        "every method is also evaluated by samples (Algorithm 1's model at lambda = 1, a "
+        "search's distribution), in the tables by evaluation above"
+        if both
+        else "fig7 and fig8 evaluate Algorithm 1's samples instead"
+    )
     blocks: list[Block] = [
         Text(
             "Executions counted as the budget: Algorithm 1's sampled executions, the baselines' "
@@ -202,7 +242,7 @@ def _baselines(summary: Mapping[str, Any]) -> list[Block]:
             f"counted. A run's executions to 80% = {n_r} x the first episode (update) whose "
             "evaluation reaches 80%; 'never': not within the budget. Every method's evaluation "
             "executes its current mean: Algorithm 1's model's optimalPath, a baseline's search "
-            "mean (fig7 and fig8 evaluate Algorithm 1's samples instead). Every method starts "
+            f"mean ({aside}). Every method starts "
             "from the same demonstrations, goal model and seed; the baselines' only reward is "
             "the goal model (binary verdict, or the log-likelihood clipped at tau_s)."
         )

@@ -1,7 +1,8 @@
 """Copy the finished runs of the experiments in runs/results/ into docs/results/<name>/runs/.
 
 A reproduction of the published experiments is longer than a session: each finished run's small
-files (config.json, summary.json, log.jsonl; not its models or videos) are committed, and
+files (config.json, summary.json and its log as log.jsonl.gz, trimmed to what the tables need:
+``RunFolder.publish``; not its models or videos) are committed, and
 ``scripts/reproduce_results.sh`` puts them back before it runs an experiment, so the experiment
 reuses them instead of running them again, and the published tables can be recomputed from the
 committed logs alone (``keyframe-lfd report`` needs nothing else).
@@ -14,35 +15,32 @@ Prints what it copied; a run that is not done (its summary says so) is left wher
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from keyframe_lfd.runfolder import CONFIG, LOG, SUMMARY, RunFolder  # noqa: E402
+from keyframe_lfd.runfolder import CONFIG, PUBLISHED_LOG, SUMMARY, RunFolder  # noqa: E402
 
-SMALL_FILES = (CONFIG, SUMMARY, LOG)
+PUBLISHED_FILES = (CONFIG, SUMMARY, PUBLISHED_LOG)
 
 
 def publish(source: Path, target: Path) -> int:
-    """Copy each done run below ``source`` (``<variant>/seed_NNN``) to ``target``; the count."""
+    """Publish each done run below ``source`` (``<variant>/seed_NNN``) to ``target``
+    (:meth:`RunFolder.publish`); the count of those whose files changed."""
     n = 0
     for summary in sorted(source.glob(f"*/seed_*/{SUMMARY}")):
-        run = summary.parent
-        if not RunFolder(run).is_done():
-            continue
-        dest = target / run.relative_to(source)
-        if dest.is_dir() and all(
-            (dest / f).is_file() and (dest / f).read_bytes() == (run / f).read_bytes()
-            for f in SMALL_FILES
+        run = RunFolder(summary.parent)
+        if (
+            not run.is_done()
+            or run.path.resolve() == (target / run.path.relative_to(source)).resolve()
         ):
             continue
-        dest.mkdir(parents=True, exist_ok=True)
-        for f in SMALL_FILES:
-            shutil.copy2(run / f, dest / f)
-        n += 1
+        dest = target / run.path.relative_to(source)
+        before = {f: (dest / f).read_bytes() for f in PUBLISHED_FILES if (dest / f).is_file()}
+        run.publish(dest)
+        n += before != {f: (dest / f).read_bytes() for f in PUBLISHED_FILES}
     return n
 
 
@@ -58,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name}: no runs in {source}", file=sys.stderr)
             continue
         n = publish(source, ROOT / "docs" / "results" / name / "runs")
-        print(f"{name}: {n} finished run(s) copied to docs/results/{name}/runs/")
+        print(f"{name}: {n} finished run(s) published to docs/results/{name}/runs/")
     return 0
 
 

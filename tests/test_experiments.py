@@ -768,3 +768,39 @@ def test_an_experiment_reports_both_evaluations_each_from_its_own_executions(tmp
     assert "Evaluated by each episode's mean path (optimalPath" in report
     assert "fig8_close-box_success.png" in summary["figures"]
     assert "fig8_close-box_success_mean.png" in summary["figures"]
+
+
+def test_every_table_recomputes_from_the_published_runs(tmp_path):
+    """What docs/results commits (each run published: scripts/publish_runs.py) is enough: the
+    experiment given again on the published runs alone reuses them and recomputes the same
+    tables, and writes the same report."""
+    import shutil
+
+    from keyframe_lfd.runfolder import RunFolder
+
+    tiny = dict(n_episodes=1, n_iterations=2, n_eval=2, only=r"^(close-box|pour) adaptive$")
+    first = run_experiment(
+        "fig8", tmp_path / "a", seeds=[0, 1], workers=1, show_progress=False, **tiny
+    )
+    for run in sorted((tmp_path / "a" / "runs").glob("*/seed_*")):
+        RunFolder(run).publish(tmp_path / "b" / "runs" / run.relative_to(tmp_path / "a" / "runs"))
+    assert not list((tmp_path / "b").rglob("log.jsonl"))  # only the published logs
+    again = run_experiment(
+        "fig8", tmp_path / "b", seeds=[0, 1], workers=1, show_progress=False, **tiny
+    )
+    assert again["reused_runs"] == again["n_runs"] == 4
+    for key in ("variants", "recognition", "verdicts_by_outcome"):  # rates and counts: exact
+        assert json.dumps(again[key], sort_keys=True) == json.dumps(first[key], sort_keys=True)
+    for skill, errors in first["pose_error"].items():
+        for stat, x in errors.items():  # of values to 6 digits: off by 5e-6 of the largest
+            if x is None or stat == "n":
+                assert again["pose_error"][skill][stat] == x
+                continue
+            expected = pytest.approx(x, abs=5e-6 * errors[stat.split("_")[0] + "_max"])
+            assert again["pose_error"][skill][stat] == expected, (skill, stat)
+    shutil.copy(tmp_path / "a" / "summary.json", tmp_path / "b" / "summary.json")
+    from keyframe_lfd.report import write_report
+
+    a = write_report(tmp_path / "a").read_text()
+    b = write_report(tmp_path / "b").read_text()
+    assert a == b

@@ -696,3 +696,80 @@ def test_a_folder_reads_its_monitored_executions_from_its_log(tmp_path):
     folder.path.mkdir()
     folder.file(LOG).write_text("".join(json.dumps(r) + "\n" for r in log))
     assert [it["id"] for it in folder.monitored()] == expected
+
+
+# ---------------------------------------------------------------------------- published runs
+def _done_run(path: Path) -> RunFolder:
+    """A finished run's folder: its config, its summary, a log of one sampled execution and one
+    episode evaluated both ways (a -inf log-likelihood written as JSON's null)."""
+    folder = RunFolder(path)
+    execution = {
+        "sample": [[0.123456789123, 0.5, 0.25, 1.0, 0.0, 0.0, 0.0]],
+        "object_pose": [0.5, 0.01, 0.1, 1.0, 0.0, 0.0, 0.0],
+        "log_likelihood": -1968.6431043294817,
+        "g": 1,
+        "oracle": True,
+        "reason": "lid closed",
+        "measured": {"lid_angle_deg": 0.123456789, "hidden_keyframes": [False, True]},
+    }
+    folder.create({"seed": 3}, {})
+    folder.append({"type": "iteration", "episode": 1, "iteration": 1, "r": 0.5, **execution})
+    failed = {**execution, "g": 0, "oracle": False, "log_likelihood": None}
+    folder.append(
+        {
+            "type": "episode",
+            "episode": 1,
+            "coverage": 1.436156610283571e-27,
+            "evaluation": [execution, failed],
+            "mean_evaluation": [failed],
+        }
+    )
+    folder.write_summary({"done": True, "episodes": [{"episode": 1}]})
+    return folder
+
+
+def test_a_published_run_keeps_what_the_tables_need_to_six_digits(tmp_path):
+    import gzip
+
+    run = _done_run(tmp_path / "run")
+    out = run.publish(tmp_path / "pub")
+    assert sorted(p.name for p in out.path.iterdir()) == [CONFIG, "log.jsonl.gz", SUMMARY]
+    assert json.loads(out.file(CONFIG).read_text()) == json.loads(run.file(CONFIG).read_text())
+    assert json.loads(out.file(SUMMARY).read_text()) == {"done": True, "episodes": [{"episode": 1}]}
+    with gzip.open(out.file("log.jsonl.gz"), "rt") as f:  # read here by gzip and json alone
+        it, ep = (json.loads(line) for line in f)
+    assert it["sample"] == [[0.123457, 0.5, 0.25, 1.0, 0.0, 0.0, 0.0]]  # kept, 6 digits
+    assert it["log_likelihood"] == -1968.64 and it["episode"] == 1 and it["g"] == 1
+    assert it["measured"] == {"lid_angle_deg": 0.123457, "hidden_keyframes": [False, True]}
+    assert ep["coverage"] == 1.43616e-27
+    # the evaluations: the verdicts, the reason and the measurements, not keyframes or poses
+    for key, n in (("evaluation", 2), ("mean_evaluation", 1)):
+        assert len(ep[key]) == n
+        assert all(
+            set(e) == {"log_likelihood", "g", "oracle", "reason", "measured"} for e in ep[key]
+        )
+    assert [e["oracle"] for e in ep["evaluation"]] == [True, False]
+    assert ep["evaluation"][1]["log_likelihood"] is None
+    assert out.log() == [it, ep]  # the folder reads its published log
+    assert out.is_run() and out.is_done()
+    # the same bytes when published again (no time stamp in the archive)
+    first = out.file("log.jsonl.gz").read_bytes()
+    run.publish(tmp_path / "pub")
+    assert out.file("log.jsonl.gz").read_bytes() == first
+
+
+def test_publishing_replaces_a_full_log_and_refuses_an_unfinished_run(tmp_path):
+    run = _done_run(tmp_path / "run")
+    dest = RunFolder(tmp_path / "pub")
+    dest.path.mkdir()
+    dest.file(LOG).write_text('{"type": "old"}\n')  # published before in the old way
+    run.publish(dest.path)
+    assert not dest.file(LOG).exists() and dest.log()[0]["type"] == "iteration"
+    run.write_summary({"done": False, "episodes": []})
+    with pytest.raises(ValueError, match="expected a finished run to publish"):
+        run.publish(tmp_path / "other")
+    assert not (tmp_path / "other").exists()
+    (tmp_path / "broken").mkdir()
+    (tmp_path / "broken" / "log.jsonl.gz").write_bytes(b"not gzip")
+    with pytest.raises(ValueError, match="log.jsonl.gz: expected a published run log"):
+        RunFolder(tmp_path / "broken").log()

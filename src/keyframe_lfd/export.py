@@ -44,7 +44,7 @@ import numpy as np
 from keyframe_lfd import geometry
 from keyframe_lfd.environment import Demonstration
 from keyframe_lfd.io import floats_from_json, read_json
-from keyframe_lfd.runfolder import CONFIG, LOG, RunFolder
+from keyframe_lfd.runfolder import CONFIG, LOG, PUBLISHED_LOG, RunFolder
 
 __all__ = [
     "CODEBASE_VERSION",
@@ -236,6 +236,11 @@ def _execution_episode(rec: Mapping[str, Any], skill: str, meta: dict[str, Any])
 
 def _run_episodes(run_dir: Path, config: LeRobotExportConfig) -> tuple[list[_Episode], dict]:
     run = RunFolder(run_dir)
+    if run.file(PUBLISHED_LOG).is_file() and not run.file(LOG).is_file():
+        raise ValueError(
+            f"{run_dir}: a published run ({PUBLISHED_LOG}) keeps no evaluation keyframes; "
+            "export the run's own folder"
+        )
     if not run.file(LOG).is_file() or not run.file(CONFIG).is_file():
         raise ValueError(
             f"{run_dir}: expected a run folder ({CONFIG} and {LOG} of keyframe-lfd improve), "

@@ -13,6 +13,11 @@ models/       ``goal.json``, ``action_initial.json``, ``action_episode_NNN.json`
               ``action_final.json``
 ============  ===================================================================================
 
+A *published* run (:meth:`RunFolder.publish`, what ``docs/results`` commits) keeps its
+``config.json`` and ``summary.json`` and, instead of ``log.jsonl``, ``log.jsonl.gz``
+(:data:`PUBLISHED_LOG`): the log with what the tables need (:func:`published_record`),
+compressed. :meth:`RunFolder.log` reads either.
+
 ``config.json`` and ``state.json`` carry the folder's ``format_version`` (:data:`FORMAT_VERSION`;
 a folder written before the field is of version 1); reading a folder of another version raises a
 ``ValueError`` naming the file, before anything is written into it.
@@ -26,6 +31,9 @@ counts and rewrites the summary from it. This module sits below :mod:`keyframe_l
 
 from __future__ import annotations
 
+import gzip
+import json
+import math
 import os
 import signal
 from collections.abc import Callable, Mapping
@@ -35,6 +43,8 @@ from typing import Any, Protocol, TypeVar
 from keyframe_lfd import metrics
 from keyframe_lfd.io import (
     append_jsonl,
+    atomic_path,
+    jsonable,
     read_json,
     read_jsonl,
     truncate_jsonl,
@@ -49,16 +59,22 @@ __all__ = [
     "FORMAT_VERSION",
     "LOG",
     "MODELS",
+    "PUBLISHED_LOG",
     "STATE",
     "SUMMARY",
     "RunFolder",
     "RunWriter",
     "load_model",
     "monitored_executions",
+    "published_record",
 ]
 
 CONFIG = "config.json"
 LOG = "log.jsonl"
+PUBLISHED_LOG = "log.jsonl.gz"
+#: Significant digits of a published log's numbers: micrometres for a keyframe, 1e-6 of a
+#: log-likelihood; the rates, verdicts and counts the tables are made of are exact.
+PUBLISHED_DIGITS = 6
 STATE = "state.json"
 SUMMARY = "summary.json"
 MODELS = "models"
@@ -120,9 +136,13 @@ class RunFolder:
         """Whether a run was started here (its ``state.json`` exists)."""
         return self.file(STATE).is_file()
 
+    def has_log(self) -> bool:
+        """Whether the folder holds a log, a run's or a published one."""
+        return self.file(LOG).is_file() or self.file(PUBLISHED_LOG).is_file()
+
     def is_run(self) -> bool:
         """Whether the folder holds a run's summary and log (a run to report on)."""
-        if not (self.file(SUMMARY).is_file() and self.file(LOG).is_file()):
+        if not (self.file(SUMMARY).is_file() and self.has_log()):
             return False
         try:
             return "episodes" in self.summary()
@@ -182,8 +202,43 @@ class RunFolder:
         return d
 
     def log(self) -> list[dict[str, Any]]:
-        """The records of ``log.jsonl``, in order."""
+        """The records of ``log.jsonl`` (or of a published run's ``log.jsonl.gz``), in order."""
+        if not self.file(LOG).is_file() and self.file(PUBLISHED_LOG).is_file():
+            path = self.file(PUBLISHED_LOG)
+            try:
+                with gzip.open(path, "rt", encoding="utf-8") as f:
+                    return [json.loads(line) for line in f if line.strip()]
+            except (OSError, EOFError, json.JSONDecodeError) as exc:
+                raise ValueError(f"{path}: expected a published run log, got {exc}") from None
         return read_jsonl(self.file(LOG))
+
+    def publish(self, dest: str | os.PathLike) -> RunFolder:
+        """This finished run's small files in folder ``dest``: ``config.json``, ``summary.json``
+        and the log as :data:`PUBLISHED_LOG` (:func:`published_record`; the same bytes for the
+        same run, whenever written). Its models, state and videos stay here.
+
+        Raises
+        ------
+        ValueError
+            The run is not done.
+        """
+        if not self.is_done():
+            raise ValueError(f"{self.path}: expected a finished run to publish, got none")
+        out = RunFolder(dest)
+        out.path.mkdir(parents=True, exist_ok=True)
+        for name in (CONFIG, SUMMARY):
+            write_json(out.file(name), read_json(self.file(name)))
+        text = "".join(
+            json.dumps(jsonable(published_record(r)), allow_nan=False) + "\n" for r in self.log()
+        ).encode("utf-8")
+        with atomic_path(out.file(PUBLISHED_LOG)) as tmp, open(tmp, "wb") as raw:
+            with gzip.GzipFile(filename="", fileobj=raw, mode="wb", mtime=0) as f:
+                f.write(text)  # mtime 0, no file name: the bytes depend on the records alone
+            raw.flush()
+            os.fsync(raw.fileno())
+        if out.file(LOG).is_file():  # a folder published before: one log only
+            out.file(LOG).unlink()
+        return out
 
     def iterations(self) -> list[dict[str, Any]]:
         """The log's execution records (``"iteration"``)."""
@@ -238,6 +293,35 @@ class RunFolder:
     def save_model(self, model: _Saveable, name: str) -> None:
         _crash_hook(self.path)
         model.save(self.model_path(name))
+
+
+#: What a published log keeps of each evaluation execution: what the tables count (the
+#: oracle, the verdict, its log-likelihood, the reason and the measurements), not the executed
+#: keyframes or the object pose (10 or 20 per episode; the sampled executions keep theirs).
+PUBLISHED_EVALUATION_FIELDS = ("log_likelihood", "g", "oracle", "reason", "measured")
+
+
+def published_record(record: Mapping[str, Any], digits: int = PUBLISHED_DIGITS) -> dict[str, Any]:
+    """A log record as a published log keeps it: an episode's evaluation executions with
+    :data:`PUBLISHED_EVALUATION_FIELDS` only, and every number to ``digits`` significant
+    digits (integers, booleans and non-finite numbers as they are)."""
+    out = dict(record)
+    for key in EVALUATION_RECORDS:
+        if key in out:
+            out[key] = [
+                {k: v for k, v in it.items() if k in PUBLISHED_EVALUATION_FIELDS} for it in out[key]
+            ]
+    return _rounded(out, digits)
+
+
+def _rounded(x: Any, digits: int) -> Any:
+    if isinstance(x, float):
+        return float(f"{x:.{digits}g}") if math.isfinite(x) else x
+    if isinstance(x, list):
+        return [_rounded(v, digits) for v in x]
+    if isinstance(x, dict):
+        return {k: _rounded(v, digits) for k, v in x.items()}
+    return x
 
 
 def monitored_executions(records: list[Mapping[str, Any]]) -> list[Mapping[str, Any]]:

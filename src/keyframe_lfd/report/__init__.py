@@ -29,7 +29,7 @@ from keyframe_lfd.report.document import (
 from keyframe_lfd.report.experiment import experiment_document
 from keyframe_lfd.report.format import num, num_ci, pct, pct_ci, rate
 from keyframe_lfd.report.run import run_document
-from keyframe_lfd.runfolder import LOG, SUMMARY
+from keyframe_lfd.runfolder import SUMMARY, RunFolder
 
 __all__ = [
     "Cell",
@@ -70,7 +70,7 @@ def detect(folder: str | os.PathLike) -> str:
             raise ValueError(f"{summary}: expected JSON, got {exc}") from None
         if isinstance(s, dict) and "experiment" in s and "episodes" not in s:
             return "experiment"
-        if isinstance(s, dict) and "episodes" in s and (path / LOG).is_file():
+        if isinstance(s, dict) and "episodes" in s and RunFolder(path).has_log():
             return "run"
     raise ValueError(
         f"{path}: not a run folder (summary.json and log.jsonl of keyframe-lfd improve) nor an "

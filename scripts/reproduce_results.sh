@@ -7,8 +7,9 @@
 #
 # Each experiment runs into runs/results/<name>/ (done runs there are reused, so an interrupted
 # reproduction continues where it stopped; delete the folder to start over) on two workers, with
-# the seeds the Results page reports (docs/site/results/index.md): fig7, fig8, baselines and metaworld on seeds 0-4, teacher-variance
-# on the development seeds 50-52. metaworld runs in Meta-World's own venv (.venv-metaworld). The finished runs committed under docs/results/<name>/runs/ (their
+# the seeds the Results page reports (docs/site/results/index.md): fig7, fig8 and baselines on
+# seeds 0-19 (their ablations, PI^BB and the clipped reward on 0-9), metaworld on 0-4,
+# teacher-variance on the development seeds 50-52. metaworld runs in Meta-World's own venv (.venv-metaworld). The finished runs committed under docs/results/<name>/runs/ (their
 # config, summary and log: scripts/publish_runs.py) are put back first, so a reproduction longer
 # than a session continues in the next; after the experiment its figures, report and summary
 # replace those in docs/results/ and its finished runs are published there. (A change of the
@@ -24,7 +25,7 @@ experiments=("$@")
 for name in "${experiments[@]}"; do
   kl=$KL
   case "$name" in
-    fig7|fig8|baselines) seeds=(--seeds 5) ;;
+    fig7|fig8|baselines) seeds=(--seeds 20) ;;
     teacher-variance) seeds=(--seed0 50 --seeds 3) ;;
     metaworld) seeds=(--seeds 5); kl=${KL_METAWORLD:-.venv-metaworld/bin/keyframe-lfd} ;;
     *) echo "reproduce_results.sh: unknown experiment '$name' (expected fig7, fig8, baselines," \

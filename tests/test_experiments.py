@@ -439,7 +439,7 @@ def test_fig8_variants_run_under_robot_conditions_and_change_each():
     assert len(main) == 4 and all(v.conditions == ROBOT for v in main)
     ablations = [v for v in variants if v.group == "ablation"]
     changes = ROBOT.changes()
-    assert len(ablations) == 2 * len(changes) and all(v.max_seeds == 3 for v in ablations)
+    assert len(ablations) == 2 * len(changes) and all(v.max_seeds == 10 for v in ablations)
     for v in ablations:
         c = v.conditions
         assert c == changes[v.name.split(", ", 1)[1]]
@@ -516,6 +516,16 @@ def test_baselines_variants_share_the_bad_models_and_budgets():
             assert (cfg.n_updates, cfg.n_rollouts, cfg.n_eval) == (n_updates, 5, 10)
             assert cfg.evaluation == "both"
             assert cfg.reward == ("clipped" if m.endswith("clipped") else "binary")
+        # Algorithm 1 (both), CMA-ES and PoWER on every seed; PI^BB and the clipped reward on 10
+        seeds = {m: len(specs("baselines", [v], range(20))) for m, v in mine.items()}
+        assert seeds == {
+            "alg1": 20,
+            "alg1 failure-aware": 20,
+            "cma-es": 20,
+            "power": 20,
+            "pi-bb": 10,
+            "cma-es clipped": 10,
+        }
     # the fig7 variant is fig7's own "bad a=0.5 w=10" run, evaluated both ways as fig7's are
     fig7 = {v.name: v for v in EXPERIMENTS["fig7"]({})}["bad a=0.5 w=10"]
     assert {**fig7.config, "adaptive": True} == variants[0].config

@@ -15,6 +15,7 @@ import numpy as np
 from keyframe_lfd.baselines import METHODS as SEARCHES
 from keyframe_lfd.experiments.analysis import Figures, Logs
 from keyframe_lfd.experiments.definition import (
+    ABLATION_SEEDS,
     ROBOT_RUN,
     Experiment,
     Variant,
@@ -64,6 +65,10 @@ BASELINE_SETTINGS = (
     BaselineSetting("fig8 pour", "pour", "bad", ROBOT, ROBOT_RUN),
 )
 
+
+#: The searches every seed runs (binary reward); PI^BB and the clipped reward run on the first
+#: :data:`~keyframe_lfd.experiments.definition.ABLATION_SEEDS` seeds only.
+MAIN_SEARCHES = (("cma-es", "binary"), ("power", "binary"))
 
 #: The black-box methods also run with the clipped log-likelihood reward, by default.
 CLIPPED_DEFAULT = ("cma-es",)
@@ -120,6 +125,7 @@ def variants(over: Mapping[str, Any], clipped: Sequence[str] = CLIPPED_DEFAULT) 
                     {"reward": reward, **budget},
                     conditions=st.conditions,
                     method=method,
+                    max_seeds=None if (method, reward) in MAIN_SEARCHES else ABLATION_SEEDS,
                 )
             )
     return out

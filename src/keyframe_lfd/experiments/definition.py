@@ -19,6 +19,7 @@ from keyframe_lfd.run import ROBOT, SIMULATION, Conditions, RunSpec, method_conf
 from keyframe_lfd.slug import slug
 
 __all__ = [
+    "ABLATION_SEEDS",
     "ROBOT_RUN",
     "Experiment",
     "Variant",
@@ -95,9 +96,15 @@ ROBOT_RUN = {
 }
 
 
+#: The seeds a comparison beside an experiment's own lines runs on (the first ones): the
+#: ablations, and in the baselines PI^BB and the clipped reward (issue 43: 10 of the 20).
+ABLATION_SEEDS = 10
+
+
 def ablations(skill: str, kind: str, config: Mapping[str, Any], base: Conditions) -> list[Variant]:
     """A skill's ``"<skill> adaptive, <change>"`` lines: each of ``base``'s conditions changed in
-    turn (:meth:`Conditions.changes`), on 3 seeds, in the ``ablation`` group."""
+    turn (:meth:`Conditions.changes`), on :data:`ABLATION_SEEDS` seeds, in the ``ablation``
+    group."""
     return [
         Variant(
             f"{skill} adaptive, {change}",
@@ -106,7 +113,7 @@ def ablations(skill: str, kind: str, config: Mapping[str, Any], base: Conditions
             config,
             conditions=c,
             group="ablation",
-            max_seeds=3,
+            max_seeds=ABLATION_SEEDS,
         )
         for change, c in base.changes().items()
     ]

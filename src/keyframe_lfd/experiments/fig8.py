@@ -1,6 +1,7 @@
 """``fig8``: close the box from the robot-style bad model and pour from its bad model, alpha =
 0.5, w = 10, h = 1.75, k = 10, n_e = 10, n_r = 5, adaptive vs not; and the ablations: each
-robot condition switched off in turn (adaptive sampling, 3 seeds), in the ``ablation`` table."""
+robot condition switched off in turn (adaptive sampling, the first 10 seeds), in the
+``ablation`` table."""
 
 from __future__ import annotations
 
@@ -46,7 +47,7 @@ def variants(over: Mapping[str, Any]) -> list[Variant]:
             out.append(
                 Variant(f"{skill} {label}", skill, kind, cfg, paper, points, ROBOT, figure=skill)
             )
-    # each robot condition changed in turn (adaptive sampling, 3 seeds)
+    # each robot condition changed in turn (adaptive sampling, the first ABLATION_SEEDS seeds)
     for skill, kind in SKILLS:
         out += ablations(skill, kind, {**base, "adaptive": True}, ROBOT)
     return out

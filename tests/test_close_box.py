@@ -258,7 +258,7 @@ GOOD = [[-0.165, 0.0, 0.165], [-0.020, 0.0, 0.194], [0.010, 0.0, 0.0965], [-0.12
     [
         ("good", {}),
         ("bad", {1: [-0.027, 0.0, 0.027]}),  # CLB-sim: 2.7 cm up and towards the robot
-        ("bad-robot", {1: [-0.03, 0.0, 0.03], 2: [0.0, 0.0, 0.03]}),  # CLB-robot
+        ("bad-robot", {1: [-0.03, 0.0, 0.04], 2: [0.0, 0.0, 0.03]}),  # CLB-robot
     ],
 )
 def test_the_scripts_keyframes_are_the_paper_ones_with_the_gripper_down(kind, moved):

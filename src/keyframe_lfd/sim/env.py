@@ -393,8 +393,12 @@ class SimEnv:
         """Start a new trial: robot at home, the target object at a random pose.
 
         The object is placed uniformly within ``+- position_range`` (default 3 cm) in x and y
-        around ``config.object_center`` with a yaw uniform in ``+- yaw_range`` (default 15 deg);
-        the skill's scene puts it there (and the robot at home).
+        around ``config.object_center`` with a yaw uniform in ``+- yaw_range`` (default 15 deg),
+        none for a rotationally symmetric object (a bowl: the yaw is drawn and dropped, so the
+        draws are the same): no camera sees it, so neither the teacher, who places the keyframes
+        in the object's frame, nor the true object frame may depend on it
+        (docs/decisions/pour.md, "A round bowl has no yaw"); the skill's scene puts it there
+        (and the robot at home).
 
         With ``perceived_frame`` the pose returned is the one the perception sees in the first
         frame (:meth:`perceive_object`); the true pose is :attr:`true_object_pose`.
@@ -419,6 +423,8 @@ class SimEnv:
         cfg = self.config
         dx, dy = rng.uniform(-cfg.position_range, cfg.position_range, size=2)
         yaw = float(rng.uniform(-cfg.yaw_range, cfg.yaw_range))
+        if self.skill_spec.symmetric:
+            yaw = 0.0
         position = np.array([cfg.object_center[0] + dx, cfg.object_center[1] + dy])
         quat = np.array([np.cos(0.5 * yaw), 0.0, 0.0, np.sin(0.5 * yaw)])  # yaw about z
         pose = self.scene.reset(position, quat)

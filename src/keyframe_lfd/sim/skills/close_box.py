@@ -29,8 +29,9 @@ the hand got to, :mod:`keyframe_lfd.sim.teacher`; docs/decisions/box.md, "The pr
 Kinds (docs/decisions/bad-models.md): ``good``, the script as designed; ``bad``, the paper's
 CLB-sim modification (Sec. V-A): a constant 0.027 m added to the second keyframe up and
 horizontally away from the box (towards the robot, box -x); ``bad-robot``, its CLB-robot
-modification (Sec. V-B), "similar to the simulation case": the second keyframe 0.03 m up and 0.03 m
-towards the robot, the third 0.03 m up.
+modification (Sec. V-B), "similar to the simulation case": the second keyframe 0.03 m towards the
+robot and 0.04 m up (the paper: 0.03 m; one more centimetre brings the model to the paper's start,
+docs/decisions/bad-models.md), the third 0.03 m up.
 
 The oracle
 ----------
@@ -95,8 +96,8 @@ EXTRA = (0, np.array([-0.215, 0.0, 0.235]))
 KINDS = {
     "good": "the script as designed",
     "bad": "CLB-sim: keyframe 2 biased 2.7 cm up and towards the robot (paper Sec. V-A)",
-    "bad-robot": "CLB-robot: keyframe 2 3 cm up and towards the robot, keyframe 3 3 cm up "
-    "(paper Sec. V-B)",
+    "bad-robot": "CLB-robot: keyframe 2 4 cm up and 3 cm towards the robot, keyframe 3 3 cm up "
+    "(paper Sec. V-B, 3 cm each)",
 }
 
 
@@ -113,7 +114,7 @@ def script(kind: str = "good", style: float = 0.0) -> np.ndarray:
     if kind == "bad":
         P[1] += [-0.027, 0.0, 0.027]
     elif kind == "bad-robot":
-        P[1] += [-0.03, 0.0, 0.03]
+        P[1] += [-0.03, 0.0, 0.04]
         P[2] += [0.0, 0.0, 0.03]
     elif kind != "good":
         raise ValueError(f"expected kind in {tuple(KINDS)}, got {kind!r}")

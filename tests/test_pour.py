@@ -134,11 +134,6 @@ def test_the_extra_keyframe_is_a_first_upright_stop_before_the_first_keyframe(st
     assert_allclose(c, [-0.205, 0.0, 0.250], atol=1e-12)  # the bad teacher's offset
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="extra_keyframe('bad') subtracts BAD_TILT from the extra stop's tilt of 0: the cup "
-    "is tipped 45 deg backwards (towards the robot) there, not upright",
-)
 def test_the_bad_teachers_extra_stop_is_upright_too():
     _, kf = cp.extra_keyframe("bad")
     _, axis = _cup_of(kf)

@@ -211,6 +211,22 @@ def test_reset_places_object_in_region(clb):
         clb.reset(0)
 
 
+def test_a_round_bowl_is_placed_without_a_yaw_and_the_draws_stay_the_same(pour):
+    cfg = pour.config
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        pose = pour.reset(rng)
+        assert_array_equal(pose[3:], [1.0, 0.0, 0.0, 0.0])
+        assert_array_equal(pour.true_object_pose[3:], [1.0, 0.0, 0.0, 0.0])
+        assert abs(pose[0] - cfg.object_center[0]) <= cfg.position_range
+        # the position and the (dropped) yaw were drawn as for any object: the next draw is
+        # the one after them
+        reference = np.random.default_rng(seed)
+        reference.uniform(-cfg.position_range, cfg.position_range, size=2)
+        reference.uniform(-cfg.yaw_range, cfg.yaw_range)
+        assert rng.random() == reference.random()
+
+
 # ------------------------------------------------------------------------------ faults
 
 
@@ -360,7 +376,7 @@ def test_teacher_variation_and_bias():
     good_r, bad_r = T.demo_keyframes("close-box", "bad-robot", np.random.default_rng(1))
     d = bad_r - good_r
     k2 = 1 if len(good_r) == 4 else 2
-    assert np.allclose(d[k2, :3], [-0.03, 0.0, 0.03]) and np.allclose(d[k2 + 1, :3], [0, 0, 0.03])
+    assert np.allclose(d[k2, :3], [-0.03, 0.0, 0.04]) and np.allclose(d[k2 + 1, :3], [0, 0, 0.03])
     with pytest.raises(ValueError):
         T.demo_keyframes("pour", "bad-robot", rng)
 

@@ -182,8 +182,9 @@ class Skill:
     style_noise : float
         Standard deviation of the per-demonstration ``style`` draw.
     symmetric : bool
-        The object looks the same at every yaw (a bowl): a perceived object frame then has no
-        yaw (:meth:`keyframe_lfd.sim.env.SimEnv.perceived_pose`).
+        The object looks the same at every yaw (a bowl): it is placed without one
+        (:meth:`keyframe_lfd.sim.env.SimEnv.reset`) and a perceived object frame has none
+        (:meth:`keyframe_lfd.sim.env.SimEnv.perceived_pose`).
     outcome : OutcomeBins, optional
         The oracle measurement the experiment reports tabulate the goal model's verdicts by.
     edit_model : callable(mujoco.MjSpec), optional

@@ -151,9 +151,9 @@ def extra_keyframe(kind: str, style: float = 0.0) -> tuple[int, np.ndarray]:
     row = row.copy()
     if row[3] > 0:
         row[3] += style
-    if kind == "bad":
+    if kind == "bad":  # further and higher; tilted less, but never backwards: upright stays so
         row[:3] += BAD_OFFSET
-        row[3] -= BAD_TILT
+        row[3] = max(0.0, row[3] - BAD_TILT)
     return idx, cup_to_ee(_cup_pose(row))
 
 

@@ -10,6 +10,7 @@ every later evaluation stays >= 80%) leads, the first episode at >= 80% beside i
 seeds carry their bootstrap interval, pooled rates their Wilson interval (keyframe_lfd.metrics).
 
     python scripts/results_tables.py [--results docs/results]
+    python scripts/results_tables.py --claims     # the claims table (after the 20-seed rerun)
 """
 
 from __future__ import annotations
@@ -23,7 +24,9 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
+from keyframe_lfd.experiments.claims import claims_table  # noqa: E402
 from keyframe_lfd.metrics import wilson_interval  # noqa: E402
+from keyframe_lfd.report.claims import claims_markdown  # noqa: E402
 
 # the reports' own formatting, so that the Results page's tables read as the reports do
 from keyframe_lfd.report.format import num, num_ci, pct, pct_ci  # noqa: E402
@@ -224,13 +227,44 @@ def metaworld_table(s: dict[str, Any]) -> str:
     return table(header, rows) + (f"\n\nTasks meeting each criterion: {counts}." if met else "")
 
 
+def claims_page(results: Path) -> str:
+    """The claims table (keyframe_lfd.experiments.claims) across the experiments' summaries.
+
+    Refuses summaries of runs made before the 20-seed rerun (no mean-path evaluation): one
+    table is never made of old and new runs."""
+    summaries = {}
+    for name in ("fig7", "fig8", "baselines"):
+        path = results / name / "summary.json"
+        if not path.is_file():
+            continue
+        s = json.loads(path.read_text())
+        old = [
+            v for v, d in s.get("variants", {}).items() if "mean" not in d.get("evaluations", {})
+        ]
+        if old:
+            raise SystemExit(
+                f"{path}: {len(old)} variants were not evaluated by their mean path (runs from "
+                f"before issue 43's rerun, e.g. {old[0]!r}); rerun {name} before the claims table"
+            )
+        summaries[name] = s
+    return claims_markdown(claims_table(summaries))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--results", type=Path, default=ROOT / "docs" / "results")
     p.add_argument(
         "experiments", nargs="*", default=["fig7", "fig8", "baselines", "teacher-variance"]
     )
+    p.add_argument(
+        "--claims",
+        action="store_true",
+        help="print the claims table across fig7, fig8 and baselines instead (Markdown)",
+    )
     args = p.parse_args(argv)
+    if args.claims:
+        print(claims_page(args.results))
+        return 0
     for name in args.experiments:
         print(experiment(args.results, name, own_only=name != "teacher-variance"))
         print()

@@ -778,6 +778,10 @@ def test_an_experiment_reports_both_evaluations_each_from_its_own_executions(tmp
     assert "Evaluated by each episode's mean path (optimalPath" in report
     assert "fig8_close-box_success.png" in summary["figures"]
     assert "fig8_close-box_success_mean.png" in summary["figures"]
+    # the claims that rest on this experiment's own lines, in its summary and its report
+    keys = {r["key"] for r in summary["claims"]}
+    assert "fig8-close-box-adaptive-within-10" in keys and "robot-sooner" not in keys
+    assert "## The paper's claims" in report and "Holm's correction" in report
 
 
 def test_every_table_recomputes_from_the_published_runs(tmp_path):

@@ -269,3 +269,44 @@ def test_best_threshold_rejects_nan_with_its_message():
     with pytest.raises(ValueError) as excinfo:
         best_threshold_correct([0.0, 1.0], [[True, False]])
     assert str(excinfo.value) == "expected two sequences of one length, got (2,) and (1, 2)"
+
+
+# ------------------------------------------------------------------------------ holm, effect size
+def _holm_rejects(p, alpha):
+    """Holm's step-down procedure as written: reject the smallest p-values while the k-th
+    smallest (k from 0) is <= alpha / (m - k)."""
+    order = np.argsort(p, kind="stable")
+    rejected = set()
+    for k, i in enumerate(order):
+        if p[i] > alpha / (len(p) - k):
+            break
+        rejected.add(int(i))
+    return rejected
+
+
+def test_holms_adjusted_p_values_reject_what_the_step_down_procedure_rejects():
+    from keyframe_lfd.metrics import holm
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        p = rng.uniform(0, 0.1, rng.integers(1, 12))
+        adjusted = holm(list(p))
+        assert all(a >= x for a, x in zip(adjusted, p, strict=True))  # never below the raw p
+        for alpha in (0.01, 0.025, 0.05):
+            assert {i for i, a in enumerate(adjusted) if a <= alpha} == _holm_rejects(p, alpha)
+    assert holm([0.01, None, 0.04]) == [0.02, None, 0.04]  # None: not in the family
+    assert holm([0.9, 0.8]) == [1.0, 1.0]  # capped at 1
+
+
+def test_the_rank_biserial_correlation_is_kerbys_simple_difference():
+    from keyframe_lfd.metrics import rank_biserial
+
+    # differences -1, -2, +3 (a - b): ranks 1, 2, 3; favourable (a lower) 1 + 2, unfavourable 3
+    assert rank_biserial([1, 2, 6], [2, 4, 3]) == pytest.approx((3 - 3) / 6)
+    assert rank_biserial([1, 1, 1], [2, 3, 4]) == 1.0  # a lower on every seed
+    assert rank_biserial([5, 5], [5, 5]) is None  # every pair tied
+    # never (inf) against a finite value: the largest rank, against a
+    assert rank_biserial([math.inf, 1.0], [3.0, 2.0]) == pytest.approx((1 - 2) / 3)
+    assert rank_biserial([math.inf], [math.inf]) is None
+    with pytest.raises(ValueError, match="one length"):
+        rank_biserial([1, 2], [1])

@@ -10,7 +10,8 @@ Uncertainty: a success rate of ``k`` in ``n`` executions carries its Wilson scor
 a median over seeds carries a percentile bootstrap interval over the seeds
 (:func:`bootstrap_median`, ``scipy.stats.bootstrap``, seeded so that a report is reproducible);
 two methods run on the same seeds are compared by a paired test over the seeds
-(:func:`paired_test`, Wilcoxon's signed-rank test).
+(:func:`paired_test`, Wilcoxon's signed-rank test, with :func:`rank_biserial` its effect
+size); a table of such tests is corrected for its number by :func:`holm`.
 """
 
 from __future__ import annotations
@@ -28,8 +29,10 @@ __all__ = [
     "episode_held",
     "episodes",
     "episodes_to_reach",
+    "holm",
     "median",
     "paired_test",
+    "rank_biserial",
     "wilson_interval",
 ]
 
@@ -208,3 +211,44 @@ def best_threshold_correct(log_likelihoods: Sequence[float], oracle: Sequence[bo
     if ll.size and ll[0] == -np.inf:  # -inf is rejected by every threshold: never "above"
         correct = correct[1:]
     return int(correct.max())
+
+
+def rank_biserial(a: Sequence[float], b: Sequence[float]) -> float | None:
+    """The matched-pairs rank-biserial correlation of ``a`` against ``b`` (Kerby, "The simple
+    difference formula", Comprehensive Psychology 3, 2014): the share of the signed-rank sum of
+    the nonzero differences ``a - b`` that is negative (``a`` lower: fewer executions, an
+    earlier episode) minus the share that is positive, in [-1, 1]; None when every pair ties.
+    ``inf`` (never got there) ranks beyond every finite difference, as in :func:`paired_test`."""
+    from scipy.stats import rankdata
+
+    x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ValueError(f"expected two sequences of one length, got {x.shape} and {y.shape}")
+    with np.errstate(invalid="ignore"):
+        d = x - y
+    both = np.isinf(x) & np.isinf(y)
+    finite = np.isfinite(d)
+    big = np.nanmax(np.abs(d[finite])) + 1 if finite.any() else 1.0
+    d = np.where(finite, d, np.where(np.isinf(x), big, -big))
+    d = np.where(both, 0.0, d)
+    d = d[d != 0]
+    if d.size == 0:
+        return None
+    r = rankdata(np.abs(d))
+    return float((r[d < 0].sum() - r[d > 0].sum()) / r.sum())
+
+
+def holm(pvalues: Sequence[float | None]) -> list[float | None]:
+    """Holm's step-down adjustment of a family of p-values (None: no test, left out of the
+    family and returned as None): the i-th smallest of ``m`` is multiplied by ``m - i + 1``, made
+    monotone, capped at 1. A hypothesis is rejected at level ``alpha`` when its adjusted p-value
+    is below ``alpha``; the family-wise error rate stays at ``alpha``."""
+    idx = [i for i, p in enumerate(pvalues) if p is not None]
+    order = sorted(idx, key=lambda i: pvalues[i])
+    m = len(order)
+    out: list[float | None] = [None] * len(pvalues)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * float(pvalues[i])))
+        out[i] = running
+    return out

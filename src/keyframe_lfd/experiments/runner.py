@@ -13,6 +13,7 @@ from typing import Any
 
 from keyframe_lfd.experiments.analysis import Figures, aggregate, analyse, draw_success, read_logs
 from keyframe_lfd.experiments.catalogue import CATALOGUE
+from keyframe_lfd.experiments.claims import claims_table
 from keyframe_lfd.experiments.definition import Experiment, Variant, select, specs
 from keyframe_lfd.experiments.workers import run_specs
 from keyframe_lfd.io import write_json
@@ -177,6 +178,11 @@ def _summarise(
     (experiment.analyse or analyse)(summary, variants, results, logs)
     if experiment.summarise is not None:
         experiment.summarise(summary, variants, results, logs)
+    # the claims that rest on this experiment alone (Holm across them; the table across the
+    # experiments: scripts/results_tables.py --claims)
+    claims = [r for r in claims_table({name: summary}) if r["verdict"] != "not measured"]
+    if claims:
+        summary["claims"] = claims
     draw_success(name, summary, variants, figures)
     if experiment.draw is not None:
         experiment.draw(summary, variants, results, logs, figures)

@@ -15,6 +15,7 @@ from typing import Any
 
 from keyframe_lfd.io import read_json
 from keyframe_lfd.metrics import median
+from keyframe_lfd.report.claims import claims_blocks
 from keyframe_lfd.report.document import Block, Cell, Document, Media, Table, Text, figures
 from keyframe_lfd.report.format import num, num_ci, pct, pct_ci, rate
 from keyframe_lfd.report.recognition import confusion_table
@@ -61,6 +62,12 @@ def experiment_document(folder: Path) -> Document:
         sections.append(("Executions to fix the bad model", _baselines(summary)))
     if summary.get("tasks"):
         sections.append(("Meta-World tasks", _tasks(summary)))
+    if summary.get("claims"):
+        scope = (
+            "this experiment's comparisons (the claims that rest on several experiments: the "
+            "Results page)"
+        )
+        sections.append(("The paper's claims", claims_blocks(summary["claims"], scope)))
     if summary.get("recognition"):
         text = (
             "The goal model's verdict against the oracle, over every monitored execution "

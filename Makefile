@@ -15,8 +15,10 @@ $(STAMP): pyproject.toml $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
 	$(BIN)/pip install $(if $(CONSTRAINTS),-c $(CONSTRAINTS)) -e '.[test]'
-	# the arms' compiled control loop, built once for the installed MuJoCo (needs a C compiler)
+	# the compiled kernels, built once (needs a C compiler): the arms' control loop for the
+	# installed MuJoCo, and perception's inner loops
 	$(BIN)/python -c 'from keyframe_lfd.sim import _kernel; _kernel.main()'
+	$(BIN)/python -c 'from keyframe_lfd.perception import _kernel; _kernel.main()'
 	touch $(STAMP)
 
 install: $(STAMP)

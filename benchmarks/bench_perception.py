@@ -13,7 +13,9 @@ seed). On each frame, ``--rounds`` times, alternately:
   horizontal, stopping as PCL does once 99% sure, then least squares on the inliers),
   integral-image normals of the segment (5x5 window) and VFH of the segment (see the C++ file).
   ``--all-hypotheses`` makes PCL draw all 128 hypotheses, each scored on every point (ours
-  scores its 128 on a subset of 1000 points, then refines on all).
+  scores its 128 on a subset of 1000 points, then refines on all). ``--numpy`` times our numpy
+  stages (``PerceptionConfig(compiled=False)``, the reference implementation) instead of the
+  compiled kernel's (the same numbers).
 
 Figures: ``perception_vs_pcl`` (the median over frames of the median over rounds of ours / PCL,
 target <= 1.5, the goal 1) and ``perception_stages_vs_pcl`` (our table plane + normals + VFH
@@ -198,19 +200,22 @@ def agreement(peer: Peer, p) -> tuple[float, float, float]:
     return plane_deg, plane_mm, normal_deg
 
 
-def report_figures(rows: list[dict], rounds: int, all_hypotheses: bool) -> None:
+def report_figures(
+    rows: list[dict], rounds: int, all_hypotheses: bool, numpy_stages: bool = False
+) -> None:
     """The two figures over the frames' ``rows`` (:func:`side_by_side_frame`'s medians)."""
     med = lambda k: statistics.median(r[k] for r in rows)  # noqa: E731
     against = "PCL's RANSAC plane + integral-image normals + VFH on the same frames"
     if all_hypotheses:
         against += " (all 128 RANSAC hypotheses)"
-    tag = "_all_hypotheses" if all_hypotheses else ""
+    tag = ("_all_hypotheses" if all_hypotheses else "") + ("_numpy" if numpy_stages else "")
     report(
         f"perception_vs_pcl{tag}",
         med("ratio"),
         TARGET,
         against,
-        f"our whole perceive; median of {len(rows)} frames x {rounds} rounds",
+        f"our whole perceive{' (numpy stages)' if numpy_stages else ''}; median of "
+        f"{len(rows)} frames x {rounds} rounds",
         ours_s=med("ours"),
         pcl_s=med("pcl"),
     )
@@ -233,12 +238,17 @@ def main() -> None:
         action="store_true",
         help="PCL's RANSAC draws all 128 hypotheses (as ours) instead of stopping early",
     )
+    ap.add_argument(
+        "--numpy",
+        action="store_true",
+        help="time our numpy stages (the reference implementation) instead of the compiled ones",
+    )
     args = ap.parse_args()
     reason = harness.missing_toolchain()
     if reason is not None:
         sys.exit(f"bench_perception: cannot build the PCL peer: {reason}")
     fn = load_peer()
-    cfg = PerceptionConfig()
+    cfg = PerceptionConfig(compiled=not args.numpy)
     prof = None
     if args.profile:
         import cProfile
@@ -279,7 +289,7 @@ def main() -> None:
 
         print("cProfile of our pipeline over every round of every frame")
         pstats.Stats(prof).sort_stats("tottime").print_stats(args.profile)
-    report_figures(rows, args.rounds, args.all_hypotheses)
+    report_figures(rows, args.rounds, args.all_hypotheses, args.numpy)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from . import _kernel
 from ._arith import cross3, dot3, mean_rows, scratch
 
 __all__ = ["back_project", "back_project_pixels", "estimate_normals", "smallest_eigenvector"]
@@ -176,6 +177,8 @@ def estimate_normals(
     mask: NDArray[np.bool_],
     viewpoint: NDArray[np.float64],
     radius: int = 2,
+    *,
+    compiled: bool = True,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Surface normals of the masked pixels by PCA over their image neighbourhoods.
 
@@ -196,6 +199,10 @@ def estimate_normals(
         Camera centre in the cloud's frame.
     radius : int
         Half-size of the pixel window (2 gives 5x5).
+    compiled : bool
+        Filter and solve in the compiled kernel (:mod:`~keyframe_lfd.perception._kernel`: the
+        same numbers) when it can be built; False: in numpy and scipy, the reference
+        implementation.
 
     Returns
     -------
@@ -204,7 +211,7 @@ def estimate_normals(
     ok : array, shape (N,), bool
         True where the normal is defined.
     """
-    return _normals(points, mask, viewpoint, radius)
+    return _normals(points, mask, viewpoint, radius, compiled=compiled)
 
 
 def _normals(
@@ -214,9 +221,11 @@ def _normals(
     radius: int = 2,
     centre: NDArray[np.float64] | None = None,
     flat: NDArray[np.intp] | None = None,
+    compiled: bool = False,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """:func:`estimate_normals`, given the points' mean ``centre`` and the mask's pixels as
-    increasing flat indices ``flat`` if the caller has them.
+    increasing flat indices ``flat`` if the caller has them (``compiled``: in the kernel, the
+    same numbers, when it can be built).
 
     The box filters run over the mask's bounding box: their zero padding outside it (``mode=
     "constant"``) is what a margin of zeros around it would give, and their running sums add
@@ -229,6 +238,12 @@ def _normals(
         )
     if n_pts == 0:
         return np.zeros((0, 3)), np.zeros(0, dtype=bool)
+    if compiled and _kernel.available():
+        if flat is None:
+            flat = np.flatnonzero(mask)
+        if centre is None:
+            centre = mean_rows(points)
+        return _kernel.normals(points, flat, mask.shape[1], centre, viewpoint, radius)
     if flat is None:
         rows = np.flatnonzero(mask.any(axis=1))
         cols = np.flatnonzero(mask.any(axis=0))

@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import ConvexHull, QhullError
 
+from . import _kernel
 from ._arith import mean_rows, rotate3
 from .plane import Plane, plane_frame
 from .segment import rgb_to_hue
@@ -59,6 +60,11 @@ __all__ = [
 N_GENERIC = 26
 _MIN_WIDTH = 1e-3
 _MIN_VOLUME = 1e-9
+#: The compiled hull (min_area_rectangle): a point less than this, relative to the largest
+#: coordinate, outside the line through its neighbours is no vertex (Qhull merges it) ...
+_HULL_MERGED = 1e-16
+#: ... and the hull is Qhull's when each vertex is farther than this from that line.
+_HULL_KEPT = 1e-13
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,7 +113,7 @@ def _wrap_half_pi(angle: float) -> float:
 
 
 def min_area_rectangle(
-    uv: NDArray[np.float64],
+    uv: NDArray[np.float64], *, compiled: bool = True
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     """Minimum-area enclosing rectangle of 2-D points (rotating calipers over the convex hull).
 
@@ -115,6 +121,10 @@ def min_area_rectangle(
     ----------
     uv : array, shape (N, 2)
         Points, N >= 1.
+    compiled : bool
+        Take the hull in the compiled kernel (:mod:`~keyframe_lfd.perception._kernel`: a
+        monotone chain, the vertices Qhull finds) when it can be built; False: Qhull's
+        (``scipy.spatial.ConvexHull``), the reference implementation.
 
     Returns
     -------
@@ -124,7 +134,29 @@ def min_area_rectangle(
     angle : float
         Direction of the length side, radians in (-pi/2, pi/2].
     """
-    keep = _outline(uv)
+    keep = None
+    if compiled and uv.shape[0] >= 3 and _kernel.available():
+        # Qhull merges a vertex into its neighbours' edge where it is out of line by a rounding
+        # distance: the chain's vertices are Qhull's when none is nearly in line (decisions:
+        # speed.md, "Perception's inner loops in C"); else Qhull decides, on the points that
+        # may be vertices
+        scale = float(np.abs(uv).max())
+        hull, clear, keep = _kernel.hull(uv, _HULL_MERGED * scale, _HULL_KEPT * scale)
+        if clear and hull.shape[0] >= 3:
+            edges = np.roll(hull, -1, axis=0) - hull
+            rect, tied = _calipers(hull, np.arctan2(edges[:, 1], edges[:, 0]) % (np.pi / 2))
+            if not tied:  # else the winner depends on Qhull's first vertex: Qhull's then
+                return rect
+    return _min_area_rectangle(uv, keep)
+
+
+def _min_area_rectangle(
+    uv: NDArray[np.float64], keep: NDArray[np.bool_] | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """:func:`min_area_rectangle` by Qhull, on the points ``keep`` if given (a superset of the
+    hull's vertices), else on those :func:`_outline` keeps."""
+    if keep is None:
+        keep = _outline(uv)
     hull = _hull(uv, keep)
     if keep is not None and (hull is None or hull.shape[0] < 3):
         hull = _hull(uv, None)  # as flat as all the points seem only from all of them
@@ -223,6 +255,7 @@ def fit_box(
     *,
     pixel_size: float = 0.0,
     height_quantile: float = 0.99,
+    compiled: bool = True,
 ) -> Box:
     """Fit a rotated bounding box standing on the table plane to a segment.
 
@@ -245,6 +278,9 @@ def fit_box(
         Metres added to length and width.
     height_quantile : float
         In (0, 1].
+    compiled : bool
+        The plane coordinates and the hull in the compiled kernel (the same numbers, see
+        :func:`min_area_rectangle`) when it can be built; False: in numpy and Qhull.
 
     Returns
     -------
@@ -252,12 +288,17 @@ def fit_box(
     """
     frame = plane_frame(plane.normal)
     origin = -plane.offset * plane.normal
-    q = tuple(points[:, i] - origin[i] for i in range(3))
-    uv = np.empty((points.shape[0], 2), dtype=np.float64)
-    for j in range(2):
-        uv[:, j] = rotate3(*q, frame, j)
-    center2, size2, angle = min_area_rectangle(uv)
-    height = float(max(np.quantile(rotate3(*q, frame, 2), height_quantile), 0.0))
+    if compiled and _kernel.available():
+        uv, heights = _kernel.plane_coordinates(points, origin, frame)
+    else:
+        compiled = False
+        q = tuple(points[:, i] - origin[i] for i in range(3))
+        uv = np.empty((points.shape[0], 2), dtype=np.float64)
+        for j in range(2):
+            uv[:, j] = rotate3(*q, frame, j)
+        heights = rotate3(*q, frame, 2)
+    center2, size2, angle = min_area_rectangle(uv, compiled=compiled)
+    height = float(max(np.quantile(heights, height_quantile), 0.0))
     length, width = size2 + pixel_size
     ca, sa = np.cos(angle), np.sin(angle)
     axes = frame @ np.array([[ca, -sa, 0.0], [sa, ca, 0.0], [0.0, 0.0, 1.0]])

@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from . import _kernel
 from ._arith import mean_rows
 from ._checks import (
     check_depth_valid,
@@ -106,6 +107,11 @@ class PerceptionConfig:
         that depend on how much of the object is seen are hidden (``Percept.hidden``).
     seed : int
         RANSAC seed (the pipeline is deterministic for a given seed).
+    compiled : bool
+        Run the table plane's scores and sums, the colour test, the candidates' points, the
+        components, the box's hull, the normals and the VFH's pair features in the compiled
+        kernel (:mod:`~keyframe_lfd.perception._kernel`: the numpy stages' numbers, faster)
+        when it can be built; False: the numpy stages, the reference implementation.
     """
 
     hue_tol: float = 0.06
@@ -123,6 +129,7 @@ class PerceptionConfig:
     fold_yaw: bool = True
     min_visible_fraction: float = 0.8
     seed: int = 0
+    compiled: bool = True
 
 
 def _readonly(a: NDArray) -> NDArray:
@@ -359,13 +366,14 @@ def run_pipeline(
         up=None,
         max_tilt=np.deg2rad(cfg.max_tilt_deg),
         seed=cfg.seed,
+        compiled=cfg.compiled,
     )  # fit_table_plane of the columns
     laps.lap("table_plane")
     flat, key, xyz, (table_rgb, table_hue) = _candidates(
         rgb_f, depth_f, rays, viewpoint, target, valid, plane, cfg
     )
     laps.lap("colour_match")
-    labels, n = grid_components(flat, valid.shape[1], xyz, cfg.max_neighbor_dist)
+    labels, n = grid_components(flat, valid.shape[1], xyz, cfg.max_neighbor_dist, cfg.compiled)
     laps.lap("components")
     segment = select_component(
         labels, n, xyz, plane, min_points=cfg.min_points, extent_range=cfg.extent_range
@@ -382,10 +390,18 @@ def run_pipeline(
     laps.lap("select")
     z = depth_f.ravel()[flat].astype(np.float64)
     pixel_size = float(np.median(z)) / float(np.sqrt(K_f[0, 0] * K_f[1, 1]))
-    box = fit_box(points, plane, pixel_size=pixel_size, height_quantile=cfg.height_quantile)
+    box = fit_box(
+        points,
+        plane,
+        pixel_size=pixel_size,
+        height_quantile=cfg.height_quantile,
+        compiled=cfg.compiled,
+    )
     laps.lap("box_fit")
     centroid = mean_rows(points)
-    normals, _ = normals_of(points, mask, viewpoint, cfg.normal_radius, centroid, flat)
+    normals, _ = normals_of(
+        points, mask, viewpoint, cfg.normal_radius, centroid, flat, cfg.compiled
+    )
     laps.lap("normals")
     target_hue = target_hue_saturation(target)[0]
     means = np.concatenate([centroid, mean_rows(colors)])
@@ -393,7 +409,7 @@ def run_pipeline(
     trig = np.cos(angle)[key], np.sin(angle)[key]
     generic = generic_of(points, colors, box, target_hue, cfg.fold_yaw, trig, means)
     laps.lap("generic_26")
-    hist = vfh_of(points, normals, N_BINS, centroid)
+    hist = vfh_of(points, normals, N_BINS, centroid, cfg.compiled)
     laps.lap("vfh_45")
     features = np.concatenate([generic, hist])
     if not np.all(np.isfinite(features)):  # pragma: no cover - guarded by construction
@@ -481,6 +497,7 @@ def _candidates(
     (by coordinate columns) of the valid pixels of the target's colour more than ``table_tol``
     above the table, in row-major pixel order, and the colour table the keys index
     (:func:`~keyframe_lfd.perception.segment.colour_table`: colours, hues)."""
+    compiled = cfg.compiled and _kernel.available()
     flat, key, table_rgb, table_hue = colour_table(
         rgb,
         target,
@@ -488,7 +505,13 @@ def _candidates(
         sat_min=cfg.sat_min,
         val_min=cfg.val_min,
         where=valid,
+        compiled=compiled,
     )
+    if compiled and depth.dtype in (np.float32, np.float64):
+        flat, key, columns = _kernel.candidates(
+            flat, key, depth, rays, t, plane.normal, plane.offset, cfg.table_tol
+        )
+        return flat, key, columns, (table_rgb, table_hue)
     z = depth.ravel()[flat].astype(np.float64)
     xyz = tuple(rays[i].ravel()[flat] * z + t[i] for i in range(3))
     n = plane.normal

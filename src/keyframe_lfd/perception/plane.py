@@ -14,6 +14,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
+from . import _kernel
 from ._arith import mean_rows, row_sums, scratch
 
 __all__ = ["Plane", "fit_table_plane", "plane_frame"]
@@ -59,7 +60,14 @@ def _refine(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
     q0, q1, q2 = points[:, 0] - centre[0], points[:, 1] - centre[1], points[:, 2] - centre[2]
     for k, (a, b) in enumerate(((q0, q0), (q0, q1), (q0, q2), (q1, q1), (q1, q2), (q2, q2))):
         np.multiply(a, b, out=prod[:, k])
-    s = row_sums(prod)
+    return _plane_of(centre, row_sums(prod))
+
+
+def _plane_of(
+    centre: NDArray[np.float64], s: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], float]:
+    """The plane through ``centre`` (shape (3,)) normal to the direction of least scatter, the
+    scatter given by its six sums ``s`` (shape (6,): xx, xy, xz, yy, yz, zz)."""
     scatter = np.array([[s[0], s[1], s[2]], [s[1], s[3], s[4]], [s[2], s[4], s[5]]])
     _, vecs = np.linalg.eigh(scatter)
     n = vecs[:, 0]
@@ -135,6 +143,7 @@ def fit_table_plane(
     up: NDArray[np.float64] | None = None,
     max_tilt: float = np.deg2rad(30.0),
     seed: int = 0,
+    compiled: bool = True,
 ) -> Plane:
     """Find the dominant (table) plane by RANSAC, then refine it by least squares on its inliers.
 
@@ -163,6 +172,10 @@ def fit_table_plane(
         Largest accepted angle between a hypothesis normal and ``up``, radians.
     seed : int
         Seed of the subset and hypothesis draws.
+    compiled : bool
+        Score the hypotheses and sum the refinements in the compiled kernel
+        (:mod:`~keyframe_lfd.perception._kernel`: the same numbers) when it can be built; False:
+        in numpy, the reference implementation.
 
     Returns
     -------
@@ -183,6 +196,7 @@ def fit_table_plane(
         up=up,
         max_tilt=max_tilt,
         seed=seed,
+        compiled=compiled,
     )
 
 
@@ -196,8 +210,11 @@ def _fit_plane(
     up: NDArray[np.float64] | None,
     max_tilt: float,
     seed: int,
+    compiled: bool = False,
 ) -> Plane:
-    """:func:`fit_table_plane` of points given by their contiguous coordinate columns."""
+    """:func:`fit_table_plane` of points given by their contiguous coordinate columns
+    (``compiled``: in the kernel if it can be built)."""
+    compiled = compiled and _kernel.available()
     M = points[0].size
     if M < 3:
         raise ValueError(f"table plane: expected at least 3 valid depth points, got {M}")
@@ -226,8 +243,11 @@ def _fit_plane(
             f"{np.rad2deg(max_tilt):.0f} deg of horizontal, got no such RANSAC hypothesis"
         )
     off = -np.einsum("ij,ij->i", nrm, a)
-    best = int(np.argmax(_count_inliers(sub_cols, nrm, off, threshold)))  # type: ignore[arg-type]
-    n, d, inl = _polish(points, nrm[best], float(off[best]), threshold, up_v, max_tilt)
+    if compiled:
+        best = _kernel.ransac_best(sub_cols, nrm, off, threshold)  # type: ignore[arg-type]
+    else:
+        best = int(np.argmax(_count_inliers(sub_cols, nrm, off, threshold)))  # type: ignore[arg-type]
+    n, d, inl = _polish(points, nrm[best], float(off[best]), threshold, up_v, max_tilt, compiled)
     if n @ np.asarray(viewpoint, dtype=np.float64) + d < 0.0:
         n, d = -n, -d  # the same inliers: the distances change sign exactly
     n.setflags(write=False)
@@ -241,13 +261,17 @@ def _polish(
     threshold: float,
     up_v: NDArray[np.float64],
     max_tilt: float,
+    compiled: bool = False,
 ) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
     """The RANSAC plane ``n . p + d = 0`` refined twice on the points within ``threshold`` of
     it (a refit within ``max_tilt`` of ``up_v`` replaces it), and the final plane's inliers
-    (``points``: contiguous coordinate columns)."""
+    (``points``: contiguous coordinate columns; ``compiled``: the tests and sums in the
+    kernel)."""
     x, y, z = points
 
     def near(n: NDArray[np.float64], d: float) -> NDArray[np.bool_]:
+        if compiled:
+            return _kernel.plane_near(points, n, d, threshold)[0]
         r = x * n[0]
         r += y * n[1]
         r += z * n[2]
@@ -262,7 +286,10 @@ def _polish(
         if fitted is not None and np.array_equal(inl, fitted[0]):
             n_new, d_new = fitted[1]
         else:
-            n_new, d_new = _refine(_rows(points, inl))
+            if compiled:
+                n_new, d_new = _plane_of(*_kernel.plane_moments(points, inl))
+            else:
+                n_new, d_new = _refine(_rows(points, inl))
             fitted = inl, (n_new, d_new)
         if abs(n_new @ up_v) < np.cos(max_tilt):
             break

@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 
+from . import _kernel
 from ._arith import dot3, rotate3, scratch
 from .plane import Plane, plane_frame
 
@@ -197,11 +198,14 @@ def colour_table(
     sat_min: float = 0.2,
     val_min: float = 0.08,
     where: NDArray[np.bool_] | None = None,
+    compiled: bool = False,
 ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]]:
     """:func:`colour_candidates` with the colours: the flat indices of the matching pixels, and
     for each its row ``key`` in a table of colours in [0, 1] (shape (U, 3)) and of their hues
     (shape (U,)). A ``uint8`` image's table holds each distinct colour of the pixels once
     (the same numbers per pixel, computed once per colour); a float image's, each pixel's.
+    ``compiled``: a ``uint8`` image's saturation test and colour table in the kernel (the same
+    pixels and table) when it can be built.
 
     Raises
     ------
@@ -214,19 +218,22 @@ def colour_table(
             f"target_rgb: expected a coloured target (HSV saturation >= sat_min = {sat_min:g}), "
             f"got {np.round(target_rgb, 3).tolist()} with saturation {float(ts):.3f}"
         )
-    flat, planes = _saturated(rgb, sat_min, val_min, where)
-    if rgb.dtype == np.uint8:
+    if rgb.dtype == np.uint8 and compiled and _kernel.available():
+        flat, key, codes = _kernel.colour_keys(rgb, sat_min, val_min, where)
+        if codes is None:  # many colours: sorted here
+            code = rgb.reshape(-1, 3)[flat].astype(np.int32)
+            key, codes = _colour_keys(code[:, 0] << 16 | code[:, 1] << 8 | code[:, 2])
+        c = [((codes >> s) & 255).astype(np.float64) / 255.0 for s in (16, 8, 0)]
+    elif rgb.dtype == np.uint8:
+        flat, planes = _saturated(rgb, sat_min, val_min, where)
         picked = [planes[i][flat] for i in range(3)]
         code = picked[0].astype(np.int32) << 16
         code |= picked[1].astype(np.int32) << 8
         code |= picked[2]
-        ordered = np.sort(code)
-        first = np.ones(ordered.size, dtype=bool)
-        np.not_equal(ordered[1:], ordered[:-1], out=first[1:])
-        codes = ordered[first]
-        key = np.searchsorted(codes, code)
+        key, codes = _colour_keys(code)
         c = [((codes >> s) & 255).astype(np.float64) / 255.0 for s in (16, 8, 0)]
     else:
+        flat, planes = _saturated(rgb, sat_min, val_min, where)
         key = np.arange(flat.size)
         c = [planes[i][flat].astype(np.float64) for i in range(3)]
     mx = np.maximum(np.maximum(c[0], c[1]), c[2])
@@ -239,6 +246,16 @@ def colour_table(
     for i in range(3):
         table[:, i] = c[i]
     return flat[keep], key[keep], table, h
+
+
+def _colour_keys(code: NDArray[np.int32]) -> tuple[NDArray[np.intp], NDArray[np.int32]]:
+    """Each pixel's row (shape (M,)) in the increasing table of the distinct 24-bit colour
+    codes ``code`` holds (shape (U,))."""
+    ordered = np.sort(code)
+    first = np.ones(ordered.size, dtype=bool)
+    np.not_equal(ordered[1:], ordered[:-1], out=first[1:])
+    codes = ordered[first]
+    return np.searchsorted(codes, code), codes
 
 
 def _saturated(
@@ -315,16 +332,21 @@ def grid_components(
     width: int,
     xyz: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]],
     max_dist: float,
+    compiled: bool = False,
 ) -> tuple[NDArray[np.int64], int]:
     """:func:`connected_components` of pixels given by increasing flat (row-major) indices into
     an image ``width`` pixels wide, their points by coordinate columns ``xyz``.
 
-    When every pair of 4-neighbouring pixels is linked (the usual case) the components are
-    those of the pixels' 4-connectivity: ``scipy.ndimage.label`` of their bounding box, which
-    numbers them in row-major order of their first pixel, as the graph search does."""
+    ``compiled``: by union-find in the kernel (:mod:`~keyframe_lfd.perception._kernel`, the same
+    links and numbering) when it can be built. Else, when every pair of 4-neighbouring pixels
+    is linked (the usual case), the components are those of the pixels' 4-connectivity:
+    ``scipy.ndimage.label`` of their bounding box, which numbers them in row-major order of
+    their first pixel, as the graph search does."""
     M = flat.size
     if M == 0:
         return np.zeros(0, dtype=np.int64), 0
+    if compiled and _kernel.available():
+        return _kernel.components(flat, width, xyz, max_dist)
     d2 = max_dist * max_dist
     row, col = np.divmod(flat, width)
     r0, c0, c1 = int(row[0]), int(col.min()), int(col.max())

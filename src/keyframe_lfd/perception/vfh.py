@@ -33,6 +33,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from . import _kernel
 from ._arith import cross3, dot3, mean_rows
 
 __all__ = ["N_BINS", "pair_features", "vfh"]
@@ -136,7 +137,11 @@ def _bin(values: NDArray[np.float64], lo: float, hi: float, n_bins: int) -> NDAr
 
 
 def vfh(
-    points: NDArray[np.float64], normals: NDArray[np.float64], n_bins: int = N_BINS
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    n_bins: int = N_BINS,
+    *,
+    compiled: bool = True,
 ) -> NDArray[np.float64]:
     """The three angular VFH histograms of a segment, each normalised to sum to 1.
 
@@ -149,6 +154,10 @@ def vfh(
         pairs (the centroid still uses all points).
     n_bins : int
         Bins per component.
+    compiled : bool
+        Compute the pair features and the histograms in the compiled kernel
+        (:mod:`~keyframe_lfd.perception._kernel`: the same numbers) when it can be built; False:
+        in numpy, the reference implementation.
 
     Returns
     -------
@@ -161,7 +170,7 @@ def vfh(
         raise ValueError(
             f"vfh: expected points and normals of one shape, got {points.shape} and {normals.shape}"
         )
-    return _vfh(points, normals, n_bins, None)
+    return _vfh(points, normals, n_bins, None, compiled)
 
 
 def _vfh(
@@ -169,9 +178,11 @@ def _vfh(
     normals: NDArray[np.float64],
     n_bins: int,
     centroid: NDArray[np.float64] | None,
+    compiled: bool = False,
 ) -> NDArray[np.float64]:
     """:func:`vfh` of (N, 3) float64 arrays, given ``points.mean(axis=0)`` if the caller has it
-    and every point is finite."""
+    and every point is finite (``compiled``: the pairs and bins in the kernel if it can be
+    built)."""
     uniform = np.full(3 * n_bins, 1.0 / n_bins)
     p = tuple(points[:, i] for i in range(3))
     nr = tuple(normals[:, i] for i in range(3))
@@ -188,6 +199,10 @@ def _vfh(
         p = tuple(c[ok] for c in p)
         ok_normals = normals[ok]
     mean_normal = mean_rows(ok_normals)
+    if compiled and _kernel.available():
+        rows = points if ok_normals is normals else np.column_stack(p)
+        counts, n_valid = _kernel.vfh_histograms(rows, ok_normals, centroid, mean_normal, n_bins)
+        return uniform if n_valid == 0 else counts / n_valid
     nr = tuple(ok_normals[:, i] for i in range(3))
     f1, f2, f3, _, valid = _pair_features(tuple(centroid), tuple(mean_normal), p, nr)
     n_valid = int(np.count_nonzero(valid))

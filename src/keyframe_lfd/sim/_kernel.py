@@ -1,10 +1,10 @@
 """Build and load the arms' compiled control loop (``_control.c``) for the installed MuJoCo.
 
 The C file is compiled once per MuJoCo version and source (a C compiler, ``cc`` or ``$CC``, and
-MuJoCo's own headers and library from its Python package: nothing else), into
-``$KEYFRAME_LFD_KERNEL_DIR``, else a ``_build`` folder beside this file when it is writable,
-else ``~/.cache/keyframe_lfd``. ``make install`` builds it (:func:`main`); a
-missing build is made on first use. The library is loaded with
+MuJoCo's own headers and library from its Python package: nothing else) by the package's
+builder (:mod:`keyframe_lfd._cbuild`), into ``$KEYFRAME_LFD_KERNEL_DIR``, else a ``_build``
+folder beside this file when it is writable, else ``~/.cache/keyframe_lfd``. ``make install``
+builds it (:func:`main`); a missing build is made on first use. The library is loaded with
 :mod:`ctypes` and links the very ``libmujoco`` the ``mujoco`` module loaded, so the
 ``MjModel`` and ``MjData`` it is handed (their ``_address``) are the same structs.
 
@@ -17,16 +17,14 @@ from __future__ import annotations
 
 import ctypes
 import glob
-import hashlib
-import os
-import shutil
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import mujoco
 import numpy as np
+
+from .. import _cbuild
+from .._cbuild import KernelBuildError
 
 __all__ = ["KernelBuildError", "build", "ik_path", "load", "step", "ticks"]
 
@@ -34,10 +32,6 @@ _SOURCE = Path(__file__).with_name("_control.c")
 #: No fast-math and no fused multiply-adds: the same numbers on every x86-64 and arm64 machine.
 _FLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off")
 _LIB: ctypes.CDLL | None = None
-
-
-class KernelBuildError(RuntimeError):
-    """The control kernel could not be compiled (no C compiler, or MuJoCo's headers missing)."""
 
 
 def _mujoco_dir() -> Path:
@@ -55,15 +49,7 @@ def _libmujoco() -> Path:
 
 def _target() -> Path:
     """Where the build for this MuJoCo and this source lives."""
-    key = hashlib.sha256(_SOURCE.read_bytes() + " ".join(_FLAGS).encode()).hexdigest()[:12]
-    name = f"_control-{mujoco.__version__}-{key}.so"
-    env = os.environ.get("KEYFRAME_LFD_KERNEL_DIR")
-    if env:
-        return Path(env) / name
-    here = _SOURCE.parent / "_build"
-    if os.access(_SOURCE.parent, os.W_OK):
-        return here / name
-    return Path.home() / ".cache" / "keyframe_lfd" / name
+    return _cbuild.target(_SOURCE, f"_control-{mujoco.__version__}", _FLAGS)
 
 
 def build(force: bool = False) -> Path:
@@ -72,33 +58,26 @@ def build(force: bool = False) -> Path:
     Raises
     ------
     KernelBuildError
-        No C compiler, or the compilation failed (its output is in the message).
+        No C compiler, MuJoCo's headers missing, or the compilation failed (its output is in
+        the message).
     """
     target = _target()
     if target.exists() and not force:
         return target
-    name = os.environ.get("CC") or "cc"
-    cc = shutil.which(name) or (shutil.which("gcc") if name == "cc" else None)
-    if not cc:
-        raise KernelBuildError(
-            "keyframe_lfd's arm controllers are compiled C: expected a C compiler "
-            f"({name!r}, from $CC or else cc), found none (Debian: apt-get install gcc)"
-        )
+    what = "keyframe_lfd's arm controllers are compiled C"
+    _cbuild.compiler(what)  # no compiler: that error first
     include = _mujoco_dir() / "include"
     if not (include / "mujoco" / "mujoco.h").exists():
         raise KernelBuildError(f"expected MuJoCo's headers in {include}, found none")
     lib = _libmujoco()
-    target.parent.mkdir(parents=True, exist_ok=True)
-    # compile to a temporary name and rename: parallel test workers may build at once
-    fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
-    os.close(fd)
-    cmd = [cc, *_FLAGS, f"-I{include}", str(_SOURCE), str(lib), f"-Wl,-rpath,{lib.parent}"]
-    proc = subprocess.run([*cmd, "-o", tmp], capture_output=True, text=True)
-    if proc.returncode != 0:
-        os.unlink(tmp)
-        raise KernelBuildError(f"compiling {_SOURCE.name} failed:\n{' '.join(cmd)}\n{proc.stderr}")
-    os.replace(tmp, target)
-    return target
+    return _cbuild.build(
+        _SOURCE,
+        target,
+        _FLAGS,
+        what=what,
+        before=[f"-I{include}"],
+        after=[str(lib), f"-Wl,-rpath,{lib.parent}"],
+    )
 
 
 def load() -> ctypes.CDLL:

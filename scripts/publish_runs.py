@@ -9,7 +9,10 @@ committed logs alone (``keyframe-lfd report`` needs nothing else).
 
     python scripts/publish_runs.py [EXPERIMENT ...]     # default: every folder in runs/results/
 
-Prints what it copied; a run that is not done (its summary says so) is left where it is.
+Prints what it copied; a run that is not done (its summary says so) is left where it is. With
+``--partial`` (an experiment a session left running, whose report is not published yet) the runs
+go to ``docs/results/partial/<name>/runs/`` instead, so that a published report and its runs are
+never a mix of two reproductions; ``scripts/reproduce_results.sh`` continues from them.
 """
 
 from __future__ import annotations
@@ -47,6 +50,12 @@ def publish(source: Path, target: Path) -> int:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("experiments", nargs="*", help="names under runs/results/ (default: all)")
+    p.add_argument(
+        "--partial",
+        action="store_true",
+        help="the experiment is still running: publish its finished runs to "
+        "docs/results/partial/<name>/runs/, beside (not over) the published experiment's",
+    )
     args = p.parse_args(argv)
     results = ROOT / "runs" / "results"
     names = args.experiments or sorted(d.name for d in results.iterdir() if d.is_dir())
@@ -55,8 +64,9 @@ def main(argv: list[str] | None = None) -> int:
         if not source.is_dir():
             print(f"{name}: no runs in {source}", file=sys.stderr)
             continue
-        n = publish(source, ROOT / "docs" / "results" / name / "runs")
-        print(f"{name}: {n} finished run(s) published to docs/results/{name}/runs/")
+        where = Path("docs") / "results" / ("partial" if args.partial else "") / name / "runs"
+        n = publish(source, ROOT / where)
+        print(f"{name}: {n} finished run(s) published to {where}/")
     return 0
 
 

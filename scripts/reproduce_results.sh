@@ -11,9 +11,11 @@
 # seeds 0-19 (their ablations, PI^BB and the clipped reward on 0-9), metaworld on 0-4,
 # teacher-variance on the development seeds 50-52. metaworld runs in Meta-World's own venv (.venv-metaworld). The finished runs committed under docs/results/<name>/runs/ (their
 # config, summary and log: scripts/publish_runs.py) are put back first, so a reproduction longer
-# than a session continues in the next; after the experiment its figures, report and summary
-# replace those in docs/results/ and its finished runs are published there. (A change of the
-# simulated world makes the committed runs stale: delete docs/results/<name>/runs/ then.)
+# than a session continues in the next (a session that stops mid-experiment publishes its
+# finished runs with `scripts/publish_runs.py --partial <name>`; they are restored first);
+# after the experiment its figures, report and summary replace those in docs/results/ and its
+# runs replace the published ones. A change of the simulated world or of the protocol makes the
+# committed runs stale: start with FRESH=1 then.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 KL=${KL:-.venv/bin/keyframe-lfd}
@@ -32,9 +34,16 @@ for name in "${experiments[@]}"; do
             "teacher-variance, metaworld)" >&2; exit 2 ;;
   esac
   out=runs/results/$name
-  if [ -d "docs/results/$name/runs" ]; then  # the runs earlier sessions finished and committed
+  # the runs earlier sessions finished and committed: those of a reproduction still in progress
+  # (publish_runs.py --partial) if there are any, else the published experiment's
+  restore="docs/results/$name/runs"
+  [ -d "docs/results/partial/$name/runs" ] && restore="docs/results/partial/$name/runs"
+  if [ "${FRESH:-0}" = 1 ]; then  # a new reproduction (the world or the protocol changed)
+    restore=""
+  fi
+  if [ -n "$restore" ] && [ -d "$restore" ]; then
     mkdir -p "$out/runs"
-    cp -rn "docs/results/$name/runs/." "$out/runs/"
+    cp -rn "$restore/." "$out/runs/"
   fi
   echo "== $name -> $out ($(date -u '+%H:%M:%S') UTC)"
   "$kl" experiment "$name" "${seeds[@]}" --workers "$WORKERS" --out "$out"
@@ -42,8 +51,10 @@ for name in "${experiments[@]}"; do
   shopt -s nullglob
   figures=("$out"/*.png)
   shopt -u nullglob
+  rm -f "docs/results/$name"/*.png  # the figures of the reproduction it replaces
   cp "${figures[@]}" "$out"/report.md "$out"/report.html "$out"/summary.json "$out"/config.json \
     "docs/results/$name/"
+  rm -rf "docs/results/$name/runs" "docs/results/partial/$name"  # its runs: this reproduction's
   "$PY" scripts/publish_runs.py "$name"
 done
 echo "== done: review 'git diff docs/results', then update docs/site/results/index.md and the README's headline table"

@@ -71,6 +71,7 @@ nav:
   - Tutorials:
       - Reproduce the paper: tutorials/reproduce-the-paper.md
       - Your own robot: tutorials/your-own-robot.md
+      - Teach a skill by demonstration: tutorials/teach.md
       - Your own skill: tutorials/your-own-skill.md
       - Choosing a method: tutorials/choosing-a-method.md
       - Gymnasium, LeRobot and Rerun: tutorials/gymnasium-lerobot-rerun.md
@@ -84,6 +85,7 @@ nav:
       - models: api/models.md
       - improve: api/improve.md
       - environment: api/environment.md
+      - teach: api/teach.md
       - perception: api/perception.md
       - dataset: api/dataset.md
       - layout: api/layout.md

@@ -49,7 +49,16 @@ from keyframe_lfd.environment import Demonstration
 from keyframe_lfd.io import atomic_hdf5
 from keyframe_lfd.layout import POSE, KeyframeLayout
 
-__all__ = ["FORMAT_VERSION", "Dataset", "Demonstration", "load", "load_demos", "save", "save_demos"]
+__all__ = [
+    "FORMAT_VERSION",
+    "Dataset",
+    "Demonstration",
+    "check_demos",
+    "load",
+    "load_demos",
+    "save",
+    "save_demos",
+]
 
 FORMAT_VERSION = 2
 #: The versions this module reads: 1 (7-D poses, no layout) and the current one.
@@ -170,6 +179,24 @@ def _check_demos(
     goal_dim: int | None = None
     for i, d in enumerate(demos):
         goal_dim = _check_demo(d, f"{where}demo {i}", goal_dim, layout)
+
+
+def check_demos(demos: Sequence[Demonstration], layout: KeyframeLayout = POSE) -> None:
+    """Validate demonstrations as :func:`save` does before it writes (shapes, dtypes, finite
+    poses with non-zero quaternions, one goal dimension for all).
+
+    Parameters
+    ----------
+    demos : sequence of Demonstration
+    layout : KeyframeLayout
+        The columns of the action keyframes.
+
+    Raises
+    ------
+    ValueError
+        Naming the demonstration (its index) and the field.
+    """
+    _check_demos(list(demos), layout=layout)
 
 
 def _write_array(group: h5py.Group, name: str, data: np.ndarray, images: bool = False) -> None:

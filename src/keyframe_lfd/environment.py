@@ -1,6 +1,7 @@
 """The environment contract: where an action model is executed, a simulation or a real robot.
 
-A driver for a real robot implements :class:`Environment` (``reset``, ``execute``) and imports
+A driver for a real robot implements :class:`Environment` (``reset``, ``execute``), and, for a
+person to teach it, :class:`TeachableEnvironment` (also ``hand_pose``, ``observe``), and imports
 only this module, which imports nothing else of the package; Algorithm 1
 (:mod:`keyframe_lfd.improve`) and the simulation (:mod:`keyframe_lfd.sim`) both build on it.
 What crosses the contract is recorded in two records: a :class:`Demonstration` (what a teacher
@@ -18,14 +19,22 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
 if TYPE_CHECKING:  # pragma: no cover - a driver that imports this module loads nothing else
     from keyframe_lfd.models import ActionModel, GoalModel
 
-__all__ = ["Attempt", "Demonstration", "Environment", "Execution", "attempt", "execute_keyframes"]
+__all__ = [
+    "Attempt",
+    "Demonstration",
+    "Environment",
+    "Execution",
+    "TeachableEnvironment",
+    "attempt",
+    "execute_keyframes",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -140,6 +149,33 @@ class Environment(Protocol):
     def execute(self, keyframes_robot: np.ndarray) -> Execution:
         """Run a trajectory through the execution keyframes (m, D), robot frame (D = 7 for
         poses)."""
+        ...
+
+
+@runtime_checkable
+class TeachableEnvironment(Environment, Protocol):
+    """An :class:`Environment` a person can teach: a robot whose hand they guide.
+
+    A keyframe of a person's demonstration is what :class:`keyframe_lfd.teach.TeachingSession`
+    reads from these two at the moment the person says "keyframe": where the hand is and what
+    the robot sees of the object. On a real arm the person moves the hand (gravity
+    compensation, kinesthetic teaching); in the simulation ``move_hand`` does
+    (:class:`keyframe_lfd.sim.SimEnv`).
+
+    Optional, found by name where an environment has them: ``move_hand(pose (7,))`` (the arm
+    goes there), ``table_contacts() -> list of str`` (what of the robot touches the table:
+    a keyframe there needs ``force``), ``render_overhead()`` (a frame with ``rgb``, ``depth``,
+    ``K``, ``T_cam``, kept in the demonstration), ``render_side(width, height)`` (an RGB view for
+    the page), ``judge()`` (the outcome, with ``success`` and ``reason``) and ``layout``.
+    """
+
+    def hand_pose(self) -> np.ndarray:
+        """The hand's (end effector's) pose now, robot frame, ``[x, y, z, qw, qx, qy, qz]``,
+        shape (7,)."""
+        ...
+
+    def observe(self) -> np.ndarray:
+        """The goal features the robot sees now, shape (71,) (NaN: hidden by the robot)."""
         ...
 
 

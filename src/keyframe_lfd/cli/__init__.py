@@ -5,6 +5,7 @@
     keyframe-lfd demo       --skill close-box --kind good -n 10 --out demos/clb_good.h5
     keyframe-lfd evaluate   --skill close-box --demos demos/clb_good.h5 -n 20 --seed 0 [--json]
     keyframe-lfd render     --skill close-box --demos demos/clb_good.h5 --out clb.gif
+    keyframe-lfd teach      --skill close-box --out demos/mine.h5 [--port 8000] [--terminal]
     keyframe-lfd improve    --skill close-box [--demos FILE] [--episodes 10] [--resume] ...
     keyframe-lfd plot       runs/close-box-seed0
     keyframe-lfd experiment fig7 --seeds 5 [--workers 2] [--ray local]
@@ -18,6 +19,7 @@ Each sub-command has its own ``--help``.
 The package: this module builds the parser and runs a command (:func:`main`);
 :mod:`~keyframe_lfd.cli.options` holds the options several commands share,
 :mod:`~keyframe_lfd.cli.teach` ``demo``, ``evaluate`` and ``render``,
+:mod:`~keyframe_lfd.cli.teaching` ``teach`` (a person's demonstrations),
 :mod:`~keyframe_lfd.cli.improve` ``improve``, :mod:`~keyframe_lfd.cli.experiment` ``experiment``,
 :mod:`~keyframe_lfd.cli.data` ``plot``, ``export``, ``import`` and ``report``, and
 :mod:`~keyframe_lfd.cli.errors` what counts as bad input and how an error is worded.
@@ -40,6 +42,7 @@ from keyframe_lfd.cli.errors import BAD_INPUT, _message, _one_line
 from keyframe_lfd.cli.experiment import _experiment_parser
 from keyframe_lfd.cli.improve import _improve_parser
 from keyframe_lfd.cli.teach import _demo_parser, _evaluate_parser, _render_parser
+from keyframe_lfd.cli.teaching import _teach_parser
 
 __all__ = ["build_parser", "main"]
 
@@ -66,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
         _demo_parser,
         _evaluate_parser,
         _render_parser,
+        _teach_parser,
         _improve_parser,
         _plot_parser,
         _experiment_parser,

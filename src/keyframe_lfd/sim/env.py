@@ -43,6 +43,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import overload
 
 import mujoco
 import numpy as np
@@ -289,8 +290,10 @@ class _Timer:
 class SimEnv:
     """A Panda in MuJoCo doing a skill, watched by an overhead RGB-D camera.
 
-    Implements :class:`keyframe_lfd.environment.Environment`. The robot (world) frame has the
-    robot's base at the origin on the table top (z = 0), x away from the robot, z up.
+    Implements :class:`keyframe_lfd.environment.TeachableEnvironment` (an
+    :class:`~keyframe_lfd.environment.Environment` whose hand a person can guide:
+    :meth:`hand_pose`, :meth:`observe`; :meth:`move_hand` guides it). The robot (world) frame
+    has the robot's base at the origin on the table top (z = 0), x away from the robot, z up.
 
     Parameters
     ----------
@@ -476,6 +479,71 @@ class SimEnv:
         mujoco.mju_mat2Quat(quat, self.data.site_xmat[self._site])
         return np.concatenate([self.data.site_xpos[self._site], quat])
 
+    def hand_pose(self) -> np.ndarray:
+        """The hand's pose now, robot frame, shape (7,): :meth:`ee_pose` (the
+        :class:`~keyframe_lfd.environment.TeachableEnvironment`'s ``hand_pose()``)."""
+        return self.ee_pose()
+
+    def move_hand(self, pose: np.ndarray) -> np.ndarray:
+        """Move the hand to a pose as kinesthetic guidance would, physics running.
+
+        The path from the present pose is planned as one segment of an execution (a
+        rest-to-rest quintic within the speed limits, IK at every sample), then the arm's
+        controller follows it and holds the pose for ``settle_time``; the objects react to
+        whatever the arm touches. Nothing moves if any sample is out of reach.
+
+        Parameters
+        ----------
+        pose : array, shape (7,)
+            Robot frame (the quaternion is normalised).
+
+        Returns
+        -------
+        array, shape (7,)
+            The hand's pose reached (:meth:`hand_pose`).
+
+        Raises
+        ------
+        ValueError
+            A malformed pose, or one out of reach within the joint limits (the arm stays).
+        RuntimeError
+            A physics fault while moving (the state may be unusable: :meth:`reset`).
+        """
+        timer = _Timer()
+        try:
+            plan = self._plan(np.asarray(pose, dtype=float).reshape(1, -1), timer)
+        except _Refused as refused:
+            raise ValueError(refused.reason) from None
+        except ValueError as exc:  # a pose that is not 7 numbers
+            raise ValueError(f"invalid pose: {exc}") from None
+        q_traj, rate = plan.q_traj, self.config.control_rate
+        still = np.zeros(7)
+        for i in range(len(q_traj)):
+            qdot = (q_traj[i] - q_traj[i - 1]) * rate if i > 0 else still
+            fault = self._control_tick(q_traj[i], qdot, timer)
+            if fault:
+                raise RuntimeError(f"physics fault: {fault}")
+        for _ in range(round(self.config.settle_time * rate)):
+            fault = self._control_tick(q_traj[-1], still, timer)
+            if fault:
+                raise RuntimeError(f"physics fault: {fault}")
+        return self.ee_pose()
+
+    def table_contacts(self) -> list[str]:
+        """What of the robot (and what it holds) touches the table now: the names of the bodies
+        whose geoms are in contact with it, sorted; empty if none."""
+        m, d = self.model, self.data
+        table = m.geom("table").id
+        robot = set(robot_geoms(m).tolist())
+        touching = set()
+        for g1, g2 in np.asarray(d.contact.geom[: d.ncon]).tolist():
+            if table in (g1, g2):
+                other = g2 if g1 == table else g1
+                if other in robot:
+                    body = int(m.geom_bodyid[other])
+                    touching.add(m.body(body).name or f"body {body}")
+        return sorted(touching)
+
     def render_overhead(self) -> RGBDFrame:
         """The overhead RGB-D frame at the current state."""
         return self.camera.render(self.data)
@@ -490,8 +558,18 @@ class SimEnv:
             )
         return self._side.render_rgb(self.data)
 
-    def observe(self, frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray]:
+    @overload
+    def observe(self) -> np.ndarray: ...
+
+    @overload
+    def observe(self, frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def observe(self, frame: RGBDFrame | None = None) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
         """The goal keyframe of a frame and which of its entries the robot hides.
+
+        Without a frame, the goal keyframe seen now (the overhead camera renders the present
+        state), shape (71,), NaN where hidden: the
+        :class:`~keyframe_lfd.environment.TeachableEnvironment`'s ``observe()``.
 
         By the perception pipeline (or the injected ``observe`` function). With the
         self-filter, the robot's pixels are left out and, against the trial's first view of the
@@ -510,6 +588,8 @@ class SimEnv:
         ValueError
             If the object is not seen and not hidden by the robot (a perception failure).
         """
+        if frame is None:
+            return self.observe(self.render_overhead())[0]
         hidden = np.zeros(N_FEATURES, dtype=bool)
         if self._observe_fn is not None:
             z = self._observe_fn(frame.rgb, frame.depth, frame.K, frame.T_cam, self.target_rgb)

@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT / "src"))
 
 from keyframe_lfd.experiments.claims import claims_table  # noqa: E402
 from keyframe_lfd.metrics import wilson_interval  # noqa: E402
-from keyframe_lfd.report.claims import claims_markdown  # noqa: E402
+from keyframe_lfd.report.claims import claims_markdown, claims_summary_table  # noqa: E402
 
 # the reports' own formatting, so that the Results page's tables read as the reports do
 from keyframe_lfd.report.format import num, num_ci, pct, pct_ci  # noqa: E402
@@ -227,7 +227,7 @@ def metaworld_table(s: dict[str, Any]) -> str:
     return table(header, rows) + (f"\n\nTasks meeting each criterion: {counts}." if met else "")
 
 
-def claims_page(results: Path) -> str:
+def claims_page(results: Path, short: bool = False) -> str:
     """The claims table (keyframe_lfd.experiments.claims) across the experiments' summaries.
 
     Refuses summaries of runs made before the 20-seed rerun (no mean-path evaluation): one
@@ -247,7 +247,8 @@ def claims_page(results: Path) -> str:
                 f"before issue 43's rerun, e.g. {old[0]!r}); rerun {name} before the claims table"
             )
         summaries[name] = s
-    return claims_markdown(claims_table(summaries))
+    rows = claims_table(summaries)
+    return claims_summary_table(rows) if short else claims_markdown(rows)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -261,9 +262,14 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="print the claims table across fig7, fig8 and baselines instead (Markdown)",
     )
+    p.add_argument(
+        "--short",
+        action="store_true",
+        help="with --claims: the README's short table (claim, verdict, measured, paper)",
+    )
     args = p.parse_args(argv)
     if args.claims:
-        print(claims_page(args.results))
+        print(claims_page(args.results, short=args.short))
         return 0
     for name in args.experiments:
         print(experiment(args.results, name, own_only=name != "teacher-variance"))

@@ -137,3 +137,19 @@ def test_algorithm_1_against_a_search_counts_the_baselines_held_executions():
     d = np.where(np.isinf(y), -(np.abs(x - 5).max() + 1), x - y)
     assert row["p"] == pytest.approx(wilcoxon(d).pvalue)
     assert row["verdict"] == ("not held" if row["p_holm"] < 0.05 else "undecided")
+
+
+def test_the_short_table_has_one_line_per_claim_and_says_the_verdict():
+    from keyframe_lfd.report.claims import claims_markdown, claims_summary_table
+
+    runs = [run(s, 5) for s in range(20)]
+    fig7 = {"variants": {v: variant(runs) for v in FIG7_BAD}}
+    rows = claims_table({"fig7": fig7})
+    lines = claims_summary_table(rows).splitlines()
+    assert lines[0] == "| claim | verdict | measured | paper |"
+    assert len(lines) == 2 + len(CLAIMS)  # the header, the rule, one line per claim
+    within = next(ln for ln in lines if ln.startswith("| every instance"))
+    assert "**held**" in within and "20 of 20 seeds" in within
+    assert all(ln.count(" | ") == 3 for ln in lines[2:])  # no cell broke the table
+    page = claims_markdown(rows)
+    assert "Holm's correction" in page and "not measured" in page

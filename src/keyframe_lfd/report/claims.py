@@ -7,7 +7,7 @@ from typing import Any
 
 from keyframe_lfd.report.document import Block, Document, Table, Text, to_markdown
 
-__all__ = ["CLAIM_COLUMNS", "claims_blocks", "claims_markdown"]
+__all__ = ["CLAIM_COLUMNS", "claims_blocks", "claims_markdown", "claims_summary_table"]
 
 #: The columns of a claims table.
 CLAIM_COLUMNS = ("claim", "source", "paper", "measured", "test", "verdict")
@@ -57,6 +57,19 @@ def claims_blocks(rows: Sequence[Mapping[str, Any]], scope: str = "this table") 
     if not measured:
         return []
     return [Text(_RULE.format(scope=scope)), Table(list(CLAIM_COLUMNS), _rows(measured))]
+
+
+def claims_summary_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The short table (claim, verdict, what we measured, the paper's figure) a front page
+    leads with, Markdown, every row included."""
+    lines = ["| claim | verdict | measured | paper |", "|---|---|---|---|"]
+    for r in rows:
+        measured = str(r.get("measured", "-"))
+        if r.get("kind") == "comparison" and r.get("p_holm") is not None:
+            measured += f" (Holm p = {r['p_holm']:.2g})"
+        cells = [str(r["claim"]), f"**{r['verdict']}**", measured, str(r.get("paper", "-"))]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return "\n".join(lines)
 
 
 def claims_markdown(rows: Sequence[Mapping[str, Any]], title: str = "The paper's claims") -> str:

@@ -23,6 +23,7 @@ def run(seed, first, n_episodes=10, initial=0.4, coverage=(1e-27, 1e-26)):
         "seed": seed,
         "oracle_success_rate": rates,
         "episode_first_80_oracle": first,
+        "episode_held_80_oracle": first,  # the rates stay at 90% from there
         "coverage": list(coverage),
     }
 
@@ -150,6 +151,7 @@ def test_the_short_table_has_one_line_per_claim_and_says_the_verdict():
     assert len(lines) == 2 + len(CLAIMS)  # the header, the rule, one line per claim
     within = next(ln for ln in lines if ln.startswith("| every instance"))
     assert "**held**" in within and "20 of 20 seeds" in within
+    assert "held >= 80% from an episode <= 10 on 20 of 20" in within
     assert all(ln.count(" | ") == 3 for ln in lines[2:])  # no cell broke the table
     page = claims_markdown(rows)
     assert "Holm's correction" in page and "not measured" in page

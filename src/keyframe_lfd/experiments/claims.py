@@ -105,6 +105,14 @@ def _reached_within(episodes: int) -> Callable[[Mapping[str, Any]], bool]:
     return reached
 
 
+def _held_within(episodes: int) -> Callable[[Mapping[str, Any]], bool]:
+    def held(run: Mapping[str, Any]) -> bool:
+        h = run.get("episode_held_80_oracle")
+        return h is not None and h <= episodes
+
+    return held
+
+
 def _never_below(run: Mapping[str, Any]) -> bool:
     """Every evaluation of the run (the initial one included) at >= 80%."""
     return all(x is not None and x >= SUCCESS_LEVEL for x in run["oracle_success_rate"])
@@ -146,7 +154,10 @@ def _rate(
         per_variant = [_runs(summaries, experiment, v) for v in variants]
         seeds = sorted(set.intersection(*(set(r) for r in per_variant)))
         k = sum(all(event(runs[s]) for runs in per_variant) for s in seeds)
-        return _rate_row(k, len(seeds), level, f"{what}: {k} of {len(seeds)} seeds", paper)
+        row = _rate_row(k, len(seeds), level, f"{what}: {k} of {len(seeds)} seeds", paper)
+        held = sum(all(_held_within(10)(runs[s]) for runs in per_variant) for s in seeds)
+        row["held_within_10"] = held  # beside it: from an episode <= 10 on, >= 80% to the end
+        return row
 
     return measure
 

@@ -38,10 +38,17 @@ def _test(r: Mapping[str, Any]) -> str:
     return "; ".join(parts)
 
 
+def _measured(r: Mapping[str, Any]) -> str:
+    measured = str(r.get("measured", "-"))
+    if r.get("held_within_10") is not None and r.get("n"):
+        measured += f"; held >= 80% from an episode <= 10 on {r['held_within_10']} of {r['n']}"
+    return measured
+
+
 def _rows(rows: Sequence[Mapping[str, Any]]) -> list[list[str]]:
     out = []
     for r in rows:
-        measured = str(r.get("measured", "-"))
+        measured = _measured(r)
         if r.get("mean_path"):
             measured += f" ({r['mean_path']})"
         out.append(
@@ -64,7 +71,7 @@ def claims_summary_table(rows: Sequence[Mapping[str, Any]]) -> str:
     leads with, Markdown, every row included."""
     lines = ["| claim | verdict | measured | paper |", "|---|---|---|---|"]
     for r in rows:
-        measured = str(r.get("measured", "-"))
+        measured = _measured(r)
         if r.get("kind") == "comparison" and r.get("p_holm") is not None:
             measured += f" (Holm p = {r['p_holm']:.2g})"
         cells = [str(r["claim"]), f"**{r['verdict']}**", measured, str(r.get("paper", "-"))]

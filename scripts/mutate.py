@@ -60,6 +60,9 @@ TARGETS: dict[str, Target] = {
     "hmm_kernels": Target(
         "_hmm_kernels.py", ("tests/test_hmm.py",), why="Baum-Welch's batched kernels (issue 40)"
     ),
+    "claims": Target(
+        "experiments/claims.py", ("tests/test_claims.py",), why="the claims' verdicts (issue 43)"
+    ),
     "paths": Target("paths.py", ("tests/test_paths.py",)),
     "trajectory": Target("trajectory.py", ("tests/test_trajectory.py",)),
     "models": Target("models.py", ("tests/test_models.py",)),

@@ -155,3 +155,163 @@ def test_the_short_table_has_one_line_per_claim_and_says_the_verdict():
     assert all(ln.count(" | ") == 3 for ln in lines[2:])  # no cell broke the table
     page = claims_markdown(rows)
     assert "Holm's correction" in page and "not measured" in page
+
+
+def _full_summaries():
+    """fig7, fig8 and baselines summaries with every line the claims read: seeds 0-19,
+    made-up but deterministic."""
+    rng = np.random.default_rng(7)
+    fig7 = {"variants": {}}
+    for v in FIG7_BAD + tuple(x.replace("bad", "good", 1) for x in FIG7_BAD):
+        adaptive = "non-adaptive" not in v
+        fig7["variants"][v] = variant(
+            [
+                run(s, int(rng.integers(1, 4)) if adaptive else int(rng.integers(3, 7)),
+                    n_episodes=20, initial=0.4,
+                    coverage=(10.0 ** -rng.uniform(27, 28), 10.0 ** -rng.uniform(24, 26)
+                              if adaptive else 10.0 ** -rng.uniform(28, 29)))
+                for s in range(20)
+            ]
+        )  # fmt: skip
+    fig8 = {"variants": {}, "recognition": {
+        "close-box": {"tp": 900, "tn": 950, "fp": 50, "fn": 100, "n": 2000},
+        "pour": {"tp": 500, "tn": 1400, "fp": 60, "fn": 40, "n": 2000}}}  # fmt: skip
+    for v, first in (("close-box adaptive", 3), ("close-box non-adaptive", 5),
+                     ("close-box adaptive, stiff arm", 4), ("pour adaptive", None),
+                     ("pour non-adaptive", None)):  # fmt: skip
+        runs = []
+        for s in range(20):
+            r = run(s, first, initial=0.0, coverage=(1e-26, 1e-25))
+            r["evaluations"] = {
+                "mean": {"episode_first_80_oracle": None if first is None else first + 1}
+            }
+            runs.append(r)
+        fig8["variants"][v] = variant(runs)
+    held = lambda f: {str(s): f(s) for s in range(20)}  # noqa: E731
+    methods = (
+        ("alg1", lambda s: 25),
+        ("cma-es", lambda s: 5),
+        ("power", lambda s: None if s % 2 else 25),  # never on odd seeds
+    )
+    baselines = {"baselines": [
+        {"setting": st, "method": m, "executions_held_80": held(f)}
+        for st in ("fig7 close-box", "fig8 close-box", "fig8 pour")
+        for m, f in methods
+    ]}  # fmt: skip
+    return {"fig7": fig7, "fig8": fig8, "baselines": baselines}
+
+
+def test_every_claim_of_the_full_table_is_its_figures_recomputed_here():
+    S = _full_summaries()
+    rows = claims_table(S)
+    by = {r["key"]: r for r in rows}
+    assert len(rows) == len(CLAIMS) and not [r for r in rows if r["verdict"] == "not measured"]
+    # a rate row, every field
+    r = by["fig8-close-box-adaptive-within-10"]
+    lo, hi = wilson(20, 20)
+    assert r["measured"] == (
+        f">= 80% within 10 episodes: 20 of 20 seeds (100%, 95% CI {100 * lo:.0f}-{100 * hi:.0f}%)"
+    )
+    assert (r["kind"], r["paper"], r["test"], r["n"], r["level"], r["p"]) == (
+        "rate", "successful", "Wilson interval against 80%", 20, 0.8, None)  # fmt: skip
+    assert r["verdict"] == "held" and r["held_within_10"] == 20
+    assert by["fig8-pour-adaptive-within-10"]["verdict"] == "not held"
+    assert by["fig8-pour-adaptive-within-10"]["held_within_10"] == 0
+    pour3 = by["fig8-pour-adaptive-episodes"]
+    assert pour3["level"] == 0.5 and pour3["test"] == "Wilson interval against 50%"
+    assert pour3["measured"].startswith(">= 80% within 3 episodes: 0 of 20 seeds")
+    assert by["fig8-pour-non-adaptive-episodes"]["measured"].startswith(">= 80% within 4 episodes")
+    # recognition: (tp + tn) / n against the paper's
+    rec = by["recognition-close-box"]
+    assert rec["estimate"] == 1850 / 2000 and rec["paper"] == "93%"
+    assert rec["measured"].startswith("goal model's verdict = oracle's on 1850 of 2000 monitored")
+    assert (
+        by["recognition-pour"]["estimate"] == 1900 / 2000
+        and by["recognition-pour"]["paper"] == "91%"
+    )
+    # a comparison row: adaptive 3 against non-adaptive 5 on every seed
+    c = by["fig8-close-box-adaptive-faster"]
+    assert c["measured"] == (
+        "first episode >= 80%: median 3 vs 5 over 20 seeds; 20 lower, 0 higher, 0 tied"
+    )
+    assert c["mean_path"] == "mean path: median 4 vs 6"
+    assert c["p"] == pytest.approx(wilcoxon(np.full(20, -2.0)).pvalue)
+    assert (c["wins"], c["losses"], c["ties"], c["estimate"]) == (20, 0, 0, 1.0)
+    assert c["median_difference_ci"] == [-2.0, -2.0] and c["on_claims_side"] is True
+    assert c["test"] == "Wilcoxon signed-rank, paired over seeds; Holm across the table"
+    # never reached counts one episode beyond the budget: pour 11 against 11, all tied
+    assert by["fig8-pour-adaptive-faster"]["measured"].startswith(
+        "first episode >= 80%: median 11 vs 11"
+    )
+    assert by["fig8-pour-adaptive-faster"]["p"] is None
+    assert by["fig8-pour-adaptive-faster"]["mean_path"] == "mean path: median 11 vs 11"
+    # the robot against the simulation: fig8 3 against fig7's a=0.5 w=10 per seed
+    fig7_first = [
+        r["episode_first_80_oracle"] for r in S["fig7"]["variants"]["bad a=0.5 w=10"]["runs"]
+    ]
+    sooner = by["robot-sooner"]
+    assert sooner["p"] == pytest.approx(paired(np.full(20, 3.0), np.array(fig7_first, dtype=float)))
+    start = by["robot-worse-start"]  # 0% against 40% on every seed: lower, as claimed
+    assert start["wins"] == 20 and start["on_claims_side"] is True
+    # coverage: log10 of the initial (reason 1) and of the final model (Fig. 7b, c)
+    cov = by["reason-covariance"]
+    x = np.full(20, -26.0)
+    y = np.log10([r["coverage"][0] for r in S["fig7"]["variants"]["bad a=0.5 w=10"]["runs"]])
+    assert cov["p"] == pytest.approx(paired(x, y)) and cov["on_claims_side"] is True
+    fin = by["fig7-coverage-bad"]
+    x = np.log10([r["coverage"][-1] for r in S["fig7"]["variants"]["bad a=0.5 w=10"]["runs"]])
+    y = np.log10([r["coverage"][-1] for r in S["fig7"]["variants"]["bad non-adaptive"]["runs"]])
+    assert fin["p"] == pytest.approx(paired(x, y)) and fin["on_claims_side"] is True
+    assert by["reason-compliance"]["measured"].startswith(
+        "first episode >= 80% (compliant vs stiff): median 3 vs 4 over 20 seeds"
+    )
+    # Algorithm 1 against the searches: 25 against 5 (losses), against 25 / never
+    cma = by["alg1-vs-cma-es-fig8-pour"]
+    assert (cma["wins"], cma["losses"]) == (0, 20) and cma["verdict"] == "not held"
+    pw = by["alg1-vs-power-fig7-close-box"]
+    assert (pw["wins"], pw["losses"], pw["ties"]) == (10, 0, 10)
+    # Holm across the comparisons, recomputed here
+    comps = [r for r in rows if r.get("kind") == "comparison"]
+    ps = [r["p"] for r in comps]
+    from keyframe_lfd.metrics import holm
+
+    assert [r["p_holm"] for r in comps] == holm(ps)
+    for r in comps:
+        side = "held" if r["on_claims_side"] else "not held"
+        assert r["verdict"] == (
+            side if r["p_holm"] is not None and r["p_holm"] < 0.05 else "undecided"
+        )
+    # a stricter level turns the significant ones undecided
+    strict = {r["key"]: r for r in claims_table(S, alpha=1e-12)}
+    assert all(strict[r["key"]]["verdict"] == "undecided" for r in comps)
+
+
+def paired(x, y):
+    d = np.asarray(x, dtype=float) - np.asarray(y, dtype=float)
+    d = d[d != 0]
+    return wilcoxon(d).pvalue if d.size else None
+
+
+def test_the_good_model_stays_only_if_no_evaluation_drops_below_80_percent():
+    runs = [run(s, 1, initial=1.0) for s in range(20)]
+    runs[3]["oracle_success_rate"][4] = 0.7  # one evaluation below 80% on one seed
+    runs[5]["oracle_success_rate"][2] = 0.8  # exactly 80% is not below
+    fig7 = {"variants": {v.replace("bad", "good", 1): variant(runs) for v in FIG7_BAD}}
+    fig7["variants"].update({v: variant(runs) for v in FIG7_BAD})
+    row = rows_by_key({"fig7": fig7})["fig7-good-stays"]
+    assert row["estimate"] == 19 / 20 and row["measured"].startswith(
+        "no evaluation below 80% in any setting: 19 of 20 seeds"
+    )
+
+
+def test_a_coverage_of_zero_is_minus_infinity_and_a_missing_mean_path_is_left_out():
+    from keyframe_lfd.experiments.claims import _log_cov, _mean_path_first
+
+    assert _log_cov({"coverage": [0.0, 1e-3]}, 0) == -math.inf
+    assert _log_cov({"coverage": [0.0, 1e-3]}, -1) == pytest.approx(-3.0)
+    r = run(0, None, n_episodes=10)
+    assert _mean_path_first(r) is None
+    r["evaluations"] = {"mean": {"episode_first_80_oracle": None}}
+    assert _mean_path_first(r) == 11.0
+    r["evaluations"] = {"mean": {"episode_first_80_oracle": 4}}
+    assert _mean_path_first(r) == 4.0

@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -97,20 +98,24 @@ def _first(run: Mapping[str, Any]) -> float:
     return float(_budget(run) + 1 if f is None else f)
 
 
-def _reached_within(episodes: int) -> Callable[[Mapping[str, Any]], bool]:
-    def reached(run: Mapping[str, Any]) -> bool:
-        f = run.get("episode_first_80_oracle")
-        return f is not None and f <= episodes
+def _reached(run: Mapping[str, Any], episodes: int) -> bool:
+    """80% first reached at an episode <= ``episodes``."""
+    f = run.get("episode_first_80_oracle")
+    return f is not None and f <= episodes
 
-    return reached
+
+def _held(run: Mapping[str, Any], episodes: int) -> bool:
+    """80% held from an episode <= ``episodes`` on."""
+    h = run.get("episode_held_80_oracle")
+    return h is not None and h <= episodes
+
+
+def _reached_within(episodes: int) -> Callable[[Mapping[str, Any]], bool]:
+    return partial(_reached, episodes=episodes)
 
 
 def _held_within(episodes: int) -> Callable[[Mapping[str, Any]], bool]:
-    def held(run: Mapping[str, Any]) -> bool:
-        h = run.get("episode_held_80_oracle")
-        return h is not None and h <= episodes
-
-    return held
+    return partial(_held, episodes=episodes)
 
 
 def _never_below(run: Mapping[str, Any]) -> bool:
@@ -122,12 +127,13 @@ def _initial(run: Mapping[str, Any]) -> float:
     return float(run["oracle_success_rate"][0])
 
 
-def _log_coverage(index: int) -> Callable[[Mapping[str, Any]], float]:
-    def cov(run: Mapping[str, Any]) -> float:
-        c = run["coverage"][index]
-        return math.log10(c) if c and c > 0 else -math.inf
+def _log_cov(run: Mapping[str, Any], index: int) -> float:
+    c = run["coverage"][index]
+    return math.log10(c) if c and c > 0 else -math.inf
 
-    return cov
+
+def _log_coverage(index: int) -> Callable[[Mapping[str, Any]], float]:
+    return partial(_log_cov, index=index)
 
 
 def _mean_path_first(run: Mapping[str, Any]) -> float | None:
@@ -148,18 +154,29 @@ def _rate(
     paper: str,
 ) -> Callable[[Summaries], dict[str, Any]]:
     """A share of seeds on which ``event`` holds for every one of ``variants``, against
-    ``level``."""
+    ``level`` (:func:`_measure_rate`, when the table is made)."""
+    return partial(
+        _measure_rate, experiment=experiment, variants=tuple(variants), event=event,
+        level=level, what=what, paper=paper,
+    )  # fmt: skip
 
-    def measure(summaries: Summaries) -> dict[str, Any]:
-        per_variant = [_runs(summaries, experiment, v) for v in variants]
-        seeds = sorted(set.intersection(*(set(r) for r in per_variant)))
-        k = sum(all(event(runs[s]) for runs in per_variant) for s in seeds)
-        row = _rate_row(k, len(seeds), level, f"{what}: {k} of {len(seeds)} seeds", paper)
-        held = sum(all(_held_within(10)(runs[s]) for runs in per_variant) for s in seeds)
-        row["held_within_10"] = held  # beside it: from an episode <= 10 on, >= 80% to the end
-        return row
 
-    return measure
+def _measure_rate(
+    summaries: Summaries,
+    experiment: str,
+    variants: Sequence[str],
+    event: Callable[[Mapping[str, Any]], bool],
+    level: float,
+    what: str,
+    paper: str,
+) -> dict[str, Any]:
+    per_variant = [_runs(summaries, experiment, v) for v in variants]
+    seeds = sorted(set.intersection(*(set(r) for r in per_variant)))
+    k = sum(all(event(runs[s]) for runs in per_variant) for s in seeds)
+    row = _rate_row(k, len(seeds), level, f"{what}: {k} of {len(seeds)} seeds", paper)
+    held = sum(all(_held(runs[s], 10) for runs in per_variant) for s in seeds)
+    row["held_within_10"] = held  # beside it: from an episode <= 10 on, >= 80% to the end
+    return row
 
 
 def _rate_row(k: int, n: int, level: float, measured: str, paper: str) -> dict[str, Any]:
@@ -182,17 +199,17 @@ def _rate_row(k: int, n: int, level: float, measured: str, paper: str) -> dict[s
 
 
 def _recognition(skill: str) -> Callable[[Summaries], dict[str, Any]]:
+    return partial(_measure_recognition, skill=skill)
+
+
+def _measure_recognition(summaries: Summaries, skill: str) -> dict[str, Any]:
     paper = PAPER["recognition"][skill]
-
-    def measure(summaries: Summaries) -> dict[str, Any]:
-        t = summaries["fig8"].get("recognition", {}).get(skill)
-        if not t or not t.get("n"):
-            raise KeyError(f"fig8: no recognition table for {skill}")
-        k, n = t["tp"] + t["tn"], t["n"]
-        measured = f"goal model's verdict = oracle's on {k} of {n} monitored executions"
-        return _rate_row(k, n, paper, measured, f"{100 * paper:.0f}%")
-
-    return measure
+    t = summaries["fig8"].get("recognition", {}).get(skill)
+    if not t or not t.get("n"):
+        raise KeyError(f"fig8: no recognition table for {skill}")
+    k, n = t["tp"] + t["tn"], t["n"]
+    measured = f"goal model's verdict = oracle's on {k} of {n} monitored executions"
+    return _rate_row(k, n, paper, measured, f"{100 * paper:.0f}%")
 
 
 # -------------------------------------------------------------------------------- comparisons
@@ -206,24 +223,35 @@ def _comparison(
     mean_path: Callable[[Mapping[str, Any]], float | None] | None = None,
 ) -> Callable[[Summaries], dict[str, Any]]:
     """``value`` of line ``a`` against line ``b`` (``(experiment, variant)``), paired over the
-    seeds both ran; the claim: ``a`` is lower (``direction="lower"``) or higher."""
+    seeds both ran; the claim: ``a`` is lower (``direction="lower"``) or higher
+    (:func:`_measure_comparison`, when the table is made)."""
+    return partial(
+        _measure_comparison, a=a, b=b, value=value, direction=direction, what=what,
+        paper=paper, mean_path=mean_path,
+    )  # fmt: skip
 
-    def measure(summaries: Summaries) -> dict[str, Any]:
-        ra, rb = _runs(summaries, *a), _runs(summaries, *b)
-        seeds = sorted(set(ra) & set(rb))
-        x = [value(ra[s]) for s in seeds]
-        y = [value(rb[s]) for s in seeds]
-        row = _paired_row(x, y, direction, what, paper)
-        if mean_path is not None:
-            xm = [mean_path(ra[s]) for s in seeds]
-            ym = [mean_path(rb[s]) for s in seeds]
-            if seeds and None not in xm and None not in ym:
-                row["mean_path"] = (
-                    f"mean path: median {_num(np.median(xm))} vs {_num(np.median(ym))}"
-                )
-        return row
 
-    return measure
+def _measure_comparison(
+    summaries: Summaries,
+    a: tuple[str, str],
+    b: tuple[str, str],
+    value: Callable[[Mapping[str, Any]], float],
+    direction: str,
+    what: str,
+    paper: str,
+    mean_path: Callable[[Mapping[str, Any]], float | None] | None,
+) -> dict[str, Any]:
+    ra, rb = _runs(summaries, *a), _runs(summaries, *b)
+    seeds = sorted(set(ra) & set(rb))
+    x = [value(ra[s]) for s in seeds]
+    y = [value(rb[s]) for s in seeds]
+    row = _paired_row(x, y, direction, what, paper)
+    if mean_path is not None:
+        xm = [mean_path(ra[s]) for s in seeds]
+        ym = [mean_path(rb[s]) for s in seeds]
+        if seeds and None not in xm and None not in ym:
+            row["mean_path"] = f"mean path: median {_num(np.median(xm))} vs {_num(np.median(ym))}"
+    return row
 
 
 def _paired_row(
@@ -272,207 +300,215 @@ _FIG7_GOOD = tuple(v.replace("bad", "good", 1) for v in _FIG7_BAD)
 def _search(setting: str, method: str) -> Callable[[Summaries], dict[str, Any]]:
     """Algorithm 1 against a search: executions until the mean path holds >= 80% (the
     baselines' table), paired over seeds; never: beyond the budget (inf)."""
-
-    def measure(summaries: Summaries) -> dict[str, Any]:
-        rows = {r["method"]: r for r in summaries["baselines"].get("baselines", [])
-                if r["setting"] == setting}  # fmt: skip
-        if "alg1" not in rows or method not in rows:
-            raise KeyError(f"baselines: no {setting} rows for alg1 and {method}")
-        a, b = rows["alg1"]["executions_held_80"], rows[method]["executions_held_80"]
-        seeds = sorted(set(a) & set(b), key=int)
-        x = [math.inf if a[s] is None else float(a[s]) for s in seeds]
-        y = [math.inf if b[s] is None else float(b[s]) for s in seeds]
-        what = "executions until the mean path holds >= 80%"
-        return _paired_row(x, y, "lower", what, "-")
-
-    return measure
+    return partial(_measure_search, setting=setting, method=method)
 
 
-#: The table's claims, in the order it lists them.
-CLAIMS: tuple[Claim, ...] = (
-    Claim(
-        "fig7-within-10",
-        "paper, Sec. V-A",
-        "every instance (the five settings) reaches >= 80% within 10 episodes from the bad model",
-        ("fig7",),
-        _rate(
-            "fig7",
-            _FIG7_BAD,
-            _reached_within(10),
-            0.8,
-            "every setting >= 80% within 10 episodes",
-            "all instances",
-        ),  # fmt: skip
-    ),
-    Claim(
-        "fig7-good-stays",
-        "paper, Sec. V-A",
-        "the good model stays at 100%",
-        ("fig7",),
-        _rate(
-            "fig7",
-            _FIG7_GOOD,
-            _never_below,
-            0.8,
-            "no evaluation below 80% in any setting",
-            "all 100%",
-        ),  # fmt: skip
-    ),
-    *(
+def _measure_search(summaries: Summaries, setting: str, method: str) -> dict[str, Any]:
+    rows = {r["method"]: r for r in summaries["baselines"].get("baselines", [])
+            if r["setting"] == setting}  # fmt: skip
+    if "alg1" not in rows or method not in rows:
+        raise KeyError(f"baselines: no {setting} rows for alg1 and {method}")
+    a, b = rows["alg1"]["executions_held_80"], rows[method]["executions_held_80"]
+    seeds = sorted(set(a) & set(b), key=int)
+    x = [math.inf if a[s] is None else float(a[s]) for s in seeds]
+    y = [math.inf if b[s] is None else float(b[s]) for s in seeds]
+    what = "executions until the mean path holds >= 80%"
+    return _paired_row(x, y, "lower", what, "-")
+
+
+def _make_claims() -> tuple[Claim, ...]:
+    """The table's claims, in the order it lists them (made anew for every table, so that
+    nothing of a table is fixed when the module is imported)."""
+    return (
         Claim(
-            f"fig8-{skill}-{label}-within-10",
-            "paper, Sec. V-B",
-            f"{skill} ({label}) reaches a successful model within 10 episodes from the bad one",
-            ("fig8",),
+            "fig7-within-10",
+            "paper, Sec. V-A",
+            "every instance (the five settings) reaches >= 80% within 10 episodes from the bad "
+            "model",
+            ("fig7",),
             _rate(
-                "fig8",
-                (f"{skill} {label}",),
+                "fig7",
+                _FIG7_BAD,
                 _reached_within(10),
                 0.8,
-                ">= 80% within 10 episodes",
-                "successful",
+                "every setting >= 80% within 10 episodes",
+                "all instances",
             ),  # fmt: skip
-        )
-        for skill in ("close-box", "pour")
-        for label in ("adaptive", "non-adaptive")
-    ),
-    *(
+        ),
         Claim(
-            f"fig8-pour-{label}-episodes",
-            "paper, Sec. V-B",
-            f"pour ({label}) is successful after {_POUR[label]} episodes (on at least half the "
-            "seeds: the median run)",
-            ("fig8",),
+            "fig7-good-stays",
+            "paper, Sec. V-A",
+            "the good model stays at 100%",
+            ("fig7",),
             _rate(
-                "fig8",
-                (f"pour {label}",),
-                _reached_within(_POUR[label]),
-                0.5,
-                f">= 80% within {_POUR[label]} episodes",
-                f"{_POUR[label]} episodes",
+                "fig7",
+                _FIG7_GOOD,
+                _never_below,
+                0.8,
+                "no evaluation below 80% in any setting",
+                "all 100%",
             ),  # fmt: skip
-        )
-        for label in ("adaptive", "non-adaptive")
-    ),
-    *(
+        ),
+        *(
+            Claim(
+                f"fig8-{skill}-{label}-within-10",
+                "paper, Sec. V-B",
+                f"{skill} ({label}) reaches a successful model within 10 episodes from the bad one",
+                ("fig8",),
+                _rate(
+                    "fig8",
+                    (f"{skill} {label}",),
+                    _reached_within(10),
+                    0.8,
+                    ">= 80% within 10 episodes",
+                    "successful",
+                ),  # fmt: skip
+            )
+            for skill in ("close-box", "pour")
+            for label in ("adaptive", "non-adaptive")
+        ),
+        *(
+            Claim(
+                f"fig8-pour-{label}-episodes",
+                "paper, Sec. V-B",
+                f"pour ({label}) is successful after {_POUR[label]} episodes (on at least half the "
+                "seeds: the median run)",
+                ("fig8",),
+                _rate(
+                    "fig8",
+                    (f"pour {label}",),
+                    _reached_within(_POUR[label]),
+                    0.5,
+                    f">= 80% within {_POUR[label]} episodes",
+                    f"{_POUR[label]} episodes",
+                ),  # fmt: skip
+            )
+            for label in ("adaptive", "non-adaptive")
+        ),
+        *(
+            Claim(
+                f"recognition-{skill}",
+                "paper, Sec. V-B",
+                f"the goal model recognises {skill}'s outcome "
+                f"{100 * PAPER['recognition'][skill]:.0f}% of the time (or better)",
+                ("fig8",),
+                _recognition(skill),
+            )
+            for skill in ("close-box", "pour")
+        ),
+        *(
+            Claim(
+                f"fig8-{skill}-adaptive-faster",
+                "paper, Sec. V-B",
+                "adaptive sampling reaches success sooner than normal sampling on the robot "
+                f"({skill})",
+                ("fig8",),
+                _comparison(
+                    ("fig8", f"{skill} adaptive"),
+                    ("fig8", f"{skill} non-adaptive"),
+                    _first,
+                    "lower",
+                    "first episode >= 80%",
+                    "adaptive faster",
+                    _mean_path_first,
+                ),  # fmt: skip
+            )
+            for skill in ("close-box", "pour")
+        ),
         Claim(
-            f"recognition-{skill}",
+            "robot-sooner",
             "paper, Sec. V-B",
-            f"the goal model recognises {skill}'s outcome {100 * PAPER['recognition'][skill]:.0f}% "
-            "of the time (or better)",
-            ("fig8",),
-            _recognition(skill),
-        )
-        for skill in ("close-box", "pour")
-    ),
-    *(
-        Claim(
-            f"fig8-{skill}-adaptive-faster",
-            "paper, Sec. V-B",
-            f"adaptive sampling reaches success sooner than normal sampling on the robot ({skill})",
-            ("fig8",),
+            "the robot's close the box reaches success sooner than the simulation's",
+            ("fig7", "fig8"),
             _comparison(
-                ("fig8", f"{skill} adaptive"),
-                ("fig8", f"{skill} non-adaptive"),
+                ("fig8", "close-box adaptive"),
+                ("fig7", "bad a=0.5 w=10"),
                 _first,
                 "lower",
-                "first episode >= 80%",
-                "adaptive faster",
+                "first episode >= 80% (robot vs simulation, alpha 0.5, w 10)",
+                "sooner",
                 _mean_path_first,
             ),  # fmt: skip
-        )
-        for skill in ("close-box", "pour")
-    ),
-    Claim(
-        "robot-sooner",
-        "paper, Sec. V-B",
-        "the robot's close the box reaches success sooner than the simulation's",
-        ("fig7", "fig8"),
-        _comparison(
-            ("fig8", "close-box adaptive"),
-            ("fig7", "bad a=0.5 w=10"),
-            _first,
-            "lower",
-            "first episode >= 80% (robot vs simulation, alpha 0.5, w 10)",
-            "sooner",
-            _mean_path_first,
-        ),  # fmt: skip
-    ),
-    Claim(
-        "robot-worse-start",
-        "paper, Sec. V-B",
-        "... despite a worse start (robot 0%, simulation 40%)",
-        ("fig7", "fig8"),
-        _comparison(
-            ("fig8", "close-box adaptive"),
-            ("fig7", "bad a=0.5 w=10"),
-            _initial,
-            "lower",
-            "initial success (robot vs simulation)",
-            "0% vs 40%",
-        ),  # fmt: skip
-    ),
-    Claim(
-        "reason-covariance",
-        "paper, Sec. V-B",
-        "reason 1: the robot's action models have a higher covariance (coverage of the initial "
-        "model, robot vs simulation)",
-        ("fig7", "fig8"),
-        _comparison(
-            ("fig8", "close-box adaptive"),
-            ("fig7", "bad a=0.5 w=10"),
-            _log_coverage(0),
-            "higher",
-            "log10 coverage of the initial model",
-            "higher",
-        ),  # fmt: skip
-    ),
-    Claim(
-        "reason-compliance",
-        "paper, Sec. V-B",
-        "reason 2: compliance (a compliant arm with soft fingers closes the box sooner than a "
-        "stiff one)",
-        ("fig8",),
-        _comparison(
-            ("fig8", "close-box adaptive"),
-            ("fig8", "close-box adaptive, stiff arm"),
-            _first,
-            "lower",
-            "first episode >= 80% (compliant vs stiff)",
-            "easier with compliance",
-            _mean_path_first,
-        ),  # fmt: skip
-    ),
-    *(
+        ),
         Claim(
-            f"fig7-coverage-{kind}",
-            "paper, Sec. V-A, Fig. 7(b, c)",
-            f"adaptive sampling increases the coverage faster ({kind} model; final coverage, "
-            "alpha 0.5, w 10, against normal sampling)",
-            ("fig7",),
+            "robot-worse-start",
+            "paper, Sec. V-B",
+            "... despite a worse start (robot 0%, simulation 40%)",
+            ("fig7", "fig8"),
             _comparison(
-                ("fig7", f"{kind} a=0.5 w=10"),
-                ("fig7", f"{kind} non-adaptive"),
-                _log_coverage(-1),
-                "higher",
-                "log10 coverage of the final model",
-                "adaptive higher",
+                ("fig8", "close-box adaptive"),
+                ("fig7", "bad a=0.5 w=10"),
+                _initial,
+                "lower",
+                "initial success (robot vs simulation)",
+                "0% vs 40%",
             ),  # fmt: skip
-        )
-        for kind in ("bad", "good")
-    ),
-    *(
+        ),
         Claim(
-            f"alg1-vs-{method}-{setting.replace(' ', '-')}",
-            "ours",
-            f"Algorithm 1 needs fewer executions than {method} ({setting})",
-            ("baselines",),
-            _search(setting, method),
-        )
-        for setting in ("fig7 close-box", "fig8 close-box", "fig8 pour")
-        for method in ("cma-es", "power")
-    ),
-)
+            "reason-covariance",
+            "paper, Sec. V-B",
+            "reason 1: the robot's action models have a higher covariance (coverage of the initial "
+            "model, robot vs simulation)",
+            ("fig7", "fig8"),
+            _comparison(
+                ("fig8", "close-box adaptive"),
+                ("fig7", "bad a=0.5 w=10"),
+                _log_coverage(0),
+                "higher",
+                "log10 coverage of the initial model",
+                "higher",
+            ),  # fmt: skip
+        ),
+        Claim(
+            "reason-compliance",
+            "paper, Sec. V-B",
+            "reason 2: compliance (a compliant arm with soft fingers closes the box sooner than a "
+            "stiff one)",
+            ("fig8",),
+            _comparison(
+                ("fig8", "close-box adaptive"),
+                ("fig8", "close-box adaptive, stiff arm"),
+                _first,
+                "lower",
+                "first episode >= 80% (compliant vs stiff)",
+                "easier with compliance",
+                _mean_path_first,
+            ),  # fmt: skip
+        ),
+        *(
+            Claim(
+                f"fig7-coverage-{kind}",
+                "paper, Sec. V-A, Fig. 7(b, c)",
+                f"adaptive sampling increases the coverage faster ({kind} model; final coverage, "
+                "alpha 0.5, w 10, against normal sampling)",
+                ("fig7",),
+                _comparison(
+                    ("fig7", f"{kind} a=0.5 w=10"),
+                    ("fig7", f"{kind} non-adaptive"),
+                    _log_coverage(-1),
+                    "higher",
+                    "log10 coverage of the final model",
+                    "adaptive higher",
+                ),  # fmt: skip
+            )
+            for kind in ("bad", "good")
+        ),
+        *(
+            Claim(
+                f"alg1-vs-{method}-{setting.replace(' ', '-')}",
+                "ours",
+                f"Algorithm 1 needs fewer executions than {method} ({setting})",
+                ("baselines",),
+                _search(setting, method),
+            )
+            for setting in ("fig7 close-box", "fig8 close-box", "fig8 pour")
+            for method in ("cma-es", "power")
+        ),
+    )
+
+
+#: The table's claims, in the order it lists them (:func:`claims_table` makes them anew).
+CLAIMS: tuple[Claim, ...] = _make_claims()
 
 
 def claims_table(summaries: Summaries, alpha: float = ALPHA) -> list[dict[str, Any]]:
@@ -484,7 +520,7 @@ def claims_table(summaries: Summaries, alpha: float = ALPHA) -> list[dict[str, A
     ``not held``, ``undecided``, ``not measured``) and the test's figures.
     """
     rows: list[dict[str, Any]] = []
-    for c in CLAIMS:
+    for c in _make_claims():
         row: dict[str, Any] = {"key": c.key, "source": c.source, "claim": c.text}
         missing = [e for e in c.needs if e not in summaries]
         if missing:

@@ -70,7 +70,8 @@ class Claim:
     needs : tuple of str
         The experiments whose summaries it rests on.
     measure : callable
-        ``summaries -> dict`` of the row's figures (:func:`_rate` or :func:`_comparison`).
+        ``measure(summaries=...) -> dict``, the row's figures (a ``_measure_*`` function with
+        its claim's arguments bound).
     """
 
     key: str
@@ -145,31 +146,18 @@ def _mean_path_first(run: Mapping[str, Any]) -> float | None:
 
 
 # -------------------------------------------------------------------------------------- rates
-def _rate(
-    experiment: str,
-    variants: Sequence[str],
-    event: Callable[[Mapping[str, Any]], bool],
-    level: float,
-    what: str,
-    paper: str,
-) -> Callable[[Summaries], dict[str, Any]]:
-    """A share of seeds on which ``event`` holds for every one of ``variants``, against
-    ``level`` (:func:`_measure_rate`, when the table is made)."""
-    return partial(
-        _measure_rate, experiment=experiment, variants=tuple(variants), event=event,
-        level=level, what=what, paper=paper,
-    )  # fmt: skip
-
-
 def _measure_rate(
-    summaries: Summaries,
     experiment: str,
     variants: Sequence[str],
     event: Callable[[Mapping[str, Any]], bool],
     level: float,
     what: str,
     paper: str,
+    *,
+    summaries: Summaries,
 ) -> dict[str, Any]:
+    """A share of seeds on which ``event`` holds for every one of ``variants``, against
+    ``level``."""
     per_variant = [_runs(summaries, experiment, v) for v in variants]
     seeds = sorted(set.intersection(*(set(r) for r in per_variant)))
     k = sum(all(event(runs[s]) for runs in per_variant) for s in seeds)
@@ -198,11 +186,7 @@ def _rate_row(k: int, n: int, level: float, measured: str, paper: str) -> dict[s
     }
 
 
-def _recognition(skill: str) -> Callable[[Summaries], dict[str, Any]]:
-    return partial(_measure_recognition, skill=skill)
-
-
-def _measure_recognition(summaries: Summaries, skill: str) -> dict[str, Any]:
+def _measure_recognition(skill: str, *, summaries: Summaries) -> dict[str, Any]:
     paper = PAPER["recognition"][skill]
     t = summaries["fig8"].get("recognition", {}).get(skill)
     if not t or not t.get("n"):
@@ -213,7 +197,7 @@ def _measure_recognition(summaries: Summaries, skill: str) -> dict[str, Any]:
 
 
 # -------------------------------------------------------------------------------- comparisons
-def _comparison(
+def _measure_comparison(
     a: tuple[str, str],
     b: tuple[str, str],
     value: Callable[[Mapping[str, Any]], float],
@@ -221,26 +205,11 @@ def _comparison(
     what: str,
     paper: str,
     mean_path: Callable[[Mapping[str, Any]], float | None] | None = None,
-) -> Callable[[Summaries], dict[str, Any]]:
-    """``value`` of line ``a`` against line ``b`` (``(experiment, variant)``), paired over the
-    seeds both ran; the claim: ``a`` is lower (``direction="lower"``) or higher
-    (:func:`_measure_comparison`, when the table is made)."""
-    return partial(
-        _measure_comparison, a=a, b=b, value=value, direction=direction, what=what,
-        paper=paper, mean_path=mean_path,
-    )  # fmt: skip
-
-
-def _measure_comparison(
+    *,
     summaries: Summaries,
-    a: tuple[str, str],
-    b: tuple[str, str],
-    value: Callable[[Mapping[str, Any]], float],
-    direction: str,
-    what: str,
-    paper: str,
-    mean_path: Callable[[Mapping[str, Any]], float | None] | None,
 ) -> dict[str, Any]:
+    """``value`` of line ``a`` against line ``b`` (``(experiment, variant)``), paired over the
+    seeds both ran; the claim: ``a`` is lower (``direction="lower"``) or higher."""
     ra, rb = _runs(summaries, *a), _runs(summaries, *b)
     seeds = sorted(set(ra) & set(rb))
     x = [value(ra[s]) for s in seeds]
@@ -297,13 +266,9 @@ _FIG7_BAD = ("bad a=0.5 w=5", "bad a=0.5 w=10", "bad a=1 w=5", "bad a=1 w=10", "
 _FIG7_GOOD = tuple(v.replace("bad", "good", 1) for v in _FIG7_BAD)
 
 
-def _search(setting: str, method: str) -> Callable[[Summaries], dict[str, Any]]:
+def _measure_search(setting: str, method: str, *, summaries: Summaries) -> dict[str, Any]:
     """Algorithm 1 against a search: executions until the mean path holds >= 80% (the
     baselines' table), paired over seeds; never: beyond the budget (inf)."""
-    return partial(_measure_search, setting=setting, method=method)
-
-
-def _measure_search(summaries: Summaries, setting: str, method: str) -> dict[str, Any]:
     rows = {r["method"]: r for r in summaries["baselines"].get("baselines", [])
             if r["setting"] == setting}  # fmt: skip
     if "alg1" not in rows or method not in rows:
@@ -326,7 +291,8 @@ def _make_claims() -> tuple[Claim, ...]:
             "every instance (the five settings) reaches >= 80% within 10 episodes from the bad "
             "model",
             ("fig7",),
-            _rate(
+            partial(
+                _measure_rate,
                 "fig7",
                 _FIG7_BAD,
                 _reached_within(10),
@@ -340,7 +306,8 @@ def _make_claims() -> tuple[Claim, ...]:
             "paper, Sec. V-A",
             "the good model stays at 100%",
             ("fig7",),
-            _rate(
+            partial(
+                _measure_rate,
                 "fig7",
                 _FIG7_GOOD,
                 _never_below,
@@ -355,7 +322,8 @@ def _make_claims() -> tuple[Claim, ...]:
                 "paper, Sec. V-B",
                 f"{skill} ({label}) reaches a successful model within 10 episodes from the bad one",
                 ("fig8",),
-                _rate(
+                partial(
+                    _measure_rate,
                     "fig8",
                     (f"{skill} {label}",),
                     _reached_within(10),
@@ -374,7 +342,8 @@ def _make_claims() -> tuple[Claim, ...]:
                 f"pour ({label}) is successful after {_POUR[label]} episodes (on at least half the "
                 "seeds: the median run)",
                 ("fig8",),
-                _rate(
+                partial(
+                    _measure_rate,
                     "fig8",
                     (f"pour {label}",),
                     _reached_within(_POUR[label]),
@@ -392,7 +361,7 @@ def _make_claims() -> tuple[Claim, ...]:
                 f"the goal model recognises {skill}'s outcome "
                 f"{100 * PAPER['recognition'][skill]:.0f}% of the time (or better)",
                 ("fig8",),
-                _recognition(skill),
+                partial(_measure_recognition, skill),
             )
             for skill in ("close-box", "pour")
         ),
@@ -403,7 +372,8 @@ def _make_claims() -> tuple[Claim, ...]:
                 "adaptive sampling reaches success sooner than normal sampling on the robot "
                 f"({skill})",
                 ("fig8",),
-                _comparison(
+                partial(
+                    _measure_comparison,
                     ("fig8", f"{skill} adaptive"),
                     ("fig8", f"{skill} non-adaptive"),
                     _first,
@@ -420,7 +390,8 @@ def _make_claims() -> tuple[Claim, ...]:
             "paper, Sec. V-B",
             "the robot's close the box reaches success sooner than the simulation's",
             ("fig7", "fig8"),
-            _comparison(
+            partial(
+                _measure_comparison,
                 ("fig8", "close-box adaptive"),
                 ("fig7", "bad a=0.5 w=10"),
                 _first,
@@ -435,7 +406,8 @@ def _make_claims() -> tuple[Claim, ...]:
             "paper, Sec. V-B",
             "... despite a worse start (robot 0%, simulation 40%)",
             ("fig7", "fig8"),
-            _comparison(
+            partial(
+                _measure_comparison,
                 ("fig8", "close-box adaptive"),
                 ("fig7", "bad a=0.5 w=10"),
                 _initial,
@@ -450,7 +422,8 @@ def _make_claims() -> tuple[Claim, ...]:
             "reason 1: the robot's action models have a higher covariance (coverage of the initial "
             "model, robot vs simulation)",
             ("fig7", "fig8"),
-            _comparison(
+            partial(
+                _measure_comparison,
                 ("fig8", "close-box adaptive"),
                 ("fig7", "bad a=0.5 w=10"),
                 _log_coverage(0),
@@ -465,7 +438,8 @@ def _make_claims() -> tuple[Claim, ...]:
             "reason 2: compliance (a compliant arm with soft fingers closes the box sooner than a "
             "stiff one)",
             ("fig8",),
-            _comparison(
+            partial(
+                _measure_comparison,
                 ("fig8", "close-box adaptive"),
                 ("fig8", "close-box adaptive, stiff arm"),
                 _first,
@@ -482,7 +456,8 @@ def _make_claims() -> tuple[Claim, ...]:
                 f"adaptive sampling increases the coverage faster ({kind} model; final coverage, "
                 "alpha 0.5, w 10, against normal sampling)",
                 ("fig7",),
-                _comparison(
+                partial(
+                    _measure_comparison,
                     ("fig7", f"{kind} a=0.5 w=10"),
                     ("fig7", f"{kind} non-adaptive"),
                     _log_coverage(-1),
@@ -499,7 +474,7 @@ def _make_claims() -> tuple[Claim, ...]:
                 "ours",
                 f"Algorithm 1 needs fewer executions than {method} ({setting})",
                 ("baselines",),
-                _search(setting, method),
+                partial(_measure_search, setting, method),
             )
             for setting in ("fig7 close-box", "fig8 close-box", "fig8 pour")
             for method in ("cma-es", "power")
@@ -529,7 +504,7 @@ def claims_table(summaries: Summaries, alpha: float = ALPHA) -> list[dict[str, A
             )
             continue
         try:
-            row.update(c.measure(summaries))
+            row.update(c.measure(summaries=summaries))
         except KeyError as exc:
             rows.append({**row, "verdict": "not measured", "measured": str(exc.args[0])})
             continue

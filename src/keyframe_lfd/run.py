@@ -613,9 +613,10 @@ def run_one(
         goal, action = setup.goal_model, setup.action_model
     try:
         run_env = env if wrap_env is None else wrap_env(env)
+        streams = seed_streams(spec.seed)
         common = {
-            "rng": seed_streams(spec.seed).algorithm,
-            "eval_rng": seed_streams(spec.seed).evaluation,
+            "rng": streams.algorithm,
+            "eval_rng": streams.evaluation,
             "out_dir": folder.path,
             "resume": started,
             "progress": progress,

@@ -378,7 +378,7 @@ def _evaluate(
     keyframes = state.start.keyframes(mean)
     evaluation = [execute_keyframes(keyframes, goal_model, env, rng) for _ in range(cfg.n_eval)]
     oracle_rate, goal_rate = rates(evaluation)
-    sample_oracle, sample_goal = rates(samples) if cfg.evaluation == "both" else (None, None)
+    sample_oracle, sample_goal = rates(samples)  # (None, None) without samples
     rec: dict[str, Any] = {
         "episode": state.update,
         "oracle_success_rate": oracle_rate,

@@ -84,6 +84,7 @@ nav:
       - hmm: api/hmm.md
       - models: api/models.md
       - improve: api/improve.md
+      - map_update: api/map_update.md
       - environment: api/environment.md
       - teach: api/teach.md
       - perception: api/perception.md

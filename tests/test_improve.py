@@ -30,6 +30,7 @@ from keyframe_lfd.improve import (
     RunState,
     forget_user_data,
     read_log,
+    rejected_in_a_row,
     resume_state,
     sample_avoiding_failures,
     self_improve,
@@ -869,6 +870,93 @@ def test_failure_aware_samples_succeed_more_often(goal_model, bad_demos):
     assert b.episodes[-1].oracle_success_rate >= 0.8
 
 
+MAP = ImproveConfig(**{**SMALL.to_dict(), "update": "map"})
+
+
+def test_the_map_variant_learns_the_posterior_at_each_accepted_sample(goal_model, bad_demos):
+    result = run(goal_model, bad_demos, config=MAP, seed=0)
+    prior = ActionModel.learn(bad_demos, random_state=0, n_restarts=2)
+    its = result.iterations
+    accepted = [np.array(it["sample"]) for it in its if it["g"] == 1]
+    assert accepted, "the push task's bad model has successes to learn from"
+    # sigma keeps the demonstrations (nothing is forgotten) and gains exactly the accepted ones
+    assert len(result.examples) == len(bad_demos) + len(accepted)
+    assert not any(e.forgotten for e in result.episodes)
+    assert [e.accepted_samples for e in result.episodes[1:]] == list(
+        np.cumsum([it["g"] for it in its]).reshape(MAP.n_episodes, -1)[:, -1]
+    )
+    # the final model is the posterior of the initial one, recomputed here by hand per state
+    kappa, nu = MAP.prior_mean_strength, MAP.prior_cov_strength
+    X = np.stack(accepted)
+    path = prior.path()
+    assert result.action_model.n_states == prior.n_states and result.action_model.path() == path
+    for j, state in enumerate(path):
+        x = X[:, j]
+        n, mu0 = len(x), prior.hmm.means_[state]
+        xbar = x.mean(axis=0)
+        expect = (kappa * mu0 + n * xbar) / (kappa + n)
+        got = result.action_model.hmm.means_[state]
+        assert_allclose(got[:3], expect[:3], atol=1e-12)
+        var = (
+            nu * np.diag(prior.hmm.covars_[state])
+            + ((x - xbar) ** 2).sum(axis=0)
+            + kappa * n / (kappa + n) * (xbar - mu0) ** 2
+        ) / (nu + n)
+        assert_allclose(np.diag(result.action_model.hmm.covars_[state]), var, rtol=1e-9)
+    # the update is at once: the sample after the first accepted one comes from a moved model
+    first = next(i for i, it in enumerate(its) if it["g"] == 1)
+    assert its[first]["coverage"] == pytest.approx(prior.coverage(), rel=1e-9, abs=0)
+    assert its[first + 1]["coverage"] != pytest.approx(prior.coverage(), rel=1e-3, abs=0)
+    assert result.episodes[-1].oracle_success_rate >= 0.8
+
+
+def test_the_map_variant_moves_the_mean_path_sooner_than_algorithm_1(goal_model, bad_demos):
+    # the deployed mean path: on seeds 0-3, after the first episode, Algorithm 1 still keeps its
+    # ten demonstrations and its push keyframe has moved a fraction of the way; the posterior
+    # with kappa = 1 has moved most of it
+    cfg = {**SMALL.to_dict(), "n_episodes": 1, "evaluation": "mean"}
+    plain, ours = [], []
+    for seed in range(4):
+        a = run(goal_model, bad_demos, config=ImproveConfig(**cfg), seed=seed)
+        b = run(goal_model, bad_demos, config=ImproveConfig(**{**cfg, "update": "map"}), seed=seed)
+        plain.append(a.action_model.mean_keyframes()[-1, 0])
+        ours.append(b.action_model.mean_keyframes()[-1, 0])
+    assert np.median(ours) > SUCCESS_X > np.median(plain), (plain, ours)
+
+
+def test_lambda_doubles_with_each_run_of_rejections_and_resets_on_acceptance(goal_model, bad_demos):
+    cfg = ImproveConfig(**{**MAP.to_dict(), "n_episodes": 4, "lambda_doubling": 3})
+    its = run(goal_model, bad_demos, config=cfg, seed=1).iterations
+    streak = 0  # counted here from the verdicts, not with rejected_in_a_row
+    for it in its:
+        expected = step_size(it["r"], cfg.h, cfg.alpha) * 2.0 ** min(streak / 3, 4)
+        assert it["lambda"] == pytest.approx(expected, rel=1e-12)
+        streak = 0 if it["g"] == 1 else streak + 1
+    assert max(it["lambda"] for it in its) > 1 + cfg.alpha  # beyond Eq. 1's range
+
+
+def test_lambda_grows_at_most_sixteen_times():
+    # every sample rejected: a goal model whose threshold nothing reaches
+    goal = push_goal_model().with_threshold(1e9)
+    cfg = ImproveConfig(**{**MAP.to_dict(), "n_episodes": 5, "lambda_doubling": 2})
+    rng = np.random.default_rng(1)
+    demos = [demo(rng, push_x=0.02) for _ in range(10)]
+    action = ActionModel.learn(demos, random_state=0, n_restarts=2)
+    its = self_improve(goal, action, demos, PushEnv(), cfg, rng=0).iterations
+    assert [it["g"] for it in its] == [0] * 25
+    eq1 = np.array([step_size(it["r"], cfg.h, cfg.alpha) for it in its])
+    lams = np.array([it["lambda"] for it in its])
+    assert_allclose(lams / eq1, [2.0 ** min(j / 2, 4) for j in range(25)])
+    assert_allclose(lams[-10:], 1.5 * 16)  # r = 0 (Eq. 1: 1.5) times the bound
+    assert rejected_in_a_row([1, 0, None, 0]) == 3 and rejected_in_a_row([0, 1]) == 0
+    assert rejected_in_a_row([]) == 0
+
+
+def test_map_and_use_failures_are_refused_together():
+    with pytest.raises(ValueError, match="update='map' and use_failures: expected one of them"):
+        ImproveConfig(update="map", use_failures=True)
+
+
 class Interrupt(Exception):
     pass
 
@@ -892,6 +980,31 @@ def test_failure_aware_run_resumes_exactly(goal_model, bad_demos, tmp_path):
         )
     state = json.loads((tmp_path / "cut" / "state.json").read_text())
     assert len(state["samples"]) == 12 and not state["done"]  # the failures are in the state
+    action = ActionModel.load(tmp_path / "cut" / "models" / "action_initial.json")
+    self_improve(goal_model, action, None, PushEnv(), out_dir=tmp_path / "cut", resume=True)
+    assert read_log(tmp_path / "cut" / "log.jsonl") == read_log(
+        tmp_path / "reference" / "log.jsonl"
+    )
+
+
+def test_a_map_run_resumes_exactly(goal_model, bad_demos, tmp_path):
+    cfg = ImproveConfig(**{**MAP.to_dict(), "n_episodes": 3})
+    run(goal_model, bad_demos, config=cfg, seed=5, out_dir=tmp_path / "reference")
+
+    def stop_in_episode_3(kind, rec):
+        if kind == "iteration" and rec["episode"] == 3 and rec["iteration"] == 2:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        run(
+            goal_model,
+            bad_demos,
+            config=cfg,
+            seed=5,
+            out_dir=tmp_path / "cut",
+            progress=stop_in_episode_3,
+        )
+    assert json.loads((tmp_path / "cut" / "state.json").read_text())["prior"] is not None
     action = ActionModel.load(tmp_path / "cut" / "models" / "action_initial.json")
     self_improve(goal_model, action, None, PushEnv(), out_dir=tmp_path / "cut", resume=True)
     assert read_log(tmp_path / "cut" / "log.jsonl") == read_log(
@@ -1156,6 +1269,10 @@ def test_config_defaults_are_the_papers_robot_experiments():
         "max_redraws": 10,
         "evaluation": "sample",
         "tol_per_observation": TOL_PER_OBSERVATION,
+        "update": "relearn",
+        "prior_mean_strength": 1.0,
+        "prior_cov_strength": 5.0,
+        "lambda_doubling": None,
     }
 
 
@@ -1187,6 +1304,30 @@ def test_config_counts_are_positive_integers(name):
         ),
         ("h", [1e-3, 3.0], [0.0, -1.0], "h: expected a finite value > 0, got {!r}"),
         ("alpha", [0.0, 2.0], [-0.1, math.inf], "alpha: expected a finite value >= 0, got {!r}"),
+        (
+            "lambda_doubling",
+            [None, 1, 10],
+            [0, -3, 2.5, True],
+            "lambda_doubling: expected a positive integer or None, got {!r}",
+        ),
+        (
+            "update",
+            ["relearn", "map"],
+            ["MAP", "bic", ""],
+            "update: expected one of ('relearn', 'map'), got {!r}",
+        ),
+        (
+            "prior_mean_strength",
+            [0.5, 3],
+            [0.0, -1.0, math.nan],
+            "mean_strength: expected a finite value > 0, got {!r}",
+        ),
+        (
+            "prior_cov_strength",
+            [0.5, 10],
+            [0.0, math.inf],
+            "cov_strength: expected a finite value > 0, got {!r}",
+        ),
         (
             "stop_acceptance_rate",
             [None, 0.0, 0.5, 1.0],

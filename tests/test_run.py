@@ -20,6 +20,7 @@ from keyframe_lfd.baselines import BaselineConfig
 from keyframe_lfd.improve import ImproveConfig
 from keyframe_lfd.layout import POSE
 from keyframe_lfd.run import (
+    ALG1_METHODS,
     METHODS,
     ROBOT,
     SIMULATION,
@@ -85,6 +86,11 @@ def test_seed_streams_are_the_seed_sequences_children():
 def test_method_config_builds_each_methods_settings():
     assert method_config("alg1", alpha=1.0) == ImproveConfig(alpha=1.0)
     assert method_config("failure-aware") == ImproveConfig(use_failures=True)
+    assert method_config("map", prior_mean_strength=2.0) == ImproveConfig(
+        update="map", prior_mean_strength=2.0, lambda_doubling=10
+    )
+    assert method_config("map", lambda_doubling=3).lambda_doubling == 3  # a default, not fixed
+    assert method_config("alg1").lambda_doubling is None  # the paper's Eq. 1
     power = method_config("power", n_episodes=3, n_iterations=4, n_eval=2)
     assert power == BaselineConfig("power", n_updates=3, n_rollouts=4, n_eval=2)
     assert method_config("cma-es", reward="clipped").n_updates == ImproveConfig().n_episodes
@@ -102,9 +108,7 @@ def test_a_spec_is_read_back_from_its_run_folders_config(method):
         "pour", "bad", 4, method_config(method, n_episodes=2), ROBOT, variant="v", experiment="x"
     )
     assert spec.method == method
-    config = {
-        ("improve" if method in ("alg1", "failure-aware") else "baseline"): spec.config.to_dict()
-    }
+    config = {("improve" if method in ALG1_METHODS else "baseline"): spec.config.to_dict()}
     assert RunSpec.from_config({**config, **spec.metadata()}) == spec
     with pytest.raises(ValueError, match="config.json: expected seed of type int, got '4'"):
         RunSpec.from_config({**config, **spec.metadata(), "seed": "4"})
@@ -121,7 +125,7 @@ def fake_world(monkeypatch):
 
 def small_spec(method: str, seed: int = 3) -> RunSpec:
     settings = {"n_episodes": 2, "n_iterations": 3, "n_eval": 2}
-    if method in ("alg1", "failure-aware"):
+    if method in ALG1_METHODS:
         settings.update(window=4, k=2, n_restarts=1)
     return RunSpec("close-box", "bad", seed, method_config(method, **settings))
 
@@ -389,7 +393,7 @@ def test_method_config_names_what_it_refuses():
     with pytest.raises(ValueError) as exc:
         method_config("reinforce")
     assert str(exc.value) == (
-        "method: expected one of ('alg1', 'failure-aware', 'cma-es', 'pi-bb', 'power'), "
+        "method: expected one of ('alg1', 'failure-aware', 'map', 'cma-es', 'pi-bb', 'power'), "
         "got 'reinforce'"
     )
     with pytest.raises(ValueError) as exc:
@@ -415,6 +419,8 @@ def test_method_config_gives_a_search_algorithm_1s_budget():
     both = method_config("power", n_updates=7, n_episodes=3, n_rollouts=6, n_iterations=2)
     assert both == BaselineConfig("power", n_updates=7, n_rollouts=6)
     assert method_config("alg1", use_failures=True).use_failures is False
+    assert method_config("alg1", update="map").update == "relearn"  # the method says it
+    assert method_config("failure-aware", update="map").update == "relearn"
     assert method_config("failure-aware", n_episodes=4) == ImproveConfig(
         n_episodes=4, use_failures=True
     )

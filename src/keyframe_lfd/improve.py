@@ -33,6 +33,10 @@ p_success(x)``, is drawn again up to ``max_redraws`` times (docs/decisions/algor
 "Learning from failures"). The whole :class:`RunState` is saved atomically after every iteration
 and episode, so a killed run resumes from its last complete iteration and ends as an
 uninterrupted run would.
+
+With ``update="map"`` (our method, :mod:`keyframe_lfd.map_update`; off by default) line 18 is
+the posterior of the demonstrations' model given the accepted samples, updated as each is
+accepted, and line 15 does not apply: the prior fades by the weight of the evidence.
 """
 
 from __future__ import annotations
@@ -51,11 +55,19 @@ from keyframe_lfd.environment import Attempt, Environment, attempt, execute_keyf
 from keyframe_lfd.geometry import align_hemisphere
 from keyframe_lfd.io import read_jsonl
 from keyframe_lfd.layout import POSE, KeyframeLayout
+from keyframe_lfd.map_update import MapPrior, map_update
 from keyframe_lfd.models import TOL_PER_OBSERVATION, ActionModel, GoalModel
 from keyframe_lfd.runfolder import RunFolder, RunWriter
 
 #: How an episode's model can be evaluated (:attr:`ImproveConfig.evaluation`).
 EVALUATIONS = ("sample", "mean", "both")
+
+#: How the action model is learned from the training set (:attr:`ImproveConfig.update`).
+UPDATES = ("relearn", "map")
+
+#: With :attr:`ImproveConfig.lambda_doubling`: lambda grows by at most ``2 **`` this (the
+#: samples' spread by at most 4 times).
+MAX_DOUBLINGS = 4
 
 __all__ = [
     "EVALUATIONS",
@@ -63,9 +75,12 @@ __all__ = [
     "FailureModel",
     "ImproveConfig",
     "ImproveResult",
+    "MAX_DOUBLINGS",
     "RunState",
+    "UPDATES",
     "forget_user_data",
     "read_log",
+    "rejected_in_a_row",
     "resume_state",
     "sample_avoiding_failures",
     "self_improve",
@@ -108,6 +123,17 @@ def step_size(r: ArrayLike, h: float = 1.75, alpha: float = 0.5) -> float | np.n
     f = 1.0 + alpha * (1.0 - np.exp(-(np.log((1.0 - safe) / safe) ** 2) / h))
     f = np.where(interior, f, 1.0 + alpha)
     return float(f) if f.ndim == 0 else f
+
+
+def rejected_in_a_row(G: Sequence[int | None]) -> int:
+    """How many of the latest monitoring results are rejections (0 or None), back to the last
+    acceptance."""
+    n = 0
+    for g in reversed(G):
+        if g == 1:
+            break
+        n += 1
+    return n
 
 
 def forget_user_data(G: Sequence[int], k: int, n_initial: int) -> bool:
@@ -166,6 +192,18 @@ class ImproveConfig:
         Baum-Welch convergence per observation for every model the run learns (the initial
         action and goal models, each relearning; :class:`keyframe_lfd.hmm.GaussianHMM`);
         default :data:`keyframe_lfd.models.TOL_PER_OBSERVATION`; None: the absolute tolerance.
+    update : {"relearn", "map"}
+        Line 18: ``"relearn"`` the paper's (Baum-Welch and BIC on the training set, after
+        ``forgetUserData``), ``"map"`` the posterior of the initial model given the accepted
+        samples, after each accepted sample (:func:`keyframe_lfd.map_update.map_update`; not
+        with ``use_failures``).
+    prior_mean_strength, prior_cov_strength : float
+        With ``update="map"``: ``kappa`` and ``nu`` of :class:`~keyframe_lfd.map_update.MapPrior`.
+    lambda_doubling : int or None
+        Line 6 for a model that finds nothing: lambda is multiplied by ``2 ** (s / n)``, ``s``
+        the samples rejected in a row (since the last accepted one), ``n`` this setting, so the
+        search widens until a sample is accepted; at most by ``2 ** MAX_DOUBLINGS`` (a bound on
+        how far a robot is sent, not a tuned value). None (the paper's): Eq. 1 alone.
     """
 
     n_episodes: int = 10
@@ -182,6 +220,10 @@ class ImproveConfig:
     max_redraws: int = 10
     evaluation: str = "sample"
     tol_per_observation: float | None = TOL_PER_OBSERVATION
+    update: str = "relearn"
+    prior_mean_strength: float = MapPrior.mean_strength
+    prior_cov_strength: float = MapPrior.cov_strength
+    lambda_doubling: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("n_episodes", "n_iterations", "window", "k", "n_restarts"):
@@ -199,6 +241,14 @@ class ImproveConfig:
                 f"tol_per_observation: expected > 0 or None, got {self.tol_per_observation!r}"
             )
         step_size(0.5, self.h, self.alpha)  # validates h and alpha
+        if self.update not in UPDATES:
+            raise ValueError(f"update: expected one of {UPDATES}, got {self.update!r}")
+        if self.update == "map" and self.use_failures:
+            raise ValueError("update='map' and use_failures: expected one of them, got both")
+        self.map_prior()  # validates the strengths
+        d = self.lambda_doubling
+        if d is not None and (isinstance(d, bool) or int(d) != d or d < 1):
+            raise ValueError(f"lambda_doubling: expected a positive integer or None, got {d!r}")
         if self.stop_acceptance_rate is not None and not 0 <= self.stop_acceptance_rate <= 1:
             raise ValueError(
                 f"stop_acceptance_rate: expected in [0, 1], got {self.stop_acceptance_rate}"
@@ -206,6 +256,10 @@ class ImproveConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def map_prior(self) -> MapPrior:
+        """The strengths of the MAP update's prior (:attr:`prior_mean_strength`, ...)."""
+        return MapPrior(self.prior_mean_strength, self.prior_cov_strength)
 
 
 @dataclass(frozen=True)
@@ -345,15 +399,22 @@ def self_improve(
         while state.iteration < cfg.n_iterations:  # line 4
             r = float(np.mean(state.G[-cfg.window :]))  # line 5
             lam = step_size(r, cfg.h, cfg.alpha) if cfg.adaptive else 1.0  # line 6
+            if cfg.lambda_doubling is not None:
+                streak = rejected_in_a_row(state.G[cfg.window :]) / cfg.lambda_doubling
+                lam *= 2.0 ** min(streak, MAX_DOUBLINGS)
+            coverage = state.action.coverage()  # of the model that draws the sample
             a, rejected = _sample_execute_monitor(state, goal_model, env, lam)  # lines 7-9
             state.G.append(a.g)  # line 10
             if a.g == 1:  # lines 11-13
                 state.examples.append(a.sample)
-            _end_iteration(state, store, progress, r, lam, a, rejected)
-        if not state.forgotten and forget_user_data(state.G, cfg.k, cfg.window):  # line 15
-            state.examples = state.examples[state.n_user :]  # line 16
-            state.forgotten = True
-        state.action = _learn(state)  # line 18
+                if cfg.update == "map":  # the MAP variant's line 18, at once
+                    state.action = _map(state)
+            _end_iteration(state, store, progress, r, lam, a, rejected, coverage)
+        if cfg.update == "relearn":
+            if not state.forgotten and forget_user_data(state.G, cfg.k, cfg.window):  # line 15
+                state.examples = state.examples[state.n_user :]  # line 16
+                state.forgotten = True
+            state.action = _learn(state)  # line 18
         _end_episode(state, store, goal_model, env, progress)
     return ImproveResult(
         action_model=state.action,
@@ -387,9 +448,11 @@ def _end_iteration(
     lam: float,
     a: Attempt,
     rejected: int | None,
+    coverage: float,
 ) -> None:
     """Record the iteration's sample (its ``lambda``, the log record, the saved state) and move
-    on to the next; ``rejected``, if not None, goes into the record."""
+    on to the next; ``rejected``, if not None, goes into the record, ``coverage`` is the
+    drawing model's."""
     state.lambdas.append(lam)
     state.iteration += 1
     record = {
@@ -398,7 +461,7 @@ def _end_iteration(
         "iteration": state.iteration,
         "r": r,
         "lambda": lam,
-        "coverage": state.action.coverage(),
+        "coverage": coverage,
         **a.record(),
     }
     if rejected is not None:
@@ -420,6 +483,13 @@ def _learn(state: RunState) -> ActionModel:
         layout=state.action.layout,
         topology=state.action.hmm.topology,
     )
+
+
+def _map(state: RunState) -> ActionModel:
+    """The MAP variant's line 18: the initial model's posterior given the accepted samples."""
+    if state.prior is None:
+        raise ValueError("update='map': the run state holds no prior model")
+    return map_update(state.prior, state.examples[state.n_user :], state.config.map_prior())
 
 
 def resume_state(store: RunWriter | str | os.PathLike, config: ImproveConfig | None) -> RunState:
@@ -737,6 +807,8 @@ class RunState:
     done, stopped_early : bool
     eval_rng : numpy.random.Generator or None
         The evaluations' own generator (object poses, samples), None: they draw from ``rng``.
+    prior : ActionModel or None
+        With ``update="map"``: the initial model, the prior of every update; None otherwise.
     """
 
     config: ImproveConfig
@@ -756,6 +828,7 @@ class RunState:
     done: bool = False
     stopped_early: bool = False
     eval_rng: np.random.Generator | None = None
+    prior: ActionModel | None = None
 
     @classmethod
     def start(
@@ -783,6 +856,7 @@ class RunState:
             iteration=0,
             action=action,
             metadata=dict(metadata or {}),
+            prior=action if config.update == "map" else None,
         )
 
     def episode_record(
@@ -824,6 +898,7 @@ class RunState:
         d["examples"] = [np.asarray(x).tolist() for x in self.examples]
         d["samples"] = [np.asarray(x).tolist() for x in self.samples]
         d["action"] = self.action.to_dict()
+        d["prior"] = None if self.prior is None else self.prior.to_dict()
         return d
 
     @classmethod
@@ -840,6 +915,8 @@ class RunState:
         d["examples"] = [np.asarray(x, dtype=float) for x in d["examples"]]
         d["samples"] = [np.asarray(x, dtype=float) for x in d.get("samples", [])]
         d["action"] = ActionModel.from_dict(d["action"])
+        if d.get("prior") is not None:
+            d["prior"] = ActionModel.from_dict(d["prior"])
         return cls(**d)
 
 

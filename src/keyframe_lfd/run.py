@@ -17,7 +17,8 @@ Gymnasium environments' goal models.
   ``"metaworld:<task>"``), which also says who the teacher is.
 
 The methods (:data:`METHODS`): the paper's Algorithm 1 (``alg1``), Algorithm 1 that learns from
-its failures (``failure-aware``), and the black-box searches of :mod:`keyframe_lfd.baselines`
+its failures (``failure-aware``), our MAP variant (``map``, :mod:`keyframe_lfd.map_update`),
+and the black-box searches of :mod:`keyframe_lfd.baselines`
 (``cma-es``, ``pi-bb``, ``power``), rewarded by the goal model alone. Each writes the same run
 folder, resumes the same way and is counted in the same budget: ``n_r`` executions per episode
 (an update, for a search), after each of which the model is evaluated with ``n_eval`` executions
@@ -49,7 +50,9 @@ from keyframe_lfd.settings import parse_fields
 from keyframe_lfd.slug import slug
 
 __all__ = [
+    "ALG1_METHODS",
     "METHODS",
+    "METHOD_DEFAULTS",
     "ROBOT",
     "SIMULATION",
     "Conditions",
@@ -70,7 +73,19 @@ __all__ = [
 
 #: Every method a run can improve its skill with: Algorithm 1, Algorithm 1 learning from its
 #: failures, and the black-box searches.
-METHODS = ("alg1", "failure-aware", *SEARCHES)
+METHODS = ("alg1", "failure-aware", "map", *SEARCHES)
+
+#: The methods whose settings are an ImproveConfig (Algorithm 1 and its variants), and what each
+#: sets in it.
+ALG1_METHODS = {
+    "alg1": {},
+    "failure-aware": {"use_failures": True},
+    "map": {"update": "map"},
+}
+
+#: The settings a method takes unless told otherwise: the MAP variant widens lambda once a window
+#: (w = 10) of samples in a row was rejected (docs/decisions/map-update.md).
+METHOD_DEFAULTS: dict[str, dict[str, Any]] = {"map": {"lambda_doubling": 10}}
 
 
 # ------------------------------------------------------------------------------------ conditions
@@ -236,8 +251,8 @@ def seed_streams(seed: int) -> SeedStreams:
 # ------------------------------------------------------------------------------------------ specs
 def method_config(method: str, **settings: Any) -> ImproveConfig | BaselineConfig:
     """The settings of a method: an :class:`~keyframe_lfd.improve.ImproveConfig` for
-    ``alg1`` and ``failure-aware``, a :class:`~keyframe_lfd.baselines.BaselineConfig` for a
-    search, whose budget is given as Algorithm 1's (``n_episodes`` updates of ``n_iterations``
+    ``alg1``, ``failure-aware`` and ``map``, a :class:`~keyframe_lfd.baselines.BaselineConfig`
+    for a search, whose budget is given as Algorithm 1's (``n_episodes`` updates of ``n_iterations``
     executions; ``n_updates`` / ``n_rollouts`` are accepted too).
 
     Raises
@@ -247,12 +262,13 @@ def method_config(method: str, **settings: Any) -> ImproveConfig | BaselineConfi
     """
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
-    if method in ("alg1", "failure-aware"):
+    if method in ALG1_METHODS:
         names = {f.name for f in dataclasses.fields(ImproveConfig)}
         unknown = sorted(set(settings) - names)
         if unknown:
             raise ValueError(f"{unknown}: not settings of Algorithm 1 (method {method})")
-        return ImproveConfig(**{**settings, "use_failures": method == "failure-aware"})
+        fixed = {"use_failures": False, "update": "relearn", **ALG1_METHODS[method]}
+        return ImproveConfig(**{**METHOD_DEFAULTS.get(method, {}), **settings, **fixed})
     s = dict(settings)
     s.setdefault("n_updates", s.pop("n_episodes", ImproveConfig().n_episodes))
     s.setdefault("n_rollouts", s.pop("n_iterations", ImproveConfig().n_iterations))
@@ -338,6 +354,8 @@ class RunSpec:
         """One of :data:`METHODS`."""
         if isinstance(self.config, BaselineConfig):
             return self.config.method.lower()
+        if self.config.update == "map":
+            return "map"
         return "failure-aware" if self.config.use_failures else "alg1"
 
     @property

@@ -67,11 +67,11 @@ def _method(args: argparse.Namespace) -> str:
 
 def _method_config(method: str, args: argparse.Namespace) -> Any:
     """The settings of ``method`` that the options ask for."""
-    from keyframe_lfd.run import method_config
+    from keyframe_lfd.run import ALG1_METHODS, method_config
 
     given = _given_config(args)
     given.pop("use_failures", None)  # the method says it
-    if method in ("alg1", "failure-aware"):
+    if method in ALG1_METHODS:
         if args.reward is not None:
             raise ValueError(f"--reward is an option of the searches, not of --method {method}")
         return method_config(method, **given)
@@ -292,7 +292,8 @@ def _improve_parser(sub: Any) -> None:
         choices=METHODS,
         default=None,
         help="what improves the model: alg1 (the paper's Algorithm 1, default), failure-aware "
-        "(Alg. 1 steering away from its failures), or a black-box search over the keyframes "
+        "(Alg. 1 steering away from its failures), map (Alg. 1 learning the posterior of the "
+        "demonstrations' model, keyframe_lfd.map_update), or a black-box search over the keyframes "
         "(cma-es, pi-bb, power) with the same budget: --episodes updates of --iterations "
         "executions, each evaluated with --n-eval executions",
     )

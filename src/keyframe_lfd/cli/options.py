@@ -164,6 +164,27 @@ _SETTINGS = (
         False,
     ),
     (
+        "--prior-mean-strength",
+        "prior_mean_strength",
+        _positive_float,
+        "map: kappa, the accepted keyframes the demonstrations' mean is worth",
+        True,
+    ),
+    (
+        "--prior-cov-strength",
+        "prior_cov_strength",
+        _positive_float,
+        "map: nu, the accepted keyframes the demonstrations' spread is worth",
+        True,
+    ),
+    (
+        "--lambda-doubling",
+        "lambda_doubling",
+        _positive_int,
+        "lambda doubles for every this many samples rejected in a row (default: Eq. 1 alone)",
+        True,
+    ),
+    (
         "--stop-at",
         "stop_acceptance_rate",
         _fraction,

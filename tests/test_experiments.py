@@ -488,7 +488,7 @@ def test_baselines_variants_share_the_bad_models_and_budgets():
 
     variants = EXPERIMENTS["baselines"]({})
     names = [v.name for v in variants]
-    assert len(names) == len(set(names)) == 3 * 6
+    assert len(names) == len(set(names)) == 3 * 7
     for label, cond, n_updates in (
         ("fig7 close-box", SIMULATION, 20),
         ("fig8 close-box", ROBOT, 10),
@@ -498,6 +498,7 @@ def test_baselines_variants_share_the_bad_models_and_budgets():
         assert set(mine) == {
             "alg1",
             "alg1 failure-aware",
+            "map",
             "cma-es",
             "pi-bb",
             "power",
@@ -508,8 +509,9 @@ def test_baselines_variants_share_the_bad_models_and_budgets():
         alg1 = mine["alg1"].config
         assert (alg1["alpha"], alg1["window"], alg1["n_episodes"]) == (0.5, 10, n_updates)
         assert alg1["evaluation"] == "both"  # like the searches: the mean and samples
-        assert mine["alg1 failure-aware"].config == alg1
+        assert mine["alg1 failure-aware"].config == alg1 == mine["map"].config
         assert (mine["alg1"].method, mine["alg1 failure-aware"].method) == ("alg1", "failure-aware")
+        assert method_config(mine["map"].method, **alg1).update == "map"
         for m in ("cma-es", "pi-bb", "power", "cma-es clipped"):
             cfg = method_config(mine[m].method, **mine[m].config)
             assert isinstance(cfg, BaselineConfig) and cfg.method == m.split()[0]
@@ -521,6 +523,7 @@ def test_baselines_variants_share_the_bad_models_and_budgets():
         assert seeds == {
             "alg1": 20,
             "alg1 failure-aware": 20,
+            "map": 20,
             "cma-es": 20,
             "power": 20,
             "pi-bb": 10,
@@ -531,23 +534,24 @@ def test_baselines_variants_share_the_bad_models_and_budgets():
     assert {**fig7.config, "adaptive": True} == variants[0].config
     assert fig7.config["evaluation"] == "both"
     # one seed, one set of demonstrations: every spec of a setting has the same skill, kind, seed
-    runs = specs("baselines", variants[:6], [3])
-    assert [isinstance(s.config, ImproveConfig) for s in runs] == [True] * 2 + [False] * 4
-    assert [s.method for s in runs] == ["alg1", "failure-aware", "cma-es", "pi-bb", "power"] + [
-        "cma-es"
+    runs = specs("baselines", variants[:7], [3])
+    assert [isinstance(s.config, ImproveConfig) for s in runs] == [True] * 3 + [False] * 4
+    assert [s.method for s in runs] == ["alg1", "failure-aware", "map", "cma-es", "pi-bb"] + [
+        "power",
+        "cma-es",
     ]
     assert {(s.skill, s.kind, s.seed, s.conditions) for s in runs} == {
         ("close-box", "bad", 3, SIMULATION)
     }
-    assert runs[2].n_episodes == 20 and runs[0].n_episodes == 20
+    assert runs[3].n_episodes == 20 and runs[0].n_episodes == 20
     # overrides reach the baselines as updates, rollouts and evaluations
     small = EXPERIMENTS["baselines"]({"n_episodes": 2, "n_iterations": 3, "n_eval": 1}, clipped=())
-    assert len(small) == 3 * 5
+    assert len(small) == 3 * 6
     search = next(v for v in small if v.method == "power")
     cfg = method_config(search.method, **search.config)
     assert (cfg.n_updates, cfg.n_rollouts, cfg.n_eval) == (2, 3, 1)
     everything = EXPERIMENTS["baselines"]({}, clipped=("cma-es", "pi-bb", "power"))
-    assert len(everything) == 3 * 8
+    assert len(everything) == 3 * 9
     with pytest.raises(ValueError, match="unknown \\['reinforce'\\]"):
         EXPERIMENTS["baselines"]({}, clipped=("reinforce",))
     with pytest.raises(ValueError, match="clipped: only the baselines experiment"):

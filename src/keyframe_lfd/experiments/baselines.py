@@ -80,6 +80,7 @@ CLIPPED_DEFAULT = ("cma-es",)
 ALG1_VARIANTS = {
     "alg1": ("alg1", {"adaptive": True, "evaluation": "both"}),
     "alg1 failure-aware": ("failure-aware", {"adaptive": True, "evaluation": "both"}),
+    "map": ("map", {"adaptive": True, "evaluation": "both"}),
 }
 
 

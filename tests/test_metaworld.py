@@ -242,7 +242,7 @@ def test_the_metaworld_experiment_tables_each_task(fake_metaworld, tmp_path):
     held = [episode_held(r["oracle_success_rate"]) for r in alg1]
     expected_held = np.median([np.inf if h is None else h for h in held])
     assert row["alg1"]["episode_held"] == (None if np.isinf(expected_held) else expected_held)
-    for m in ("cma-es", "pi-bb", "power"):
+    for m in ("map", "cma-es", "pi-bb", "power"):
         assert row[m]["seeds"] == 2 and len(row[m]["curves"]["0"]) == 3
     rec = row["recognition"]
     assert rec["n"] == rec["tp"] + rec["tn"] + rec["fp"] + rec["fn"] > 0
@@ -250,6 +250,7 @@ def test_the_metaworld_experiment_tables_each_task(fake_metaworld, tmp_path):
         "good >= 90%",
         "bad initial <= 40%",
         "alg1 >= 80% within 10",
+        "map >= 80% within 10",
         "recognition >= 90%",
     }
     # what Algorithm 1 had to learn from, counted again from the runs' own log files
@@ -291,7 +292,7 @@ def test_the_metaworld_experiment_evaluates_each_episode_with_5_executions(fake_
     # Algorithm 1's own settings reach its runs (the good and the bad model's), not the searches'
     for v in metaworld_variants({"k": 5, "alpha": 1.0}, tasks=["fake-pick-place"]):
         assert (v.config.get("k"), v.config.get("alpha")) == (
-            (5, 1.0) if v.method == "alg1" else (None, None)
+            (5, 1.0) if v.method in ("alg1", "map") else (None, None)
         ), v.name
 
 
@@ -318,7 +319,15 @@ def test_each_unmet_criterion_says_why_in_its_own_numbers():
                 "good >= 90%": True,
                 "bad initial <= 40%": True,
                 "alg1 >= 80% within 10": True,
+                "map >= 80% within 10": True,
                 "recognition >= 90%": True,
+            },
+            "map": {
+                "initial": 0.2,
+                "final": 0.6,
+                "episode_first_80": None,
+                "seeds": 5,
+                "seeds_80_within_10": 2,
             },
         }
         for k, v in kw.items():
@@ -338,6 +347,9 @@ def test_each_unmet_criterion_says_why_in_its_own_numbers():
     assert set(why) == set(crit)
     assert "seed 0 60%, seed 1 20%" in why["good >= 90%"]
     assert "starts at 80%" in why["bad initial <= 40%"]
+    assert why["map >= 80% within 10"] == (
+        "the MAP method's median first >= 80% is never (final 60%, 2 of 5 seeds within 10)"
+    )
     assert "accepted 3 failures and rejected 4 successes" in why["recognition >= 90%"]
     # 30 successes per seed are enough to forget (k = 10) and few failures were accepted:
     # the counts, and when it reached 80%

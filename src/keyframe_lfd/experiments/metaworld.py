@@ -106,6 +106,9 @@ def variants(
         good = {**alg1, "n_episodes": 1}
         out.append(Variant(f"{task}, good", skill, "good", good, settings=mw))
         out.append(Variant(f"{task}, alg1", skill, "bad", alg1, figure="alg1", settings=mw))
+        out.append(
+            Variant(f"{task}, map", skill, "bad", alg1, figure="map", method="map", settings=mw)
+        )
         out += [
             Variant(
                 f"{task}, {m}",
@@ -139,7 +142,7 @@ def metaworld_summary(
         good = agg.get(f"{task}, good", {}).get("runs", [])
         row["good_success"] = median([r["oracle_success_rate"][0] for r in good])
         row["good_success_per_seed"] = {str(r["seed"]): r["oracle_success_rate"][0] for r in good}
-        for method in ("alg1", *METAWORLD_SEARCHES):
+        for method in ("alg1", "map", *METAWORLD_SEARCHES):
             v = agg.get(f"{task}, {method}")
             if v is None:
                 continue
@@ -169,6 +172,7 @@ def metaworld_summary(
             "good >= 90%",
             "bad initial <= 40%",
             "alg1 >= 80% within 10",
+            "map >= 80% within 10",
             "recognition >= 90%",
         )
     }
@@ -222,6 +226,7 @@ def why(row: Mapping[str, Any]) -> dict[str, str]:
       samples per seed than the ``k`` accepted ones it needs to forget the user data; else a goal
       model that accepted at least as many failures as successes; else the counts, and that the
       evaluations reached 80% late.
+    - The MAP method: its first >= 80% and final success.
     - Recognition: the false acceptances and the false rejections, and what the best
       threshold of each seed's goal model, chosen with the oracle, would have given: at
       90% or more the threshold rule fails, below it the model's log-likelihood.
@@ -263,6 +268,14 @@ def why(row: Mapping[str, Any]) -> dict[str, str]:
         else:
             reached = "never" if first is None else f"at episode {first:g}"
             why["alg1 >= 80% within 10"] = f"{counts}; the median first >= 80% is {reached}"
+    if crit.get("map >= 80% within 10") is False:
+        m = row.get("map") or {}
+        first = m.get("episode_first_80")
+        reached = "never" if first is None else f"at episode {first:g}"
+        why["map >= 80% within 10"] = (
+            f"the MAP method's median first >= 80% is {reached} (final {pct(m.get('final'))}, "
+            f"{m.get('seeds_80_within_10', 0)} of {m.get('seeds', 0)} seeds within 10)"
+        )
     rec = row.get("recognition") or {}
     if crit.get("recognition >= 90%") is False:
         why["recognition >= 90%"] = (
@@ -289,18 +302,24 @@ def _finite(x: float | None) -> float | None:
 
 
 def criteria(row: Mapping[str, Any]) -> dict[str, bool | None]:
-    """Issue 27's acceptance criteria, per task (None: not measured)."""
+    """Issue 27's acceptance criteria, and issue 41's for the MAP method, per task (None: not
+    measured)."""
     alg1 = row.get("alg1") or {}
     rec = row.get("recognition") or {}
 
     def at_least(x: float | None, level: float) -> bool | None:
         return None if x is None else x >= level
 
-    first = alg1.get("episode_first_80")
+    def within_10(method: str) -> bool | None:
+        m = row.get(method) or {}
+        first = m.get("episode_first_80")
+        return None if not m else first is not None and first <= 10
+
     return {
         "good >= 90%": at_least(row.get("good_success"), 0.9),
         "bad initial <= 40%": None if alg1.get("initial") is None else alg1["initial"] <= 0.4,
-        "alg1 >= 80% within 10": None if not alg1 else first is not None and first <= 10,
+        "alg1 >= 80% within 10": within_10("alg1"),
+        "map >= 80% within 10": within_10("map"),
         "recognition >= 90%": at_least(rec.get("accuracy"), 0.9),
     }
 

@@ -379,7 +379,7 @@ def _tasks(summary: Mapping[str, Any]) -> list[Block]:
     """The Meta-World table: one row per task (medians over seeds), the searches beside."""
     tasks = summary["tasks"]
     searches = sorted(
-        {m for row in tasks.values() for m in row if m in ("cma-es", "pi-bb", "power")}
+        {m for row in tasks.values() for m in row if m in ("map", "cma-es", "pi-bb", "power")}
     )
 
     def episode(x: float | None) -> str:
@@ -418,7 +418,8 @@ def _tasks(summary: Mapping[str, Any]) -> list[Block]:
         "the bad model's initial and final success, the first episode at >= 80% and the "
         "episode from which it held (metrics.episode_held) are of Algorithm 1 (the paper's "
         "sample evaluation); each search's cell is its mean's final success and first episode "
-        "at >= 80%, with the same budget. Recognition: the goal model's verdict against "
+        "at >= 80%, with the same budget (the MAP method's: its samples', as Algorithm 1's). "
+        "Recognition: the goal model's verdict against "
         "Meta-World's info['success'] over every monitored execution of the task's runs. "
         f"Criteria met, of {met.get('n_tasks', len(tasks))} tasks: "
         + ", ".join(f"{k}: {v}" for k, v in met.items() if k != "n_tasks")

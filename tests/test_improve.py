@@ -913,7 +913,7 @@ def test_the_map_variant_learns_the_posterior_at_each_accepted_sample(goal_model
 def test_the_map_variant_moves_the_mean_path_sooner_than_algorithm_1(goal_model, bad_demos):
     # the deployed mean path: on seeds 0-3, after the first episode, Algorithm 1 still keeps its
     # ten demonstrations and its push keyframe has moved a fraction of the way; the posterior
-    # with kappa = 1 has moved most of it
+    # with kappa = 0.25 has moved most of it
     cfg = {**SMALL.to_dict(), "n_episodes": 1, "evaluation": "mean"}
     plain, ours = [], []
     for seed in range(4):
@@ -1270,7 +1270,7 @@ def test_config_defaults_are_the_papers_robot_experiments():
         "evaluation": "sample",
         "tol_per_observation": TOL_PER_OBSERVATION,
         "update": "relearn",
-        "prior_mean_strength": 1.0,
+        "prior_mean_strength": 0.25,
         "prior_cov_strength": 5.0,
         "lambda_doubling": None,
     }

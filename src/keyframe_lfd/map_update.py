@@ -60,7 +60,7 @@ class MapPrior:
         ``nu``, > 0: the pseudo-count of the prior covariance.
     """
 
-    mean_strength: float = 1.0
+    mean_strength: float = 0.25
     cov_strength: float = 5.0
 
     def __post_init__(self) -> None:

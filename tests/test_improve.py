@@ -961,8 +961,10 @@ class Interrupt(Exception):
     pass
 
 
-def test_failure_aware_run_resumes_exactly(goal_model, bad_demos, tmp_path):
-    cfg = ImproveConfig(**{**FAILURE_AWARE.to_dict(), "n_episodes": 3})
+@pytest.mark.parametrize("variant", ["failure-aware", "map"])
+def test_a_variants_run_resumes_exactly(variant, goal_model, bad_demos, tmp_path):
+    base = FAILURE_AWARE if variant == "failure-aware" else MAP
+    cfg = ImproveConfig(**{**base.to_dict(), "n_episodes": 3})
     run(goal_model, bad_demos, config=cfg, seed=5, out_dir=tmp_path / "reference")
 
     def stop_after_12(kind, rec):
@@ -979,32 +981,11 @@ def test_failure_aware_run_resumes_exactly(goal_model, bad_demos, tmp_path):
             progress=stop_after_12,
         )
     state = json.loads((tmp_path / "cut" / "state.json").read_text())
-    assert len(state["samples"]) == 12 and not state["done"]  # the failures are in the state
-    action = ActionModel.load(tmp_path / "cut" / "models" / "action_initial.json")
-    self_improve(goal_model, action, None, PushEnv(), out_dir=tmp_path / "cut", resume=True)
-    assert read_log(tmp_path / "cut" / "log.jsonl") == read_log(
-        tmp_path / "reference" / "log.jsonl"
-    )
-
-
-def test_a_map_run_resumes_exactly(goal_model, bad_demos, tmp_path):
-    cfg = ImproveConfig(**{**MAP.to_dict(), "n_episodes": 3})
-    run(goal_model, bad_demos, config=cfg, seed=5, out_dir=tmp_path / "reference")
-
-    def stop_in_episode_3(kind, rec):
-        if kind == "iteration" and rec["episode"] == 3 and rec["iteration"] == 2:
-            raise Interrupt
-
-    with pytest.raises(Interrupt):
-        run(
-            goal_model,
-            bad_demos,
-            config=cfg,
-            seed=5,
-            out_dir=tmp_path / "cut",
-            progress=stop_in_episode_3,
-        )
-    assert json.loads((tmp_path / "cut" / "state.json").read_text())["prior"] is not None
+    assert not state["done"]
+    if variant == "failure-aware":
+        assert len(state["samples"]) == 12  # the failures are in the state
+    else:
+        assert state["prior"] is not None  # the prior of every update
     action = ActionModel.load(tmp_path / "cut" / "models" / "action_initial.json")
     self_improve(goal_model, action, None, PushEnv(), out_dir=tmp_path / "cut", resume=True)
     assert read_log(tmp_path / "cut" / "log.jsonl") == read_log(

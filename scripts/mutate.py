@@ -67,6 +67,9 @@ TARGETS: dict[str, Target] = {
     "trajectory": Target("trajectory.py", ("tests/test_trajectory.py",)),
     "models": Target("models.py", ("tests/test_models.py",)),
     "improve": Target("improve.py", ("tests/test_improve.py",)),
+    "map_update": Target(
+        "map_update.py", ("tests/test_map_update.py",), why="the MAP method's update (issue 41)"
+    ),
     "metrics": Target("metrics.py", ("tests/test_metrics.py",)),
     "run": Target("run.py", ("tests/test_run.py",)),
     "runfolder": Target("runfolder.py", ("tests/test_runfolder.py",)),

@@ -142,3 +142,41 @@ def test_a_sample_of_another_shape_or_not_finite_is_refused():
     bad[0, 0] = np.nan
     with pytest.raises(ValueError, match=r"accepted\[0\]: expected finite values"):
         map_update(prior, [bad])
+
+
+def test_the_models_kind_is_kept_topology_covariance_type_floor_and_path_length():
+    prior = chain_model([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]], np.full((2, 3), 1e-4), loop=True)
+    prior.hmm.topology = "left-right"
+    prior = ActionModel(hmm=prior.hmm, min_path_length=3, layout=POS)
+    x = np.array([[0.1, 0.0, 0.0], [1.0, 1.0, 1.0], [0.3, 0.0, 0.0]])
+    model = map_update(prior, [x])
+    assert model.hmm.topology == "left-right" and model.min_path_length == 3
+    assert model.hmm.covariance_type == "diag" and model.hmm.reg_covar == prior.hmm.reg_covar
+    full = chain_model(np.zeros((2, 3)), np.full((2, 3), 1e-4), covariance_type="full")
+    full.hmm.reg_covar = 1e-5
+    moved = map_update(full, [np.full((2, 3), 0.01)])
+    assert moved.hmm.covariance_type == "full" and moved.hmm.reg_covar == 1e-5
+
+
+def test_extra_columns_are_averaged_and_left_out_of_the_quaternions_sign():
+    layout = KeyframeLayout(extra=("gripper",))  # a pose, then a gripper command
+    mu0 = np.array([[0.0, 0.0, 0.1, 1, 0, 0, 0, 1.0], [0.1, 0.0, 0.05, 1, 0, 0, 0, 1.0]])
+    prior = chain_model(mu0, np.full((2, 8), 1e-4), layout=layout)
+    x = mu0.copy()
+    x[:, 3:7] *= -1  # the same rotation; with the gripper's column the dot would be positive
+    x[:, 7] = 2.0
+    model = map_update(prior, [x], MapPrior(mean_strength=1.0))
+    assert_allclose(model.hmm.means_[:, 7], 1.5)  # half way, not rescaled with the quaternion
+    assert_allclose(model.hmm.means_[:, 3:7], np.tile([1.0, 0, 0, 0], (2, 1)), atol=1e-12)
+
+
+def test_without_orientation_no_column_is_sign_aligned():
+    layout = KeyframeLayout(
+        orientation=False, extra=("a", "b", "c", "d")
+    )  # 7 columns, no quaternion
+    mu0 = np.array([[0.0, 0.0, 0.1, 0.5, 0.5, 0.5, 0.5], [0.1, 0.0, 0.05, 0.5, 0.5, 0.5, 0.5]])
+    prior = chain_model(mu0, np.full((2, 7), 1e-4), layout=layout)
+    x = mu0.copy()
+    x[:, 3:] = -0.5  # taken as they are, not flipped as a quaternion would be
+    model = map_update(prior, [x], MapPrior(mean_strength=1.0))
+    assert_allclose(model.hmm.means_[:, 3:], 0.0, atol=1e-15)

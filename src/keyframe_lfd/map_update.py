@@ -94,7 +94,8 @@ def map_update(
     Raises
     ------
     ValueError
-        A sample that is not (m, D) for the prior's path and layout, or not finite.
+        A sample that is not (m, D) for the prior's path and layout, or not valid keyframes of
+        it (:meth:`KeyframeLayout.check`: not finite, a zero quaternion).
     """
     s = strengths or MapPrior()
     layout, hmm = prior.layout, prior.hmm
@@ -102,14 +103,12 @@ def map_update(
     m, dim = len(path), layout.dim
     X = np.empty((len(accepted), m, dim))
     for i, x in enumerate(accepted):
-        a = np.asarray(x, dtype=float)
-        if a.shape != (m, dim):
+        a = layout.check(x, name=f"accepted[{i}]")  # its columns, finite
+        if len(a) != m:
             raise ValueError(
                 f"accepted[{i}]: expected shape ({m}, {dim}) (the prior's path, its layout), "
                 f"got {a.shape}"
             )
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"accepted[{i}]: expected finite values")
         X[i] = a
     mu0, cov0 = hmm.means_, hmm.covars_
     quat = slice(3, 7) if layout.orientation else None

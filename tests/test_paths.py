@@ -227,15 +227,27 @@ def test_with_only_the_one_state_path_it_is_taken_at_any_minimum_length():
         assert most_likely_path(start, A, end, min_length=min_length) == [0], min_length
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: with min_length > n and no long walk, _constrained_path tries simple paths "
-    "of at least n - 1 states first (range(min(min_length, n) - 1, ...)), not n: a likelier "
-    "(n - 1)-state path wins over the longest one. Left-right models (Meta-World's) reach this "
-    "branch, so the fix moves published paths: it goes in with the 20-seed rerun",
-)
 def test_with_no_long_walk_the_longest_path_is_taken_even_when_a_shorter_one_is_likelier():
     start, end = np.array([1.0, 0.0, 0.0]), np.array([0.1, 0.6, 0.3])
     A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
     assert most_likely_path(start, A, end, min_length=3) == [0, 1, 2]
     assert most_likely_path(start, A, end, min_length=5) == [0, 1, 2]  # the longest, as at 3
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_a_left_right_model_below_the_minimum_takes_its_likeliest_longest_path(seed):
+    """Meta-World's left-right models (A upper triangular: no walk comes back) with fewer states
+    than the minimum: brute force over the simple paths, longest achievable length first."""
+    rng = np.random.default_rng(300 + seed)
+    n = int(rng.integers(3, 6))
+    A = np.triu(rng.uniform(0.05, 1.0, (n, n)) * (rng.random((n, n)) > 0.3), k=1)
+    A[np.arange(n - 1), np.arange(1, n)] += 0.05
+    A[-1, -1] = 1.0  # the last state's row: a self-loop, which no path takes
+    A /= A.sum(axis=1, keepdims=True)
+    start, end = rng.uniform(0.05, 1.0, n), rng.uniform(0.05, 1.0, n)
+    start, end = start / start.sum(), end / end.sum()
+    for length in range(n, 0, -1):
+        expected = best_of(itertools.permutations(range(n), length), start, A, end)
+        if expected:
+            break
+    assert most_likely_path(start, A, end, min_length=n + 2) == expected

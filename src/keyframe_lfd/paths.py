@@ -147,7 +147,8 @@ def _constrained_path(
     walk = best_walk(min_length, min_length + n - 1, c_start, c_end, c_a)
     if walk:
         return walk
-    for length in range(min(min_length, n) - 1, 0, -1):
+    # the longest achievable: all n states first when min_length > n (none of that length tried)
+    for length in range(min(min_length - 1, n), 0, -1):
         if path := _best_simple_path(length, c_start, c_end, c_a):
             return path
     raise RuntimeError("no path from a prior state to a terminal state")

@@ -616,6 +616,37 @@ def test_baselines_table_and_ratios_by_hand():
     }
 
 
+def test_baselines_comparisons_and_coverage_by_hand():
+    """The paired comparison's effect size (Kerby's rank-biserial, by hand) and the coverage of
+    a method that keeps a model; a search, which keeps none, has no coverage."""
+    from keyframe_lfd.experiments.baselines import _comparisons, _coverage
+
+    rows = [
+        {
+            "setting": "s",
+            "method": "map",
+            "executions_held_80": {"0": 10, "1": 20, "2": None, "3": 5},
+            "executions_held_80_ci": None,
+        },
+        {
+            "setting": "s",
+            "method": "power",
+            "executions_held_80": {"0": 5, "1": 10, "2": 10, "3": 15},
+            "executions_held_80_ci": None,
+        },
+    ]
+    (c,) = _comparisons(rows)
+    assert (c["a"], c["b"], c["wins"], c["losses"], c["ties"]) == ("map", "power", 1, 3, 0)
+    # differences +5, +10, never (beyond every finite one), -10: ranks 1, 2.5, 4 and 2.5
+    assert c["effect"] == pytest.approx((2.5 - (1 + 2.5 + 4)) / 10)
+    covs = [[1e-27, 1e-26, 1e-25], [1e-26, 1e-26, 1e-27], [1e-25, 1e-25, 1e-24], [1e-26, 1e-28]]
+    cov = _coverage([{"initial_coverage": c[0], "coverage": c[1:]} for c in covs])
+    assert cov["median_log10_coverage"] == pytest.approx({"initial": -26.0, "final": -26.0})
+    assert cov["seeds_coverage_grew"] == 2
+    search = _coverage([{"initial_coverage": None, "coverage": [None]} for _ in range(2)])
+    assert search == {"median_log10_coverage": None, "seeds_coverage_grew": None}
+
+
 def test_ratio_of_medians_with_runs_beyond_the_budget():
     from keyframe_lfd.experiments.baselines import ratio
 

@@ -97,6 +97,7 @@ def aggregate(results: list[dict[str, Any]], logs: Logs | None = None) -> dict[s
                 "oracle_success_rate": oracle,
                 "goal_acceptance_rate": goal,
                 "coverage": [e["coverage"] for e in r["episodes"]],
+                "initial_coverage": (r.get("initial") or {}).get("coverage"),
                 "forgotten_at": next((e["episode"] for e in r["episodes"] if e["forgotten"]), None),
                 "episode_first_80_oracle": episodes_to_reach(oracle),
                 "episode_held_80_oracle": episode_held(oracle),

@@ -22,7 +22,13 @@ from keyframe_lfd.experiments.definition import (
     refuse_alg1_only,
 )
 from keyframe_lfd.improve import ImproveConfig
-from keyframe_lfd.metrics import bootstrap_median, episode_held, episodes_to_reach, paired_test
+from keyframe_lfd.metrics import (
+    bootstrap_median,
+    episode_held,
+    episodes_to_reach,
+    paired_test,
+    rank_biserial,
+)
 from keyframe_lfd.run import ROBOT, SIMULATION, Conditions
 
 __all__ = ["ALG1_VARIANTS", "BASELINE_SETTINGS", "CLIPPED_DEFAULT", "EXPERIMENT", "BaselineSetting"]
@@ -214,6 +220,7 @@ def baselines_summary(
                 else None,
                 "median_initial_oracle": medians["median_initial_oracle"],
                 "median_final_oracle": medians["median_final_oracle"],
+                **_coverage(runs),
             }
         )
         curves.setdefault(label, {})[method] = {
@@ -267,10 +274,28 @@ def baselines_summary(
     }
 
 
+def _coverage(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """The median log10 coverage (Eq. 2) of the runs' initial and final action models, and on
+    how many seeds the final one is higher: of a method that keeps a model (Algorithm 1's
+    family); None for a search, which keeps none."""
+    covs = [[r.get("initial_coverage"), *(r.get("coverage") or [])] for r in runs]
+    if not covs or any(any(x is None or x <= 0 for x in c) for c in covs):
+        return {"median_log10_coverage": None, "seeds_coverage_grew": None}
+    first, last = np.log10([c[0] for c in covs]), np.log10([c[-1] for c in covs])
+    return {
+        "median_log10_coverage": {
+            "initial": float(np.median(first)),
+            "final": float(np.median(last)),
+        },
+        "seeds_coverage_grew": int((last > first).sum()),
+    }
+
+
 def _comparisons(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """Per setting, Algorithm 1 (each variant) against each search on the executions until the
-    evaluation holds >= 80%, seed by seed (never: inf): a paired test over the seeds, and
-    whether the bootstrap intervals of the two medians separate."""
+    """Per setting, Algorithm 1 (each variant, and the MAP method) against each search on the
+    executions until the evaluation holds >= 80%, seed by seed (never: inf): a paired test over
+    the seeds, its effect size (:func:`~keyframe_lfd.metrics.rank_biserial`, > 0: the first
+    needs fewer), and whether the bootstrap intervals of the two medians separate."""
     out = []
     for label in dict.fromkeys(r["setting"] for r in rows):
         by = {r["method"]: r for r in rows if r["setting"] == label}
@@ -291,6 +316,7 @@ def _comparisons(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
                         "a": alg,
                         "b": other,
                         **(paired_test(x, y) if seeds else {"n": 0, "p": None}),
+                        "effect": rank_biserial(x, y) if seeds else None,
                         "intervals_separate": separate,
                     }
                 )

@@ -269,6 +269,7 @@ def _baselines(summary: Mapping[str, Any]) -> list[Block]:
                 f"{ex(st['q25'])}-{ex(st['q75'])}; {ex(st['min'])}-{ex(st['max'])}",
                 f"{r['seeds_reaching_80']}/{r['seeds']} (budget {r['budget_executions']})",
                 f"{pct(r['median_initial_oracle'])} -> {pct(r['median_final_oracle'])}",
+                _coverage_cell(r),
             ]
         )
     header = [
@@ -281,6 +282,7 @@ def _baselines(summary: Mapping[str, Any]) -> list[Block]:
         "first: quartiles; min-max",
         "seeds >= 80% within the budget",
         "oracle initial -> final (median)",
+        "log10 coverage initial -> final (median; seeds it grew)",
     ]
     blocks.append(Table(header, rows))
     blocks += _comparisons(summary.get("comparisons", []))
@@ -289,16 +291,28 @@ def _baselines(summary: Mapping[str, Any]) -> list[Block]:
     return blocks
 
 
+def _coverage_cell(row: Mapping[str, Any]) -> str:
+    """A method's coverage, initial -> final; '-' for a search (it keeps no model)."""
+    cov = row.get("median_log10_coverage")
+    if not cov:
+        return "- (no model)"
+    return (
+        f"{cov['initial']:.1f} -> {cov['final']:.1f}; {row['seeds_coverage_grew']}/{row['seeds']}"
+    )
+
+
 def _comparisons(comparisons: Sequence[Mapping[str, Any]]) -> list[Block]:
-    """Algorithm 1 against each search, seed by seed."""
+    """Algorithm 1 (and the methods of its family) against each search, seed by seed."""
     blocks: list[Block] = []
     if comparisons:
         blocks.append(
             Text(
-                "Algorithm 1 against each search, seed by seed, on the executions until the "
-                "evaluation holds >= 80% (never: more than the budget): wins and losses of "
-                "Algorithm 1, Wilcoxon's signed-rank test over the seeds (two-sided p), and "
-                "whether the bootstrap intervals of the two medians separate."
+                "Algorithm 1, its failure-aware variant and the MAP method against each "
+                "search, seed by seed, on the executions until the evaluation holds >= 80% "
+                "(never: more than the budget): the first method's wins and losses, Wilcoxon's "
+                "signed-rank test over the seeds (two-sided p, not corrected for the table's "
+                "many comparisons), the rank-biserial effect size (> 0: the first needs fewer), "
+                "and whether the bootstrap intervals of the two medians separate."
             )
         )
         rows = [
@@ -307,11 +321,12 @@ def _comparisons(comparisons: Sequence[Mapping[str, Any]]) -> list[Block]:
                 f"{c['a']} vs {c['b']}",
                 f"{c.get('wins', 0)} / {c.get('losses', 0)} / {c.get('ties', 0)}",
                 num(c.get("p"), ".2g"),
+                "-" if c.get("effect") is None else f"{c['effect']:+.2f}",
                 {True: "yes", False: "no", None: "-"}[c.get("intervals_separate")],
             ]
             for c in comparisons
         ]
-        header = ["setting", "methods", "wins / losses / ties", "p", "intervals separate"]
+        header = ["setting", "methods", "wins / losses / ties", "p", "effect", "intervals separate"]
         blocks.append(Table(header, rows))
     return blocks
 

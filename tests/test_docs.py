@@ -155,6 +155,31 @@ def test_the_readme_is_a_front_page_whose_links_resolve():
             assert anchor in headings_slugs(ROOT / path), target
 
 
+def test_the_readme_leads_with_the_claims_table_of_the_committed_runs():
+    """The README's claims table is what scripts/results_tables.py --claims --short prints from
+    docs/results now: a rerun that changes a verdict cannot leave the front page behind."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "results_tables", ROOT / "scripts" / "results_tables.py"
+    )
+    tables = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tables)
+    text = README.read_text(encoding="utf-8")
+    start, end = "<!-- claims: scripts/results_tables.py --claims --short -->\n", "<!-- /claims -->"
+    assert start in text and end in text
+    quoted = text.split(start, 1)[1].split(end, 1)[0].strip()
+    assert quoted == tables.claims_page(ROOT / "docs" / "results", short=True).strip()
+    assert text.index(start) < text.index("## Two commands")  # it leads
+
+
+def test_the_published_results_stay_light():
+    """docs/results holds every published run and stays under 40 MB (issue 43): the bytes of its
+    files, what a clone carries before compression."""
+    size = sum(p.stat().st_size for p in (ROOT / "docs" / "results").rglob("*") if p.is_file())
+    assert 1e6 < size < 40e6
+
+
 def test_the_venv_front_matter_is_read():
     assert page_venv(ROOT / "docs" / "site" / "index.md") is None
     assert [p.stem for p in ELSEWHERE] == ["metaworld"]

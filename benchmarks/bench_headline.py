@@ -5,7 +5,10 @@ machine: ``keyframe-lfd experiment fig7 --only '^bad a=0.5 w=10$'`` (20 episodes
 stiff arm) and ``keyframe-lfd experiment fig8 --only '^close-box adaptive$'`` (10 episodes of 5,
 the robot conditions: the compliant arm, the self-filter, the perceived frame), one seed, one
 worker, each in a fresh process, with this checkout's ``src`` and with the reference commit's (a
-detached ``git worktree`` of it under ``.bench-ref/``, put first on ``PYTHONPATH``).
+detached ``git worktree`` of it under ``.bench-ref/``, put first on ``PYTHONPATH``). Today's
+runs are given ``--evaluation sample`` (:data:`SAME_WORK`): the reference evaluated each episode
+by samples alone, and an experiment now also evaluates the mean path, which doubles the
+evaluation executions; the figure compares the same work.
 
 Figures (``_bench.report``), each the median over ``--repeats`` alternating pairs:
 
@@ -45,6 +48,10 @@ RUNS = {
     "fig8": ("headline_fig8_close_box_vs_reference", ["fig8", "--only", "^close-box adaptive$"]),
 }
 TARGET = 0.5
+#: What today's code adds to the runs so that both sides do the same work: the reference
+#: evaluates each episode by samples alone, today's experiments by samples and by the mean path
+#: (issue 43), twice the evaluation executions.
+SAME_WORK = ["--evaluation", "sample"]
 
 
 def worktree(commit: str) -> Path:
@@ -102,7 +109,8 @@ def measure(which: str, reference: Path, repeats: int, keep: Path) -> bool:
         times, cpu = {}, {}
         for side in order:
             src = ROOT / "src" if side == "today" else reference / "src"
-            times[side], cpu[side] = timed_run(src, args, keep / which / side / str(i))
+            extra = SAME_WORK if side == "today" else []
+            times[side], cpu[side] = timed_run(src, args + extra, keep / which / side / str(i))
         ours.append(times["today"])
         theirs.append(times["reference"])
         ratios.append(times["today"] / times["reference"])

@@ -423,6 +423,18 @@ def test_experiment_takes_algorithm_1s_settings_but_fig7_its_own(tmp_path, capsy
     assert not (tmp_path / "x").exists()
 
 
+def test_experiment_evaluation_is_an_override_the_searches_refuse_for_samples(tmp_path, capsys):
+    """--evaluation changes every run (the headline benchmark compares the samples alone with
+    code from before the mean path was evaluated); a search has no samples-only evaluation."""
+    args = build_parser().parse_args(["experiment", "fig7", "--evaluation", "sample"])
+    assert args.evaluation == "sample"
+    for name in ("baselines", "metaworld"):
+        argv = ["experiment", name, "--evaluation", "sample", "--out", str(tmp_path / "x")]
+        assert main(argv) == 2
+        assert one_error_line(capsys).startswith("evaluation: the searches' runs of")
+    assert not (tmp_path / "x").exists()
+
+
 # ------------------------------------------------------------------------------------ --method
 @pytest.mark.parametrize(
     "argv, message",

@@ -141,8 +141,8 @@ _SETTINGS = (
         _evaluation,
         "how each episode's model is evaluated: sample (samples at lambda 1, the paper's), mean "
         "(its mean path, what a user deploys) or both, --n-eval executions each (a search: "
-        "mean or both, its distribution's samples)",
-        False,
+        "mean or both, its distribution's samples; an experiment's default: both)",
+        True,
     ),
     (
         "--tol-per-observation",

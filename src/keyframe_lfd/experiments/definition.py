@@ -224,7 +224,13 @@ class Experiment:
 
 
 def refuse_alg1_only(name: str, overrides: Mapping[str, Any]) -> None:
-    """Refuses ``tol_per_observation`` in an experiment whose searches learn their own models."""
+    """Refuses ``tol_per_observation`` in an experiment whose searches learn their own models,
+    and ``evaluation="sample"`` there: a search is evaluated by its mean (``mean`` or ``both``)."""
+    if overrides.get("evaluation") == "sample":
+        raise ValueError(
+            f"evaluation: the searches' runs of {name} evaluate their mean path; expected "
+            "'mean' or 'both', got 'sample'"
+        )
     if overrides.get("tol_per_observation") is not None:
         raise ValueError(
             "tol_per_observation: an option of the Algorithm 1 experiments (fig7, fig8, "

@@ -1,8 +1,8 @@
 """Copy the finished runs of the experiments in runs/results/ into docs/results/<name>/runs/.
 
-A reproduction of the published experiments is longer than a session: each finished run's small
-files (config.json, summary.json and its log as log.jsonl.gz, trimmed to what the tables need:
-``RunFolder.publish``; not its models or videos) are committed, and
+A reproduction of the published experiments is longer than a session: each finished run as one
+small file (log.jsonl.gz: its config.json and summary.json, then its log trimmed to what the
+tables need: ``RunFolder.publish``; not its models or videos) is committed, and
 ``scripts/reproduce_results.sh`` puts them back before it runs an experiment, so the experiment
 reuses them instead of running them again, and the published tables can be recomputed from the
 committed logs alone (``keyframe-lfd report`` needs nothing else).
@@ -24,9 +24,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "src"))
 
-from keyframe_lfd.runfolder import CONFIG, PUBLISHED_LOG, SUMMARY, RunFolder  # noqa: E402
+from keyframe_lfd.runfolder import PUBLISHED_LOG, SUMMARY, RunFolder  # noqa: E402
 
-PUBLISHED_FILES = (CONFIG, SUMMARY, PUBLISHED_LOG)
+PUBLISHED_FILES = (PUBLISHED_LOG,)
 
 
 def publish(source: Path, target: Path) -> int:

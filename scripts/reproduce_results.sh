@@ -10,7 +10,7 @@
 # the seeds the Results page reports (docs/site/results/index.md): fig7, fig8 and baselines on
 # seeds 0-19 (their ablations, PI^BB and the clipped reward on 0-9), metaworld on 0-4,
 # teacher-variance on the development seeds 50-52. metaworld runs in Meta-World's own venv (.venv-metaworld). The finished runs committed under docs/results/<name>/runs/ (their
-# config, summary and log: scripts/publish_runs.py) are put back first, so a reproduction longer
+# config, summary and log in one file each: scripts/publish_runs.py) are put back first, so a reproduction longer
 # than a session continues in the next (a session that stops mid-experiment publishes its
 # finished runs with `scripts/publish_runs.py --partial <name>`; they are restored first);
 # after the experiment its figures, report and summary replace those in docs/results/ and its

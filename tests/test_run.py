@@ -971,6 +971,15 @@ def test_a_run_of_another_world_names_both_worlds(tmp_path):
             f"one ({WORLD_VERSION}); its results would mix two worlds: delete the run folder to "
             "run it again"
         )
+    # a published run (one file, its config inside) is checked as its folder was
+    (tmp_path / "run" / "log.jsonl").write_text("")
+    run.RunFolder(tmp_path / "run").publish(tmp_path / "pub")
+    with pytest.raises(ValueError) as exc:
+        run_one(spec, tmp_path / "pub")
+    assert str(exc.value).startswith(
+        f"{tmp_path / 'pub' / 'log.jsonl.gz'}: a run of simulated world {WORLD_VERSION + 1}"
+    )
+    (tmp_path / "run" / "log.jsonl").unlink()
     # an unfinished run is checked too, before its config is read as a spec
     (tmp_path / "run" / "summary.json").unlink()
     write_json(tmp_path / "run" / "state.json", {})

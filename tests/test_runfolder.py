@@ -733,11 +733,15 @@ def test_a_published_run_keeps_what_the_tables_need_to_six_digits(tmp_path):
 
     run = _done_run(tmp_path / "run")
     out = run.publish(tmp_path / "pub")
-    assert sorted(p.name for p in out.path.iterdir()) == [CONFIG, "log.jsonl.gz", SUMMARY]
-    assert json.loads(out.file(CONFIG).read_text()) == json.loads(run.file(CONFIG).read_text())
-    assert json.loads(out.file(SUMMARY).read_text()) == {"done": True, "episodes": [{"episode": 1}]}
+    assert [p.name for p in out.path.iterdir()] == ["log.jsonl.gz"]  # one file
     with gzip.open(out.file("log.jsonl.gz"), "rt") as f:  # read here by gzip and json alone
-        it, ep = (json.loads(line) for line in f)
+        head, it, ep = (json.loads(line) for line in f)
+    # its first record: config.json and summary.json as they were, read back as the files were
+    assert head["type"] == "published_run"
+    assert head[CONFIG] == json.loads(run.file(CONFIG).read_text()) == out.config()
+    assert head[SUMMARY] == {"done": True, "episodes": [{"episode": 1}]} == out.summary()
+    assert out.has(CONFIG) and out.has(SUMMARY) and not out.has("state.json")
+    assert out.where(CONFIG) == out.file("log.jsonl.gz") and run.where(CONFIG) == run.file(CONFIG)
     assert it["sample"] == [[0.123457, 0.5, 0.25, 1.0, 0.0, 0.0, 0.0]]  # kept, 6 digits
     assert it["log_likelihood"] == -1968.64 and it["episode"] == 1 and it["g"] == 1
     assert it["measured"] == {"lid_angle_deg": 0.123457, "hidden_keyframes": [False, True]}
@@ -752,19 +756,27 @@ def test_a_published_run_keeps_what_the_tables_need_to_six_digits(tmp_path):
     assert ep["evaluation"][1]["log_likelihood"] is None
     assert out.log() == [it, ep]  # the folder reads its published log
     assert out.is_run() and out.is_done()
-    # the same bytes when published again (no time stamp in the archive)
+    # the same bytes when published again (no time stamp in the archive), and in place
     first = out.file("log.jsonl.gz").read_bytes()
     run.publish(tmp_path / "pub")
     assert out.file("log.jsonl.gz").read_bytes() == first
+    out.publish(out.path)
+    assert out.file("log.jsonl.gz").read_bytes() == first
+    with pytest.raises(ValueError, match="in place would lose its log"):
+        run.publish(run.path)  # a full run stays as it is
+    assert run.file("log.jsonl").is_file()
 
 
 def test_publishing_replaces_a_full_log_and_refuses_an_unfinished_run(tmp_path):
     run = _done_run(tmp_path / "run")
     dest = RunFolder(tmp_path / "pub")
     dest.path.mkdir()
-    dest.file(LOG).write_text('{"type": "old"}\n')  # published before in the old way
+    dest.file(LOG).write_text('{"type": "old"}\n')  # published before in the old ways
+    dest.file(CONFIG).write_text('{"seed": 1}')
+    dest.file(SUMMARY).write_text('{"done": true, "episodes": []}')
     run.publish(dest.path)
-    assert not dest.file(LOG).exists() and dest.log()[0]["type"] == "iteration"
+    assert [p.name for p in dest.path.iterdir()] == ["log.jsonl.gz"]
+    assert dest.log()[0]["type"] == "iteration" and dest.config()["seed"] == 3
     run.write_summary({"done": False, "episodes": []})
     with pytest.raises(ValueError, match="expected a finished run to publish"):
         run.publish(tmp_path / "other")

@@ -664,8 +664,8 @@ def _world() -> int:
 def _check_world(folder: RunFolder) -> None:
     """A run made in another simulated world (:data:`keyframe_lfd.sim.WORLD_VERSION`; a folder
     that does not say is of world 1) is neither reused nor continued."""
-    path = folder.file(CONFIG)
-    saved = folder.config().get("world", 1) if path.is_file() else _world()
+    path = folder.where(CONFIG)
+    saved = folder.config().get("world", 1) if folder.has(CONFIG) else _world()
     if saved != _world():
         raise ValueError(
             f"{path}: a run of simulated world {saved}, not of this one ({_world()}); its "
@@ -676,14 +676,14 @@ def _check_world(folder: RunFolder) -> None:
 def _check_settings(folder: RunFolder, spec: RunSpec) -> None:
     """A run made with other backend settings (:attr:`RunSpec.settings`) is neither reused
     nor continued: its results are not ``spec``'s."""
-    if not folder.file(CONFIG).is_file():
+    if not folder.has(CONFIG):
         return
     backend = spec.backend
     saved = backend.recorded_changes(folder.config())
     wanted = backend.recorded_changes(backend.record(spec.skill, spec.backend_settings()))
     if saved != wanted:
         raise ValueError(
-            f"{folder.file(CONFIG)}: a run with the {spec.skill} settings {saved}, not "
+            f"{folder.where(CONFIG)}: a run with the {spec.skill} settings {saved}, not "
             f"{wanted}; choose another --out, or delete the run folder to run it again"
         )
 

@@ -13,10 +13,13 @@ models/       ``goal.json``, ``action_initial.json``, ``action_episode_NNN.json`
               ``action_final.json``
 ============  ===================================================================================
 
-A *published* run (:meth:`RunFolder.publish`, what ``docs/results`` commits) keeps its
-``config.json`` and ``summary.json`` and, instead of ``log.jsonl``, ``log.jsonl.gz``
-(:data:`PUBLISHED_LOG`): the log with what the tables need (:func:`published_record`),
-compressed. :meth:`RunFolder.log` reads either.
+A *published* run (:meth:`RunFolder.publish`, what ``docs/results`` commits) is one file,
+``log.jsonl.gz`` (:data:`PUBLISHED_LOG`): a first record (:data:`PUBLISHED_HEAD`) holding its
+``config.json`` and ``summary.json`` as they were, then the log with what the tables need
+(:func:`published_record`), compressed. One file, not three: a thousand runs' small files took
+a third more of the disk than their bytes. :meth:`RunFolder.config`, :meth:`RunFolder.summary`
+and :meth:`RunFolder.log` read either form, and :meth:`RunFolder.has` says whether a run has
+its config or summary in either.
 
 ``config.json`` and ``state.json`` carry the folder's ``format_version`` (:data:`FORMAT_VERSION`;
 a folder written before the field is of version 1); reading a folder of another version raises a
@@ -59,6 +62,7 @@ __all__ = [
     "FORMAT_VERSION",
     "LOG",
     "MODELS",
+    "PUBLISHED_HEAD",
     "PUBLISHED_LOG",
     "STATE",
     "SUMMARY",
@@ -72,6 +76,9 @@ __all__ = [
 CONFIG = "config.json"
 LOG = "log.jsonl"
 PUBLISHED_LOG = "log.jsonl.gz"
+#: The ``type`` of a published log's first record: ``{"type": ..., "config.json": {...},
+#: "summary.json": {...}}``, the run's two files as they were.
+PUBLISHED_HEAD = "published_run"
 #: Significant digits of a published log's numbers: micrometres for a keyframe, 1e-6 of a
 #: log-likelihood; the rates, verdicts and counts the tables are made of are exact.
 PUBLISHED_DIGITS = 6
@@ -136,13 +143,30 @@ class RunFolder:
         """Whether a run was started here (its ``state.json`` exists)."""
         return self.file(STATE).is_file()
 
+    def has(self, name: str) -> bool:
+        """Whether the run has ``name`` (:data:`CONFIG`, :data:`SUMMARY`, ...): its file, or
+        (config and summary) a published log's copy."""
+        if self.file(name).is_file():
+            return True
+        try:
+            head = self._published_head()
+        except ValueError:
+            return False
+        return head is not None and isinstance(head.get(name), dict)
+
+    def where(self, name: str) -> Path:
+        """The file ``name`` is read from: its own, or the published log that holds it."""
+        if not self.file(name).is_file() and self.has(name):
+            return self.file(PUBLISHED_LOG)
+        return self.file(name)
+
     def has_log(self) -> bool:
         """Whether the folder holds a log, a run's or a published one."""
         return self.file(LOG).is_file() or self.file(PUBLISHED_LOG).is_file()
 
     def is_run(self) -> bool:
         """Whether the folder holds a run's summary and log (a run to report on)."""
-        if not (self.file(SUMMARY).is_file() and self.has_log()):
+        if not (self.has(SUMMARY) and self.has_log()):
             return False
         try:
             return "episodes" in self.summary()
@@ -151,7 +175,7 @@ class RunFolder:
 
     def is_done(self) -> bool:
         """Whether the run here finished (its summary says ``done``)."""
-        if not self.file(SUMMARY).is_file():
+        if not self.has(SUMMARY):
             return False
         try:
             return bool(self.summary().get("done"))
@@ -159,9 +183,27 @@ class RunFolder:
             return False
 
     # ----------------------------------------------------------------------------------- reading
+    def _published_head(self) -> dict[str, Any] | None:
+        """A published log's first record if it is :data:`PUBLISHED_HEAD` (None: no published
+        log, a full log beside it, or a log published before the head)."""
+        if self.file(LOG).is_file() or not self.file(PUBLISHED_LOG).is_file():
+            return None
+        path = self.file(PUBLISHED_LOG)
+        try:
+            with gzip.open(path, "rt", encoding="utf-8") as f:
+                first = f.readline()
+            head = json.loads(first) if first.strip() else None
+        except (OSError, EOFError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path}: expected a published run log, got {exc}") from None
+        return head if isinstance(head, dict) and head.get("type") == PUBLISHED_HEAD else None
+
     def _object(self, name: str, what: str) -> dict[str, Any]:
         path = self.file(name)
-        d = read_json(path)
+        head = None if path.is_file() else self._published_head()
+        if head is not None and name in head:
+            path, d = self.file(PUBLISHED_LOG), head[name]
+        else:
+            d = read_json(path)
         if not isinstance(d, dict):
             kind = "array" if isinstance(d, list) else type(d).__name__
             raise ValueError(f"{path}: expected {what}, got a JSON {kind}")
@@ -184,7 +226,7 @@ class RunFolder:
         """Raise a ``ValueError`` naming the file if ``config.json`` or ``state.json`` (those
         there are) is of another :data:`FORMAT_VERSION` (or not JSON)."""
         for name, what in ((CONFIG, "the config of a run"), (STATE, "the state of a run")):
-            if self.file(name).is_file():
+            if self.has(name):
                 self._versioned(name, what)
 
     def config(self) -> dict[str, Any]:
@@ -207,15 +249,20 @@ class RunFolder:
             path = self.file(PUBLISHED_LOG)
             try:
                 with gzip.open(path, "rt", encoding="utf-8") as f:
-                    return [json.loads(line) for line in f if line.strip()]
+                    records = [json.loads(line) for line in f if line.strip()]
             except (OSError, EOFError, json.JSONDecodeError) as exc:
                 raise ValueError(f"{path}: expected a published run log, got {exc}") from None
+            if records and records[0].get("type") == PUBLISHED_HEAD:
+                records = records[1:]
+            return records
         return read_jsonl(self.file(LOG))
 
     def publish(self, dest: str | os.PathLike) -> RunFolder:
-        """This finished run's small files in folder ``dest``: ``config.json``, ``summary.json``
-        and the log as :data:`PUBLISHED_LOG` (:func:`published_record`; the same bytes for the
-        same run, whenever written). Its models, state and videos stay here.
+        """This finished run in folder ``dest`` as one file, :data:`PUBLISHED_LOG`: its
+        ``config.json`` and ``summary.json`` as they are (the :data:`PUBLISHED_HEAD` record),
+        then its log (:func:`published_record`); the same bytes for the same run, whenever
+        written. Its models, state and videos stay here. ``dest`` may be a published run's own
+        folder (published again in place); files of an earlier publication there go.
 
         Raises
         ------
@@ -225,19 +272,21 @@ class RunFolder:
         if not self.is_done():
             raise ValueError(f"{self.path}: expected a finished run to publish, got none")
         out = RunFolder(dest)
+        if out.path.resolve() == self.path.resolve() and self.file(LOG).is_file():
+            raise ValueError(f"{self.path}: publishing a full run in place would lose its log")
+        head = {"type": PUBLISHED_HEAD, CONFIG: self._object(CONFIG, "the config of a run")}
+        head[SUMMARY] = self.summary()
+        records = [jsonable(head), *(jsonable(published_record(r)) for r in self.log())]
+        text = "".join(json.dumps(r, allow_nan=False) + "\n" for r in records).encode("utf-8")
         out.path.mkdir(parents=True, exist_ok=True)
-        for name in (CONFIG, SUMMARY):
-            write_json(out.file(name), read_json(self.file(name)))
-        text = "".join(
-            json.dumps(jsonable(published_record(r)), allow_nan=False) + "\n" for r in self.log()
-        ).encode("utf-8")
         with atomic_path(out.file(PUBLISHED_LOG)) as tmp, open(tmp, "wb") as raw:
             with gzip.GzipFile(filename="", fileobj=raw, mode="wb", mtime=0) as f:
                 f.write(text)  # mtime 0, no file name: the bytes depend on the records alone
             raw.flush()
             os.fsync(raw.fileno())
-        if out.file(LOG).is_file():  # a folder published before: one log only
-            out.file(LOG).unlink()
+        for name in (LOG, CONFIG, SUMMARY):  # a folder published before: the one file only
+            if out.file(name).is_file():
+                out.file(name).unlink()
         return out
 
     def iterations(self) -> list[dict[str, Any]]:

@@ -63,6 +63,8 @@ def detect(folder: str | os.PathLike) -> str:
     """
     path = Path(folder)
     summary = path / SUMMARY
+    if not summary.is_file() and RunFolder(path).is_run():  # a published run: one file
+        return "run"
     if summary.is_file():
         try:
             s = read_json(summary)

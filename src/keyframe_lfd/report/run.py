@@ -65,7 +65,7 @@ def run_document(folder: Path) -> Document:
     """The report of a run folder."""
     run = RunFolder(folder)
     summary = run.summary()
-    config = run.config() if run.file(CONFIG).is_file() else {}
+    config = run.config() if run.has(CONFIG) else {}
     log = run.log()
     episodes = run.episodes()
     skill = summary.get("skill", config.get("skill", "?"))

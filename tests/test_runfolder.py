@@ -785,3 +785,56 @@ def test_publishing_replaces_a_full_log_and_refuses_an_unfinished_run(tmp_path):
     (tmp_path / "broken" / "log.jsonl.gz").write_bytes(b"not gzip")
     with pytest.raises(ValueError, match="log.jsonl.gz: expected a published run log"):
         RunFolder(tmp_path / "broken").log()
+
+
+def _gz(path: Path, text: str) -> None:
+    import gzip
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(gzip.compress(text.encode("utf-8"), mtime=0))
+
+
+def test_a_published_log_is_a_plain_gzip_member_without_time_or_name(tmp_path):
+    """RFC 1952's header: no flags (so no file name), modification time 0, whatever the clock."""
+    out = _done_run(tmp_path / "run").publish(tmp_path / "a" / "b" / "pub")  # parents made
+    data = out.file("log.jsonl.gz").read_bytes()
+    assert data[:3] == b"\x1f\x8b\x08" and data[3] == 0 and data[4:8] == b"\0\0\0\0"
+
+
+def test_what_a_published_log_holds_and_what_beside_it_wins(tmp_path):
+    # a full run's folder with a stray published log (restored beside it): its own files win
+    run = _done_run(tmp_path / "run")
+    _gz(run.file("log.jsonl.gz"), '{"type": "published_run", "config.json": {"seed": 9}}\n')
+    assert run.config()["seed"] == 3 and run.log()[0]["type"] == "iteration"
+    # a published run beside a config.json written by hand: the file wins
+    pub = run.publish(tmp_path / "pub")
+    pub.file(CONFIG).write_text('{"seed": 5}')
+    assert pub.config() == {"seed": 5} and pub.summary()["done"] is True
+    # a folder with nothing: no config to read, and no published log looked for
+    with pytest.raises(FileNotFoundError, match="config.json"):
+        RunFolder(tmp_path / "nothing").config()
+    # an empty published log: no records, no config, and config() names the file it wanted
+    empty = RunFolder(tmp_path / "empty")
+    _gz(empty.file("log.jsonl.gz"), "")
+    assert empty.log() == [] and not empty.has(CONFIG) and not empty.is_done()
+    with pytest.raises(FileNotFoundError, match="config.json"):
+        empty.config()
+    # a log published before the head, or whose first line is not an object: no config in it
+    for first in ('{"type": "iteration"}', "[1, 2]"):
+        old = RunFolder(tmp_path / "old")
+        _gz(old.file("log.jsonl.gz"), first + "\n")
+        assert not old.has(CONFIG) and not old.has(SUMMARY)
+    # a broken one: has() says no, reading it names it
+    broken = RunFolder(tmp_path / "broken")
+    broken.path.mkdir()
+    broken.file("log.jsonl.gz").write_bytes(b"not gzip")
+    assert not broken.has(CONFIG)
+    with pytest.raises(ValueError, match="log.jsonl.gz: expected a published run log"):
+        broken.config()
+
+
+def test_publishing_refuses_what_its_files_would_not_hold(tmp_path):
+    run = _done_run(tmp_path / "run")
+    run.file(CONFIG).write_text("[1, 2]")
+    with pytest.raises(ValueError, match="expected the config of a run, got a JSON array"):
+        run.publish(tmp_path / "pub")

@@ -823,7 +823,13 @@ def test_what_a_published_log_holds_and_what_beside_it_wins(tmp_path):
     for first in ('{"type": "iteration"}', "[1, 2]"):
         old = RunFolder(tmp_path / "old")
         _gz(old.file("log.jsonl.gz"), first + "\n")
-        assert not old.has(CONFIG) and not old.has(SUMMARY)
+        assert not old.has(CONFIG) and not old.has(SUMMARY) and len(old.log()) == 1
+    # its config read from the first line alone: a log broken further on does not hide it
+    cut = RunFolder(tmp_path / "cut")
+    _gz(cut.file("log.jsonl.gz"), '{"type": "published_run", "config.json": {"seed": 4}}\n{"ty')
+    assert cut.config() == {"seed": 4} and cut.has(CONFIG)
+    with pytest.raises(ValueError, match="log.jsonl.gz: expected a published run log"):
+        cut.log()
     # a broken one: has() says no, reading it names it
     broken = RunFolder(tmp_path / "broken")
     broken.path.mkdir()

@@ -188,14 +188,19 @@ class RunFolder:
         log, a full log beside it, or a log published before the head)."""
         if self.file(LOG).is_file() or not self.file(PUBLISHED_LOG).is_file():
             return None
+        first = self._published_records(first_only=True)
+        head = first[0] if first else None
+        return head if isinstance(head, dict) and head.get("type") == PUBLISHED_HEAD else None
+
+    def _published_records(self, first_only: bool = False) -> list[Any]:
+        """The published log's records (only its first line's with ``first_only``)."""
         path = self.file(PUBLISHED_LOG)
         try:
             with gzip.open(path, "rt", encoding="utf-8") as f:
-                first = f.readline()
-            head = json.loads(first) if first.strip() else None
+                lines = [f.readline()] if first_only else list(f)
+            return [json.loads(line) for line in lines if line.strip()]
         except (OSError, EOFError, json.JSONDecodeError) as exc:
             raise ValueError(f"{path}: expected a published run log, got {exc}") from None
-        return head if isinstance(head, dict) and head.get("type") == PUBLISHED_HEAD else None
 
     def _object(self, name: str, what: str) -> dict[str, Any]:
         path = self.file(name)
@@ -246,13 +251,12 @@ class RunFolder:
     def log(self) -> list[dict[str, Any]]:
         """The records of ``log.jsonl`` (or of a published run's ``log.jsonl.gz``), in order."""
         if not self.file(LOG).is_file() and self.file(PUBLISHED_LOG).is_file():
-            path = self.file(PUBLISHED_LOG)
-            try:
-                with gzip.open(path, "rt", encoding="utf-8") as f:
-                    records = [json.loads(line) for line in f if line.strip()]
-            except (OSError, EOFError, json.JSONDecodeError) as exc:
-                raise ValueError(f"{path}: expected a published run log, got {exc}") from None
-            if records and records[0].get("type") == PUBLISHED_HEAD:
+            records = self._published_records()
+            if (
+                records
+                and isinstance(records[0], dict)
+                and records[0].get("type") == PUBLISHED_HEAD
+            ):
                 records = records[1:]
             return records
         return read_jsonl(self.file(LOG))

@@ -63,8 +63,6 @@ def detect(folder: str | os.PathLike) -> str:
     """
     path = Path(folder)
     summary = path / SUMMARY
-    if not summary.is_file() and RunFolder(path).is_run():  # a published run: one file
-        return "run"
     if summary.is_file():
         try:
             s = read_json(summary)
@@ -72,8 +70,8 @@ def detect(folder: str | os.PathLike) -> str:
             raise ValueError(f"{summary}: expected JSON, got {exc}") from None
         if isinstance(s, dict) and "experiment" in s and "episodes" not in s:
             return "experiment"
-        if isinstance(s, dict) and "episodes" in s and RunFolder(path).has_log():
-            return "run"
+    if RunFolder(path).is_run():  # its summary and log, in their files or a published one
+        return "run"
     raise ValueError(
         f"{path}: not a run folder (summary.json and log.jsonl of keyframe-lfd improve) nor an "
         f"experiment folder (summary.json of keyframe-lfd experiment)"

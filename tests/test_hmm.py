@@ -770,7 +770,8 @@ def test_fit_never_returns_nan_or_a_covariance_that_is_not_positive_definite(seq
     assert np.all(np.linalg.eigvalsh(model.covars_) > 0)
     np.linalg.cholesky(model.covars_)  # what sampling and scoring need
     assert np.isfinite(model.log_likelihood_)
-    assert_allclose(model.log_likelihood_, model.score(seqs), rtol=1e-9)
+    # atol: a sequence whose every entry is missing has log-likelihood 0, up to rounding
+    assert_allclose(model.log_likelihood_, model.score(seqs), rtol=1e-9, atol=1e-9)
 
 
 def bad_sequences(n_features):

@@ -4,7 +4,9 @@ Reads the ``summary.json`` of ``experiment baselines`` runs on development seeds
 setting of the MAP prior, e.g. made with ``--prior-mean-strength``) and prints, per bad model and
 method, the executions until the mean path's evaluation holds >= 80% on each seed (``-``: never
 within the budget), their median, and the median final mean-path success; then, per folder, the
-MAP variant's wins, ties and losses against each search, seed by seed.
+MAP variant's wins, ties and losses against each search (and a later folder's MAP against the
+first's), seed by seed, with Wilcoxon's paired p and the rank-biserial effect (> 0: fewer), as the
+baselines report computes them (:func:`keyframe_lfd.metrics.paired_test`).
 
     keyframe-lfd experiment baselines --seed0 50 --seeds 6 --workers 1 \\
         --only '^fig8 (close-box|pour), (map|alg1|cma-es|power)$' --out /tmp/dev41/base
@@ -22,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 from _seeds import check_development
+
+from keyframe_lfd.metrics import paired_test, rank_biserial
 
 
 def held(row: dict) -> dict[str, float]:
@@ -51,16 +55,18 @@ def main() -> None:
             print(f"  {method:<22s} {per}   median {med:>5}   final {row['median_final_oracle']}")
         for method in (m for m in mine if m.startswith("map")):
             a = held(mine[method])
-            for other in ("cma-es", "power", "alg1"):
+            others = ["cma-es", "power", "alg1"] + (["map"] if method != "map" else [])
+            for other in others:
                 if other not in mine:
                     continue
                 b = held(mine[other])
                 seeds = sorted(set(a) & set(b), key=int)
-                wins = sum(a[s] < b[s] for s in seeds)
-                losses = sum(a[s] > b[s] for s in seeds)
+                x, y = [a[s] for s in seeds], [b[s] for s in seeds]
+                t = paired_test(x, y)
+                p = "-" if t["p"] is None else f"{t['p']:.2g}"
                 print(
-                    f"  {method} vs {other}: {wins} fewer, {losses} more, "
-                    f"{len(seeds) - wins - losses} tied"
+                    f"  {method} vs {other}: {t['wins']} fewer, {t['losses']} more, "
+                    f"{t['ties']} tied, p {p}, effect {rank_biserial(x, y):+.2f}"
                 )
 
 

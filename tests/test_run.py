@@ -87,9 +87,9 @@ def test_method_config_builds_each_methods_settings():
     assert method_config("alg1", alpha=1.0) == ImproveConfig(alpha=1.0)
     assert method_config("failure-aware") == ImproveConfig(use_failures=True)
     assert method_config("map", prior_mean_strength=2.0) == ImproveConfig(
-        update="map", prior_mean_strength=2.0, lambda_doubling=10
+        update="map", prior_mean_strength=2.0, lambda_doubling=3
     )
-    assert method_config("map", lambda_doubling=3).lambda_doubling == 3  # a default, not fixed
+    assert method_config("map", lambda_doubling=10).lambda_doubling == 10  # a default, not fixed
     assert method_config("alg1").lambda_doubling is None  # the paper's Eq. 1
     power = method_config("power", n_episodes=3, n_iterations=4, n_eval=2)
     assert power == BaselineConfig("power", n_updates=3, n_rollouts=4, n_eval=2)

@@ -83,9 +83,9 @@ ALG1_METHODS = {
     "map": {"update": "map"},
 }
 
-#: The settings a method takes unless told otherwise: the MAP variant widens lambda once a window
-#: (w = 10) of samples in a row was rejected (docs/decisions/map-update.md).
-METHOD_DEFAULTS: dict[str, dict[str, Any]] = {"map": {"lambda_doubling": 10}}
+#: The settings a method takes unless told otherwise: the MAP variant doubles lambda every 3
+#: samples rejected in a row (docs/decisions/map-update.md).
+METHOD_DEFAULTS: dict[str, dict[str, Any]] = {"map": {"lambda_doubling": 3}}
 
 
 # ------------------------------------------------------------------------------------ conditions

@@ -181,7 +181,7 @@ _SETTINGS = (
         "--lambda-doubling",
         "lambda_doubling",
         _positive_int,
-        "lambda doubles for every this many samples rejected in a row (default: Eq. 1 alone)",
+        "lambda doubles every this many samples rejected in a row (map: 3; others: Eq. 1 alone)",
         True,
     ),
     (

@@ -36,6 +36,7 @@ from keyframe_lfd.improve import (
     self_improve,
     step_size,
 )
+from keyframe_lfd.improve import _map as _map  # the MAP variant's line 18
 from keyframe_lfd.layout import KeyframeLayout
 from keyframe_lfd.models import TOL_PER_OBSERVATION, ActionModel, GoalModel
 
@@ -953,8 +954,42 @@ def test_lambda_grows_at_most_sixteen_times():
 
 
 def test_map_and_use_failures_are_refused_together():
-    with pytest.raises(ValueError, match="update='map' and use_failures: expected one of them"):
+    with pytest.raises(ValueError) as excinfo:
         ImproveConfig(update="map", use_failures=True)
+    assert str(excinfo.value) == "update='map' and use_failures: expected one of them, got both"
+
+
+def test_the_map_update_takes_the_configs_prior_strengths():
+    """Line 18 of the MAP variant with kappa 2 and nu 1 (not the defaults): each state's mean and
+    variance are the posterior's, computed here by hand from the accepted samples."""
+    action = two_keyframe_model()
+    kappa, nu = 2.0, 1.0
+    cfg = ImproveConfig(update="map", prior_mean_strength=kappa, prior_cov_strength=nu)
+    state = RunState.start(action, _int_demos(), cfg, 0, None)
+    assert state.prior is action
+    mean = action.mean_keyframes()
+    accepted = [mean + [[dx, 0.01, 0, 0, 0, 0, 0]] * 2 for dx in (0.02, 0.05, 0.03)]
+    state.examples += accepted
+    got = _map(state)
+    X = np.stack(accepted)
+    for j in range(2):
+        x, mu0 = X[:, j, :3], action.hmm.means_[j, :3]
+        n, xbar = len(x), x.mean(axis=0)
+        assert_allclose(got.hmm.means_[j, :3], (kappa * mu0 + n * xbar) / (kappa + n), atol=1e-12)
+        var = (
+            nu * np.diag(action.hmm.covars_[j])[:3]
+            + ((x - xbar) ** 2).sum(axis=0)
+            + kappa * n / (kappa + n) * (xbar - mu0) ** 2
+        ) / (nu + n)
+        assert_allclose(np.diag(got.hmm.covars_[j])[:3], var, rtol=1e-9)
+
+
+def test_only_the_map_variant_keeps_a_prior():
+    state = RunState.start(two_keyframe_model(), _int_demos(), ImproveConfig(), 0, None)
+    assert state.prior is None  # Algorithm 1 relearns from the training set alone
+    with pytest.raises(ValueError) as excinfo:
+        _map(state)
+    assert str(excinfo.value) == "update='map': the run state holds no prior model"
 
 
 class Interrupt(Exception):
@@ -1434,6 +1469,21 @@ def test_an_episode_record_counts_the_episodes_own_samples_by_hand():
     rec = state.episode_record([])  # n_eval = 0: no evaluation
     assert (rec["oracle_success_rate"], rec["goal_acceptance_rate"]) == (None, None)
     assert [e["episode"] for e in state.episodes] == [0, 1, 2, 2]
+
+
+@pytest.mark.parametrize("evaluation", ["sample", "mean", "both"])
+def test_an_episode_records_rates_are_those_of_its_evaluation(evaluation):
+    """The record's rates are the mean path's with ``evaluation="mean"``, else the samples'; each
+    evaluation's own rates are kept beside them."""
+    cfg = ImproveConfig(evaluation=evaluation)
+    state = RunState.start(two_keyframe_model(), _int_demos(), cfg, 0, None)
+    samples = [_attempt(1, True), _attempt(0, False)]  # 1/2 succeed, 1/2 accepted; means 2/4, 3/4
+    means = [_attempt(1, True), _attempt(1, False), _attempt(1, True), _attempt(0, False)]
+    rec = state.episode_record(samples, means)
+    primary = (0.75, 0.5) if evaluation == "mean" else (0.5, 0.5)
+    assert (rec["goal_acceptance_rate"], rec["oracle_success_rate"]) == primary
+    assert (rec["sample_oracle_success_rate"], rec["sample_goal_acceptance_rate"]) == (0.5, 0.5)
+    assert (rec["mean_oracle_success_rate"], rec["mean_goal_acceptance_rate"]) == (0.5, 0.75)
 
 
 def test_the_run_state_survives_json_exactly():

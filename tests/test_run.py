@@ -670,6 +670,12 @@ def test_a_meta_world_environment_gets_its_task_settings_and_camera(fake_metawor
         "the robot-condition options are the simulation's; metaworld:fake-pick-place's Sawyer "
         f"has none, got {Conditions(teacher_scale=2.0).describe()}"
     )
+    with pytest.raises(ValueError) as exc:  # a spec is refused as early, in the same words
+        RunSpec("metaworld:fake-pick-place", conditions=Conditions(teacher_scale=2.0))
+    assert str(exc.value) == (
+        "the robot-condition options are the simulation's; metaworld:fake-pick-place's Sawyer "
+        f"has none, got {Conditions(teacher_scale=2.0).describe()}"
+    )
 
 
 def test_a_meta_world_specs_metadata_records_all_its_settings(fake_metaworld):

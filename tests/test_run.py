@@ -1322,6 +1322,14 @@ def test_final_keyframes_report_a_searchs_non_finite_mean_or_reference(tmp_path)
         ({"means": [[0.0] * 6]}, "field 'start' missing"),
         ({"start": {"reference_quats": [[1.0, 0, 0, 0]]}}, "field 'means' missing"),
         ({"start": {"reference_quats": [[1.0, 0, 0, 0]]}, "means": []}, "list index out of range"),
+        (  # numbers the state file does not hold are its fault, not the search parameters'
+            {"start": {"reference_quats": [[1.0, 0, 0, 0]]}, "means": [["x"] * 6]},
+            "could not convert string to float: 'x'",
+        ),
+        (
+            {"start": {"reference_quats": [["x", 0, 0, 0]]}, "means": [[0.0] * 6]},
+            "could not convert string to float: 'x'",
+        ),
     ],
 )
 def test_final_keyframes_name_the_state_file_that_holds_no_searchs_state(tmp_path, state, what):

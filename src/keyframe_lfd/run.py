@@ -664,12 +664,11 @@ def _world() -> int:
 def _check_world(folder: RunFolder) -> None:
     """A run made in another simulated world (:data:`keyframe_lfd.sim.WORLD_VERSION`; a folder
     that does not say is of world 1) is neither reused nor continued."""
-    path = folder.where(CONFIG)
     saved = folder.config().get("world", 1) if folder.has(CONFIG) else _world()
     if saved != _world():
         raise ValueError(
-            f"{path}: a run of simulated world {saved}, not of this one ({_world()}); its "
-            "results would mix two worlds: delete the run folder to run it again"
+            f"{folder.where(CONFIG)}: a run of simulated world {saved}, not of this one "
+            f"({_world()}); its results would mix two worlds: delete the run folder to run it again"
         )
 
 

@@ -115,6 +115,11 @@ class _Saveable(Protocol):
     def save(self, path: str | os.PathLike) -> None: ...
 
 
+def _is_published_head(record: Any) -> bool:
+    """Whether a published log's record is its :data:`PUBLISHED_HEAD` (config and summary)."""
+    return isinstance(record, dict) and record.get("type") == PUBLISHED_HEAD
+
+
 class RunFolder:
     """The files of one run (see the module docstring); reads them and writes them atomically.
 
@@ -189,8 +194,7 @@ class RunFolder:
         if self.file(LOG).is_file() or not self.file(PUBLISHED_LOG).is_file():
             return None
         first = self._published_records(first_only=True)
-        head = first[0] if first else None
-        return head if isinstance(head, dict) and head.get("type") == PUBLISHED_HEAD else None
+        return first[0] if first and _is_published_head(first[0]) else None
 
     def _published_records(self, first_only: bool = False) -> list[Any]:
         """The published log's records (only its first line's with ``first_only``)."""
@@ -252,13 +256,7 @@ class RunFolder:
         """The records of ``log.jsonl`` (or of a published run's ``log.jsonl.gz``), in order."""
         if not self.file(LOG).is_file() and self.file(PUBLISHED_LOG).is_file():
             records = self._published_records()
-            if (
-                records
-                and isinstance(records[0], dict)
-                and records[0].get("type") == PUBLISHED_HEAD
-            ):
-                records = records[1:]
-            return records
+            return records[1:] if records and _is_published_head(records[0]) else records
         return read_jsonl(self.file(LOG))
 
     def publish(self, dest: str | os.PathLike) -> RunFolder:
